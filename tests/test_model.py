@@ -1,0 +1,311 @@
+"""The perception model: shapes, units, validation, training, failure modes, checkpoints, TensorBoard panels."""
+
+from __future__ import annotations
+
+import math
+
+import lightning.pytorch as L
+import numpy as np
+import pytest
+import torch
+from lightning.pytorch.loggers import TensorBoardLogger
+from torch.utils.data import DataLoader
+
+from vtp.data.normalization import STAT_SHAPES, Normalization
+from vtp.data.schema import ACTION_DIM, FORCE_DIM, IMAGE_SIZE, PROPRIO_DIM
+from vtp.model import PerceptionCVAE, PerceptionModule
+from vtp.model.figures import flow_to_rgb
+
+PAPER_CASES = [
+    (["proprio"], ["proprio", "force"]),
+    (["vision", "proprio"], ["proprio", "force"]),
+    (["vision", "proprio"], ["proprio", "force", "flow"]),
+]
+TINY = dict(latent_dim=8, code_dim=16, hidden_dim=32, depth=1, cnn_channels=[8, 8, 16, 16])
+OUT_SHAPES = {"proprio": (PROPRIO_DIM,), "force": (FORCE_DIM,), "flow": (2, IMAGE_SIZE, IMAGE_SIZE)}
+
+_W = torch.randn(PROPRIO_DIM + ACTION_DIM, PROPRIO_DIM, generator=torch.Generator().manual_seed(123)) / 5
+
+
+def make_batch(outputs=("proprio", "force", "flow"), n: int = 8, seed: int = 0) -> dict[str, torch.Tensor]:
+    """A standardised batch of the data module's form; next states are a smooth function of (s_t, a_t)."""
+    g = torch.Generator().manual_seed(seed)
+    proprio, action = torch.randn(n, PROPRIO_DIM, generator=g), torch.randn(n, ACTION_DIM, generator=g)
+    batch = {
+        "vision": torch.randn(n, 3, IMAGE_SIZE, IMAGE_SIZE, generator=g),
+        "proprio": proprio,
+        "force": torch.randn(n, FORCE_DIM, generator=g),
+        "action": action,
+        "next_proprio": proprio + torch.tanh(torch.cat([proprio, action], 1) @ _W),
+        "next_force": torch.relu(proprio[:, :FORCE_DIM] + action[:, :1]) - 0.4,
+        "episode": torch.arange(n), "step": torch.zeros(n, dtype=torch.long),
+    }  # fmt: skip
+    if "flow" in outputs:
+        batch["flow"] = action[:, :2, None, None].expand(n, 2, IMAGE_SIZE, IMAGE_SIZE).clone()
+    return batch
+
+
+def nontrivial_normalization() -> Normalization:
+    g = torch.Generator().manual_seed(7)
+    mean = {m: torch.randn(n, generator=g) * 3 for m, n in STAT_SHAPES.items()}
+    std = {m: 0.5 + torch.rand(n, generator=g) * 2 for m, n in STAT_SHAPES.items()}
+    return Normalization(mean, std)
+
+
+class DictBatches(L.LightningDataModule):
+    """Test scaffolding: serves fixed lists of dict batches, and exposes `normalization` like the data module."""
+
+    def __init__(self, train, val=None, normalization: Normalization | None = None):
+        super().__init__()
+        self.train_batches, self.val_batches, self.normalization = train, val or train, normalization
+
+    def train_dataloader(self):
+        return DataLoader(self.train_batches, batch_size=None, shuffle=False)
+
+    def val_dataloader(self):
+        return DataLoader(self.val_batches, batch_size=None)
+
+    def test_dataloader(self):
+        return DataLoader(self.val_batches, batch_size=None)
+
+    def predict_dataloader(self):
+        return DataLoader(self.val_batches, batch_size=None)
+
+
+def trainer(**kwargs) -> L.Trainer:
+    defaults = dict(accelerator="cpu", devices=1, logger=False, enable_checkpointing=False, enable_progress_bar=False,
+                    enable_model_summary=False, num_sanity_val_steps=0)  # fmt: skip
+    return L.Trainer(**(defaults | kwargs))
+
+
+@pytest.mark.parametrize("inputs,outputs", PAPER_CASES)
+def test_shapes_for_the_paper_cases(inputs, outputs):
+    module = PerceptionModule(inputs, outputs, **TINY).eval()
+    batch = make_batch(outputs, n=5)
+    out = module(batch, sample=True)
+    assert set(out.predictions) == set(outputs)
+    for m in outputs:
+        assert out.predictions[m].shape == (5, *OUT_SHAPES[m]) and out.predictions[m].dtype == torch.float32
+    for latent in (out.mu, out.logvar, out.z, out.c):
+        assert latent.shape == (5, TINY["latent_dim"])
+    encoded, conditioned = module.model.latents(batch)
+    torch.testing.assert_close(encoded, out.mu)
+    with torch.no_grad():
+        pred = module.predict_step(batch, 0)
+    assert set(pred) == set(outputs) | {"encoded", "conditioned", "episode", "step"}
+    assert all(pred[m].shape == (5, *OUT_SHAPES[m]) for m in outputs)
+
+
+def test_sampling_only_when_asked():
+    model = PerceptionCVAE(["proprio"], ["force"], **(TINY | {"cnn_channels": (8, 8, 16, 16)}))
+    batch = make_batch(n=4)
+    det = model(batch, sample=False)
+    torch.testing.assert_close(det.z, det.mu)
+    torch.testing.assert_close(model(batch, sample=False).predictions["force"], det.predictions["force"])
+    assert not torch.allclose(model(batch, sample=True).z, det.mu)
+
+
+def test_predict_step_is_in_physical_units():
+    inputs, outputs = PAPER_CASES[2]
+    norm = nontrivial_normalization()
+    module = PerceptionModule(inputs, outputs, **TINY).eval()
+    module.set_normalization(norm)
+    batch = make_batch(outputs, n=4)
+    with torch.no_grad():
+        standardised = module(batch).predictions
+        physical = module.predict_step(batch, 0)
+    for m in outputs:
+        expected = standardised[m] * norm.std[m].view(-1, *([1] * (standardised[m].dim() - 2))) + norm.mean[m].view(
+            -1, *([1] * (standardised[m].dim() - 2))
+        )
+        torch.testing.assert_close(physical[m], expected)
+        assert not torch.allclose(physical[m], standardised[m])
+
+
+def test_validation_metrics_are_physical_rmse_with_persistence_baseline():
+    inputs, outputs = PAPER_CASES[2]
+    norm = nontrivial_normalization()
+    batches = [make_batch(outputs, n=6, seed=s) for s in range(2)]
+    module = PerceptionModule(inputs, outputs, **TINY)
+    metrics = trainer().validate(module, datamodule=DictBatches(batches, normalization=norm), verbose=False)[0]
+    torch.testing.assert_close(module.norm_std_force, norm.std["force"])  # setup() copied the statistics
+
+    def rmse(pairs):
+        return math.sqrt(sum(float(((p - t) ** 2).sum()) for p, t in pairs) / sum(t.numel() for _, t in pairs))
+
+    module.eval()
+    with torch.no_grad():
+        preds = [module(b).predictions for b in batches]
+    force = [(norm.denormalize("force", p["force"]), norm.denormalize("force", b["next_force"])) for p, b in zip(preds, batches)]
+    assert metrics["val/rmse_force"] == pytest.approx(rmse(force), rel=1e-4)
+    persistence = [(norm.denormalize("proprio", b["proprio"]), norm.denormalize("proprio", b["next_proprio"])) for b in batches]
+    assert metrics["val/baseline_rmse_proprio"] == pytest.approx(rmse(persistence), rel=1e-4)
+    still = [(torch.zeros_like(b["flow"]), norm.denormalize("flow", b["flow"])) for b in batches]
+    assert metrics["val/baseline_rmse_flow"] == pytest.approx(rmse(still), rel=1e-4)
+    for key in ("val/loss", "val/kl", "val/recon_proprio", "val/recon_force", "val/recon_flow", "hp/val_rmse_force"):
+        assert key in metrics
+    assert len(module.per_channel_rmse["val"]["force"]) == FORCE_DIM
+    assert len(module.per_channel_rmse["val"]["proprio"]) == PROPRIO_DIM
+    assert metrics["val/rmse_force/link07"] == pytest.approx(module.per_channel_rmse["val"]["force"][7])
+    per_link = torch.cat([(p - t) for p, t in force])[:, 7]
+    assert module.per_channel_rmse["val"]["force"][7] == pytest.approx(float(per_link.square().mean().sqrt()), rel=1e-4)
+
+
+def test_statistics_mismatch_with_the_data_module_warns():
+    module = PerceptionModule(["proprio"], ["force"], **TINY)
+    module.set_normalization(nontrivial_normalization())  # as if trained on another dataset
+    with pytest.warns(UserWarning, match="statistics differ"):
+        trainer().validate(module, datamodule=DictBatches([make_batch(n=4)], normalization=Normalization.identity()), verbose=False)
+    torch.testing.assert_close(module.norm_std_force, torch.ones(FORCE_DIM))  # the data module's win
+
+
+def test_metric_objects_are_separate_per_stage():
+    module = PerceptionModule(["proprio"], ["proprio", "force"], **TINY)
+    objects = [module.rmse[s]["force"] for s in ("train", "val", "test")] + [module.baseline_rmse[s]["force"] for s in ("val", "test")]
+    assert len({id(o) for o in objects}) == len(objects)
+    registered = {id(m) for m in module.modules()}
+    assert all(id(o) in registered for o in objects)  # moved to the device with the module
+
+
+@pytest.mark.parametrize(
+    "kwargs,name",
+    [
+        (dict(inputs=["touch"], outputs=["force"]), "touch"),
+        (dict(inputs=["proprio"], outputs=["vision"]), "vision"),  # vision is an input only
+        (dict(inputs=[], outputs=["force"]), "input"),
+        (dict(inputs=["proprio"], outputs=[]), "output"),
+        (dict(inputs="proprio", outputs=["force"]), "string"),
+    ],
+)
+def test_bad_modalities_raise_value_error_naming_them(kwargs, name):
+    with pytest.raises(ValueError, match=name) as info:
+        PerceptionModule(**kwargs, **TINY)
+    assert "proprio" in str(info.value)  # lists the allowed ones
+
+
+def test_bad_loss_weights_raise():
+    with pytest.raises(ValueError, match="flow"):
+        PerceptionModule(["proprio"], ["force"], loss_weights={"flow": 2.0}, **TINY)
+
+
+def test_logvar_is_bounded():
+    model = PerceptionCVAE(["proprio"], ["force"], latent_dim=8, code_dim=8, hidden_dim=16, depth=1, logvar_min=-6.0, logvar_max=2.0)
+    bounded = model.bound_logvar(torch.linspace(-1e4, 1e4, 1001))
+    assert bounded.min() >= -6.0 and bounded.max() <= 2.0
+    assert (bounded.diff() >= 0).all()
+    with torch.no_grad():
+        for p in model.parameters():
+            p.mul_(100.0)
+        _, logvar = model.encode({"proprio": 100 * torch.randn(16, PROPRIO_DIM)})
+    assert logvar.min() >= -6.0 and logvar.max() <= 2.0
+
+
+def test_beta_warmup_is_linear_from_zero():
+    module = PerceptionModule(["proprio"], ["force"], beta=0.5, kl_warmup_steps=10, **TINY)
+    assert [module.beta_at(s) for s in (0, 5, 10, 50)] == [0.0, 0.25, 0.5, 0.5]
+    assert PerceptionModule(["proprio"], ["force"], beta=0.5, kl_warmup_steps=0, **TINY).beta_at(0) == 0.5
+
+
+def test_free_bits_floor_the_kl_term():
+    batch = make_batch(n=8)
+    plain = PerceptionModule(["proprio"], ["force"], beta=1.0, **TINY)
+    floored = PerceptionModule(["proprio"], ["force"], beta=1.0, free_bits=5.0, **TINY)
+    floored.load_state_dict(plain.state_dict())
+    with torch.no_grad():
+        loss, terms, _ = plain.compute_loss(batch, "val")
+        loss_fb, terms_fb, _ = floored.compute_loss(batch, "val")
+    torch.testing.assert_close(terms["kl"], terms_fb["kl"])  # the logged KL is the true one
+    assert float(loss_fb - terms_fb["recon_force"]) >= 5.0 * TINY["latent_dim"] - 1e-4
+    torch.testing.assert_close(loss, terms["recon_force"] + terms["kl"])
+
+
+def test_tiny_model_overfits_fixed_batches():
+    torch.manual_seed(0)
+    batches = [make_batch(("proprio", "force"), n=16, seed=s) for s in range(4)]
+    module = PerceptionModule(["proprio"], ["proprio", "force"], latent_dim=32, code_dim=64, hidden_dim=128, depth=1,
+                              lr=3e-3, beta=1e-4, kl_warmup_steps=20)  # fmt: skip
+
+    def mean_loss() -> float:  # deterministic: the mean latent, full beta
+        module.eval()
+        with torch.no_grad():
+            loss = sum(float(module.compute_loss(b, "val")[0]) for b in batches) / len(batches)
+        module.train()
+        return loss
+
+    start = mean_loss()
+    trainer(max_steps=100, limit_val_batches=0).fit(module, datamodule=DictBatches(batches))
+    assert module.global_step == 100
+    assert mean_loss() < 0.3 * start
+
+
+@pytest.mark.parametrize("stage", ["train", "val"])
+def test_nan_loss_raises_naming_stage_step_and_term(stage):
+    good = make_batch(("proprio", "force"), n=4)
+    bad = dict(good, next_force=torch.full_like(good["next_force"], float("nan")))
+    module = PerceptionModule(["proprio"], ["proprio", "force"], **TINY)
+    data = DictBatches([bad] if stage == "train" else [good], val=[bad])
+    with pytest.raises(FloatingPointError, match=rf"in {stage} at global step \d+: .*recon_force=nan.*next_force"):
+        trainer(max_steps=2).fit(module, datamodule=data)
+
+
+def test_checkpoint_roundtrip_keeps_predictions_and_statistics(tmp_path):
+    inputs, outputs = PAPER_CASES[1]
+    norm = nontrivial_normalization()
+    batches = [make_batch(outputs, n=4, seed=s) for s in range(2)]
+    data = DictBatches(batches, normalization=norm)
+    module = PerceptionModule(inputs, outputs, **TINY)
+    fit = trainer(max_steps=3, limit_val_batches=0)
+    fit.fit(module, datamodule=data)
+    path = tmp_path / "model.ckpt"
+    fit.save_checkpoint(path)
+
+    reloaded = PerceptionModule.load_from_checkpoint(path).eval()
+    module.eval()
+    assert reloaded.hparams.inputs == inputs and reloaded.outputs == outputs
+    for m in STAT_SHAPES:
+        torch.testing.assert_close(getattr(reloaded, f"norm_mean_{m}"), norm.mean[m])
+        torch.testing.assert_close(reloaded.normalization().std[m], norm.std[m])
+    with torch.no_grad():
+        for b in batches:
+            expected, got = module.predict_step(b, 0), reloaded.predict_step(b, 0)
+            for k in expected:
+                torch.testing.assert_close(got[k], expected[k])
+    predicted = trainer().predict(reloaded, datamodule=DictBatches(batches))  # no statistics: the checkpoint's are kept
+    torch.testing.assert_close(predicted[0]["force"], expected_force := module.predict_step(batches[0], 0)["force"].detach())
+    assert not torch.allclose(expected_force, module(batches[0]).predictions["force"].detach())
+
+
+def test_tensorboard_gets_scalars_hparams_and_figures(tmp_path):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    inputs, outputs = PAPER_CASES[2]
+    batches = [make_batch(outputs, n=4, seed=s) for s in range(2)]
+    logger = TensorBoardLogger(tmp_path, name="tb", default_hp_metric=False)
+    module = PerceptionModule(inputs, outputs, n_figure_samples=2, **TINY)
+    trainer(max_steps=2, logger=logger, num_sanity_val_steps=1, log_every_n_steps=1).fit(
+        module, datamodule=DictBatches(batches, normalization=nontrivial_normalization())
+    )
+    events = list((tmp_path / "tb").rglob("events.out.tfevents.*"))
+    assert events
+    tags = {"images": set(), "scalars": set()}
+    for event_file in events:
+        acc = EventAccumulator(str(event_file), size_guidance={"images": 0, "scalars": 0}).Reload()
+        for kind in tags:
+            tags[kind] |= set(acc.Tags()[kind])
+    assert {"val/figure_flow", "val/figure_force"} <= tags["images"]
+    expected = {"train/loss", "train/beta", "train/kl", "val/rmse_flow", "val/baseline_rmse_force", "val/rmse_force/link07",
+                "val/rmse_proprio/q3", "hp/val_rmse_force", "hp/val_rmse_flow"}  # fmt: skip
+    assert expected <= tags["scalars"]
+
+
+def test_flow_to_rgb_colour_wheel():
+    flow = np.array([[0.0, 0.0], [2.0, 0.0], [10.0, 0.0], [0.0, 2.0], [-1.0, 0.0]], dtype=np.float32)
+    rgb = flow_to_rgb(flow, max_magnitude=2.0)
+    assert rgb.dtype == np.uint8 and rgb.shape == (5, 3)
+    assert rgb[0].tolist() == [255, 255, 255]  # no motion: white
+    assert rgb[1].tolist() == [255, 0, 0] and rgb[2].tolist() == [255, 0, 0]  # +x at full scale: red, clipped beyond
+    assert rgb[3].tolist() != rgb[1].tolist()  # direction changes hue
+    assert rgb[4].min() > 0  # half the scale: half saturated
+    assert flow_to_rgb(np.zeros((3, 4, 2)), 1.0).shape == (3, 4, 3)
+    with pytest.raises(ValueError):
+        flow_to_rgb(flow, 0.0)

@@ -1,0 +1,116 @@
+"""Figures for the latent-space analysis (paper Fig. 4), from the results of ``vtp.analysis.latent``.
+
+Figures are built with ``matplotlib.figure.Figure`` rather than pyplot: no global backend or figure
+registry is touched, PNGs render through Agg, and the caller decides where a figure goes (``save``,
+TensorBoard's ``add_figure``). Inputs may be result objects or their ``to_dict()`` form read back
+from JSON.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import numpy as np
+from matplotlib.colors import Normalize
+from matplotlib.figure import Figure
+from matplotlib.ticker import NullLocator
+
+SPACE_LABELS = ("encoded", "conditioned")
+
+
+def _as_dict(result) -> dict:
+    return result.to_dict() if hasattr(result, "to_dict") else dict(result)
+
+
+def _floats(values) -> np.ndarray:
+    """JSON lists (None for NaN) back to a float array."""
+    return np.array([np.nan if v is None else v for v in values], dtype=float)
+
+
+def tsne_scatter(
+    embedding_enc,
+    force_enc,
+    embedding_cond,
+    force_cond,
+    title: str | None = None,
+    force_label: str = "total force [N]",
+) -> Figure:
+    """Fig. 4A/B: encoded beside conditioned t-SNE embedding, coloured by force on one shared scale."""
+    force_enc, force_cond = np.asarray(force_enc, float), np.asarray(force_cond, float)
+    norm = Normalize(min(force_enc.min(), force_cond.min()), max(force_enc.max(), force_cond.max()))
+    fig = Figure(figsize=(10, 4.5), layout="constrained")
+    axes = fig.subplots(1, 2)
+    panels = zip(axes, (embedding_enc, embedding_cond), (force_enc, force_cond), SPACE_LABELS)
+    for ax, embedding, force, label in panels:
+        embedding = np.asarray(embedding, float)
+        order = np.argsort(force)  # high forces drawn last, on top
+        points = ax.scatter(*embedding[order].T, c=force[order], s=4, cmap="viridis", norm=norm, linewidths=0)
+        ax.set(title=f"{label} latent space", xticks=[], yticks=[], aspect="equal")
+    fig.colorbar(points, ax=axes, label=force_label, shrink=0.9)
+    if title:
+        fig.suptitle(title)
+    return fig
+
+
+def pca_spectrum_plot(spectra: Mapping[str, Mapping]) -> Figure:
+    """Explained variance ratio per component and cumulative, one line per named spectrum."""
+    fig = Figure(figsize=(10, 4), layout="constrained")
+    ax_ratio, ax_cumulative = fig.subplots(1, 2)
+    for name, spectrum in spectra.items():
+        ratio, cumulative = spectrum["explained_variance_ratio"], spectrum["cumulative_ratio"]
+        components = np.arange(1, len(ratio) + 1)
+        ax_ratio.plot(components, ratio, marker=".", label=name)
+        ax_cumulative.plot(components, cumulative, marker=".", label=name)
+    ax_ratio.set(xlabel="principal component", ylabel="explained variance ratio", yscale="log")
+    ax_cumulative.set(xlabel="principal components", ylabel="cumulative explained variance", ylim=(0, 1.02))
+    ax_cumulative.legend()
+    return fig
+
+
+def distance_force_plot(bins_enc, bins_cond, force_label: str = "total force [N]") -> Figure:
+    """Fig. 4C: mean ± std of the normalised distance from the centroid per force bin, both spaces."""
+    fig = Figure(figsize=(5.5, 4), layout="constrained")
+    ax = fig.subplots()
+    for bins, label in zip((bins_enc, bins_cond), SPACE_LABELS):
+        bins = _as_dict(bins)
+        centers, mean, std = _floats(bins["centers"]), _floats(bins["mean"]), _floats(bins["std"])
+        line, = ax.plot(centers, mean, marker="o", label=label)
+        ax.fill_between(centers, mean - std, mean + std, color=line.get_color(), alpha=0.25, linewidth=0)
+    ax.set(xlabel=force_label, ylabel=f"distance from centroid / its {bins['normalisation']}")
+    ax.legend()
+    return fig
+
+
+def tsne_sweep_plot(records: Sequence[Sequence[float]], chosen: float | None = None) -> Figure:
+    """KL divergence and Cao & Wang's S against perplexity, the chosen perplexity marked.
+
+    ``records`` are ``(perplexity, kl_divergence, criterion)`` rows (``TsneResult.records``) or their
+    dict form; without ``chosen`` the minimum of S (the penalised rule) is marked.
+    """
+    keys = ("perplexity", "kl_divergence", "criterion")
+    rows = [tuple(r[k] for k in keys) if isinstance(r, Mapping) else tuple(r[:3]) for r in records]
+    perplexity, kl, criterion = (np.array(column, float) for column in zip(*rows))
+    if chosen is None:
+        chosen = perplexity[int(np.argmin(criterion))]
+    fig = Figure(figsize=(5.5, 4), layout="constrained")
+    ax_kl = fig.subplots()
+    ax_s = ax_kl.twinx()
+    ax_kl.plot(perplexity, kl, marker="o", color="C0", label="KL divergence")
+    ax_s.plot(perplexity, criterion, marker="s", color="C1", label="S = 2 KL + log(n) Perp / n")
+    ax_kl.axvline(chosen, color="grey", linestyle="--", label=f"chosen: {chosen:g}")
+    ax_kl.set(xlabel="perplexity", ylabel="KL divergence", xscale="log")
+    ax_kl.set_xticks(perplexity, [f"{p:g}" for p in perplexity], minor=False)
+    ax_kl.xaxis.set_minor_locator(NullLocator())
+    ax_s.set_ylabel("S (Cao & Wang 2017)")
+    handles = [h for ax in (ax_kl, ax_s) for h in ax.get_legend_handles_labels()[0]]
+    fig.legend(handles=handles, loc="outside upper center", ncols=3, fontsize="small")
+    return fig
+
+
+def save(fig: Figure, path: str | Path, dpi: int = 150) -> Path:
+    """Write ``fig`` to ``path`` (format from the suffix), creating parent folders."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=dpi)
+    return path

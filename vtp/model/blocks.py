@@ -1,0 +1,68 @@
+"""Building blocks of the perception model: an MLP and a strided-conv encoder/decoder pair for 64x64 images."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+from torch import Tensor, nn
+
+
+def mlp(in_dim: int, hidden_dim: int, out_dim: int, depth: int = 2) -> nn.Sequential:
+    """`depth` hidden layers of Linear + LayerNorm + SiLU, then a linear output layer (depth=0: one Linear).
+
+    LayerNorm keeps the signal alive through the chain encoder -> fusion -> conditioning -> decoder
+    (4 MLPs in series): without it the deeper configurations start training markedly slower.
+    """
+    dims = [in_dim] + [hidden_dim] * depth
+    layers: list[nn.Module] = []
+    for a, b in zip(dims[:-1], dims[1:]):
+        layers += [nn.Linear(a, b), nn.LayerNorm(b), nn.SiLU()]
+    layers.append(nn.Linear(dims[-1], out_dim))
+    return nn.Sequential(*layers)
+
+
+def _norm(channels: int) -> nn.GroupNorm:
+    # GroupNorm rather than BatchNorm: train and eval behave the same, whatever the batch size
+    return nn.GroupNorm(math.gcd(8, channels), channels)
+
+
+def _final_size(image_size: int, n_layers: int) -> int:
+    size = image_size // 2**n_layers
+    if size < 1 or size * 2**n_layers != image_size:
+        raise ValueError(f"image size {image_size} is not divisible by 2**{n_layers} ({n_layers} strided layers)")
+    return size
+
+
+class ConvEncoder(nn.Module):
+    """[B, C, H, W] image -> [B, out_dim] code; each conv halves the resolution (64 -> 4 with 4 layers)."""
+
+    def __init__(self, in_channels: int, out_dim: int, channels: Sequence[int] = (32, 64, 128, 256), image_size: int = 64):
+        super().__init__()
+        size = _final_size(image_size, len(channels))
+        layers: list[nn.Module] = []
+        for a, b in zip([in_channels, *channels[:-1]], channels):
+            layers += [nn.Conv2d(a, b, 4, stride=2, padding=1), _norm(b), nn.SiLU()]
+        self.convs = nn.Sequential(*layers)
+        self.head = nn.Linear(channels[-1] * size * size, out_dim)
+
+    def forward(self, x: Tensor) -> Tensor:
+        return self.head(self.convs(x).flatten(1))
+
+
+class ConvDecoder(nn.Module):
+    """[B, in_dim] vector -> [B, out_channels, H, W] image; the mirror of ConvEncoder, linear output."""
+
+    def __init__(self, in_dim: int, out_channels: int, channels: Sequence[int] = (32, 64, 128, 256), image_size: int = 64):
+        super().__init__()
+        size = _final_size(image_size, len(channels))
+        rev = list(channels)[::-1]
+        self.stem = nn.Sequential(nn.Linear(in_dim, rev[0] * size * size), nn.SiLU(), nn.Unflatten(1, (rev[0], size, size)))
+        layers: list[nn.Module] = []
+        for a, b in zip(rev[:-1], rev[1:]):
+            layers += [nn.ConvTranspose2d(a, b, 4, stride=2, padding=1), _norm(b), nn.SiLU()]
+        layers.append(nn.ConvTranspose2d(rev[-1], out_channels, 4, stride=2, padding=1))
+        self.deconvs = nn.Sequential(*layers)
+
+    def forward(self, z: Tensor) -> Tensor:
+        return self.deconvs(self.stem(z))

@@ -1,0 +1,120 @@
+"""The perception model (paper, "Perception model", Fig. 2): an action-conditioned VAE.
+
+    s_t (one encoder per input modality) -> codes -> fusion -> encoded latent N(mu, sigma) -> z
+    (z, a_t) -> action conditioning -> conditioned latent c -> one decoder per output modality -> s_t+1
+
+Everything in and out is in standardised units (see vtp.data.normalization).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import NamedTuple
+
+import torch
+from torch import Tensor, nn
+
+from vtp.data.schema import ACTION_DIM, FORCE_DIM, IMAGE_SIZE, INPUT_MODALITIES, OUTPUT_MODALITIES, PROPRIO_DIM
+from vtp.model.blocks import ConvDecoder, ConvEncoder, mlp
+
+VECTOR_DIMS = {"proprio": PROPRIO_DIM, "force": FORCE_DIM}
+FLOW_CHANNELS = 2
+# output modality -> the batch key holding its target (the state at t+1; flow is from t to t+1)
+TARGET_KEYS = {"proprio": "next_proprio", "force": "next_force", "flow": "flow"}
+
+
+def check_modalities(kind: str, names: Sequence[str], allowed: Sequence[str]) -> list[str]:
+    if isinstance(names, str):
+        raise ValueError(f"{kind} modalities must be a list of names, got the string {names!r}")
+    names = list(names)
+    if not names:
+        raise ValueError(f"no {kind} modalities given; choose from {list(allowed)}")
+    for name in names:
+        if name not in allowed:
+            raise ValueError(f"unknown {kind} modality {name!r}; allowed: {list(allowed)}")
+    if len(set(names)) != len(names):
+        raise ValueError(f"duplicate {kind} modalities in {names}")
+    return names
+
+
+def take(batch: Mapping[str, Tensor], key: str) -> Tensor:
+    try:
+        return batch[key]
+    except KeyError:
+        raise KeyError(f"batch has no {key!r} (it has {sorted(batch)})") from None
+
+
+class CVAEOutput(NamedTuple):
+    predictions: dict[str, Tensor]  # output modality -> standardised prediction of s_t+1
+    mu: Tensor  # encoded latent mean [B, latent_dim]
+    logvar: Tensor  # encoded latent log-variance, within [logvar_min, logvar_max]
+    z: Tensor  # encoded latent sample (mu itself when not sampling)
+    c: Tensor  # conditioned latent [B, latent_dim]
+
+
+class PerceptionCVAE(nn.Module):
+    def __init__(
+        self,
+        inputs: Sequence[str],
+        outputs: Sequence[str],
+        latent_dim: int = 64,
+        code_dim: int = 64,
+        hidden_dim: int = 256,
+        depth: int = 2,
+        cnn_channels: Sequence[int] = (32, 64, 128, 256),
+        logvar_min: float = -8.0,
+        logvar_max: float = 4.0,
+    ):
+        super().__init__()
+        self.inputs = check_modalities("input", inputs, INPUT_MODALITIES)
+        self.outputs = check_modalities("output", outputs, OUTPUT_MODALITIES)
+        if depth < 1:
+            raise ValueError(f"depth must be >= 1 so that fusion and conditioning are non-linear, got {depth}")
+        if not logvar_min < logvar_max:
+            raise ValueError(f"logvar_min ({logvar_min}) must be below logvar_max ({logvar_max})")
+        self.latent_dim, self.logvar_min, self.logvar_max = latent_dim, logvar_min, logvar_max
+
+        def encoder(m: str) -> nn.Module:
+            if m == "vision":
+                return ConvEncoder(3, code_dim, cnn_channels, IMAGE_SIZE)
+            return mlp(VECTOR_DIMS[m], hidden_dim, code_dim, depth)
+
+        def decoder(m: str) -> nn.Module:
+            if m == "flow":
+                return ConvDecoder(latent_dim, FLOW_CHANNELS, cnn_channels, IMAGE_SIZE)
+            return mlp(latent_dim, hidden_dim, VECTOR_DIMS[m], depth)
+
+        self.encoders = nn.ModuleDict({m: encoder(m) for m in self.inputs})
+        self.fusion = mlp(code_dim * len(self.inputs), hidden_dim, 2 * latent_dim, depth)
+        self.conditioning = mlp(latent_dim + ACTION_DIM, hidden_dim, latent_dim, depth)
+        self.decoders = nn.ModuleDict({m: decoder(m) for m in self.outputs})
+
+    def bound_logvar(self, raw: Tensor) -> Tensor:
+        """Smoothly squash into [logvar_min, logvar_max]; slope 1 at the midpoint, so near-identity there."""
+        mid, half = (self.logvar_max + self.logvar_min) / 2, (self.logvar_max - self.logvar_min) / 2
+        return mid + half * torch.tanh((raw - mid) / half)
+
+    def encode(self, batch: Mapping[str, Tensor]) -> tuple[Tensor, Tensor]:
+        codes = [self.encoders[m](take(batch, m)) for m in self.inputs]
+        mu, raw_logvar = self.fusion(torch.cat(codes, dim=-1)).chunk(2, dim=-1)
+        return mu, self.bound_logvar(raw_logvar)
+
+    def condition(self, z: Tensor, action: Tensor) -> Tensor:
+        return self.conditioning(torch.cat([z, action], dim=-1))
+
+    def decode(self, c: Tensor) -> dict[str, Tensor]:
+        return {m: self.decoders[m](c) for m in self.outputs}
+
+    def forward(self, batch: Mapping[str, Tensor], sample: bool = True) -> CVAEOutput:
+        mu, logvar = self.encode(batch)
+        z = mu + torch.randn_like(mu) * torch.exp(0.5 * logvar) if sample else mu
+        c = self.condition(z, take(batch, "action"))
+        return CVAEOutput(self.decode(c), mu, logvar, z, c)
+
+    def latents(self, batch: Mapping[str, Tensor]) -> tuple[Tensor, Tensor]:
+        """(encoded, conditioned) latents from the mean, no sampling: for the analysis tools.
+
+        Gradients flow (for gradient-based probes); wrap calls in torch.no_grad() otherwise.
+        """
+        mu, _ = self.encode(batch)
+        return mu, self.condition(mu, take(batch, "action"))

@@ -1,0 +1,290 @@
+"""PerceptionModule: trains PerceptionCVAE on the ELBO and reports errors in physical units.
+
+Batches hold standardised tensors (see vtp.data.normalization); the module keeps the dataset statistics
+as buffers, so a checkpoint can de-normalise on its own. Validation, test and predict use the mean latent.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from typing import Any
+
+import lightning.pytorch as L
+import torch
+import torch.nn.functional as F
+from lightning.pytorch.loggers import TensorBoardLogger
+from lightning.pytorch.utilities import rank_zero_warn
+from torch import Tensor, nn
+from torchmetrics import Metric
+from torchmetrics.regression import MeanSquaredError
+
+from vtp.data.normalization import STAT_SHAPES, Normalization
+from vtp.data.schema import FORCE_NAMES, PROPRIO_NAMES
+from vtp.model.cvae import TARGET_KEYS, CVAEOutput, PerceptionCVAE, take
+from vtp.model.figures import flow_figure, force_figure
+
+STAGES = ("train", "val", "test")
+EVAL_STAGES = ("val", "test")
+CHANNEL_NAMES = {"proprio": PROPRIO_NAMES, "force": FORCE_NAMES, "flow": ["dx", "dy"]}
+
+
+class PerChannelRMSE(Metric):
+    """RMSE of each channel (dim 1), pooled over the batch and any spatial dims."""
+
+    full_state_update = False
+
+    def __init__(self, channels: int):
+        super().__init__()
+        self.add_state("sse", torch.zeros(channels), dist_reduce_fx="sum")
+        self.add_state("count", torch.tensor(0, dtype=torch.long), dist_reduce_fx="sum")
+
+    def update(self, preds: Tensor, target: Tensor) -> None:
+        err = (preds - target).transpose(0, 1).reshape(preds.shape[1], -1)
+        self.sse += err.float().square().sum(dim=1)
+        self.count += err.shape[1]
+
+    def compute(self) -> Tensor:
+        return (self.sse / self.count).sqrt()
+
+
+class PerceptionModule(L.LightningModule):
+    def __init__(
+        self,
+        inputs: list[str] = ["vision", "proprio"],  # noqa: B006 (LightningCLI shows list defaults; copied below)
+        outputs: list[str] = ["proprio", "force"],  # noqa: B006
+        latent_dim: int = 64,
+        code_dim: int = 64,
+        hidden_dim: int = 256,
+        depth: int = 2,
+        cnn_channels: list[int] = [32, 64, 128, 256],  # noqa: B006
+        logvar_min: float = -8.0,
+        logvar_max: float = 4.0,
+        beta: float = 1e-3,
+        kl_warmup_steps: int = 1000,
+        free_bits: float = 0.0,
+        loss_weights: dict[str, float] | None = None,
+        lr: float = 1e-3,
+        weight_decay: float = 0.0,
+        n_figure_samples: int = 4,
+        flow_viz_max: float | None = None,
+    ):
+        """
+        Args:
+            beta: weight of the KL term, reached after `kl_warmup_steps` of linear ramp from 0 (training only;
+                val/test losses use `beta` itself so that they compare across epochs).
+            free_bits: nats per latent dimension below which the (batch-mean) KL of that dimension is not penalised.
+            loss_weights: per output modality weight of its reconstruction MSE; missing ones weigh 1.
+            n_figure_samples: samples of the first validation batch drawn in the TensorBoard panels.
+            flow_viz_max: flow magnitude (pixels) at full colour saturation; None: 3 x the dataset flow std.
+        """
+        super().__init__()
+        self.save_hyperparameters()
+        if beta < 0 or free_bits < 0 or kl_warmup_steps < 0:
+            raise ValueError(f"beta, free_bits and kl_warmup_steps must be >= 0, got {beta}, {free_bits}, {kl_warmup_steps}")
+        self.model = PerceptionCVAE(
+            inputs, outputs, latent_dim, code_dim, hidden_dim, depth, tuple(cnn_channels), logvar_min, logvar_max
+        )
+        self.inputs, self.outputs = self.model.inputs, self.model.outputs
+        weights = dict(loss_weights or {})
+        if unknown := sorted(set(weights) - set(self.outputs)):
+            raise ValueError(f"loss_weights for {unknown}, which are not outputs; outputs: {self.outputs}")
+        self.loss_weights = {m: float(weights.get(m, 1.0)) for m in self.outputs}
+
+        for m, n in STAT_SHAPES.items():  # identity until setup() copies the data module's statistics
+            self.register_buffer(f"norm_mean_{m}", torch.zeros(n))
+            self.register_buffer(f"norm_std_{m}", torch.ones(n))
+
+        self.rmse = self._per_stage("rmse", STAGES, lambda m: MeanSquaredError(squared=False))
+        self.baseline_rmse = self._per_stage("baseline_rmse", EVAL_STAGES, lambda m: MeanSquaredError(squared=False))
+        self.channel_rmse = self._per_stage("channel_rmse", EVAL_STAGES, lambda m: PerChannelRMSE(len(CHANNEL_NAMES[m])))
+        self.per_channel_rmse: dict[str, dict[str, list[float]]] = {}  # stage -> modality -> RMSE per channel
+        self._figure_batch: dict[str, tuple[Tensor, Tensor]] | None = None
+
+    def _per_stage(self, name: str, stages: tuple[str, ...], make: Callable[[str], Metric]) -> dict[str, nn.ModuleDict]:
+        """{stage: {modality: metric}}, each stage's ModuleDict registered as `{stage}_{name}`.
+
+        A plain dict on top because nn.ModuleDict cannot hold the key "train" (it clashes with Module.train).
+        """
+        per_stage = {}
+        for stage in stages:
+            per_stage[stage] = nn.ModuleDict({m: make(m) for m in self.outputs})
+            setattr(self, f"{stage}_{name}", per_stage[stage])
+        return per_stage
+
+    # --- normalisation -------------------------------------------------------------------------------------
+
+    def normalization(self) -> Normalization:
+        """The statistics held in the buffers, to de-normalise predictions into physical units."""
+        return Normalization(
+            {m: getattr(self, f"norm_mean_{m}") for m in STAT_SHAPES}, {m: getattr(self, f"norm_std_{m}") for m in STAT_SHAPES}
+        )
+
+    def set_normalization(self, norm: Normalization) -> None:
+        for m in STAT_SHAPES:
+            for kind, stats in (("mean", norm.mean), ("std", norm.std)):
+                buf = getattr(self, f"norm_{kind}_{m}")
+                value = torch.as_tensor(stats[m], dtype=buf.dtype, device=buf.device).reshape(-1)
+                if value.shape != buf.shape:
+                    raise ValueError(f"{kind} of {m!r} has shape {tuple(value.shape)}, expected {tuple(buf.shape)}")
+                buf.copy_(value)
+
+    def _holds_identity(self) -> bool:
+        norm = self.normalization()
+        return all(bool((norm.mean[m] == 0).all() and (norm.std[m] == 1).all()) for m in STAT_SHAPES)
+
+    def _norm_buffers(self) -> list[Tensor]:
+        return [getattr(self, f"norm_{kind}_{m}") for m in STAT_SHAPES for kind in ("mean", "std")]
+
+    def setup(self, stage: str) -> None:
+        norm = getattr(getattr(self.trainer, "datamodule", None), "normalization", None)
+        if norm is None:
+            return
+        if not isinstance(norm, Normalization):
+            raise TypeError(f"datamodule.normalization must be a vtp.data.normalization.Normalization, got {type(norm)}")
+        had_stats = not self._holds_identity()
+        before = [b.clone() for b in self._norm_buffers()]
+        self.set_normalization(norm)
+        if had_stats and not all(torch.allclose(a, b) for a, b in zip(before, self._norm_buffers())):
+            rank_zero_warn(
+                f"{stage}: the data module's statistics differ from those this model holds (a checkpoint trained on "
+                "another dataset?); using the data module's, as they standardise the batches."
+            )
+
+    # --- loss ----------------------------------------------------------------------------------------------
+
+    def forward(self, batch: Mapping[str, Tensor], sample: bool = False) -> CVAEOutput:
+        return self.model(batch, sample=sample)
+
+    def beta_at(self, step: int) -> float:
+        warmup = self.hparams.kl_warmup_steps
+        return self.hparams.beta * (min(1.0, step / warmup) if warmup > 0 else 1.0)
+
+    def compute_loss(self, batch: Mapping[str, Tensor], stage: str) -> tuple[Tensor, dict[str, Tensor], CVAEOutput]:
+        """ELBO in standardised space: sum_m w_m MSE_m + beta KL; training samples z, other stages use the mean."""
+        out = self.model(batch, sample=stage == "train")
+        terms = {f"recon_{m}": F.mse_loss(out.predictions[m], take(batch, TARGET_KEYS[m])) for m in self.outputs}
+        kl_per_dim = 0.5 * (out.mu.square() + out.logvar.exp() - 1.0 - out.logvar)  # KL(N(mu, sigma) || N(0, 1))
+        terms["kl"] = kl_per_dim.sum(dim=-1).mean()
+        free_bits = self.hparams.free_bits
+        kl_loss = kl_per_dim.mean(dim=0).clamp_min(free_bits).sum() if free_bits > 0 else terms["kl"]
+        beta = self.beta_at(self.global_step) if stage == "train" else self.hparams.beta
+        loss = sum(w * terms[f"recon_{m}"] for m, w in self.loss_weights.items()) + beta * kl_loss
+        self._check_finite(stage, batch, {"loss": loss, **terms})
+        return loss, terms, out
+
+    def _check_finite(self, stage: str, batch: Mapping[str, Tensor], terms: dict[str, Tensor]) -> None:
+        if torch.isfinite(torch.stack([t.detach() for t in terms.values()])).all():
+            return
+        bad = ", ".join(f"{k}={t.item()}" for k, t in terms.items() if not torch.isfinite(t))
+        bad_keys = [k for k, v in batch.items() if torch.is_tensor(v) and v.is_floating_point() and not torch.isfinite(v).all()]
+        hint = f"non-finite values in batch keys {bad_keys}" if bad_keys else "the batch is finite: diverging? lower lr"
+        raise FloatingPointError(f"non-finite loss term(s) in {stage} at global step {self.global_step}: {bad} ({hint})")
+
+    # --- steps ---------------------------------------------------------------------------------------------
+
+    def _log_step(self, stage: str, batch: Mapping[str, Tensor], loss: Tensor, terms: dict[str, Tensor]) -> None:
+        n, sync = len(take(batch, "action")), stage != "train"
+        self.log(f"{stage}/loss", loss, batch_size=n, prog_bar=True, sync_dist=sync)
+        self.log_dict({f"{stage}/{k}": v for k, v in terms.items()}, batch_size=n, sync_dist=sync)
+
+    def _update_metrics(self, stage: str, batch: Mapping[str, Tensor], out: CVAEOutput) -> dict[str, tuple[Tensor, Tensor]]:
+        """Update the physical-unit metrics; returns {modality: (true, predicted)} in physical units."""
+        norm, n, physical = self.normalization(), len(take(batch, "action")), {}
+        for m in self.outputs:
+            pred = norm.denormalize(m, out.predictions[m].detach())
+            true = norm.denormalize(m, take(batch, TARGET_KEYS[m]))
+            physical[m] = (true, pred)
+            self.rmse[stage][m].update(pred, true)
+            self.log(f"{stage}/rmse_{m}", self.rmse[stage][m], on_step=False, on_epoch=True, batch_size=n)
+            if stage not in EVAL_STAGES:
+                continue
+            self.channel_rmse[stage][m].update(pred, true)
+            # persistence baseline: s_t+1 = s_t, and no motion for flow
+            baseline = torch.zeros_like(true) if m == "flow" else norm.denormalize(m, take(batch, m))
+            self.baseline_rmse[stage][m].update(baseline, true)
+            self.log(f"{stage}/baseline_rmse_{m}", self.baseline_rmse[stage][m], on_step=False, on_epoch=True, batch_size=n)
+        return physical
+
+    def training_step(self, batch: Mapping[str, Tensor], batch_idx: int) -> Tensor:
+        loss, terms, out = self.compute_loss(batch, "train")
+        self._log_step("train", batch, loss, terms)
+        self.log("train/beta", self.beta_at(self.global_step), batch_size=len(take(batch, "action")))
+        self._update_metrics("train", batch, out)
+        return loss
+
+    def _eval_step(self, stage: str, batch: Mapping[str, Tensor]) -> dict[str, tuple[Tensor, Tensor]]:
+        loss, terms, out = self.compute_loss(batch, stage)
+        self._log_step(stage, batch, loss, terms)
+        return self._update_metrics(stage, batch, out)
+
+    def validation_step(self, batch: Mapping[str, Tensor], batch_idx: int, dataloader_idx: int = 0) -> None:
+        physical = self._eval_step("val", batch)
+        if self._figure_batch is None:  # the first batch of the epoch, drawn at its end
+            k = self.hparams.n_figure_samples
+            self._figure_batch = {m: (t[:k].cpu(), p[:k].cpu()) for m, (t, p) in physical.items()}
+
+    def test_step(self, batch: Mapping[str, Tensor], batch_idx: int, dataloader_idx: int = 0) -> None:
+        self._eval_step("test", batch)
+
+    def predict_step(self, batch: Mapping[str, Tensor], batch_idx: int, dataloader_idx: int = 0) -> dict[str, Tensor]:
+        """Physical-unit predictions per output modality, plus the "encoded" (mu) and "conditioned" latents."""
+        out = self.model(batch, sample=False)
+        norm = self.normalization()
+        result = {m: norm.denormalize(m, p) for m, p in out.predictions.items()}
+        result.update(encoded=out.mu, conditioned=out.c)
+        result.update({k: batch[k] for k in ("episode", "step") if k in batch})
+        return result
+
+    # --- epoch ends ----------------------------------------------------------------------------------------
+
+    def _log_per_channel(self, stage: str) -> None:
+        self.per_channel_rmse[stage] = {}
+        for m, metric in self.channel_rmse[stage].items():
+            if metric.update_count == 0:
+                continue
+            values = metric.compute().tolist()
+            metric.reset()
+            self.per_channel_rmse[stage][m] = values
+            self.log_dict({f"{stage}/rmse_{m}/{name}": v for name, v in zip(CHANNEL_NAMES[m], values)})
+
+    def on_validation_epoch_start(self) -> None:
+        self._figure_batch = None
+
+    def on_validation_epoch_end(self) -> None:
+        self._log_per_channel("val")
+        for m, metric in self.rmse["val"].items():
+            if metric.update_count > 0:
+                self.log(f"hp/val_rmse_{m}", metric.compute())
+        if not self.trainer.sanity_checking:
+            self._log_figures()
+        self._figure_batch = None
+
+    def on_test_epoch_end(self) -> None:
+        self._log_per_channel("test")
+
+    def _tensorboard(self) -> TensorBoardLogger | None:
+        return next((lg for lg in self.loggers if isinstance(lg, TensorBoardLogger)), None)
+
+    def on_fit_start(self) -> None:
+        if (tb := self._tensorboard()) is not None:
+            tb.log_hyperparams(self.hparams, {f"hp/val_rmse_{m}": float("nan") for m in self.outputs})
+
+    def flow_viz_max(self) -> float:
+        if self.hparams.flow_viz_max is not None:
+            return float(self.hparams.flow_viz_max)
+        return float(3 * self.norm_std_flow.norm())
+
+    def _log_figures(self) -> None:
+        tb, cache = self._tensorboard(), self._figure_batch
+        if cache is None or tb is None or not self.trainer.is_global_zero or not hasattr(tb.experiment, "add_figure"):
+            return
+        step = self.global_step
+        if "flow" in cache:
+            true, pred = (x.float().numpy() for x in cache["flow"])
+            tb.experiment.add_figure("val/figure_flow", flow_figure(true, pred, self.flow_viz_max()), step, close=True)
+        if "force" in cache:
+            true, pred = (x.float().numpy() for x in cache["force"])
+            tb.experiment.add_figure("val/figure_force", force_figure(true, pred, FORCE_NAMES), step, close=True)
+
+    def configure_optimizers(self) -> Any:
+        return torch.optim.AdamW(self.parameters(), lr=self.hparams.lr, weight_decay=self.hparams.weight_decay)

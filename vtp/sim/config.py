@@ -1,0 +1,147 @@
+"""Every physical parameter of the simulated robot and scene, with documented defaults.
+
+Lengths in m, masses in kg, angles in rad, stiffness in N·m/rad, time in s.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+
+@dataclass
+class FingerConfig:
+    n_links: int = 20
+    link_length: float = 0.015  # 20 links -> a 0.30 m finger
+    link_radius: float = 0.008
+    link_mass: float = 0.02  # every link the same mass
+    stiffness: float = 0.5  # every joint the same spring: torque = -k q (SoMo's law)
+    # viscous term -d qdot sent with the spring. It is explicit: d * dt must stay well below the
+    # smallest link inertia (~1.6e-6 kg m^2) or the zig-zag mode of the chain blows up.
+    damping: float = 1e-3
+    angular_damping: float = 0.04  # PyBullet's per-link velocity damping (its default)
+    # force (N m) left to PyBullet's velocity motors, which then act as joint friction; 0 switches
+    # them off (SoMo). A little friction is what lets the swinging finger come to rest in seconds.
+    joint_friction: float = 0.005
+    joint_limit: float = 1.2  # |q| bound of each finger joint
+    lateral_friction: float = 0.8
+
+    def check(self):
+        if self.n_links != 20:
+            yield "n_links", "the schema fixes 20 finger links"
+        for name in ("link_length", "link_radius", "link_mass", "stiffness"):
+            if getattr(self, name) <= 0:
+                yield name, "must be positive"
+        for name in ("damping", "joint_friction", "angular_damping"):
+            if getattr(self, name) < 0:
+                yield name, "must be non-negative"
+
+
+@dataclass
+class ArmConfig:
+    # cylindrical workspace: q1 about the vertical axis, q2 height of the arm, q3 radial reach
+    q1_range: tuple[float, float] = (-math.pi / 3, math.pi / 3)
+    q2_range: tuple[float, float] = (0.26, 0.46)
+    q3_range: tuple[float, float] = (0.28, 0.56)
+    initial: tuple[float, float, float] = (0.0, 0.45, 0.42)  # the predetermined start configuration
+    max_force: tuple[float, float, float] = (200.0, 500.0, 500.0)  # position-control motor limits
+    link_mass: float = 1.0
+
+    def check(self):
+        for name in ("q1_range", "q2_range", "q3_range"):
+            lo, hi = getattr(self, name)
+            if not lo < hi:
+                yield name, f"needs low < high, got {lo} >= {hi}"
+        for i, name in enumerate(("q1_range", "q2_range", "q3_range")):
+            lo, hi = getattr(self, name)
+            if not lo <= self.initial[i] <= hi:
+                yield "initial", f"value {self.initial[i]} lies outside {name} {lo, hi}"
+        if self.q3_range[0] <= 0.08:
+            yield "q3_range", "the finger must hang clear of the arm's column (> 0.08 m)"
+
+
+@dataclass
+class BoxConfig:
+    count: tuple[int, int] = (3, 5)  # min, max boxes per episode
+    half_extent: tuple[float, float] = (0.035, 0.07)
+    mass: tuple[float, float] = (0.05, 0.3)
+    lateral_friction: float = 0.6
+    radius: tuple[float, float] = (0.28, 0.56)  # placement ring, inside the reach of the finger
+    min_gap: float = 0.02  # between boxes
+
+    def check(self):
+        for name in ("count", "half_extent", "mass", "radius"):
+            lo, hi = getattr(self, name)
+            if not 0 <= lo <= hi:
+                yield name, f"needs 0 <= low <= high, got {lo, hi}"
+        if self.half_extent[0] <= 0:
+            yield "half_extent", "must be positive"
+
+
+@dataclass
+class CameraConfig:
+    eye: tuple[float, float, float] = (1.05, 0.0, 0.62)
+    target: tuple[float, float, float] = (0.38, 0.0, 0.12)
+    up: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    fov: float = 62.0  # degrees, vertical
+    near: float = 0.05
+    far: float = 4.0
+    size: int = 64
+
+    def check(self):
+        if self.size != 64:
+            yield "size", "the schema fixes 64x64 images"
+        if not 0 < self.near < self.far:
+            yield "near", "needs 0 < near < far"
+        if not 0 < self.fov < 180:
+            yield "fov", "must lie in (0, 180) degrees"
+
+
+@dataclass
+class PolicyConfig:
+    """Random waypoints over the cylindrical workspace, followed at a bounded speed.
+
+    Each interval the arm moves by at most ``max_step`` toward the current waypoint (plus noise);
+    a new uniform waypoint is drawn when the current one is reached or after ``patience`` intervals.
+    With probability ``hold_prob`` an interval is a null action (the arm holds still).
+    """
+
+    max_step: tuple[float, float, float] = (0.12, 0.03, 0.03)  # rad, m, m per 0.1 s
+    noise: tuple[float, float, float] = (0.02, 0.005, 0.005)
+    patience: int = 25
+    hold_prob: float = 0.05
+    low_bias: float = 0.5  # share of waypoints drawn in the lower half of q2: more contact
+
+    def check(self):
+        if any(s <= 0 for s in self.max_step):
+            yield "max_step", "must be positive"
+        if not 0 <= self.hold_prob <= 1:
+            yield "hold_prob", "is a probability"
+        if not 0 <= self.low_bias <= 1:
+            yield "low_bias", "is a probability"
+
+
+@dataclass
+class SimConfig:
+    physics_hz: int = 1000
+    log_hz: int = 10
+    settle_steps: int = 300  # physics steps before the first logged sample
+    gravity: float = -9.81
+    solver_iterations: int = 50
+    flow: Literal["exact", "farneback"] = "exact"
+    finger: FingerConfig = field(default_factory=FingerConfig)
+    arm: ArmConfig = field(default_factory=ArmConfig)
+    boxes: BoxConfig = field(default_factory=BoxConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    policy: PolicyConfig = field(default_factory=PolicyConfig)
+
+    @property
+    def substeps(self) -> int:
+        return self.physics_hz // self.log_hz
+
+    def check(self):
+        if self.physics_hz <= 0 or self.log_hz <= 0 or self.physics_hz % self.log_hz:
+            yield "physics_hz", f"must be a positive multiple of log_hz ({self.log_hz})"
+        if self.settle_steps < self.substeps:
+            yield "settle_steps", f"must cover one logging interval ({self.substeps} steps)"

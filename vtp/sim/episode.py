@@ -1,0 +1,112 @@
+"""One simulated episode: reset the scene, follow the random policy, log a transition every 100 steps."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pybullet as pb
+
+from vtp.sim.config import SimConfig
+from vtp.sim.flow import exact_flow, farneback_flow, scene_poses
+from vtp.sim.policy import WaypointPolicy
+from vtp.sim.robot import Robot
+from vtp.sim.scene import Box, Camera, add_boxes, add_ground, configure_physics
+
+
+@dataclass
+class Observation:
+    proprio: np.ndarray  # [23] float32
+    force: np.ndarray  # [20] float32, mean over the interval before this observation
+    rgb: np.ndarray  # [64, 64, 3] uint8
+    depth: np.ndarray
+    seg: np.ndarray
+    poses: dict
+    boxes: list  # per box: position and quaternion
+
+
+def episode_rng(seed: int, episode: int) -> np.random.Generator:
+    """Each episode's randomness depends on (seed, episode) alone, never on which worker runs it."""
+    return np.random.default_rng(np.random.SeedSequence([seed, episode]))
+
+
+class Simulation:
+    """A PyBullet DIRECT client that runs episodes of the soft-finger scene, one after another."""
+
+    def __init__(self, cfg: SimConfig):
+        self.cfg = cfg
+        self.client = pb.connect(pb.DIRECT)
+        self.camera = Camera(cfg.camera)
+        self.robot: Robot | None = None
+        self.boxes: list[Box] = []
+
+    def close(self) -> None:
+        pb.disconnect(self.client)
+
+    def reset(self, rng: np.random.Generator) -> None:
+        """A fresh world each episode (resetSimulation), so an episode never depends on the one before."""
+        configure_physics(self.client, self.cfg)
+        self.ground = add_ground(self.client)
+        self.robot = Robot(self.client, self.cfg.arm, self.cfg.finger)
+        self.boxes = add_boxes(self.client, self.cfg.boxes, self.cfg.arm.q1_range, rng)
+        self.command = np.array(self.cfg.arm.initial, dtype=np.float64)
+
+    def step_interval(self, steps: int) -> np.ndarray:
+        """Advance ``steps`` physics steps; return the per-link normal force averaged over them (N)."""
+        robot, client = self.robot, self.client
+        first = robot.finger_joints[0]
+        force = np.zeros(self.cfg.finger.n_links)
+        for _ in range(steps):
+            robot.apply_springs()
+            pb.stepSimulation(physicsClientId=client)
+            for contact in pb.getContactPoints(bodyA=robot.uid, physicsClientId=client):
+                force[contact[3] - first] += contact[9]
+        return (force / steps).astype(np.float32)
+
+    def observe(self, force: np.ndarray) -> Observation:
+        rgb, depth, seg = self.camera.render(self.client)
+        robot = self.robot
+        poses = scene_poses(self.client, robot.uid, list(range(pb.getNumJoints(robot.uid, physicsClientId=self.client))), [self.ground] + [b.uid for b in self.boxes])
+        boxes = [pb.getBasePositionAndOrientation(b.uid, physicsClientId=self.client) for b in self.boxes]
+        return Observation(robot.proprio(), force, rgb, depth, seg, poses, boxes)
+
+    def flow(self, obs: Observation, nxt: Observation) -> np.ndarray:
+        if self.cfg.flow == "farneback":
+            return farneback_flow(obs.rgb, nxt.rgb)
+        return exact_flow(obs.depth, obs.seg, obs.poses, nxt.poses, self.camera.view_proj)
+
+    def episode(self, seed: int, episode: int, steps: int):
+        """Yield ``steps`` transitions (dicts in the sample schema) of one episode."""
+        rng = episode_rng(seed, episode)
+        self.reset(rng)
+        policy = WaypointPolicy(self.cfg.arm, self.cfg.policy, rng)
+        interval, dt = self.cfg.substeps, 1.0 / self.cfg.log_hz
+        settle = self.cfg.settle_steps
+        self.step_interval(settle - interval)
+        obs = self.observe(self.step_interval(interval))
+        scene = {
+            "boxes": [{"half_extents": list(b.half_extents), "mass": b.mass} for b in self.boxes],
+            "camera": self.camera.matrices(),
+        }
+        for t in range(steps):
+            action = policy(self.command)
+            self.command = self.command + action
+            self.robot.command(self.command, duration=dt)
+            nxt = self.observe(self.step_interval(interval))
+            yield {
+                "__key__": f"ep{episode:06d}t{t:04d}",
+                "proprio.npy": obs.proprio,
+                "force.npy": obs.force,
+                "rgb.npy": obs.rgb,
+                "action.npy": action,
+                "next_proprio.npy": nxt.proprio,
+                "next_force.npy": nxt.force,
+                "next_rgb.npy": nxt.rgb,
+                "flow.npy": self.flow(obs, nxt).astype(np.float16),
+                "meta.json": {
+                    "episode": episode, "step": t, "seed": seed,
+                    "box_poses": [{"position": list(p), "orientation": list(q)} for p, q in obs.boxes],
+                    **scene,
+                },
+            }
+            obs = nxt

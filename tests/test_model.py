@@ -14,7 +14,7 @@ from torch.utils.data import DataLoader
 from vtp.data.normalization import STAT_SHAPES, Normalization
 from vtp.data.schema import ACTION_DIM, FORCE_DIM, IMAGE_SIZE, PROPRIO_DIM
 from vtp.model import PerceptionCVAE, PerceptionModule
-from vtp.model.figures import flow_to_rgb
+from vtp.viz import flow_to_rgb
 
 PAPER_CASES = [
     (["proprio"], ["proprio", "force"]),

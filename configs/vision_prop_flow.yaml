@@ -1,0 +1,26 @@
+# Vision and proprioception in; proprioception, force and optical flow out ("vision as input and output").
+# vtp fit --config configs/vision_prop_flow.yaml [--model.init_args.latent_dim 16|64|128] [--data.init_args.root DIR]
+seed_everything: 0
+model:
+  class_path: vtp.model.PerceptionModule
+  init_args:
+    inputs: [vision, proprio]
+    outputs: [proprio, force, flow]
+    latent_dim: 64
+    beta: 0.001
+    kl_warmup_steps: 500
+    lr: 0.001
+data:
+  class_path: vtp.data.ShardDataModule
+  init_args:
+    root: data/small
+    batch_size: 64
+    num_workers: 2
+trainer:
+  max_epochs: 20
+  logger:
+    class_path: lightning.pytorch.loggers.TensorBoardLogger
+    init_args:
+      save_dir: runs
+      name: vision_prop_flow
+      default_hp_metric: false

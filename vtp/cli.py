@@ -1,0 +1,56 @@
+"""The `vtp` command: one `main(args)` for the console script and the tests alike."""
+
+from __future__ import annotations
+
+import sys
+
+USAGE = """usage: vtp COMMAND [options]
+
+commands:
+  data       simulate the soft finger and write webdataset shards  (vtp data --config configs/data/small.yaml)
+  data preview   a PNG strip of one episode: frames, flow, force
+  fit        train a model                     (vtp fit --config configs/vision_prop.yaml)
+  validate | test | predict   evaluate a checkpoint (--ckpt_path ...)
+  analyze    interpret a checkpoint: `vtp analyze latent` or `vtp analyze generative`
+  sweep      run an Optuna study               (vtp sweep --config sweeps/paper_grid.yaml)
+  report     the paper's RMSE figure and MI table from a study
+
+`vtp COMMAND --help` tells more.
+"""
+
+LIGHTNING = ("fit", "validate", "test", "predict")
+
+
+def main(args: list[str] | None = None) -> int:
+    args = list(sys.argv[1:] if args is None else args)
+    if not args or args[0] in ("-h", "--help", "help"):
+        print(USAGE)
+        return 0
+    command, rest = args[0], args[1:]
+    if command in LIGHTNING:
+        from vtp.lightning_cli import run_lightning
+
+        run_lightning([command, *rest])
+        return 0
+    if command == "data":
+        from vtp.data.cli import main as data_main
+
+        return data_main(rest)
+    if command == "analyze":
+        from vtp.analysis.cli import main as analyze_main
+
+        return analyze_main(rest)
+    if command == "sweep":
+        from vtp.sweep import main as sweep_main
+
+        return sweep_main(rest)
+    if command == "report":
+        from vtp.report import main as report_main
+
+        return report_main(rest)
+    print(f"vtp: unknown command '{command}'\n\n{USAGE}", file=sys.stderr)
+    return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,69 @@
+"""`vtp fit | validate | test | predict`: one LightningCLI, used by the console script and the tests."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from lightning.pytorch.callbacks import ModelCheckpoint
+from lightning.pytorch.cli import LightningArgumentParser, LightningCLI
+
+from vtp.data.datamodule import ShardDataModule
+from vtp.model.module import PerceptionModule
+
+TRAINER_DEFAULTS = {
+    "logger": {
+        "class_path": "lightning.pytorch.loggers.TensorBoardLogger",
+        "init_args": {"save_dir": "runs", "name": "default", "default_hp_metric": False},
+    },
+    "log_every_n_steps": 10,
+}
+
+
+class VtpCLI(LightningCLI):
+    def add_arguments_to_parser(self, parser: LightningArgumentParser) -> None:
+        parser.add_lightning_class_args(ModelCheckpoint, "checkpoint")
+        parser.set_defaults({
+            "checkpoint.monitor": "val/loss", "checkpoint.mode": "min", "checkpoint.save_last": True,
+            "checkpoint.filename": "best-{epoch:03d}-{step:06d}",
+        })
+        parser.add_argument("--test_after_fit", type=bool, default=False,
+                            help="after fit, test the best checkpoint and print its RMSE beside the persistence baseline")
+
+    def after_fit(self) -> None:
+        if self.config[self.subcommand].get("test_after_fit"):
+            self.trainer.test(self.model, datamodule=self.datamodule, ckpt_path="best")
+            self.after_test()
+
+    def after_test(self) -> None:
+        metrics = {k: float(v) for k, v in self.trainer.callback_metrics.items() if k.startswith("test/")}
+        log_dir = Path(self.trainer.log_dir or ".")
+        log_dir.mkdir(parents=True, exist_ok=True)
+        (log_dir / "test_metrics.json").write_text(json.dumps(metrics, indent=1, sort_keys=True))
+        if self.trainer.is_global_zero:
+            print(rmse_table(metrics, self.model.hparams.outputs))
+
+
+def rmse_table(metrics: dict, outputs: list[str]) -> str:
+    units = {"proprio": "rad, m", "force": "N", "flow": "px"}
+    rows = ["| modality | unit | model RMSE | persistence RMSE | gain |", "| --- | --- | --- | --- | --- |"]
+    for m in outputs:
+        ours, base = metrics.get(f"test/rmse_{m}"), metrics.get(f"test/baseline_rmse_{m}")
+        if ours is None or base is None:
+            continue
+        rows.append(f"| {m} | {units[m]} | {ours:.4f} | {base:.4f} | {100 * (1 - ours / base):+.1f}% |")
+    return "\n".join(["", "test RMSE against the persistence baseline (s_t+1 = s_t, zero flow):", *rows, ""])
+
+
+def run_lightning(args: list[str], run: bool = True) -> VtpCLI:
+    return VtpCLI(
+        PerceptionModule,
+        ShardDataModule,
+        subclass_mode_model=True,
+        subclass_mode_data=True,
+        trainer_defaults=TRAINER_DEFAULTS,
+        save_config_kwargs={"overwrite": True},
+        args=args,
+        run=run,
+        auto_configure_optimizers=False,
+    )

@@ -55,13 +55,15 @@ def rmse_table(metrics: dict, outputs: list[str]) -> str:
     return "\n".join(["", "test RMSE against the persistence baseline (s_t+1 = s_t, zero flow):", *rows, ""])
 
 
-def run_lightning(args: list[str], run: bool = True) -> VtpCLI:
+def run_lightning(args: list[str], run: bool = True, callbacks: list | None = None) -> VtpCLI:
+    """Parse ``args`` like the command line and run; ``callbacks`` (objects) join those of the config."""
+    defaults = dict(TRAINER_DEFAULTS, callbacks=list(callbacks or []))
     return VtpCLI(
         PerceptionModule,
         ShardDataModule,
         subclass_mode_model=True,
         subclass_mode_data=True,
-        trainer_defaults=TRAINER_DEFAULTS,
+        trainer_defaults=defaults,
         save_config_kwargs={"overwrite": True},
         args=args,
         run=run,

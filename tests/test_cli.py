@@ -1,0 +1,99 @@
+"""The real `vtp` CLI on tiny configs and tiny real shards."""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import webdataset as wds
+
+from conftest import CONF, fit_args
+from vtp.cli import main
+
+REPO = Path(__file__).parents[1]
+
+
+@pytest.mark.parametrize("config", ["proprio", "vision_prop", "vision_prop_flow"])
+def test_each_paper_case_fits_validates_and_tests(config, tiny_data, tmp_path, capsys):
+    main(fit_args(config, tiny_data, tmp_path, "--trainer.max_epochs", "1", "--test_after_fit", "true"))
+    ckpt = tmp_path / "checkpoints" / "last.ckpt"
+    assert ckpt.is_file()
+    out = capsys.readouterr().out
+    assert "persistence RMSE" in out and "| force | N |" in out
+    metrics = json.loads(next(tmp_path.rglob("test_metrics.json")).read_text())
+    for m in ("proprio", "force") + (("flow",) if config.endswith("flow") else ()):
+        assert np.isfinite(metrics[f"test/rmse_{m}"]) and np.isfinite(metrics[f"test/baseline_rmse_{m}"])
+    main(["validate", "--config", str(CONF / f"{config}.yaml"), "--data.init_args.root", str(tiny_data),
+          "--trainer.logger.init_args.save_dir", str(tmp_path), "--ckpt_path", str(ckpt)])
+    assert "val/rmse_force" in capsys.readouterr().out
+
+
+def test_latent_size_is_overridable_and_fit_resumes_from_a_checkpoint(tiny_data, tmp_path):
+    main(fit_args("proprio", tiny_data, tmp_path, "--model.init_args.latent_dim", "4", "--trainer.max_epochs", "1"))
+    ckpt = tmp_path / "checkpoints" / "last.ckpt"
+    state = torch.load(ckpt, weights_only=False)
+    assert state["hyper_parameters"]["latent_dim"] == 4 and state["epoch"] == 0
+    main(fit_args("proprio", tiny_data, tmp_path, "--model.init_args.latent_dim", "4", "--trainer.max_epochs", "2",
+                  "--ckpt_path", str(ckpt)))
+    assert torch.load(ckpt, weights_only=False)["epoch"] == 1
+
+
+def test_print_config_shows_class_paths(capsys):
+    with pytest.raises(SystemExit):
+        main(["fit", "--config", str(REPO / "configs" / "vision_prop.yaml"), "--print_config"])
+    printed = capsys.readouterr().out
+    assert "class_path: vtp.model.PerceptionModule" in printed and "latent_dim: 64" in printed
+
+
+def test_missing_data_folder_message(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "vtp.cli", *fit_args("proprio", tmp_path / "no_such_data", tmp_path)],
+                          capture_output=True, text=True)
+    assert proc.returncode != 0
+    assert "no_such_data" in proc.stderr and "vtp data" in proc.stderr
+
+
+def test_unknown_modality_fails_clearly(tiny_data, tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "vtp.cli", *fit_args("proprio", tiny_data, tmp_path),
+                           "--model.init_args.inputs", "[proprio, smell]"], capture_output=True, text=True)
+    assert proc.returncode != 0 and "smell" in proc.stderr
+
+
+def test_wrong_config_key_fails_clearly(tiny_data, tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "vtp.cli", *fit_args("proprio", tiny_data, tmp_path),
+                           "--model.init_args.latent_dimm", "3"], capture_output=True, text=True)
+    assert proc.returncode != 0 and "latent_dimm" in proc.stderr
+
+
+def test_nan_loss_fails_with_a_clear_message(tiny_data, tmp_path):
+    data = tmp_path / "nan_data"
+    shutil.copytree(tiny_data, data)
+    for shard in data.glob("train-*.tar"):
+        samples = list(wds.tarfile_samples([{"url": str(shard)}]))
+        with wds.TarWriter(str(shard)) as w:
+            for s in samples:
+                buf = io.BytesIO()
+                np.save(buf, np.full(20, np.nan, dtype=np.float32))
+                w.write({k: v for k, v in s.items() if not k.startswith("__")} | {"__key__": s["__key__"], "next_force.npy": buf.getvalue()})
+    with pytest.raises(FloatingPointError, match="next_force"):
+        main(fit_args("proprio", data, tmp_path / "run"))
+
+
+def test_ddp_ranks_read_disjoint_samples(tiny_data, tmp_path):
+    audit = tmp_path / "audit"
+    args = fit_args("proprio", tiny_data, tmp_path, "--trainer.strategy", "ddp", "--trainer.devices", "2",
+                    "--trainer.max_epochs", "1", "--trainer.limit_val_batches", "1",
+                    "--trainer.callbacks+=vtp.data.audit.SampleAudit", f"--trainer.callbacks.out_dir={audit}")
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    proc = subprocess.run([sys.executable, "-m", "vtp.cli", *args], capture_output=True, text=True, env=env, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    ranks = [set(map(tuple, json.loads((audit / f"samples_rank{r}_epoch0.json").read_text()))) for r in (0, 1)]
+    assert ranks[0] and ranks[1] and not ranks[0] & ranks[1]
+    assert len(ranks[0]) == len(ranks[1])

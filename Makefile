@@ -1,0 +1,85 @@
+# vtp — `make help` lists the targets. Every target creates the environment it needs (.venv).
+SHELL := /bin/bash
+PY ?= python3.11
+VENV := .venv
+VTP := $(VENV)/bin/vtp
+DATA ?= data/small
+EPOCHS ?= 20
+LATENT ?= 64
+
+.DEFAULT_GOAL := help
+.PHONY: help install test test-slow data data-small preview fit-proprio fit-vision-prop fit-vision-prop-flow \
+        demo analyze sweep-grid sweep-grid-small sweep-tune report bench tensorboard clean
+
+help: ## list the targets
+	@grep -E '^[a-zA-Z_-]+:.*?## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*?## "}; {printf "  \033[36m%-22s\033[0m %s\n", $$1, $$2}'
+
+$(VENV)/.installed: pyproject.toml
+	$(PY) -m venv $(VENV)
+	$(VENV)/bin/pip install --quiet --upgrade pip
+	$(VENV)/bin/pip install --quiet -e '.[test]'
+	touch $@
+
+install: $(VENV)/.installed ## create .venv and install vtp with its test tools
+
+test: install ## the test suite (fast tests; CI runs this)
+	$(VENV)/bin/python -m pytest
+
+test-slow: install ## the slow tests too
+	$(VENV)/bin/python -m pytest -m "slow or not slow"
+
+data: install ## the paper-scale dataset (~50k samples, 40k for training) into data/default
+	$(VTP) data --config configs/data/default.yaml --out data/default
+
+data-small: install ## the small dataset (4000 samples) into data/small
+	$(VTP) data --config configs/data/small.yaml --out data/small
+
+preview: install ## a PNG strip of one episode of $(DATA): frames, flow, force
+	$(VTP) data preview --data $(DATA)
+
+fit-proprio: install ## train the proprioception-only model on $(DATA)
+	$(VTP) fit --config configs/proprio.yaml --data.init_args.root $(DATA) --model.init_args.latent_dim $(LATENT) --trainer.max_epochs $(EPOCHS) --test_after_fit true
+
+fit-vision-prop: install ## train the vision+proprioception model on $(DATA)
+	$(VTP) fit --config configs/vision_prop.yaml --data.init_args.root $(DATA) --model.init_args.latent_dim $(LATENT) --trainer.max_epochs $(EPOCHS) --test_after_fit true
+
+fit-vision-prop-flow: install ## train the vision in, flow out model on $(DATA)
+	$(VTP) fit --config configs/vision_prop_flow.yaml --data.init_args.root $(DATA) --model.init_args.latent_dim $(LATENT) --trainer.max_epochs $(EPOCHS) --test_after_fit true
+
+DEMO := runs/demo
+demo: install ## the main job end to end: small data, train vision_prop, test, analyse (latent + generative)
+	$(VTP) data --config configs/data/small.yaml --out data/small
+	$(VTP) fit --config configs/vision_prop.yaml --data.init_args.root data/small --trainer.max_epochs 10 \
+	    --trainer.logger.init_args.save_dir $(DEMO) --checkpoint.dirpath $(DEMO)/checkpoints --checkpoint.filename best \
+	    --test_after_fit true
+	$(VTP) analyze latent --ckpt_path $(DEMO)/checkpoints/best.ckpt --out $(DEMO)/analysis/latent
+	$(VTP) analyze generative --ckpt_path $(DEMO)/checkpoints/best.ckpt --out $(DEMO)/analysis/generative
+	@echo "done: see $(DEMO)/analysis/latent/table1.md, $(DEMO)/analysis/generative/report.md; tensorboard --logdir $(DEMO)"
+
+analyze: install ## interpret a checkpoint: make analyze CKPT=runs/.../best.ckpt
+	$(VTP) analyze latent --ckpt_path $(CKPT)
+	$(VTP) analyze generative --ckpt_path $(CKPT)
+
+sweep-grid: install ## the paper's grid: latent 16/64/128 x 3 modality cases x seeds (long)
+	$(VTP) sweep --config sweeps/paper_grid.yaml
+
+sweep-grid-small: install ## the paper's grid on data/small, about an hour on 2 cores
+	$(VTP) sweep --config sweeps/paper_grid_small.yaml
+
+sweep-tune: install ## TPE over lr, beta, widths with median pruning
+	$(VTP) sweep --config sweeps/tune.yaml
+
+STUDY ?= paper_grid_small
+report: install ## Fig. 8A and Table 1 from a study: make report STUDY=paper_grid_small
+	$(VTP) report --study $(STUDY) --out reports/$(STUDY)
+
+bench: install ## the benchmarks, each printing its ratio against its reference
+	$(VENV)/bin/python benchmarks/bench_sim.py
+	$(VENV)/bin/python benchmarks/bench_loader.py --data $(DATA)
+	$(VENV)/bin/python benchmarks/bench_latency.py
+
+tensorboard: install ## TensorBoard over every run
+	$(VENV)/bin/tensorboard --logdir runs
+
+clean: ## remove runs and reports (keeps data and .venv)
+	rm -rf runs reports lightning_logs

@@ -1,0 +1,16 @@
+"""The dataset: schema, shard writer, normalisation and the LightningDataModule.
+
+``ShardDataModule`` is imported lazily: the simulation workers import ``vtp.data.config`` and must not
+pay for torch and Lightning.
+"""
+
+
+def __getattr__(name: str):
+    if name == "ShardDataModule":
+        from vtp.data.datamodule import ShardDataModule
+
+        return ShardDataModule
+    raise AttributeError(name)
+
+
+__all__ = ["ShardDataModule"]

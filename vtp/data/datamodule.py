@@ -1,0 +1,229 @@
+"""Stream the shards of a `vtp data` folder into standardised tensors for the model.
+
+Train: shards and samples shuffled, in a new order each epoch; each DDP rank and loader worker reads
+its own shards, and every rank yields the same number of samples (it cycles its shards), so that DDP
+never waits on a rank that ran dry. Val and test: finite, in a fixed order, never shuffled.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import random
+import tarfile
+from pathlib import Path
+from typing import Callable, Iterator
+
+import lightning.pytorch as pl
+import numpy as np
+import torch
+import webdataset as wds
+from torch.utils.data import DataLoader, IterableDataset, get_worker_info
+
+from vtp.data.normalization import Normalization
+from vtp.data.schema import SCHEMA_VERSION, SPLITS
+
+# model-side key -> (file in the shard, normalisation statistics, image?)
+FIELDS = {
+    "vision": ("rgb.npy", "vision", True),
+    "next_vision": ("next_rgb.npy", "vision", True),
+    "proprio": ("proprio.npy", "proprio", False),
+    "next_proprio": ("next_proprio.npy", "proprio", False),
+    "force": ("force.npy", "force", False),
+    "next_force": ("next_force.npy", "force", False),
+    "action": ("action.npy", "action", False),
+    "flow": ("flow.npy", "flow", True),
+}
+INPUT_KEYS = {"vision": ["vision"], "proprio": ["proprio"], "force": ["force"]}
+# outputs need their target, and the current value for the persistence baseline
+OUTPUT_KEYS = {"proprio": ["next_proprio", "proprio"], "force": ["next_force", "force"], "flow": ["flow"]}
+
+
+class CorruptShardError(RuntimeError):
+    """A shard on disk cannot be read: truncated, overwritten, or not in the sample schema."""
+
+
+def keys_for(inputs: list[str], outputs: list[str]) -> list[str]:
+    keys = {"action"}
+    for m in inputs:
+        keys.update(INPUT_KEYS[m])
+    for m in outputs:
+        keys.update(OUTPUT_KEYS[m])
+    return [k for k in FIELDS if k in keys]
+
+
+def _rank_and_world() -> tuple[int, int]:
+    if torch.distributed.is_available() and torch.distributed.is_initialized():
+        return torch.distributed.get_rank(), torch.distributed.get_world_size()
+    return 0, 1
+
+
+class ShardStream(IterableDataset):
+    """Samples of a list of shards, decoded (no pickle), standardised, as dicts of tensors."""
+
+    def __init__(self, shards: list[str], keys: list[str], norm: Normalization, train: bool,
+                 samples: int, shuffle_buffer: int = 1000, seed: int = 0):
+        self.shards, self.keys, self.norm, self.train = shards, keys, norm, train
+        self.samples, self.shuffle_buffer, self.seed = samples, shuffle_buffer, seed
+        self.epoch = 0
+
+    def _my_shards(self) -> tuple[list[str], int]:
+        """This rank's and this worker's shards (disjoint), and how many samples it must yield."""
+        rank, world = _rank_and_world()
+        info = get_worker_info()
+        worker, workers = (info.id, info.num_workers) if info else (0, 1)
+        shards = list(self.shards)
+        if self.train:  # the same permutation on every rank, new each epoch; then split
+            random.Random(self.seed * 100_003 + self.epoch).shuffle(shards)
+        mine = shards[rank::world][worker::workers]
+        if self.train and not mine:
+            raise RuntimeError(
+                f"{len(self.shards)} training shards cannot feed {world} rank(s) x {workers} loader worker(s); "
+                "regenerate the data with a larger `min_shards` or use fewer workers"
+            )
+        return mine, self.samples // (world * workers)
+
+    def _samples(self, shards: list[str]) -> Iterator[dict]:
+        for shard in shards:
+            try:
+                yield from wds.tarfile_samples([{"url": shard}])
+            except (OSError, tarfile.TarError, ValueError) as err:
+                raise CorruptShardError(
+                    f"shard {shard} cannot be read ({err}); delete it and rerun `vtp data` with the same "
+                    "arguments to write it again (finished shards are kept)"
+                ) from err
+
+    def decode(self, raw: dict) -> dict:
+        out = {}
+        for key in self.keys:
+            name, stat, image = FIELDS[key]
+            if name not in raw:
+                raise CorruptShardError(f"sample {raw.get('__key__')} in {raw.get('__url__')} has no {name}")
+            try:
+                x = torch.from_numpy(np.load(io.BytesIO(raw[name]), allow_pickle=False).astype(np.float32))
+            except ValueError as err:
+                raise CorruptShardError(f"{name} of sample {raw['__key__']} in {raw.get('__url__')}: {err}") from err
+            if key.endswith("vision"):
+                x = x / 255.0
+            if image:
+                x = x.permute(2, 0, 1)
+            out[key] = self.norm.normalize(stat, x)
+        key = raw["__key__"]
+        out["episode"], out["step"] = int(key[2:8]), int(key[9:13])
+        return out
+
+    def __iter__(self) -> Iterator[dict]:
+        shards, quota = self._my_shards()
+        if not self.train:
+            for raw in self._samples(shards):
+                yield self.decode(raw)
+            return
+        rank, _ = _rank_and_world()
+        info = get_worker_info()
+        rng = random.Random(hash((self.seed, self.epoch, rank, info.id if info else 0)))
+        emitted = 0
+        while True:  # passes over this worker's shards, cycled until its quota is met
+            buffer: list[dict] = []
+            for raw in self._samples(shards):
+                buffer.append(raw)
+                if len(buffer) >= self.shuffle_buffer:
+                    yield self.decode(buffer.pop(rng.randrange(len(buffer))))
+                    emitted += 1
+                    if emitted == quota:
+                        return
+            rng.shuffle(buffer)
+            for raw in buffer:
+                yield self.decode(raw)
+                emitted += 1
+                if emitted == quota:
+                    return
+            rng.shuffle(shards)
+
+
+class EpochLoader(DataLoader):
+    """A DataLoader that tells its dataset the epoch before each pass (workers get a fresh copy)."""
+
+    def __init__(self, *args, epoch_fn: Callable[[], int], **kwargs):
+        super().__init__(*args, **kwargs)
+        self.epoch_fn = epoch_fn
+
+    def __iter__(self):
+        self.dataset.epoch = self.epoch_fn()
+        return super().__iter__()
+
+
+class ShardDataModule(pl.LightningDataModule):
+    """The shards written by `vtp data`.
+
+    Args:
+        root: the output folder of `vtp data` (holds dataset.json and {split}-NNNNNN.tar).
+        batch_size: samples per batch.
+        num_workers: loader worker processes per rank.
+        shuffle_buffer: samples held for shuffling in each training worker.
+        keys: batch keys to decode; by default those the model's input and output modalities need.
+        seed: seed of the shard and sample shuffles (combined with the epoch).
+    """
+
+    def __init__(self, root: str = "data/small", batch_size: int = 64, num_workers: int = 2,
+                 shuffle_buffer: int = 1000, keys: list[str] | None = None, seed: int = 0):
+        super().__init__()
+        self.save_hyperparameters()  # stored in checkpoints: the analysis tools find the data again
+        self.root = Path(root)
+        self.batch_size, self.num_workers = batch_size, num_workers
+        self.shuffle_buffer, self.keys, self.seed = shuffle_buffer, keys, seed
+        self.manifest = self._read_manifest()
+        self.normalization = Normalization.from_stats(self.manifest["stats"])
+
+    def _read_manifest(self) -> dict:
+        path = self.root / "dataset.json"
+        if not self.root.is_dir():
+            raise FileNotFoundError(f"data folder {self.root} does not exist: run `vtp data --out {self.root}` first")
+        if not path.is_file():
+            raise FileNotFoundError(f"{path} not found: {self.root} is not a finished `vtp data` output (rerun it to complete)")
+        manifest = json.loads(path.read_text())
+        if manifest.get("schema_version") != SCHEMA_VERSION:
+            raise ValueError(f"{path}: schema version {manifest.get('schema_version')}, this vtp reads {SCHEMA_VERSION}")
+        for split in SPLITS:
+            missing = [s for s in manifest["splits"][split]["shards"] if not (self.root / s).is_file()]
+            if missing:
+                raise FileNotFoundError(f"{self.root}: {split} shards missing: {', '.join(missing[:5])}")
+        return manifest
+
+    def setup(self, stage: str | None = None) -> None:
+        if self.keys is None:
+            model = getattr(self.trainer, "lightning_module", None) if self.trainer else None
+            hp = getattr(model, "hparams", {})
+            self.keys = keys_for(hp["inputs"], hp["outputs"]) if "inputs" in hp else list(FIELDS)
+        unknown = set(self.keys) - set(FIELDS)
+        if unknown:
+            raise ValueError(f"unknown batch keys {sorted(unknown)}; known: {list(FIELDS)}")
+
+    def shards(self, split: str) -> list[str]:
+        return [str(self.root / s) for s in self.manifest["splits"][split]["shards"]]
+
+    def samples(self, split: str) -> int:
+        return self.manifest["splits"][split]["samples"]
+
+    def dataset(self, split: str) -> ShardStream:
+        if self.keys is None:
+            self.setup()
+        return ShardStream(self.shards(split), self.keys, self.normalization, train=split == "train",
+                           samples=self.samples(split), shuffle_buffer=self.shuffle_buffer, seed=self.seed)
+
+    def _loader(self, split: str) -> DataLoader:
+        train = split == "train"
+        epoch_fn = (lambda: self.trainer.current_epoch) if (train and self.trainer) else (lambda: 0)
+        return EpochLoader(self.dataset(split), batch_size=self.batch_size, num_workers=self.num_workers,
+                           drop_last=train, persistent_workers=False, epoch_fn=epoch_fn)
+
+    def train_dataloader(self) -> DataLoader:
+        return self._loader("train")
+
+    def val_dataloader(self) -> DataLoader:
+        return self._loader("val")
+
+    def test_dataloader(self) -> DataLoader:
+        return self._loader("test")
+
+    def predict_dataloader(self) -> DataLoader:
+        return self._loader("test")

@@ -1,0 +1,62 @@
+"""Per-modality standardisation, read from a dataset's ``dataset.json``.
+
+The data module hands the model standardised tensors; the model keeps the same statistics as buffers
+so that it can report errors in physical units and so that a checkpoint carries them.
+``next_proprio`` and ``next_force`` share the statistics of ``proprio`` and ``force``: a prediction
+can be fed back as the next input without re-normalising.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+from vtp.data.schema import ACTION_DIM, FORCE_DIM, PROPRIO_DIM
+
+# modality -> number of channels its statistics have
+STAT_SHAPES = {"proprio": PROPRIO_DIM, "force": FORCE_DIM, "action": ACTION_DIM, "vision": 3, "flow": 2}
+IMAGE_MODALITIES = {"vision", "flow"}
+MIN_STD = 1e-3  # links that never touch anything have zero force variance
+
+
+@dataclass
+class Normalization:
+    mean: dict[str, torch.Tensor]
+    std: dict[str, torch.Tensor]
+
+    @classmethod
+    def from_stats(cls, stats: dict) -> "Normalization":
+        missing = set(STAT_SHAPES) - set(stats)
+        if missing:
+            raise KeyError(f"dataset statistics lack {sorted(missing)}")
+        mean = {k: torch.tensor(stats[k]["mean"], dtype=torch.float32) for k in STAT_SHAPES}
+        std = {k: torch.tensor(stats[k]["std"], dtype=torch.float32).clamp_min(MIN_STD) for k in STAT_SHAPES}
+        return cls(mean, std)
+
+    @classmethod
+    def from_dataset(cls, root: str | Path) -> "Normalization":
+        path = Path(root) / "dataset.json"
+        if not path.is_file():
+            raise FileNotFoundError(f"{path} not found: is {root} the output folder of `vtp data`?")
+        return cls.from_stats(json.loads(path.read_text())["stats"])
+
+    @classmethod
+    def identity(cls) -> "Normalization":
+        return cls({k: torch.zeros(n) for k, n in STAT_SHAPES.items()}, {k: torch.ones(n) for k, n in STAT_SHAPES.items()})
+
+    def _stats(self, modality: str, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        m, s = self.mean[modality].to(x), self.std[modality].to(x)
+        if modality in IMAGE_MODALITIES:  # channel-first images [..., C, H, W]
+            m, s = m.view(-1, 1, 1), s.view(-1, 1, 1)
+        return m, s
+
+    def normalize(self, modality: str, x: torch.Tensor) -> torch.Tensor:
+        m, s = self._stats(modality, x)
+        return (x - m) / s
+
+    def denormalize(self, modality: str, x: torch.Tensor) -> torch.Tensor:
+        m, s = self._stats(modality, x)
+        return x * s + m

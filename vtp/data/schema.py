@@ -1,0 +1,52 @@
+"""The sample schema: the contract between `vtp data`, the data module and every user.
+
+One webdataset sample is one transition (s_t, a_t, s_t+1), keyed ``ep{episode:06d}t{step:04d}``.
+Units: rad for revolute joints, m for prismatic joints, N for forces, pixels for flow.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+SCHEMA_VERSION = 1
+
+N_FINGER_JOINTS = 20
+N_ARM_JOINTS = 3
+PROPRIO_DIM = N_FINGER_JOINTS + N_ARM_JOINTS
+FORCE_DIM = N_FINGER_JOINTS
+ACTION_DIM = N_ARM_JOINTS
+IMAGE_SIZE = 64
+
+# file key in the shard -> (dtype, shape)
+SAMPLE_KEYS: dict[str, tuple[np.dtype, tuple[int, ...]]] = {
+    "proprio.npy": (np.dtype(np.float32), (PROPRIO_DIM,)),
+    "force.npy": (np.dtype(np.float32), (FORCE_DIM,)),
+    "rgb.npy": (np.dtype(np.uint8), (IMAGE_SIZE, IMAGE_SIZE, 3)),
+    "action.npy": (np.dtype(np.float32), (ACTION_DIM,)),
+    "next_proprio.npy": (np.dtype(np.float32), (PROPRIO_DIM,)),
+    "next_force.npy": (np.dtype(np.float32), (FORCE_DIM,)),
+    "next_rgb.npy": (np.dtype(np.uint8), (IMAGE_SIZE, IMAGE_SIZE, 3)),
+    "flow.npy": (np.dtype(np.float16), (IMAGE_SIZE, IMAGE_SIZE, 2)),
+}
+
+PROPRIO_NAMES = [f"finger_q{i:02d}" for i in range(N_FINGER_JOINTS)] + ["q1", "q2", "q3"]
+PROPRIO_UNITS = ["rad"] * N_FINGER_JOINTS + ["rad", "m", "m"]
+FORCE_NAMES = [f"link{i:02d}" for i in range(N_FINGER_JOINTS)]
+ACTION_NAMES = ["dq1", "dq2", "dq3"]
+ACTION_UNITS = ["rad", "m", "m"]
+
+# Model-side modalities. Inputs are drawn from INPUT_MODALITIES, outputs from OUTPUT_MODALITIES.
+# "vision" is the camera image at t (rgb.npy); "flow" is the optical flow from t to t+1.
+INPUT_MODALITIES = ("vision", "proprio", "force")
+OUTPUT_MODALITIES = ("proprio", "force", "flow")
+
+
+def sample_key(episode: int, step: int) -> str:
+    return f"ep{episode:06d}t{step:04d}"
+
+
+def split_shard_name(split: str, index: int) -> str:
+    return f"{split}-{index:06d}.tar"
+
+
+SPLITS = ("train", "val", "test")

@@ -1,0 +1,63 @@
+"""Running sums of a split's samples, mergeable across shards: the normalisation statistics."""
+
+from __future__ import annotations
+
+import numpy as np
+
+CONTACT_THRESHOLD_N = 0.01  # total normal force above which a sample counts as "in contact"
+
+
+class SampleStats:
+    """Per-channel sum and sum of squares of every modality, plus the contact count."""
+
+    def __init__(self):
+        self.count = 0
+        self.contacts = 0
+        self.sums: dict[str, np.ndarray] = {}
+        self.squares: dict[str, np.ndarray] = {}
+
+    def _add(self, name: str, x: np.ndarray) -> None:
+        x = x.astype(np.float64).reshape(-1, x.shape[-1])
+        self.sums[name] = self.sums.get(name, 0) + x.sum(0)
+        self.squares[name] = self.squares.get(name, 0) + (x**2).sum(0)
+
+    def add(self, sample: dict) -> None:
+        self.count += 1
+        self.contacts += int(sample["force.npy"].sum() > CONTACT_THRESHOLD_N)
+        self._add("proprio", sample["proprio.npy"][None])
+        self._add("force", sample["force.npy"][None])
+        self._add("action", sample["action.npy"][None])
+        self._add("vision", sample["rgb.npy"] / 255.0)
+        self._add("flow", sample["flow.npy"])
+
+    def pixels(self, name: str) -> int:
+        return self.count * (64 * 64 if name in ("vision", "flow") else 1)
+
+    def to_dict(self) -> dict:
+        return {
+            "count": self.count, "contacts": self.contacts,
+            "sums": {k: v.tolist() for k, v in self.sums.items()},
+            "squares": {k: v.tolist() for k, v in self.squares.items()},
+        }
+
+    @classmethod
+    def merge(cls, parts: list[dict]) -> "SampleStats":
+        total = cls()
+        for part in parts:
+            total.count += part["count"]
+            total.contacts += part["contacts"]
+            for k in part["sums"]:
+                total.sums[k] = total.sums.get(k, 0) + np.array(part["sums"][k])
+                total.squares[k] = total.squares.get(k, 0) + np.array(part["squares"][k])
+        return total
+
+    def mean_std(self) -> dict:
+        out = {}
+        for k in self.sums:
+            n = self.pixels(k)
+            mean = self.sums[k] / n
+            std = np.sqrt(np.maximum(self.squares[k] / n - mean**2, 0))
+            if k == "flow":  # flow keeps zero as "no motion": scale only
+                mean, std = np.zeros_like(mean), np.sqrt(self.squares[k] / n)
+            out[k] = {"mean": mean.tolist(), "std": std.tolist()}
+        return out

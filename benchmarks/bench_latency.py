@@ -1,0 +1,59 @@
+"""Prediction latency of one sample on one CPU thread (eval mode), and batched predictions per second.
+
+Reference: the paper reports 78 ms per prediction (laptop, RTX 3060). Target (issue #3): under 2 ms for
+vision_prop.
+
+    python benchmarks/bench_latency.py [--repeats 300] [--batch 256]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import torch
+
+from vtp.model.module import PerceptionModule
+
+PAPER_MS = 78.0
+TARGET_MS = 2.0
+CASES = {"proprio": (["proprio"], ["proprio", "force"]), "vision_prop": (["vision", "proprio"], ["proprio", "force"]),
+         "vision_prop_flow": (["vision", "proprio"], ["proprio", "force", "flow"])}
+
+
+def batch_of(n: int) -> dict:
+    return {"vision": torch.randn(n, 3, 64, 64), "proprio": torch.randn(n, 23), "force": torch.randn(n, 20),
+            "action": torch.randn(n, 3)}
+
+
+@torch.inference_mode()
+def per_call_seconds(model: PerceptionModule, batch: dict, repeats: int) -> float:
+    for _ in range(10):
+        model.predict_step(batch, 0)
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        model.predict_step(batch, 0)
+        times.append(time.perf_counter() - start)
+    times.sort()
+    return times[len(times) // 2]  # median: robust to a noisy machine
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--repeats", type=int, default=300)
+    p.add_argument("--batch", type=int, default=256)
+    a = p.parse_args()
+    torch.set_num_threads(1)
+    print(f"one CPU thread, eval mode, latent 64; paper: {PAPER_MS:g} ms per prediction")
+    for name, (inputs, outputs) in CASES.items():
+        model = PerceptionModule(inputs=inputs, outputs=outputs).eval()
+        one = per_call_seconds(model, batch_of(1), a.repeats) * 1e3
+        batched = a.batch / per_call_seconds(model, batch_of(a.batch), max(5, a.repeats // 30))
+        flag = f"target < {TARGET_MS:g} ms: {'met' if one < TARGET_MS else 'MISSED'}" if name == "vision_prop" else ""
+        print(f"{name:17s} {one:6.2f} ms/sample ({PAPER_MS / one:5.0f}x faster than the paper) | "
+              f"{batched:8.0f} samples/s at batch {a.batch}  {flag}")
+
+
+if __name__ == "__main__":
+    main()

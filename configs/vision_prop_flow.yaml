@@ -24,3 +24,15 @@ trainer:
       save_dir: runs
       name: vision_prop_flow
       default_hp_metric: false
+  callbacks:
+    # Table 1 MI scalars, Fig. 4 figures and the projector, on the first 1000 val samples, every 5 epochs
+    # (about 3 s a time on 2 CPU cores). The full t-SNE perplexity sweep: `vtp analyze latent`.
+    - class_path: vtp.analysis.callbacks.LatentSpaceMonitor
+      init_args:
+        every_n_epochs: 5
+        max_samples: 1000
+        force_summary: total
+        perplexities: [30]
+        tsne_rule: penalized
+        tsne_max_points: 500
+        log_embedding: true

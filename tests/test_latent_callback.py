@@ -1,0 +1,153 @@
+"""LatentSpaceMonitor inside a real `vtp fit`, and `vtp analyze latent` on a real checkpoint (tiny data)."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+from conftest import fit_args
+from vtp.analysis.callbacks import LatentSpaceMonitor
+from vtp.analysis.latent_report import (
+    FIGURE_FILES,
+    MissingForce,
+    analysis_keys,
+    analyze_latent,
+    collect_latents,
+    default_out_dir,
+    ordered_batches,
+)
+from vtp.analysis.loading import load_datamodule, load_model
+from vtp.cli import main
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+TINY_VAL, TINY_TEST, TINY_LATENT = 12, 12, 8  # tests/conf: 6 episodes x 12 steps, latent_dim 8
+FIGURE_TAGS = ("latent/fig4_tsne", "latent/pca_spectrum", "latent/fig4c_distance_force")
+
+
+def finite(x) -> bool:
+    return x is not None and math.isfinite(x)
+
+
+def test_monitor_logs_mi_figures_and_projector_during_fit(tiny_data, tmp_path):
+    main(fit_args(
+        "vision_prop", tiny_data, tmp_path,
+        "--trainer.callbacks+=vtp.analysis.callbacks.LatentSpaceMonitor",
+        "--trainer.callbacks.every_n_epochs=1", "--trainer.callbacks.perplexities=[2,5]",
+    ))
+    log_dir = tmp_path / "vision_prop" / "version_0"
+    events = EventAccumulator(str(log_dir), size_guidance={"images": 0, "scalars": 0, "tensors": 0})
+    events.Reload()
+    tags = events.Tags()
+
+    enc, cond = events.Scalars("latent/mi_encoded"), events.Scalars("latent/mi_conditioned")
+    assert len(enc) == len(cond) == 2  # two epochs, every epoch, none in the sanity check
+    assert all(finite(e.value) and e.value >= 0 for e in enc + cond)
+    gains = {e.step: e.value for e in events.Scalars("latent/mi_gain_percent")} if (
+        "latent/mi_gain_percent" in tags["scalars"]) else {}
+    for e, c in zip(enc, cond):  # the gain is logged whenever it is defined, and is the gain
+        if e.value > 1e-12:
+            assert gains[e.step] == pytest.approx(100 * (c.value - e.value) / e.value, rel=1e-4, abs=1e-3)
+
+    for tag in FIGURE_TAGS:
+        images = events.Images(tag)
+        assert len(images) == 2 and images[-1].width > 100 and images[-1].encoded_image_string.startswith(PNG_MAGIC)
+
+    projector = (log_dir / "projector_config.pbtxt").read_text()
+    for space in ("encoded", "conditioned"):
+        assert f'tensor_name: "latent/{space}:' in projector
+        runs = sorted(log_dir.glob(f"*/latent%2f{space}"))
+        assert len(runs) == 2
+        rows = (runs[-1] / "tensors.tsv").read_text().strip().splitlines()
+        assert len(rows) == TINY_VAL and all(len(r.split("\t")) == TINY_LATENT for r in rows)
+        header, *meta = (runs[-1] / "metadata.tsv").read_text().strip().splitlines()
+        columns = header.split("\t")
+        assert len(columns) >= 2 and columns[0] == "total_force_N" and "episode" in columns
+        assert len(meta) == TINY_VAL
+        assert {line.split("\t")[1] for line in meta} <= {"yes", "no"}
+        assert all(float(line.split("\t")[0]) >= 0 for line in meta)
+
+
+def test_monitor_rejects_bad_settings():
+    for bad in (dict(every_n_epochs=0), dict(force_summary="mean"), dict(tsne_rule="lowest"), dict(perplexities=[])):
+        with pytest.raises(ValueError):
+            LatentSpaceMonitor(**bad)
+
+
+def test_ordered_batches_are_a_fixed_prefix_and_need_force(tiny_checkpoint):
+    model, dm = load_model(tiny_checkpoint), load_datamodule(tiny_checkpoint, batch_size=5)
+    keys = analysis_keys(model)
+    assert "force" in keys and "vision" in keys and "next_force" not in keys
+
+    def ids(max_samples):
+        return [(int(e), int(s)) for b in ordered_batches(dm, "val", keys, batch_size=5, max_samples=max_samples)
+                for e, s in zip(b["episode"], b["step"])]
+
+    everything = ids(None)
+    assert len(everything) == TINY_VAL and ids(7) == everything[:7] and ids(None) == everything
+    latents = collect_latents(model, ordered_batches(dm, "val", keys, batch_size=5, max_samples=7))
+    assert latents.encoded.shape == latents.conditioned.shape == (7, TINY_LATENT) and latents.force.shape == (7, 20)
+    assert model.training is False
+    no_force = ({k: v for k, v in b.items() if k != "force"} for b in ordered_batches(dm, "val", keys, max_samples=4))
+    with pytest.raises(MissingForce):
+        collect_latents(model, no_force)
+
+
+def test_analyze_latent_function_gives_mi_without_writing(tiny_checkpoint):
+    model, dm = load_model(tiny_checkpoint), load_datamodule(tiny_checkpoint)
+    summary = analyze_latent(model, dm, "val", None, tsne=False, progress=False)
+    assert summary["n_samples"] == TINY_VAL and summary["tsne"] is None
+    assert finite(summary["mi_encoded"]) and finite(summary["mi_conditioned"])
+    assert summary["hparams"] == {"inputs": ["vision", "proprio"], "outputs": ["proprio", "force"], "latent_dim": TINY_LATENT}
+
+
+def test_vtp_analyze_latent_writes_figures_json_and_table(tiny_checkpoint, tmp_path):
+    out = tmp_path / "latent"
+    assert main(["analyze", "latent", "--ckpt_path", str(tiny_checkpoint), "--out", str(out),
+                 "--perplexities", "2", "5", "30", "--no_progress"]) == 0
+    for name in ("fig4a_encoded_tsne.png", "fig4b_conditioned_tsne.png", "fig4c_distance_force.png",
+                 "pca_spectrum.png", "tsne_sweep.png", *FIGURE_FILES.values()):
+        assert (out / name).read_bytes().startswith(PNG_MAGIC), name
+
+    summary = json.loads((out / "latent.json").read_text())
+    for key in ("checkpoint", "split", "hparams", "n_samples", "force_summary", "mi", "mi_encoded", "mi_conditioned",
+                "gain_percent", "tsne", "tsne_settings", "chosen_perplexity", "pca", "distance_force"):
+        assert key in summary, key
+    assert summary["checkpoint"] == str(tiny_checkpoint) and summary["split"] == "test"
+    assert summary["n_samples"] == TINY_TEST and summary["force_summary"] == "total_force_N"
+    assert summary["hparams"]["latent_dim"] == TINY_LATENT
+    assert finite(summary["mi_encoded"]) and finite(summary["mi_conditioned"])
+    assert summary["gain_percent"] is None or finite(summary["gain_percent"])
+    assert summary["tsne_settings"]["rule"] == "penalized"
+    for space in ("encoded", "conditioned"):
+        sweep = summary["tsne"][space]
+        assert [r["perplexity"] for r in sweep["records"]] == [2.0, 5.0] and sweep["dropped_perplexities"] == [30.0]
+        assert all(finite(r["kl_divergence"]) and finite(r["criterion"]) for r in sweep["records"])
+        assert summary["chosen_perplexity"][space] in (2.0, 5.0) and sweep["rule"] == "penalized"
+        ratios = summary["pca"][space]["explained_variance_ratio"]
+        assert len(ratios) == TINY_LATENT and all(finite(r) for r in ratios)
+        bins = summary["distance_force"][space]
+        assert sum(bins["count"]) == TINY_TEST and finite(bins["distance_scale"])
+
+    table = (out / "table1.md").read_text()
+    assert "| with vision as input |" in table and "| encoded |" in table and "| conditioned |" in table
+    assert f"latent space dimension {TINY_LATENT}" in table
+    arrays = np.load(out / "latents.npz")
+    assert arrays["encoded"].shape == (TINY_TEST, TINY_LATENT) and arrays["tsne_encoded"].shape == (TINY_TEST, 2)
+
+
+def test_vtp_analyze_latent_errors_and_default_out(tmp_path, capsys):
+    assert main(["analyze", "latent", "--ckpt_path", str(tmp_path / "missing.ckpt")]) == 2
+    assert "checkpoint" in capsys.readouterr().err
+    ckpt = tmp_path / "run" / "checkpoints" / "last.ckpt"
+    ckpt.parent.mkdir(parents=True)
+    torch.save({}, ckpt)
+    assert main(["analyze", "latent", "--ckpt_path", str(ckpt), "--data", str(tmp_path / "nodata")]) == 2
+    assert "not a `vtp data` folder" in capsys.readouterr().err
+    assert default_out_dir(ckpt) == (tmp_path / "run" / "analysis" / "latent").resolve()
+    assert default_out_dir(Path(tmp_path / "x.ckpt")) == (tmp_path / "analysis" / "latent").resolve()

@@ -1,0 +1,505 @@
+"""`vtp analyze latent`: Table 1 and Fig. 4 of the paper for one trained checkpoint.
+
+    vtp analyze latent --ckpt_path runs/vision_prop/version_0/checkpoints/last.ckpt [--split test] [--out DIR]
+
+Writes to ``--out`` (default ``<run>/analysis/latent``, ``<run>`` being the folder above ``checkpoints/``):
+
+- ``fig4_tsne.png`` (A and B side by side), ``fig4a_encoded_tsne.png``, ``fig4b_conditioned_tsne.png``,
+  ``fig4c_distance_force.png``, ``pca_spectrum.png``, ``tsne_sweep.png``;
+- ``latent.json``: MI per space and the gain, the t-SNE sweeps with the perplexity and rule that ran, PCA
+  spectra, the binned distance/force statistics, the checkpoint and the model's modalities;
+- ``table1.md``: this model's cells of Table 1 (encoded MI, conditioned as a gain in percent);
+- ``latents.npz``: the latents, forces, episode/step ids and t-SNE embeddings, for re-plotting.
+
+The pieces are shared with :class:`vtp.analysis.callbacks.LatentSpaceMonitor`: :func:`ordered_batches`
+(a split in its fixed shard order), :func:`collect_latents` (mean latents under no_grad) and
+:func:`latent_results` / :func:`latent_figures` (the numbers and the figures from arrays).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import webdataset as wds
+from matplotlib.colors import Normalize
+from matplotlib.figure import Figure
+from threadpoolctl import threadpool_limits
+from torch.utils.data import default_collate
+from tqdm.auto import tqdm
+
+from vtp.analysis import latent_plots
+from vtp.analysis.latent import (
+    DEFAULT_PERPLEXITIES,
+    FORCE_SUMMARIES,
+    PERPLEXITY_RULES,
+    TsneResult,
+    _jsonable,
+    distance_force_bins,
+    force_summary,
+    mi_table,
+    pca_spectrum,
+    select_perplexity,
+    subsample_indices,
+    tsne_sweep,
+)
+
+SPACES = ("encoded", "conditioned")
+CONTACT_THRESHOLD_N = 0.01  # total force above which a sample counts as touching something
+FORCE_LABELS = {"total": "total force [N]", "max": "max link force [N]"}
+FIGURE_FILES = {
+    "fig4_tsne": "fig4_tsne.png",
+    "fig4a_encoded_tsne": "fig4a_encoded_tsne.png",
+    "fig4b_conditioned_tsne": "fig4b_conditioned_tsne.png",
+    "fig4c_distance_force": "fig4c_distance_force.png",
+    "pca_spectrum": "pca_spectrum.png",
+    "tsne_sweep": "tsne_sweep.png",
+}
+
+
+class MissingForce(KeyError):
+    """The batches carry no force at t: nothing to relate the latent space to."""
+
+
+# ----------------------------------------------------------------------------------------- data pass
+
+
+def analysis_keys(model) -> list[str]:
+    """Batch keys the latents need (the model's inputs and the action), plus the force at t."""
+    from vtp.data.datamodule import INPUT_KEYS
+
+    keys = {"action", "force"}
+    for m in model.hparams.inputs:
+        keys.update(INPUT_KEYS[m])
+    return sorted(keys)
+
+
+def model_normalization(model):
+    """The model's own statistics (those it was trained with), on the CPU where batches are decoded."""
+    norm = model.normalization()
+    norm.mean = {k: v.detach().cpu() for k, v in norm.mean.items()}
+    norm.std = {k: v.detach().cpu() for k, v in norm.std.items()}
+    return norm
+
+
+def split_size(dm, split: str) -> int | None:
+    samples = getattr(dm, "samples", None)
+    try:
+        return int(samples(split)) if callable(samples) else None
+    except (KeyError, TypeError):
+        return None
+
+
+def ordered_batches(dm, split: str, keys: Sequence[str], norm=None, batch_size: int = 256,
+                    max_samples: int | None = None) -> Iterator[dict]:
+    """The first ``max_samples`` samples of ``split``, in batches, always in the same order.
+
+    With a :class:`~vtp.data.datamodule.ShardDataModule` the split's shards are read in manifest order
+    in this process (whatever the rank, the loader workers or the split's shuffling), and only ``keys``
+    are decoded, standardised with ``norm`` (default: the data module's). Any other data module: its
+    ``{split}_dataloader()``, truncated.
+    """
+    if max_samples is not None and max_samples <= 0:
+        return
+    if hasattr(dm, "shards") and hasattr(dm, "normalization"):
+        from vtp.data.datamodule import ShardStream
+
+        shards = dm.shards(split)
+        stream = ShardStream(shards, list(keys), norm or dm.normalization, train=False, samples=len(shards))
+        rows, seen = [], 0
+        for raw in wds.tarfile_samples([{"url": s} for s in shards]):
+            try:
+                rows.append(stream.decode(raw))
+            except KeyError as err:
+                if "force.npy" in str(err):
+                    raise MissingForce(f"{split} samples have no force.npy") from err
+                raise
+            seen += 1
+            if len(rows) == batch_size or seen == max_samples:
+                yield default_collate(rows)
+                rows = []
+            if seen == max_samples:
+                return
+        if rows:
+            yield default_collate(rows)
+        return
+    loader = getattr(dm, f"{split}_dataloader")()
+    seen = 0
+    for batch in loader:
+        n = len(batch["action"])
+        if max_samples is not None and seen + n > max_samples:
+            batch = {k: v[: max_samples - seen] for k, v in batch.items()}
+            n = max_samples - seen
+        yield batch
+        seen += n
+        if max_samples is not None and seen >= max_samples:
+            return
+
+
+@dataclass
+class Latents:
+    encoded: np.ndarray  # [N, latent]
+    conditioned: np.ndarray  # [N, latent]
+    force: np.ndarray  # [N, links], N
+    episode: np.ndarray  # [N] (-1 where the batches carry none)
+    step: np.ndarray  # [N]
+
+    def __len__(self) -> int:
+        return len(self.encoded)
+
+
+@torch.no_grad()
+def collect_latents(model, batches, progress: tqdm | None = None) -> Latents:
+    """Encoded (mean) and conditioned latents of ``batches``, with the force at t in Newtons.
+
+    The model runs in eval mode under no_grad; its previous mode is restored. Raises
+    :class:`MissingForce` when a batch has no ``"force"``.
+    """
+    was_training = model.training
+    model.eval()
+    norm, device = model.normalization(), model.device
+    parts: dict[str, list[np.ndarray]] = {k: [] for k in ("encoded", "conditioned", "force", "episode", "step")}
+    try:
+        for batch in batches:
+            if "force" not in batch:
+                raise MissingForce("the batches carry no 'force': add it to the data module's keys")
+            on_device = {k: v.to(device) if torch.is_tensor(v) else v for k, v in batch.items()}
+            encoded, conditioned = model.model.latents(on_device)
+            n = len(encoded)
+            parts["encoded"].append(encoded.float().cpu().numpy())
+            parts["conditioned"].append(conditioned.float().cpu().numpy())
+            force = norm.denormalize("force", on_device["force"]).float().cpu().numpy()
+            parts["force"].append(np.maximum(force, 0.0))  # normal forces: undo the -1e-8 of de-standardising 0
+            for key in ("episode", "step"):
+                value = batch.get(key)
+                parts[key].append(np.full(n, -1) if value is None else np.asarray(value.cpu() if torch.is_tensor(value) else value))
+            if progress is not None:
+                progress.update(n)
+    finally:
+        model.train(was_training)
+    if not parts["encoded"]:
+        raise ValueError("no samples to analyse: the split is empty")
+    return Latents(*(np.concatenate(parts[k]) for k in ("encoded", "conditioned", "force", "episode", "step")))
+
+
+# ----------------------------------------------------------------------------------------- analysis
+
+
+def _tsne_sweep_steps(latents: np.ndarray, perplexities: Sequence[float], rule: str, max_points: int, seed: int,
+                      n_iter: int | None, bar: tqdm | None) -> TsneResult:
+    """:func:`vtp.analysis.latent.tsne_sweep`, one perplexity at a time so that a progress bar can follow."""
+    n = min(len(latents), max_points)
+    requested = sorted({float(p) for p in perplexities})
+    valid = [p for p in requested if p < n]
+    if not valid:  # the fallback perplexity: let tsne_sweep handle (and record) it
+        result = tsne_sweep(latents, requested, rule, max_points, seed, n_iter)
+        if bar is not None:
+            bar.update(1)
+        return result
+    records, embeddings, indices = [], {}, subsample_indices(len(latents), max_points, seed)
+    for p in valid:
+        one = tsne_sweep(latents, [p], rule, max_points, seed, n_iter)
+        records.extend(one.records)
+        embeddings[p] = one.embedding
+        if bar is not None:
+            bar.update(1)
+    chosen = select_perplexity(records, rule, n)
+    return TsneResult(chosen, rule, embeddings[chosen], indices, records, n, [p for p in requested if p >= n], False)
+
+
+def n_tsne_runs(n_samples: int, perplexities: Sequence[float], max_points: int) -> int:
+    n = min(n_samples, max_points)
+    return max(1, len([p for p in set(map(float, perplexities)) if p < n]))
+
+
+def latent_results(latents: Latents, force_summary_how: str = "total", perplexities: Sequence[float] = DEFAULT_PERPLEXITIES,
+                   tsne_rule: str = "penalized", tsne_max_points: int = 2000, tsne_iter: int | None = None, seed: int = 0,
+                   n_bins: int = 10, tsne: bool = True, progress: bool = False, threads: int | None = 1) -> dict:
+    """Every number of Table 1 and Fig. 4 from collected latents: MI, t-SNE sweeps, PCA, distance/force bins.
+
+    Values are result objects (``TsneResult``, ``DistanceForceBins``) or dicts; :func:`results_json` turns
+    them into JSON. ``tsne=False`` skips t-SNE (the expensive part) and leaves ``"tsne"`` None.
+    ``threads`` caps the BLAS and OpenMP threads meanwhile (None: no cap). One is the default: on a busy
+    2-core machine, spinning threads made t-SNE 5-15x and a 400 x 64 SVD 100x slower than one thread, and
+    for a few thousand points the parallel gain is small anyway.
+    """
+    if threads is not None:
+        with threadpool_limits(limits=threads):
+            out = latent_results(latents, force_summary_how, perplexities, tsne_rule, tsne_max_points, tsne_iter,
+                                 seed, n_bins, tsne, progress, None)
+        out["tsne_settings"]["threads"] = threads
+        return out
+    if force_summary_how not in FORCE_SUMMARIES:
+        raise ValueError(f"unknown force summary {force_summary_how!r}; choose from {sorted(FORCE_SUMMARIES)}")
+    if tsne_rule not in PERPLEXITY_RULES:
+        raise ValueError(f"unknown perplexity rule {tsne_rule!r}; choose from {PERPLEXITY_RULES}")
+    spaces = {"encoded": latents.encoded, "conditioned": latents.conditioned}
+    force_values, force_name = force_summary(latents.force, force_summary_how)
+    total_force, _ = force_summary(latents.force, "total")
+    out = {
+        "n_samples": len(latents),
+        "force_summary": force_name,
+        "force_label": FORCE_LABELS[force_summary_how],
+        "force_values": force_values,
+        "contact": total_force > CONTACT_THRESHOLD_N,
+        "mi": mi_table(latents.encoded, latents.conditioned, latents.force, force_summary_how, seed),
+        "pca": {s: pca_spectrum(z) for s, z in spaces.items()},
+        "distance_force": {s: distance_force_bins(z, force_values, n_bins=n_bins) for s, z in spaces.items()},
+        "tsne": None,
+        "tsne_settings": {"rule": tsne_rule, "perplexities": [float(p) for p in perplexities],
+                          "max_points": tsne_max_points, "iterations": tsne_iter or 1000, "seed": seed,
+                          "threads": threads},
+    }
+    if tsne and len(latents) >= 4:
+        total = n_tsne_runs(len(latents), perplexities, tsne_max_points) * len(spaces)
+        with tqdm(total=total, desc="t-SNE sweep", unit="run", disable=not progress) as bar:
+            out["tsne"] = {s: _tsne_sweep_steps(z, perplexities, tsne_rule, tsne_max_points, seed, tsne_iter, bar)
+                           for s, z in spaces.items()}
+    return out
+
+
+def results_json(results: dict) -> dict:
+    """The JSON part of :func:`latent_results` (t-SNE embeddings and per-sample arrays left out)."""
+    tsne = None
+    if results["tsne"] is not None:
+        tsne = {s: {k: v for k, v in r.to_dict().items() if k not in ("embedding", "indices")}
+                for s, r in results["tsne"].items()}
+    contact = np.asarray(results["contact"])
+    return _jsonable({
+        "n_samples": results["n_samples"],
+        "force_summary": results["force_summary"],
+        "mi": results["mi"],
+        "mi_encoded": results["mi"]["mi_encoded"],
+        "mi_conditioned": results["mi"]["mi_conditioned"],
+        "gain_percent": results["mi"]["gain_percent"],
+        "force": {"mean": float(np.mean(results["force_values"])), "max": float(np.max(results["force_values"])),
+                  "contact_fraction": float(contact.mean()), "contact_threshold_N": CONTACT_THRESHOLD_N},
+        "tsne_settings": results["tsne_settings"],
+        "tsne": tsne,
+        "chosen_perplexity": None if tsne is None else {s: r["perplexity"] for s, r in tsne.items()},
+        "pca": results["pca"],
+        "distance_force": {s: b.to_dict() for s, b in results["distance_force"].items()},
+    })
+
+
+# ----------------------------------------------------------------------------------------- figures
+
+
+def tsne_single(embedding, force, norm: Normalize, title: str, force_label: str) -> Figure:
+    """One panel of Fig. 4A or 4B: a t-SNE embedding coloured by force."""
+    embedding, force = np.asarray(embedding, float), np.asarray(force, float)
+    fig = Figure(figsize=(5.5, 4.5), layout="constrained")
+    ax = fig.subplots()
+    order = np.argsort(force)  # high forces on top
+    points = ax.scatter(*embedding[order].T, c=force[order], s=5, cmap="viridis", norm=norm, linewidths=0)
+    ax.set(title=title, xticks=[], yticks=[], aspect="equal")
+    fig.colorbar(points, ax=ax, label=force_label, shrink=0.9)
+    return fig
+
+
+def tsne_sweeps_plot(sweeps: dict[str, TsneResult]) -> Figure:
+    """KL divergence and Cao & Wang's S against perplexity for both spaces; the chosen perplexities dashed."""
+    fig = Figure(figsize=(10, 4), layout="constrained")
+    ax_kl, ax_s = fig.subplots(1, 2)
+    for i, (space, result) in enumerate(sweeps.items()):
+        perplexity = [r.perplexity for r in result.records]
+        color = f"C{i}"
+        ax_kl.plot(perplexity, [r.kl_divergence for r in result.records], marker="o", color=color, label=space)
+        ax_s.plot(perplexity, [r.criterion for r in result.records], marker="s", color=color, label=space)
+        for ax in (ax_kl, ax_s):
+            ax.axvline(result.perplexity, color=color, linestyle="--", alpha=0.6)
+    rule = next(iter(sweeps.values())).rule
+    ax_kl.set(xlabel="perplexity", ylabel="KL divergence", xscale="log", title="t-SNE KL (the paper's rule: min)")
+    ax_s.set(xlabel="perplexity", ylabel="S = 2 KL + log(n) Perp / n", xscale="log", title="Cao & Wang (2017) S")
+    ax_kl.legend(title=f"dashed: chosen ({rule})", fontsize="small")
+    return fig
+
+
+def latent_figures(results: dict, title: str | None = None) -> dict[str, Figure]:
+    """Fig. 4 A+B (and each alone), C, the PCA spectra and the t-SNE sweep, keyed like ``FIGURE_FILES``."""
+    label, force = results["force_label"], np.asarray(results["force_values"], float)
+    figures = {
+        "fig4c_distance_force": latent_plots.distance_force_plot(
+            results["distance_force"]["encoded"], results["distance_force"]["conditioned"], force_label=label),
+        "pca_spectrum": latent_plots.pca_spectrum_plot(results["pca"]),
+    }
+    tsne = results["tsne"]
+    if tsne is not None:
+        enc, cond = tsne["encoded"], tsne["conditioned"]
+        f_enc, f_cond = force[enc.indices], force[cond.indices]
+        suffix = f" (perplexity {enc.perplexity:g} / {cond.perplexity:g}, {enc.rule})"
+        figures["fig4_tsne"] = latent_plots.tsne_scatter(enc.embedding, f_enc, cond.embedding, f_cond,
+                                                         title=(title or "t-SNE") + suffix, force_label=label)
+        norm = Normalize(min(f_enc.min(), f_cond.min()), max(f_enc.max(), f_cond.max()))
+        figures["fig4a_encoded_tsne"] = tsne_single(
+            enc.embedding, f_enc, norm, f"(A) encoded latent space, perplexity {enc.perplexity:g}", label)
+        figures["fig4b_conditioned_tsne"] = tsne_single(
+            cond.embedding, f_cond, norm, f"(B) conditioned latent space, perplexity {cond.perplexity:g}", label)
+        figures["tsne_sweep"] = tsne_sweeps_plot(tsne)
+    return figures
+
+
+# ----------------------------------------------------------------------------------------- Table 1
+
+
+def modality_label(inputs: Sequence[str], outputs: Sequence[str]) -> str:
+    """The row label of Table 1 for a model's modalities."""
+    inputs, outputs = list(inputs), list(outputs)
+    if inputs == ["proprio"]:
+        return "only proprioception"
+    if "vision" in inputs and "flow" in outputs:
+        return "with vision as input and output"
+    if "vision" in inputs:
+        return "with vision as input"
+    return "inputs: " + ", ".join(inputs)
+
+
+def format_gain(gain: float | None) -> str:
+    return "n/a" if gain is None else f"{gain:+.0f}%"
+
+
+def table1_markdown(summary: dict) -> str:
+    """This model's two cells of Table 1: encoded MI (nats) and the conditioned space as a gain in percent."""
+    hp = summary.get("hparams") or {}
+    dim = hp.get("latent_dim", "?")
+    label = modality_label(hp.get("inputs", []), hp.get("outputs", []))
+    mi = summary["mi"]
+    return "\n".join([
+        f"Mutual information (nats) between the distance from the latent centroid and the {summary['force_summary']}"
+        f" ({summary.get('split', '?')} split, {summary['n_samples']} samples); the conditioned space as the gain"
+        " over the encoded one.",
+        "",
+        f"| input modalities | latent space dimension {dim} | latent space |",
+        "| --- | --- | --- |",
+        f"| {label} | {mi['mi_encoded']:.2f} | encoded |",
+        f"|  | {format_gain(mi['gain_percent'])} | conditioned |",
+        "",
+        f"mi_conditioned = {mi['mi_conditioned']:.4f}, mi_encoded = {mi['mi_encoded']:.4f}"
+        + (f"; checkpoint: {summary['checkpoint']}" if summary.get("checkpoint") else ""),
+        "",
+    ])
+
+
+# ----------------------------------------------------------------------------------------- entry points
+
+
+def analyze_latent(model, dm, split: str = "test", out_dir: str | Path | None = None, *, max_samples: int | None = 2000,
+                   force_summary: str = "total", tsne_rule: str = "penalized",
+                   perplexities: Sequence[float] = DEFAULT_PERPLEXITIES, tsne_max_points: int = 2000,
+                   tsne_iter: int | None = None, seed: int = 0, n_bins: int = 10, tsne: bool = True,
+                   threads: int | None = 1, batch_size: int = 256, ckpt_path: str | Path | None = None,
+                   progress: bool = True) -> dict:
+    """Table 1 and Fig. 4 numbers for ``model`` on the first ``max_samples`` of ``split`` (fixed order).
+
+    Returns the dict written as ``latent.json`` (``mi_encoded``, ``mi_conditioned``, ``gain_percent`` at its
+    top level). With ``out_dir`` the PNGs, ``latent.json``, ``table1.md`` and ``latents.npz`` are written
+    there; without, nothing is written. ``tsne=False`` skips the t-SNE sweep (for quick MI numbers).
+    """
+    total = split_size(dm, split)
+    total = max_samples if total is None else (total if max_samples is None else min(total, max_samples))
+    batches = ordered_batches(dm, split, analysis_keys(model), norm=model_normalization(model),
+                              batch_size=batch_size, max_samples=max_samples)
+    with tqdm(total=total, desc=f"latents ({split})", unit="sample", disable=not progress) as bar:
+        latents = collect_latents(model, batches, progress=bar)
+    results = latent_results(latents, force_summary, perplexities, tsne_rule, tsne_max_points, tsne_iter, seed,
+                             n_bins, tsne, progress, threads)
+    hp = model.hparams
+    summary = {
+        "checkpoint": None if ckpt_path is None else str(ckpt_path),
+        "data": str(getattr(dm, "root", "")) or None,
+        "split": split,
+        "hparams": {"inputs": list(hp.inputs), "outputs": list(hp.outputs), "latent_dim": int(hp.latent_dim)},
+        **results_json(results),
+    }
+    if out_dir is not None:
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        title = f"{modality_label(hp.inputs, hp.outputs)}, latent {hp.latent_dim}"
+        files = {}
+        for name, fig in latent_figures(results, title).items():
+            files[name] = str(latent_plots.save(fig, out / FIGURE_FILES[name]))
+        arrays = {"encoded": latents.encoded, "conditioned": latents.conditioned, "force": latents.force,
+                  "episode": latents.episode, "step": latents.step}
+        for space, result in (results["tsne"] or {}).items():
+            arrays[f"tsne_{space}"], arrays[f"tsne_{space}_indices"] = result.embedding, result.indices
+        np.savez_compressed(out / "latents.npz", **arrays)
+        files.update(latents=str(out / "latents.npz"), json=str(out / "latent.json"), table1=str(out / "table1.md"))
+        summary["files"] = files
+        (out / "latent.json").write_text(json.dumps(summary, indent=1, allow_nan=False))
+        (out / "table1.md").write_text(table1_markdown(summary))
+    return summary
+
+
+def default_out_dir(ckpt_path: Path) -> Path:
+    """``<run>/analysis/latent``: ``<run>`` is the folder holding ``checkpoints/`` (else the checkpoint's)."""
+    parent = ckpt_path.resolve().parent
+    run = parent.parent if parent.name == "checkpoints" else parent
+    return run / "analysis" / "latent"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="vtp analyze latent",
+        description="Mutual information, t-SNE and PCA of the encoded and conditioned latent spaces (Table 1, Fig. 4).",
+    )
+    p.add_argument("--ckpt_path", required=True, type=Path, help="a checkpoint written by `vtp fit`")
+    p.add_argument("--data", type=Path, default=None, help="a `vtp data` folder (default: the one the model was trained on)")
+    p.add_argument("--split", default="test", choices=["train", "val", "test"])
+    p.add_argument("--out", type=Path, default=None, help="output folder (default: <run>/analysis/latent)")
+    p.add_argument("--max_samples", type=int, default=2000, help="the first N samples of the split (fixed order); 0: all")
+    p.add_argument("--force_summary", default="total", choices=sorted(FORCE_SUMMARIES), help="force per sample: sum or max over links")
+    p.add_argument("--tsne_rule", default="penalized", choices=PERPLEXITY_RULES,
+                   help="perplexity choice: Cao & Wang's penalised KL, or the paper's lowest KL (drifts to the largest)")
+    p.add_argument("--perplexities", type=float, nargs="+", default=list(DEFAULT_PERPLEXITIES),
+                   help="t-SNE perplexities to sweep (those >= the number of points are dropped)")
+    p.add_argument("--tsne_max_points", type=int, default=2000, help="seeded subsample embedded by t-SNE")
+    p.add_argument("--tsne_iter", type=int, default=None, help="t-SNE iterations (default: sklearn's 1000)")
+    p.add_argument("--threads", type=int, default=1, help="BLAS/OpenMP threads of t-SNE, PCA, MI (0: no cap, all cores)")
+    p.add_argument("--no_tsne", action="store_true", help="skip t-SNE: MI, PCA and Fig. 4C only")
+    p.add_argument("--n_bins", type=int, default=10, help="force bins of Fig. 4C")
+    p.add_argument("--batch_size", type=int, default=256)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--no_progress", action="store_true", help="no progress bars")
+    return p
+
+
+def _error(message: str) -> int:
+    print(f"vtp analyze latent: error: {message}", file=sys.stderr)
+    return 2
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if not args.ckpt_path.is_file():
+        return _error(f"checkpoint {args.ckpt_path} not found (fit writes them under runs/NAME/version_N/checkpoints/)")
+    if args.data is not None and not (args.data / "dataset.json").is_file():
+        return _error(f"{args.data} is not a `vtp data` folder (no dataset.json)")
+    if args.max_samples < 0 or args.tsne_max_points < 4 or args.n_bins < 1:
+        return _error("--max_samples must be >= 0, --tsne_max_points >= 4 and --n_bins >= 1")
+    if any(p <= 0 for p in args.perplexities):
+        return _error("perplexities must be > 0")
+    from vtp.analysis.loading import load_datamodule, load_model
+
+    model = load_model(args.ckpt_path)
+    try:
+        dm = load_datamodule(args.ckpt_path, args.data, batch_size=args.batch_size)
+    except (FileNotFoundError, ValueError) as err:
+        return _error(str(err))
+    if args.split not in dm.manifest["splits"] or dm.samples(args.split) == 0:
+        return _error(f"{dm.root} has no {args.split} samples")
+    out = args.out or default_out_dir(args.ckpt_path)
+    summary = analyze_latent(
+        model, dm, args.split, out, max_samples=args.max_samples or None, force_summary=args.force_summary,
+        tsne_rule=args.tsne_rule, perplexities=args.perplexities, tsne_max_points=args.tsne_max_points,
+        tsne_iter=args.tsne_iter, threads=args.threads or None, seed=args.seed, n_bins=args.n_bins,
+        tsne=not args.no_tsne, batch_size=args.batch_size, ckpt_path=args.ckpt_path, progress=not args.no_progress,
+    )
+    print(table1_markdown(summary))
+    print(f"wrote {out}")
+    return 0

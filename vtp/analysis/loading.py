@@ -9,6 +9,7 @@ import numpy as np
 import torch
 
 from vtp.data.datamodule import ShardDataModule, keys_for
+from vtp.data.normalization import STAT_SHAPES, Normalization
 from vtp.model.module import PerceptionModule
 
 
@@ -23,13 +24,19 @@ def load_model(ckpt_path: str | Path) -> PerceptionModule:
 def load_datamodule(ckpt_path: str | Path, data: str | Path | None = None, batch_size: int = 256,
                     num_workers: int = 0, extra_keys: tuple[str, ...] = ()) -> ShardDataModule:
     """The data module the checkpoint was trained with (or the folder ``data``), decoding what the model needs."""
-    saved = torch.load(ckpt_path, map_location="cpu", weights_only=False).get("datamodule_hyper_parameters", {})
-    hp = torch.load(ckpt_path, map_location="cpu", weights_only=False)["hyper_parameters"]
+    checkpoint = torch.load(ckpt_path, map_location="cpu", weights_only=False)
+    saved, hp = checkpoint.get("datamodule_hyper_parameters", {}), checkpoint["hyper_parameters"]
     root = data or saved.get("root")
     if root is None:
         raise ValueError(f"{ckpt_path} does not say which data it was trained on: pass --data DIR")
     keys = sorted(set(keys_for(hp["inputs"], hp["outputs"])) | set(extra_keys) | {"force", "next_force"})
-    return ShardDataModule(root=str(root), batch_size=batch_size, num_workers=num_workers, keys=keys)
+    dm = ShardDataModule(root=str(root), batch_size=batch_size, num_workers=num_workers, keys=keys)
+    # standardise with the statistics the model was trained with, whatever the data folder says now
+    state = checkpoint["state_dict"]
+    dm.normalization = Normalization(
+        {m: state[f"norm_mean_{m}"] for m in STAT_SHAPES}, {m: state[f"norm_std_{m}"] for m in STAT_SHAPES}
+    )
+    return dm
 
 
 @dataclass

@@ -6,6 +6,11 @@ import numpy as np
 
 CONTACT_THRESHOLD_N = 0.01  # total normal force above which a sample counts as "in contact"
 
+# Zero means "no motion" / "no contact", so these are scaled, not shifted. Force shares one scale over
+# all links: a per-link std would blow up the rare contact of a link that seldom touches anything.
+ZERO_CENTRED = {"flow", "force"}
+POOLED = {"flow", "force"}
+
 
 class SampleStats:
     """Per-channel sum and sum of squares of every modality, plus the contact count."""
@@ -57,7 +62,9 @@ class SampleStats:
             n = self.pixels(k)
             mean = self.sums[k] / n
             std = np.sqrt(np.maximum(self.squares[k] / n - mean**2, 0))
-            if k == "flow":  # flow keeps zero as "no motion": scale only
+            if k in ZERO_CENTRED:
                 mean, std = np.zeros_like(mean), np.sqrt(self.squares[k] / n)
+            if k in POOLED:
+                std = np.full_like(std, np.sqrt(self.squares[k].sum() / (n * len(std))))
             out[k] = {"mean": mean.tolist(), "std": std.tolist()}
         return out

@@ -64,6 +64,7 @@ class PerceptionCVAE(nn.Module):
         cnn_channels: Sequence[int] = (32, 64, 128, 256),
         logvar_min: float = -8.0,
         logvar_max: float = 4.0,
+        residual: bool = False,
     ):
         super().__init__()
         self.inputs = check_modalities("input", inputs, INPUT_MODALITIES)
@@ -73,6 +74,8 @@ class PerceptionCVAE(nn.Module):
         if not logvar_min < logvar_max:
             raise ValueError(f"logvar_min ({logvar_min}) must be below logvar_max ({logvar_max})")
         self.latent_dim, self.logvar_min, self.logvar_max = latent_dim, logvar_min, logvar_max
+        # an output that is also an input is predicted as a change of its state at t: s_t+1 = s_t + decoder(c)
+        self.residual = [m for m in self.outputs if m in self.inputs] if residual else []
 
         def encoder(m: str) -> nn.Module:
             if m == "vision":
@@ -102,14 +105,20 @@ class PerceptionCVAE(nn.Module):
     def condition(self, z: Tensor, action: Tensor) -> Tensor:
         return self.conditioning(torch.cat([z, action], dim=-1))
 
-    def decode(self, c: Tensor) -> dict[str, Tensor]:
-        return {m: self.decoders[m](c) for m in self.outputs}
+    def decode(self, c: Tensor, batch: Mapping[str, Tensor] | None = None) -> dict[str, Tensor]:
+        """Predictions of s_t+1 from the conditioned latent; residual outputs need the state at t in ``batch``."""
+        out = {m: self.decoders[m](c) for m in self.outputs}
+        for m in self.residual:
+            if batch is None:
+                raise ValueError(f"{m} is predicted as a change of its input: decode(c, batch) needs the batch")
+            out[m] = out[m] + take(batch, m)
+        return out
 
     def forward(self, batch: Mapping[str, Tensor], sample: bool = True) -> CVAEOutput:
         mu, logvar = self.encode(batch)
         z = mu + torch.randn_like(mu) * torch.exp(0.5 * logvar) if sample else mu
         c = self.condition(z, take(batch, "action"))
-        return CVAEOutput(self.decode(c), mu, logvar, z, c)
+        return CVAEOutput(self.decode(c, batch), mu, logvar, z, c)
 
     def latents(self, batch: Mapping[str, Tensor]) -> tuple[Tensor, Tensor]:
         """(encoded, conditioned) latents from the mean, no sampling: for the analysis tools.

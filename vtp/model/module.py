@@ -59,6 +59,7 @@ class PerceptionModule(L.LightningModule):
         cnn_channels: list[int] = [32, 64, 128, 256],  # noqa: B006
         logvar_min: float = -8.0,
         logvar_max: float = 4.0,
+        residual: bool = True,
         beta: float = 1e-3,
         kl_warmup_steps: int = 1000,
         free_bits: float = 0.0,
@@ -70,6 +71,8 @@ class PerceptionModule(L.LightningModule):
     ):
         """
         Args:
+            residual: predict an output that is also an input (proprioception) as a change of its state at t,
+                s_t+1 = s_t + decoder(c); False decodes s_t+1 directly, as the paper's model does.
             beta: weight of the KL term, reached after `kl_warmup_steps` of linear ramp from 0 (training only;
                 val/test losses use `beta` itself so that they compare across epochs).
             free_bits: nats per latent dimension below which the (batch-mean) KL of that dimension is not penalised.
@@ -82,7 +85,8 @@ class PerceptionModule(L.LightningModule):
         if beta < 0 or free_bits < 0 or kl_warmup_steps < 0:
             raise ValueError(f"beta, free_bits and kl_warmup_steps must be >= 0, got {beta}, {free_bits}, {kl_warmup_steps}")
         self.model = PerceptionCVAE(
-            inputs, outputs, latent_dim, code_dim, hidden_dim, depth, tuple(cnn_channels), logvar_min, logvar_max
+            inputs, outputs, latent_dim, code_dim, hidden_dim, depth, tuple(cnn_channels), logvar_min, logvar_max,
+            residual,
         )
         self.inputs, self.outputs = self.model.inputs, self.model.outputs
         weights = dict(loss_weights or {})

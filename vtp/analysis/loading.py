@@ -17,7 +17,9 @@ def load_model(ckpt_path: str | Path) -> PerceptionModule:
     path = Path(ckpt_path)
     if not path.is_file():
         raise FileNotFoundError(f"checkpoint {path} not found (fit writes them under runs/NAME/version_N/checkpoints/)")
-    model = PerceptionModule.load_from_checkpoint(path, map_location="cpu")
+    hparams = torch.load(path, map_location="cpu", weights_only=False)["hyper_parameters"]
+    # checkpoints from before residual decoding existed decoded s_t+1 directly
+    model = PerceptionModule.load_from_checkpoint(path, map_location="cpu", residual=hparams.get("residual", False))
     return model.eval()
 
 

@@ -97,7 +97,8 @@ def load_split(dm, split: str = "test", max_samples: int | None = None, progress
     seen = 0
     with tqdm(total=total, desc=f"read {split}", unit="sample", disable=not progress, leave=False) as bar:
         # the split's own stream, without the training loader's drop_last (a split may be smaller than a batch)
-        for batch in DataLoader(dm.dataset(split), batch_size=dm.batch_size, num_workers=0):
+        stream = dm.dataset(split)
+        for batch in DataLoader(stream, batch_size=dm.batch_size, num_workers=0, collate_fn=stream.collate):
             for k, v in batch.items():
                 parts.setdefault(k, []).append(torch.as_tensor(v))
             n = len(batch["action"])

@@ -122,12 +122,12 @@ def ordered_batches(dm, split: str, keys: Sequence[str], norm=None, batch_size: 
                 raise
             seen += 1
             if len(rows) == batch_size or seen == max_samples:
-                yield default_collate(rows)
+                yield stream.collate(rows)
                 rows = []
             if seen == max_samples:
                 return
         if rows:
-            yield default_collate(rows)
+            yield stream.collate(rows)
         return
     loader = getattr(dm, f"{split}_dataloader")()
     seen = 0

@@ -18,7 +18,7 @@ import lightning.pytorch as pl
 import numpy as np
 import torch
 import webdataset as wds
-from torch.utils.data import DataLoader, IterableDataset, get_worker_info
+from torch.utils.data import DataLoader, IterableDataset, default_collate, get_worker_info
 
 from vtp.data.normalization import Normalization
 from vtp.data.schema import SCHEMA_VERSION, SPLITS
@@ -94,23 +94,32 @@ class ShardStream(IterableDataset):
                 ) from err
 
     def decode(self, raw: dict) -> dict:
+        """One sample as tensors of their stored dtypes (uint8 images, float16 flow): cheap to pass between processes."""
         out = {}
         for key in self.keys:
-            name, stat, image = FIELDS[key]
+            name = FIELDS[key][0]
             if name not in raw:
                 raise CorruptShardError(f"sample {raw.get('__key__')} in {raw.get('__url__')} has no {name}")
             try:
-                x = torch.from_numpy(np.load(io.BytesIO(raw[name]), allow_pickle=False).astype(np.float32))
+                out[key] = torch.from_numpy(np.load(io.BytesIO(raw[name]), allow_pickle=False))
             except ValueError as err:
                 raise CorruptShardError(f"{name} of sample {raw['__key__']} in {raw.get('__url__')}: {err}") from err
-            if key.endswith("vision"):
-                x = x / 255.0
-            if image:
-                x = x.permute(2, 0, 1)
-            out[key] = self.norm.normalize(stat, x)
         key = raw["__key__"]
         out["episode"], out["step"] = int(key[2:8]), int(key[9:13])
         return out
+
+    def collate(self, samples: list[dict]) -> dict:
+        """Stack decoded samples and standardise the whole batch at once (images to channel-first float)."""
+        batch = default_collate(samples)
+        for key in self.keys:
+            _, stat, image = FIELDS[key]
+            x = batch[key].float()
+            if key.endswith("vision"):
+                x = x / 255.0
+            if image:
+                x = x.permute(0, 3, 1, 2).contiguous()
+            batch[key] = self.norm.normalize(stat, x)
+        return batch
 
     def __iter__(self) -> Iterator[dict]:
         shards, quota = self._my_shards()
@@ -213,7 +222,8 @@ class ShardDataModule(pl.LightningDataModule):
     def _loader(self, split: str) -> DataLoader:
         train = split == "train"
         epoch_fn = (lambda: self.trainer.current_epoch) if (train and self.trainer) else (lambda: 0)
-        return EpochLoader(self.dataset(split), batch_size=self.batch_size, num_workers=self.num_workers,
+        dataset = self.dataset(split)
+        return EpochLoader(dataset, batch_size=self.batch_size, num_workers=self.num_workers, collate_fn=dataset.collate,
                            drop_last=train, persistent_workers=False, epoch_fn=epoch_fn)
 
     def train_dataloader(self) -> DataLoader:

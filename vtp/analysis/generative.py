@@ -29,6 +29,7 @@ from torch import Tensor
 from torch.utils.data import DataLoader
 from tqdm import tqdm
 
+from vtp.analysis.latent import jsonable
 from vtp.data.normalization import Normalization
 from vtp.data.schema import ACTION_NAMES, N_FINGER_JOINTS
 from vtp.model.cvae import TARGET_KEYS, PerceptionCVAE
@@ -46,23 +47,6 @@ class Probe(NamedTuple):
     name: str
     numbers: dict  # JSON-serialisable
     figure: Figure
-
-
-def jsonable(value):
-    """Tensors, arrays and numpy scalars to python lists and floats; NaN/inf to None; recursively."""
-    if isinstance(value, Mapping):
-        return {str(k): jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [jsonable(v) for v in value]
-    if isinstance(value, Tensor):
-        return jsonable(value.detach().cpu().numpy())
-    if isinstance(value, np.ndarray):
-        return jsonable(value.tolist())
-    if isinstance(value, (np.integer, np.bool_)):
-        return value.item()
-    if isinstance(value, (float, np.floating)):
-        return float(value) if math.isfinite(value) else None
-    return value
 
 
 # ----------------------------------------------------------------------------------------- the split

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import inspect
 import math
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 from typing import NamedTuple, Sequence
 
@@ -31,14 +32,19 @@ MI_EPS = 1e-12  # an encoded MI at or below this gives no finite gain
 _TSNE_ITER_KWARG = "max_iter" if "max_iter" in inspect.signature(TSNE).parameters else "n_iter"
 
 
-def _jsonable(value):
-    """Numpy arrays and scalars to python lists and floats, NaN/inf to None, recursively."""
-    if isinstance(value, dict):
-        return {k: _jsonable(v) for k, v in value.items()}
+def jsonable(value):
+    """Tensors, arrays and numpy scalars to python lists and floats; NaN/inf to None; recursively.
+
+    Tensors are recognised by their ``detach`` method, so that this module needs no torch.
+    """
+    if hasattr(value, "detach"):
+        value = value.detach().cpu().numpy()
+    if isinstance(value, Mapping):
+        return {str(k): jsonable(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
+        return [jsonable(v) for v in value]
     if isinstance(value, np.ndarray):
-        return _jsonable(value.tolist())
+        return jsonable(value.tolist())
     if isinstance(value, (np.integer, np.bool_)):
         return value.item()
     if isinstance(value, (float, np.floating)):
@@ -156,7 +162,7 @@ class TsneResult:
     def to_dict(self) -> dict:
         out = asdict(self)
         out["records"] = [r._asdict() for r in self.records]
-        return _jsonable(out)
+        return jsonable(out)
 
 
 def subsample_indices(n: int, max_points: int, seed: int = 0) -> np.ndarray:
@@ -242,7 +248,7 @@ class DistanceForceBins:
     distance_scale: float  # the divisor itself, in latent units
 
     def to_dict(self) -> dict:
-        return _jsonable(asdict(self))
+        return jsonable(asdict(self))
 
 
 def _force_edges(force_values: np.ndarray, n_bins: int, binning: str) -> np.ndarray:

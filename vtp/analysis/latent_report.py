@@ -40,7 +40,7 @@ from vtp.analysis.latent import (
     FORCE_SUMMARIES,
     PERPLEXITY_RULES,
     TsneResult,
-    _jsonable,
+    jsonable,
     distance_force_bins,
     force_summary,
     mi_table,
@@ -271,7 +271,7 @@ def results_json(results: dict) -> dict:
         tsne = {s: {k: v for k, v in r.to_dict().items() if k not in ("embedding", "indices")}
                 for s, r in results["tsne"].items()}
     contact = np.asarray(results["contact"])
-    return _jsonable({
+    return jsonable({
         "n_samples": results["n_samples"],
         "force_summary": results["force_summary"],
         "mi": results["mi"],

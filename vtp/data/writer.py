@@ -163,7 +163,7 @@ def write_manifest(out: Path, cfg: DataConfig, episodes: dict, sinks: dict[str, 
             "episodes": episodes[split], "samples": merged.count, "contact_share": merged.contacts / max(merged.count, 1),
             "shards": [s.name for s in sink.shards], "shard_sizes": [s.stop - s.start for s in sink.shards],
         }
-    total = SampleStats.merge([json.loads((out / PARTS / f"{s.name}.json").read_text()) for k in sinks for s in sinks[k].shards])
+    total = SampleStats.merge([split_stats.to_dict() for split_stats in stats.values()])
     manifest = {
         "schema_version": SCHEMA_VERSION,
         "vtp_version": vtp.__version__,

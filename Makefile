@@ -8,7 +8,7 @@ EPOCHS ?= 20
 LATENT ?= 64
 
 .DEFAULT_GOAL := help
-.PHONY: help install test test-slow data data-small preview fit-proprio fit-vision-prop fit-vision-prop-flow \
+.PHONY: help install lint test test-slow data data-small preview fit-proprio fit-vision-prop fit-vision-prop-flow \
         demo analyze sweep-grid sweep-grid-small sweep-tune report bench tensorboard clean
 
 help: ## list the targets
@@ -22,8 +22,11 @@ $(VENV)/.installed: pyproject.toml
 
 install: $(VENV)/.installed ## create .venv and install vtp with its test tools
 
-test: install ## the test suite (fast tests; CI runs this)
+test: install lint ## lint, then the test suite (fast tests; CI runs this)
 	$(VENV)/bin/python -m pytest
+
+lint: install ## ruff over the code, the tests and the benchmarks
+	$(VENV)/bin/ruff check vtp tests benchmarks
 
 test-slow: install ## the slow tests too
 	$(VENV)/bin/python -m pytest -m "slow or not slow"

@@ -3,6 +3,7 @@
 Loader: samples/s of `ShardDataModule` (train split, vision_prop keys, its workers) with no model.
 Step: samples/s of one optimiser step of the vision_prop model on the same batch size (this process).
 Target (issue #3): the loader at least 5x faster than the step.
+Reference for the reader: webdataset's own tar iteration and np.load on the same shards, one process.
 
     python benchmarks/bench_loader.py [--data data/small] [--batch_size 64] [--num_workers 2]
 """
@@ -10,11 +11,15 @@ Target (issue #3): the loader at least 5x faster than the step.
 from __future__ import annotations
 
 import argparse
+import io
 import time
 
+import numpy as np
 import torch
+import webdataset as wds
 
-from vtp.data.datamodule import ShardDataModule, keys_for
+from vtp.data.datamodule import FIELDS, ShardDataModule, keys_for
+from vtp.data.shard_reader import NpyDecoder, read_samples
 from vtp.model.module import PerceptionModule
 
 INPUTS, OUTPUTS = ["vision", "proprio"], ["proprio", "force"]
@@ -27,6 +32,25 @@ def loader_rate(dm: ShardDataModule, batches: int) -> float:
     for _ in range(batches):
         n += len(next(loader)["action"])
     return n / (time.perf_counter() - start)
+
+
+def reader_rates(shards: list[str], keys: list[str]) -> tuple[float, float]:
+    """Samples/s of reading and decoding the members `keys` need: vtp's shard reader, webdataset's."""
+    names = [FIELDS[k][0] for k in keys]
+    decode = NpyDecoder()
+
+    def rate(samples, load) -> float:
+        start, n = time.perf_counter(), 0
+        for sample in samples:
+            for name in names:
+                load(sample[name])
+            n += 1
+        return n / (time.perf_counter() - start)
+
+    ours = rate((s for shard in shards for s in read_samples(shard)), decode)
+    theirs = rate(wds.tarfile_samples([{"url": shard} for shard in shards]),
+                  lambda b: np.load(io.BytesIO(b), allow_pickle=False))
+    return ours, theirs
 
 
 def step_rate(batch: dict, steps: int) -> float:
@@ -59,7 +83,9 @@ def main() -> None:
     loader = loader_rate(dm, a.batches)
     batch = next(iter(ShardDataModule(a.data, batch_size=a.batch_size, num_workers=0, keys=dm.keys).train_dataloader()))
     step = step_rate(batch, steps=10)
+    ours, theirs = reader_rates(dm.shards("train")[:4], dm.keys)
     print(f"torch threads {torch.get_num_threads()}, batch {a.batch_size}, loader workers {a.num_workers}")
+    print(f"shard reading : {ours:8.0f} samples/s in one process, webdataset + np.load {theirs:.0f}: {ours / theirs:.1f}x")
     print(f"loader        : {loader:8.0f} samples/s")
     print(f"training step : {step:8.0f} samples/s (vision_prop, latent 64)")
     print(f"ratio loader/step {loader / step:.1f}x (target >= 5)")

@@ -250,6 +250,25 @@ def test_findings_on_paper_like_numbers():
     assert "0.320 ± 0.000 (0.32)" in md and "+650% (+650%)" in md and len(csv_rows) == 1 + 6
 
 
+def test_findings_count_only_differences_beyond_the_seed_spread():
+    rows = []
+    for case, force_mean in (("proprio", 0.300), ("vision_prop", 0.295)):  # 0.005 apart, seeds spread by 0.02
+        for latent in (16, 128):
+            for seed in range(3):
+                force = force_mean + 0.02 * (seed - 1)
+                rows.append({"trial": len(rows), "case": case, "latent_dim": latent, "seed": seed, "run_dir": "",
+                             "checkpoint": "", "test/rmse_proprio": 0.1, "test/rmse_force": force,
+                             "test/baseline_rmse_proprio": 0.2, "test/baseline_rmse_force": 0.5,
+                             "test/rmse_flow": None, "test/baseline_rmse_flow": None,
+                             "mi_encoded": 0.2 + 0.05 * (seed - 1) - 0.001 * (latent == 128), "mi_conditioned": 0.25,
+                             "mi_gain_percent": None})
+    figure, table = report.findings(report.summarize(rows))
+    force_claim = next(s for s in figure if s.startswith("**Vision enables a finer force"))
+    assert "Not reproduced" in force_claim and "2 of 2 differences lie within the seed spread" in force_claim
+    assert all("Reproduced:" not in s for s in figure + table if "larger latent" in s or "encoded space" in s)
+    assert any("does not fall beyond the seed spread" in s for s in table)
+
+
 # ----------------------------------------------------------------------------------------- killed workers
 
 

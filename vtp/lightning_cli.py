@@ -32,7 +32,8 @@ class VtpCLI(LightningCLI):
 
     def after_fit(self) -> None:
         if self.config[self.subcommand].get("test_after_fit"):
-            self.trainer.test(self.model, datamodule=self.datamodule, ckpt_path="best")
+            # our table below replaces Lightning's, which lists every per-link and per-joint RMSE
+            self.trainer.test(self.model, datamodule=self.datamodule, ckpt_path="best", verbose=False)
             self.after_test()
 
     def after_test(self) -> None:
@@ -42,6 +43,7 @@ class VtpCLI(LightningCLI):
         (log_dir / "test_metrics.json").write_text(json.dumps(metrics, indent=1, sort_keys=True))
         if self.trainer.is_global_zero:
             print(rmse_table(metrics, self.model.hparams.outputs))
+            print(f"every metric, per link and per joint too: {log_dir / 'test_metrics.json'}\n")
 
 
 def rmse_table(metrics: dict, outputs: list[str]) -> str:

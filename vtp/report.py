@@ -125,11 +125,6 @@ def _cell(summary: list[dict], case: str, latent: int) -> dict | None:
     return next((c for c in summary if c["case"] == case and c["latent_dim"] == latent), None)
 
 
-def _mean(summary, case, latent, key) -> float | None:
-    cell = _cell(summary, case, latent)
-    return None if cell is None else cell[key]["mean"]
-
-
 # ----------------------------------------------------------------------------------------- outputs
 
 
@@ -242,8 +237,14 @@ def _verdict(hits: int, total: int) -> str:
     return "Reproduced" if hits == total else ("Partly reproduced" if hits else "Not reproduced")
 
 
+def _clearly_below(a: dict, b: dict) -> bool:
+    """Mean ``a`` below mean ``b`` by more than their combined seed spread (any amount with one seed each)."""
+    return a["mean"] < b["mean"] - math.hypot(a["std"] or 0.0, b["std"] or 0.0)
+
+
 def _compare(summary, key: str, case: str, ref: str, latents) -> tuple[list[str], int, int, int]:
-    """Percent differences of ``case`` against ``ref`` per latent size; how many lower, how many within spread."""
+    """Percent differences of ``case`` against ``ref`` per latent size; how many clearly lower (beyond the
+    seed spread), how many compared, how many within the spread."""
     parts, lower, total, within = [], 0, 0, 0
     for latent in latents:
         a, b = _cell(summary, case, latent), _cell(summary, ref, latent)
@@ -252,7 +253,7 @@ def _compare(summary, key: str, case: str, ref: str, latents) -> tuple[list[str]
         diff = 100.0 * (a[key]["mean"] - b[key]["mean"]) / b[key]["mean"]
         spread = math.hypot(a[key]["std"] or 0.0, b[key]["std"] or 0.0)
         total += 1
-        lower += diff < 0
+        lower += _clearly_below(a[key], b[key])
         within += abs(a[key]["mean"] - b[key]["mean"]) <= spread
         parts.append(f"{diff:+.1f}% at {latent}")
     return parts, lower, total, within
@@ -298,7 +299,7 @@ def findings(summary: list[dict]) -> tuple[list[str], list[str]]:
             fig.append(f"{claim} Cannot tell: fewer than two latent sizes.")
             continue
         small, large = cells[0], cells[-1]
-        improves = large["test/rmse_force"]["mean"] < small["test/rmse_force"]["mean"]
+        improves = _clearly_below(large["test/rmse_force"], small["test/rmse_force"])
         s_small, s_large = small["test/rmse_force"]["std"], large["test/rmse_force"]["std"]
         text = (f"force RMSE {small['test/rmse_force']['mean']:.4g} at {small['latent_dim']} -> "
                 f"{large['test/rmse_force']['mean']:.4g} at {large['latent_dim']}")
@@ -333,22 +334,23 @@ def findings(summary: list[dict]) -> tuple[list[str], list[str]]:
                    f"proprioception). {_verdict(hits, total)}: {', '.join(parts) or 'no comparable finite gains'}.")
         parts, hits, total = [], 0, 0
         for latent in latents:
-            a, b = _mean(summary, case, latent, "mi_encoded"), _mean(summary, "proprio", latent, "mi_encoded")
-            if a is None or b is None:
+            a, b = _cell(summary, case, latent), _cell(summary, "proprio", latent)
+            if a is None or b is None or a["mi_encoded"]["mean"] is None or b["mi_encoded"]["mean"] is None:
                 continue
             total += 1
-            hits += a < b
-            parts.append(f"{a:.3f} vs {b:.3f} at {latent}")
-        enc = [(c["latent_dim"], c["mi_encoded"]["mean"]) for c in summary
+            hits += _clearly_below(a["mi_encoded"], b["mi_encoded"])
+            parts.append(f"{a['mi_encoded']['mean']:.3f} vs {b['mi_encoded']['mean']:.3f} at {latent}")
+        enc = [(c["latent_dim"], c["mi_encoded"]) for c in summary
                if c["case"] == case and c["mi_encoded"]["mean"] is not None]
         claim = (f"**With vision the encoded space holds less force topology, the less the larger it is** "
                  f"({CASE_LABELS[case]}; paper 0.17/0.07/0.04 and 0.11/0.04/0.04 vs 0.32/0.33/0.30).")
         if all(c["mi_encoded"]["mean"] is None or c["mi_encoded"]["mean"] <= MI_EPS for c in summary):
             tab.append(f"{claim} Cannot tell: the encoded MI estimate is 0 everywhere (too few test samples?).")
             continue
-        falls = len(enc) >= 2 and enc[-1][1] < enc[0][1]
-        trend = (f"; it {'falls' if falls else 'does not fall'} from {enc[0][1]:.3f} at {enc[0][0]} to "
-                 f"{enc[-1][1]:.3f} at {enc[-1][0]}" if len(enc) >= 2 else "; the trend needs two latent sizes or more")
+        falls = len(enc) >= 2 and _clearly_below(enc[-1][1], enc[0][1])
+        trend = (f"; it {'falls' if falls else 'does not fall beyond the seed spread'} from {enc[0][1]['mean']:.3f} at "
+                 f"{enc[0][0]} to {enc[-1][1]['mean']:.3f} at {enc[-1][0]}" if len(enc) >= 2
+                 else "; the trend needs two latent sizes or more")
         verdict = _verdict(hits + falls, total + (len(enc) >= 2))
         tab.append(f"{claim} {verdict}: encoded MI {', '.join(parts) or 'not comparable'}{trend}.")
     return fig, tab
@@ -360,17 +362,18 @@ def findings(summary: list[dict]) -> tuple[list[str], list[str]]:
 def rmse_markdown(summary: list[dict], spread: str) -> str:
     header = "| input modalities | latent size | seeds | proprio RMSE | force RMSE | persistence proprio | persistence force |"
     lines = [header, "| --- | --- | --- | --- | --- | --- | --- |"]
+
+    def cell(s: dict) -> str:
+        if not s["n"]:
+            return "–"
+        if spread == "minmax" and s["n"] > 1:
+            return f"{s['mean']:.4f} [{s['min']:.4f}, {s['max']:.4f}]"
+        return f"{s['mean']:.4f}" + (f" ± {s['std']:.4f}" if s["std"] is not None else "")
+
     for c in summary:
-        def cell(key):
-            s = c[key]
-            if not s["n"]:
-                return "–"
-            if spread == "minmax" and s["n"] > 1:
-                return f"{s['mean']:.4f} [{s['min']:.4f}, {s['max']:.4f}]"
-            return f"{s['mean']:.4f}" + (f" ± {s['std']:.4f}" if s["std"] is not None else "")
         lines.append(f"| {CASE_LABELS.get(c['case'], c['case'])} | {c['latent_dim']} | {c['n_trials']} | "
-                     f"{cell('test/rmse_proprio')} | {cell('test/rmse_force')} | {cell('test/baseline_rmse_proprio')} | "
-                     f"{cell('test/baseline_rmse_force')} |")
+                     f"{cell(c['test/rmse_proprio'])} | {cell(c['test/rmse_force'])} | "
+                     f"{cell(c['test/baseline_rmse_proprio'])} | {cell(c['test/baseline_rmse_force'])} |")
     return "\n".join(lines)
 
 
@@ -423,7 +426,8 @@ def write_report(storage: str, study_name: str, out: Path, spread: str = "std") 
         "",
         "The paper gives no numbers for Fig. 8A; its findings are: vision slightly improves the proprioception "
         "prediction, which is reliable without any fusion, and enables a finer force estimation; a larger latent "
-        "space improves force prediction, with more variance. Ours:",
+        "space improves force prediction, with more variance. Ours (a difference counts only where it exceeds "
+        "the combined seed spread, sqrt(std_a² + std_b²)):",
         "",
         *[f"- {s}" for s in fig_findings],
         "",

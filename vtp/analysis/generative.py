@@ -26,7 +26,6 @@ import numpy as np
 import torch
 from matplotlib.figure import Figure
 from torch import Tensor
-from torch.utils.data import DataLoader
 from tqdm import tqdm
 
 from vtp.analysis.latent import jsonable
@@ -80,9 +79,7 @@ def load_split(dm, split: str = "test", max_samples: int | None = None, progress
     parts: dict[str, list[Tensor]] = {}
     seen = 0
     with tqdm(total=total, desc=f"read {split}", unit="sample", disable=not progress, leave=False) as bar:
-        # the split's own stream, without the training loader's drop_last (a split may be smaller than a batch)
-        stream = dm.dataset(split)
-        for batch in DataLoader(stream, batch_size=dm.batch_size, num_workers=0, collate_fn=stream.collate):
+        for batch in dm.split_loader(split):
             for k, v in batch.items():
                 parts.setdefault(k, []).append(torch.as_tensor(v))
             n = len(batch["action"])
@@ -447,7 +444,7 @@ def find_windows(episode: np.ndarray, step: np.ndarray, horizon: int) -> np.ndar
         raise ValueError(f"horizon must be >= 1, got {horizon}")
     lookup = {(int(e), int(s)): i for i, (e, s) in enumerate(zip(episode, step))}
     rows = []
-    for i, (e, s) in enumerate(zip(episode, step)):
+    for e, s in zip(episode, step):
         row = [lookup.get((int(e), int(s) + k)) for k in range(horizon)]
         if None not in row:
             rows.append(row)

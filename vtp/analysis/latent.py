@@ -17,7 +17,8 @@ import inspect
 import math
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
-from typing import NamedTuple, Sequence
+from typing import NamedTuple
+from collections.abc import Sequence
 
 import numpy as np
 from sklearn.decomposition import PCA

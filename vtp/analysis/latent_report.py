@@ -27,11 +27,9 @@ from pathlib import Path
 
 import numpy as np
 import torch
-import webdataset as wds
 from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
 from threadpoolctl import threadpool_limits
-from torch.utils.data import default_collate
 from tqdm.auto import tqdm
 
 from vtp.analysis import latent_plots
@@ -100,36 +98,16 @@ def ordered_batches(dm, split: str, keys: Sequence[str], norm=None, batch_size: 
                     max_samples: int | None = None) -> Iterator[dict]:
     """The first ``max_samples`` samples of ``split``, in batches, always in the same order.
 
-    With a :class:`~vtp.data.datamodule.ShardDataModule` the split's shards are read in manifest order
-    in this process (whatever the rank, the loader workers or the split's shuffling), and only ``keys``
-    are decoded, standardised with ``norm`` (default: the data module's). Any other data module: its
-    ``{split}_dataloader()``, truncated.
+    With a :class:`~vtp.data.datamodule.ShardDataModule`: its ``split_loader`` (stored order, in this
+    process, whatever the rank or the split's shuffling), decoding only ``keys``, standardised with
+    ``norm`` (default: the data module's). Any other data module: its ``{split}_dataloader()``, truncated.
     """
     if max_samples is not None and max_samples <= 0:
         return
-    if hasattr(dm, "shards") and hasattr(dm, "normalization"):
-        from vtp.data.datamodule import ShardStream
-
-        shards = dm.shards(split)
-        stream = ShardStream(shards, list(keys), norm or dm.normalization, train=False, samples=len(shards))
-        rows, seen = [], 0
-        for raw in wds.tarfile_samples([{"url": s} for s in shards]):
-            try:
-                rows.append(stream.decode(raw))
-            except KeyError as err:
-                if "force.npy" in str(err):
-                    raise MissingForce(f"{split} samples have no force.npy") from err
-                raise
-            seen += 1
-            if len(rows) == batch_size or seen == max_samples:
-                yield stream.collate(rows)
-                rows = []
-            if seen == max_samples:
-                return
-        if rows:
-            yield stream.collate(rows)
-        return
-    loader = getattr(dm, f"{split}_dataloader")()
+    if hasattr(dm, "split_loader"):
+        loader = dm.split_loader(split, keys=list(keys), normalization=norm, batch_size=batch_size)
+    else:
+        loader = getattr(dm, f"{split}_dataloader")()
     seen = 0
     for batch in loader:
         n = len(batch["action"])

@@ -59,7 +59,7 @@ def run_split(model: PerceptionModule, dm: ShardDataModule, split: str = "test",
     norm = model.normalization()
     parts: dict[str, list] = {}
     seen = 0
-    for batch in dm._loader(split):
+    for batch in dm.split_loader(split, num_workers=dm.num_workers):
         out = model.predict_step(batch, 0)
         rows = {
             "encoded": out["encoded"], "conditioned": out["conditioned"],

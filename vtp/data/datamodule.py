@@ -7,21 +7,18 @@ never waits on a rank that ran dry. Val and test: finite, in a fixed order, neve
 
 from __future__ import annotations
 
-import io
 import json
 import random
-import tarfile
 from pathlib import Path
-from typing import Callable, Iterator
+from collections.abc import Callable, Iterator
 
 import lightning.pytorch as pl
-import numpy as np
 import torch
-import webdataset as wds
 from torch.utils.data import DataLoader, IterableDataset, default_collate, get_worker_info
 
 from vtp.data.normalization import Normalization
 from vtp.data.schema import SCHEMA_VERSION, SPLITS
+from vtp.data.shard_reader import NpyDecoder, ShardFormatError, read_samples
 
 # model-side key -> (file in the shard, normalisation statistics, image?)
 FIELDS = {
@@ -66,6 +63,7 @@ class ShardStream(IterableDataset):
         self.shards, self.keys, self.norm, self.train = shards, keys, norm, train
         self.samples, self.shuffle_buffer, self.seed = samples, shuffle_buffer, seed
         self.epoch = 0
+        self.npy = NpyDecoder()
 
     def _my_shards(self) -> tuple[list[str], int]:
         """This rank's and this worker's shards (disjoint), and how many samples it must yield."""
@@ -86,8 +84,8 @@ class ShardStream(IterableDataset):
     def _samples(self, shards: list[str]) -> Iterator[dict]:
         for shard in shards:
             try:
-                yield from wds.tarfile_samples([{"url": shard}])
-            except (OSError, tarfile.TarError, ValueError) as err:
+                yield from read_samples(shard)
+            except (OSError, ShardFormatError) as err:
                 raise CorruptShardError(
                     f"shard {shard} cannot be read ({err}); delete it and rerun `vtp data` with the same "
                     "arguments to write it again (finished shards are kept)"
@@ -101,7 +99,7 @@ class ShardStream(IterableDataset):
             if name not in raw:
                 raise CorruptShardError(f"sample {raw.get('__key__')} in {raw.get('__url__')} has no {name}")
             try:
-                out[key] = torch.from_numpy(np.load(io.BytesIO(raw[name]), allow_pickle=False))
+                out[key] = torch.from_numpy(self.npy(raw[name]))
             except ValueError as err:
                 raise CorruptShardError(f"{name} of sample {raw['__key__']} in {raw.get('__url__')}: {err}") from err
         key = raw["__key__"]
@@ -225,6 +223,20 @@ class ShardDataModule(pl.LightningDataModule):
         dataset = self.dataset(split)
         return EpochLoader(dataset, batch_size=self.batch_size, num_workers=self.num_workers, collate_fn=dataset.collate,
                            drop_last=train, persistent_workers=False, epoch_fn=epoch_fn)
+
+    def split_loader(self, split: str, keys: list[str] | None = None, normalization: Normalization | None = None,
+                     batch_size: int | None = None, num_workers: int = 0) -> DataLoader:
+        """Every sample of ``split`` in stored order (episode, then step), for the analysis tools.
+
+        Never shuffled, even for train; the last partial batch is kept. ``keys`` and ``normalization``
+        override the module's (a checkpoint decodes with the statistics it was trained with).
+        """
+        if self.keys is None and keys is None:
+            self.setup()
+        stream = ShardStream(self.shards(split), keys or self.keys, normalization or self.normalization, train=False,
+                             samples=self.samples(split))
+        return DataLoader(stream, batch_size=batch_size or self.batch_size, num_workers=num_workers,
+                          collate_fn=stream.collate)
 
     def train_dataloader(self) -> DataLoader:
         return self._loader("train")

@@ -28,7 +28,7 @@ class Normalization:
     std: dict[str, torch.Tensor]
 
     @classmethod
-    def from_stats(cls, stats: dict) -> "Normalization":
+    def from_stats(cls, stats: dict) -> Normalization:
         missing = set(STAT_SHAPES) - set(stats)
         if missing:
             raise KeyError(f"dataset statistics lack {sorted(missing)}")
@@ -37,14 +37,14 @@ class Normalization:
         return cls(mean, std)
 
     @classmethod
-    def from_dataset(cls, root: str | Path) -> "Normalization":
+    def from_dataset(cls, root: str | Path) -> Normalization:
         path = Path(root) / "dataset.json"
         if not path.is_file():
             raise FileNotFoundError(f"{path} not found: is {root} the output folder of `vtp data`?")
         return cls.from_stats(json.loads(path.read_text())["stats"])
 
     @classmethod
-    def identity(cls) -> "Normalization":
+    def identity(cls) -> Normalization:
         return cls({k: torch.zeros(n) for k, n in STAT_SHAPES.items()}, {k: torch.ones(n) for k, n in STAT_SHAPES.items()})
 
     def _stats(self, modality: str, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -46,7 +46,7 @@ class SampleStats:
         }
 
     @classmethod
-    def merge(cls, parts: list[dict]) -> "SampleStats":
+    def merge(cls, parts: list[dict]) -> SampleStats:
         total = cls()
         for part in parts:
             total.count += part["count"]

@@ -6,7 +6,7 @@ Kept free of torch and webdataset: each spawned worker imports only this module 
 from __future__ import annotations
 
 import multiprocessing as mp
-from typing import Iterator
+from collections.abc import Iterator
 
 from vtp.sim.config import SimConfig
 from vtp.sim.episode import Simulation

@@ -56,14 +56,15 @@ def test_print_config_shows_class_paths(capsys):
 def test_missing_data_folder_message(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "vtp.cli", *fit_args("proprio", tmp_path / "no_such_data", tmp_path)],
                           capture_output=True, text=True)
-    assert proc.returncode != 0
-    assert "no_such_data" in proc.stderr and "vtp data" in proc.stderr
+    assert proc.returncode == 2
+    assert "vtp fit: error: data folder" in proc.stderr and "no_such_data" in proc.stderr and "vtp data" in proc.stderr
+    assert "Traceback" not in proc.stderr and "Union subtypes" not in proc.stderr  # jsonargparse's wrapping is gone
 
 
 def test_unknown_modality_fails_clearly(tiny_data, tmp_path):
     proc = subprocess.run([sys.executable, "-m", "vtp.cli", *fit_args("proprio", tiny_data, tmp_path),
                            "--model.init_args.inputs", "[proprio, smell]"], capture_output=True, text=True)
-    assert proc.returncode != 0 and "smell" in proc.stderr
+    assert proc.returncode == 2 and "unknown input modality 'smell'" in proc.stderr and "Traceback" not in proc.stderr
 
 
 def test_wrong_config_key_fails_clearly(tiny_data, tmp_path):

@@ -22,15 +22,21 @@ LIGHTNING = ("fit", "validate", "test", "predict")
 
 
 def main(args: list[str] | None = None) -> int:
+    from_command_line = args is None
     args = list(sys.argv[1:] if args is None else args)
     if not args or args[0] in ("-h", "--help", "help"):
         print(USAGE)
         return 0
     command, rest = args[0], args[1:]
     if command in LIGHTNING:
+        from vtp.config import ConfigError
         from vtp.lightning_cli import run_lightning
 
-        run_lightning([command, *rest])
+        try:
+            run_lightning(None if from_command_line else [command, *rest])  # LightningCLI reads sys.argv itself
+        except ConfigError as err:
+            print(f"vtp {command}: error: {err}", file=sys.stderr)
+            return 2
         return 0
     if command == "data":
         from vtp.data.cli import main as data_main

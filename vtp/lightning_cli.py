@@ -8,6 +8,7 @@ from pathlib import Path
 from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.cli import LightningArgumentParser, LightningCLI
 
+from vtp.config import ConfigError
 from vtp.data.datamodule import ShardDataModule
 from vtp.model.module import PerceptionModule
 
@@ -30,6 +31,15 @@ class VtpCLI(LightningCLI):
         parser.add_argument("--test_after_fit", type=bool, default=False,
                             help="after fit, test the best checkpoint and print its RMSE beside the persistence baseline")
 
+    def instantiate_classes(self) -> None:
+        try:
+            super().instantiate_classes()
+        except ValueError as err:
+            inner = constructor_error(err)
+            if inner is err:
+                raise
+            raise ConfigError(str(inner)) from inner
+
     def after_fit(self) -> None:
         if self.config[self.subcommand].get("test_after_fit"):
             # our table below replaces Lightning's, which lists every per-link and per-joint RMSE
@@ -46,6 +56,18 @@ class VtpCLI(LightningCLI):
             print(f"every metric, per link and per joint too: {log_dir / 'test_metrics.json'}\n")
 
 
+def constructor_error(err: BaseException) -> BaseException:
+    """What a model, data or callback constructor raised, out of the union-type error jsonargparse wraps it
+    in (which lists every subtype tried and the whole namespace); ``err`` itself if it wraps nothing."""
+    inner = err
+    while "Does not validate against any of the Union subtypes" in str(inner):
+        wrapped = inner.__cause__ or inner.__context__
+        if wrapped is None:
+            break
+        inner = wrapped
+    return inner
+
+
 def rmse_table(metrics: dict, outputs: list[str]) -> str:
     units = {"proprio": "rad, m", "force": "N", "flow": "px"}
     rows = ["| modality | unit | model RMSE | persistence RMSE | gain |", "| --- | --- | --- | --- | --- |"]
@@ -57,8 +79,9 @@ def rmse_table(metrics: dict, outputs: list[str]) -> str:
     return "\n".join(["", "test RMSE against the persistence baseline (s_t+1 = s_t, zero flow):", *rows, ""])
 
 
-def run_lightning(args: list[str], run: bool = True, callbacks: list | None = None) -> VtpCLI:
-    """Parse ``args`` like the command line and run; ``callbacks`` (objects) join those of the config."""
+def run_lightning(args: list[str] | None, run: bool = True, callbacks: list | None = None) -> VtpCLI:
+    """Parse ``args`` (None: ``sys.argv[1:]``) like the command line and run; ``callbacks`` (objects) join
+    those of the config."""
     defaults = dict(TRAINER_DEFAULTS, callbacks=list(callbacks or []))
     return VtpCLI(
         PerceptionModule,

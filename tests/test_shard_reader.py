@@ -42,6 +42,20 @@ def test_long_names_folders_and_odd_sizes(tmp_path):
     assert (decode(samples[1]["a.npy"]) == np.ones((2, 3))).all()
 
 
+def test_links_and_gnu_long_names_are_refused_not_misread(tmp_path):
+    for fmt, member in ((tarfile.PAX_FORMAT, tarfile.TarInfo("a.link")), (tarfile.GNU_FORMAT, tarfile.TarInfo("k" * 120 + ".npy"))):
+        path = tmp_path / "odd.tar"
+        with tarfile.open(path, "w", format=fmt) as tar:
+            if member.name == "a.link":
+                member.type, member.linkname = tarfile.SYMTYPE, "elsewhere"
+                tar.addfile(member)
+            else:
+                member.size = 3
+                tar.addfile(member, io.BytesIO(b"abc"))
+        with pytest.raises(ShardFormatError, match="tar type"):
+            list(read_samples(path))
+
+
 def test_decoder_matches_np_load_and_caches_headers():
     decode = NpyDecoder()
     for array in [np.arange(12, dtype=np.float16).reshape(3, 4), np.zeros((64, 64, 3), np.uint8),

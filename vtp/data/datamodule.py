@@ -221,8 +221,9 @@ class ShardDataModule(pl.LightningDataModule):
         train = split == "train"
         epoch_fn = (lambda: self.trainer.current_epoch) if (train and self.trainer) else (lambda: 0)
         dataset = self.dataset(split)
+        on_gpu = self.trainer is not None and self.trainer.strategy.root_device.type == "cuda"
         return EpochLoader(dataset, batch_size=self.batch_size, num_workers=self.num_workers, collate_fn=dataset.collate,
-                           drop_last=train, persistent_workers=False, epoch_fn=epoch_fn)
+                           drop_last=train, persistent_workers=False, pin_memory=on_gpu, epoch_fn=epoch_fn)
 
     def split_loader(self, split: str, keys: list[str] | None = None, normalization: Normalization | None = None,
                      batch_size: int | None = None, num_workers: int = 0) -> DataLoader:

@@ -24,6 +24,7 @@ import numpy as np
 BLOCK = 512
 REGULAR = (ord("0"), 0, ord("7"))  # typeflags of regular files
 PAX_HEADER = ord("x")
+SKIPPED = (ord("5"), ord("g"))  # directories, global pax headers: nothing a sample holds
 
 
 class ShardFormatError(ValueError):
@@ -70,6 +71,8 @@ def members(data: memoryview) -> list[tuple[str, int, int]]:
                 name = bytes(header[345:500]).split(b"\0", 1)[0].decode("utf-8") + "/" + name
             found.append((name, start, size))
             pax_name = None
+        elif kind not in SKIPPED:  # links, GNU long names, devices: not what wds.TarWriter writes
+            raise ShardFormatError(f"member at byte {offset} has tar type {chr(kind)!r}, which this reader does not read")
         offset = start + -(-size // BLOCK) * BLOCK
     _check_sums(data, headers)
     return found

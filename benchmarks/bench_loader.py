@@ -1,7 +1,8 @@
 """The data module against the training step: the loader must never starve training.
 
 Loader: samples/s of `ShardDataModule` (train split, vision_prop keys, its workers) with no model.
-Step: samples/s of one optimiser step of the vision_prop model on the same batch size (this process).
+Step: samples/s of one optimiser step of the vision_prop model on the same batch size (this process),
+including the standardisation that the trainer applies to each batch after the loader.
 Target (issue #3): the loader at least 5x faster than the step.
 Reference for the reader: webdataset's own tar iteration and np.load on the same shards, one process.
 
@@ -12,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import io
+import statistics
 import time
 
 import numpy as np
@@ -26,11 +28,15 @@ INPUTS, OUTPUTS = ["vision", "proprio"], ["proprio", "force"]
 
 
 def loader_rate(dm: ShardDataModule, batches: int) -> float:
-    loader = iter(dm.train_dataloader())
-    next(loader)  # workers started
+    loader = dm.train_dataloader()
+    epoch = iter(loader)
+    next(epoch)  # workers started
     start, n = time.perf_counter(), 0
-    for _ in range(batches):
-        n += len(next(loader)["action"])
+    while n < batches * dm.batch_size:
+        try:
+            n += len(next(epoch)["action"])
+        except StopIteration:  # the next epoch: workers start again and refill their buffers, as in training
+            epoch = iter(loader)
     return n / (time.perf_counter() - start)
 
 
@@ -53,14 +59,15 @@ def reader_rates(shards: list[str], keys: list[str]) -> tuple[float, float]:
     return ours, theirs
 
 
-def step_rate(batch: dict, steps: int) -> float:
+def step_rate(dm: ShardDataModule, batch: dict, steps: int) -> float:
+    """One optimiser step on a loader batch, standardised first as the trainer does (on_after_batch_transfer)."""
     model = PerceptionModule(inputs=INPUTS, outputs=OUTPUTS)
     opt = model.configure_optimizers()
     opt = opt["optimizer"] if isinstance(opt, dict) else opt
     model.train()
 
     def step():
-        loss, _, _ = model.compute_loss(batch, "train")
+        loss, _, _ = model.compute_loss(dm.on_after_batch_transfer(dict(batch), 0), "train")
         opt.zero_grad()
         loss.backward()
         opt.step()
@@ -77,18 +84,24 @@ def main() -> None:
     p.add_argument("--data", default="data/small")
     p.add_argument("--batch_size", type=int, default=64)
     p.add_argument("--num_workers", type=int, default=2)
-    p.add_argument("--batches", type=int, default=40)
+    p.add_argument("--batches", type=int, default=200, help="batches timed per measure (steady state)")
+    p.add_argument("--repeats", type=int, default=3, help="loader and step measured in turn; medians reported")
     a = p.parse_args()
     dm = ShardDataModule(a.data, batch_size=a.batch_size, num_workers=a.num_workers, keys=keys_for(INPUTS, OUTPUTS))
-    loader = loader_rate(dm, a.batches)
     batch = next(iter(ShardDataModule(a.data, batch_size=a.batch_size, num_workers=0, keys=dm.keys).train_dataloader()))
-    step = step_rate(batch, steps=10)
-    ours, theirs = reader_rates(dm.shards("train")[:4], dm.keys)
-    print(f"torch threads {torch.get_num_threads()}, batch {a.batch_size}, loader workers {a.num_workers}")
+    loader, step, reading = [], [], []
+    for _ in range(a.repeats):
+        loader.append(loader_rate(dm, a.batches))
+        step.append(step_rate(dm, batch, steps=10))
+        reading.append(reader_rates(dm.shards("train")[:4], dm.keys))
+    ours, theirs = statistics.median(r[0] for r in reading), statistics.median(r[1] for r in reading)
+    print(f"torch threads {torch.get_num_threads()}, batch {a.batch_size}, loader workers {a.num_workers}, "
+          f"medians of {a.repeats}")
     print(f"shard reading : {ours:8.0f} samples/s in one process, webdataset + np.load {theirs:.0f}: {ours / theirs:.1f}x")
-    print(f"loader        : {loader:8.0f} samples/s")
-    print(f"training step : {step:8.0f} samples/s (vision_prop, latent 64)")
-    print(f"ratio loader/step {loader / step:.1f}x (target >= 5)")
+    print(f"loader        : {statistics.median(loader):8.0f} samples/s (range {min(loader):.0f}-{max(loader):.0f})")
+    print(f"training step : {statistics.median(step):8.0f} samples/s (range {min(step):.0f}-{max(step):.0f}; "
+          "vision_prop, latent 64)")
+    print(f"ratio loader/step {statistics.median(loader) / statistics.median(step):.1f}x (target >= 5)")
 
 
 if __name__ == "__main__":

@@ -145,12 +145,19 @@ def test_train_order_changes_every_epoch_eval_order_is_fixed(tiny_data):
 
 def test_batches_are_standardised_and_only_needed_keys_are_decoded(tiny_data):
     dm = ShardDataModule(str(tiny_data), batch_size=48, num_workers=0, keys=keys_for(["proprio"], ["force"]))
-    batch = next(iter(dm._loader("train")))
+    batch = dm.on_after_batch_transfer(next(iter(dm._loader("train"))), 0)
     assert set(batch) == {"proprio", "action", "next_force", "force", "episode", "step"}
     assert torch.allclose(batch["proprio"].mean(0)[20:], torch.zeros(3), atol=1e-3)  # train stats, whole train split
     assert batch["proprio"].dtype == torch.float32 and batch["proprio"].shape == (48, 23)
-    vision = next(iter(ShardDataModule(str(tiny_data), batch_size=2, num_workers=0, keys=["vision", "flow"])._loader("val")))
+    images = ShardDataModule(str(tiny_data), batch_size=2, num_workers=0, keys=["vision", "flow"])
+    raw = next(iter(images._loader("val")))  # what loader workers pass on: stored dtypes, channels last
+    assert raw["vision"].dtype == torch.uint8 and raw["flow"].dtype == torch.float16
+    assert raw["vision"].shape == (2, 64, 64, 3) and raw["flow"].shape == (2, 64, 64, 2)
+    vision = images.on_after_batch_transfer(raw, 0)
     assert vision["vision"].shape == (2, 3, 64, 64) and vision["flow"].shape == (2, 2, 64, 64)
+    assert vision["vision"].dtype == vision["flow"].dtype == torch.float32
+    ordered = next(iter(images.split_loader("val", batch_size=2)))  # the analysis tools' loader: standardised
+    assert all(torch.equal(ordered[k], vision[k]) for k in ("vision", "flow"))
 
 
 def test_missing_folder_and_corrupt_shard_fail_clearly(tiny_data, tmp_path):

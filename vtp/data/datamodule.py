@@ -3,10 +3,15 @@
 Train: shards and samples shuffled, in a new order each epoch; each DDP rank and loader worker reads
 its own shards, and every rank yields the same number of samples (it cycles its shards), so that DDP
 never waits on a rank that ran dry. Val and test: finite, in a fixed order, never shuffled.
+
+The trainer's loaders yield batches in the stored dtypes (uint8 images, float16 flow), a quarter of
+the bytes to pass between processes and to copy to the GPU; ``on_after_batch_transfer`` standardises
+them on the device. ``split_loader`` (the analysis tools, no trainer) yields them standardised.
 """
 
 from __future__ import annotations
 
+import functools
 import json
 import random
 from pathlib import Path
@@ -55,12 +60,30 @@ def _rank_and_world() -> tuple[int, int]:
     return 0, 1
 
 
-class ShardStream(IterableDataset):
-    """Samples of a list of shards, decoded (no pickle), standardised, as dicts of tensors."""
+def standardize(batch: dict, norm: Normalization) -> dict:
+    """A batch in stored dtypes -> standardised float32, images channel-first; on the batch's device."""
+    for key, (_, stat, image) in FIELDS.items():
+        if key not in batch:
+            continue
+        x = batch[key].float()
+        if stat == "vision":
+            x = x / 255.0
+        if image:
+            x = x.permute(0, 3, 1, 2).contiguous()
+        batch[key] = norm.normalize(stat, x)
+    return batch
 
-    def __init__(self, shards: list[str], keys: list[str], norm: Normalization, train: bool,
-                 samples: int, shuffle_buffer: int = 1000, seed: int = 0):
-        self.shards, self.keys, self.norm, self.train = shards, keys, norm, train
+
+def collate_standardized(samples: list[dict], norm: Normalization) -> dict:
+    return standardize(default_collate(samples), norm)
+
+
+class ShardStream(IterableDataset):
+    """Samples of a list of shards, decoded (no pickle), as dicts of tensors in their stored dtypes."""
+
+    def __init__(self, shards: list[str], keys: list[str], train: bool, samples: int, shuffle_buffer: int = 1000,
+                 seed: int = 0):
+        self.shards, self.keys, self.train = shards, keys, train
         self.samples, self.shuffle_buffer, self.seed = samples, shuffle_buffer, seed
         self.epoch = 0
         self.npy = NpyDecoder()
@@ -105,19 +128,6 @@ class ShardStream(IterableDataset):
         key = raw["__key__"]
         out["episode"], out["step"] = int(key[2:8]), int(key[9:13])
         return out
-
-    def collate(self, samples: list[dict]) -> dict:
-        """Stack decoded samples and standardise the whole batch at once (images to channel-first float)."""
-        batch = default_collate(samples)
-        for key in self.keys:
-            _, stat, image = FIELDS[key]
-            x = batch[key].float()
-            if key.endswith("vision"):
-                x = x / 255.0
-            if image:
-                x = x.permute(0, 3, 1, 2).contiguous()
-            batch[key] = self.norm.normalize(stat, x)
-        return batch
 
     def __iter__(self) -> Iterator[dict]:
         shards, quota = self._my_shards()
@@ -214,16 +224,19 @@ class ShardDataModule(pl.LightningDataModule):
     def dataset(self, split: str) -> ShardStream:
         if self.keys is None:
             self.setup()
-        return ShardStream(self.shards(split), self.keys, self.normalization, train=split == "train",
-                           samples=self.samples(split), shuffle_buffer=self.shuffle_buffer, seed=self.seed)
+        return ShardStream(self.shards(split), self.keys, train=split == "train", samples=self.samples(split),
+                           shuffle_buffer=self.shuffle_buffer, seed=self.seed)
 
     def _loader(self, split: str) -> DataLoader:
         train = split == "train"
         epoch_fn = (lambda: self.trainer.current_epoch) if (train and self.trainer) else (lambda: 0)
         dataset = self.dataset(split)
         on_gpu = self.trainer is not None and self.trainer.strategy.root_device.type == "cuda"
-        return EpochLoader(dataset, batch_size=self.batch_size, num_workers=self.num_workers, collate_fn=dataset.collate,
-                           drop_last=train, persistent_workers=False, pin_memory=on_gpu, epoch_fn=epoch_fn)
+        return EpochLoader(dataset, batch_size=self.batch_size, num_workers=self.num_workers, drop_last=train,
+                           persistent_workers=False, pin_memory=on_gpu, epoch_fn=epoch_fn)
+
+    def on_after_batch_transfer(self, batch: dict, dataloader_idx: int) -> dict:
+        return standardize(batch, self.normalization)
 
     def split_loader(self, split: str, keys: list[str] | None = None, normalization: Normalization | None = None,
                      batch_size: int | None = None, num_workers: int = 0) -> DataLoader:
@@ -234,10 +247,9 @@ class ShardDataModule(pl.LightningDataModule):
         """
         if self.keys is None and keys is None:
             self.setup()
-        stream = ShardStream(self.shards(split), keys or self.keys, normalization or self.normalization, train=False,
-                             samples=self.samples(split))
-        return DataLoader(stream, batch_size=batch_size or self.batch_size, num_workers=num_workers,
-                          collate_fn=stream.collate)
+        stream = ShardStream(self.shards(split), keys or self.keys, train=False, samples=self.samples(split))
+        collate = functools.partial(collate_standardized, norm=normalization or self.normalization)
+        return DataLoader(stream, batch_size=batch_size or self.batch_size, num_workers=num_workers, collate_fn=collate)
 
     def train_dataloader(self) -> DataLoader:
         return self._loader("train")

@@ -15,8 +15,9 @@ import pytest
 import torch
 import webdataset as wds
 
-from conftest import CONF, fit_args
 from vtp.cli import main
+
+from conftest import CONF, fit_args
 
 REPO = Path(__file__).parents[1]
 

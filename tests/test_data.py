@@ -176,6 +176,7 @@ def test_missing_folder_and_corrupt_shard_fail_clearly(tiny_data, tmp_path):
 
 def test_pickled_npy_is_refused(tiny_data, tmp_path):
     import io
+
     import webdataset as wds
 
     shutil.copytree(tiny_data, tmp_path / "d")

@@ -9,10 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+import yaml
 from matplotlib.figure import Figure
 
-import yaml
-from conftest import CONF, fit_args
 from vtp.analysis import generative as gen
 from vtp.analysis.generative_report import PROBES
 from vtp.analysis.importance import feature_importance, gradient_importance, permutation_importance
@@ -22,6 +21,8 @@ from vtp.data.config import load_data_config
 from vtp.data.writer import generate
 from vtp.model.cvae import TARGET_KEYS
 from vtp.sim.flow import warp_back
+
+from conftest import CONF, fit_args
 
 
 @pytest.fixture(scope="module", autouse=True)

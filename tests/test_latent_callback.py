@@ -11,7 +11,6 @@ import pytest
 import torch
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-from conftest import fit_args
 from vtp.analysis.callbacks import LatentSpaceMonitor
 from vtp.analysis.latent_report import (
     FIGURE_FILES,
@@ -24,6 +23,8 @@ from vtp.analysis.latent_report import (
 )
 from vtp.analysis.loading import load_datamodule, load_model
 from vtp.cli import main
+
+from conftest import fit_args
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 TINY_VAL, TINY_TEST, TINY_LATENT = 12, 12, 8  # tests/conf: 6 episodes x 12 steps, latent_dim 8

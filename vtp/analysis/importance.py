@@ -27,7 +27,17 @@ from torch import Tensor
 from torch.func import jvp
 from tqdm import tqdm
 
-from vtp.analysis.generative import Probe, SplitData, _slices, jsonable, physical, predict, residual_state, rmse, targets
+from vtp.analysis.generative import (
+    Probe,
+    SplitData,
+    _slices,
+    jsonable,
+    physical,
+    predict,
+    residual_state,
+    rmse,
+    targets,
+)
 from vtp.data.schema import ACTION_NAMES, FORCE_NAMES, N_FINGER_JOINTS, PROPRIO_NAMES
 from vtp.model.cvae import PerceptionCVAE
 

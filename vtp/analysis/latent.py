@@ -15,10 +15,9 @@ from __future__ import annotations
 
 import inspect
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import NamedTuple
-from collections.abc import Sequence
 
 import numpy as np
 from sklearn.decomposition import PCA

@@ -14,8 +14,8 @@ from __future__ import annotations
 import functools
 import json
 import random
-from pathlib import Path
 from collections.abc import Callable, Iterator
+from pathlib import Path
 
 import lightning.pytorch as pl
 import torch

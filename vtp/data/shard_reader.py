@@ -16,8 +16,8 @@ from __future__ import annotations
 
 import io
 import mmap
-from pathlib import Path
 from collections.abc import Iterator
+from pathlib import Path
 
 import numpy as np
 

@@ -1,0 +1,102 @@
+# lightning.pytorch==2.6.6
+seed_everything: 0
+trainer:
+  accelerator: auto
+  strategy: auto
+  devices: auto
+  num_nodes: 1
+  precision: null
+  logger: false
+  callbacks: []
+  fast_dev_run: false
+  max_epochs: 20
+  min_epochs: null
+  max_steps: -1
+  min_steps: null
+  max_time: null
+  limit_train_batches: null
+  limit_val_batches: null
+  limit_test_batches: null
+  limit_predict_batches: 2.0
+  overfit_batches: 0.0
+  val_check_interval: null
+  check_val_every_n_epoch: 1
+  num_sanity_val_steps: null
+  log_every_n_steps: 10
+  enable_checkpointing: null
+  enable_progress_bar: null
+  enable_model_summary: null
+  accumulate_grad_batches: 1
+  gradient_clip_val: null
+  gradient_clip_algorithm: null
+  deterministic: null
+  benchmark: null
+  inference_mode: true
+  use_distributed_sampler: true
+  profiler: null
+  detect_anomaly: false
+  barebones: false
+  plugins: null
+  sync_batchnorm: false
+  reload_dataloaders_every_n_epochs: 0
+  default_root_dir: null
+  enable_autolog_hparams: true
+  model_registry: null
+model:
+  class_path: vtp.model.PerceptionModule
+  init_args:
+    inputs:
+    - vision
+    - proprio
+    outputs:
+    - proprio
+    - force
+    latent_dim: 64
+    code_dim: 64
+    hidden_dim: 256
+    depth: 2
+    cnn_channels:
+    - 32
+    - 64
+    - 128
+    - 256
+    logvar_min: -8.0
+    logvar_max: 4.0
+    residual: true
+    beta: 0.001
+    kl_warmup_steps: 500
+    free_bits: 0.0
+    loss_weights: null
+    lr: 0.001
+    weight_decay: 0.0
+    n_figure_samples: 4
+    flow_viz_max: null
+data:
+  class_path: vtp.data.ShardDataModule
+  init_args:
+    root: data/small
+    batch_size: 64
+    num_workers: 2
+    shuffle_buffer: 1000
+    keys: null
+    seed: 0
+checkpoint:
+  dirpath: null
+  filename: best-{epoch:03d}-{step:06d}
+  monitor: val/loss
+  verbose: false
+  save_last: true
+  save_top_k: 1
+  save_on_exception: false
+  save_weights_only: false
+  mode: min
+  auto_insert_metric_name: true
+  every_n_train_steps: null
+  train_time_interval: null
+  every_n_epochs: null
+  save_on_train_epoch_end: null
+  enable_version_counter: true
+test_after_fit: false
+return_predictions: null
+ckpt_path: runs/demo/checkpoints/best.ckpt
+weights_only: null

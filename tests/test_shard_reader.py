@@ -56,6 +56,18 @@ def test_links_and_gnu_long_names_are_refused_not_misread(tmp_path):
             list(read_samples(path))
 
 
+def test_checksums_spelled_otherwise_are_accepted(tmp_path):
+    """GNU tar and others may write the checksum with 7 digits or leading spaces: the same number."""
+    path = tmp_path / "s.tar"
+    with wds.TarWriter(str(path)) as w:
+        w.write({"__key__": "a", "txt": b"x"})
+    data = bytearray(path.read_bytes())
+    value = int(bytes(data[148:154]), 8)
+    data[148:156] = b"%7o\0" % value  # leading spaces
+    path.write_bytes(bytes(data))
+    assert [bytes(s["txt"]) for s in read_samples(path)] == [b"x"]
+
+
 def test_decoder_matches_np_load_and_caches_headers():
     decode = NpyDecoder()
     for array in [np.arange(12, dtype=np.float16).reshape(3, 4), np.zeros((64, 64, 3), np.uint8),

@@ -1,12 +1,13 @@
 """Read the samples of a shard straight from its bytes: the loader's hot path.
 
 The shards are plain (uncompressed) tar archives in the webdataset layout, written by
-``wds.TarWriter``. Reading them back through Python's ``tarfile``, as webdataset does, costs about
-1.3 ms a sample (9 members, each header parsed by pure-Python code), and ``np.load`` parses every
-``.npy`` header again with ``ast.literal_eval``: together more than the 2 loader workers of a 2-core
-machine can give a training step. Here a shard is read in one call, its 512-byte headers are walked
-with slicing only and checksummed all at once with numpy, and each array is a view into the shard's
-buffer behind a header that was parsed once per key. ``benchmarks/bench_loader.py`` measures both.
+``wds.TarWriter``. Reading them back through Python's ``tarfile``, as webdataset does, parses each
+of a sample's 9 member headers in pure Python (~300 µs a sample), and ``np.load`` parses every
+``.npy`` header again with ``ast.literal_eval`` (~180 µs for a vision_prop sample): more than the
+2 loader workers of a 2-core machine can afford beside a training step. Here a shard is mapped into
+memory, its 512-byte headers are walked with slicing only and checksummed all at once with numpy,
+and each array is a view into the map behind a header parsed once per key (~100 µs a sample in
+all). ``benchmarks/bench_loader.py`` measures both readers.
 
 Grouping follows webdataset: a member ``{key}.{suffix}`` belongs to sample ``key`` (``key`` ends
 at the first dot of the file name), and consecutive members with the same key form one sample.
@@ -84,11 +85,12 @@ def _check_sums(data: memoryview, headers: list[int]) -> None:
         return
     rows = np.frombuffer(data, np.uint8)[np.asarray(headers)[:, None] + np.arange(BLOCK)]
     computed = rows.sum(1, dtype=np.int64) - rows[:, 148:156].sum(1, dtype=np.int64) + 8 * ord(" ")
-    digits = rows[:, 148:154].astype(np.int64) - ord("0")  # written as "%06o\0"
+    digits = rows[:, 148:154].astype(np.int64) - ord("0")  # tarfile writes "%06o\0"
     stored = digits @ (8 ** np.arange(5, -1, -1))
-    bad = np.flatnonzero((computed != stored) | (digits.min(1) < 0) | (digits.max(1) > 7))
-    if bad.size:
-        raise ShardFormatError(f"header checksum mismatch at byte {headers[bad[0]]} (overwritten?)")
+    unsure = np.flatnonzero((computed != stored) | (digits.min(1) < 0) | (digits.max(1) > 7))
+    for i in unsure:  # another spelling of the number (other tar writers), or a real mismatch
+        if _octal(data[headers[i] + 148 : headers[i] + 156]) != computed[i]:
+            raise ShardFormatError(f"header checksum mismatch at byte {headers[i]} (overwritten?)")
 
 
 def read_samples(path: str | Path) -> Iterator[dict]:

@@ -68,8 +68,10 @@ def standardize(batch: dict, norm: Normalization) -> dict:
         x = batch[key].float()
         if stat == "vision":
             x = x / 255.0
-        if image:
-            x = x.permute(0, 3, 1, 2).contiguous()
+        if image:  # channels-first view of channels-last memory: the layout the convolutions take as it is
+            x = x.permute(0, 3, 1, 2)
+            if stat == "flow":  # a target, which the metrics flatten: plain contiguous
+                x = x.contiguous()
         batch[key] = norm.normalize(stat, x)
     return batch
 

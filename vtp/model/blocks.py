@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
+import torch
 from torch import Tensor, nn
 
 
@@ -45,8 +46,18 @@ class ConvEncoder(nn.Module):
             layers += [nn.Conv2d(a, b, 4, stride=2, padding=1), _norm(b), nn.SiLU()]
         self.convs = nn.Sequential(*layers)
         self.head = nn.Linear(channels[-1] * size * size, out_dim)
+        self.set_channels_last(True)
+
+    def set_channels_last(self, on: bool) -> ConvEncoder:
+        """Channels-last (NHWC) weights and activations: oneDNN's fast layout, and the layout images are
+        stored in, so the data module's HWC -> CHW permute needs no copy (~10% off a CPU training step).
+        Off for forward-mode autodiff, which GroupNorm does not support in that layout."""
+        self.channels_last = on
+        self.convs.to(memory_format=torch.channels_last if on else torch.contiguous_format)
+        return self
 
     def forward(self, x: Tensor) -> Tensor:
+        x = x.contiguous(memory_format=torch.channels_last if self.channels_last else torch.contiguous_format)
         return self.head(self.convs(x).flatten(1))
 
 

@@ -237,9 +237,14 @@ def _verdict(hits: int, total: int) -> str:
     return "Reproduced" if hits == total else ("Partly reproduced" if hits else "Not reproduced")
 
 
+def _seed_spread(a: dict, b: dict) -> float:
+    """The combined seed spread of two cells' metric, sqrt(std_a² + std_b²) (0 with one seed each)."""
+    return math.hypot(a["std"] or 0.0, b["std"] or 0.0)
+
+
 def _clearly_below(a: dict, b: dict) -> bool:
     """Mean ``a`` below mean ``b`` by more than their combined seed spread (any amount with one seed each)."""
-    return a["mean"] < b["mean"] - math.hypot(a["std"] or 0.0, b["std"] or 0.0)
+    return a["mean"] < b["mean"] - _seed_spread(a, b)
 
 
 def _compare(summary, key: str, case: str, ref: str, latents) -> tuple[list[str], int, int, int]:
@@ -251,10 +256,9 @@ def _compare(summary, key: str, case: str, ref: str, latents) -> tuple[list[str]
         if a is None or b is None or not a[key]["n"] or not b[key]["n"]:
             continue
         diff = 100.0 * (a[key]["mean"] - b[key]["mean"]) / b[key]["mean"]
-        spread = math.hypot(a[key]["std"] or 0.0, b[key]["std"] or 0.0)
         total += 1
         lower += _clearly_below(a[key], b[key])
-        within += abs(a[key]["mean"] - b[key]["mean"]) <= spread
+        within += abs(a[key]["mean"] - b[key]["mean"]) <= _seed_spread(a[key], b[key])
         parts.append(f"{diff:+.1f}% at {latent}")
     return parts, lower, total, within
 

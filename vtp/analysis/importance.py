@@ -205,15 +205,6 @@ def _group_direction(x: Tensor, channels: tuple[int, ...] | None) -> Tensor:
     return t
 
 
-def _image_code_and_derivative(encoder, image: Tensor) -> tuple[Tensor, Tensor]:
-    """The image's code and its derivative along the image itself (forward mode, channels-first layout)."""
-    encoder.set_channels_last(False)
-    try:
-        return jvp(encoder, (image,), (image,))
-    finally:
-        encoder.set_channels_last(True)
-
-
 def gradient_importance(module, data: SplitData, max_samples: int | None = None, chunk: int = 128,
                         progress: bool = True) -> dict:
     """{"importance": {group: {column: mean over samples of |sum_{i in G} dy/dx_i * x_i|}}, ...}.
@@ -236,8 +227,10 @@ def gradient_importance(module, data: SplitData, max_samples: int | None = None,
     for sl in tqdm(slices, desc="F gradient", disable=not progress, leave=False):
         b = data.take(sl)
         rows = len(b["action"])
-        with torch.no_grad():
-            direction = {"vision": _image_code_and_derivative(cvae.encoders["vision"], b["vision"])} if "vision" in cvae.inputs else {}
+        direction = {}
+        if "vision" in cvae.inputs:  # the image's code and its derivative along the image itself
+            with torch.no_grad(), cvae.encoders["vision"].channels_first() as encoder:
+                direction["vision"] = jvp(encoder, (b["vision"],), (b["vision"],))
         # leaves: the image's code, the raw vector inputs and the action
         leaves = {m: (direction[m][0] if m == "vision" else b[m]).detach().clone().requires_grad_(True) for m in cvae.inputs}
         leaves["action"] = b["action"].clone().requires_grad_(True)

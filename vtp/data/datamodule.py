@@ -223,11 +223,12 @@ class ShardDataModule(pl.LightningDataModule):
     def samples(self, split: str) -> int:
         return self.manifest["splits"][split]["samples"]
 
-    def dataset(self, split: str) -> ShardStream:
-        if self.keys is None:
+    def dataset(self, split: str, keys: list[str] | None = None, ordered: bool = False) -> ShardStream:
+        """The stream of ``split``: shuffled if it is train, unless ``ordered`` (stored order, finite)."""
+        if self.keys is None and keys is None:
             self.setup()
-        return ShardStream(self.shards(split), self.keys, train=split == "train", samples=self.samples(split),
-                           shuffle_buffer=self.shuffle_buffer, seed=self.seed)
+        return ShardStream(self.shards(split), keys or self.keys, train=split == "train" and not ordered,
+                           samples=self.samples(split), shuffle_buffer=self.shuffle_buffer, seed=self.seed)
 
     def _loader(self, split: str) -> DataLoader:
         train = split == "train"
@@ -247,9 +248,7 @@ class ShardDataModule(pl.LightningDataModule):
         Never shuffled, even for train; the last partial batch is kept. ``keys`` and ``normalization``
         override the module's (a checkpoint decodes with the statistics it was trained with).
         """
-        if self.keys is None and keys is None:
-            self.setup()
-        stream = ShardStream(self.shards(split), keys or self.keys, train=False, samples=self.samples(split))
+        stream = self.dataset(split, keys, ordered=True)
         collate = functools.partial(collate_standardized, norm=normalization or self.normalization)
         return DataLoader(stream, batch_size=batch_size or self.batch_size, num_workers=num_workers, collate_fn=collate)
 

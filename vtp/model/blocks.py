@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 
 import torch
 from torch import Tensor, nn
@@ -55,6 +56,16 @@ class ConvEncoder(nn.Module):
         self.channels_last = on
         self.convs.to(memory_format=torch.channels_last if on else torch.contiguous_format)
         return self
+
+    @contextlib.contextmanager
+    def channels_first(self) -> Iterator[ConvEncoder]:
+        """Within: the plain NCHW layout (for forward-mode autodiff); after: the layout it had."""
+        was = self.channels_last
+        self.set_channels_last(False)
+        try:
+            yield self
+        finally:
+            self.set_channels_last(was)
 
     def forward(self, x: Tensor) -> Tensor:
         x = x.contiguous(memory_format=torch.channels_last if self.channels_last else torch.contiguous_format)

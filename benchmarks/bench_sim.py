@@ -4,7 +4,9 @@ Reference: the same scenes stepped with stepSimulation alone (arm commands kept,
 the finger moves and touches things as it does in the real run), same number of physics steps.
 Targets (issue #2): per-worker generation >= 0.7x bare physics; 2 workers >= 1.8x one; < 500 MB per worker.
 
-    python benchmarks/bench_sim.py [--episodes 6] [--steps 40]
+    python benchmarks/bench_sim.py [--episodes 6] [--steps 40] [--config configs/data/ground_heavy.yaml]
+
+The scene is the default one (vtp/sim/config.py) unless --config names a data config.
 """
 
 from __future__ import annotations
@@ -28,7 +30,7 @@ def bare_physics_seconds(cfg, episodes: int, steps: int) -> float:
     for e in range(episodes):
         rng = episode_rng(cfg.seed, e)
         sim.reset(rng)
-        policy = WaypointPolicy(cfg.sim.arm, cfg.sim.policy, rng)
+        policy = WaypointPolicy(cfg.sim.arm, cfg.sim.policy, rng, targets=sim.box_positions)
         start = time.perf_counter()
         for _ in range(cfg.sim.settle_steps):
             pb.stepSimulation(physicsClientId=sim.client)
@@ -57,8 +59,9 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--episodes", type=int, default=6)
     p.add_argument("--steps", type=int, default=40)
+    p.add_argument("--config", default=None, help="a data config whose scene to time (default: the defaults)")
     a = p.parse_args()
-    cfg = load_data_config(None, episodes=a.episodes, steps=a.steps, min_shards=1, shard_size=10_000)
+    cfg = load_data_config(a.config, episodes=a.episodes, steps=a.steps, min_shards=1, shard_size=10_000)
     samples = a.episodes * a.steps
 
     bare = bare_physics_seconds(cfg, a.episodes, a.steps)
@@ -67,7 +70,7 @@ def main() -> None:
     two = generation_seconds(cfg, workers=2)
     peak_worker_mb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
 
-    print(f"machine: {sys.platform}, {len(__import__('os').sched_getaffinity(0))} cores; {a.episodes} episodes x {a.steps} steps")
+    print(f"machine: {sys.platform}, {len(__import__('os').sched_getaffinity(0))} cores; {a.episodes} episodes x {a.steps} steps; scene {a.config or 'default'}")
     print(f"bare physics        : {samples / bare:8.1f} samples/s ({bare / samples / cfg.sim.substeps * 1e6:.0f} us per physics step)")
     print(f"generation, 1 worker: {samples / one:8.1f} samples/s   ratio to bare physics {bare / one:.2f}x (target >= 0.70)")
     print(f"generation, 2 worker: {samples / two:8.1f} samples/s   speed-up over 1 worker {one / two:.2f}x (target >= 1.80)")

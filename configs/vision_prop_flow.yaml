@@ -10,12 +10,15 @@ model:
     beta: 0.001
     kl_warmup_steps: 500
     lr: 0.001
+    lr_schedule: cosine      # to lr * lr_min_ratio at trainer.max_epochs
+    lr_min_ratio: 0.01
 data:
   class_path: vtp.data.ShardDataModule
   init_args:
     root: data/small
     batch_size: 64
     num_workers: 2
+    in_memory: true          # read each split once, batches sliced in memory (~0.5 GB per image key on data/default)
 trainer:
   max_epochs: 20
   logger:
@@ -25,6 +28,10 @@ trainer:
       name: vision_prop_flow
       default_hp_metric: false
   callbacks:
+    - class_path: lightning.pytorch.callbacks.EarlyStopping
+      init_args: {monitor: val/loss, mode: min, patience: 5}
+    - class_path: lightning.pytorch.callbacks.LearningRateMonitor
+      init_args: {logging_interval: epoch}
     # Table 1 MI scalars, Fig. 4 figures and the projector, on the first 1000 val samples, every 5 epochs
     # (about 3 s a time on 2 CPU cores). The full t-SNE perplexity sweep: `vtp analyze latent`.
     - class_path: vtp.analysis.callbacks.LatentSpaceMonitor

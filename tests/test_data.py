@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import shutil
 from pathlib import Path
@@ -14,6 +15,7 @@ from vtp.cli import main
 from vtp.config import ConfigError
 from vtp.data.config import load_data_config
 from vtp.data.datamodule import CorruptShardError, ShardDataModule, keys_for
+from vtp.data.schema import SCHEMA_VERSION
 from vtp.data.writer import PARTS, generate
 
 CONF = Path(__file__).parent / "conf"
@@ -73,7 +75,11 @@ def test_manifest_tells_counts_splits_stats_and_camera(tiny_data):
     assert len(m["stats"]["proprio"]["mean"]) == 23 and len(m["stats"]["force"]["std"]) == 20
     assert np.array(m["camera"]["view"]).shape == (4, 4) and np.array(m["camera"]["projection"]).shape == (4, 4)
     assert m["config"]["sim"]["physics_hz"] == 1000 and m["config"]["sim"]["log_hz"] == 10
-    assert m["seed"] == 0 and m["schema_version"] == 1
+    assert m["seed"] == 0 and m["schema_version"] == SCHEMA_VERSION
+    for s in splits.values():  # each shard's sha256, as recorded in .parts when it was written
+        parts = [json.loads((tiny_data / PARTS / f"{name}.json").read_text()) for name in s["shards"]]
+        assert s["shard_sha256"] == [p["sha256"] for p in parts] and [p["count"] for p in parts] == s["shard_sizes"]
+        assert s["shard_sha256"][0] == hashlib.sha256((tiny_data / s["shards"][0]).read_bytes()).hexdigest()
 
 
 @pytest.mark.parametrize(
@@ -84,6 +90,13 @@ def test_manifest_tells_counts_splits_stats_and_camera(tiny_data):
         ("sim:\n  finger:\n    stiffness: -1.0\n", "sim.finger.stiffness"),
         ("sim:\n  arm:\n    q2_range: [0.5, 0.2]\n", "sim.arm.q2_range"),
         ("split_fractions: {train: 0.9, val: 0.2, test: 0.1}\n", "split_fractions"),
+        ("steps: 1\n", "steps"),  # ranges declared beside the fields (vtp.config.ranged)
+        ("workers: 0\n", "workers"),
+        ("shard_size: 0\n", "shard_size"),
+        ("seed: -1\n", "seed"),
+        ("sim:\n  finger:\n    damping: lots\n", "sim.finger.damping"),  # not a number
+        ("sim:\n  finger:\n    link_mass: -1e-3\n", "sim.finger.link_mass"),  # a number (YAML 1.1 string), < 0
+        ("sim:\n  gravity: .nan\n", "sim.gravity"),
     ],
 )
 def test_bad_config_fails_before_simulating_and_names_the_key(tmp_path, capsys, yaml_text, key):
@@ -93,8 +106,34 @@ def test_bad_config_fails_before_simulating_and_names_the_key(tmp_path, capsys, 
         load_data_config(path)
     out = tmp_path / "out"
     assert main(["data", "--config", str(path), "--out", str(out), "--quiet"]) == 2
-    assert key in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert len(err.splitlines()) == 1 and f"'{key}'" in err and str(path) in err and "Traceback" not in err
     assert not out.exists()
+
+
+def test_bad_command_line_value_names_the_option(tmp_path, capsys):
+    assert main(["data", "--config", str(CONF / "data_tiny.yaml"), "--out", str(tmp_path / "o"), "--workers", "0"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("vtp data: --workers 0: config key 'workers': must be at least 1") and len(err.splitlines()) == 1
+
+
+def test_broken_yaml_is_one_line_naming_the_file(tmp_path, capsys):
+    path = tmp_path / "broken.yaml"
+    path.write_text("episodes: [3\nsteps: 4\n")
+    assert main(["data", "--config", str(path), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert len(err.splitlines()) == 1 and str(path) in err and "not valid YAML" in err
+
+
+def test_yaml_1_1_exponent_floats_are_numbers(tmp_path):
+    """YAML 1.1 reads `1e-3` (no dot) as a string: it is taken for the float it spells, and simulates."""
+    path = tmp_path / "exp.yaml"
+    path.write_text((CONF / "data_tiny.yaml").read_text() + "  finger:\n    damping: 1e-3\n    stiffness: 5e-1\n")
+    cfg = load_data_config(path)
+    assert cfg.sim.finger.damping == 0.001 and type(cfg.sim.finger.damping) is float and cfg.sim.finger.stiffness == 0.5
+    out = tmp_path / "d"
+    assert main(["data", "--config", str(path), "--out", str(out), "--episodes", "3", "--steps", "2", "--quiet"]) == 0
+    assert json.loads((out / "dataset.json").read_text())["config"]["sim"]["finger"]["damping"] == 0.001
 
 
 def test_typo_gets_a_suggestion(tmp_path):

@@ -294,7 +294,7 @@ def test_tensorboard_gets_scalars_hparams_and_figures(tmp_path):
             tags[kind] |= set(acc.Tags()[kind])
     assert {"val/figure_flow", "val/figure_force"} <= tags["images"]
     expected = {"train/loss", "train/beta", "train/kl", "val/rmse_flow", "val/baseline_rmse_force", "val/rmse_force/link07",
-                "val/rmse_proprio/q3", "hp/val_rmse_force", "hp/val_rmse_flow"}  # fmt: skip
+                "val/rmse_proprio/q3", "hp/val_rmse_force", "hp/val_rmse_flow", "val/contact_f1", "val/n_onset"}  # fmt: skip
     assert expected <= tags["scalars"]
 
 
@@ -309,3 +309,43 @@ def test_flow_to_rgb_colour_wheel():
     assert flow_to_rgb(np.zeros((3, 4, 2)), 1.0).shape == (3, 4, 3)
     with pytest.raises(ValueError):
         flow_to_rgb(flow, 0.0)
+
+
+def contact_batches(partner: bool, sizes=(13, 9, 11), seed: int = 3) -> tuple[list[dict], Normalization]:
+    """Standardised batches with sparse non-negative forces (every contact regime present), and their statistics."""
+    from test_contact_metrics import fixed_batch
+
+    b = fixed_batch(sum(sizes), seed)
+    norm = Normalization.identity()
+    norm.std["force"] = torch.full((FORCE_DIM,), 0.7)  # zero-centred, one scale: as the data's force statistics
+    batches, start = [], 0
+    for i, n in enumerate(sizes):
+        batch = make_batch(("proprio", "force"), n=n, seed=i)
+        part = slice(start, start + n)
+        keys = ("force", "next_force") + (("object_force", "next_object_force") if partner else ())
+        batch.update({k: norm.normalize("force", torch.from_numpy(b[k][part])) for k in keys})
+        batches.append(batch)
+        start += n
+    return batches, norm
+
+
+@pytest.mark.parametrize("partner", [True, False])
+def test_contact_metrics_of_val_and_test_equal_the_numpy_reference(partner):
+    from test_contact_metrics import assert_matches, reference_metrics
+
+    batches, norm = contact_batches(partner)
+    module = PerceptionModule(["proprio"], ["proprio", "force"], **TINY)
+    data = DictBatches(batches, normalization=norm)
+    val = trainer().validate(module, datamodule=data, verbose=False)[0]
+    test = trainer().test(module, datamodule=data, verbose=False)[0]
+    module.eval()
+    with torch.no_grad():
+        pred = torch.cat([norm.denormalize("force", module(b).predictions["force"]) for b in batches]).numpy()
+    keys = ("force", "next_force") + (("object_force", "next_object_force") if partner else ())
+    truth = {k: torch.cat([norm.denormalize("force", b[k]) for b in batches]).numpy() for k in keys}
+    reference = reference_metrics(pred, **truth)
+    assert ("force_rmse_object_onset" in reference) == partner and "contact_auroc_onset" in reference
+    for stage, metrics in (("val", val), ("test", test)):
+        assert_matches({k.removeprefix(f"{stage}/"): v for k, v in metrics.items()
+                        if k.removeprefix(f"{stage}/") in reference}, reference)
+        assert not any(k.startswith(f"{stage}/force_rmse_object") for k in metrics) or partner

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import webdataset as wds
 
-from vtp.data.shard_reader import NpyDecoder, ShardFormatError, read_samples
+from vtp.data.shard_reader import NpyDecoder, ShardFormatError, count_samples, read_samples
 
 
 def npy(array: np.ndarray, **kwargs) -> bytes:
@@ -108,3 +108,11 @@ def test_truncated_overwritten_and_empty_shards_are_refused(tiny_data, tmp_path)
     # tarfile, in webdataset's stream mode, takes a broken header for the end of the archive:
     # it would train on the first sample of this shard and drop the other five without a word
     assert len(list(wds.tarfile_samples([{"url": str(tmp_path / "renamed.tar")}]))) == 1
+
+
+def test_sample_count_is_checked_before_any_sample_is_yielded(tiny_data):
+    shard = tiny_data / "val-000000.tar"
+    assert count_samples(shard) == len(list(read_samples(shard, expected=6))) == 6
+    samples = read_samples(shard, expected=7)
+    with pytest.raises(ShardFormatError, match="holds 6 samples where dataset.json says 7"):
+        next(samples)

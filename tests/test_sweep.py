@@ -111,6 +111,12 @@ def test_fit_arguments_and_values():
     ({"study": {"name": "x", "sampler": {"class_path": "optuna.samplers.NoSuchSampler"}}}, "cannot import"),
     ({"study": {"name": "x", "sampler": {"class_path": "optuna.samplers.TPESampler"}}}, "give `n_trials`"),
     ({"fixed": {"model.init_args.latent_dim": 3}}, "both fixed and searched"),
+    # a definition cannot name an arbitrary callable: it would run when the sweep starts
+    ({"study": {"name": "x", "sampler": {"class_path": "subprocess.run", "init_args": {"args": "touch pwned"}}}},
+     "may name only subclasses of optuna.samplers.BaseSampler"),
+    ({"study": {"name": "x", "sampler": {"class_path": "optuna.pruners.MedianPruner"}}}, "not a subclass"),
+    ({"study": {"name": "x", "sampler": {"class_path": "optuna.samplers.GridSampler"},
+                "pruner": {"class_path": "os.system"}}}, "subclasses of optuna.pruners.BasePruner"),
 ])
 def test_bad_definitions_say_what_is_wrong(patch, message):
     raw = {"study": {"name": "x", "sampler": {"class_path": "optuna.samplers.GridSampler"}},

@@ -9,6 +9,8 @@ USAGE = """usage: vtp COMMAND [options]
 commands:
   data       simulate the soft finger and write webdataset shards  (vtp data --config configs/data/small.yaml)
   data preview   a PNG strip of one episode: frames, flow, force
+  data verify    check every shard's sample count and sha256 against dataset.json  (vtp data verify data/small)
+  baselines  fit persistence, Ridge, MLP and privileged baselines on a dataset  (vtp baselines --data data/small)
   fit        train a model                     (vtp fit --config configs/vision_prop.yaml)
   validate | test | predict   evaluate a checkpoint (--ckpt_path ...)
   analyze    interpret a checkpoint: `vtp analyze latent` or `vtp analyze generative`
@@ -42,6 +44,10 @@ def main(args: list[str] | None = None) -> int:
         from vtp.data.cli import main as data_main
 
         return data_main(rest)
+    if command == "baselines":
+        from vtp.baselines import main as baselines_main
+
+        return baselines_main(rest)
     if command == "analyze":
         from vtp.analysis.cli import main as analyze_main
 

@@ -3,14 +3,21 @@
 from __future__ import annotations
 
 import json
+import warnings
 from pathlib import Path
 
-from lightning.pytorch.callbacks import ModelCheckpoint
+from lightning.pytorch.callbacks import Callback, ModelCheckpoint
 from lightning.pytorch.cli import LightningArgumentParser, LightningCLI
+from lightning.pytorch.trainer import Trainer
 
+from vtp.checkpointing import LastCheckpoint, StepSeed, run_version_of
 from vtp.config import ConfigError
 from vtp.data.datamodule import ShardDataModule
 from vtp.model.module import PerceptionModule
+from vtp.predictions import PredictionWriter
+
+# Each loader worker of ShardStream reads its own shards, so the length it reports holds (to a batch per worker)
+warnings.filterwarnings("ignore", message="Your `IterableDataset` has `__len__` defined", category=UserWarning)
 
 TRAINER_DEFAULTS = {
     "logger": {
@@ -24,12 +31,39 @@ TRAINER_DEFAULTS = {
 class VtpCLI(LightningCLI):
     def add_arguments_to_parser(self, parser: LightningArgumentParser) -> None:
         parser.add_lightning_class_args(ModelCheckpoint, "checkpoint")
+        # `checkpoint` keeps the best epoch; last.ckpt (LastCheckpoint, beside it) is rewritten every epoch
         parser.set_defaults({
-            "checkpoint.monitor": "val/loss", "checkpoint.mode": "min", "checkpoint.save_last": True,
+            "checkpoint.monitor": "val/loss", "checkpoint.mode": "min", "checkpoint.save_last": False,
             "checkpoint.filename": "best-{epoch:03d}-{step:06d}",
         })
         parser.add_argument("--test_after_fit", type=bool, default=False,
                             help="after fit, test the best checkpoint and print its RMSE beside the persistence baseline")
+        parser.add_argument("--predictions", type=str | None, default=None,
+                            help="predict: the .npz file to write (default: the run folder's predictions_test.npz)")
+
+    def _config(self):
+        """This subcommand's config (the whole one when run=False parsed no subcommand)."""
+        return self.config.get(str(self.subcommand), self.config)
+
+    def before_instantiate_classes(self) -> None:
+        """A fit resumed from runs/NAME/version_N/checkpoints/*.ckpt logs on into version_N."""
+        config = self._config()
+        logger = config.trainer.get("logger")
+        if self.subcommand != "fit" or not config.get("ckpt_path") or not hasattr(logger, "init_args"):
+            return
+        args = logger.init_args
+        if args.get("version") is None and args.get("save_dir") is not None:
+            args.version = run_version_of(config.ckpt_path, args.save_dir, args.get("name") or "lightning_logs")
+
+    def _instantiate_trainer(self, config: dict, callbacks: list[Callback]) -> Trainer:
+        best = next((c for c in callbacks if isinstance(c, ModelCheckpoint)), None)
+        extra: list[Callback] = [LastCheckpoint(dirpath=best.dirpath if best else None)]
+        seed = self._config().get("seed_everything")
+        if seed is not None and seed is not False:
+            extra.append(StepSeed(int(seed)))
+        if self.subcommand == "predict":
+            extra.append(PredictionWriter(self._config().get("predictions")))
+        return super()._instantiate_trainer(config, [*callbacks, *extra])
 
     def instantiate_classes(self) -> None:
         try:
@@ -43,16 +77,29 @@ class VtpCLI(LightningCLI):
     def after_fit(self) -> None:
         if self.config[self.subcommand].get("test_after_fit"):
             # our table below replaces Lightning's, which lists every per-link and per-joint RMSE
-            self.trainer.test(self.model, datamodule=self.datamodule, ckpt_path="best", verbose=False)
+            best = self.trainer.checkpoint_callback.best_model_path  # the `checkpoint` callback's, not last.ckpt's
+            self.trainer.test(self.model, datamodule=self.datamodule, ckpt_path=best or "last", verbose=False)
             self.after_test()
 
+    def after_predict(self) -> None:
+        writer = next((c for c in self.trainer.callbacks if isinstance(c, PredictionWriter)), None)
+        if writer is not None and writer.written is not None:
+            print(f"predictions of the {writer.split} split: {writer.written}")
+
     def after_test(self) -> None:
+        from vtp.comparison import test_comparison
+
         metrics = {k: float(v) for k, v in self.trainer.callback_metrics.items() if k.startswith("test/")}
+        # the contact metrics beside the baselines of the data folder (`vtp baselines`), and a vision model's gap share
+        comparison, derived = test_comparison(metrics, getattr(self.datamodule, "root", None), self.model.hparams.inputs)
+        metrics.update(derived)
         log_dir = Path(self.trainer.log_dir or ".")
         log_dir.mkdir(parents=True, exist_ok=True)
         (log_dir / "test_metrics.json").write_text(json.dumps(metrics, indent=1, sort_keys=True))
         if self.trainer.is_global_zero:
             print(rmse_table(metrics, self.model.hparams.outputs))
+            if comparison:
+                print(comparison)
             print(f"every metric, per link and per joint too: {log_dir / 'test_metrics.json'}\n")
 
 

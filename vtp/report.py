@@ -25,6 +25,7 @@ import numpy as np
 import optuna
 from optuna.trial import TrialState
 
+from vtp.comparison import BASELINES_FILE, load_baselines, tables
 from vtp.sweep import case_name, open_storage
 
 CASES = ("proprio", "vision_prop", "vision_prop_flow")
@@ -381,6 +382,29 @@ def rmse_markdown(summary: list[dict], spread: str) -> str:
     return "\n".join(lines)
 
 
+def study_data_root(study: optuna.Study, rows: list[dict]) -> Path | None:
+    """The data folder the study trained on: its fixed overrides, else a trial's saved LightningCLI config."""
+    root = (study.user_attrs.get("fixed") or {}).get("data.init_args.root")
+    configs = [Path(r["run_dir"]) / "config.yaml" for r in rows if r["run_dir"]]
+    config = next((c for c in configs if c.is_file()), None)
+    if root is None and config is not None:
+        import yaml
+
+        root = ((yaml.safe_load(config.read_text()) or {}).get("data") or {}).get("init_args", {}).get("root")
+    return Path(root) if root else None
+
+
+def baselines_section(root: Path | None) -> list[str]:
+    """report.md's baseline rows (`vtp baselines` of the study's data folder), or nothing where there are none."""
+    baselines = load_baselines(root)
+    if baselines is None:
+        return []
+    return ["## Baselines on the test split", "",
+            f"From `{root / BASELINES_FILE}` (`vtp baselines`: fitted on {baselines['n_train']} training samples, "
+            f"scored on {baselines['n_test']} test samples); each trial's own contact metrics are in its "
+            "test_metrics.json.", "", tables(baselines), ""]
+
+
 def write_report(storage: str, study_name: str, out: Path, spread: str = "std") -> dict:
     """All report files for one study; returns their paths and the summary."""
     study = optuna.load_study(study_name=study_name, storage=open_storage(storage))
@@ -435,6 +459,7 @@ def write_report(storage: str, study_name: str, out: Path, spread: str = "std") 
         "",
         *[f"- {s}" for s in fig_findings],
         "",
+        *baselines_section(study_data_root(study, rows)),
         "## Table 1: mutual information between latent topology and force",
         "",
         "Cells: ours (the paper's). Encoded MI: mean ± sample std over seeds of MI(distance from the encoded "

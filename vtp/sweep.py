@@ -178,13 +178,27 @@ def _check_space(space: dict) -> dict[str, dict]:
     return out
 
 
+# A definition names classes to build: only Optuna's (or our own) samplers and pruners, so that a sweep file
+# cannot run arbitrary code (`class_path: subprocess.run` did) by naming any other callable.
+CLASS_KINDS = {"sampler": ("samplers", "BaseSampler"), "pruner": ("pruners", "BasePruner")}
+CLASS_PACKAGES = ("optuna.", "optuna_integration.", "vtp.")
+
+
 def _check_class(spec, what: str) -> dict | None:
     if spec is None:
         return None
     if not isinstance(spec, dict) or "class_path" not in spec or set(spec) - {"class_path", "init_args"}:
         raise SweepError(f"study.{what} must be null or {{class_path: ..., init_args: {{...}}}}, got {spec!r}")
-    _import(spec["class_path"])
-    return {"class_path": spec["class_path"], "init_args": dict(spec.get("init_args") or {})}
+    class_path = str(spec["class_path"])
+    module, base = CLASS_KINDS[what]
+    base_class = getattr(getattr(optuna, module), base)
+    if not class_path.startswith(CLASS_PACKAGES):
+        raise SweepError(f"study.{what}.class_path {class_path!r}: a sweep may name only subclasses of "
+                         f"optuna.{module}.{base} from {', '.join(p.rstrip('.') for p in CLASS_PACKAGES)}")
+    cls = _import(class_path)
+    if not (inspect.isclass(cls) and issubclass(cls, base_class)):
+        raise SweepError(f"study.{what}.class_path {class_path!r} is not a subclass of optuna.{module}.{base}")
+    return {"class_path": class_path, "init_args": dict(spec.get("init_args") or {})}
 
 
 def load_sweep(path: str | Path | dict, sets: dict | None = None, storage: str | None = None,
@@ -579,7 +593,9 @@ def run_sweep(sweep: Sweep, retry_failed: bool = False, fail_running: bool = Fal
 
 def _run_sweep(sweep: Sweep, retry_failed: bool, fail_running: bool) -> dict:
     sweep.out.mkdir(parents=True, exist_ok=True)
-    optuna.logging.set_verbosity(optuna.logging.WARNING)  # our own progress line per trial
+    # our own progress line per trial instead of Optuna's warnings, whose tracebacks (a Ctrl-C's too) run to
+    # a hundred lines; a crashed trial keeps its traceback in the user attribute `traceback`
+    optuna.logging.set_verbosity(optuna.logging.ERROR)
     storage = open_storage(sweep.storage, sweep.heartbeat)
     sampler = instantiate(sweep.sampler, search_space={k: s["choices"] for k, s in sweep.space.items()}
                           if sweep.is_grid else None)

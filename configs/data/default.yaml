@@ -1,5 +1,6 @@
 # The paper-scale dataset: 500 episodes x 100 transitions = 50k samples, 40k of them for training.
-# Every key of the scene is listed in vtp/sim/config.py with its unit and default; override any here.
+# The scene is the defaults of vtp/sim/config.py (each key listed there with its unit): a finger that mostly
+# meets 5-7 movable boxes, the ground only grazed. Override any key here; ground_heavy.yaml is the first scene.
 episodes: 500
 steps: 100
 seed: 0

@@ -68,6 +68,10 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
+class InputError(ValueError):
+    """A checkpoint, data folder or option the analysis cannot use: reported in one line."""
+
+
 def default_out(ckpt: Path) -> Path:
     run = ckpt.parent.parent if ckpt.parent.name == "checkpoints" else ckpt.parent
     return run / "analysis" / "generative"
@@ -102,16 +106,22 @@ def run(args: argparse.Namespace) -> dict:
 def _run(args: argparse.Namespace, t_start: float) -> dict:
     probes = [p.strip() for p in args.probes.split(",") if p.strip()]
     if unknown := sorted(set(probes) - set(PROBES)):
-        raise ValueError(f"unknown probes {unknown}; choose from {list(PROBES)}")
+        raise InputError(f"unknown probes {unknown}; choose from {list(PROBES)}")
     paths = [Path(p) for p in args.ckpt_path]
-    models = [load_model(p) for p in paths]
+    try:
+        models = [load_model(p) for p in paths]
+    except (FileNotFoundError, ValueError) as err:  # missing, damaged or refused (not weights-only) checkpoints
+        raise InputError(str(err)) from err
     model = models[0]
     out = Path(args.out) if args.out else default_out(paths[0])
     out.mkdir(parents=True, exist_ok=True)
     keys = set(gen.ANALYSIS_KEYS)
     for m in models:
         keys |= set(keys_for(m.hparams.inputs, m.hparams.outputs))
-    dm = load_datamodule(paths[0], args.data, batch_size=args.batch_size, num_workers=0, extra_keys=tuple(sorted(keys)))
+    try:
+        dm = load_datamodule(paths[0], args.data, batch_size=args.batch_size, num_workers=0, extra_keys=tuple(sorted(keys)))
+    except (FileNotFoundError, ValueError) as err:
+        raise InputError(str(err)) from err
     for m, p in zip(models, paths):
         _check_normalization(m, dm, p)
     progress = not args.no_progress
@@ -301,6 +311,10 @@ def report_markdown(summary: dict) -> str:
 
 def main(argv: list[str]) -> int:
     args = parser().parse_args(argv)
-    summary = run(args)
+    try:
+        summary = run(args)
+    except InputError as err:
+        print(f"vtp analyze generative: error: {err}", file=sys.stderr)
+        return 2
     print(f"vtp analyze generative: {summary['out']}/report.md ({summary['seconds']['total']:.1f} s)")
     return 0

@@ -464,8 +464,8 @@ def main(argv: list[str] | None = None) -> int:
         return _error("perplexities must be > 0")
     from vtp.analysis.loading import load_datamodule, load_model
 
-    model = load_model(args.ckpt_path)
     try:
+        model = load_model(args.ckpt_path)
         dm = load_datamodule(args.ckpt_path, args.data, batch_size=args.batch_size)
     except (FileNotFoundError, ValueError) as err:
         return _error(str(err))

@@ -8,25 +8,31 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from vtp.checkpointing import CheckpointError, read_checkpoint
 from vtp.data.datamodule import ShardDataModule, keys_for
 from vtp.data.normalization import STAT_SHAPES, Normalization
 from vtp.model.module import PerceptionModule
 
 
 def load_model(ckpt_path: str | Path) -> PerceptionModule:
-    path = Path(ckpt_path)
-    if not path.is_file():
-        raise FileNotFoundError(f"checkpoint {path} not found (fit writes them under runs/NAME/version_N/checkpoints/)")
-    hparams = torch.load(path, map_location="cpu", weights_only=False)["hyper_parameters"]
-    # checkpoints from before residual decoding existed decoded s_t+1 directly
-    model = PerceptionModule.load_from_checkpoint(path, map_location="cpu", residual=hparams.get("residual", False))
+    """The model of a `vtp fit` checkpoint, in eval mode, read without unpickling anything but data."""
+    checkpoint = read_checkpoint(ckpt_path)
+    # LightningCLI adds its own "_class_path"/"_instantiator" entries; checkpoints from before residual
+    # decoding existed decoded s_t+1 directly
+    hparams = {k: v for k, v in checkpoint["hyper_parameters"].items() if not k.startswith("_")}
+    hparams.setdefault("residual", False)
+    try:
+        model = PerceptionModule(**hparams)
+        model.load_state_dict(checkpoint["state_dict"])
+    except (TypeError, ValueError, RuntimeError) as err:
+        raise CheckpointError(f"checkpoint {ckpt_path} does not match this vtp's model: {err}") from None
     return model.eval()
 
 
 def load_datamodule(ckpt_path: str | Path, data: str | Path | None = None, batch_size: int = 256,
                     num_workers: int = 0, extra_keys: tuple[str, ...] = ()) -> ShardDataModule:
     """The data module the checkpoint was trained with (or the folder ``data``), decoding what the model needs."""
-    checkpoint = torch.load(ckpt_path, map_location="cpu", weights_only=False)
+    checkpoint = read_checkpoint(ckpt_path)
     saved, hp = checkpoint.get("datamodule_hyper_parameters", {}), checkpoint["hyper_parameters"]
     root = data or saved.get("root")
     if root is None:

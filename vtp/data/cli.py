@@ -1,16 +1,18 @@
-"""`vtp data` (generate shards) and `vtp data preview` (a PNG strip of one episode)."""
+"""`vtp data` (generate shards), `vtp data preview` (a PNG strip of one episode) and `vtp data verify`
+(every shard checked against dataset.json)."""
 
 from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 from vtp.config import ConfigError
 
 
 def _generate(argv: list[str]) -> int:
     from vtp.data.config import load_data_config
-    from vtp.data.writer import clear, generate
+    from vtp.data.writer import PARTS, SimulationError, clear, generate
 
     p = argparse.ArgumentParser(prog="vtp data", description="Simulate the soft finger and write webdataset shards.")
     p.add_argument("--config", help="data config yaml (configs/data/*.yaml); defaults if omitted")
@@ -30,6 +32,15 @@ def _generate(argv: list[str]) -> int:
     except ConfigError as err:
         print(f"vtp data: {err}", file=sys.stderr)
         return 2
+    except SimulationError as err:
+        print(f"vtp data: {err}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        out = Path(a.out)
+        kept = sum((out / PARTS / f"{p.name}.json").is_file() for p in out.glob("*.tar"))
+        print(f"vtp data: interrupted; {kept} finished shards kept in {out}, rerun the same command to resume",
+              file=sys.stderr)
+        return 130
     counts = ", ".join(f"{s} {v['samples']} ({len(v['shards'])} shards)" for s, v in manifest["splits"].items())
     print(f"wrote {a.out}: {counts}; contact share {manifest['contact_share']:.0%}")
     return 0
@@ -45,12 +56,49 @@ def _preview(argv: list[str]) -> int:
     p.add_argument("--episode", type=int, default=None, help="episode index (default: the split's first)")
     p.add_argument("--frames", type=int, default=10)
     a = p.parse_args(argv)
-    path = write_preview(a.data, a.out, split=a.split, episode=a.episode, frames=a.frames)
+    try:
+        path = write_preview(a.data, a.out, split=a.split, episode=a.episode, frames=a.frames)
+    except (OSError, ValueError) as err:  # no folder, a damaged dataset.json, an unknown episode
+        print(f"vtp data preview: {err}", file=sys.stderr)
+        return 2
     print(f"wrote {path}")
+    return 0
+
+
+def _verify(argv: list[str]) -> int:
+    from vtp.data.integrity import verify
+
+    p = argparse.ArgumentParser(
+        prog="vtp data verify",
+        description="Check every shard's sample count and sha256 against dataset.json. "
+                    "Exit 0: all whole; 1: some shard is bad (rerun `vtp data` with the same arguments to replace it); "
+                    "2: no such folder or no readable dataset.json.")
+    p.add_argument("data", help="a `vtp data` output folder")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    a = p.parse_args(argv)
+    try:
+        manifest, bad = verify(a.data, progress=not a.quiet)
+    except (OSError, ValueError) as err:
+        print(f"vtp data verify: {err}", file=sys.stderr)
+        return 2
+    entries = [manifest["splits"][s] for s in manifest["splits"]]
+    total = sum(len(e["shards"]) for e in entries)
+    checked = "sample count and sha256"
+    if any("shard_sha256" not in e for e in entries):
+        checked = "sample count only (this dataset.json, from an older vtp, records no sha256)"
+    for name, problem in bad:
+        print(f"{name}: {problem}")
+    if bad:
+        print(f"vtp data verify: {len(bad)} of {total} shards of {a.data} are bad ({checked}); rerun `vtp data` "
+              "with the same arguments to replace them")
+        return 1
+    print(f"vtp data verify: all {total} shards of {a.data} are whole ({checked})")
     return 0
 
 
 def main(argv: list[str]) -> int:
     if argv and argv[0] == "preview":
         return _preview(argv[1:])
+    if argv and argv[0] == "verify":
+        return _verify(argv[1:])
     return _generate(argv)

@@ -12,7 +12,6 @@ them on the device. ``split_loader`` (the analysis tools, no trainer) yields the
 from __future__ import annotations
 
 import functools
-import json
 import random
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -21,8 +20,10 @@ import lightning.pytorch as pl
 import torch
 from torch.utils.data import DataLoader, IterableDataset, default_collate, get_worker_info
 
+from vtp.data.integrity import ManifestError, read_manifest, value_problem
+from vtp.data.memory import MemoryBatches, rank_and_world, stack_samples
 from vtp.data.normalization import Normalization
-from vtp.data.schema import SCHEMA_VERSION, SPLITS
+from vtp.data.schema import READABLE_SCHEMA_VERSIONS, SPLITS
 from vtp.data.shard_reader import NpyDecoder, ShardFormatError, read_samples
 
 # model-side key -> (file in the shard, normalisation statistics, image?)
@@ -35,29 +36,44 @@ FIELDS = {
     "next_force": ("next_force.npy", "force", False),
     "action": ("action.npy", "action", False),
     "flow": ("flow.npy", "flow", True),
+    # schema 2, the contact partner: the boxes' part of the force (N, force's statistics); the contact metrics
+    # split by partner with them. object_distance.npy is not a batch key: no statistics standardise a distance
+    # (the baselines read it from the shards as it is)
+    "object_force": ("object_force.npy", "force", False),
+    "next_object_force": ("next_object_force.npy", "force", False),
 }
 INPUT_KEYS = {"vision": ["vision"], "proprio": ["proprio"], "force": ["force"]}
 # outputs need their target, and the current value for the persistence baseline
 OUTPUT_KEYS = {"proprio": ["next_proprio", "proprio"], "force": ["next_force", "force"], "flow": ["flow"]}
+# keys an output also takes where the dataset holds them (schema 2): the contact metrics by partner
+PARTNER_KEYS = {"force": ["object_force", "next_object_force"]}
 
 
 class CorruptShardError(RuntimeError):
     """A shard on disk cannot be read: truncated, overwritten, or not in the sample schema."""
 
 
-def keys_for(inputs: list[str], outputs: list[str]) -> list[str]:
+class NonFiniteSampleError(CorruptShardError, FloatingPointError):
+    """A sample holds a NaN, an infinity or an absurd magnitude: the loader stops before the loss does."""
+
+
+def keys_for(inputs: list[str] | None, outputs: list[str] | None, available=None) -> list[str]:
+    """The batch keys a model of these modalities needs; ``available``: the file names the dataset holds
+    (dataset.json's ``keys``), which adds the partner keys of schema 2 where it has them. No modalities:
+    every key the dataset holds."""
+    def held(key: str) -> bool:
+        return available is not None and FIELDS[key][0] in available
+
+    if inputs is None or outputs is None:
+        partner = {k for ks in PARTNER_KEYS.values() for k in ks}
+        return [k for k in FIELDS if k not in partner or held(k)]
     keys = {"action"}
     for m in inputs:
         keys.update(INPUT_KEYS[m])
     for m in outputs:
         keys.update(OUTPUT_KEYS[m])
+        keys.update(k for k in PARTNER_KEYS.get(m, []) if held(k))
     return [k for k in FIELDS if k in keys]
-
-
-def _rank_and_world() -> tuple[int, int]:
-    if torch.distributed.is_available() and torch.distributed.is_initialized():
-        return torch.distributed.get_rank(), torch.distributed.get_world_size()
-    return 0, 1
 
 
 def standardize(batch: dict, norm: Normalization) -> dict:
@@ -84,15 +100,17 @@ class ShardStream(IterableDataset):
     """Samples of a list of shards, decoded (no pickle), as dicts of tensors in their stored dtypes."""
 
     def __init__(self, shards: list[str], keys: list[str], train: bool, samples: int, shuffle_buffer: int = 1000,
-                 seed: int = 0):
+                 seed: int = 0, shard_sizes: list[int] | None = None):
         self.shards, self.keys, self.train = shards, keys, train
+        # samples each shard must hold (dataset.json): one cut at a sample boundary is still a valid tar
+        self.sizes = dict(zip(shards, shard_sizes)) if shard_sizes is not None else {}
         self.samples, self.shuffle_buffer, self.seed = samples, shuffle_buffer, seed
         self.epoch = 0
         self.npy = NpyDecoder()
 
     def _my_shards(self) -> tuple[list[str], int]:
         """This rank's and this worker's shards (disjoint), and how many samples it must yield."""
-        rank, world = _rank_and_world()
+        rank, world = rank_and_world()
         info = get_worker_info()
         worker, workers = (info.id, info.num_workers) if info else (0, 1)
         shards = list(self.shards)
@@ -109,11 +127,12 @@ class ShardStream(IterableDataset):
     def _samples(self, shards: list[str]) -> Iterator[dict]:
         for shard in shards:
             try:
-                yield from read_samples(shard)
+                yield from read_samples(shard, self.sizes.get(shard))
             except (OSError, ShardFormatError) as err:
+                root = Path(shard).parent
                 raise CorruptShardError(
-                    f"shard {shard} cannot be read ({err}); delete it and rerun `vtp data` with the same "
-                    "arguments to write it again (finished shards are kept)"
+                    f"shard {shard} cannot be read ({err}); rerun `vtp data` with the same arguments to replace "
+                    f"it (finished shards are kept), or `vtp data verify {root}` to check every shard"
                 ) from err
 
     def decode(self, raw: dict) -> dict:
@@ -124,12 +143,28 @@ class ShardStream(IterableDataset):
             if name not in raw:
                 raise CorruptShardError(f"sample {raw.get('__key__')} in {raw.get('__url__')} has no {name}")
             try:
-                out[key] = torch.from_numpy(self.npy(raw[name]))
+                array = self.npy(raw[name])
             except ValueError as err:
                 raise CorruptShardError(f"{name} of sample {raw['__key__']} in {raw.get('__url__')}: {err}") from err
+            if array.dtype.kind == "f":
+                problem = value_problem(array)
+                if problem:
+                    raise NonFiniteSampleError(f"{name} of sample {raw['__key__']} in {raw.get('__url__')} {problem}; "
+                                               f"`vtp data verify {Path(raw.get('__url__', '.')).parent}` checks the shards")
+            out[key] = torch.from_numpy(array)
         key = raw["__key__"]
         out["episode"], out["step"] = int(key[2:8]), int(key[9:13])
         return out
+
+    def __len__(self) -> int:
+        """The samples this rank reads in a pass, which Lightning turns into the epoch's steps (the learning-rate
+        schedule, the progress bar); with several loader workers each drops its own last partial batch."""
+        return self.samples // rank_and_world()[1]
+
+    def every_sample(self) -> Iterator[dict]:
+        """Every sample of every shard in stored order, decoded, whatever this process's rank and worker."""
+        for raw in self._samples(self.shards):
+            yield self.decode(raw)
 
     def __iter__(self) -> Iterator[dict]:
         shards, quota = self._my_shards()
@@ -137,7 +172,7 @@ class ShardStream(IterableDataset):
             for raw in self._samples(shards):
                 yield self.decode(raw)
             return
-        rank, _ = _rank_and_world()
+        rank, _ = rank_and_world()
         info = get_worker_info()
         rng = random.Random(hash((self.seed, self.epoch, rank, info.id if info else 0)))
         emitted = 0
@@ -181,27 +216,35 @@ class ShardDataModule(pl.LightningDataModule):
         shuffle_buffer: samples held for shuffling in each training worker.
         keys: batch keys to decode; by default those the model's input and output modalities need.
         seed: seed of the shard and sample shuffles (combined with the epoch).
+        in_memory: read each split once into memory and serve batches sliced from it, in the main process
+            (``num_workers`` and ``shuffle_buffer`` then unused; every epoch a full permutation). Several times
+            faster for small models; data/default needs ~0.5 GB per image modality.
     """
 
     def __init__(self, root: str = "data/small", batch_size: int = 64, num_workers: int = 2,
-                 shuffle_buffer: int = 1000, keys: list[str] | None = None, seed: int = 0):
+                 shuffle_buffer: int = 1000, keys: list[str] | None = None, seed: int = 0, in_memory: bool = False):
         super().__init__()
+        for name, value, least in (("batch_size", batch_size, 1), ("num_workers", num_workers, 0),
+                                   ("shuffle_buffer", shuffle_buffer, 1)):
+            if isinstance(value, bool) or not isinstance(value, int) or value < least:
+                raise ValueError(f"ShardDataModule: {name} must be an integer >= {least}, got {value!r}")
         self.save_hyperparameters()  # stored in checkpoints: the analysis tools find the data again
         self.root = Path(root)
         self.batch_size, self.num_workers = batch_size, num_workers
-        self.shuffle_buffer, self.keys, self.seed = shuffle_buffer, keys, seed
+        self.shuffle_buffer, self.keys, self.seed, self.in_memory = shuffle_buffer, keys, seed, in_memory
+        self._held: dict[str, dict[str, torch.Tensor]] = {}  # split -> stacked tensors (in_memory)
         self.manifest = self._read_manifest()
-        self.normalization = Normalization.from_stats(self.manifest["stats"])
+        try:
+            self.normalization = Normalization.from_stats(self.manifest["stats"])
+        except (KeyError, TypeError, ValueError, RuntimeError) as err:
+            raise ManifestError(f"{self.root / 'dataset.json'} is damaged: its statistics are unreadable ({err}); "
+                                "rerun `vtp data` with the same arguments to write it again") from None
 
     def _read_manifest(self) -> dict:
         path = self.root / "dataset.json"
-        if not self.root.is_dir():
-            raise FileNotFoundError(f"data folder {self.root} does not exist: run `vtp data --out {self.root}` first")
-        if not path.is_file():
-            raise FileNotFoundError(f"{path} not found: {self.root} is not a finished `vtp data` output (rerun it to complete)")
-        manifest = json.loads(path.read_text())
-        if manifest.get("schema_version") != SCHEMA_VERSION:
-            raise ValueError(f"{path}: schema version {manifest.get('schema_version')}, this vtp reads {SCHEMA_VERSION}")
+        manifest = read_manifest(self.root)  # one-line errors naming the file: missing, not JSON, keys missing
+        if manifest.get("schema_version") not in READABLE_SCHEMA_VERSIONS:
+            raise ValueError(f"{path}: schema version {manifest.get('schema_version')}, this vtp reads {list(READABLE_SCHEMA_VERSIONS)}")
         for split in SPLITS:
             missing = [s for s in manifest["splits"][split]["shards"] if not (self.root / s).is_file()]
             if missing:
@@ -212,7 +255,7 @@ class ShardDataModule(pl.LightningDataModule):
         if self.keys is None:
             model = getattr(self.trainer, "lightning_module", None) if self.trainer else None
             hp = getattr(model, "hparams", {})
-            self.keys = keys_for(hp["inputs"], hp["outputs"]) if "inputs" in hp else list(FIELDS)
+            self.keys = keys_for(hp.get("inputs"), hp.get("outputs"), self.manifest.get("keys"))
         unknown = set(self.keys) - set(FIELDS)
         if unknown:
             raise ValueError(f"unknown batch keys {sorted(unknown)}; known: {list(FIELDS)}")
@@ -228,15 +271,27 @@ class ShardDataModule(pl.LightningDataModule):
         if self.keys is None and keys is None:
             self.setup()
         return ShardStream(self.shards(split), keys or self.keys, train=split == "train" and not ordered,
-                           samples=self.samples(split), shuffle_buffer=self.shuffle_buffer, seed=self.seed)
+                           samples=self.samples(split), shuffle_buffer=self.shuffle_buffer, seed=self.seed,
+                           shard_sizes=self.manifest["splits"][split]["shard_sizes"])
 
     def _loader(self, split: str) -> DataLoader:
         train = split == "train"
-        epoch_fn = (lambda: self.trainer.current_epoch) if (train and self.trainer) else (lambda: 0)
-        dataset = self.dataset(split)
+        # the epoch Lightning is about to run: `current_epoch` still reads the previous one on the first epoch of
+        # a fit resumed from an end-of-epoch checkpoint (which then replayed that epoch's sample order)
+        epoch_fn = (lambda: self.trainer.fit_loop.epoch_progress.current.processed) if (train and self.trainer) else (lambda: 0)
         on_gpu = self.trainer is not None and self.trainer.strategy.root_device.type == "cuda"
+        if self.in_memory:
+            batches = MemoryBatches(self.held(split), self.batch_size, train=train, seed=self.seed)
+            return EpochLoader(batches, batch_size=None, num_workers=0, pin_memory=on_gpu, epoch_fn=epoch_fn)
+        dataset = self.dataset(split)
         return EpochLoader(dataset, batch_size=self.batch_size, num_workers=self.num_workers, drop_last=train,
                            persistent_workers=False, pin_memory=on_gpu, epoch_fn=epoch_fn)
+
+    def held(self, split: str) -> dict[str, torch.Tensor]:
+        """``split`` read once, through the checked reader, into stacked tensors of the stored dtypes."""
+        if split not in self._held:
+            self._held[split] = stack_samples(self.dataset(split, ordered=True).every_sample())
+        return self._held[split]
 
     def on_after_batch_transfer(self, batch: dict, dataloader_idx: int) -> dict:
         return standardize(batch, self.normalization)

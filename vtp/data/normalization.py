@@ -8,12 +8,12 @@ can be fed back as the next input without re-normalising.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
 import torch
 
+from vtp.data.integrity import read_manifest  # one-line errors naming the file
 from vtp.data.schema import ACTION_DIM, FORCE_DIM, PROPRIO_DIM
 
 # modality -> number of channels its statistics have
@@ -38,10 +38,7 @@ class Normalization:
 
     @classmethod
     def from_dataset(cls, root: str | Path) -> Normalization:
-        path = Path(root) / "dataset.json"
-        if not path.is_file():
-            raise FileNotFoundError(f"{path} not found: is {root} the output folder of `vtp data`?")
-        return cls.from_stats(json.loads(path.read_text())["stats"])
+        return cls.from_stats(read_manifest(root)["stats"])
 
     @classmethod
     def identity(cls) -> Normalization:

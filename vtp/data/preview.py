@@ -3,20 +3,20 @@
 from __future__ import annotations
 
 import io
-import json
 from pathlib import Path
 
 import numpy as np
 import webdataset as wds
 from matplotlib.figure import Figure
 
+from vtp.data.integrity import read_manifest
 from vtp.viz import flow_to_rgb
 
 FLOW_SCALE_PX = 4.0  # fixed colour-wheel scale, so that frames and datasets compare
 
 
 def read_episode(root: Path, split: str, episode: int | None) -> list[dict]:
-    manifest = json.loads((root / "dataset.json").read_text())
+    manifest = read_manifest(root)
     episodes = manifest["splits"][split]["episodes"]
     episode = episodes[0] if episode is None else episode
     if episode not in episodes:

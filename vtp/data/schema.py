@@ -1,14 +1,23 @@
 """The sample schema: the contract between `vtp data`, the data module and every user.
 
 One webdataset sample is one transition (s_t, a_t, s_t+1), keyed ``ep{episode:06d}t{step:04d}``.
-Units: rad for revolute joints, m for prismatic joints, N for forces, pixels for flow.
+Units: rad for revolute joints, m for prismatic joints, N for forces, m for distances, pixels for flow.
+
+Schema 2 adds the contact partner: ``object_force``/``next_object_force`` are the part of
+``force``/``next_force`` that the movable boxes exert (same per-link mean over the 100 physics steps before
+t; the ground's part is ``force - object_force``), and ``object_distance`` is each link's distance to the
+nearest box at t, clipped to [0, OBJECT_DISTANCE_CLIP]. A schema-1 dataset lacks these three keys.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+# versions the readers accept: a dataset written by an older vtp keeps working without the keys it lacks
+READABLE_SCHEMA_VERSIONS = (1, 2)
+# keys added by each schema version (absent from datasets of older versions)
+ADDED_IN_VERSION = {2: ("object_force.npy", "next_object_force.npy", "object_distance.npy")}
 
 N_FINGER_JOINTS = 20
 N_ARM_JOINTS = 3
@@ -16,6 +25,8 @@ PROPRIO_DIM = N_FINGER_JOINTS + N_ARM_JOINTS
 FORCE_DIM = N_FINGER_JOINTS
 ACTION_DIM = N_ARM_JOINTS
 IMAGE_SIZE = 64
+# object_distance.npy: a link farther than this from every box (or with no box in the scene) reads this (m)
+OBJECT_DISTANCE_CLIP = 0.1
 
 # file key in the shard -> (dtype, shape)
 SAMPLE_KEYS: dict[str, tuple[np.dtype, tuple[int, ...]]] = {
@@ -27,6 +38,10 @@ SAMPLE_KEYS: dict[str, tuple[np.dtype, tuple[int, ...]]] = {
     "next_force.npy": (np.dtype(np.float32), (FORCE_DIM,)),
     "next_rgb.npy": (np.dtype(np.uint8), (IMAGE_SIZE, IMAGE_SIZE, 3)),
     "flow.npy": (np.dtype(np.float16), (IMAGE_SIZE, IMAGE_SIZE, 2)),
+    # schema 2: the contact partner (N from the boxes, per link) and the distance to the boxes (m, per link)
+    "object_force.npy": (np.dtype(np.float32), (FORCE_DIM,)),
+    "next_object_force.npy": (np.dtype(np.float32), (FORCE_DIM,)),
+    "object_distance.npy": (np.dtype(np.float32), (FORCE_DIM,)),
 }
 
 PROPRIO_NAMES = [f"finger_q{i:02d}" for i in range(N_FINGER_JOINTS)] + ["q1", "q2", "q3"]

@@ -93,34 +93,49 @@ def _check_sums(data: memoryview, headers: list[int]) -> None:
             raise ShardFormatError(f"header checksum mismatch at byte {headers[i]} (overwritten?)")
 
 
-def read_samples(path: str | Path) -> Iterator[dict]:
-    """The samples of one shard: ``{"__key__", "__url__", suffix: memoryview}`` each.
-
-    The views share one copy-on-write memory map of the shard, kept open as long as a sample is.
-    """
-    path = str(path)
+def _open(path: str) -> memoryview:
     with open(path, "rb") as f:
         if f.seek(0, 2) == 0:
             raise ShardFormatError("the file is empty")
         # copy-on-write: writable views (torch needs them), pages read only when a member is used
-        view = memoryview(mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_COPY))
-    sample: dict | None = None
+        return memoryview(mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_COPY))
+
+
+def _group(path: str, view: memoryview) -> list[dict]:
+    samples: list[dict] = []
     for name, offset, size in members(view):
         base = name.rsplit("/", 1)[-1]
         stem, dot, suffix = base.partition(".")
         if not dot:
             raise ShardFormatError(f"{path}: member {name!r} has no suffix")
         key = name[: len(name) - len(base)] + stem
-        if sample is None or sample["__key__"] != key:
-            if sample is not None:
-                yield sample
-            sample = {"__key__": key, "__url__": path}
-        suffix = suffix.lower()
+        if not samples or samples[-1]["__key__"] != key:
+            samples.append({"__key__": key, "__url__": path})
+        sample, suffix = samples[-1], suffix.lower()
         if suffix in sample:
             raise ShardFormatError(f"{path}: sample {key} holds {suffix} twice")
         sample[suffix] = view[offset : offset + size]
-    if sample is not None:
-        yield sample
+    return samples
+
+
+def read_samples(path: str | Path, expected: int | None = None) -> Iterator[dict]:
+    """The samples of one shard: ``{"__key__", "__url__", suffix: memoryview}`` each.
+
+    The views share one copy-on-write memory map of the shard, kept open as long as a sample is.
+    With ``expected``, a shard that holds another number of samples raises ShardFormatError before it
+    yields any: a shard cut at a sample boundary is still a valid tar archive.
+    """
+    path = str(path)
+    samples = _group(path, _open(path))
+    if expected is not None and len(samples) != expected:
+        raise ShardFormatError(f"it holds {len(samples)} samples where dataset.json says {expected} (truncated or rewritten?)")
+    yield from samples
+
+
+def count_samples(path: str | Path) -> int:
+    """How many samples a shard holds (its tar headers walked and checksummed; no data read)."""
+    path = str(path)
+    return len(_group(path, _open(path)))
 
 
 class NpyDecoder:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 CONTACT_THRESHOLD_N = 0.01  # total normal force above which a sample counts as "in contact"
+# (with the boxes: when some link's object force is above it; see SampleStats.add)
 
 # Zero means "no motion" / "no contact", so these are scaled, not shifted. Force shares one scale over
 # all links: a per-link std would blow up the rare contact of a link that seldom touches anything.
@@ -12,12 +13,26 @@ ZERO_CENTRED = {"flow", "force"}
 POOLED = {"flow", "force"}
 
 
+# scalar counters beside the moment sums; a part written before they existed (schema 1) lacks them: 0
+PARTNER_FIELDS = ("force_total", "object_force_total", "object_contacts", "object_onsets")
+
+
 class SampleStats:
-    """Per-channel sum and sum of squares of every modality, plus the contact count."""
+    """Per-channel sum and sum of squares of every modality, plus the contact counts.
+
+    The contact partner (schema 2): ``force_total`` and ``object_force_total`` sum the force and its part
+    from the boxes over all links and samples (N, at t); ``object_contacts`` counts the samples where some
+    link's object force exceeds CONTACT_THRESHOLD_N at t, and ``object_onsets`` those with no such link at t
+    but some at t+1.
+    """
 
     def __init__(self):
         self.count = 0
         self.contacts = 0
+        self.force_total = 0.0
+        self.object_force_total = 0.0
+        self.object_contacts = 0
+        self.object_onsets = 0
         self.sums: dict[str, np.ndarray] = {}
         self.squares: dict[str, np.ndarray] = {}
 
@@ -29,6 +44,12 @@ class SampleStats:
     def add(self, sample: dict) -> None:
         self.count += 1
         self.contacts += int(sample["force.npy"].sum() > CONTACT_THRESHOLD_N)
+        self.force_total += float(sample["force.npy"].astype(np.float64).sum())
+        if "object_force.npy" in sample:
+            touching = bool((sample["object_force.npy"] > CONTACT_THRESHOLD_N).any())
+            self.object_force_total += float(sample["object_force.npy"].astype(np.float64).sum())
+            self.object_contacts += int(touching)
+            self.object_onsets += int(not touching and (sample["next_object_force.npy"] > CONTACT_THRESHOLD_N).any())
         self._add("proprio", sample["proprio.npy"][None])
         self._add("force", sample["force.npy"][None])
         self._add("action", sample["action.npy"][None])
@@ -41,6 +62,7 @@ class SampleStats:
     def to_dict(self) -> dict:
         return {
             "count": self.count, "contacts": self.contacts,
+            **{k: getattr(self, k) for k in PARTNER_FIELDS},
             "sums": {k: v.tolist() for k, v in self.sums.items()},
             "squares": {k: v.tolist() for k, v in self.squares.items()},
         }
@@ -51,10 +73,22 @@ class SampleStats:
         for part in parts:
             total.count += part["count"]
             total.contacts += part["contacts"]
+            for k in PARTNER_FIELDS:
+                setattr(total, k, getattr(total, k) + part.get(k, 0))
             for k in part["sums"]:
                 total.sums[k] = total.sums.get(k, 0) + np.array(part["sums"][k])
                 total.squares[k] = total.squares.get(k, 0) + np.array(part["squares"][k])
         return total
+
+    def shares(self) -> dict:
+        """The contact partner's shares, each in [0, 1]: of the force (sum of object force / sum of total
+        force), of the samples in contact with a box, and of the samples that are object-contact onsets."""
+        n = max(self.count, 1)
+        return {
+            "object_force_share": self.object_force_total / self.force_total if self.force_total > 0 else 0.0,
+            "object_contact_share": self.object_contacts / n,
+            "object_onset_share": self.object_onsets / n,
+        }
 
     def mean_std(self) -> dict:
         out = {}

@@ -2,9 +2,10 @@
 
 The bytes on disk depend on the seed alone: episodes are seeded by (seed, episode), simulated in a
 fresh world each, and written in episode order whatever the number of workers. Each shard is written
-under a temporary name and renamed when complete, with its running statistics beside it in
-``.parts/``; a run started again with the same config keeps the finished shards and simulates only
-the episodes that the missing shards need.
+under a temporary name and renamed when complete, with its running statistics and sha256 beside it in
+``.parts/``; a run started again with the same config keeps the finished shards that still match their
+record (sample count and sha256; a damaged or truncated one is deleted and named) and simulates only
+the episodes that the missing shards need. Ctrl-C (KeyboardInterrupt) drops the shard being written.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -22,12 +24,17 @@ from tqdm import tqdm
 import vtp
 from vtp.config import ConfigError, to_dict
 from vtp.data.config import DataConfig
+from vtp.data.integrity import sha256_file, shard_problem, value_problem
 from vtp.data.schema import SAMPLE_KEYS, SCHEMA_VERSION, SPLITS, split_shard_name
 from vtp.data.stats import CONTACT_THRESHOLD_N, SampleStats
 from vtp.sim.scene import Camera
 from vtp.sim.workers import run_episodes
 
 PARTS = ".parts"
+
+
+class SimulationError(RuntimeError):
+    """The simulator produced a sample that cannot be right (NaN, infinity, absurd magnitude)."""
 
 
 @dataclass
@@ -70,7 +77,7 @@ class ShardSink:
 
     def __init__(self, out: Path, shards: list[Shard]):
         self.out, self.shards = out, shards
-        self.done = {s.index for s in shards if (out / s.name).is_file() and (out / PARTS / f"{s.name}.json").is_file()}
+        self.done = {s.index for s in shards if _finished(out, s)}
         self.position = 0
         self.writer = self.stats = self.current = None
 
@@ -86,6 +93,7 @@ class ShardSink:
         self.position += 1
         if shard.index in self.done:
             return
+        _check_values(sample)
         if self.current is None:
             self.current, self.stats = shard, SampleStats()
             self.tmp = self.out / f"{shard.name}.tmp"
@@ -98,10 +106,57 @@ class ShardSink:
     def _finish(self) -> None:
         self.writer.close()
         part = self.out / PARTS / f"{self.current.name}.json"
-        part.write_text(json.dumps(self.stats.to_dict()))
+        # the shard's sha256 beside its statistics (the count is theirs): checked on resume and by `vtp data verify`
+        part.write_text(json.dumps(self.stats.to_dict() | {"sha256": sha256_file(self.tmp)}))
         os.replace(self.tmp, self.out / self.current.name)
         self.done.add(self.current.index)
         self.current = self.writer = None
+
+    def abort(self) -> None:
+        """Drop the shard being written (the run stops): the finished ones stay."""
+        if self.current is not None:
+            self.writer.close()
+            self.tmp.unlink(missing_ok=True)
+            self.current = self.writer = None
+
+
+def _check_values(sample: dict) -> None:
+    for name, value in sample.items():
+        if isinstance(value, np.ndarray) and value.dtype.kind == "f":
+            problem = value_problem(value)
+            if problem:
+                meta = sample.get("meta.json", {})
+                raise SimulationError(
+                    f"episode {meta.get('episode')} step {meta.get('step')}: {name} {problem}; the simulation is "
+                    "unstable with this config (try a larger physics_hz, or less stiffness or damping)"
+                )
+
+
+def _finished(out: Path, shard: Shard) -> bool:
+    """Whether ``shard`` was finished by an earlier run and is still whole and as written.
+
+    A damaged or truncated one is deleted with its part file, so that this run writes it again.
+    """
+    path, part = out / shard.name, out / PARTS / f"{shard.name}.json"
+    if not (path.is_file() and part.is_file()):
+        return False
+    expected = shard.stop - shard.start
+    try:
+        held = json.loads(part.read_text())
+        recorded, sha256 = held["count"], held.get("sha256")  # no sha256: written before vtp recorded it
+    except (ValueError, KeyError, TypeError) as err:
+        problem = f"its record {part} is unreadable ({err})"
+    else:
+        problem = (f"its record says {recorded} samples, {expected} expected" if recorded != expected
+                   else shard_problem(path, expected, sha256))
+    if problem is None:
+        if sha256 is None:
+            part.write_text(json.dumps(held | {"sha256": sha256_file(path)}))
+        return True
+    print(f"vtp data: replacing {shard.name}: {problem}", file=sys.stderr)
+    path.unlink()
+    part.unlink()
+    return False
 
 
 def _check_resume(out: Path, cfg: DataConfig) -> None:
@@ -144,12 +199,18 @@ def generate(cfg: DataConfig, out: str | Path, progress: bool = True) -> dict:
         sink.position = first_sample[eps[0]] if eps else 0
 
     bar = tqdm(total=len(todo) * cfg.steps, unit="sample", desc=f"vtp data -> {out}", disable=not progress, smoothing=0.05)
-    for episode_samples in run_episodes(cfg.sim, cfg.seed, todo, cfg.steps, cfg.workers):
-        split = route[int(episode_samples[0]["meta.json"]["episode"])]
-        for sample in episode_samples:
-            sinks[split].write(sample)
-        bar.update(len(episode_samples))
-    bar.close()
+    try:
+        for episode_samples in run_episodes(cfg.sim, cfg.seed, todo, cfg.steps, cfg.workers):
+            split = route[int(episode_samples[0]["meta.json"]["episode"])]
+            for sample in episode_samples:
+                sinks[split].write(sample)
+            bar.update(len(episode_samples))
+    except BaseException:  # Ctrl-C or a failure: keep the finished shards, drop the ones half written
+        for sink in sinks.values():
+            sink.abort()
+        raise
+    finally:
+        bar.close()
     return write_manifest(out, cfg, episodes, sinks)
 
 
@@ -161,7 +222,9 @@ def write_manifest(out: Path, cfg: DataConfig, episodes: dict, sinks: dict[str, 
         stats[split] = merged
         splits[split] = {
             "episodes": episodes[split], "samples": merged.count, "contact_share": merged.contacts / max(merged.count, 1),
+            **merged.shares(),
             "shards": [s.name for s in sink.shards], "shard_sizes": [s.stop - s.start for s in sink.shards],
+            "shard_sha256": [part["sha256"] for part in parts],
         }
     total = SampleStats.merge([split_stats.to_dict() for split_stats in stats.values()])
     manifest = {
@@ -174,6 +237,9 @@ def write_manifest(out: Path, cfg: DataConfig, episodes: dict, sinks: dict[str, 
         "splits": splits,
         "samples": total.count,
         "contact_share": total.contacts / max(total.count, 1),
+        # the contact partner: share of the force from the boxes, of samples touching a box, of onsets
+        # (no box contact at t, some at t+1); box contact = some link's object force > contact_threshold_N
+        **total.shares(),
         "contact_threshold_N": CONTACT_THRESHOLD_N,
         "stats": stats["train"].mean_std(),  # normalisation comes from the training split only
         "camera": Camera(cfg.sim.camera).matrices(),

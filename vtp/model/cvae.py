@@ -69,8 +69,13 @@ class PerceptionCVAE(nn.Module):
         super().__init__()
         self.inputs = check_modalities("input", inputs, INPUT_MODALITIES)
         self.outputs = check_modalities("output", outputs, OUTPUT_MODALITIES)
+        for name, value in (("latent_dim", latent_dim), ("code_dim", code_dim), ("hidden_dim", hidden_dim)):
+            if value < 1:
+                raise ValueError(f"{name} must be >= 1, got {value}")
         if depth < 1:
             raise ValueError(f"depth must be >= 1 so that fusion and conditioning are non-linear, got {depth}")
+        if not cnn_channels or min(cnn_channels) < 1:
+            raise ValueError(f"cnn_channels must be a non-empty list of positive widths, got {list(cnn_channels)}")
         if not logvar_min < logvar_max:
             raise ValueError(f"logvar_min ({logvar_min}) must be below logvar_max ({logvar_max})")
         self.latent_dim, self.logvar_min, self.logvar_max = latent_dim, logvar_min, logvar_max

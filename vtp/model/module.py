@@ -2,12 +2,16 @@
 
 Batches hold standardised tensors (see vtp.data.normalization); the module keeps the dataset statistics
 as buffers, so a checkpoint can de-normalise on its own. Validation, test and predict use the mean latent.
+Validation and test also score the force prediction by contact regime and as a contact detector
+(vtp.model.contact_metrics: {stage}/force_rmse_onset, {stage}/contact_auroc_onset, ...).
 """
 
 from __future__ import annotations
 
+import functools
+import math
 from collections.abc import Callable, Mapping
-from typing import Any
+from typing import Any, Literal
 
 import lightning.pytorch as L
 import torch
@@ -20,6 +24,7 @@ from torchmetrics.regression import MeanSquaredError
 
 from vtp.data.normalization import STAT_SHAPES, Normalization
 from vtp.data.schema import FORCE_NAMES, PROPRIO_NAMES
+from vtp.model.contact_metrics import ContactMetrics
 from vtp.model.cvae import TARGET_KEYS, CVAEOutput, PerceptionCVAE, take
 from vtp.model.figures import flow_figure, force_figure
 
@@ -66,6 +71,9 @@ class PerceptionModule(L.LightningModule):
         loss_weights: dict[str, float] | None = None,
         lr: float = 1e-3,
         weight_decay: float = 0.0,
+        lr_schedule: Literal["constant", "cosine"] = "cosine",
+        lr_warmup_epochs: int = 0,
+        lr_min_ratio: float = 0.01,
         n_figure_samples: int = 4,
         flow_viz_max: float | None = None,
     ):
@@ -77,6 +85,10 @@ class PerceptionModule(L.LightningModule):
                 val/test losses use `beta` itself so that they compare across epochs).
             free_bits: nats per latent dimension below which the (batch-mean) KL of that dimension is not penalised.
             loss_weights: per output modality weight of its reconstruction MSE; missing ones weigh 1.
+            lr_schedule: "cosine": linear warm-up over `lr_warmup_epochs`, then cosine decay, epoch by epoch, to
+                `lr * lr_min_ratio` in the last of `trainer.max_epochs`; "constant": `lr` throughout. (Per epoch, not
+                per step: a step schedule needs the epoch's length before the fit starts, and asking Lightning for
+                it builds the train loader before a resumed run restores its epoch, which then replayed one.)
             n_figure_samples: samples of the first validation batch drawn in the TensorBoard panels.
             flow_viz_max: flow magnitude (pixels) at full colour saturation; None: 3 x the dataset flow std.
         """
@@ -84,6 +96,9 @@ class PerceptionModule(L.LightningModule):
         self.save_hyperparameters()
         if beta < 0 or free_bits < 0 or kl_warmup_steps < 0:
             raise ValueError(f"beta, free_bits and kl_warmup_steps must be >= 0, got {beta}, {free_bits}, {kl_warmup_steps}")
+        if not lr > 0 or weight_decay < 0 or lr_warmup_epochs < 0 or not 0 <= lr_min_ratio <= 1:
+            raise ValueError(f"need lr > 0, weight_decay >= 0, lr_warmup_epochs >= 0 and 0 <= lr_min_ratio <= 1; got "
+                             f"{lr}, {weight_decay}, {lr_warmup_epochs}, {lr_min_ratio}")
         self.model = PerceptionCVAE(
             inputs, outputs, latent_dim, code_dim, hidden_dim, depth, tuple(cnn_channels), logvar_min, logvar_max,
             residual,
@@ -102,6 +117,11 @@ class PerceptionModule(L.LightningModule):
         self.baseline_rmse = self._per_stage("baseline_rmse", EVAL_STAGES, lambda m: MeanSquaredError(squared=False))
         self.channel_rmse = self._per_stage("channel_rmse", EVAL_STAGES, lambda m: PerChannelRMSE(len(CHANNEL_NAMES[m])))
         self.per_channel_rmse: dict[str, dict[str, list[float]]] = {}  # stage -> modality -> RMSE per channel
+        self.contact: dict[str, ContactMetrics] = {}  # stage -> regime RMSE and contact prediction (force output)
+        if "force" in self.outputs:
+            for stage in EVAL_STAGES:
+                self.contact[stage] = ContactMetrics()
+                setattr(self, f"{stage}_contact", self.contact[stage])
         self._figure_batch: dict[str, tuple[Tensor, Tensor]] | None = None
 
     def _per_stage(self, name: str, stages: tuple[str, ...], make: Callable[[str], Metric]) -> dict[str, nn.ModuleDict]:
@@ -207,13 +227,25 @@ class PerceptionModule(L.LightningModule):
             baseline = torch.zeros_like(true) if m == "flow" else norm.denormalize(m, take(batch, m))
             self.baseline_rmse[stage][m].update(baseline, true)
             self.log(f"{stage}/baseline_rmse_{m}", self.baseline_rmse[stage][m], on_step=False, on_epoch=True, batch_size=n)
+            if m == "force":  # the object's part of the force, where the data has it (schema 2)
+                partner = [norm.denormalize("force", batch[k]) if k in batch else None
+                           for k in ("object_force", "next_object_force")]
+                self.contact[stage].update(pred, baseline, true, *partner)
         return physical
+
+    def _logs_this_step(self, batch_idx: int) -> bool:
+        """Whether this training step logs: the steps Lightning writes (every `log_every_n_steps`) and each
+        epoch's first. A `self.log` call costs ~1 ms on a CPU, and the train RMSE update ~2 ms: more than a
+        proprioception model's whole step; so `train/*` are sampled on those steps (the epoch's train RMSE too)."""
+        every = self.trainer.log_every_n_steps if self._trainer is not None else 1
+        return batch_idx == 0 or (self.global_step + 1) % max(every, 1) == 0
 
     def training_step(self, batch: Mapping[str, Tensor], batch_idx: int) -> Tensor:
         loss, terms, out = self.compute_loss(batch, "train")
-        self._log_step("train", batch, loss, terms)
-        self.log("train/beta", self.beta_at(self.global_step), batch_size=len(take(batch, "action")))
-        self._update_metrics("train", batch, out)
+        if self._logs_this_step(batch_idx):
+            self._log_step("train", batch, loss, terms)
+            self.log("train/beta", self.beta_at(self.global_step), batch_size=len(take(batch, "action")))
+            self._update_metrics("train", batch, out)
         return loss
 
     def _eval_step(self, stage: str, batch: Mapping[str, Tensor]) -> dict[str, tuple[Tensor, Tensor]]:
@@ -251,11 +283,20 @@ class PerceptionModule(L.LightningModule):
             self.per_channel_rmse[stage][m] = values
             self.log_dict({f"{stage}/rmse_{m}/{name}": v for name, v in zip(CHANNEL_NAMES[m], values)})
 
+    def _log_contact(self, stage: str) -> None:
+        metric = self.contact.get(stage)
+        if metric is None or metric.update_count == 0:
+            return
+        values = metric.compute()
+        metric.reset()
+        self.log_dict({f"{stage}/{k}": v for k, v in values.items()})
+
     def on_validation_epoch_start(self) -> None:
         self._figure_batch = None
 
     def on_validation_epoch_end(self) -> None:
         self._log_per_channel("val")
+        self._log_contact("val")
         for m, metric in self.rmse["val"].items():
             if metric.update_count > 0:
                 self.log(f"hp/val_rmse_{m}", metric.compute())
@@ -265,6 +306,7 @@ class PerceptionModule(L.LightningModule):
 
     def on_test_epoch_end(self) -> None:
         self._log_per_channel("test")
+        self._log_contact("test")
 
     def _tensorboard(self) -> TensorBoardLogger | None:
         return next((lg for lg in self.loggers if isinstance(lg, TensorBoardLogger)), None)
@@ -291,4 +333,25 @@ class PerceptionModule(L.LightningModule):
             tb.experiment.add_figure("val/figure_force", force_figure(true, pred, FORCE_NAMES), step, close=True)
 
     def configure_optimizers(self) -> Any:
-        return torch.optim.AdamW(self.parameters(), lr=self.hparams.lr, weight_decay=self.hparams.weight_decay)
+        # fused: one kernel for all parameters instead of a Python loop over ~50 tensors (3 ms a step on a CPU)
+        optimizer = torch.optim.AdamW(self.parameters(), lr=self.hparams.lr, weight_decay=self.hparams.weight_decay,
+                                      fused=True)
+        epochs = self.trainer.max_epochs
+        if self.hparams.lr_schedule == "constant":
+            return optimizer
+        if epochs is None or epochs < 1:  # a fit bounded by max_steps or time only
+            rank_zero_warn("lr_schedule 'cosine' decays over trainer.max_epochs, which is not set: constant lr")
+            return optimizer
+        factor = functools.partial(warmup_cosine, warmup=self.hparams.lr_warmup_epochs, last=epochs - 1,
+                                   floor=self.hparams.lr_min_ratio)
+        scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, factor)
+        return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "epoch"}}
+
+
+def warmup_cosine(epoch: int, warmup: int, last: int, floor: float) -> float:
+    """The learning-rate factor of ``epoch``: linear up to 1 over ``warmup`` epochs, then cosine down to ``floor``
+    in epoch ``last``."""
+    if epoch < warmup:
+        return (epoch + 1) / (warmup + 1)
+    progress = min(1.0, (epoch - warmup) / max(1, last - warmup))
+    return floor + (1 - floor) * 0.5 * (1 + math.cos(math.pi * progress))

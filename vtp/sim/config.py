@@ -40,11 +40,19 @@ class FingerConfig:
 
 @dataclass
 class ArmConfig:
-    # cylindrical workspace: q1 about the vertical axis, q2 height of the arm, q3 radial reach
+    """The cylindrical workspace: q1 about the vertical axis, q2 height of the arm, q3 radial reach.
+
+    The finger hangs 0.32 m below the arm (0.02 m mount + 20 x 0.015 m links), so its tip is at z = q2 - 0.32
+    when straight. The default q2_range (0.30, 0.46) puts the tip between 2 cm "below" the ground (a graze:
+    the finger bends over) and 14 cm above it, i.e. level with the tops of the boxes (8-16 cm): the boxes,
+    not the ground, take most of the force. configs/data/ground_heavy.yaml keeps the first scene's
+    (0.26, 0.46), whose tip reached 6 cm "below" the ground.
+    """
+
     q1_range: tuple[float, float] = (-math.pi / 3, math.pi / 3)
-    q2_range: tuple[float, float] = (0.26, 0.46)
+    q2_range: tuple[float, float] = (0.30, 0.46)
     q3_range: tuple[float, float] = (0.28, 0.56)
-    initial: tuple[float, float, float] = (0.0, 0.45, 0.42)  # the predetermined start configuration
+    initial: tuple[float, float, float] = (0.0, 0.46, 0.42)  # the predetermined start configuration
     max_force: tuple[float, float, float] = (200.0, 500.0, 500.0)  # position-control motor limits
     link_mass: float = 1.0
 
@@ -63,12 +71,23 @@ class ArmConfig:
 
 @dataclass
 class BoxConfig:
-    count: tuple[int, int] = (3, 5)  # min, max boxes per episode
-    half_extent: tuple[float, float] = (0.035, 0.07)
+    """Movable boxes (dynamic, with mass) on the ground, placed at random in the arm's sweep.
+
+    Each box's three half extents are drawn from ``half_extent``; its centre from the ring ``radius`` (the
+    q3 range) and the q1 range, with bounding circles ``min_gap`` apart and clear of the finger's start.
+    Defaults: 5-7 boxes of 8-16 cm sides, covering about a third of the swept sector, so that the finger
+    mostly meets boxes (the first scene had 3-5 boxes of 7-14 cm: configs/data/ground_heavy.yaml).
+    """
+
+    count: tuple[int, int] = (5, 7)  # min, max boxes per episode
+    half_extent: tuple[float, float] = (0.04, 0.08)
     mass: tuple[float, float] = (0.05, 0.3)
     lateral_friction: float = 0.6
     radius: tuple[float, float] = (0.28, 0.56)  # placement ring, inside the reach of the finger
     min_gap: float = 0.02  # between boxes
+    # free space (m) between any box and the finger hanging at the arm's start pose, so that no episode starts
+    # with the finger inside a box; 0 turns the check off (the first scene had none)
+    finger_clearance: float = 0.02
 
     def check(self):
         for name in ("count", "half_extent", "mass", "radius"):
@@ -77,6 +96,8 @@ class BoxConfig:
                 yield name, f"needs 0 <= low <= high, got {lo, hi}"
         if self.half_extent[0] <= 0:
             yield "half_extent", "must be positive"
+        if self.finger_clearance < 0:
+            yield "finger_clearance", "must be non-negative"
 
 
 @dataclass
@@ -105,13 +126,19 @@ class PolicyConfig:
     Each interval the arm moves by at most ``max_step`` toward the current waypoint (plus noise);
     a new uniform waypoint is drawn when the current one is reached or after ``patience`` intervals.
     With probability ``hold_prob`` an interval is a null action (the arm holds still).
+    A share ``low_bias`` of the waypoints has its height drawn in the lower half of q2, and a share
+    ``object_bias`` is drawn over a box: q1 and q3 put the finger above that box's current centre (within
+    ``object_jitter``), so that the finger reaches for boxes, presses on them and pushes them. Defaults:
+    0.6 and 0.7 (the first scene, configs/data/ground_heavy.yaml: 0.5 and 0, uniform over the workspace).
     """
 
     max_step: tuple[float, float, float] = (0.12, 0.03, 0.03)  # rad, m, m per 0.1 s
     noise: tuple[float, float, float] = (0.02, 0.005, 0.005)
     patience: int = 25
     hold_prob: float = 0.05
-    low_bias: float = 0.5  # share of waypoints drawn in the lower half of q2: more contact
+    low_bias: float = 0.6  # share of waypoints drawn in the lower half of q2: more contact
+    object_bias: float = 0.7  # share of waypoints drawn over a box (its current centre, q1 and q3)
+    object_jitter: float = 0.03  # m, uniform offset of such a waypoint from the box centre, in x and in y
 
     def check(self):
         if any(s <= 0 for s in self.max_step):
@@ -120,6 +147,10 @@ class PolicyConfig:
             yield "hold_prob", "is a probability"
         if not 0 <= self.low_bias <= 1:
             yield "low_bias", "is a probability"
+        if not 0 <= self.object_bias <= 1:
+            yield "object_bias", "is a probability"
+        if self.object_jitter < 0:
+            yield "object_jitter", "must be non-negative"
 
 
 @dataclass

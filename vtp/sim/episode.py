@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet as pb
 
+from vtp.data.schema import OBJECT_DISTANCE_CLIP
 from vtp.sim.config import SimConfig
 from vtp.sim.flow import exact_flow, farneback_flow, scene_poses
 from vtp.sim.policy import WaypointPolicy
@@ -18,6 +19,8 @@ from vtp.sim.scene import Box, Camera, add_boxes, add_ground, configure_physics
 class Observation:
     proprio: np.ndarray  # [23] float32
     force: np.ndarray  # [20] float32, mean over the interval before this observation
+    object_force: np.ndarray  # [20] float32, the part of ``force`` that the boxes exert (ground = force - object)
+    object_distance: np.ndarray  # [20] float32, each link's distance to the nearest box, clipped
     rgb: np.ndarray  # [64, 64, 3] uint8
     depth: np.ndarray
     seg: np.ndarray
@@ -48,27 +51,55 @@ class Simulation:
         configure_physics(self.client, self.cfg)
         self.ground = add_ground(self.client)
         self.robot = Robot(self.client, self.cfg.arm, self.cfg.finger)
-        self.boxes = add_boxes(self.client, self.cfg.boxes, self.cfg.arm.q1_range, rng)
+        q1, _, q3 = self.cfg.arm.initial
+        start = (q3 * np.cos(q1), q3 * np.sin(q1), self.cfg.finger.link_radius)  # the hanging finger's footprint
+        self.boxes = add_boxes(self.client, self.cfg.boxes, self.cfg.arm.q1_range, rng, keep_clear=start)
         self.command = np.array(self.cfg.arm.initial, dtype=np.float64)
 
-    def step_interval(self, steps: int) -> np.ndarray:
-        """Advance ``steps`` physics steps; return the per-link normal force averaged over them (N)."""
-        robot, client = self.robot, self.client
+    def box_positions(self) -> list[tuple[float, float]]:
+        """The boxes' (x, y) now (m): what the policy reaches for."""
+        return [pb.getBasePositionAndOrientation(b.uid, physicsClientId=self.client)[0][:2] for b in self.boxes]
+
+    def step_forces(self, steps: int) -> tuple[np.ndarray, np.ndarray]:
+        """Advance ``steps`` physics steps; return the per-link normal force averaged over them (N), in total
+        and from the boxes alone. One getContactPoints per step, split by the partner body: the ground's
+        share is the total minus the boxes'. Both sums add the same non-negative terms in the same order, so
+        the object force never exceeds the total, bit for bit."""
+        robot, client, ground = self.robot, self.client, self.ground
         first = robot.finger_joints[0]
         force = np.zeros(self.cfg.finger.n_links)
+        from_objects = np.zeros(self.cfg.finger.n_links)
         for _ in range(steps):
             robot.apply_springs()
             pb.stepSimulation(physicsClientId=client)
             for contact in pb.getContactPoints(bodyA=robot.uid, physicsClientId=client):
                 force[contact[3] - first] += contact[9]
-        return (force / steps).astype(np.float32)
+                if contact[2] != ground:
+                    from_objects[contact[3] - first] += contact[9]
+        return (force / steps).astype(np.float32), (from_objects / steps).astype(np.float32)
 
-    def observe(self, force: np.ndarray) -> Observation:
+    def step_interval(self, steps: int) -> np.ndarray:
+        """Advance ``steps`` physics steps; return the per-link normal force averaged over them (N)."""
+        return self.step_forces(steps)[0]
+
+    def object_distance(self) -> np.ndarray:
+        """Each finger link's distance (m) to the nearest box now, clipped to [0, OBJECT_DISTANCE_CLIP]:
+        one getClosestPoints per box (it answers for every link), 0 where a link touches or penetrates."""
+        robot, first, n = self.robot, self.robot.finger_joints[0], self.cfg.finger.n_links
+        dist = np.full(n, OBJECT_DISTANCE_CLIP)
+        for box in self.boxes:
+            for point in pb.getClosestPoints(box.uid, robot.uid, OBJECT_DISTANCE_CLIP, physicsClientId=self.client):
+                link = point[4] - first  # linkIndexB; the arm's links (below ``first``) are skipped
+                if 0 <= link < n:
+                    dist[link] = min(dist[link], point[8])
+        return np.clip(dist, 0.0, OBJECT_DISTANCE_CLIP).astype(np.float32)
+
+    def observe(self, forces: tuple[np.ndarray, np.ndarray]) -> Observation:
         rgb, depth, seg = self.camera.render(self.client)
         robot = self.robot
         poses = scene_poses(self.client, robot.uid, list(range(pb.getNumJoints(robot.uid, physicsClientId=self.client))), [self.ground] + [b.uid for b in self.boxes])
         boxes = [pb.getBasePositionAndOrientation(b.uid, physicsClientId=self.client) for b in self.boxes]
-        return Observation(robot.proprio(), force, rgb, depth, seg, poses, boxes)
+        return Observation(robot.proprio(), *forces, self.object_distance(), rgb, depth, seg, poses, boxes)
 
     def flow(self, obs: Observation, nxt: Observation) -> np.ndarray:
         if self.cfg.flow == "farneback":
@@ -79,11 +110,11 @@ class Simulation:
         """Yield ``steps`` transitions (dicts in the sample schema) of one episode."""
         rng = episode_rng(seed, episode)
         self.reset(rng)
-        policy = WaypointPolicy(self.cfg.arm, self.cfg.policy, rng)
+        policy = WaypointPolicy(self.cfg.arm, self.cfg.policy, rng, targets=self.box_positions)
         interval, dt = self.cfg.substeps, 1.0 / self.cfg.log_hz
         settle = self.cfg.settle_steps
-        self.step_interval(settle - interval)
-        obs = self.observe(self.step_interval(interval))
+        self.step_forces(settle - interval)
+        obs = self.observe(self.step_forces(interval))
         scene = {
             "boxes": [{"half_extents": list(b.half_extents), "mass": b.mass} for b in self.boxes],
             "camera": self.camera.matrices(),
@@ -92,15 +123,18 @@ class Simulation:
             action = policy(self.command)
             self.command = self.command + action
             self.robot.command(self.command, duration=dt)
-            nxt = self.observe(self.step_interval(interval))
+            nxt = self.observe(self.step_forces(interval))
             yield {
                 "__key__": f"ep{episode:06d}t{t:04d}",
                 "proprio.npy": obs.proprio,
                 "force.npy": obs.force,
+                "object_force.npy": obs.object_force,
+                "object_distance.npy": obs.object_distance,
                 "rgb.npy": obs.rgb,
                 "action.npy": action,
                 "next_proprio.npy": nxt.proprio,
                 "next_force.npy": nxt.force,
+                "next_object_force.npy": nxt.object_force,
                 "next_rgb.npy": nxt.rgb,
                 "flow.npy": self.flow(obs, nxt).astype(np.float16),
                 "meta.json": {

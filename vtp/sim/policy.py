@@ -2,16 +2,21 @@
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable
+
 import numpy as np
 
 from vtp.sim.config import ArmConfig, PolicyConfig
 
 
 class WaypointPolicy:
-    def __init__(self, arm: ArmConfig, cfg: PolicyConfig, rng: np.random.Generator):
+    def __init__(self, arm: ArmConfig, cfg: PolicyConfig, rng: np.random.Generator,
+                 targets: Callable[[], list[tuple[float, float]]] | None = None):
+        """``targets`` gives the boxes' (x, y) now; ``cfg.object_bias`` of the waypoints are drawn over them."""
         self.low = np.array([arm.q1_range[0], arm.q2_range[0], arm.q3_range[0]])
         self.high = np.array([arm.q1_range[1], arm.q2_range[1], arm.q3_range[1]])
-        self.cfg, self.rng = cfg, rng
+        self.cfg, self.rng, self.targets = cfg, rng, targets
         self.max_step, self.noise = np.array(cfg.max_step), np.array(cfg.noise)
         self.waypoint, self.age = self._draw(), 0
 
@@ -19,6 +24,16 @@ class WaypointPolicy:
         point = self.rng.uniform(self.low, self.high)
         if self.rng.random() < self.cfg.low_bias:  # press down: most contacts happen low
             point[1] = self.rng.uniform(self.low[1], (self.low[1] + self.high[1]) / 2)
+        # reach for a box: the waypoint's q1 and q3 put the finger over a box's current centre, plus a jitter
+        # of up to object_jitter (m) each way; its height stays the draw above. No draw at all when the bias
+        # is 0, so that a scene without it replays the random stream of the plain policy.
+        if self.cfg.object_bias > 0 and self.targets is not None and self.rng.random() < self.cfg.object_bias:
+            targets = self.targets()
+            if targets:
+                x, y = targets[int(self.rng.integers(len(targets)))]
+                x, y = np.array([x, y]) + self.rng.uniform(-self.cfg.object_jitter, self.cfg.object_jitter, size=2)
+                point[0], point[2] = math.atan2(y, x), math.hypot(x, y)
+                point = np.clip(point, self.low, self.high)
         return point
 
     def __call__(self, command: np.ndarray) -> np.ndarray:

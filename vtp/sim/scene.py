@@ -38,10 +38,16 @@ def add_ground(client: int) -> int:
     return pb.createMultiBody(0, col, vis, basePosition=(0, 0, -half[2]), physicsClientId=client)
 
 
-def add_boxes(client: int, cfg: BoxConfig, q1_range: tuple[float, float], rng: np.random.Generator) -> list[Box]:
-    """Place a random number of boxes on the ground, inside the finger's reach and not overlapping."""
+def add_boxes(client: int, cfg: BoxConfig, q1_range: tuple[float, float], rng: np.random.Generator,
+              keep_clear: tuple[float, float, float] | None = None) -> list[Box]:
+    """Place a random number of boxes on the ground, inside the finger's reach and not overlapping.
+
+    ``keep_clear`` (x, y, radius): a disc, the hanging finger at the arm's start, that no box may overlap
+    (with ``cfg.finger_clearance`` to spare; a clearance of 0 turns the check off)."""
     boxes: list[Box] = []
     placed: list[tuple[float, float, float]] = []  # x, y, bounding radius
+    if keep_clear is not None and cfg.finger_clearance > 0:
+        placed.append((keep_clear[0], keep_clear[1], keep_clear[2] + cfg.finger_clearance - cfg.min_gap))
     count = int(rng.integers(cfg.count[0], cfg.count[1] + 1))
     for index in range(count):
         for _ in range(100):

@@ -1,0 +1,109 @@
+"""`vtp baselines` on the tiny real shards, and its rows beside a model in `vtp fit --test_after_fit true`."""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+
+import numpy as np
+import optuna
+import pytest
+import webdataset as wds
+from test_contact_metrics import assert_matches, reference_metrics
+
+from vtp import report
+from vtp.baselines import read_split
+from vtp.cli import main
+from vtp.comparison import NO_PARTNER
+from vtp.data.datamodule import ShardDataModule
+
+from conftest import fit_args
+
+LABELS = ["persistence (s_t+1 = s_t)", "mean training force", "Ridge", "MLP (256, 256)", "privileged MLP (256, 256)",
+          "HistGradientBoosting contact (blind)", "HistGradientBoosting contact (privileged)"]
+SCHEMA2 = ("object_force.npy", "next_object_force.npy", "object_distance.npy")
+
+
+@pytest.fixture(scope="module")
+def baselines_of_tiny(tiny_data, tmp_path_factory):
+    out = tmp_path_factory.mktemp("baselines")
+    assert main(["baselines", "--data", str(tiny_data), "--out", str(out)]) == 0
+    return out
+
+
+def schema1_copy(src, dest):
+    """The tiny data as a schema-1 dataset: the partner keys gone from the shards and from dataset.json."""
+    shutil.copytree(src, dest)
+    for shard in dest.glob("*.tar"):
+        samples = list(wds.tarfile_samples([{"url": str(shard)}]))
+        with wds.TarWriter(str(shard)) as w:
+            for s in samples:
+                w.write({k: v for k, v in s.items() if not k.startswith("__") and k not in SCHEMA2} | {"__key__": s["__key__"]})
+    manifest = json.loads((dest / "dataset.json").read_text())
+    manifest["schema_version"] = 1
+    manifest["keys"] = {k: v for k, v in manifest["keys"].items() if k not in SCHEMA2}
+    (dest / "dataset.json").write_text(json.dumps(manifest))
+    return dest
+
+
+def test_baselines_write_json_and_markdown_with_every_row(baselines_of_tiny, tiny_data):
+    result = json.loads((baselines_of_tiny / "baselines.json").read_text())
+    md = (baselines_of_tiny / "baselines.md").read_text()
+    assert [m["label"] for m in result["models"].values()] == LABELS
+    dm = ShardDataModule(str(tiny_data), num_workers=0)
+    assert result["n_test"] == dm.samples("test") and result["n_train"] == dm.samples("train")
+    partner = "object_force.npy" in dm.manifest["keys"]
+    assert result["partner"] == partner
+    for name, spec in result["models"].items():
+        m = spec["metrics"]
+        assert math.isfinite(m["contact_f1"]) and 0 <= m["contact_f1"] <= 1, name
+        if spec["kind"] == "regressor":
+            assert math.isfinite(m["rmse_force"]) and ("force_rmse_object" in m) == (partner and m["n_object"] > 0)
+    assert all(f"| {label} |" in md for label in LABELS)
+    assert ("per-partner metrics need a schema-2 dataset" in md) != partner
+    # the numbers are the model's metric code on the shards: persistence against a numpy reference
+    test = read_split(dm, "test")
+    persistence = result["models"]["persistence"]["metrics"]
+    assert persistence["rmse_force"] == pytest.approx(float(np.sqrt(np.mean((test["force"] - test["next_force"]) ** 2))))
+    reference = reference_metrics(test["force"], test["force"], test["next_force"], test.get("object_force"),
+                                  test.get("next_object_force"))
+    assert_matches({k: v for k, v in persistence.items() if k in reference}, reference)
+
+
+def test_schema1_data_and_max_train(tiny_data, tmp_path, capsys):
+    data = schema1_copy(tiny_data, tmp_path / "schema1")
+    assert main(["baselines", "--data", str(data), "--max_train", "30"]) == 0
+    out = capsys.readouterr().out
+    assert out.count("] ") == len(LABELS) and "30 of 48 training samples" in out  # one line per model fitted
+    result = json.loads((data / "baselines.json").read_text())
+    assert result["n_train"] == 30 and not result["partner"]
+    assert not any(k.endswith(("_object", "_ground")) for m in result["models"].values() for k in m["metrics"])
+    assert "object_distance" not in " ".join(result["features"]["privileged"])
+    assert NO_PARTNER in (data / "baselines.md").read_text()
+    assert main(["baselines", "--data", str(tmp_path / "nowhere")]) == 2
+
+
+def test_fit_prints_the_baseline_rows_and_the_gap_share(tiny_data, tmp_path, capsys):
+    data = tmp_path / "data"
+    shutil.copytree(tiny_data, data)
+    assert main(["baselines", "--data", str(data)]) == 0
+    capsys.readouterr()
+    main(fit_args("vision_prop", data, tmp_path / "run", "--trainer.max_epochs", "1", "--test_after_fit", "true"))
+    out = capsys.readouterr().out
+    for label in LABELS:
+        assert f"| {label} |" in out
+    assert "| **this model** | vision, proprio, action |" in out and "persistence RMSE" in out
+    assert "blind → privileged gap" in out
+    metrics = json.loads(next((tmp_path / "run").rglob("test_metrics.json")).read_text())
+    for key in ("test/force_rmse_sustained", "test/contact_f1_onset", "test/contact_precision", "test/n_onset"):
+        assert key in metrics and math.isfinite(metrics[key])
+
+
+def test_report_shows_the_baselines_of_the_study_data(baselines_of_tiny):
+    study = optuna.create_study()
+    study.set_user_attr("fixed", {"data.init_args.root": str(baselines_of_tiny)})
+    root = report.study_data_root(study, [])
+    section = "\n".join(report.baselines_section(root))
+    assert all(f"| {label} |" in section for label in LABELS) and "## Baselines on the test split" in section
+    assert report.baselines_section(None) == [] and report.baselines_section(baselines_of_tiny / "nothing") == []

@@ -1,0 +1,120 @@
+"""Checkpoints and runs under hostile or damaged conditions: refused payloads, a true last.ckpt, exact resume."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from vtp.cli import main
+from vtp.data.datamodule import ShardDataModule
+from vtp.predictions import load_predictions
+
+from conftest import CONF, fit_args
+
+TESTS = Path(__file__).parent
+
+
+class Payload:
+    """Unpickling this runs a shell command: what a hostile checkpoint holds."""
+
+    def __init__(self, marker: Path):
+        self.marker = marker
+
+    def __reduce__(self):
+        return os.system, (f"touch {self.marker}",)
+
+
+def vtp_process(args: list[str], **kw) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "vtp.cli", *args], capture_output=True, text=True, **kw)
+
+
+@pytest.mark.parametrize("analysis", ["latent", "generative"])
+def test_a_checkpoint_holding_code_is_refused_not_run(analysis, tmp_path):
+    marker = tmp_path / "pwned"
+    evil = tmp_path / "evil.ckpt"
+    torch.save({"state_dict": {}, "hyper_parameters": {"latent_dim": Payload(marker)}}, evil)
+    proc = vtp_process(["analyze", analysis, "--ckpt_path", str(evil), "--out", str(tmp_path / "out")])
+    assert proc.returncode == 2, proc.stderr
+    assert not marker.exists()
+    assert "refuses to unpickle" in proc.stderr and str(evil) in proc.stderr
+    assert "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_a_damaged_checkpoint_gives_one_line(tmp_path):
+    broken = tmp_path / "broken.ckpt"
+    broken.write_bytes(b"not a checkpoint")
+    proc = vtp_process(["analyze", "latent", "--ckpt_path", str(broken)])
+    assert proc.returncode == 2 and "cannot be read" in proc.stderr and "Traceback" not in proc.stderr
+
+
+@pytest.mark.parametrize("key, value, message", [
+    ("latent_dim", "0", "latent_dim must be >= 1, got 0"),
+    ("latent_dim", "-3", "latent_dim must be >= 1, got -3"),
+    ("hidden_dim", "0", "hidden_dim must be >= 1, got 0"),
+])
+def test_bad_model_sizes_fail_in_one_line(key, value, message, tiny_data, tmp_path):
+    proc = vtp_process([*fit_args("proprio", tiny_data, tmp_path), f"--model.init_args.{key}", value])
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert proc.stderr.strip().splitlines()[-1] == f"vtp fit: error: {message}"  # after Lightning's "Seed set to 0"
+
+
+def test_last_checkpoint_is_the_last_epoch_and_predict_writes_its_predictions(tiny_data, tmp_path, capsys):
+    main(fit_args("proprio", tiny_data, tmp_path, "--trainer.max_epochs", "4"))
+    last = torch.load(tmp_path / "checkpoints" / "last.ckpt", weights_only=True)
+    assert last["epoch"] == 3  # whatever epoch was best
+    assert len(list((tmp_path / "checkpoints").glob("best-*.ckpt"))) == 1
+
+    out = tmp_path / "predictions.npz"
+    main(["predict", "--config", str(CONF / "proprio.yaml"), "--data.init_args.root", str(tiny_data),
+          "--trainer.logger.init_args.save_dir", str(tmp_path / "predict"),
+          "--ckpt_path", str(tmp_path / "checkpoints" / "last.ckpt"), "--predictions", str(out)])
+    assert str(out) in capsys.readouterr().out
+    predictions = load_predictions(out)
+    dm = ShardDataModule(root=str(tiny_data))
+    n = dm.samples("test")
+    assert predictions["next_force"].shape == (n, 20) and predictions["next_proprio"].shape == (n, 23)
+    assert predictions["encoded"].shape == (n, 8) and predictions["conditioned"].shape == (n, 8)
+    test_episodes = set(dm.manifest["splits"]["test"]["episodes"])
+    assert len(set(predictions["key"])) == n and set(predictions["episode"]) <= test_episodes
+    assert np.isfinite(predictions["next_force"]).all()
+
+
+def fit_process(data: Path, run_dir: Path, *extra: str, kill_after_epoch: int | None = None) -> int:
+    """A real `vtp fit` process (one torch thread, so every run computes alike); optionally SIGKILLed by
+    tests/killer.py at the end of an epoch, after that epoch's last.ckpt is written."""
+    env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=os.pathsep.join([str(TESTS), os.environ.get("PYTHONPATH", "")]))
+    args = fit_args("proprio", data, run_dir, "--trainer.max_epochs", "4", "--data.init_args.num_workers", "1", *extra)
+    if kill_after_epoch is not None:
+        args += ["--trainer.callbacks+=killer.KillAfterEpoch", f"--trainer.callbacks.epoch={kill_after_epoch}"]
+    return subprocess.run([sys.executable, "-m", "vtp.cli", *args], env=env, capture_output=True, timeout=600).returncode
+
+
+def test_a_killed_fit_resumed_from_last_ckpt_ends_as_an_uninterrupted_run(tiny_data, tmp_path):
+    assert fit_process(tiny_data, tmp_path / "whole") == 0
+    assert fit_process(tiny_data, tmp_path / "killed", kill_after_epoch=1) == -9
+    killed = tmp_path / "killed" / "checkpoints" / "last.ckpt"
+    assert torch.load(killed, weights_only=True)["epoch"] == 1
+    assert fit_process(tiny_data, tmp_path / "killed", "--ckpt_path", str(killed)) == 0
+
+    whole = torch.load(tmp_path / "whole" / "checkpoints" / "last.ckpt", weights_only=True)
+    resumed = torch.load(killed, weights_only=True)
+    assert (resumed["epoch"], resumed["global_step"]) == (whole["epoch"], whole["global_step"]) == (3, whole["global_step"])
+    for name, tensor in whole["state_dict"].items():
+        assert torch.equal(tensor, resumed["state_dict"][name]), name
+
+
+def test_a_fit_resumed_from_its_run_folder_logs_into_it(tiny_data, tmp_path):
+    """runs/NAME/version_N/checkpoints/last.ckpt: the resumed fit continues version_N, not a new version."""
+    args = ["fit", "--config", str(CONF / "proprio.yaml"), "--data.init_args.root", str(tiny_data),
+            "--trainer.logger.init_args.save_dir", str(tmp_path)]
+    main([*args, "--trainer.max_epochs", "1"])
+    last = tmp_path / "proprio" / "version_0" / "checkpoints" / "last.ckpt"
+    main([*args, "--trainer.max_epochs", "2", "--ckpt_path", str(last)])
+    assert [p.name for p in (tmp_path / "proprio").iterdir()] == ["version_0"]
+    assert torch.load(last, weights_only=True)["epoch"] == 1

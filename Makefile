@@ -80,6 +80,7 @@ bench: install ## the benchmarks, each printing its ratio against its reference
 	$(VENV)/bin/python benchmarks/bench_sim.py
 	$(VENV)/bin/python benchmarks/bench_loader.py --data $(DATA)
 	$(VENV)/bin/python benchmarks/bench_latency.py
+	$(VENV)/bin/python benchmarks/bench_train.py --data $(DATA)
 
 tensorboard: install ## TensorBoard over every run
 	$(VENV)/bin/tensorboard --logdir runs

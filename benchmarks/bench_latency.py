@@ -14,12 +14,11 @@ import time
 
 import torch
 
+from vtp.cases import CASES
 from vtp.model.module import PerceptionModule
 
 PAPER_MS = 78.0
 TARGET_MS = 2.0
-CASES = {"proprio": (["proprio"], ["proprio", "force"]), "vision_prop": (["vision", "proprio"], ["proprio", "force"]),
-         "vision_prop_flow": (["vision", "proprio"], ["proprio", "force", "flow"])}
 
 
 def batch_of(n: int) -> dict:
@@ -55,7 +54,7 @@ def main() -> None:
     torch.set_num_threads(1)
     print(f"one CPU thread, eval mode, latent 64; paper: {PAPER_MS:g} ms per prediction")
     for name, (inputs, outputs) in CASES.items():
-        model = PerceptionModule(inputs=inputs, outputs=outputs).eval()
+        model = PerceptionModule(inputs=list(inputs), outputs=list(outputs)).eval()
         best, typical = (t * 1e3 for t in per_call_seconds(model, batch_of(1), a.repeats))
         batched = a.batch / per_call_seconds(model, batch_of(a.batch), max(5, a.repeats // 30))[0]
         flag = f"target < {TARGET_MS:g} ms: {'met' if best < TARGET_MS else 'MISSED'}" if name == "vision_prop" else ""

@@ -12,11 +12,11 @@ import pytest
 import webdataset as wds
 from test_contact_metrics import assert_matches, reference_metrics
 
-from vtp import report
 from vtp.baselines import read_split
 from vtp.cli import main
 from vtp.comparison import NO_PARTNER
 from vtp.data.datamodule import ShardDataModule
+from vtp.study.report import baselines_section, study_data_root
 
 from conftest import fit_args
 
@@ -103,7 +103,7 @@ def test_fit_prints_the_baseline_rows_and_the_gap_share(tiny_data, tmp_path, cap
 def test_report_shows_the_baselines_of_the_study_data(baselines_of_tiny):
     study = optuna.create_study()
     study.set_user_attr("fixed", {"data.init_args.root": str(baselines_of_tiny)})
-    root = report.study_data_root(study, [])
-    section = "\n".join(report.baselines_section(root))
+    root = study_data_root(study, [])
+    section = "\n".join(baselines_section(root))
     assert all(f"| {label} |" in section for label in LABELS) and "## Baselines on the test split" in section
-    assert report.baselines_section(None) == [] and report.baselines_section(baselines_of_tiny / "nothing") == []
+    assert baselines_section(None) == [] and baselines_section(baselines_of_tiny / "nothing") == []

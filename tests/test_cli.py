@@ -84,10 +84,15 @@ def test_nan_loss_fails_with_a_clear_message(tiny_data, tmp_path):
                 buf = io.BytesIO()
                 np.save(buf, np.full(20, np.nan, dtype=np.float32))
                 w.write({k: v for k, v in s.items() if not k.startswith("__")} | {"__key__": s["__key__"], "next_force.npy": buf.getvalue()})
-    with pytest.raises(FloatingPointError, match="next_force"):
-        main(fit_args("proprio", data, tmp_path / "run"))
+    # read by two loader workers: the error comes back from a worker process, still one line naming the sample
+    proc = subprocess.run([sys.executable, "-m", "vtp.cli", *fit_args("proprio", data, tmp_path / "run"),
+                           "--data.init_args.num_workers", "2"], capture_output=True, text=True)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    last = proc.stderr.strip().splitlines()[-1]
+    assert last.startswith("vtp fit: error: next_force.npy of sample ep") and "train-" in last and "nan" in last.lower()
 
 
+@pytest.mark.slow
 def test_ddp_ranks_read_disjoint_samples(tiny_data, tmp_path):
     audit = tmp_path / "audit"
     args = fit_args("proprio", tiny_data, tmp_path, "--trainer.strategy", "ddp", "--trainer.devices", "2",
@@ -99,3 +104,18 @@ def test_ddp_ranks_read_disjoint_samples(tiny_data, tmp_path):
     ranks = [set(map(tuple, json.loads((audit / f"samples_rank{r}_epoch0.json").read_text()))) for r in (0, 1)]
     assert ranks[0] and ranks[1] and not ranks[0] & ranks[1]
     assert len(ranks[0]) == len(ranks[1])
+
+
+def test_a_shard_cut_at_a_sample_boundary_stops_fit_in_one_line(tiny_data, tmp_path):
+    data = tmp_path / "cut_data"
+    shutil.copytree(tiny_data, data)
+    shard = data / "val-000000.tar"
+    samples = list(wds.tarfile_samples([{"url": str(shard)}]))
+    with wds.TarWriter(str(shard)) as w:  # a valid tar with its last sample gone
+        for s in samples[:-1]:
+            w.write({k: v for k, v in s.items() if not k.startswith("__")} | {"__key__": s["__key__"]})
+    proc = subprocess.run([sys.executable, "-m", "vtp.cli", *fit_args("proprio", data, tmp_path / "run")],
+                          capture_output=True, text=True)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    last = proc.stderr.strip().splitlines()[-1]
+    assert last.startswith("vtp fit: error: shard ") and "val-000000.tar" in last and "dataset.json says" in last

@@ -196,6 +196,7 @@ def test_impossible_loader_settings_are_one_line(tiny_data, tmp_path, capsys, op
         ShardDataModule(str(tiny_data), **{option: int(value)})
 
 
+@pytest.mark.slow
 def test_ctrl_c_keeps_finished_shards_and_the_rerun_completes_them(tiny_data, tmp_path):
     out = tmp_path / "d"
     env = dict(os.environ, OMP_NUM_THREADS="1")

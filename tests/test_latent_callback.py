@@ -12,16 +12,15 @@ import torch
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 from vtp.analysis.callbacks import LatentSpaceMonitor
-from vtp.analysis.latent_report import (
-    FIGURE_FILES,
+from vtp.analysis.latent_report import FIGURE_FILES, analyze_latent, default_out_dir
+from vtp.analysis.loading import (
     MissingForce,
     analysis_keys,
-    analyze_latent,
     collect_latents,
-    default_out_dir,
+    load_datamodule,
+    load_model,
     ordered_batches,
 )
-from vtp.analysis.loading import load_datamodule, load_model
 from vtp.cli import main
 
 from conftest import fit_args
@@ -140,6 +139,21 @@ def test_vtp_analyze_latent_writes_figures_json_and_table(tiny_checkpoint, tmp_p
     assert f"latent space dimension {TINY_LATENT}" in table
     arrays = np.load(out / "latents.npz")
     assert arrays["encoded"].shape == (TINY_TEST, TINY_LATENT) and arrays["tsne_encoded"].shape == (TINY_TEST, 2)
+
+
+def test_the_sweeps_mi_is_vtp_analyze_latents_mi(tiny_checkpoint, tmp_path):
+    """One data pass (vtp.analysis.loading): a sweep trial's Table 1 cells equal `vtp analyze latent`'s."""
+    from vtp.study.trial import latent_mi
+
+    out = tmp_path / "latent"
+    assert main(["analyze", "latent", "--ckpt_path", str(tiny_checkpoint), "--out", str(out), "--no_tsne",
+                 "--max_samples", "10", "--no_progress"]) == 0
+    cli = json.loads((out / "latent.json").read_text())
+    sweep = latent_mi(tiny_checkpoint, split="test", max_samples=10, force_summary="total", seed=0)
+    assert cli["n_samples"] == sweep["n_samples"] > 3
+    for key in ("mi_encoded", "mi_conditioned", "gain_percent"):
+        assert sweep[key] == cli[key], key
+    assert latent_mi(tiny_checkpoint, max_samples=10, force="next_force")["n_samples"] == sweep["n_samples"]
 
 
 def test_vtp_analyze_latent_errors_and_default_out(tmp_path, capsys):

@@ -1,7 +1,8 @@
 """`vtp sweep` and `vtp report`: real studies of tiny models on tiny shards, several workers, crashes, kills.
 
 The test definitions are tests/conf/sweep_*.yaml (config paths relative to that folder); the data root
-comes in with `--set data.init_args.root=...`. About two minutes on 2 CPU cores.
+comes in with `--set data.init_args.root=...`. The tests that start worker processes (two workers on one
+grid, killed workers) are marked slow; `vtp sweep` and `vtp report` also run in-process by default.
 """
 
 from __future__ import annotations
@@ -20,8 +21,14 @@ import optuna
 import pytest
 from optuna.trial import TrialState
 
-from vtp import report, sweep
+from vtp.cases import case_name
 from vtp.cli import main
+from vtp.study.definition import SweepError, instantiate, load_sweep
+from vtp.study.findings import PAPER_TABLE1, findings
+from vtp.study.report import table1
+from vtp.study.storage import open_storage
+from vtp.study.summary import summarize
+from vtp.study.trial import cli_value, fit_argv
 
 CONF = Path(__file__).parent / "conf"
 ROOT = Path(__file__).parent.parent
@@ -33,7 +40,7 @@ def sweep_args(name: str, data: Path, out: Path, *extra: str) -> list[str]:
 
 
 def load(out: Path, name: str, storage: str | None = None) -> optuna.Study:
-    return optuna.load_study(study_name=name, storage=sweep.open_storage(storage or f"sqlite:///{out / name}.db"))
+    return optuna.load_study(study_name=name, storage=open_storage(storage or f"sqlite:///{out / name}.db"))
 
 
 def by_state(study: optuna.Study) -> dict[str, int]:
@@ -71,8 +78,8 @@ def wait_for_running(out: Path, name: str, storage: str, proc: subprocess.Popen,
     ("tune", None, optuna.samplers.TPESampler),
 ])
 def test_shipped_definitions_load_and_instantiate(name, points, sampler):
-    sw = sweep.load_sweep(ROOT / "sweeps" / f"{name}.yaml")
-    assert sw.name == name and isinstance(sweep.instantiate(sw.sampler, search_space={
+    sw = load_sweep(ROOT / "sweeps" / f"{name}.yaml")
+    assert sw.name == name and isinstance(instantiate(sw.sampler, search_space={
         k: s.get("choices") for k, s in sw.space.items()}), sampler)
     if points is not None:
         assert len(sw.grid) == points
@@ -83,22 +90,22 @@ def test_shipped_definitions_load_and_instantiate(name, points, sampler):
             assert sw.modalities[case]["configs"] == [(ROOT / "configs" / f"{case}.yaml").resolve()]
         assert sw.pruner is None
     else:
-        assert isinstance(sweep.instantiate(sw.pruner), optuna.pruners.MedianPruner) and sw.monitor == "val/loss"
+        assert isinstance(instantiate(sw.pruner), optuna.pruners.MedianPruner) and sw.monitor == "val/loss"
     assert sw.storage == f"sqlite:///{sw.out / name}.db"
 
 
 def test_fit_arguments_and_values():
-    sw = sweep.load_sweep(CONF / "sweep_pair.yaml", {"data.init_args.root": "/d"}, out="/tmp/s")
-    argv = sweep.fit_argv(sw, {"modality": "vision_prop", "model.init_args.latent_dim": 4}, Path("/tmp/s/trial_0003"))
+    sw = load_sweep(CONF / "sweep_pair.yaml", {"data.init_args.root": "/d"}, out="/tmp/s")
+    argv = fit_argv(sw, {"modality": "vision_prop", "model.init_args.latent_dim": 4}, Path("/tmp/s/trial_0003"))
     text = " ".join(argv)
     assert argv[:3] == ["fit", "--config", str((CONF / "vision_prop.yaml").resolve())]
     assert "--data.init_args.root /d" in text and "--model.init_args.latent_dim 4" in text
     assert "--trainer.logger.init_args.save_dir /tmp/s --trainer.logger.init_args.name null" in text
     assert "--trainer.logger.init_args.version trial_0003 --checkpoint.dirpath /tmp/s/trial_0003/checkpoints" in text
     assert argv[-2:] == ["--test_after_fit", "true"]
-    assert [sweep.cli_value(v) for v in (1e-05, 0.001, 3, True, None, ["vision", "proprio"], "x")] == [
+    assert [cli_value(v) for v in (1e-05, 0.001, 3, True, None, ["vision", "proprio"], "x")] == [
         "1.0e-05", "0.001", "3", "true", "null", '["vision", "proprio"]', "x"]
-    assert sweep.case_name(["proprio", "vision"], ["flow", "proprio", "force"]) == "vision_prop_flow"
+    assert case_name(["proprio", "vision"], ["flow", "proprio", "force"]) == "vision_prop_flow"
 
 
 @pytest.mark.parametrize("patch, message", [
@@ -122,14 +129,14 @@ def test_bad_definitions_say_what_is_wrong(patch, message):
     raw = {"study": {"name": "x", "sampler": {"class_path": "optuna.samplers.GridSampler"}},
            "modalities": {"proprio": str(CONF / "proprio.yaml")},
            "space": {"modality": ["proprio"], "model.init_args.latent_dim": [4, 8]}}
-    with pytest.raises(sweep.SweepError, match=message):
-        sweep.load_sweep({**raw, **patch})
+    with pytest.raises(SweepError, match=message):
+        load_sweep({**raw, **patch})
 
 
 def test_storages(tmp_path):
-    assert isinstance(sweep.open_storage(f"journal:{tmp_path / 'a.log'}"), optuna.storages.JournalStorage)
-    assert isinstance(sweep.open_storage(str(tmp_path / "b.log")), optuna.storages.JournalStorage)
-    rdb = sweep.open_storage(str(tmp_path / "c.db"), {"interval": 5, "grace_period": 10, "max_retry": 1})
+    assert isinstance(open_storage(f"journal:{tmp_path / 'a.log'}"), optuna.storages.JournalStorage)
+    assert isinstance(open_storage(str(tmp_path / "b.log")), optuna.storages.JournalStorage)
+    rdb = open_storage(str(tmp_path / "c.db"), {"interval": 5, "grace_period": 10, "max_retry": 1})
     assert isinstance(rdb, optuna.storages.RDBStorage) and rdb.get_heartbeat_interval() == 5
 
 
@@ -187,7 +194,7 @@ def test_crashing_trial_is_failed_and_the_sweep_goes_on(tiny_data, tmp_path, cap
 
 @pytest.fixture(scope="module")
 def pair_study(tiny_data, tmp_path_factory):
-    """Two `vtp sweep` processes filling one 4-point grid in one SQLite study."""
+    """Two `vtp sweep` processes filling one 4-point grid in one SQLite study (slow: two processes)."""
     out = tmp_path_factory.mktemp("pair")
     logs = [out.parent / f"{out.name}_worker{i}.log" for i in range(2)]
     procs = [worker(sweep_args("pair", tiny_data, out), out.parent, log) for log in logs]
@@ -196,6 +203,15 @@ def pair_study(tiny_data, tmp_path_factory):
     return out, [log.read_text() for log in logs]
 
 
+@pytest.fixture(scope="module")
+def grid_study(tiny_data, tmp_path_factory):
+    """The same 4-point grid, filled by one in-process `vtp sweep`."""
+    out = tmp_path_factory.mktemp("grid4")
+    assert main(sweep_args("pair", tiny_data, out)) == 0
+    return out
+
+
+@pytest.mark.slow
 def test_two_workers_fill_one_grid_exactly_once(pair_study):
     out, logs = pair_study
     study = load(out, "pair")
@@ -208,8 +224,8 @@ def test_two_workers_fill_one_grid_exactly_once(pair_study):
     assert all(n >= 1 for n in ran) and sum(ran) == 4, logs  # both workers took part
 
 
-def test_report_has_fig8a_table1_and_the_papers_numbers(pair_study, tmp_path):
-    out, _ = pair_study
+def test_report_has_fig8a_table1_and_the_papers_numbers(grid_study, tmp_path):
+    out = grid_study
     dest = tmp_path / "report"
     assert main(["report", "--study", str(out / "pair.db"), "--out", str(dest)]) == 0
     for name in ("fig8a.png", "table1.md", "table1.csv", "rmse.csv", "rmse.json", "trials.csv", "report.md"):
@@ -234,25 +250,25 @@ def test_report_has_fig8a_table1_and_the_papers_numbers(pair_study, tmp_path):
 
 def test_findings_on_paper_like_numbers():
     rows, n = [], 0
-    table1 = report.PAPER_TABLE1
+    paper = PAPER_TABLE1
     for case, force in (("proprio", (0.40, 0.39, 0.38)), ("vision_prop", (0.30, 0.25, 0.20)),
                         ("vision_prop_flow", (0.31, 0.26, 0.21))):
         for i, latent in enumerate((16, 64, 128)):
             for seed in range(3):
-                enc = table1[case]["encoded"][i]
+                enc = paper[case]["encoded"][i]
                 rows.append({"trial": n, "case": case, "latent_dim": latent, "seed": seed, "run_dir": "", "checkpoint": "",
                              "test/rmse_proprio": (0.10 if case == "proprio" else 0.09) + 0.001 * seed,
                              "test/rmse_force": force[i] + 0.01 * seed * (i + 1),
                              "test/baseline_rmse_proprio": 0.2, "test/baseline_rmse_force": 0.5,
                              "test/rmse_flow": None, "test/baseline_rmse_flow": None,
-                             "mi_encoded": enc, "mi_conditioned": enc * (1 + table1[case]["gain"][i] / 100),
+                             "mi_encoded": enc, "mi_conditioned": enc * (1 + paper[case]["gain"][i] / 100),
                              "mi_gain_percent": None})
                 n += 1
-    summary = report.summarize(rows)
-    figure, table = report.findings(summary)
+    summary = summarize(rows)
+    figure, table = findings(summary)
     assert len(figure) == 2 + 2 + 1 + 2 and all(". Reproduced:" in s for s in figure), figure
     assert len(table) == 1 + 2 * 2 and all(". Reproduced:" in s for s in table), table
-    md, csv_rows = report.table1(summary, with_paper=True)
+    md, csv_rows = table1(summary, with_paper=True)
     assert "0.320 ± 0.000 (0.32)" in md and "+650% (+650%)" in md and len(csv_rows) == 1 + 6
 
 
@@ -268,7 +284,7 @@ def test_findings_count_only_differences_beyond_the_seed_spread():
                              "test/rmse_flow": None, "test/baseline_rmse_flow": None,
                              "mi_encoded": 0.2 + 0.05 * (seed - 1) - 0.001 * (latent == 128), "mi_conditioned": 0.25,
                              "mi_gain_percent": None})
-    figure, table = report.findings(report.summarize(rows))
+    figure, table = findings(summarize(rows))
     force_claim = next(s for s in figure if s.startswith("**Vision enables a finer force"))
     assert "Not reproduced" in force_claim and "2 of 2 differences lie within the seed spread" in force_claim
     assert all("Reproduced:" not in s for s in figure + table if "larger latent" in s or "encoded space" in s)
@@ -278,6 +294,7 @@ def test_findings_count_only_differences_beyond_the_seed_spread():
 # ----------------------------------------------------------------------------------------- killed workers
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("storage, stop", [
     ("sqlite", signal.SIGKILL),  # left RUNNING: its heartbeat goes stale, the next worker fails and retries it
     ("journal", signal.SIGTERM),  # stopped: FAILED as interrupted, run again on restart
@@ -309,7 +326,7 @@ def test_a_killed_worker_does_not_block_the_grid(tiny_data, tmp_path, storage, s
 def test_fail_running_frees_a_point_without_heartbeat(tiny_data, tmp_path):
     """Journal storage has no heartbeat: a trial left RUNNING waits for --fail_running."""
     out, url = tmp_path / "kill", f"journal:{tmp_path / 'kill' / 'kill.log'}"
-    study = optuna.create_study(study_name="kill", storage=sweep.open_storage(url),
+    study = optuna.create_study(study_name="kill", storage=open_storage(url),
                                 sampler=optuna.samplers.GridSampler({"model.init_args.latent_dim": [4]}))
     study.ask().suggest_categorical("model.init_args.latent_dim", [4])  # a worker that died mid-trial
     assert main(sweep_args("kill", tiny_data, out, "--storage", url)) == 0  # nothing to do: the point is taken

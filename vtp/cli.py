@@ -23,6 +23,15 @@ commands:
 LIGHTNING = ("fit", "validate", "test", "predict")
 
 
+def one_line(err: BaseException) -> str:
+    """The error's own message: a loader worker's error comes back as "Caught X in DataLoader worker process N"
+    with the worker's traceback, whose last line is "module.X: message"."""
+    text = str(err).strip()
+    if text.startswith("Caught ") and "\n" in text:
+        text = text.splitlines()[-1].split(": ", 1)[-1]
+    return text
+
+
 def main(args: list[str] | None = None) -> int:
     from_command_line = args is None
     args = list(sys.argv[1:] if args is None else args)
@@ -31,13 +40,16 @@ def main(args: list[str] | None = None) -> int:
         return 0
     command, rest = args[0], args[1:]
     if command in LIGHTNING:
+        from vtp.checkpointing import CheckpointError
         from vtp.config import ConfigError
+        from vtp.data.datamodule import CorruptShardError
+        from vtp.data.integrity import ManifestError
         from vtp.lightning_cli import run_lightning
 
         try:
             run_lightning(None if from_command_line else [command, *rest])  # LightningCLI reads sys.argv itself
-        except ConfigError as err:
-            print(f"vtp {command}: error: {err}", file=sys.stderr)
+        except (ConfigError, CheckpointError, CorruptShardError, ManifestError, FloatingPointError) as err:  # bad input or a diverged loss
+            print(f"vtp {command}: error: {one_line(err)}", file=sys.stderr)
             return 2
         return 0
     if command == "data":
@@ -53,11 +65,11 @@ def main(args: list[str] | None = None) -> int:
 
         return analyze_main(rest)
     if command == "sweep":
-        from vtp.sweep import main as sweep_main
+        from vtp.study.run import main as sweep_main
 
         return sweep_main(rest)
     if command == "report":
-        from vtp.report import main as report_main
+        from vtp.study.report import main as report_main
 
         return report_main(rest)
     print(f"vtp: unknown command '{command}'\n\n{USAGE}", file=sys.stderr)

@@ -10,6 +10,7 @@ from lightning.pytorch.callbacks import Callback, ModelCheckpoint
 from lightning.pytorch.cli import LightningArgumentParser, LightningCLI
 from lightning.pytorch.trainer import Trainer
 
+from vtp.cases import UNITS
 from vtp.checkpointing import LastCheckpoint, StepSeed, run_version_of
 from vtp.config import ConfigError
 from vtp.data.datamodule import ShardDataModule
@@ -116,13 +117,12 @@ def constructor_error(err: BaseException) -> BaseException:
 
 
 def rmse_table(metrics: dict, outputs: list[str]) -> str:
-    units = {"proprio": "rad, m", "force": "N", "flow": "px"}
     rows = ["| modality | unit | model RMSE | persistence RMSE | gain |", "| --- | --- | --- | --- | --- |"]
     for m in outputs:
         ours, base = metrics.get(f"test/rmse_{m}"), metrics.get(f"test/baseline_rmse_{m}")
         if ours is None or base is None:
             continue
-        rows.append(f"| {m} | {units[m]} | {ours:.4f} | {base:.4f} | {100 * (1 - ours / base):+.1f}% |")
+        rows.append(f"| {m} | {UNITS[m]} | {ours:.4f} | {base:.4f} | {100 * (1 - ours / base):+.1f}% |")
     return "\n".join(["", "test RMSE against the persistence baseline (s_t+1 = s_t, zero flow):", *rows, ""])
 
 

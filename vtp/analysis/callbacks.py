@@ -20,16 +20,9 @@ from lightning.pytorch.trainer.states import TrainerFn
 from lightning.pytorch.utilities import rank_zero_warn
 
 from vtp.analysis.latent import FORCE_SUMMARIES, PERPLEXITY_RULES
-from vtp.analysis.latent_report import (
-    CONTACT_THRESHOLD_N,
-    MissingForce,
-    analysis_keys,
-    collect_latents,
-    latent_figures,
-    latent_results,
-    model_normalization,
-    ordered_batches,
-)
+from vtp.analysis.latent_report import latent_figures, latent_results
+from vtp.analysis.loading import MissingForce, analysis_keys, collect_latents, model_normalization, ordered_batches
+from vtp.data.stats import CONTACT_THRESHOLD_N
 
 FIGURE_TAGS = {
     "fig4_tsne": "latent/fig4_tsne",

@@ -29,6 +29,7 @@ from torch import Tensor
 from tqdm import tqdm
 
 from vtp.analysis.latent import jsonable
+from vtp.cases import UNITS
 from vtp.data.normalization import Normalization
 from vtp.data.schema import ACTION_NAMES, N_FINGER_JOINTS
 from vtp.model.cvae import TARGET_KEYS, PerceptionCVAE
@@ -37,7 +38,6 @@ from vtp.model.cvae import TARGET_KEYS, PerceptionCVAE
 ANALYSIS_KEYS = ("vision", "proprio", "force", "action", "next_proprio", "next_force")
 ARM = slice(N_FINGER_JOINTS, N_FINGER_JOINTS + 3)  # q1, q2, q3 within proprio
 ARM_NAMES = ("q1", "q2", "q3")
-UNITS = {"proprio": "rad, m", "force": "N", "flow": "px"}
 DEFAULT_N_SAMPLES = (1, 2, 4, 8, 16, 32)
 DEFAULT_SCALES = (0.0, 0.1, 0.5, 1.0, 2.0)
 

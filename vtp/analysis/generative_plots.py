@@ -12,9 +12,9 @@ import numpy as np
 from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
 
+from vtp.cases import UNITS
 from vtp.viz import flow_to_rgb
 
-UNITS = {"proprio": "rad, m", "force": "N", "flow": "px"}
 CONDITION_COLORS = {"true": "tab:green", "null": "tab:blue", "shuffled": "tab:orange", "gaussian": "tab:red"}
 
 

@@ -38,6 +38,7 @@ from vtp.analysis.generative import (
     rmse,
     targets,
 )
+from vtp.cases import UNITS
 from vtp.data.schema import ACTION_NAMES, FORCE_NAMES, N_FINGER_JOINTS, PROPRIO_NAMES
 from vtp.model.cvae import PerceptionCVAE
 
@@ -276,7 +277,7 @@ def feature_importance(module, data: SplitData, seed: int = 0, n_repeats: int = 
         "groups": [g.name for g in groups], "group_modality": {g.name: g.modality for g in groups},
         "visible": {g.name: g.modality == "action" or g.modality in cvae.inputs for g in groups},
         "columns": [c.name for c in columns], "inputs": list(cvae.inputs), "outputs": list(cvae.outputs),
-        "units": {"force": "N", "proprio": "rad, m", "flow": "px"},
+        "units": {m: UNITS[m] for m in ("force", "proprio", "flow")},
         "permutation": perm["importance"], "baseline_rmse": perm["baseline_rmse"], "n_repeats": n_repeats,
         "gradient": grad["importance"], "gradient_samples": grad["n_inputs"], "n_inputs": len(data), "seed": seed,
     }

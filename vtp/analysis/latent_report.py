@@ -11,9 +11,10 @@ Writes to ``--out`` (default ``<run>/analysis/latent``, ``<run>`` being the fold
 - ``table1.md``: this model's cells of Table 1 (encoded MI, conditioned as a gain in percent);
 - ``latents.npz``: the latents, forces, episode/step ids and t-SNE embeddings, for re-plotting.
 
-The pieces are shared with :class:`vtp.analysis.callbacks.LatentSpaceMonitor`: :func:`ordered_batches`
-(a split in its fixed shard order), :func:`collect_latents` (mean latents under no_grad) and
-:func:`latent_results` / :func:`latent_figures` (the numbers and the figures from arrays).
+The pieces are shared with :class:`vtp.analysis.callbacks.LatentSpaceMonitor` and the sweep's MI:
+:func:`~vtp.analysis.loading.ordered_batches` (a split in its fixed shard order) and
+:func:`~vtp.analysis.loading.collect_latents` (mean latents under no_grad), both in vtp.analysis.loading,
+and :func:`latent_results` / :func:`latent_figures` here (the numbers and the figures from arrays).
 """
 
 from __future__ import annotations
@@ -21,12 +22,10 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from collections.abc import Iterator, Sequence
-from dataclasses import dataclass
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
-import torch
 from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
 from threadpoolctl import threadpool_limits
@@ -47,9 +46,19 @@ from vtp.analysis.latent import (
     subsample_indices,
     tsne_sweep,
 )
+from vtp.analysis.loading import (  # noqa: F401  (Latents, MissingForce, split_size: this module's API too)
+    Latents,
+    MissingForce,
+    analysis_keys,
+    collect_latents,
+    model_normalization,
+    ordered_batches,
+    split_size,
+)
+from vtp.cases import modality_label
+from vtp.data.stats import CONTACT_THRESHOLD_N
 
 SPACES = ("encoded", "conditioned")
-CONTACT_THRESHOLD_N = 0.01  # total force above which a sample counts as touching something
 FORCE_LABELS = {"total": "total force [N]", "max": "max link force [N]"}
 FIGURE_FILES = {
     "fig4_tsne": "fig4_tsne.png",
@@ -59,111 +68,6 @@ FIGURE_FILES = {
     "pca_spectrum": "pca_spectrum.png",
     "tsne_sweep": "tsne_sweep.png",
 }
-
-
-class MissingForce(KeyError):
-    """The batches carry no force at t: nothing to relate the latent space to."""
-
-
-# ----------------------------------------------------------------------------------------- data pass
-
-
-def analysis_keys(model) -> list[str]:
-    """Batch keys the latents need (the model's inputs and the action), plus the force at t."""
-    from vtp.data.datamodule import INPUT_KEYS
-
-    keys = {"action", "force"}
-    for m in model.hparams.inputs:
-        keys.update(INPUT_KEYS[m])
-    return sorted(keys)
-
-
-def model_normalization(model):
-    """The model's own statistics (those it was trained with), on the CPU where batches are decoded."""
-    norm = model.normalization()
-    norm.mean = {k: v.detach().cpu() for k, v in norm.mean.items()}
-    norm.std = {k: v.detach().cpu() for k, v in norm.std.items()}
-    return norm
-
-
-def split_size(dm, split: str) -> int | None:
-    samples = getattr(dm, "samples", None)
-    try:
-        return int(samples(split)) if callable(samples) else None
-    except (KeyError, TypeError):
-        return None
-
-
-def ordered_batches(dm, split: str, keys: Sequence[str], norm=None, batch_size: int = 256,
-                    max_samples: int | None = None) -> Iterator[dict]:
-    """The first ``max_samples`` samples of ``split``, in batches, always in the same order.
-
-    With a :class:`~vtp.data.datamodule.ShardDataModule`: its ``split_loader`` (stored order, in this
-    process, whatever the rank or the split's shuffling), decoding only ``keys``, standardised with
-    ``norm`` (default: the data module's). Any other data module: its ``{split}_dataloader()``, truncated.
-    """
-    if max_samples is not None and max_samples <= 0:
-        return
-    if hasattr(dm, "split_loader"):
-        loader = dm.split_loader(split, keys=list(keys), normalization=norm, batch_size=batch_size)
-    else:
-        loader = getattr(dm, f"{split}_dataloader")()
-    seen = 0
-    for batch in loader:
-        n = len(batch["action"])
-        if max_samples is not None and seen + n > max_samples:
-            batch = {k: v[: max_samples - seen] for k, v in batch.items()}
-            n = max_samples - seen
-        yield batch
-        seen += n
-        if max_samples is not None and seen >= max_samples:
-            return
-
-
-@dataclass
-class Latents:
-    encoded: np.ndarray  # [N, latent]
-    conditioned: np.ndarray  # [N, latent]
-    force: np.ndarray  # [N, links], N
-    episode: np.ndarray  # [N] (-1 where the batches carry none)
-    step: np.ndarray  # [N]
-
-    def __len__(self) -> int:
-        return len(self.encoded)
-
-
-@torch.no_grad()
-def collect_latents(model, batches, progress: tqdm | None = None) -> Latents:
-    """Encoded (mean) and conditioned latents of ``batches``, with the force at t in Newtons.
-
-    The model runs in eval mode under no_grad; its previous mode is restored. Raises
-    :class:`MissingForce` when a batch has no ``"force"``.
-    """
-    was_training = model.training
-    model.eval()
-    norm, device = model.normalization(), model.device
-    parts: dict[str, list[np.ndarray]] = {k: [] for k in ("encoded", "conditioned", "force", "episode", "step")}
-    try:
-        for batch in batches:
-            if "force" not in batch:
-                raise MissingForce("the batches carry no 'force': add it to the data module's keys")
-            on_device = {k: v.to(device) if torch.is_tensor(v) else v for k, v in batch.items()}
-            encoded, conditioned = model.model.latents(on_device)
-            n = len(encoded)
-            parts["encoded"].append(encoded.float().cpu().numpy())
-            parts["conditioned"].append(conditioned.float().cpu().numpy())
-            force = norm.denormalize("force", on_device["force"]).float().cpu().numpy()
-            parts["force"].append(np.maximum(force, 0.0))  # normal forces: undo the -1e-8 of de-standardising 0
-            for key in ("episode", "step"):
-                value = batch.get(key)
-                parts[key].append(np.full(n, -1) if value is None else np.asarray(value.cpu() if torch.is_tensor(value) else value))
-            if progress is not None:
-                progress.update(n)
-    finally:
-        model.train(was_training)
-    if not parts["encoded"]:
-        raise ValueError("no samples to analyse: the split is empty")
-    return Latents(*(np.concatenate(parts[k]) for k in ("encoded", "conditioned", "force", "episode", "step")))
 
 
 # ----------------------------------------------------------------------------------------- analysis
@@ -324,18 +228,6 @@ def latent_figures(results: dict, title: str | None = None) -> dict[str, Figure]
 
 
 # ----------------------------------------------------------------------------------------- Table 1
-
-
-def modality_label(inputs: Sequence[str], outputs: Sequence[str]) -> str:
-    """The row label of Table 1 for a model's modalities."""
-    inputs, outputs = list(inputs), list(outputs)
-    if inputs == ["proprio"]:
-        return "only proprioception"
-    if "vision" in inputs and "flow" in outputs:
-        return "with vision as input and output"
-    if "vision" in inputs:
-        return "with vision as input"
-    return "inputs: " + ", ".join(inputs)
 
 
 def format_gain(gain: float | None) -> str:

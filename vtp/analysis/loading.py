@@ -1,15 +1,22 @@
-"""Load a trained checkpoint with its data, and run it over a split: shared by every analysis tool."""
+"""Load a trained checkpoint with its data, and run it over a split: the one data pass of every analysis.
+
+:func:`ordered_batches` gives a split in its fixed shard order, :func:`collect_latents` runs the model over
+it (mean latents under no_grad, force in N clamped at zero), and :func:`checkpoint_mi` is Table 1's cell
+pair for a checkpoint (the sweep's MI); `vtp analyze latent` and the LatentSpaceMonitor use the same two.
+"""
 
 from __future__ import annotations
 
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
+from tqdm.auto import tqdm
 
 from vtp.checkpointing import CheckpointError, read_checkpoint
-from vtp.data.datamodule import ShardDataModule, keys_for
+from vtp.data.datamodule import INPUT_KEYS, ShardDataModule, keys_for
 from vtp.data.normalization import STAT_SHAPES, Normalization
 from vtp.model.module import PerceptionModule
 
@@ -47,40 +54,128 @@ def load_datamodule(ckpt_path: str | Path, data: str | Path | None = None, batch
     return dm
 
 
-@dataclass
-class SplitOutputs:
-    """A model run over (part of) a split: latents, predictions (physical units) and the matching truth."""
+LATENT_FIELDS = ("encoded", "conditioned", "force", "episode", "step")
 
+
+class MissingForce(KeyError):
+    """The batches carry no force at t: nothing to relate the latent space to."""
+
+
+def analysis_keys(model, extra: Sequence[str] = ()) -> list[str]:
+    """Batch keys the latents need (the model's inputs and the action), plus the force at t (and ``extra``)."""
+    keys = {"action", "force", *extra}
+    for m in model.hparams.inputs:
+        keys.update(INPUT_KEYS[m])
+    return sorted(keys)
+
+
+def model_normalization(model):
+    """The model's own statistics (those it was trained with), on the CPU where batches are decoded."""
+    norm = model.normalization()
+    norm.mean = {k: v.detach().cpu() for k, v in norm.mean.items()}
+    norm.std = {k: v.detach().cpu() for k, v in norm.std.items()}
+    return norm
+
+
+def split_size(dm, split: str) -> int | None:
+    samples = getattr(dm, "samples", None)
+    try:
+        return int(samples(split)) if callable(samples) else None
+    except (KeyError, TypeError):
+        return None
+
+
+def ordered_batches(dm, split: str, keys: Sequence[str], norm=None, batch_size: int = 256,
+                    max_samples: int | None = None) -> Iterator[dict]:
+    """The first ``max_samples`` samples of ``split``, in batches, always in the same order.
+
+    With a :class:`~vtp.data.datamodule.ShardDataModule`: its ``split_loader`` (stored order, in this
+    process, whatever the rank or the split's shuffling), decoding only ``keys``, standardised with
+    ``norm`` (default: the data module's). Any other data module: its ``{split}_dataloader()``, truncated.
+    """
+    if max_samples is not None and max_samples <= 0:
+        return
+    if hasattr(dm, "split_loader"):
+        loader = dm.split_loader(split, keys=list(keys), normalization=norm, batch_size=batch_size)
+    else:
+        loader = getattr(dm, f"{split}_dataloader")()
+    seen = 0
+    for batch in loader:
+        n = len(batch["action"])
+        if max_samples is not None and seen + n > max_samples:
+            batch = {k: v[: max_samples - seen] for k, v in batch.items()}
+            n = max_samples - seen
+        yield batch
+        seen += n
+        if max_samples is not None and seen >= max_samples:
+            return
+
+
+@dataclass
+class Latents:
     encoded: np.ndarray  # [N, latent]
     conditioned: np.ndarray  # [N, latent]
-    predictions: dict[str, np.ndarray]  # modality -> [N, ...], physical units
-    force: np.ndarray  # [N, 20] force at t, N
-    next_force: np.ndarray  # [N, 20] force at t+1, N
-    episode: np.ndarray
-    step: np.ndarray
+    force: np.ndarray  # [N, links], N
+    episode: np.ndarray  # [N] (-1 where the batches carry none)
+    step: np.ndarray  # [N]
+    next_force: np.ndarray | None = None  # [N, links], N, where the batches carry "next_force"
+
+    def __len__(self) -> int:
+        return len(self.encoded)
 
 
 @torch.no_grad()
-def run_split(model: PerceptionModule, dm: ShardDataModule, split: str = "test", max_samples: int | None = None) -> SplitOutputs:
-    norm = model.normalization()
-    parts: dict[str, list] = {}
-    seen = 0
-    for batch in dm.split_loader(split, num_workers=dm.num_workers):
-        out = model.predict_step(batch, 0)
-        rows = {
-            "encoded": out["encoded"], "conditioned": out["conditioned"],
-            "force": norm.denormalize("force", batch["force"]), "next_force": norm.denormalize("force", batch["next_force"]),
-            "episode": batch["episode"], "step": batch["step"],
-            **{f"pred_{m}": out[m] for m in model.hparams.outputs},
-        }
-        for k, v in rows.items():
-            parts.setdefault(k, []).append(v.cpu().numpy())
-        seen += len(batch["action"])
-        if max_samples is not None and seen >= max_samples:
-            break
-    cat = {k: np.concatenate(v)[:max_samples] for k, v in parts.items()}
-    return SplitOutputs(
-        encoded=cat["encoded"], conditioned=cat["conditioned"],
-        predictions={m: cat[f"pred_{m}"] for m in model.hparams.outputs},
-        force=cat["force"], next_force=cat["next_force"], episode=cat["episode"], step=cat["step"],
-    )
+def collect_latents(model, batches, progress: tqdm | None = None) -> Latents:
+    """Encoded (mean) and conditioned latents of ``batches``, with the force at t (and at t+1 where the
+    batches carry ``next_force``) in Newtons.
+
+    The model runs in eval mode under no_grad; its previous mode is restored. Raises
+    :class:`MissingForce` when a batch has no ``"force"``.
+    """
+    was_training = model.training
+    model.eval()
+    norm, device = model.normalization(), model.device
+    parts: dict[str, list[np.ndarray]] = {k: [] for k in (*LATENT_FIELDS, "next_force")}
+    try:
+        for batch in batches:
+            if "force" not in batch:
+                raise MissingForce("the batches carry no 'force': add it to the data module's keys")
+            on_device = {k: v.to(device) if torch.is_tensor(v) else v for k, v in batch.items()}
+            encoded, conditioned = model.model.latents(on_device)
+            n = len(encoded)
+            parts["encoded"].append(encoded.float().cpu().numpy())
+            parts["conditioned"].append(conditioned.float().cpu().numpy())
+            for key in ("force", "next_force") if "next_force" in batch else ("force",):
+                force = norm.denormalize("force", on_device[key]).float().cpu().numpy()
+                parts[key].append(np.maximum(force, 0.0))  # normal forces: undo the -1e-8 of de-standardising 0
+            for key in ("episode", "step"):
+                value = batch.get(key)
+                parts[key].append(np.full(n, -1) if value is None else np.asarray(value.cpu() if torch.is_tensor(value) else value))
+            if progress is not None:
+                progress.update(n)
+    finally:
+        model.train(was_training)
+    if not parts["encoded"]:
+        raise ValueError("no samples to analyse: the split is empty")
+    next_force = np.concatenate(parts["next_force"]) if len(parts["next_force"]) == len(parts["force"]) else None
+    return Latents(*(np.concatenate(parts[k]) for k in LATENT_FIELDS), next_force=next_force)
+
+
+def checkpoint_mi(ckpt_path: str | Path, split: str = "test", max_samples: int | None = 1000,
+                  force_summary: str = "total", force: str = "force", seed: int = 0, batch_size: int = 256) -> dict:
+    """Table 1's cell pair for one checkpoint: MI(distance from centroid, force), encoded and conditioned.
+
+    The first ``max_samples`` of ``split`` in their fixed order, as `vtp analyze latent` reads them;
+    ``force``: the force at t (``force``) or at t+1 (``next_force``).
+    """
+    from vtp.analysis.latent import mi_table
+
+    if force not in ("force", "next_force"):
+        raise ValueError(f"mi.force must be force (at t) or next_force, got {force!r}")
+    model = load_model(ckpt_path)
+    dm = load_datamodule(ckpt_path, num_workers=0)
+    batches = ordered_batches(dm, split, analysis_keys(model, [force]), norm=model_normalization(model),
+                              batch_size=batch_size, max_samples=max_samples)
+    latents = collect_latents(model, batches)
+    result = mi_table(latents.encoded, latents.conditioned, getattr(latents, force), how=force_summary, seed=seed)
+    return {**result, "split": split, "force": force}

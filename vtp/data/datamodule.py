@@ -23,7 +23,7 @@ from torch.utils.data import DataLoader, IterableDataset, default_collate, get_w
 from vtp.data.integrity import ManifestError, read_manifest, value_problem
 from vtp.data.memory import MemoryBatches, rank_and_world, stack_samples
 from vtp.data.normalization import Normalization
-from vtp.data.schema import READABLE_SCHEMA_VERSIONS, SPLITS
+from vtp.data.schema import READABLE_SCHEMA_VERSIONS, SPLITS, parse_sample_key
 from vtp.data.shard_reader import NpyDecoder, ShardFormatError, read_samples
 
 # model-side key -> (file in the shard, normalisation statistics, image?)
@@ -153,7 +153,7 @@ class ShardStream(IterableDataset):
                                                f"`vtp data verify {Path(raw.get('__url__', '.')).parent}` checks the shards")
             out[key] = torch.from_numpy(array)
         key = raw["__key__"]
-        out["episode"], out["step"] = int(key[2:8]), int(key[9:13])
+        out["episode"], out["step"] = parse_sample_key(key)
         return out
 
     def __len__(self) -> int:

@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
-import io
 from pathlib import Path
 
 import numpy as np
-import webdataset as wds
 from matplotlib.figure import Figure
 
 from vtp.data.integrity import read_manifest
+from vtp.data.schema import parse_sample_key
+from vtp.data.shard_reader import NpyDecoder, read_samples
 from vtp.viz import flow_to_rgb
 
 FLOW_SCALE_PX = 4.0  # fixed colour-wheel scale, so that frames and datasets compare
@@ -21,13 +21,13 @@ def read_episode(root: Path, split: str, episode: int | None) -> list[dict]:
     episode = episodes[0] if episode is None else episode
     if episode not in episodes:
         raise ValueError(f"episode {episode} is not in the {split} split of {root} (it has {episodes[:10]}...)")
-    shards = [{"url": str(root / s)} for s in manifest["splits"][split]["shards"]]
-    out = []
-    for raw in wds.tarfile_samples(shards):
-        if int(raw["__key__"][2:8]) == episode:
-            out.append({k[:-4]: np.load(io.BytesIO(v), allow_pickle=False) for k, v in raw.items() if k.endswith(".npy")})
-        elif out:
-            break
+    npy, out = NpyDecoder(), []
+    for shard in manifest["splits"][split]["shards"]:
+        for raw in read_samples(root / shard):
+            if parse_sample_key(raw["__key__"])[0] == episode:
+                out.append({k[:-4]: np.array(npy(v)) for k, v in raw.items() if k.endswith(".npy")})
+            elif out:
+                return out
     return out
 
 

@@ -56,8 +56,20 @@ INPUT_MODALITIES = ("vision", "proprio", "force")
 OUTPUT_MODALITIES = ("proprio", "force", "flow")
 
 
+KEY_FORMAT = "ep{episode:06d}t{step:04d}"  # what dataset.json records as key_format
+
+
 def sample_key(episode: int, step: int) -> str:
-    return f"ep{episode:06d}t{step:04d}"
+    """The key of a sample in the shards (KEY_FORMAT); :func:`parse_sample_key` reads it back."""
+    return KEY_FORMAT.format(episode=episode, step=step)
+
+
+def parse_sample_key(key: str) -> tuple[int, int]:
+    """(episode, step) of a key made by :func:`sample_key`; ValueError for any other string."""
+    episode, sep, step = key[2:].partition("t")
+    if not (key.startswith("ep") and sep and episode.isdigit() and step.isdigit()):
+        raise ValueError(f"{key!r} is not a sample key {KEY_FORMAT}")
+    return int(episode), int(step)
 
 
 def split_shard_name(split: str, index: int) -> str:

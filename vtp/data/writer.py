@@ -25,7 +25,7 @@ import vtp
 from vtp.config import ConfigError, to_dict
 from vtp.data.config import DataConfig
 from vtp.data.integrity import sha256_file, shard_problem, value_problem
-from vtp.data.schema import SAMPLE_KEYS, SCHEMA_VERSION, SPLITS, split_shard_name
+from vtp.data.schema import KEY_FORMAT, SAMPLE_KEYS, SCHEMA_VERSION, SPLITS, split_shard_name
 from vtp.data.stats import CONTACT_THRESHOLD_N, SampleStats
 from vtp.sim.scene import Camera
 from vtp.sim.workers import run_episodes
@@ -233,7 +233,7 @@ def write_manifest(out: Path, cfg: DataConfig, episodes: dict, sinks: dict[str, 
         "seed": cfg.seed,
         "config": to_dict(cfg),
         "keys": {k: {"dtype": str(d), "shape": list(s)} for k, (d, s) in SAMPLE_KEYS.items()},
-        "key_format": "ep{episode:06d}t{step:04d}",
+        "key_format": KEY_FORMAT,
         "splits": splits,
         "samples": total.count,
         "contact_share": total.contacts / max(total.count, 1),

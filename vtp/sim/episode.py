@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet as pb
 
-from vtp.data.schema import OBJECT_DISTANCE_CLIP
+from vtp.data.schema import OBJECT_DISTANCE_CLIP, sample_key
 from vtp.sim.config import SimConfig
 from vtp.sim.flow import exact_flow, farneback_flow, scene_poses
 from vtp.sim.policy import WaypointPolicy
@@ -125,7 +125,7 @@ class Simulation:
             self.robot.command(self.command, duration=dt)
             nxt = self.observe(self.step_forces(interval))
             yield {
-                "__key__": f"ep{episode:06d}t{t:04d}",
+                "__key__": sample_key(episode, t),
                 "proprio.npy": obs.proprio,
                 "force.npy": obs.force,
                 "object_force.npy": obs.object_force,

@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import math
 import sys
 from datetime import datetime
 from pathlib import Path
@@ -25,108 +24,13 @@ import numpy as np
 import optuna
 from optuna.trial import TrialState
 
+from vtp.cases import CASE_LABELS, UNITS
 from vtp.comparison import BASELINES_FILE, load_baselines, tables
-from vtp.sweep import case_name, open_storage
+from vtp.study.findings import PAPER_LATENTS, PAPER_TABLE1, findings
+from vtp.study.storage import open_storage, resolve_study
+from vtp.study.summary import METRICS, case_order, find_cell, summarize, trial_rows
 
-CASES = ("proprio", "vision_prop", "vision_prop_flow")
-CASE_LABELS = {"proprio": "only proprioception", "vision_prop": "with vision as input",
-               "vision_prop_flow": "with vision as input and output"}
-PAPER_LATENTS = (16, 64, 128)
-PAPER_TABLE1 = {  # Table 1 of the paper: encoded MI, and the conditioned space's gain in percent
-    "proprio": {"encoded": (0.32, 0.33, 0.30), "gain": (9, -3, 7)},
-    "vision_prop": {"encoded": (0.17, 0.07, 0.04), "gain": (88, 285, 650)},
-    "vision_prop_flow": {"encoded": (0.11, 0.04, 0.04), "gain": (91, 350, 250)},
-}
-METRICS = ("test/rmse_proprio", "test/rmse_force", "test/baseline_rmse_proprio", "test/baseline_rmse_force",
-           "test/rmse_flow", "test/baseline_rmse_flow", "mi_encoded", "mi_conditioned", "mi_gain_percent")
-PANELS = (("proprio", "proprioception RMSE [rad, m]"), ("force", "force RMSE [N]"))
-NEGLIGIBLE_GAIN = 20.0  # percent: the paper calls +9 / -3 / +7 % "nearly negligible"
-MI_EPS = 1e-12
-
-
-# ----------------------------------------------------------------------------------------- the study
-
-
-def resolve_study(study: str | None, storage: str | None) -> tuple[str, str]:
-    """(storage URL, study name) from a .db / .log path, or a storage URL and an optional study name."""
-    if storage is None:
-        if study is None:
-            raise ValueError("give --study (a study's .db or .log path, or its name with --storage)")
-        path = Path(study)
-        if path.is_file() or path.suffix in (".db", ".sqlite", ".sqlite3", ".log"):
-            if not path.is_file():
-                raise FileNotFoundError(f"study storage {path} not found")
-            storage, study = (str(path) if path.suffix == ".log" else f"sqlite:///{path.resolve()}"), None
-        else:
-            default = Path("sweeps_out") / study / f"{study}.db"
-            if not default.is_file():
-                raise FileNotFoundError(f"{study!r} is not a .db/.log file and {default} does not exist: "
-                                        "give --storage URL")
-            storage = f"sqlite:///{default.resolve()}"
-    names = optuna.study.get_all_study_names(open_storage(storage))
-    if study is None:
-        if len(names) != 1:
-            raise ValueError(f"{storage} holds studies {names}: name one with --study")
-        study = names[0]
-    elif study not in names:
-        raise ValueError(f"no study {study!r} in {storage}; it holds {names}")
-    return storage, study
-
-
-def trial_rows(study: optuna.Study) -> list[dict]:
-    """One dict per COMPLETE trial: case, latent size, seed and the recorded metrics (None where absent)."""
-    rows = []
-    for t in study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)):
-        attrs, params = t.user_attrs, t.params
-        case = attrs.get("modality") or params.get("modality")
-        if case is None and "inputs" in attrs:
-            case = case_name(attrs["inputs"], attrs["outputs"])
-        latent = attrs.get("latent_dim", params.get("model.init_args.latent_dim"))
-        row = {"trial": t.number, "case": case or "?", "latent_dim": None if latent is None else int(latent),
-               "seed": attrs.get("seed", params.get("seed_everything")), "run_dir": attrs.get("run_dir", ""),
-               "checkpoint": attrs.get("checkpoint", "")}
-        for key in METRICS:
-            value = attrs.get(key)
-            row[key] = float(value) if isinstance(value, (int, float)) and math.isfinite(value) else None
-        rows.append(row)
-    return rows
-
-
-def _stats(values: list) -> dict:
-    v = np.array([x for x in values if x is not None], dtype=float)
-    if not len(v):
-        return {"mean": None, "std": None, "min": None, "max": None, "n": 0}
-    return {"mean": float(v.mean()), "std": float(v.std(ddof=1)) if len(v) > 1 else None,
-            "min": float(v.min()), "max": float(v.max()), "n": int(len(v))}
-
-
-def _case_order(cases) -> list[str]:
-    return [c for c in CASES if c in cases] + sorted(c for c in cases if c not in CASES)
-
-
-def summarize(rows: list[dict]) -> list[dict]:
-    """Per (case, latent size): the seeds and trials, and mean / std / min / max / n of each metric."""
-    out = []
-    cases = _case_order({r["case"] for r in rows})
-    for case in cases:
-        for latent in sorted({r["latent_dim"] for r in rows if r["case"] == case and r["latent_dim"] is not None}):
-            group = [r for r in rows if r["case"] == case and r["latent_dim"] == latent]
-            cell = {"case": case, "latent_dim": latent, "n_trials": len(group),
-                    "seeds": sorted({r["seed"] for r in group if r["seed"] is not None}),
-                    "trials": [r["trial"] for r in group]}
-            cell.update({key: _stats([r[key] for r in group]) for key in METRICS})
-            enc, cond = cell["mi_encoded"]["mean"], cell["mi_conditioned"]["mean"]
-            cell["gain_of_means_percent"] = (100.0 * (cond - enc) / enc
-                                             if enc is not None and cond is not None and enc > MI_EPS else None)
-            out.append(cell)
-    return out
-
-
-def _cell(summary: list[dict], case: str, latent: int) -> dict | None:
-    return next((c for c in summary if c["case"] == case and c["latent_dim"] == latent), None)
-
-
-# ----------------------------------------------------------------------------------------- outputs
+PANELS = (("proprio", f"proprioception RMSE [{UNITS['proprio']}]"), ("force", f"force RMSE [{UNITS['force']}]"))
 
 
 def fig8a(summary: list[dict], path: Path, spread: str = "std") -> Path:
@@ -140,7 +44,7 @@ def fig8a(summary: list[dict], path: Path, spread: str = "std") -> Path:
     fig, axes = plt.subplots(1, 2, figsize=(10, 4), constrained_layout=True)
     for ax, (modality, label) in zip(axes, PANELS):
         key, base_key = f"test/rmse_{modality}", f"test/baseline_rmse_{modality}"
-        for i, case in enumerate(_case_order({c["case"] for c in summary})):
+        for i, case in enumerate(case_order({c["case"] for c in summary})):
             cells = [c for c in summary if c["case"] == case and c[key]["n"]]
             if not cells:
                 continue
@@ -186,12 +90,12 @@ def table1(summary: list[dict], with_paper: bool = False) -> tuple[str, list[lis
     header = ["input modalities", "latent space", *[str(v) for v in latents]]
     md = ["| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
     rows = [["case", "latent_space", *[str(v) for v in latents]]]
-    for case in _case_order(cases):
+    for case in case_order(cases):
         paper = PAPER_TABLE1.get(case)
         for space, key in (("encoded MI", "mi_encoded"), ("conditioned gain %", "gain_of_means_percent")):
             cells, values = [], []
             for latent in latents:
-                cell = _cell(summary, case, latent)
+                cell = find_cell(summary, case, latent)
                 value = None if cell is None else cell[key] if key == "gain_of_means_percent" else cell[key]["mean"]
                 std = None if cell is None or key == "gain_of_means_percent" else cell[key]["std"]
                 text = _fmt(value, percent=key != "mi_encoded", std=std)
@@ -227,141 +131,6 @@ def _write_csv(path: Path, rows: list[list] | list[dict]) -> None:
                              for r in rows)
         else:
             csv.writer(f).writerows(rows)
-
-
-# ----------------------------------------------------------------------------------------- findings
-
-
-def _verdict(hits: int, total: int) -> str:
-    if total == 0:
-        return "Cannot tell"
-    return "Reproduced" if hits == total else ("Partly reproduced" if hits else "Not reproduced")
-
-
-def _seed_spread(a: dict, b: dict) -> float:
-    """The combined seed spread of two cells' metric, sqrt(std_a² + std_b²) (0 with one seed each)."""
-    return math.hypot(a["std"] or 0.0, b["std"] or 0.0)
-
-
-def _clearly_below(a: dict, b: dict) -> bool:
-    """Mean ``a`` below mean ``b`` by more than their combined seed spread (any amount with one seed each)."""
-    return a["mean"] < b["mean"] - _seed_spread(a, b)
-
-
-def _compare(summary, key: str, case: str, ref: str, latents) -> tuple[list[str], int, int, int]:
-    """Percent differences of ``case`` against ``ref`` per latent size; how many clearly lower (beyond the
-    seed spread), how many compared, how many within the spread."""
-    parts, lower, total, within = [], 0, 0, 0
-    for latent in latents:
-        a, b = _cell(summary, case, latent), _cell(summary, ref, latent)
-        if a is None or b is None or not a[key]["n"] or not b[key]["n"]:
-            continue
-        diff = 100.0 * (a[key]["mean"] - b[key]["mean"]) / b[key]["mean"]
-        total += 1
-        lower += _clearly_below(a[key], b[key])
-        within += abs(a[key]["mean"] - b[key]["mean"]) <= _seed_spread(a[key], b[key])
-        parts.append(f"{diff:+.1f}% at {latent}")
-    return parts, lower, total, within
-
-
-def findings(summary: list[dict]) -> tuple[list[str], list[str]]:
-    """One sentence per finding of the paper (Fig. 8A, then Table 1): does this sweep reproduce it?"""
-    latents = sorted({c["latent_dim"] for c in summary})
-    cases = {c["case"] for c in summary}
-    vision = [c for c in ("vision_prop", "vision_prop_flow") if c in cases]
-    fig, tab = [], []
-
-    def spread_note(within, total):
-        if not total:
-            return ""
-        return f" ({within} of {total} differences lie within the seed spread)" if within else ""
-
-    for key, claim in (("test/rmse_proprio", "Vision slightly improves the proprioception prediction"),
-                       ("test/rmse_force", "Vision enables a finer force estimation")):
-        if "proprio" not in cases or not vision:
-            fig.append(f"**{claim}.** Cannot tell: the sweep needs the only-proprioception case and a vision case.")
-            continue
-        for case in vision:
-            parts, lower, total, within = _compare(summary, key, case, "proprio", latents)
-            fig.append(f"**{claim}** ({CASE_LABELS[case]} vs only proprioception). {_verdict(lower, total)}: "
-                       f"{key.removeprefix('test/')} {', '.join(parts) or 'no common latent size'}"
-                       f"{spread_note(within, total)}.")
-    if "proprio" in cases:
-        parts, lower, total, _ = [], 0, 0, 0
-        for latent in latents:
-            cell = _cell(summary, "proprio", latent)
-            if cell and cell["test/rmse_proprio"]["n"] and cell["test/baseline_rmse_proprio"]["n"]:
-                ours, base = cell["test/rmse_proprio"]["mean"], cell["test/baseline_rmse_proprio"]["mean"]
-                total += 1
-                lower += ours < base
-                parts.append(f"{ours:.4g} vs {base:.4g} at {latent}")
-        fig.append(f"**Proprioception is reliable without any fusion** (only-proprioception model vs the persistence "
-                   f"baseline s_t+1 = s_t). {_verdict(lower, total)}: {', '.join(parts) or 'no data'}.")
-    for case in vision:
-        cells = [c for c in summary if c["case"] == case and c["test/rmse_force"]["n"]]
-        claim = f"**A larger latent space improves force prediction, with more variance** ({CASE_LABELS[case]})."
-        if len(cells) < 2:
-            fig.append(f"{claim} Cannot tell: fewer than two latent sizes.")
-            continue
-        small, large = cells[0], cells[-1]
-        improves = _clearly_below(large["test/rmse_force"], small["test/rmse_force"])
-        s_small, s_large = small["test/rmse_force"]["std"], large["test/rmse_force"]["std"]
-        text = (f"force RMSE {small['test/rmse_force']['mean']:.4g} at {small['latent_dim']} -> "
-                f"{large['test/rmse_force']['mean']:.4g} at {large['latent_dim']}")
-        if s_small is None or s_large is None:
-            variance, var_text = None, "; variance: cannot tell with one seed"
-        else:
-            variance = s_large > s_small
-            var_text = f"; std over seeds {s_small:.3g} -> {s_large:.3g}"
-        verdict = ("Reproduced" if improves and variance else "Partly reproduced" if improves or variance
-                   else "Not reproduced")
-        if variance is None:
-            verdict = "Reproduced (improvement only)" if improves else "Not reproduced"
-        fig.append(f"{claim} {verdict}: {text}{var_text}.")
-
-    gains = {(c["case"], c["latent_dim"]): c["gain_of_means_percent"] for c in summary}
-    if "proprio" in cases:
-        values = [(latent, gains.get(("proprio", latent))) for latent in latents if gains.get(("proprio", latent)) is not None]
-        small = sum(abs(g) <= NEGLIGIBLE_GAIN for _, g in values)
-        tab.append(f"**The information gain is nearly negligible with only proprioception** (paper +9/-3/+7%; we count "
-                   f"|gain| <= {NEGLIGIBLE_GAIN:.0f}%). {_verdict(small, len(values))}: "
-                   + (", ".join(f"{g:+.0f}% at {latent}" for latent, g in values) or "no finite gain (encoded MI ~ 0)") + ".")
-    for case in vision:
-        parts, hits, total = [], 0, 0
-        for latent in latents:
-            g, ref = gains.get((case, latent)), gains.get(("proprio", latent))
-            if g is None or ref is None:
-                continue
-            total += 1
-            hits += g > ref
-            parts.append(f"{g:+.0f}% vs {ref:+.0f}% at {latent}")
-        tab.append(f"**With vision the information gain increases notably** ({CASE_LABELS[case]} vs only "
-                   f"proprioception). {_verdict(hits, total)}: {', '.join(parts) or 'no comparable finite gains'}.")
-        parts, hits, total = [], 0, 0
-        for latent in latents:
-            a, b = _cell(summary, case, latent), _cell(summary, "proprio", latent)
-            if a is None or b is None or a["mi_encoded"]["mean"] is None or b["mi_encoded"]["mean"] is None:
-                continue
-            total += 1
-            hits += _clearly_below(a["mi_encoded"], b["mi_encoded"])
-            parts.append(f"{a['mi_encoded']['mean']:.3f} vs {b['mi_encoded']['mean']:.3f} at {latent}")
-        enc = [(c["latent_dim"], c["mi_encoded"]) for c in summary
-               if c["case"] == case and c["mi_encoded"]["mean"] is not None]
-        claim = (f"**With vision the encoded space holds less force topology, the less the larger it is** "
-                 f"({CASE_LABELS[case]}; paper 0.17/0.07/0.04 and 0.11/0.04/0.04 vs 0.32/0.33/0.30).")
-        if all(c["mi_encoded"]["mean"] is None or c["mi_encoded"]["mean"] <= MI_EPS for c in summary):
-            tab.append(f"{claim} Cannot tell: the encoded MI estimate is 0 everywhere (too few test samples?).")
-            continue
-        falls = len(enc) >= 2 and _clearly_below(enc[-1][1], enc[0][1])
-        trend = (f"; it {'falls' if falls else 'does not fall beyond the seed spread'} from {enc[0][1]['mean']:.3f} at "
-                 f"{enc[0][0]} to {enc[-1][1]['mean']:.3f} at {enc[-1][0]}" if len(enc) >= 2
-                 else "; the trend needs two latent sizes or more")
-        verdict = _verdict(hits + falls, total + (len(enc) >= 2))
-        tab.append(f"{claim} {verdict}: encoded MI {', '.join(parts) or 'not comparable'}{trend}.")
-    return fig, tab
-
-
-# ----------------------------------------------------------------------------------------- report
 
 
 def rmse_markdown(summary: list[dict], spread: str) -> str:

@@ -1,0 +1,39 @@
+"""The paper's modality cases, their labels and the physical unit of each modality: defined here only.
+
+A case is named by its (inputs, outputs): ``proprio`` (proprioception in, proprioception and force out),
+``vision_prop`` (vision and proprioception in) and ``vision_prop_flow`` (vision and proprioception in,
+optical flow out too). Force is always an output and never an input.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+CASES: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {  # name -> (inputs, outputs), the paper's order
+    "proprio": (("proprio",), ("proprio", "force")),
+    "vision_prop": (("vision", "proprio"), ("proprio", "force")),
+    "vision_prop_flow": (("vision", "proprio"), ("proprio", "force", "flow")),
+}
+CASE_LABELS = {"proprio": "only proprioception", "vision_prop": "with vision as input",
+               "vision_prop_flow": "with vision as input and output"}  # Table 1's and Fig. 8A's row labels
+UNITS = {"proprio": "rad, m", "force": "N", "flow": "px"}  # of each output modality's values and errors
+
+_BY_MODALITIES = {(frozenset(i), frozenset(o)): name for name, (i, o) in CASES.items()}
+
+
+def case_name(inputs: Sequence[str], outputs: Sequence[str]) -> str:
+    """`proprio`, `vision_prop`, `vision_prop_flow` for the paper's cases, else `in1+in2->out1+out2`."""
+    name = _BY_MODALITIES.get((frozenset(inputs), frozenset(outputs)))
+    return name or f"{'+'.join(inputs)}->{'+'.join(outputs)}"
+
+
+def modality_label(inputs: Sequence[str], outputs: Sequence[str]) -> str:
+    """The row label of Table 1 for a model's modalities (the nearest paper case's label)."""
+    inputs, outputs = list(inputs), list(outputs)
+    if inputs == ["proprio"]:
+        return CASE_LABELS["proprio"]
+    if "vision" in inputs and "flow" in outputs:
+        return CASE_LABELS["vision_prop_flow"]
+    if "vision" in inputs:
+        return CASE_LABELS["vision_prop"]
+    return "inputs: " + ", ".join(inputs)

@@ -7,6 +7,9 @@ model:
     inputs: [vision, proprio]
     outputs: [proprio, force]
     latent_dim: 64
+    # a third of the FLOPs of (32, 64, 128, 256), 3.6x the training samples/s on the 2-core CPU, and the same
+    # test RMSE on data/small (20 epochs: force 0.289 vs 0.292 N, proprio 0.068 vs 0.067)
+    cnn_channels: [16, 32, 64, 128]
     beta: 0.001
     kl_warmup_steps: 500
     lr: 0.001

@@ -4,11 +4,15 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
+import pybullet as pb
 import pytest
 
 from vtp.cli import main
 from vtp.data.config import load_data_config
 from vtp.data.writer import generate
+from vtp.sim.config import SimConfig
+from vtp.sim.episode import Simulation
 
 CONF = Path(__file__).parent / "conf"
 
@@ -38,3 +42,16 @@ def tiny_checkpoint(tiny_data, tmp_path_factory) -> Path:
     run_dir = tmp_path_factory.mktemp("tiny_run")
     main(fit_args("vision_prop", tiny_data, run_dir))
     return run_dir / "checkpoints" / "last.ckpt"
+
+
+def one_box_scene(seed: int = 3) -> tuple[Simulation, object, float, float, float]:
+    """A default scene with a single box: (sim, box, q1, q2, q3) where the arm pose (q1, q2, q3) hangs the
+    straight finger's tip exactly at the top of the box; lower q2 to press on it."""
+    cfg = SimConfig()
+    cfg.boxes.count = (1, 1)
+    sim = Simulation(cfg)
+    sim.reset(np.random.default_rng(seed))
+    box = sim.boxes[0]
+    (x, y, _), _ = pb.getBasePositionAndOrientation(box.uid, physicsClientId=sim.client)
+    finger_length = cfg.finger.n_links * cfg.finger.link_length + 0.02
+    return sim, box, float(np.arctan2(y, x)), 2 * box.half_extents[2] + finger_length, float(np.hypot(x, y))

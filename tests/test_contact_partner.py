@@ -20,7 +20,7 @@ from vtp.data.stats import CONTACT_THRESHOLD_N, SampleStats
 from vtp.sim.config import SimConfig
 from vtp.sim.episode import Simulation
 
-from conftest import fit_args
+from conftest import fit_args, one_box_scene
 
 NEW_KEYS = ADDED_IN_VERSION[2]
 SHARES = ("object_force_share", "object_contact_share", "object_onset_share")
@@ -54,20 +54,12 @@ def check_split(s: dict) -> None:
 
 
 def test_finger_on_a_box_splits_force_to_the_box_and_reads_zero_distance():
-    cfg = SimConfig()
-    cfg.boxes.count = (1, 1)
-    sim = Simulation(cfg)
-    sim.reset(np.random.default_rng(3))
-    box = sim.boxes[0]
-    (x, y, _), _ = pb.getBasePositionAndOrientation(box.uid, physicsClientId=sim.client)
-    angle, radius = np.arctan2(y, x), np.hypot(x, y)
-    top = 2 * box.half_extents[2]
-    finger_length = cfg.finger.n_links * cfg.finger.link_length + 0.02
-    hold(sim, (angle, top + finger_length + 0.05, radius), seconds=2)  # above the box: nothing near
+    sim, box, angle, touch, radius = one_box_scene()
+    hold(sim, (angle, touch + 0.05, radius), seconds=2)  # above the box: nothing near
     far = sim.object_distance()
     assert np.all(far > 0.04) and far.dtype == np.float32 and far.shape == (20,)
-    hold(sim, (angle, top + finger_length - 0.03, radius), seconds=1.5)  # press down onto it
-    total, obj = sim.step_forces(cfg.substeps)
+    hold(sim, (angle, touch - 0.03, radius), seconds=1.5)  # press down onto it
+    total, obj = sim.step_forces(sim.cfg.substeps)
     on_box, on_ground = links_touching(sim, box.uid), links_touching(sim, sim.ground)
     assert on_box and obj.sum() > 0.1
     only_box = sorted(on_box - on_ground)

@@ -11,6 +11,8 @@ from vtp.sim.episode import Simulation
 from vtp.sim.flow import warp_back
 from vtp.sim.robot import ARM_JOINTS
 
+from conftest import one_box_scene
+
 
 @pytest.fixture
 def empty_scene():
@@ -57,17 +59,9 @@ def test_finger_pressed_on_ground_feels_force_only_where_it_touches(empty_scene)
 
 
 def test_finger_pushing_a_box_feels_it():
-    cfg = SimConfig()
-    cfg.boxes.count = (1, 1)
-    sim = Simulation(cfg)
-    sim.reset(np.random.default_rng(3))
-    box = sim.boxes[0]
-    (x, y, _), _ = pb.getBasePositionAndOrientation(box.uid, physicsClientId=sim.client)
-    angle, radius = np.arctan2(y, x), np.hypot(x, y)
-    top = 2 * box.half_extents[2]
-    finger_length = sim.cfg.finger.n_links * sim.cfg.finger.link_length + 0.02
-    hold(sim, (angle, top + finger_length + 0.05, radius), seconds=2)  # above the box
-    hold(sim, (angle, top + finger_length - 0.03, radius), seconds=1.5)  # press down onto it
+    sim, box, angle, touch, radius = one_box_scene()
+    hold(sim, (angle, touch + 0.05, radius), seconds=2)  # above the box
+    hold(sim, (angle, touch - 0.03, radius), seconds=1.5)  # press down onto it
     force = sim.step_interval(sim.cfg.substeps)
     box_contacts = pb.getContactPoints(bodyA=sim.robot.uid, bodyB=box.uid, physicsClientId=sim.client)
     assert box_contacts and force.sum() > 0.1

@@ -97,8 +97,9 @@ def findings(summary: list[dict]) -> tuple[list[str], list[str]]:
         else:
             variance = s_large > s_small
             var_text = f"; std over seeds {s_small:.3g} -> {s_large:.3g}"
-        verdict = ("Reproduced" if improves and variance else "Partly reproduced" if improves or variance
-                   else "Not reproduced")
+        verdict = ("Reproduced" if improves and variance else
+                   "Partly reproduced (the improvement, not the variance)" if improves else
+                   "Not reproduced (only the variance grows)" if variance else "Not reproduced")
         if variance is None:
             verdict = "Reproduced (improvement only)" if improves else "Not reproduced"
         fig.append(f"{claim} {verdict}: {text}{var_text}.")

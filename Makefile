@@ -8,7 +8,7 @@ EPOCHS ?= 20
 LATENT ?= 64
 
 .DEFAULT_GOAL := help
-.PHONY: help install lint test test-slow data data-small preview fit-proprio fit-vision-prop fit-vision-prop-flow \
+.PHONY: help install lint test test-slow data data-small baselines preview fit-proprio fit-vision-prop fit-vision-prop-flow \
         demo analyze sweep-grid sweep-grid-small sweep-tune report bench tensorboard clean
 
 help: ## list the targets
@@ -37,6 +37,9 @@ data: install ## the paper-scale dataset (~50k samples, 40k for training) into d
 data-small: install ## the small dataset (4000 samples) into data/small
 	$(VTP) data --config configs/data/small.yaml --out data/small
 
+baselines: install ## fit and score the baselines of $(DATA) (persistence, Ridge, MLP, privileged, contact classifiers)
+	$(VTP) baselines --data $(DATA)
+
 preview: install ## a PNG strip of one episode of $(DATA): frames, flow, force
 	$(VTP) data preview --data $(DATA)
 
@@ -52,6 +55,7 @@ fit-vision-prop-flow: install ## train the vision in, flow out model on $(DATA)
 DEMO := runs/demo
 demo: install ## the main job end to end: small data, train vision_prop, test, analyse (latent + generative)
 	$(VTP) data --config configs/data/small.yaml --out data/small
+	$(VTP) baselines --data data/small
 	$(VTP) fit --config configs/vision_prop.yaml --data.init_args.root data/small --trainer.max_epochs 10 \
 	    --trainer.logger.init_args.save_dir $(DEMO) --checkpoint.dirpath $(DEMO)/checkpoints --checkpoint.filename best \
 	    --test_after_fit true

@@ -60,8 +60,8 @@ def read_split(dm: ShardDataModule, split: str) -> dict:
     held = set(dm.manifest.get("keys", {}))
     names = [*ARRAYS, *(k for k in (*PARTNER_ARRAYS, DISTANCE) if f"{k}.npy" in held)]
     npy, columns, metas = NpyDecoder(), {k: [] for k in names}, []
-    for shard in dm.shards(split):
-        for raw in read_samples(shard):
+    for shard, size in zip(dm.shards(split), dm.manifest["splits"][split]["shard_sizes"]):
+        for raw in read_samples(shard, size):  # the count dataset.json records, as the loader checks it
             for k in names:
                 columns[k].append(np.array(npy(raw[f"{k}.npy"]), dtype=np.float32))
             metas.append(json.loads(bytes(raw["meta.json"])))

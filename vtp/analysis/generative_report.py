@@ -23,6 +23,7 @@ import torch
 from vtp.analysis import generative as gen
 from vtp.analysis.importance import feature_importance, importance_markdown, top_groups
 from vtp.analysis.loading import load_datamodule, load_model
+from vtp.checkpointing import read_checkpoint
 from vtp.data.datamodule import keys_for
 
 PROBES = ("sampling_stability", "action_probes", "synthetic_observations", "synthetic_actions", "rollouts",
@@ -109,7 +110,8 @@ def _run(args: argparse.Namespace, t_start: float) -> dict:
         raise InputError(f"unknown probes {unknown}; choose from {list(PROBES)}")
     paths = [Path(p) for p in args.ckpt_path]
     try:
-        models = [load_model(p) for p in paths]
+        first = read_checkpoint(paths[0])  # read once: the first model and the data module both come from it
+        models = [load_model(paths[0], first)] + [load_model(p) for p in paths[1:]]
     except (FileNotFoundError, ValueError) as err:  # missing, damaged or refused (not weights-only) checkpoints
         raise InputError(str(err)) from err
     model = models[0]
@@ -119,7 +121,8 @@ def _run(args: argparse.Namespace, t_start: float) -> dict:
     for m in models:
         keys |= set(keys_for(m.hparams.inputs, m.hparams.outputs))
     try:
-        dm = load_datamodule(paths[0], args.data, batch_size=args.batch_size, num_workers=0, extra_keys=tuple(sorted(keys)))
+        dm = load_datamodule(paths[0], args.data, batch_size=args.batch_size, num_workers=0, extra_keys=tuple(sorted(keys)),
+                             checkpoint=first)
     except (FileNotFoundError, ValueError) as err:
         raise InputError(str(err)) from err
     for m, p in zip(models, paths):

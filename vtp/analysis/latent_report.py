@@ -355,10 +355,12 @@ def main(argv: list[str] | None = None) -> int:
     if any(p <= 0 for p in args.perplexities):
         return _error("perplexities must be > 0")
     from vtp.analysis.loading import load_datamodule, load_model
+    from vtp.checkpointing import read_checkpoint
 
     try:
-        model = load_model(args.ckpt_path)
-        dm = load_datamodule(args.ckpt_path, args.data, batch_size=args.batch_size)
+        checkpoint = read_checkpoint(args.ckpt_path)
+        model = load_model(args.ckpt_path, checkpoint)
+        dm = load_datamodule(args.ckpt_path, args.data, batch_size=args.batch_size, checkpoint=checkpoint)
     except (FileNotFoundError, ValueError) as err:
         return _error(str(err))
     if args.split not in dm.manifest["splits"] or dm.samples(args.split) == 0:

@@ -21,9 +21,10 @@ from vtp.data.normalization import STAT_SHAPES, Normalization
 from vtp.model.module import PerceptionModule
 
 
-def load_model(ckpt_path: str | Path) -> PerceptionModule:
-    """The model of a `vtp fit` checkpoint, in eval mode, read without unpickling anything but data."""
-    checkpoint = read_checkpoint(ckpt_path)
+def load_model(ckpt_path: str | Path, checkpoint: dict | None = None) -> PerceptionModule:
+    """The model of a `vtp fit` checkpoint, in eval mode, read without unpickling anything but data
+    (``checkpoint``: the file's content when the caller has read it already)."""
+    checkpoint = checkpoint or read_checkpoint(ckpt_path)
     # LightningCLI adds its own "_class_path"/"_instantiator" entries; checkpoints from before residual
     # decoding existed decoded s_t+1 directly
     hparams = {k: v for k, v in checkpoint["hyper_parameters"].items() if not k.startswith("_")}
@@ -37,9 +38,10 @@ def load_model(ckpt_path: str | Path) -> PerceptionModule:
 
 
 def load_datamodule(ckpt_path: str | Path, data: str | Path | None = None, batch_size: int = 256,
-                    num_workers: int = 0, extra_keys: tuple[str, ...] = ()) -> ShardDataModule:
+                    num_workers: int = 0, extra_keys: tuple[str, ...] = (), checkpoint: dict | None = None,
+                    ) -> ShardDataModule:
     """The data module the checkpoint was trained with (or the folder ``data``), decoding what the model needs."""
-    checkpoint = read_checkpoint(ckpt_path)
+    checkpoint = checkpoint or read_checkpoint(ckpt_path)
     saved, hp = checkpoint.get("datamodule_hyper_parameters", {}), checkpoint["hyper_parameters"]
     root = data or saved.get("root")
     if root is None:
@@ -172,8 +174,9 @@ def checkpoint_mi(ckpt_path: str | Path, split: str = "test", max_samples: int |
 
     if force not in ("force", "next_force"):
         raise ValueError(f"mi.force must be force (at t) or next_force, got {force!r}")
-    model = load_model(ckpt_path)
-    dm = load_datamodule(ckpt_path, num_workers=0)
+    checkpoint = read_checkpoint(ckpt_path)
+    model = load_model(ckpt_path, checkpoint)
+    dm = load_datamodule(ckpt_path, num_workers=0, checkpoint=checkpoint)
     batches = ordered_batches(dm, split, analysis_keys(model, [force]), norm=model_normalization(model),
                               batch_size=batch_size, max_samples=max_samples)
     latents = collect_latents(model, batches)

@@ -51,8 +51,10 @@ class MemoryBatches(IterableDataset):
         return order[rank::world][: self.n // world]
 
     def __len__(self) -> int:
-        n = len(self._indices())
-        return n // self.batch_size if self.train else -(-n // self.batch_size)
+        rank, world = rank_and_world()
+        if self.train:  # the count _indices() keeps, without drawing the permutation
+            return self.n // world // self.batch_size
+        return -(-len(range(rank, self.n, world)) // self.batch_size)
 
     def __iter__(self) -> Iterator[dict[str, Tensor]]:
         index = self._indices()

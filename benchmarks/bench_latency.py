@@ -1,7 +1,11 @@
-"""Prediction latency of one sample on one CPU thread (eval mode), and batched predictions per second.
+"""Prediction latency of one sample on one CPU thread (eval mode), batched predictions per second, and the
+exported ONNX file on ONNX Runtime beside PyTorch eager.
 
-Reference: the paper reports 78 ms per prediction (laptop, RTX 3060). Target (issue #3): under 2 ms for
-vision_prop, judged on the best of 5 rounds (each round's figure is its median call).
+Reference: the paper reports 78 ms per prediction (laptop, RTX 3060). Targets (issue #3): under 2 ms for
+vision_prop in PyTorch, and at most 1 ms for its `vtp export` ONNX file on ONNX Runtime (batch 1, one
+intra-op thread); each judged on the best of 5 rounds (each round's figure is its median call). ONNX
+Runtime is measured against PyTorch eager running the same computation (vtp.Predictor's graph: inputs in
+physical units, the statistics folded in, mean latent), in the same run.
 
     python benchmarks/bench_latency.py [--repeats 300] [--batch 256]
 """
@@ -10,15 +14,21 @@ from __future__ import annotations
 
 import argparse
 import statistics
+import tempfile
 import time
+from collections.abc import Callable
+from pathlib import Path
 
 import torch
 
 from vtp.cases import CASES
+from vtp.export import export_onnx, onnx_session
 from vtp.model.module import PerceptionModule
+from vtp.predictor import Predictor
 
 PAPER_MS = 78.0
 TARGET_MS = 2.0
+ONNX_TARGET_MS = 1.0
 
 
 def batch_of(n: int) -> dict:
@@ -26,24 +36,47 @@ def batch_of(n: int) -> dict:
             "action": torch.randn(n, 3)}
 
 
-@torch.inference_mode()
-def per_call_seconds(model: PerceptionModule, batch: dict, repeats: int, rounds: int = 5) -> tuple[float, float]:
+def per_call_seconds(call: Callable[[], object], repeats: int, rounds: int = 5) -> tuple[float, float]:
     """Median seconds per call in each of ``rounds`` rounds: the best round and the median round.
 
     The best round is what the code costs (as timeit advises: noise only ever adds time); on a shared
     machine the median round also holds the other tenants' load.
     """
     for _ in range(10):
-        model.predict_step(batch, 0)
+        call()
     medians = []
     for _ in range(rounds):
         times = []
         for _ in range(max(1, repeats // rounds)):
             start = time.perf_counter()
-            model.predict_step(batch, 0)
+            call()
             times.append(time.perf_counter() - start)
         medians.append(statistics.median(times))
     return min(medians), statistics.median(medians)
+
+
+@torch.inference_mode()
+def eager_seconds(call: Callable[[], object], repeats: int) -> tuple[float, float]:
+    return per_call_seconds(call, repeats)
+
+
+def onnx_vs_eager(model: PerceptionModule, folder: Path, repeats: int) -> tuple[float, float]:
+    """Best-round ms per batch-1 prediction: (ONNX Runtime, PyTorch eager) on the same inputs, one thread."""
+    predictor = Predictor(model)
+    session = onnx_session(export_onnx(predictor, folder / "model.onnx"), threads=1)
+    feed = predictor.example_inputs(1)
+    tensors = [torch.from_numpy(feed[name]) for name in predictor.inputs]
+    onnx_best, _ = per_call_seconds(lambda: session.run(None, feed), repeats)
+    eager_best, _ = eager_seconds(lambda: predictor.graph(*tensors), repeats)
+    return onnx_best * 1e3, eager_best * 1e3
+
+
+def eager_ms(model: PerceptionModule, batch: int, repeats: int) -> tuple[float, float, float]:
+    """Best and median round's ms per batch-1 prediction_step, and samples/s at ``batch``."""
+    one, big = batch_of(1), batch_of(batch)
+    best, typical = (t * 1e3 for t in eager_seconds(lambda: model.predict_step(one, 0), repeats))
+    batched = batch / eager_seconds(lambda: model.predict_step(big, 0), max(5, repeats // 30))[0]
+    return best, typical, batched
 
 
 def main() -> None:
@@ -53,13 +86,20 @@ def main() -> None:
     a = p.parse_args()
     torch.set_num_threads(1)
     print(f"one CPU thread, eval mode, latent 64; paper: {PAPER_MS:g} ms per prediction")
-    for name, (inputs, outputs) in CASES.items():
-        model = PerceptionModule(inputs=list(inputs), outputs=list(outputs)).eval()
-        best, typical = (t * 1e3 for t in per_call_seconds(model, batch_of(1), a.repeats))
-        batched = a.batch / per_call_seconds(model, batch_of(a.batch), max(5, a.repeats // 30))[0]
-        flag = f"target < {TARGET_MS:g} ms: {'met' if best < TARGET_MS else 'MISSED'}" if name == "vision_prop" else ""
-        print(f"{name:17s} {best:6.2f} ms/sample, median round {typical:5.2f} ({PAPER_MS / best:4.0f}x faster than "
-              f"the paper) | {batched:8.0f} samples/s at batch {a.batch}  {flag}")
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, (inputs, outputs) in CASES.items():
+            model = PerceptionModule(inputs=list(inputs), outputs=list(outputs)).eval()
+            best, typical, batched = eager_ms(model, a.batch, a.repeats)
+            flag = (f"target < {TARGET_MS:g} ms: {'met' if best < TARGET_MS else 'MISSED'}"
+                    if name == "vision_prop" else "")
+            print(f"{name:17s} {best:6.2f} ms/sample, median round {typical:5.2f} ({PAPER_MS / best:4.0f}x faster than "
+                  f"the paper) | {batched:8.0f} samples/s at batch {a.batch}  {flag}")
+            onnx_ms, torch_ms = onnx_vs_eager(model, Path(tmp), a.repeats)
+            flag = (f"target <= {ONNX_TARGET_MS:g} ms: {'met' if onnx_ms <= ONNX_TARGET_MS else 'MISSED'}"
+                    if name == "vision_prop" else "")
+            print(f"{'':17s} ONNX Runtime {onnx_ms:6.3f} ms/sample, PyTorch eager {torch_ms:6.3f} on the same inputs: "
+                  f"{torch_ms / onnx_ms:4.2f}x faster  {flag}")
+
 
 if __name__ == "__main__":
     main()

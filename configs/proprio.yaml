@@ -4,9 +4,13 @@ seed_everything: 0
 model:
   class_path: vtp.model.PerceptionModule
   init_args:
-    inputs: [proprio]
+    # velocity: proprio_t - proprio_t-1, which no single reading shows (README, "The recipe"); the paper's case
+    # without it: --model.init_args.inputs "[proprio]"
+    inputs: [proprio, velocity]
     outputs: [proprio, force]
     latent_dim: 64
+    hidden_dim: 512          # one hidden layer of 512 per MLP (README, "The recipe")
+    depth: 1
     beta: 0.001
     kl_warmup_steps: 500
     lr: 0.001

@@ -4,9 +4,13 @@ seed_everything: 0
 model:
   class_path: vtp.model.PerceptionModule
   init_args:
-    inputs: [vision, proprio]
+    # velocity: proprio_t - proprio_t-1, which no single reading shows (README, "The recipe"); the paper's case
+    # without it: --model.init_args.inputs "[vision, proprio]"
+    inputs: [vision, proprio, velocity]
     outputs: [proprio, force]
     latent_dim: 64
+    hidden_dim: 512          # one hidden layer of 512 per MLP (README, "The recipe")
+    depth: 1
     # a third of the FLOPs of (32, 64, 128, 256), 3.6x the training samples/s on the 2-core CPU, and the same
     # test RMSE on data/small (20 epochs: force 0.289 vs 0.292 N, proprio 0.068 vs 0.067)
     cnn_channels: [16, 32, 64, 128]

@@ -1,5 +1,7 @@
-# The README's paper-scale table: the three modality cases at latent 64, one seed, the recipe of configs/
-# (cosine schedule, in-memory data, early stopping) for 10 epochs on data/default (40k training samples).
+# The README's paper-scale table: the three modality cases at latent 64, three seeds, the recipe of configs/
+# as it is (velocity input, one hidden layer of 512, cosine schedule over 20 epochs, early stopping, in-memory
+# data) on data/default (40k training samples). About 2 h of one core; two workers side by side halve it:
+# run the `vtp sweep` line twice, in two shells (the study is shared through its SQLite file).
 #   make data && vtp baselines --data data/default
 #   vtp sweep --config sweeps/paper_scale.yaml
 #   vtp report --study paper_scale --out docs/results/paper_scale
@@ -16,12 +18,11 @@ modalities:
   vision_prop: ../configs/vision_prop.yaml
   vision_prop_flow: ../configs/vision_prop_flow.yaml
 fixed:
-  trainer.max_epochs: 10
   trainer.enable_progress_bar: false
   data.init_args.root: data/default
 space:
   modality: {type: categorical, choices: [proprio, vision_prop, vision_prop_flow]}
   model.init_args.latent_dim: {type: categorical, choices: [64]}
-  seed_everything: {type: categorical, choices: [0]}
+  seed_everything: {type: categorical, choices: [0, 1, 2]}
 mi: {split: test, max_samples: 1000, force_summary: total, force: force, seed: 0}
-torch_threads: 2
+torch_threads: 1                # one per worker: two workers on the 2-core CPU

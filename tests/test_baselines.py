@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import shutil
 
 import numpy as np
@@ -20,8 +21,15 @@ from vtp.study.report import baselines_section, study_data_root
 
 from conftest import fit_args
 
-LABELS = ["persistence (s_t+1 = s_t)", "mean training force", "Ridge", "MLP (256, 256)", "privileged MLP (256, 256)",
-          "HistGradientBoosting contact (blind)", "HistGradientBoosting contact (privileged)"]
+# (label, features) of each row: the blind and privileged ones twice, without and with velocity
+LABELS = [("persistence (s_t+1 = s_t)", "–"), ("mean training force", "–"), ("Ridge", "proprio, action"),
+          ("MLP (256, 256)", "proprio, action"), ("privileged MLP (256, 256)", "proprio, action, box state"),
+          ("MLP (256, 256)", "proprio, velocity, action"),
+          ("privileged MLP (256, 256)", "proprio, velocity, action, box state"),
+          ("HistGradientBoosting contact (blind)", "proprio, action"),
+          ("HistGradientBoosting contact (privileged)", "proprio, action, box state"),
+          ("HistGradientBoosting contact (blind)", "proprio, velocity, action"),
+          ("HistGradientBoosting contact (privileged)", "proprio, velocity, action, box state")]
 SCHEMA2 = ("object_force.npy", "next_object_force.npy", "object_distance.npy")
 
 
@@ -50,7 +58,7 @@ def schema1_copy(src, dest):
 def test_baselines_write_json_and_markdown_with_every_row(baselines_of_tiny, tiny_data):
     result = json.loads((baselines_of_tiny / "baselines.json").read_text())
     md = (baselines_of_tiny / "baselines.md").read_text()
-    assert [m["label"] for m in result["models"].values()] == LABELS
+    assert [(m["label"], m["features"]) for m in result["models"].values()] == LABELS
     dm = ShardDataModule(str(tiny_data), num_workers=0)
     assert result["n_test"] == dm.samples("test") and result["n_train"] == dm.samples("train")
     partner = "object_force.npy" in dm.manifest["keys"]
@@ -60,7 +68,7 @@ def test_baselines_write_json_and_markdown_with_every_row(baselines_of_tiny, tin
         assert math.isfinite(m["contact_f1"]) and 0 <= m["contact_f1"] <= 1, name
         if spec["kind"] == "regressor":
             assert math.isfinite(m["rmse_force"]) and ("force_rmse_object" in m) == (partner and m["n_object"] > 0)
-    assert all(f"| {label} |" in md for label in LABELS)
+    assert all(f"| {label} | {features} |" in md for label, features in LABELS)
     assert ("per-partner metrics need a schema-2 dataset" in md) != partner
     # the numbers are the model's metric code on the shards: persistence against a numpy reference
     test = read_split(dm, "test")
@@ -75,7 +83,8 @@ def test_schema1_data_and_max_train(tiny_data, tmp_path, capsys):
     data = schema1_copy(tiny_data, tmp_path / "schema1")
     assert main(["baselines", "--data", str(data), "--max_train", "30"]) == 0
     out = capsys.readouterr().out
-    assert out.count("] ") == len(LABELS) and "30 of 48 training samples" in out  # one line per model fitted
+    fitted = re.findall(r"^  \[\d+/\d+\] ", out, flags=re.M)
+    assert len(fitted) == len(LABELS) and "30 of 48 training samples" in out  # one line per model fitted
     result = json.loads((data / "baselines.json").read_text())
     assert result["n_train"] == 30 and not result["partner"]
     assert not any(k.endswith(("_object", "_ground")) for m in result["models"].values() for k in m["metrics"])
@@ -91,8 +100,8 @@ def test_fit_prints_the_baseline_rows_and_the_gap_share(tiny_data, tmp_path, cap
     capsys.readouterr()
     main(fit_args("vision_prop", data, tmp_path / "run", "--trainer.max_epochs", "1", "--test_after_fit", "true"))
     out = capsys.readouterr().out
-    for label in LABELS:
-        assert f"| {label} |" in out
+    for label, features in LABELS:
+        assert f"| {label} | {features} |" in out
     assert "| **this model** | vision, proprio, action |" in out and "persistence RMSE" in out
     assert "blind → privileged gap" in out
     metrics = json.loads(next((tmp_path / "run").rglob("test_metrics.json")).read_text())
@@ -105,5 +114,5 @@ def test_report_shows_the_baselines_of_the_study_data(baselines_of_tiny):
     study.set_user_attr("fixed", {"data.init_args.root": str(baselines_of_tiny)})
     root = study_data_root(study, [])
     section = "\n".join(baselines_section(root))
-    assert all(f"| {label} |" in section for label in LABELS) and "## Baselines on the test split" in section
+    assert all(f"| {label} | {features} |" in section for label, features in LABELS) and "## Baselines on the test split" in section
     assert baselines_section(None) == [] and baselines_section(baselines_of_tiny / "nothing") == []

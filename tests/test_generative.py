@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import re
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -13,9 +14,9 @@ import yaml
 from matplotlib.figure import Figure
 
 from vtp.analysis import generative as gen
-from vtp.analysis.generative_report import PROBES
+from vtp.analysis.generative_report import PROBES, _check_normalization
 from vtp.analysis.importance import feature_importance, gradient_importance, permutation_importance
-from vtp.analysis.loading import load_datamodule, load_model
+from vtp.analysis.loading import load_datamodule, load_model, model_normalization
 from vtp.cli import main
 from vtp.data.config import load_data_config
 from vtp.data.writer import generate
@@ -73,7 +74,17 @@ def flow_checkpoint(tiny_data, tmp_path_factory) -> Path:
 def load(ckpt: Path, data: Path, split: str):
     model = load_model(ckpt)
     dm = load_datamodule(ckpt, data, extra_keys=gen.ANALYSIS_KEYS)
-    return model, gen.load_split(dm, split)
+    return model, gen.load_split(dm, split, normalization=model_normalization(model))
+
+
+def test_a_model_of_other_statistics_is_warned_of(tiny_checkpoint, tiny_data):
+    model, dm = load_model(tiny_checkpoint), load_datamodule(tiny_checkpoint, tiny_data)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        _check_normalization(model, dm, tiny_checkpoint)  # trained on this data: silent
+    model.norm_std_proprio.mul_(2)
+    with pytest.warns(UserWarning, match="statistics differ"):
+        _check_normalization(model, dm, tiny_checkpoint)
 
 
 # ----------------------------------------------------------------------------------------- helpers

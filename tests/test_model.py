@@ -14,6 +14,7 @@ from torch.utils.data import DataLoader
 from vtp.data.normalization import STAT_SHAPES, Normalization
 from vtp.data.schema import ACTION_DIM, FORCE_DIM, IMAGE_SIZE, PROPRIO_DIM
 from vtp.model import PerceptionCVAE, PerceptionModule
+from vtp.model.figures import PredictionFigures
 from vtp.viz import flow_to_rgb
 
 PAPER_CASES = [
@@ -281,8 +282,9 @@ def test_tensorboard_gets_scalars_hparams_and_figures(tmp_path):
     inputs, outputs = PAPER_CASES[2]
     batches = [make_batch(outputs, n=4, seed=s) for s in range(2)]
     logger = TensorBoardLogger(tmp_path, name="tb", default_hp_metric=False)
-    module = PerceptionModule(inputs, outputs, n_figure_samples=2, **TINY)
-    trainer(max_steps=2, logger=logger, num_sanity_val_steps=1, log_every_n_steps=1).fit(
+    module = PerceptionModule(inputs, outputs, **TINY)
+    trainer(max_steps=2, logger=logger, num_sanity_val_steps=1, log_every_n_steps=1,
+            callbacks=[PredictionFigures(n_samples=2)]).fit(
         module, datamodule=DictBatches(batches, normalization=nontrivial_normalization())
     )
     events = list((tmp_path / "tb").rglob("events.out.tfevents.*"))

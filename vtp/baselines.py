@@ -37,6 +37,7 @@ from vtp.comparison import BASELINES_FILE, NO_PARTNER, has_partner, tables
 from vtp.data.datamodule import ShardDataModule
 from vtp.data.shard_reader import NpyDecoder, read_samples
 from vtp.data.stats import CONTACT_THRESHOLD_N
+from vtp.data.velocity import velocity
 from vtp.model.contact_metrics import contact_metrics, in_contact
 
 ARRAYS = ("proprio", "action", "next_proprio", "force", "next_force")
@@ -48,8 +49,15 @@ Q1 = 20  # index of q1 (rotary, about the vertical axis) in proprio
 BOX_FEATURES = ("present", "sin_dangle", "cos_dangle", "radius", "z", "sin_4yaw", "cos_4yaw",
                 "half_x", "half_y", "half_z", "mass")
 BOXES = 1  # boxes given to the privileged baselines, nearest the arm's azimuth first
-# which rows the gap share compares (see vtp.comparison)
-GAP = {"force_rmse": ("mlp", "privileged_mlp"), "contact_auroc_onset": ("hgb_blind", "hgb_privileged")}
+# which rows the gap share compares (see vtp.comparison); the velocity pair for models given velocity
+GAP = {"force_rmse": ("mlp", "privileged_mlp"), "force_rmse_object_onset": ("mlp", "privileged_mlp"),
+       "contact_auroc_onset": ("hgb_blind", "hgb_privileged")}
+GAP_VELOCITY = {"force_rmse": ("mlp_velocity", "privileged_mlp_velocity"),
+                "force_rmse_object_onset": ("mlp_velocity", "privileged_mlp_velocity"),
+                "contact_auroc_onset": ("hgb_blind_velocity", "hgb_privileged_velocity")}
+# feature set -> (what it holds, as the tables show it); "+velocity" sets add proprio_t - proprio_t-1
+FEATURE_LABELS = {"blind": "proprio, action", "privileged": "proprio, action, box state",
+                  "blind+velocity": "proprio, velocity, action", "privileged+velocity": "proprio, velocity, action, box state"}
 
 
 # ----------------------------------------------------------------------------------------- data
@@ -68,6 +76,7 @@ def read_split(dm: ShardDataModule, split: str) -> dict:
     if not metas:
         raise ValueError(f"{dm.root}: the {split} split holds no samples")
     out = {k: np.stack(v) for k, v in columns.items()}
+    out["velocity"] = velocity(out["proprio"], [m["episode"] for m in metas], [m["step"] for m in metas])
     out["meta"] = metas
     return out
 
@@ -127,6 +136,12 @@ class Features:
 
     def privileged(self, data: dict) -> np.ndarray:
         return np.concatenate([self.blind(data), (self._extra(data) - self.extra_mean) / self.extra_std], 1)
+
+    def design(self, kind: str, data: dict) -> np.ndarray:
+        """The design matrix of a FEATURE_LABELS set."""
+        base, _, extra = kind.partition("+")
+        x = self.privileged(data) if base == "privileged" else self.blind(data)
+        return np.concatenate([x, self.standardize("velocity", data["velocity"])], 1) if extra else x
 
     def targets(self, data: dict) -> np.ndarray:
         """Standardised change of proprio and standardised next force."""
@@ -189,8 +204,7 @@ def fit_baselines(dm: ShardDataModule, max_train: int | None = None, seed: int =
     log(f"vtp baselines: {len(train['meta'])} of {len(full_train['meta'])} training samples, {len(test['meta'])} test "
         f"samples, {'with' if partner else 'without'} the contact partner, distance to the boxes "
         f"{'given' if DISTANCE in test else 'absent'} (read in {time.monotonic() - start:.1f} s)")
-    x = {"blind": (features.blind(train), features.blind(test)),
-         "privileged": (features.privileged(train), features.privileged(test))}
+    x = {kind: (features.design(kind, train), features.design(kind, test)) for kind in FEATURE_LABELS}
     y_train = features.targets(train)
     label_train = in_contact(train["next_force"]).astype(np.int64)
     mean_force = np.broadcast_to(train["next_force"].mean(0), test["next_force"].shape)
@@ -200,19 +214,23 @@ def fit_baselines(dm: ShardDataModule, max_train: int | None = None, seed: int =
          lambda: score(test, test["proprio"], test["force"])),
         ("mean_force", "mean training force", "–", "regressor", lambda: score(test, None, mean_force)),
     ]
-    for name, label, kind in (("ridge", "Ridge", "blind"), ("mlp", "MLP (256, 256)", "blind"),
-                              ("privileged_mlp", "privileged MLP (256, 256)", "privileged")):
+    regressors = [("ridge", "Ridge", "blind"), ("mlp", "MLP (256, 256)", "blind"),
+                  ("privileged_mlp", "privileged MLP (256, 256)", "privileged"),
+                  ("mlp_velocity", "MLP (256, 256)", "blind+velocity"),
+                  ("privileged_mlp_velocity", "privileged MLP (256, 256)", "privileged+velocity")]
+    for name, label, kind in regressors:
         def fit(name=name, kind=kind):
             xs, xt = x[kind]
             model = _regressor("ridge" if name == "ridge" else "mlp", seed).fit(xs, y_train)
             return score(test, *features.predictions(test, model.predict(xt)))
-        specs.append((name, label, "proprio, action" + (", box state" if kind == "privileged" else ""), "regressor", fit))
-    for kind in ("blind", "privileged"):
+        specs.append((name, label, FEATURE_LABELS[kind], "regressor", fit))
+    for kind in FEATURE_LABELS:
         def classify(kind=kind):
             proba = _classifier(x[kind][0], label_train, seed)(x[kind][1])
             return score(test, contact_score=proba, contact=proba > 0.5)
-        specs.append((f"hgb_{kind}", f"HistGradientBoosting contact ({kind})",
-                      "proprio, action" + (", box state" if kind == "privileged" else ""), "classifier", classify))
+        base, _, extra = kind.partition("+")
+        specs.append((f"hgb_{base}" + (f"_{extra}" if extra else ""), f"HistGradientBoosting contact ({base})",
+                      FEATURE_LABELS[kind], "classifier", classify))
 
     models = {}
     for i, (name, label, used, kind, run) in enumerate(specs, 1):
@@ -224,17 +242,22 @@ def fit_baselines(dm: ShardDataModule, max_train: int | None = None, seed: int =
         models[name] = {"label": label, "features": used, "kind": kind, "fit_s": round(seconds, 2), "metrics": metrics}
         summary = (f"force RMSE {metrics['rmse_force']:.4f} N" if "rmse_force" in metrics else
                    f"contact F1 {metrics.get('contact_f1', float('nan')):.3f}")
-        log(f"  [{i}/{len(specs)}] {label:<40} {seconds:6.1f} s   {summary}")
+        log(f"  [{i}/{len(specs)}] {label + ' [' + used + ']':<66} {seconds:6.1f} s   {summary}")
     box_names = [f"box{b}_{f}" for b in range(features.slots) for f in BOX_FEATURES]
+    # how concentrated the force error is: the share of the mean predictor's squared error in its worst 5% of samples
+    sse = np.sort(((test["next_force"] - mean_force) ** 2).sum(1))[::-1]
+    top5 = float(sse[: max(1, len(sse) // 20)].sum() / max(sse.sum(), 1e-12))
     return {
         "data": str(dm.root), "schema_version": dm.manifest.get("schema_version"), "seed": seed, "boxes": boxes,
         "n_train": len(train["meta"]), "n_train_total": len(full_train["meta"]), "n_test": len(test["meta"]),
         "contact_threshold_N": CONTACT_THRESHOLD_N, "partner": partner,
         "features": {"blind": "standardised proprio [23] and action [3]",
-                     "privileged": ["blind", *box_names, *([f"{DISTANCE}[20]"] if DISTANCE in test else [])]},
+                     "privileged": ["blind", *box_names, *([f"{DISTANCE}[20]"] if DISTANCE in test else [])],
+                     "+velocity": "proprio_t - proprio_t-1 [23], scaled by proprio's std"},
         "targets": "standardised next_proprio - proprio [23] and next_force [20]",
         "gap": {gap: list(pair) for gap, pair in GAP.items()},
-        "models": models, "seconds": round(time.monotonic() - start, 1),
+        "gap_velocity": {gap: list(pair) for gap, pair in GAP_VELOCITY.items()},
+        "force_sse_top5_share": top5, "models": models, "seconds": round(time.monotonic() - start, 1),
     }
 
 
@@ -255,10 +278,14 @@ def markdown(result: dict) -> str:
     ]
     if not partner:
         lines += [f"Per-partner metrics are absent: {NO_PARTNER}.", ""]
+    if result.get("force_sse_top5_share") is not None:
+        lines += [f"The force error is concentrated: 5% of the test samples hold {100 * result['force_sse_top5_share']:.0f}% "
+                  "of the mean force's squared error: a few large forces dominate every force RMSE.", ""]
     lines += ["`vtp test` and `vtp fit --test_after_fit true` print a model's row beside these, and for a vision "
-              "model the share of the blind → privileged gap it closes: on force RMSE "
+              "model the share of the blind → privileged gap it closes: on force RMSE and object-onset force RMSE "
               f"({' vs '.join(result['gap']['force_rmse'])}) and on contact-onset AUROC "
-              f"({' vs '.join(result['gap']['contact_auroc_onset'])}).", ""]
+              f"({' vs '.join(result['gap']['contact_auroc_onset'])}); a model given velocity, between the rows "
+              "given it too.", ""]
     return "\n".join(lines)
 
 

@@ -2,7 +2,8 @@
 
 A case is named by its (inputs, outputs): ``proprio`` (proprioception in, proprioception and force out),
 ``vision_prop`` (vision and proprioception in) and ``vision_prop_flow`` (vision and proprioception in,
-optical flow out too). Force is always an output and never an input.
+optical flow out too). Force is always an output and never an input. A model also given ``velocity``
+(proprio_t - proprio_t-1, vtp.data.velocity) is its case with ``+velocity`` appended.
 """
 
 from __future__ import annotations
@@ -21,19 +22,27 @@ UNITS = {"proprio": "rad, m", "force": "N", "flow": "px"}  # of each output moda
 _BY_MODALITIES = {(frozenset(i), frozenset(o)): name for name, (i, o) in CASES.items()}
 
 
+VELOCITY = "velocity"
+
+
 def case_name(inputs: Sequence[str], outputs: Sequence[str]) -> str:
-    """`proprio`, `vision_prop`, `vision_prop_flow` for the paper's cases, else `in1+in2->out1+out2`."""
-    name = _BY_MODALITIES.get((frozenset(inputs), frozenset(outputs)))
-    return name or f"{'+'.join(inputs)}->{'+'.join(outputs)}"
+    """`proprio`, `vision_prop`, `vision_prop_flow` for the paper's cases (`proprio+velocity`, ... given
+    velocity too), else `in1+in2->out1+out2`."""
+    rest = [m for m in inputs if m != VELOCITY]
+    name = _BY_MODALITIES.get((frozenset(rest), frozenset(outputs)))
+    if name is None:
+        return f"{'+'.join(inputs)}->{'+'.join(outputs)}"
+    return name + ("+velocity" if VELOCITY in inputs else "")
 
 
 def modality_label(inputs: Sequence[str], outputs: Sequence[str]) -> str:
     """The row label of Table 1 for a model's modalities (the nearest paper case's label)."""
-    inputs, outputs = list(inputs), list(outputs)
-    if inputs == ["proprio"]:
-        return CASE_LABELS["proprio"]
-    if "vision" in inputs and "flow" in outputs:
-        return CASE_LABELS["vision_prop_flow"]
-    if "vision" in inputs:
-        return CASE_LABELS["vision_prop"]
+    rest, outputs = [m for m in inputs if m != VELOCITY], list(outputs)
+    suffix = ", and velocity" if VELOCITY in inputs else ""
+    if rest == ["proprio"]:
+        return CASE_LABELS["proprio"] + suffix
+    if "vision" in rest and "flow" in outputs:
+        return CASE_LABELS["vision_prop_flow"] + suffix
+    if "vision" in rest:
+        return CASE_LABELS["vision_prop"] + suffix
     return "inputs: " + ", ".join(inputs)

@@ -14,8 +14,10 @@ commands:
   fit        train a model                     (vtp fit --config configs/vision_prop.yaml)
   validate | test | predict   evaluate a checkpoint (--ckpt_path ...)
   analyze    interpret a checkpoint: `vtp analyze latent` or `vtp analyze generative`
+  export     a checkpoint's predictor as one ONNX or TorchScript file  (vtp export --ckpt_path CKPT --format onnx)
   sweep      run an Optuna study               (vtp sweep --config sweeps/paper_grid.yaml)
   report     the paper's RMSE figure and MI table from a study
+  compare    finished runs side by side: what differed, val and test figures  (vtp compare runs/*/version_0)
 
 `vtp COMMAND --help` tells more.
 """
@@ -64,10 +66,18 @@ def main(args: list[str] | None = None) -> int:
         from vtp.analysis.cli import main as analyze_main
 
         return analyze_main(rest)
+    if command == "export":
+        from vtp.export import main as export_main
+
+        return export_main(rest)
     if command == "sweep":
         from vtp.study.run import main as sweep_main
 
         return sweep_main(rest)
+    if command == "compare":
+        from vtp.run_table import main as compare_main
+
+        return compare_main(rest)
     if command == "report":
         from vtp.study.report import main as report_main
 

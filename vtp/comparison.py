@@ -21,8 +21,10 @@ BASELINES_FILE = "baselines.json"
 NO_PARTNER = "per-partner metrics need a schema-2 dataset (object_force.npy, next_object_force.npy)"
 REGIME_LABELS = {"free": "free", "sustained": "sustained", "onset": "onset", "release": "release",
                  "object": "object", "ground": "ground only", "object_onset": "object onset"}
-GAPS = {"force_rmse": "rmse_force", "contact_auroc_onset": "contact_auroc_onset"}  # gap name -> metric
-MIN_GAP = {"force_rmse": 1e-6, "contact_auroc_onset": 1e-3}  # below: the privileged features add nothing
+# gap name -> metric; an RMSE gap closes downwards, an AUROC gap upwards
+GAPS = {"force_rmse": "rmse_force", "force_rmse_object_onset": "force_rmse_object_onset",
+        "contact_auroc_onset": "contact_auroc_onset"}
+MIN_GAP = {"force_rmse": 1e-6, "force_rmse_object_onset": 1e-6, "contact_auroc_onset": 1e-3}  # below: no gap
 
 
 def load_baselines(root: str | Path | None) -> dict | None:
@@ -84,11 +86,13 @@ def tables(baselines: dict | None, model: tuple[str, dict] | None = None) -> str
     return "\n".join(lines)
 
 
-def gap_shares(baselines: dict, model: dict) -> dict[str, dict]:
+def gap_shares(baselines: dict, model: dict, velocity: bool = False) -> dict[str, dict]:
     """Per gap (force_rmse, contact_auroc_onset): the blind and privileged baselines' values, the model's and
-    the share of the gap it closes (None where a value is missing or the gap is below MIN_GAP)."""
+    the share of the gap it closes (None where a value is missing or the gap is below MIN_GAP). ``velocity``:
+    a model given velocity, put between the baselines given it too (where baselines.json has them)."""
     out = {}
-    for gap, (blind_name, privileged_name) in baselines.get("gap", {}).items():
+    pairs = baselines.get("gap_velocity") if velocity and "gap_velocity" in baselines else baselines.get("gap", {})
+    for gap, (blind_name, privileged_name) in pairs.items():
         key = GAPS[gap]
         models = baselines["models"]
         blind = models.get(blind_name, {}).get("metrics", {}).get(key)
@@ -96,9 +100,10 @@ def gap_shares(baselines: dict, model: dict) -> dict[str, dict]:
         ours = model.get(key)
         share = None
         if None not in (blind, privileged, ours) and all(map(math.isfinite, (blind, privileged, ours))):
-            width = (blind - privileged) if gap == "force_rmse" else (privileged - blind)
+            lower_better = gap.startswith("force_rmse")
+            width = (blind - privileged) if lower_better else (privileged - blind)
             if width > MIN_GAP[gap]:
-                share = ((blind - ours) if gap == "force_rmse" else (ours - blind)) / width
+                share = ((blind - ours) if lower_better else (ours - blind)) / width
         out[gap] = {"metric": key, "blind": blind_name, "privileged": privileged_name, "blind_value": blind,
                     "privileged_value": privileged, "model_value": ours, "share": share}
     return out
@@ -138,7 +143,7 @@ def test_comparison(metrics: dict, root: str | Path | None, inputs: list[str]) -
         if n_test is not None and n_model and int(n_model) != int(n_test):
             text += ["", f"Careful: the baselines were scored on {n_test} test samples, this model on {int(n_model)}."]
         if "vision" in inputs:
-            shares = gap_shares(baselines, model)
+            shares = gap_shares(baselines, model, velocity="velocity" in inputs)
             text += ["", "Share of the blind → privileged gap this vision model closes (0%: blind, 100%: privileged):",
                      *gap_lines(shares, baselines)]
             derived = {f"gap_share/{gap}": g["share"] for gap, g in shares.items() if g["share"] is not None}

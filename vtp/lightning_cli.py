@@ -14,6 +14,7 @@ from vtp.cases import UNITS
 from vtp.checkpointing import LastCheckpoint, StepSeed, run_version_of
 from vtp.config import ConfigError
 from vtp.data.datamodule import ShardDataModule
+from vtp.model.figures import PredictionFigures
 from vtp.model.module import PerceptionModule
 from vtp.predictions import PredictionWriter
 
@@ -59,6 +60,8 @@ class VtpCLI(LightningCLI):
     def _instantiate_trainer(self, config: dict, callbacks: list[Callback]) -> Trainer:
         best = next((c for c in callbacks if isinstance(c, ModelCheckpoint)), None)
         extra: list[Callback] = [LastCheckpoint(dirpath=best.dirpath if best else None)]
+        if not any(isinstance(c, PredictionFigures) for c in callbacks):  # configure one in trainer.callbacks
+            extra.append(PredictionFigures())
         seed = self._config().get("seed_everything")
         if seed is not None and seed is not False:
             extra.append(StepSeed(int(seed)))

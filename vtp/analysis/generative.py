@@ -33,6 +33,7 @@ from vtp.cases import UNITS
 from vtp.data.normalization import Normalization
 from vtp.data.schema import ACTION_NAMES, N_FINGER_JOINTS
 from vtp.model.cvae import TARGET_KEYS, PerceptionCVAE
+from vtp.model.figures import flow_scale
 
 # batch keys every probe may read, beyond what the model needs (persistence baselines, distances to s_t)
 ANALYSIS_KEYS = ("vision", "proprio", "force", "action", "next_proprio", "next_force")
@@ -70,16 +71,17 @@ class SplitData:
         return {k: v[index] for k, v in self.batch.items() if keys is None or k in keys}
 
 
-def load_split(dm, split: str = "test", max_samples: int | None = None, progress: bool = False) -> SplitData:
-    """Read ``split`` of a ShardDataModule (val/test come in a fixed order: episode, then step; train is
-    shuffled, which no probe minds: rollouts find consecutive steps by (episode, step))."""
+def load_split(dm, split: str = "test", max_samples: int | None = None, progress: bool = False,
+               normalization: Normalization | None = None) -> SplitData:
+    """Read ``split`` of a ShardDataModule in its stored order (episode, then step), standardised with
+    ``normalization`` (the model's own: vtp.analysis.loading.model_normalization) or else the data's."""
     if max_samples is not None and max_samples < 1:
         raise ValueError(f"max_samples must be positive, got {max_samples}")
     total = dm.samples(split) if max_samples is None else min(max_samples, dm.samples(split))
     parts: dict[str, list[Tensor]] = {}
     seen = 0
     with tqdm(total=total, desc=f"read {split}", unit="sample", disable=not progress, leave=False) as bar:
-        for batch in dm.split_loader(split):
+        for batch in dm.split_loader(split, normalization=normalization):
             for k, v in batch.items():
                 parts.setdefault(k, []).append(torch.as_tensor(v))
             n = len(batch["action"])
@@ -353,7 +355,7 @@ def synthetic_observations(module, data: SplitData, scales: Sequence[float] = DE
         for k, i in enumerate(examples)
     ]
     numbers = jsonable(numbers)
-    fig = synthetic_observations_figure(numbers, panels, module.flow_viz_max() if "flow" in outputs else 1.0)
+    fig = synthetic_observations_figure(numbers, panels, flow_scale(module.normalization()) if "flow" in outputs else 1.0)
     return Probe("synthetic_observations", numbers, fig)
 
 
@@ -424,7 +426,7 @@ def synthetic_actions(module, data: SplitData, index: int | None = None, grid: i
         numbers["flow_rms"] = flow.square().mean(dim=(1, 2, 3)).sqrt().reshape(grid, grid)
         panels["flow"] = flow.reshape(grid, grid, *flow.shape[1:])
     numbers = jsonable(numbers)
-    fig = synthetic_actions_figure(numbers, panels, module.flow_viz_max() if "flow" in outputs else 1.0)
+    fig = synthetic_actions_figure(numbers, panels, flow_scale(module.normalization()) if "flow" in outputs else 1.0)
     return Probe("synthetic_actions", numbers, fig)
 
 
@@ -481,7 +483,8 @@ def rollout_predictions(module, data: SplitData, windows: np.ndarray, vision_fee
 
     Step k predicts s_t+k+1 from the action of sample t+k and, in closed loop, from the fed-back state:
     predicted proprioception (and force, were it an input) directly, as next_* shares the statistics of
-    the input; for vision, with a flow output, frame t+k forward-warped by the predicted flow; otherwise
+    the input; velocity as the predicted change of proprioception; for vision, with a flow output, frame t+k
+    forward-warped by the predicted flow; otherwise
     the first frame is held (``vision_feedback="hold"``) or the true frame is given (``"true"``).
     ``onestep`` predicts each step from the true state. With K = 1 both are the same computation.
     Returns {"rollout": ..., "onestep": ..., "vision": [K, W, 3, H, W] fed-back frames, when vision is an input}.
@@ -513,6 +516,8 @@ def rollout_predictions(module, data: SplitData, windows: np.ndarray, vision_fee
         for m in inputs:
             if m in outputs:
                 nxt[m] = pred[m]
+            elif m == "velocity" and "proprio" in outputs and "proprio" in state:  # standardised alike: the change of standardised proprio
+                nxt[m] = pred["proprio"] - state["proprio"]
             elif m == "vision" and "flow" in outputs:
                 nxt[m] = _warp_vision(norm, state[m], pred["flow"])
             elif vision_feedback == "true":

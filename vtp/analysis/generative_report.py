@@ -22,7 +22,7 @@ import torch
 
 from vtp.analysis import generative as gen
 from vtp.analysis.importance import feature_importance, importance_markdown, top_groups
-from vtp.analysis.loading import load_datamodule, load_model
+from vtp.analysis.loading import load_datamodule, load_model, model_normalization
 from vtp.checkpointing import read_checkpoint
 from vtp.data.datamodule import keys_for
 
@@ -89,8 +89,9 @@ def _check_normalization(model, dm, path: Path) -> None:
     mine, theirs = model.normalization(), dm.normalization
     if not all(torch.allclose(mine.mean[k], theirs.mean[k].to(mine.mean[k])) and torch.allclose(mine.std[k], theirs.std[k].to(mine.std[k]))
                for k in mine.mean):
-        warnings.warn(f"{path}: the model's statistics differ from those of {dm.root}; predictions are de-normalised "
-                      "with the model's, the data with the data's", stacklevel=2)
+        warnings.warn(f"{path}: the model's statistics differ from those of {dm.root} (trained on other data?); the "
+                      "batches are standardised with the first model's, each prediction de-normalised with its own",
+                      stacklevel=2)
 
 
 def run(args: argparse.Namespace) -> dict:
@@ -128,7 +129,7 @@ def _run(args: argparse.Namespace, t_start: float) -> dict:
     for m, p in zip(models, paths):
         _check_normalization(m, dm, p)
     progress = not args.no_progress
-    data = gen.load_split(dm, args.split, args.max_samples, progress)
+    data = gen.load_split(dm, args.split, args.max_samples, progress, normalization=model_normalization(model))
     t_loaded = time.perf_counter()
     kw = dict(chunk=args.batch_size, progress=progress)
     examples = None

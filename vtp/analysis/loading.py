@@ -17,8 +17,9 @@ from tqdm.auto import tqdm
 
 from vtp.checkpointing import CheckpointError, read_checkpoint
 from vtp.data.datamodule import INPUT_KEYS, ShardDataModule, keys_for
-from vtp.data.normalization import STAT_SHAPES, Normalization
 from vtp.model.module import PerceptionModule
+
+RETIRED_HPARAMS = ("n_figure_samples", "flow_viz_max")
 
 
 def load_model(ckpt_path: str | Path, checkpoint: dict | None = None) -> PerceptionModule:
@@ -26,8 +27,9 @@ def load_model(ckpt_path: str | Path, checkpoint: dict | None = None) -> Percept
     (``checkpoint``: the file's content when the caller has read it already)."""
     checkpoint = checkpoint or read_checkpoint(ckpt_path)
     # LightningCLI adds its own "_class_path"/"_instantiator" entries; checkpoints from before residual
-    # decoding existed decoded s_t+1 directly
-    hparams = {k: v for k, v in checkpoint["hyper_parameters"].items() if not k.startswith("_")}
+    # decoding existed decoded s_t+1 directly; the figure settings moved to the PredictionFigures callback
+    hparams = {k: v for k, v in checkpoint["hyper_parameters"].items()
+               if not k.startswith("_") and k not in RETIRED_HPARAMS}
     hparams.setdefault("residual", False)
     try:
         model = PerceptionModule(**hparams)
@@ -47,13 +49,9 @@ def load_datamodule(ckpt_path: str | Path, data: str | Path | None = None, batch
     if root is None:
         raise ValueError(f"{ckpt_path} does not say which data it was trained on: pass --data DIR")
     keys = sorted(set(keys_for(hp["inputs"], hp["outputs"])) | set(extra_keys) | {"force", "next_force"})
-    dm = ShardDataModule(root=str(root), batch_size=batch_size, num_workers=num_workers, keys=keys)
-    # standardise with the statistics the model was trained with, whatever the data folder says now
-    state = checkpoint["state_dict"]
-    dm.normalization = Normalization(
-        {m: state[f"norm_mean_{m}"] for m in STAT_SHAPES}, {m: state[f"norm_std_{m}"] for m in STAT_SHAPES}
-    )
-    return dm
+    # dm.normalization stays the data folder's: the callers standardise with the model's own statistics
+    # (model_normalization), and can tell when the two differ
+    return ShardDataModule(root=str(root), batch_size=batch_size, num_workers=num_workers, keys=keys)
 
 
 LATENT_FIELDS = ("encoded", "conditioned", "force", "episode", "step")

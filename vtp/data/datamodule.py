@@ -17,9 +17,11 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import lightning.pytorch as pl
+import numpy as np
 import torch
 from torch.utils.data import DataLoader, IterableDataset, default_collate, get_worker_info
 
+from vtp.data import velocity
 from vtp.data.integrity import ManifestError, read_manifest, value_problem
 from vtp.data.memory import MemoryBatches, rank_and_world, stack_samples
 from vtp.data.normalization import Normalization
@@ -41,8 +43,10 @@ FIELDS = {
     # (the baselines read it from the shards as it is)
     "object_force": ("object_force.npy", "force", False),
     "next_object_force": ("next_object_force.npy", "force", False),
+    # derived from proprio.npy of this and the previous step (vtp.data.velocity)
+    "velocity": (velocity.SOURCE, "velocity", False),
 }
-INPUT_KEYS = {"vision": ["vision"], "proprio": ["proprio"], "force": ["force"]}
+INPUT_KEYS = {"vision": ["vision"], "proprio": ["proprio"], "velocity": ["velocity"], "force": ["force"]}
 # outputs need their target, and the current value for the persistence baseline
 OUTPUT_KEYS = {"proprio": ["next_proprio", "proprio"], "force": ["next_force", "force"], "flow": ["flow"]}
 # keys an output also takes where the dataset holds them (schema 2): the contact metrics by partner
@@ -124,21 +128,32 @@ class ShardStream(IterableDataset):
             )
         return mine, self.samples // (world * workers)
 
+    def _read(self, shard: str) -> Iterator[dict]:
+        try:
+            yield from read_samples(shard, self.sizes.get(shard))
+        except (OSError, ShardFormatError) as err:
+            root = Path(shard).parent
+            raise CorruptShardError(
+                f"shard {shard} cannot be read ({err}); rerun `vtp data` with the same arguments to replace "
+                f"it (finished shards are kept), or `vtp data verify {root}` to check every shard"
+            ) from err
+
     def _samples(self, shards: list[str]) -> Iterator[dict]:
-        for shard in shards:
-            try:
-                yield from read_samples(shard, self.sizes.get(shard))
-            except (OSError, ShardFormatError) as err:
-                root = Path(shard).parent
-                raise CorruptShardError(
-                    f"shard {shard} cannot be read ({err}); rerun `vtp data` with the same arguments to replace "
-                    f"it (finished shards are kept), or `vtp data verify {root}` to check every shard"
-                ) from err
+        if "velocity" not in self.keys:
+            for shard in shards:
+                yield from self._read(shard)
+            return
+        try:
+            yield from velocity.with_previous(shards, self.shards, self._read)
+        except ValueError as err:
+            raise CorruptShardError(str(err)) from err
 
     def decode(self, raw: dict) -> dict:
         """One sample as tensors of their stored dtypes (uint8 images, float16 flow): cheap to pass between processes."""
         out = {}
         for key in self.keys:
+            if key == "velocity":
+                continue  # from proprio, below
             name = FIELDS[key][0]
             if name not in raw:
                 raise CorruptShardError(f"sample {raw.get('__key__')} in {raw.get('__url__')} has no {name}")
@@ -152,6 +167,10 @@ class ShardStream(IterableDataset):
                     raise NonFiniteSampleError(f"{name} of sample {raw['__key__']} in {raw.get('__url__')} {problem}; "
                                                f"`vtp data verify {Path(raw.get('__url__', '.')).parent}` checks the shards")
             out[key] = torch.from_numpy(array)
+        if "velocity" in self.keys:
+            proprio = self.npy(raw[velocity.SOURCE])
+            previous = raw[velocity.PREVIOUS]
+            out["velocity"] = torch.from_numpy(proprio - self.npy(previous) if previous is not None else np.zeros_like(proprio))
         key = raw["__key__"]
         out["episode"], out["step"] = parse_sample_key(key)
         return out

@@ -20,6 +20,8 @@ from vtp.data.schema import ACTION_DIM, FORCE_DIM, PROPRIO_DIM
 STAT_SHAPES = {"proprio": PROPRIO_DIM, "force": FORCE_DIM, "action": ACTION_DIM, "vision": 3, "flow": 2}
 IMAGE_MODALITIES = {"vision", "flow"}
 MIN_STD = 1e-3  # links that never touch anything have zero force variance
+# modalities scaled by another's statistics, centred at zero: velocity, a change of proprio, by proprio's std
+SCALED_AS = {"velocity": "proprio"}
 
 
 @dataclass
@@ -45,6 +47,9 @@ class Normalization:
         return cls({k: torch.zeros(n) for k, n in STAT_SHAPES.items()}, {k: torch.ones(n) for k, n in STAT_SHAPES.items()})
 
     def _stats(self, modality: str, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        if modality in SCALED_AS:
+            s = self.std[SCALED_AS[modality]].to(x)
+            return torch.zeros_like(s), s
         m, s = self.mean[modality].to(x), self.std[modality].to(x)
         if modality in IMAGE_MODALITIES:  # channel-first images [..., C, H, W]
             m, s = m.view(-1, 1, 1), s.view(-1, 1, 1)

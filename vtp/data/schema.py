@@ -51,8 +51,9 @@ ACTION_NAMES = ["dq1", "dq2", "dq3"]
 ACTION_UNITS = ["rad", "m", "m"]
 
 # Model-side modalities. Inputs are drawn from INPUT_MODALITIES, outputs from OUTPUT_MODALITIES.
-# "vision" is the camera image at t (rgb.npy); "flow" is the optical flow from t to t+1.
-INPUT_MODALITIES = ("vision", "proprio", "force")
+# "vision" is the camera image at t (rgb.npy); "flow" is the optical flow from t to t+1; "velocity" is
+# proprio_t - proprio_t-1, derived from the previous sample of the episode (vtp.data.velocity).
+INPUT_MODALITIES = ("vision", "proprio", "velocity", "force")
 OUTPUT_MODALITIES = ("proprio", "force", "flow")
 
 

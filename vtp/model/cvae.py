@@ -9,6 +9,7 @@ Everything in and out is in standardised units (see vtp.data.normalization).
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import torch
@@ -17,10 +18,27 @@ from torch import Tensor, nn
 from vtp.data.schema import ACTION_DIM, FORCE_DIM, IMAGE_SIZE, INPUT_MODALITIES, OUTPUT_MODALITIES, PROPRIO_DIM
 from vtp.model.blocks import ConvDecoder, ConvEncoder, mlp
 
-VECTOR_DIMS = {"proprio": PROPRIO_DIM, "force": FORCE_DIM}
+VECTOR_DIMS = {"proprio": PROPRIO_DIM, "velocity": PROPRIO_DIM, "force": FORCE_DIM}
 FLOW_CHANNELS = 2
 # output modality -> the batch key holding its target (the state at t+1; flow is from t to t+1)
 TARGET_KEYS = {"proprio": "next_proprio", "force": "next_force", "flow": "flow"}
+
+
+@dataclass(frozen=True)
+class Defaults:
+    """The architecture's defaults, in one place: PerceptionCVAE's and PerceptionModule's signatures read them."""
+
+    latent_dim: int = 64
+    code_dim: int = 64
+    hidden_dim: int = 512  # each MLP: `depth` hidden layers of this width (README, "The recipe")
+    depth: int = 1
+    cnn_channels: tuple[int, ...] = (16, 32, 64, 128)
+    logvar_min: float = -8.0
+    logvar_max: float = 4.0
+    residual: bool = True
+
+
+DEFAULTS = Defaults()
 
 
 def check_modalities(kind: str, names: Sequence[str], allowed: Sequence[str]) -> list[str]:
@@ -57,14 +75,14 @@ class PerceptionCVAE(nn.Module):
         self,
         inputs: Sequence[str],
         outputs: Sequence[str],
-        latent_dim: int = 64,
-        code_dim: int = 64,
-        hidden_dim: int = 256,
-        depth: int = 2,
-        cnn_channels: Sequence[int] = (32, 64, 128, 256),
-        logvar_min: float = -8.0,
-        logvar_max: float = 4.0,
-        residual: bool = False,
+        latent_dim: int = DEFAULTS.latent_dim,
+        code_dim: int = DEFAULTS.code_dim,
+        hidden_dim: int = DEFAULTS.hidden_dim,
+        depth: int = DEFAULTS.depth,
+        cnn_channels: Sequence[int] = DEFAULTS.cnn_channels,
+        logvar_min: float = DEFAULTS.logvar_min,
+        logvar_max: float = DEFAULTS.logvar_max,
+        residual: bool = DEFAULTS.residual,
     ):
         super().__init__()
         self.inputs = check_modalities("input", inputs, INPUT_MODALITIES)

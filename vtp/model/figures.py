@@ -1,4 +1,5 @@
-"""Figures for validation panels: optical flow in the HSV colour wheel, and force per link.
+"""Validation panels in TensorBoard (the PredictionFigures callback): optical flow in the HSV colour
+wheel, and force per link.
 
 Figures are built with matplotlib.figure.Figure (no pyplot state), so they work headless and are
 freed once the last reference goes.
@@ -8,9 +9,13 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+import lightning.pytorch as L
 import numpy as np
+from lightning.pytorch.callbacks import Callback
+from lightning.pytorch.loggers import TensorBoardLogger
 from matplotlib.figure import Figure
 
+from vtp.data.schema import FORCE_NAMES
 from vtp.viz import flow_to_rgb
 
 
@@ -41,3 +46,54 @@ def force_figure(true: np.ndarray, pred: np.ndarray, names: Sequence[str]) -> Fi
     axes[0].legend(fontsize=7)
     axes[-1].set_xticks(x, list(names), rotation=90, fontsize=7)
     return fig
+
+
+def flow_scale(norm) -> float:
+    """The flow magnitude (px) at full colour saturation by default: 3 x the dataset's flow std."""
+    return float(3 * norm.std["flow"].norm())
+
+
+class PredictionFigures(Callback):
+    """TensorBoard panels of the first validation batch, true vs predicted, at each validation epoch's end
+    (not in the sanity check): force per link, and flow where it is an output. It also registers the
+    ``hp/val_rmse_*`` metrics of TensorBoard's hparams tab at the start of a fit. `vtp fit` adds it.
+
+    Args:
+        n_samples: samples of the first validation batch drawn.
+        flow_max: flow magnitude (pixels) at full colour saturation; None: 3 x the dataset flow std.
+    """
+
+    def __init__(self, n_samples: int = 4, flow_max: float | None = None):
+        if n_samples < 1:
+            raise ValueError(f"PredictionFigures: n_samples must be >= 1, got {n_samples}")
+        self.n_samples, self.flow_max = n_samples, flow_max
+        self._batch: dict[str, tuple[np.ndarray, np.ndarray]] | None = None
+
+    @staticmethod
+    def _tensorboard(trainer: L.Trainer) -> TensorBoardLogger | None:
+        return next((lg for lg in trainer.loggers if isinstance(lg, TensorBoardLogger)), None)
+
+    def on_fit_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        if (tb := self._tensorboard(trainer)) is not None:
+            tb.log_hyperparams(pl_module.hparams, {f"hp/val_rmse_{m}": float("nan") for m in pl_module.outputs})
+
+    def on_validation_epoch_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        self._batch = None
+
+    def on_validation_batch_end(self, trainer, pl_module, outputs, batch, batch_idx, dataloader_idx=0) -> None:
+        if self._batch is None and isinstance(outputs, dict):  # {modality: (true, predicted)} in physical units
+            k = self.n_samples
+            self._batch = {m: (t[:k].float().cpu().numpy(), p[:k].float().cpu().numpy()) for m, (t, p) in outputs.items()}
+
+    def on_validation_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        tb, batch, self._batch = self._tensorboard(trainer), self._batch, None
+        if batch is None or tb is None or trainer.sanity_checking or not trainer.is_global_zero:
+            return
+        if not hasattr(tb.experiment, "add_figure"):
+            return
+        step = trainer.global_step
+        if "flow" in batch:
+            scale = self.flow_max if self.flow_max is not None else flow_scale(pl_module.normalization())
+            tb.experiment.add_figure("val/figure_flow", flow_figure(*batch["flow"], scale), step, close=True)
+        if "force" in batch:
+            tb.experiment.add_figure("val/figure_force", force_figure(*batch["force"], FORCE_NAMES), step, close=True)

@@ -16,7 +16,6 @@ from typing import Any, Literal
 import lightning.pytorch as L
 import torch
 import torch.nn.functional as F
-from lightning.pytorch.loggers import TensorBoardLogger
 from lightning.pytorch.utilities import rank_zero_warn
 from torch import Tensor, nn
 from torchmetrics import Metric
@@ -25,8 +24,7 @@ from torchmetrics.regression import MeanSquaredError
 from vtp.data.normalization import STAT_SHAPES, Normalization
 from vtp.data.schema import FORCE_NAMES, PROPRIO_NAMES
 from vtp.model.contact_metrics import ContactMetrics
-from vtp.model.cvae import TARGET_KEYS, CVAEOutput, PerceptionCVAE, take
-from vtp.model.figures import flow_figure, force_figure
+from vtp.model.cvae import DEFAULTS, TARGET_KEYS, CVAEOutput, PerceptionCVAE, take
 
 STAGES = ("train", "val", "test")
 EVAL_STAGES = ("val", "test")
@@ -57,14 +55,14 @@ class PerceptionModule(L.LightningModule):
         self,
         inputs: list[str] = ["vision", "proprio"],  # noqa: B006 (LightningCLI shows list defaults; copied below)
         outputs: list[str] = ["proprio", "force"],  # noqa: B006
-        latent_dim: int = 64,
-        code_dim: int = 64,
-        hidden_dim: int = 256,
-        depth: int = 2,
-        cnn_channels: list[int] = [32, 64, 128, 256],  # noqa: B006
-        logvar_min: float = -8.0,
-        logvar_max: float = 4.0,
-        residual: bool = True,
+        latent_dim: int = DEFAULTS.latent_dim,
+        code_dim: int = DEFAULTS.code_dim,
+        hidden_dim: int = DEFAULTS.hidden_dim,
+        depth: int = DEFAULTS.depth,
+        cnn_channels: list[int] = list(DEFAULTS.cnn_channels),  # noqa: B006, B008 (a copy of the one default)
+        logvar_min: float = DEFAULTS.logvar_min,
+        logvar_max: float = DEFAULTS.logvar_max,
+        residual: bool = DEFAULTS.residual,
         beta: float = 1e-3,
         kl_warmup_steps: int = 1000,
         free_bits: float = 0.0,
@@ -74,8 +72,6 @@ class PerceptionModule(L.LightningModule):
         lr_schedule: Literal["constant", "cosine"] = "cosine",
         lr_warmup_epochs: int = 0,
         lr_min_ratio: float = 0.01,
-        n_figure_samples: int = 4,
-        flow_viz_max: float | None = None,
     ):
         """
         Args:
@@ -89,8 +85,6 @@ class PerceptionModule(L.LightningModule):
                 `lr * lr_min_ratio` in the last of `trainer.max_epochs`; "constant": `lr` throughout. (Per epoch, not
                 per step: a step schedule needs the epoch's length before the fit starts, and asking Lightning for
                 it builds the train loader before a resumed run restores its epoch, which then replayed one.)
-            n_figure_samples: samples of the first validation batch drawn in the TensorBoard panels.
-            flow_viz_max: flow magnitude (pixels) at full colour saturation; None: 3 x the dataset flow std.
         """
         super().__init__()
         self.save_hyperparameters()
@@ -122,7 +116,6 @@ class PerceptionModule(L.LightningModule):
             for stage in EVAL_STAGES:
                 self.contact[stage] = ContactMetrics()
                 setattr(self, f"{stage}_contact", self.contact[stage])
-        self._figure_batch: dict[str, tuple[Tensor, Tensor]] | None = None
 
     def _per_stage(self, name: str, stages: tuple[str, ...], make: Callable[[str], Metric]) -> dict[str, nn.ModuleDict]:
         """{stage: {modality: metric}}, each stage's ModuleDict registered as `{stage}_{name}`.
@@ -253,11 +246,9 @@ class PerceptionModule(L.LightningModule):
         self._log_step(stage, batch, loss, terms)
         return self._update_metrics(stage, batch, out)
 
-    def validation_step(self, batch: Mapping[str, Tensor], batch_idx: int, dataloader_idx: int = 0) -> None:
-        physical = self._eval_step("val", batch)
-        if self._figure_batch is None:  # the first batch of the epoch, drawn at its end
-            k = self.hparams.n_figure_samples
-            self._figure_batch = {m: (t[:k].cpu(), p[:k].cpu()) for m, (t, p) in physical.items()}
+    def validation_step(self, batch: Mapping[str, Tensor], batch_idx: int, dataloader_idx: int = 0) -> dict:
+        """{modality: (true, predicted)} in physical units, for callbacks (vtp.model.figures.PredictionFigures)."""
+        return self._eval_step("val", batch)
 
     def test_step(self, batch: Mapping[str, Tensor], batch_idx: int, dataloader_idx: int = 0) -> None:
         self._eval_step("test", batch)
@@ -291,46 +282,16 @@ class PerceptionModule(L.LightningModule):
         metric.reset()
         self.log_dict({f"{stage}/{k}": v for k, v in values.items()})
 
-    def on_validation_epoch_start(self) -> None:
-        self._figure_batch = None
-
     def on_validation_epoch_end(self) -> None:
         self._log_per_channel("val")
         self._log_contact("val")
         for m, metric in self.rmse["val"].items():
             if metric.update_count > 0:
                 self.log(f"hp/val_rmse_{m}", metric.compute())
-        if not self.trainer.sanity_checking:
-            self._log_figures()
-        self._figure_batch = None
 
     def on_test_epoch_end(self) -> None:
         self._log_per_channel("test")
         self._log_contact("test")
-
-    def _tensorboard(self) -> TensorBoardLogger | None:
-        return next((lg for lg in self.loggers if isinstance(lg, TensorBoardLogger)), None)
-
-    def on_fit_start(self) -> None:
-        if (tb := self._tensorboard()) is not None:
-            tb.log_hyperparams(self.hparams, {f"hp/val_rmse_{m}": float("nan") for m in self.outputs})
-
-    def flow_viz_max(self) -> float:
-        if self.hparams.flow_viz_max is not None:
-            return float(self.hparams.flow_viz_max)
-        return float(3 * self.norm_std_flow.norm())
-
-    def _log_figures(self) -> None:
-        tb, cache = self._tensorboard(), self._figure_batch
-        if cache is None or tb is None or not self.trainer.is_global_zero or not hasattr(tb.experiment, "add_figure"):
-            return
-        step = self.global_step
-        if "flow" in cache:
-            true, pred = (x.float().numpy() for x in cache["flow"])
-            tb.experiment.add_figure("val/figure_flow", flow_figure(true, pred, self.flow_viz_max()), step, close=True)
-        if "force" in cache:
-            true, pred = (x.float().numpy() for x in cache["force"])
-            tb.experiment.add_figure("val/figure_force", force_figure(true, pred, FORCE_NAMES), step, close=True)
 
     def configure_optimizers(self) -> Any:
         # fused: one kernel for all parameters instead of a Python loop over ~50 tensors (3 ms a step on a CPU)

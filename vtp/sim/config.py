@@ -21,9 +21,19 @@ class FingerConfig:
     # smallest link inertia (~1.6e-6 kg m^2) or the zig-zag mode of the chain blows up.
     damping: float = 1e-3
     angular_damping: float = 0.04  # PyBullet's per-link velocity damping (its default)
-    # force (N m) left to PyBullet's velocity motors, which then act as joint friction; 0 switches
-    # them off (SoMo). A little friction is what lets the swinging finger come to rest in seconds.
-    joint_friction: float = 0.005
+    # Coulomb joint friction (N m): a little is what lets the swinging finger come to rest in seconds; 0 turns
+    # it off (SoMo). ``friction_model`` says how it is applied:
+    # - "dahl": with the spring torques, as Dahl's friction model (a torque that follows the joint's travel,
+    #   dF = friction_stiffness (1 - F/f sign(qdot)) dq, |F| <= f): no work for the constraint solver. 0.006
+    #   gives the ring-down, rest shape and pressed force of the motors' 0.005 (tests/test_physics.py);
+    # - "motor": as the limit force of PyBullet's velocity motors (vtp's first step, 0.005): 20 more rows
+    #   for the constraint solver, which then takes 3x as long per step (benchmarks/bench_sim.py).
+    joint_friction: float = 0.006
+    friction_model: Literal["dahl", "motor"] = "dahl"
+    # N m/rad, Dahl's pre-sliding stiffness: sliding sets in after about joint_friction / friction_stiffness
+    # of travel. It is explicit, like the springs: stiffness + 2 friction_stiffness must stay near 1.5 at
+    # 1 kHz (a zig-zag mode of the chain blows up beyond about 3).
+    friction_stiffness: float = 0.5
     joint_limit: float = 1.2  # |q| bound of each finger joint
     lateral_friction: float = 0.8
 
@@ -36,6 +46,8 @@ class FingerConfig:
         for name in ("damping", "joint_friction", "angular_damping"):
             if getattr(self, name) < 0:
                 yield name, "must be non-negative"
+        if self.friction_stiffness <= 0:
+            yield "friction_stiffness", "must be positive"
 
 
 @dataclass

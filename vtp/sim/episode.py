@@ -50,7 +50,7 @@ class Simulation:
         """A fresh world each episode (resetSimulation), so an episode never depends on the one before."""
         configure_physics(self.client, self.cfg)
         self.ground = add_ground(self.client)
-        self.robot = Robot(self.client, self.cfg.arm, self.cfg.finger)
+        self.robot = Robot(self.client, self.cfg.arm, self.cfg.finger, dt=1.0 / self.cfg.physics_hz)
         q1, _, q3 = self.cfg.arm.initial
         start = (q3 * np.cos(q1), q3 * np.sin(q1), self.cfg.finger.link_radius)  # the hanging finger's footprint
         self.boxes = add_boxes(self.client, self.cfg.boxes, self.cfg.arm.q1_range, rng, keep_clear=start)

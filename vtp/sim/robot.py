@@ -4,7 +4,9 @@ Link indices: 0 column (q1, revolute about z), 1 carriage (q2, prismatic along z
 (q3, prismatic along the arm), 3..22 finger links from base to tip. Each link frame sits on its joint;
 finger joints alternate flexion/extension (about y) and adduction/abduction (about x).
 The spring law is SoMo's (Graule et al., 2021): every physics step, torque = -k q (- d qdot) is sent
-again with TORQUE_CONTROL, the default velocity motors being switched off (or left as a small friction).
+again with TORQUE_CONTROL, the default velocity motors being switched off. Joint friction joins the spring
+torque as Dahl's friction model (``friction_model: dahl``), or is left to the velocity motors (``motor``,
+vtp's first step: a constraint per joint, which triples the cost of a step).
 """
 
 from __future__ import annotations
@@ -22,9 +24,12 @@ ARM_BAR_LENGTH = 0.6
 
 
 class Robot:
-    def __init__(self, client: int, arm: ArmConfig, finger: FingerConfig):
-        self.client, self.arm, self.finger = client, arm, finger
+    def __init__(self, client: int, arm: ArmConfig, finger: FingerConfig, dt: float = 1e-3):
+        """``dt``: the physics time step (s), which Dahl's friction integrates over."""
+        self.client, self.arm, self.finger, self.dt = client, arm, finger, dt
         self.finger_joints = list(range(3, 3 + finger.n_links))
+        self.dahl = finger.friction_model == "dahl" and finger.joint_friction > 0
+        self.friction = [0.0] * finger.n_links  # Dahl's friction torque of each joint (N m), along its motion
         self.uid = self._build()
         self._configure()
 
@@ -77,8 +82,9 @@ class Robot:
                 self.uid, link, lateralFriction=f.lateral_friction, angularDamping=f.angular_damping,
                 jointLowerLimit=-f.joint_limit, jointUpperLimit=f.joint_limit, physicsClientId=c,
             )
+        motor_force = f.joint_friction if f.friction_model == "motor" else 0.0  # 0: the motors are off
         pb.setJointMotorControlArray(
-            self.uid, self.finger_joints, pb.VELOCITY_CONTROL, forces=[f.joint_friction] * f.n_links, physicsClientId=c
+            self.uid, self.finger_joints, pb.VELOCITY_CONTROL, forces=[motor_force] * f.n_links, physicsClientId=c
         )
         self.reset(self.arm.initial)
 
@@ -87,6 +93,7 @@ class Robot:
             pb.resetJointState(self.uid, j, q, physicsClientId=self.client)
         for j in self.finger_joints:
             pb.resetJointState(self.uid, j, 0.0, physicsClientId=self.client)
+        self.friction = [0.0] * self.finger.n_links
         self.command(arm_q, duration=None)
 
     def command(self, arm_q, duration: float | None) -> None:
@@ -100,9 +107,27 @@ class Robot:
             )
 
     def apply_springs(self) -> None:
+        """Send this step's joint torques: spring -k q, damping -d qdot and (``dahl``) the friction.
+
+        One state read and one command per step, in plain Python: for 20 joints that is faster than numpy.
+        Dahl's model (1968): the friction torque F of a joint follows its travel, dF = sigma (1 - F/f
+        sign(qdot)) qdot dt, within the Coulomb limit f: a joint that slides feels f against its motion, one
+        that reverses or sticks a stiff spring (sigma) that holds it short of f. Explicit, like the springs.
+        """
+        f = self.finger
         states = pb.getJointStates(self.uid, self.finger_joints, physicsClientId=self.client)
-        k, d = self.finger.stiffness, self.finger.damping
-        torques = [-k * s[0] - d * s[1] for s in states]
+        k, d = f.stiffness, f.damping
+        if not self.dahl:
+            torques = [-k * s[0] - d * s[1] for s in states]
+        else:
+            limit, gain, inverse = f.joint_friction, f.friction_stiffness * self.dt, 1.0 / f.joint_friction
+            friction, torques = self.friction, []
+            for i, (q, qdot, _, _) in enumerate(states):
+                value = friction[i]
+                value += gain * qdot * (1.0 - value * inverse) if qdot > 0 else gain * qdot * (1.0 + value * inverse)
+                value = limit if value > limit else (-limit if value < -limit else value)
+                friction[i] = value
+                torques.append(-k * q - d * qdot - value)
         pb.setJointMotorControlArray(self.uid, self.finger_joints, pb.TORQUE_CONTROL, forces=torques, physicsClientId=self.client)
 
     def finger_q(self) -> np.ndarray:

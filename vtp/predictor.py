@@ -1,0 +1,306 @@
+"""``vtp.Predictor``: a trained checkpoint as a function of physical inputs, for use outside Lightning.
+
+    predictor = Predictor.from_checkpoint("runs/vision_prop/version_0/checkpoints/last.ckpt")
+    out = predictor.predict(rgb=rgb, proprio=proprio, action=action)   # numpy or torch, one sample or a batch
+    out["next_proprio"], out["next_force"]                             # rad and m, N
+
+The inputs are those the model was trained on, in the units and dtypes the shards store them
+(``vtp.data.schema``): each input modality is one argument, named as its file in the shards (vision ->
+``rgb``, uint8 [64, 64, 3]; the others by their modality name, e.g. ``proprio``, float32 [23]), then
+``action`` (float32 [3]). They are standardised with the checkpoint's own statistics through
+``vtp.data.datamodule.standardize``, the code that standardises the training batches, and the predictions
+come back in physical units, as ``vtp predict`` writes them: ``next_proprio`` (rad, m), ``next_force`` (N),
+``flow`` (px, [64, 64, 2], where trained), and the ``encoded`` and ``conditioned`` latents. The latent is
+its mean (no sampling), so a prediction is deterministic.
+
+:class:`PredictorGraph` is that computation as one plain module of tensors (no Python-side checks), which
+``vtp export`` traces into ONNX and TorchScript; :class:`Predictor` adds the checks of shapes, dtypes and
+units, and the numpy/torch and one-sample/batch conveniences.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from vtp.data.datamodule import FIELDS, standardize
+from vtp.data.normalization import MIN_STD, Normalization
+from vtp.data.schema import ACTION_NAMES, FORCE_NAMES, PROPRIO_NAMES, SAMPLE_KEYS
+from vtp.model.cvae import TARGET_KEYS, VECTOR_DIMS
+
+# model-side modality -> argument name where they differ (the name of its file in the shards)
+ARGUMENT_NAMES = {"vision": "rgb"}
+LATENT_NAMES = ("encoded", "conditioned")
+UNITS = {"vision": "RGB 0-255", "proprio": "rad, m", "velocity": "rad, m per 0.1 s step", "force": "N", "action": "rad, m"}
+CHANNEL_NAMES = {"proprio": PROPRIO_NAMES, "force": FORCE_NAMES, "action": ACTION_NAMES}
+# a float input this many training standard deviations from the training mean is taken for a unit mistake
+UNIT_CHECK_STD = 100.0
+
+
+def argument_name(modality: str) -> str:
+    return ARGUMENT_NAMES.get(modality, modality)
+
+
+@dataclass(frozen=True)
+class InputSpec:
+    """One argument of the predictor: its name, the batch key it fills, and one sample's dtype and shape."""
+
+    name: str
+    key: str
+    dtype: np.dtype
+    shape: tuple[int, ...]
+
+    def describe(self, batch: bool = False) -> str:
+        dims = ", ".join(["B", *map(str, self.shape)] if batch else map(str, self.shape))
+        return f"{self.dtype.name} [{dims}]"
+
+    @property
+    def unit(self) -> str:
+        return UNITS.get(self.key, "the units of the training data")
+
+
+def input_spec(key: str) -> InputSpec:
+    """The dtype and shape of one sample of batch key ``key``, as the shards store it (vtp.data.schema)."""
+    file = FIELDS[key][0] if key in FIELDS else None
+    if file in SAMPLE_KEYS:
+        dtype, shape = SAMPLE_KEYS[file]
+    else:  # a vector modality the shards do not store as such
+        dtype, shape = np.dtype(np.float32), (VECTOR_DIMS[key],)
+    return InputSpec(argument_name(key), key, np.dtype(dtype), tuple(shape))
+
+
+def input_specs(inputs: list[str]) -> list[InputSpec]:
+    """The arguments of a model with input modalities ``inputs``: one per modality, in order, then the action."""
+    return [input_spec(m) for m in [*inputs, "action"]]
+
+
+class PredictorGraph(nn.Module):
+    """The deterministic predictor as tensors in, tensors out: what ``vtp export`` traces.
+
+    ``forward(*inputs)`` takes one batch per argument of :attr:`input_names` (the model's input modalities,
+    then the action), in the dtypes the shards store, and returns one tensor per :attr:`output_names`:
+    each output modality's prediction in physical units (flow channels-last, as flow.npy), then the mean
+    encoded latent and the conditioned latent.
+    """
+
+    def __init__(self, module: nn.Module):
+        super().__init__()
+        self.cvae = module.model
+        self.keys = [*module.model.inputs, "action"]
+        self.input_names = [argument_name(k) for k in self.keys]
+        self.outputs = list(module.model.outputs)
+        self.output_names = [TARGET_KEYS[m] for m in self.outputs] + list(LATENT_NAMES)
+        norm = module.normalization()
+        self.stats = list(norm.mean)
+        for m in self.stats:
+            self.register_buffer(f"mean_{m}", norm.mean[m].detach().clone().float())
+            self.register_buffer(f"std_{m}", norm.std[m].detach().clone().float())
+
+    def normalization(self) -> Normalization:
+        return Normalization({m: getattr(self, f"mean_{m}") for m in self.stats},
+                             {m: getattr(self, f"std_{m}") for m in self.stats})
+
+    def forward(self, *inputs: Tensor) -> tuple[Tensor, ...]:
+        norm = self.normalization()
+        batch = standardize(dict(zip(self.keys, inputs)), norm)
+        out = self.cvae(batch, sample=False)
+        results = []
+        for m in self.outputs:
+            value = norm.denormalize(m, out.predictions[m])
+            if value.dim() == 4:  # an image [B, C, H, W] -> channels-last, as the shards store it
+                value = value.permute(0, 2, 3, 1)
+            results.append(value)
+        return (*results, out.mu, out.c)
+
+
+class InputError(ValueError):
+    """An input of the wrong name, shape, dtype or units."""
+
+
+class Predictor:
+    """Predictions of a trained model from physical inputs; see the module's docstring.
+
+    ``check_units``: refuse a float input more than ``UNIT_CHECK_STD`` training standard deviations from the
+    training mean (degrees for radians, cm for m); False predicts from any finite input.
+    """
+
+    def __init__(self, module: nn.Module, device: str | torch.device = "cpu", check_units: bool = True):
+        self.module = module.eval()
+        self.device = torch.device(device)
+        self.graph = PredictorGraph(module).eval().to(self.device)
+        self.specs = input_specs(list(module.model.inputs))
+        self.inputs = [s.name for s in self.specs]
+        self.outputs = list(self.graph.output_names)
+        self.check_units = check_units
+        self._affine = self._input_affine()
+
+    @classmethod
+    def from_checkpoint(cls, path: str | Path, device: str | torch.device = "cpu",
+                        check_units: bool = True) -> Predictor:
+        """The model of a `vtp fit` checkpoint, read weights-only (a CheckpointError names a bad file)."""
+        from vtp.analysis.loading import load_model
+
+        return cls(load_model(path), device=device, check_units=check_units)
+
+    def __repr__(self) -> str:
+        args = ", ".join(f"{s.name}: {s.describe()}" for s in self.specs)
+        return f"Predictor({args}) -> {', '.join(self.outputs)}"
+
+    # --- the statistics, as standardize applies them -------------------------------------------------------
+
+    def _standardize(self, key: str, x: Tensor) -> Tensor:
+        return standardize({key: x}, self.graph.normalization())[key]
+
+    def _input_affine(self) -> dict[str, tuple[Tensor, Tensor]]:
+        """(mean, std) of each float input, in physical units, as ``standardize`` applies them: read off the
+        standardisation itself (z = (x - mean) / std), so that any modality's statistics come out right."""
+        affine = {}
+        for spec in self.specs:
+            if spec.dtype.kind != "f":
+                continue
+            zero = torch.zeros((1, *spec.shape), device=self.device)
+            with torch.no_grad():
+                z0, z1 = self._standardize(spec.key, zero)[0], self._standardize(spec.key, zero + 1)[0]
+            std = 1.0 / (z1 - z0)
+            affine[spec.key] = (-z0 * std, std)
+        return affine
+
+    def example_inputs(self, batch_size: int | None = None, seed: int = 0) -> dict[str, np.ndarray]:
+        """Random inputs in physical units (float inputs drawn around the training mean, within its std;
+        images uniform): one sample, or a batch of ``batch_size``."""
+        rng = np.random.default_rng(seed)
+        n = 1 if batch_size is None else batch_size
+        out = {}
+        for spec in self.specs:
+            if spec.dtype.kind == "f":
+                mean, std = (t.cpu().numpy() for t in self._affine[spec.key])
+                value = mean + std * rng.standard_normal((n, *spec.shape))
+            else:
+                value = rng.integers(0, 256, (n, *spec.shape))
+            value = value.astype(spec.dtype)
+            out[spec.name] = value[0] if batch_size is None else value
+        return out
+
+    # --- checks --------------------------------------------------------------------------------------------
+
+    def _signature(self) -> str:
+        return f"({', '.join(self.inputs)})"
+
+    def _bind(self, args: tuple, kwargs: Mapping[str, Any]) -> dict[str, Any]:
+        if len(args) > len(self.inputs):
+            raise InputError(f"{len(args)} positional inputs given; this model takes {len(self.inputs)}: "
+                             f"{self._signature()}")
+        bound = dict(zip(self.inputs, args))
+        for name, value in kwargs.items():
+            if name not in self.inputs:
+                raise InputError(f"this model does not take {name!r}; it takes {self._signature()}")
+            if name in bound:
+                raise InputError(f"{name!r} given twice (positionally and by name)")
+            bound[name] = value
+        for spec in self.specs:
+            if bound.get(spec.name) is None:
+                raise InputError(f"missing input {spec.name!r}: {spec.describe()} (one sample) or "
+                                 f"{spec.describe(batch=True)} (a batch); this model takes {self._signature()}")
+        return bound
+
+    def _tensor(self, spec: InputSpec, value: Any) -> Tensor:
+        """One input as a batch tensor of the spec's dtype on the device; InputError names what is wrong."""
+        if isinstance(value, Tensor):
+            x = value.detach()
+            kind, dtype_name = ("f" if x.is_floating_point() else "u" if x.dtype == torch.uint8 else "other",
+                                str(x.dtype).removeprefix("torch."))
+        else:
+            try:
+                x = np.asarray(value)
+            except (TypeError, ValueError) as err:
+                raise InputError(f"{spec.name} must be an array or tensor, got {type(value).__name__} "
+                                 f"({err})") from None
+            kind, dtype_name = x.dtype.kind, x.dtype.name
+        expected = (f"{spec.name} must be {spec.describe()} (one sample) or {spec.describe(batch=True)} (a batch)"
+                    f"{', channels last as rgb.npy' if len(spec.shape) == 3 else ''}")
+        shape = tuple(x.shape)
+        if shape[-len(spec.shape):] != spec.shape or len(shape) not in (len(spec.shape), len(spec.shape) + 1):
+            raise InputError(f"{expected}; got shape {list(shape)}")
+        if spec.dtype.kind == "u" and dtype_name != spec.dtype.name:
+            hint = " (an image in [0, 1]: multiply by 255 and round)" if kind == "f" else ""
+            raise InputError(f"{expected}, in {spec.unit}; got {dtype_name}{hint}")
+        if spec.dtype.kind == "f" and kind != "f":
+            raise InputError(f"{expected}, floating point in {spec.unit}; got {dtype_name}")
+        t = x if isinstance(x, Tensor) else torch.from_numpy(np.ascontiguousarray(x))
+        if len(shape) == len(spec.shape):
+            t = t.unsqueeze(0)
+        if len(t) == 0:
+            raise InputError(f"{spec.name} is an empty batch")
+        t = t.to(self.device, torch.float32 if spec.dtype.kind == "f" else torch.uint8)
+        if spec.dtype.kind == "f":
+            self._check_values(spec, t)
+        return t
+
+    def _check_values(self, spec: InputSpec, x: Tensor) -> None:
+        finite = torch.isfinite(x)
+        if not bool(finite.all()):
+            sample, channel = (int(i) for i in (~finite).nonzero()[0])
+            raise InputError(f"{spec.name} is not finite: {x[sample, channel].item()} at "
+                             f"{self._where(spec, sample, channel)}")
+        if not self.check_units:
+            return
+        mean, std = self._affine[spec.key]
+        z = ((x - mean) / std).abs().masked_fill(std <= MIN_STD * 1.001, 0.0)  # a floored std: no variance seen
+        if bool((z > UNIT_CHECK_STD).any()):
+            sample, channel = (int(i) for i in (z > UNIT_CHECK_STD).nonzero()[0])
+            raise InputError(
+                f"{spec.name} at {self._where(spec, sample, channel)} is {x[sample, channel].item():.4g}, "
+                f"{z[sample, channel].item():.0f} std from the training mean ({mean[channel].item():.4g} ± "
+                f"{std[channel].item():.3g}): {spec.name} is in {spec.unit} "
+                "(Predictor(check_units=False) predicts anyway)"
+            )
+
+    @staticmethod
+    def _where(spec: InputSpec, sample: int, channel: int) -> str:
+        names = CHANNEL_NAMES.get(spec.key)
+        label = f"channel {channel}" + (f" ({names[channel]})" if names and channel < len(names) else "")
+        return f"sample {sample}, {label}"
+
+    # --- prediction ----------------------------------------------------------------------------------------
+
+    def tensors(self, *args: Any, **kwargs: Any) -> tuple[list[Tensor], bool]:
+        """The checked inputs as batch tensors in :attr:`inputs` order, and whether they were one sample."""
+        bound = self._bind(args, kwargs)
+        tensors, single = [], {}
+        for spec in self.specs:
+            value = bound[spec.name]
+            tensors.append(self._tensor(spec, value))
+            single[spec.name] = np.ndim(value) == len(spec.shape) if not isinstance(value, Tensor) \
+                else value.dim() == len(spec.shape)
+        if len(set(single.values())) > 1:
+            one = [n for n, s in single.items() if s]
+            many = [n for n, s in single.items() if not s]
+            raise InputError(f"{', '.join(one)} {'is' if len(one) == 1 else 'are'} one sample but "
+                             f"{', '.join(many)} {'is a batch' if len(many) == 1 else 'are batches'}: "
+                             "give all or none a batch dim")
+        sizes = {spec.name: len(t) for spec, t in zip(self.specs, tensors)}
+        if len(set(sizes.values())) > 1:
+            raise InputError(f"the inputs' batch sizes differ: {', '.join(f'{n} {b}' for n, b in sizes.items())}")
+        return tensors, next(iter(single.values()))
+
+    def predict(self, *args: Any, **kwargs: Any) -> dict[str, Any]:
+        """Predictions of s_t+1 in physical units and the latents, from the inputs named in :attr:`inputs`
+        (by name, or positionally in that order): numpy in, numpy out; any torch tensor in, torch out (on
+        :attr:`device`). One sample in (no batch dim), one sample out."""
+        tensors, single = self.tensors(*args, **kwargs)
+        with torch.no_grad():
+            outputs = self.graph(*tensors)
+        as_torch = any(isinstance(v, Tensor) for v in (*args, *kwargs.values()))
+        result = {}
+        for name, value in zip(self.outputs, outputs):
+            value = value[0] if single else value
+            result[name] = value if as_torch else value.cpu().numpy()
+        return result
+
+    __call__ = predict

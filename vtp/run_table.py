@@ -1,0 +1,111 @@
+"""`vtp compare`: finished runs side by side, as an ablation table (what differed, the val and test figures).
+
+    vtp compare runs/proprio/version_0 runs/proprio/version_1 ... [--out docs/results/ablation]
+
+Each run is a `vtp fit` log folder (``version_N``: config.yaml, the TensorBoard events, test_metrics.json
+when it was tested). The table shows the settings that differ between the runs, the epochs run, the epoch
+of lowest val/loss and the val RMSEs there (read from the TensorBoard events), and the test RMSEs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import yaml
+
+VAL = ("val/loss", "val/rmse_proprio", "val/rmse_force")
+TEST = ("test/rmse_proprio", "test/rmse_force", "test/force_rmse_object_onset", "test/contact_auroc_onset",
+        "test/rmse_flow")
+IGNORED = ("trainer.logger", "trainer.callbacks", "checkpoint", "ckpt_path", "config")  # where, not what
+
+
+def flatten(tree: dict, prefix: str = "") -> dict[str, object]:
+    out = {}
+    for key, value in tree.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict):
+            out.update(flatten(value, name + "."))
+        else:
+            out[name] = json.dumps(value) if isinstance(value, list) else value
+    return out
+
+
+def _short(key: str) -> str:
+    return key.replace("model.init_args.", "").replace("data.init_args.", "data.").replace("trainer.", "")
+
+
+def val_curve(run: Path) -> dict[str, list[float]]:
+    """Per VAL tag, its value at each epoch (TensorBoard events of the run)."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    events = sorted(run.glob("events.out.tfevents.*"))
+    if not events:
+        return {}
+    curves: dict[str, list[float]] = {}
+    for path in events:  # a resumed run writes a second file
+        acc = EventAccumulator(str(path), size_guidance={"scalars": 0})
+        acc.Reload()
+        for tag in VAL:
+            if tag in acc.Tags()["scalars"]:
+                curves.setdefault(tag, []).extend(e.value for e in acc.Scalars(tag))
+    return curves
+
+
+def describe(run: Path) -> dict:
+    config_path = run / "config.yaml"
+    if not config_path.is_file():
+        raise FileNotFoundError(f"{run} holds no config.yaml: not a `vtp fit` run folder (runs/NAME/version_N)")
+    config = {k: v for k, v in flatten(yaml.safe_load(config_path.read_text()) or {}).items()
+              if not k.startswith(IGNORED)}
+    curves = val_curve(run)
+    losses = curves.get("val/loss", [])
+    best = min(range(len(losses)), key=losses.__getitem__) if losses else None
+    test_path = run / "test_metrics.json"
+    test = json.loads(test_path.read_text()) if test_path.is_file() else {}
+    return {"run": str(run), "config": config, "epochs": len(losses), "best_epoch": best,
+            "val": {tag: curves[tag][best] for tag in VAL if best is not None and len(curves.get(tag, [])) > best},
+            "test": {k: test[k] for k in TEST if k in test}}
+
+
+def table(rows: list[dict]) -> str:
+    keys = sorted({k for r in rows for k in r["config"]})
+    differing = [k for k in keys if len({json.dumps(r["config"].get(k), default=str) for r in rows}) > 1]
+    tests = [k for k in TEST if any(k in r["test"] for r in rows)]
+    head = ["run", *map(_short, differing), "epochs", "best epoch", *VAL, *tests]
+    lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
+    for r in rows:
+        cells = [Path(r["run"]).parent.name if Path(r["run"]).name.startswith("version_") else Path(r["run"]).name,
+                 *[str(r["config"].get(k, "–")) for k in differing], str(r["epochs"]),
+                 "–" if r["best_epoch"] is None else str(r["best_epoch"] + 1),
+                 *[f"{r['val'][t]:.4f}" if t in r["val"] else "–" for t in VAL],
+                 *[f"{r['test'][t]:.4f}" if t in r["test"] else "–" for t in tests]]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="vtp compare", description=__doc__.split("\n\n")[0])
+    p.add_argument("runs", nargs="+", help="run folders (runs/NAME/version_N)")
+    p.add_argument("--out", help="write compare.md and compare.json into this folder too")
+    args = p.parse_args(argv)
+    try:
+        rows = [describe(Path(r)) for r in args.runs]
+    except (FileNotFoundError, yaml.YAMLError) as err:
+        print(f"vtp compare: {err}", file=sys.stderr)
+        return 2
+    text = table(rows)
+    print(text)
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "compare.md").write_text(text + "\n")
+        (out / "compare.json").write_text(json.dumps(rows, indent=1, default=str))
+        print(f"vtp compare: -> {out / 'compare.md'}, {out / 'compare.json'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -16,6 +16,9 @@ import numpy as np
 import torch
 from lightning.pytorch.callbacks import Callback, ModelCheckpoint
 
+# hyperparameters of older checkpoints that the model no longer takes (the figures moved to PredictionFigures)
+RETIRED_HPARAMS = ("n_figure_samples", "flow_viz_max")
+
 
 class CheckpointError(ValueError):
     """A checkpoint that is missing, damaged, or holds more than tensors and plain data."""

@@ -11,7 +11,7 @@ from lightning.pytorch.cli import LightningArgumentParser, LightningCLI
 from lightning.pytorch.trainer import Trainer
 
 from vtp.cases import UNITS
-from vtp.checkpointing import LastCheckpoint, StepSeed, run_version_of
+from vtp.checkpointing import RETIRED_HPARAMS, LastCheckpoint, StepSeed, read_checkpoint, run_version_of
 from vtp.config import ConfigError
 from vtp.data.datamodule import ShardDataModule
 from vtp.model.figures import PredictionFigures
@@ -21,6 +21,7 @@ from vtp.predictions import PredictionWriter
 # Each loader worker of ShardStream reads its own shards, so the length it reports holds (to a batch per worker)
 warnings.filterwarnings("ignore", message="Your `IterableDataset` has `__len__` defined", category=UserWarning)
 
+EVALUATION_HPARAMS = ("absent_inputs",)  # model settings a test or predict run chooses, whatever the checkpoint says
 TRAINER_DEFAULTS = {
     "logger": {
         "class_path": "lightning.pytorch.loggers.TensorBoardLogger",
@@ -46,6 +47,29 @@ class VtpCLI(LightningCLI):
     def _config(self):
         """This subcommand's config (the whole one when run=False parsed no subcommand)."""
         return self.config.get(str(self.subcommand), self.config)
+
+    def _parse_ckpt_path(self) -> None:
+        """With --ckpt_path, Lightning puts the checkpoint's hyperparameters over the config. Read it weights-only
+        (a bad file: one line), drop what this vtp no longer takes, and keep the config's evaluation-only
+        settings (``absent_inputs``): those are the command line's choice, not the trained model's."""
+        if not self.config.get("subcommand"):
+            return
+        ckpt_path = self.config[self.config.subcommand].get("ckpt_path")
+        if not ckpt_path or not Path(ckpt_path).is_file():
+            return
+        hparams = dict(read_checkpoint(ckpt_path).get("hyper_parameters", {}))
+        hparams.pop("_instantiator", None)
+        for key in RETIRED_HPARAMS:
+            hparams.pop(key, None)
+        if not hparams:
+            return
+        chosen = self.config[self.config.subcommand].get("model", {}).get("init_args", {}) or {}
+        for key in EVALUATION_HPARAMS:
+            hparams[key] = chosen.get(key)
+        hparams.setdefault("residual", False)  # older checkpoints decoded s_t+1 directly
+        if "_class_path" in hparams:
+            hparams = {"class_path": hparams.pop("_class_path"), "dict_kwargs": hparams}
+        self.config = self.parser.parse_object({self.config.subcommand: {"model": hparams}}, self.config)
 
     def before_instantiate_classes(self) -> None:
         """A fit resumed from runs/NAME/version_N/checkpoints/*.ckpt logs on into version_N."""

@@ -107,16 +107,21 @@ class PredictorGraph(nn.Module):
                              {m: getattr(self, f"std_{m}") for m in self.stats})
 
     def forward(self, *inputs: Tensor) -> tuple[Tensor, ...]:
+        out = self.run(dict(zip(self.keys, inputs)))
+        return tuple(out[name] for name in self.output_names)
+
+    def run(self, inputs: dict[str, Tensor]) -> dict[str, Tensor]:
+        """{output name: value} from {batch key: physical tensor}; a droppable input may be left out (modality
+        dropout), and then an output predicted as its change is left out too."""
         norm = self.normalization()
-        batch = standardize(dict(zip(self.keys, inputs)), norm)
-        out = self.cvae(batch, sample=False)
-        results = []
-        for m in self.outputs:
-            value = norm.denormalize(m, out.predictions[m])
+        out = self.cvae(standardize(dict(inputs), norm), sample=False)
+        results = {}
+        for m, p in out.predictions.items():
+            value = norm.denormalize(m, p)
             if value.dim() == 4:  # an image [B, C, H, W] -> channels-last, as the shards store it
                 value = value.permute(0, 2, 3, 1)
-            results.append(value)
-        return (*results, out.mu, out.c)
+            results[TARGET_KEYS[m]] = value
+        return {**results, "encoded": out.mu, "conditioned": out.c}
 
 
 class InputError(ValueError):
@@ -203,10 +208,14 @@ class Predictor:
             if name in bound:
                 raise InputError(f"{name!r} given twice (positionally and by name)")
             bound[name] = value
+        droppable = set(self.module.model.absent_codes)
         for spec in self.specs:
-            if bound.get(spec.name) is None:
+            if bound.get(spec.name) is None and spec.key not in droppable:
                 raise InputError(f"missing input {spec.name!r}: {spec.describe()} (one sample) or "
-                                 f"{spec.describe(batch=True)} (a batch); this model takes {self._signature()}")
+                                 f"{spec.describe(batch=True)} (a batch); this model takes {self._signature()}"
+                                 + (f", and may go without {sorted(droppable)} (modality dropout)" if droppable else ""))
+        if all(bound.get(spec.name) is None for spec in self.specs if spec.key != "action"):
+            raise InputError(f"no sensor input given; this model takes {self._signature()}")
         return bound
 
     def _tensor(self, spec: InputSpec, value: Any) -> Tensor:
@@ -274,7 +283,10 @@ class Predictor:
         bound = self._bind(args, kwargs)
         tensors, single = [], {}
         for spec in self.specs:
-            value = bound[spec.name]
+            value = bound.get(spec.name)
+            if value is None:  # a droppable input left out
+                tensors.append(None)
+                continue
             tensors.append(self._tensor(spec, value))
             single[spec.name] = np.ndim(value) == len(spec.shape) if not isinstance(value, Tensor) \
                 else value.dim() == len(spec.shape)
@@ -284,7 +296,7 @@ class Predictor:
             raise InputError(f"{', '.join(one)} {'is' if len(one) == 1 else 'are'} one sample but "
                              f"{', '.join(many)} {'is a batch' if len(many) == 1 else 'are batches'}: "
                              "give all or none a batch dim")
-        sizes = {spec.name: len(t) for spec, t in zip(self.specs, tensors)}
+        sizes = {spec.name: len(t) for spec, t in zip(self.specs, tensors) if t is not None}
         if len(set(sizes.values())) > 1:
             raise InputError(f"the inputs' batch sizes differ: {', '.join(f'{n} {b}' for n, b in sizes.items())}")
         return tensors, next(iter(single.values()))
@@ -292,13 +304,14 @@ class Predictor:
     def predict(self, *args: Any, **kwargs: Any) -> dict[str, Any]:
         """Predictions of s_t+1 in physical units and the latents, from the inputs named in :attr:`inputs`
         (by name, or positionally in that order): numpy in, numpy out; any torch tensor in, torch out (on
-        :attr:`device`). One sample in (no batch dim), one sample out."""
+        :attr:`device`). One sample in (no batch dim), one sample out. An input the model was trained to go
+        without (modality_dropout) may be None: the outputs then lack what needs it (next_proprio without proprio)."""
         tensors, single = self.tensors(*args, **kwargs)
         with torch.no_grad():
-            outputs = self.graph(*tensors)
+            outputs = self.graph.run({s.key: t for s, t in zip(self.specs, tensors) if t is not None})
         as_torch = any(isinstance(v, Tensor) for v in (*args, *kwargs.values()))
         result = {}
-        for name, value in zip(self.outputs, outputs):
+        for name, value in outputs.items():
             value = value[0] if single else value
             result[name] = value if as_torch else value.cpu().numpy()
         return result

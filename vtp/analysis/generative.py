@@ -6,164 +6,53 @@ The decoders are held fixed and the model is fed manipulated latents or actions:
 - B  `action_probes`: the true action replaced by the null action or by random actions.
 - C  `synthetic_observations`: white noise added to the encoded latent, the action held.
 - D  `synthetic_actions`: one observation held, the action swept over the action space ("what would happen if").
-- E  `rollouts`: predictions fed back as the next input for K steps, against persistence and one-step prediction.
+- E  `rollouts`: predictions fed back as the next input for K steps, against persistence and one-step prediction
+     (in `vtp.analysis.rollouts`).
 
 Feature importance lives in `vtp.analysis.importance`. Every probe returns a `Probe`: JSON-ready numbers
 (python floats and lists, errors in physical units: rad and m for proprioception, N for force, px for
-flow) and a matplotlib Figure. The split is held in memory as standardised tensors (`SplitData`), as the
-data module yields them; predictions are de-normalised with the model's own statistics.
+flow) and a matplotlib Figure. The split is held in memory as standardised tensors (`SplitData`, in
+`vtp.analysis.split_data` with the model calls the probes share); predictions are de-normalised with the
+model's own statistics.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
-from typing import NamedTuple
 
-import cv2
 import numpy as np
 import torch
-from matplotlib.figure import Figure
 from torch import Tensor
 from tqdm import tqdm
 
 from vtp.analysis.latent import jsonable
+from vtp.analysis.rollouts import find_windows, forward_warp, rollout_predictions, rollouts  # noqa: F401 (probe E)
+from vtp.analysis.split_data import (  # noqa: F401 (the probes' shared parts, importable from here too)
+    ANALYSIS_KEYS,
+    ARM,
+    ARM_NAMES,
+    DEFAULT_N_SAMPLES,
+    DEFAULT_SCALES,
+    Probe,
+    SplitData,
+    chunks,
+    decode,
+    default_examples,
+    encode,
+    input_state,
+    load_split,
+    model_label,
+    physical,
+    predict,
+    residual_state,
+    rmse,
+    targets,
+)
 from vtp.cases import UNITS
 from vtp.data.normalization import Normalization
-from vtp.data.schema import ACTION_NAMES, N_FINGER_JOINTS
-from vtp.model.cvae import TARGET_KEYS, PerceptionCVAE
+from vtp.data.schema import ACTION_NAMES
 from vtp.model.figures import flow_scale
-
-# batch keys every probe may read, beyond what the model needs (persistence baselines, distances to s_t)
-ANALYSIS_KEYS = ("vision", "proprio", "force", "action", "next_proprio", "next_force")
-ARM = slice(N_FINGER_JOINTS, N_FINGER_JOINTS + 3)  # q1, q2, q3 within proprio
-ARM_NAMES = ("q1", "q2", "q3")
-DEFAULT_N_SAMPLES = (1, 2, 4, 8, 16, 32)
-DEFAULT_SCALES = (0.0, 0.1, 0.5, 1.0, 2.0)
-
-
-class Probe(NamedTuple):
-    name: str
-    numbers: dict  # JSON-serialisable
-    figure: Figure
-
-
-# ----------------------------------------------------------------------------------------- the split
-
-
-@dataclass
-class SplitData:
-    """(The first samples of) a split in memory: standardised tensors, in the loader's fixed order."""
-
-    batch: dict[str, Tensor]
-    episode: np.ndarray
-    step: np.ndarray
-    split: str = "test"
-
-    def __len__(self) -> int:
-        return len(self.episode)
-
-    def take(self, index, keys: Sequence[str] | None = None) -> dict[str, Tensor]:
-        """Rows ``index`` (a slice, or integer indices) of every key (or of ``keys``)."""
-        if not isinstance(index, slice):
-            index = torch.as_tensor(np.asarray(index), dtype=torch.long)
-        return {k: v[index] for k, v in self.batch.items() if keys is None or k in keys}
-
-
-def load_split(dm, split: str = "test", max_samples: int | None = None, progress: bool = False,
-               normalization: Normalization | None = None) -> SplitData:
-    """Read ``split`` of a ShardDataModule in its stored order (episode, then step), standardised with
-    ``normalization`` (the model's own: vtp.analysis.loading.model_normalization) or else the data's."""
-    if max_samples is not None and max_samples < 1:
-        raise ValueError(f"max_samples must be positive, got {max_samples}")
-    total = dm.samples(split) if max_samples is None else min(max_samples, dm.samples(split))
-    parts: dict[str, list[Tensor]] = {}
-    seen = 0
-    with tqdm(total=total, desc=f"read {split}", unit="sample", disable=not progress, leave=False) as bar:
-        for batch in dm.split_loader(split, normalization=normalization):
-            for k, v in batch.items():
-                parts.setdefault(k, []).append(torch.as_tensor(v))
-            n = len(batch["action"])
-            seen += n
-            bar.update(n)
-            if max_samples is not None and seen >= max_samples:
-                break
-    if not parts:
-        raise ValueError(f"split {split!r} of {dm.root} is empty")
-    cat = {k: torch.cat(v)[:max_samples] for k, v in parts.items()}
-    episode, step = cat.pop("episode").numpy(), cat.pop("step").numpy()
-    return SplitData({k: v.float() for k, v in cat.items()}, episode, step, split)
-
-
-# ----------------------------------------------------------------------------------------- model helpers
-
-
-def _slices(n: int, size: int) -> list[slice]:
-    return [slice(s, min(s + size, n)) for s in range(0, n, size)]
-
-
-@torch.no_grad()
-def predict(cvae: PerceptionCVAE, batch: Mapping[str, Tensor], chunk: int = 256) -> dict[str, Tensor]:
-    """Mean-latent predictions (standardised) of a batch, ``chunk`` samples at a time."""
-    n = len(batch["action"])
-    parts = [cvae({k: v[s] for k, v in batch.items()}, sample=False).predictions for s in _slices(n, chunk)]
-    return {m: torch.cat([p[m] for p in parts]) for m in cvae.outputs}
-
-
-@torch.no_grad()
-def encode(cvae: PerceptionCVAE, batch: Mapping[str, Tensor], chunk: int = 256) -> tuple[Tensor, Tensor]:
-    n = len(batch["action"])
-    parts = [cvae.encode({k: v[s] for k, v in batch.items()}) for s in _slices(n, chunk)]
-    return torch.cat([p[0] for p in parts]), torch.cat([p[1] for p in parts])
-
-
-def residual_state(cvae: PerceptionCVAE, batch: Mapping[str, Tensor]) -> dict[str, Tensor]:
-    """What ``PerceptionCVAE.decode`` adds back for outputs predicted as a change of their input (s_t)."""
-    return {m: batch[m] for m in getattr(cvae, "residual", [])}
-
-
-@torch.no_grad()
-def decode(cvae: PerceptionCVAE, z: Tensor, action: Tensor, batch: Mapping[str, Tensor], chunk: int = 256) -> dict[str, Tensor]:
-    """Standardised predictions from encoded latents ``z`` conditioned on standardised ``action``; ``batch``
-    holds the states at t that residual outputs are added to (the same rows as ``z``)."""
-    state = residual_state(cvae, batch)
-    parts = [cvae.decode(cvae.condition(z[s], action[s]), {m: v[s] for m, v in state.items()}) for s in _slices(len(z), chunk)]
-    return {m: torch.cat([p[m] for p in parts]) for m in cvae.outputs}
-
-
-def physical(norm: Normalization, preds: Mapping[str, Tensor]) -> dict[str, Tensor]:
-    return {m: norm.denormalize(m, p) for m, p in preds.items()}
-
-
-def targets(norm: Normalization, batch: Mapping[str, Tensor], outputs: Sequence[str]) -> dict[str, Tensor]:
-    """The truth at t+1 of each output modality, in physical units."""
-    return {m: norm.denormalize(m, batch[TARGET_KEYS[m]]) for m in outputs}
-
-
-def rmse(a: Tensor, b: Tensor | float = 0.0) -> float:
-    """RMSE over every element (the convention of the model's own RMSE metric)."""
-    return float(torch.sqrt(torch.mean(torch.square(a.double() - (b.double() if torch.is_tensor(b) else b)))))
-
-
-def _input_state(norm: Normalization, batch: Mapping[str, Tensor], m: str) -> Tensor:
-    """s_t for an output modality in physical units; for flow, no motion."""
-    if m == "flow":
-        return torch.zeros(())
-    return norm.denormalize(m, batch[m])
-
-
-def default_examples(data: SplitData, norm: Normalization, n: int = 2, seed: int = 0) -> list[int]:
-    """Samples for the panels: the one with the largest total force at t+1, then seeded random others."""
-    total = norm.denormalize("force", data.batch["next_force"]).sum(dim=1)
-    first = int(total.argmax())
-    rest = [i for i in np.random.default_rng(seed).permutation(len(data)).tolist() if i != first]
-    return [first, *rest[: max(0, n - 1)]]
-
-
-def model_label(module) -> str:
-    return f"latent {module.hparams.latent_dim}"
-
 
 # ----------------------------------------------------------------------------------------- A: sampling
 
@@ -191,7 +80,7 @@ def sampling_stability_numbers(module, data: SplitData, n_samples: Sequence[int]
     var_sum = dict.fromkeys(outputs, 0.0)
     count = dict.fromkeys(outputs, 0)
     sigma_sum, sigma_count = 0.0, 0
-    slices = _slices(len(data), chunk)
+    slices = chunks(len(data), chunk)
     with tqdm(total=len(slices) * n_max, desc=desc, disable=not progress, leave=False) as bar:
         for sl in slices:
             b = data.take(sl)
@@ -281,7 +170,7 @@ def action_probes(module, data: SplitData, seed: int = 0, chunk: int = 256, prog
     b = data.batch
     conditions = action_conditions(norm, b["action"], seed)
     true = targets(norm, b, outputs)
-    state = {m: _input_state(norm, b, m) for m in outputs}
+    state = {m: input_state(norm, b, m) for m in outputs}
     mu, _ = encode(cvae, b, chunk)
     numbers: dict = {"conditions": list(conditions), "n_inputs": len(data), "seed": seed, "units": UNITS, "rmse": {},
                      "distance_to_input": {}, "rmse_change": {}, "rmse_change_percent": {}}
@@ -435,153 +324,3 @@ def _slope(x: Tensor, y: Tensor) -> float | None:
     dx = x - x.mean()
     denom = float(dx.square().sum())
     return float((dx * (y - y.mean())).sum()) / denom if denom > 0 else None
-
-
-# ----------------------------------------------------------------------------------------- E: feedback loop
-
-
-def find_windows(episode: np.ndarray, step: np.ndarray, horizon: int) -> np.ndarray:
-    """[W, horizon] sample indices of every run of ``horizon`` consecutive steps within one episode."""
-    if horizon < 1:
-        raise ValueError(f"horizon must be >= 1, got {horizon}")
-    lookup = {(int(e), int(s)): i for i, (e, s) in enumerate(zip(episode, step))}
-    rows = []
-    for e, s in zip(episode, step):
-        row = [lookup.get((int(e), int(s) + k)) for k in range(horizon)]
-        if None not in row:
-            rows.append(row)
-    return np.array(rows, dtype=np.int64).reshape(-1, horizon)
-
-
-def forward_warp(image: np.ndarray, flow: np.ndarray) -> np.ndarray:
-    """Approximately warp frame t [H, W, C] forward by the flow t->t+1 [H, W, 2] (pixels): frame t+1.
-
-    Exact forward warping would splat each pixel p of frame t to p + flow(p). This samples frame t at
-    q - flow(q) instead (cv2.remap with the negated flow, looked up at the target pixel q): the usual
-    backward approximation, exact where the flow is locally constant, smeared at motion boundaries.
-    (``vtp.sim.flow.warp_back`` is the opposite direction: frame t from frame t+1.)
-    """
-    v, u = np.mgrid[0: flow.shape[0], 0: flow.shape[1]].astype(np.float32)
-    map_x, map_y = u - flow[..., 0].astype(np.float32), v - flow[..., 1].astype(np.float32)
-    out = cv2.remap(np.ascontiguousarray(image, dtype=np.float32), map_x, map_y, interpolation=cv2.INTER_LINEAR,
-                    borderMode=cv2.BORDER_REPLICATE)
-    return out.reshape(image.shape)
-
-
-def _warp_vision(norm: Normalization, vision: Tensor, flow: Tensor) -> Tensor:
-    """Standardised frames [N, 3, H, W] warped by standardised flow [N, 2, H, W]."""
-    img = norm.denormalize("vision", vision).permute(0, 2, 3, 1).numpy()
-    px = norm.denormalize("flow", flow).permute(0, 2, 3, 1).numpy()
-    warped = np.stack([np.clip(forward_warp(i, f), 0.0, 1.0) for i, f in zip(img, px)])
-    return norm.normalize("vision", torch.from_numpy(warped).permute(0, 3, 1, 2).contiguous())
-
-
-@torch.no_grad()
-def rollout_predictions(module, data: SplitData, windows: np.ndarray, vision_feedback: str = "hold", chunk: int = 256,
-                        progress: bool = False) -> dict[str, dict[str, Tensor]]:
-    """Closed-loop and one-step predictions over ``windows`` [W, K] (standardised, [K, W, ...] per modality).
-
-    Step k predicts s_t+k+1 from the action of sample t+k and, in closed loop, from the fed-back state:
-    predicted proprioception (and force, were it an input) directly, as next_* shares the statistics of
-    the input; velocity as the predicted change of proprioception; for vision, with a flow output, frame t+k
-    forward-warped by the predicted flow; otherwise
-    the first frame is held (``vision_feedback="hold"``) or the true frame is given (``"true"``).
-    ``onestep`` predicts each step from the true state. With K = 1 both are the same computation.
-    Returns {"rollout": ..., "onestep": ..., "vision": [K, W, 3, H, W] fed-back frames, when vision is an input}.
-    """
-    if vision_feedback not in ("hold", "true"):
-        raise ValueError(f"vision_feedback must be 'hold' or 'true', got {vision_feedback!r}")
-    cvae, norm = module.model, module.normalization()
-    inputs, outputs = cvae.inputs, cvae.outputs
-    windows = torch.as_tensor(windows, dtype=torch.long)
-    horizon = windows.shape[1]
-    b = data.batch
-    state = {m: b[m][windows[:, 0]] for m in inputs}
-    rollout: dict[str, list[Tensor]] = {m: [] for m in outputs}
-    onestep: dict[str, list[Tensor]] = {m: [] for m in outputs}
-    frames: list[Tensor] = []
-    for k in tqdm(range(horizon), desc="E rollouts", disable=not progress, leave=False):
-        idx = windows[:, k]
-        action = b["action"][idx]
-        if "vision" in inputs:
-            frames.append(state["vision"])
-        pred = predict(cvae, {**state, "action": action}, chunk)
-        one = predict(cvae, {**{m: b[m][idx] for m in inputs}, "action": action}, chunk)
-        for m in outputs:
-            rollout[m].append(pred[m])
-            onestep[m].append(one[m])
-        if k + 1 == horizon:
-            break
-        nxt = {}
-        for m in inputs:
-            if m in outputs:
-                nxt[m] = pred[m]
-            elif m == "velocity" and "proprio" in outputs and "proprio" in state:  # standardised alike: the change of standardised proprio
-                nxt[m] = pred["proprio"] - state["proprio"]
-            elif m == "vision" and "flow" in outputs:
-                nxt[m] = _warp_vision(norm, state[m], pred["flow"])
-            elif vision_feedback == "true":
-                nxt[m] = b[m][windows[:, k + 1]]
-            else:
-                nxt[m] = state[m]
-        state = nxt
-    out = {"rollout": {m: torch.stack(v) for m, v in rollout.items()}, "onestep": {m: torch.stack(v) for m, v in onestep.items()}}
-    if frames:
-        out["vision"] = torch.stack(frames)
-    return out
-
-
-def rollouts(module, data: SplitData, horizon: int = 5, vision_feedback: str = "hold", chunk: int = 256,
-             max_windows: int | None = None, seed: int = 0, progress: bool = True) -> Probe:
-    """Fig. 5E: RMSE against horizon k = 1..K of closed-loop rollouts, one-step predictions and persistence.
-
-    Every start point whose K consecutive steps lie in one episode is used (``max_windows``: a seeded
-    subset). Persistence predicts s_t+k = s_t (no motion for flow). ``feedback_mismatch`` checks the data:
-    the largest |next_proprio(t) - proprio(t+1)| (standardised) over the windows, 0 for contiguous samples.
-    """
-    from vtp.analysis.generative_plots import rollouts_figure
-
-    cvae, norm, outputs = module.model, module.normalization(), module.model.outputs
-    windows = find_windows(data.episode, data.step, horizon)
-    if len(windows) == 0:
-        raise ValueError(f"no run of {horizon} consecutive steps within one episode in {len(data)} samples: lower --horizon")
-    if max_windows is not None and len(windows) > max_windows:
-        keep = np.sort(np.random.default_rng(seed).choice(len(windows), max_windows, replace=False))
-        windows = windows[keep]
-    res = rollout_predictions(module, data, windows, vision_feedback, chunk, progress)
-    b, w = data.batch, torch.as_tensor(windows)
-    start = {m: torch.zeros(()) if m == "flow" else norm.denormalize(m, b[m][w[:, 0]]) for m in outputs}
-    numbers: dict = {"horizon": horizon, "n_windows": len(windows), "n_inputs": len(data), "vision_feedback": vision_feedback,
-                     "fed_back": [m for m in cvae.inputs if m in outputs or (m == "vision" and "flow" in outputs)],
-                     "units": UNITS, "rmse": {"rollout": {}, "onestep": {}, "persistence": {}}}
-    true_k = {m: torch.stack([norm.denormalize(m, b[TARGET_KEYS[m]][w[:, k]]) for k in range(horizon)]) for m in outputs}
-    for m in outputs:
-        roll, one = norm.denormalize(m, res["rollout"][m]), norm.denormalize(m, res["onestep"][m])
-        numbers["rmse"]["rollout"][m] = [rmse(roll[k], true_k[m][k]) for k in range(horizon)]
-        numbers["rmse"]["onestep"][m] = [rmse(one[k], true_k[m][k]) for k in range(horizon)]
-        numbers["rmse"]["persistence"][m] = [rmse(true_k[m][k], start[m]) for k in range(horizon)]
-    if horizon > 1:
-        numbers["feedback_mismatch"] = float((b["next_proprio"][w[:, :-1]] - b["proprio"][w[:, 1:]]).abs().max())
-    panels: dict = {}
-    if "force" in outputs:  # the window with the most force over its horizon
-        total_true = true_k["force"].sum(-1)  # [K, W]
-        j = int(total_true.sum(0).argmax())
-        panels["force_window"] = {
-            "index": int(windows[j, 0]), "true": total_true[:, j],
-            "rollout": norm.denormalize("force", res["rollout"]["force"][:, j]).sum(-1),
-            "onestep": norm.denormalize("force", res["onestep"]["force"][:, j]).sum(-1),
-            "start": start["force"][j].sum(),
-        }
-        numbers["example_window"] = {"start_index": int(windows[j, 0]), "episode": int(data.episode[windows[j, 0]]),
-                                     "step": int(data.step[windows[j, 0]]), **{k: v for k, v in panels["force_window"].items() if k != "index"}}
-    if "vision" in res and horizon > 1:  # the frames fed back at steps 1..K-1 against the true frames t+1..t+K-1
-        fed = norm.denormalize("vision", res["vision"][1:])
-        truth = torch.stack([norm.denormalize("vision", b["vision"][w[:, k]]) for k in range(1, horizon)])
-        first = norm.denormalize("vision", b["vision"][w[:, 0]])
-        numbers["vision_rmse"] = {"fed_back": [rmse(fed[k], truth[k]) for k in range(horizon - 1)],
-                                  "first_frame": [rmse(first, truth[k]) for k in range(horizon - 1)]}
-        col = int(np.flatnonzero(windows[:, 0] == panels["force_window"]["index"])[0]) if "force_window" in panels else 0
-        label = "warped" if "flow" in outputs else ("held" if vision_feedback == "hold" else "given")
-        panels["frames"] = {"true": truth[:, col], "fed_back": fed[:, col], "first": first[col], "label": label}
-    numbers = jsonable(numbers)
-    return Probe("rollouts", numbers, rollouts_figure(numbers, panels))

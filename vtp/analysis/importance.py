@@ -27,17 +27,8 @@ from torch import Tensor
 from torch.func import jvp
 from tqdm import tqdm
 
-from vtp.analysis.generative import (
-    Probe,
-    SplitData,
-    _slices,
-    jsonable,
-    physical,
-    predict,
-    residual_state,
-    rmse,
-    targets,
-)
+from vtp.analysis.latent import jsonable
+from vtp.analysis.split_data import Probe, SplitData, chunks, physical, predict, residual_state, rmse, targets
 from vtp.cases import UNITS
 from vtp.data.schema import ACTION_NAMES, FORCE_NAMES, N_FINGER_JOINTS, PROPRIO_NAMES
 from vtp.model.cvae import PerceptionCVAE
@@ -105,7 +96,7 @@ def encoder_codes(cvae: PerceptionCVAE, batch, chunk: int = 256, modalities: Seq
     """Each input modality's code [N, code_dim] (what PerceptionCVAE.encode concatenates)."""
     modalities = cvae.inputs if modalities is None else modalities
     n = len(batch[modalities[0]])
-    return {m: torch.cat([cvae.encoders[m](batch[m][s]) for s in _slices(n, chunk)]) for m in modalities}
+    return {m: torch.cat([cvae.encoders[m](batch[m][s]) for s in chunks(n, chunk)]) for m in modalities}
 
 
 @torch.no_grad()
@@ -114,7 +105,7 @@ def predict_from_codes(cvae: PerceptionCVAE, codes: dict[str, Tensor], batch, ch
     (``batch``: the action, and the states at t that residual outputs are added to)."""
     parts = []
     action, state = batch["action"], residual_state(cvae, batch)
-    for s in _slices(len(action), chunk):
+    for s in chunks(len(action), chunk):
         mu, _ = cvae.fusion(torch.cat([codes[m][s] for m in cvae.inputs], dim=-1)).chunk(2, dim=-1)
         parts.append(cvae.decode(cvae.condition(mu, action[s]), {m: v[s] for m, v in state.items()}))
     return {m: torch.cat([p[m] for p in parts]) for m in cvae.outputs}
@@ -224,7 +215,7 @@ def gradient_importance(module, data: SplitData, max_samples: int | None = None,
     where = _scalar_index(cvae.outputs)
     n_scalars = max(max(idx) for idx in where.values()) + 1
     total = {g.name: torch.zeros(n_scalars, dtype=torch.float64) for g in groups}  # unseen groups stay exactly 0
-    slices = _slices(n, chunk)
+    slices = chunks(n, chunk)
     for sl in tqdm(slices, desc="F gradient", disable=not progress, leave=False):
         b = data.take(sl)
         rows = len(b["action"])

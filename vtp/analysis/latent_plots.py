@@ -16,6 +16,8 @@ from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
 from matplotlib.ticker import NullLocator
 
+from vtp.analysis.latent import TsneResult
+
 SPACE_LABELS = ("encoded", "conditioned")
 
 
@@ -114,3 +116,60 @@ def save(fig: Figure, path: str | Path, dpi: int = 150) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=dpi)
     return path
+
+
+# ----------------------------------------------------------------------------------------- the report's set
+
+
+def tsne_single(embedding, force, norm: Normalize, title: str, force_label: str) -> Figure:
+    """One panel of Fig. 4A or 4B: a t-SNE embedding coloured by force."""
+    embedding, force = np.asarray(embedding, float), np.asarray(force, float)
+    fig = Figure(figsize=(5.5, 4.5), layout="constrained")
+    ax = fig.subplots()
+    order = np.argsort(force)  # high forces on top
+    points = ax.scatter(*embedding[order].T, c=force[order], s=5, cmap="viridis", norm=norm, linewidths=0)
+    ax.set(title=title, xticks=[], yticks=[], aspect="equal")
+    fig.colorbar(points, ax=ax, label=force_label, shrink=0.9)
+    return fig
+
+
+def tsne_sweeps_plot(sweeps: dict[str, TsneResult]) -> Figure:
+    """KL divergence and Cao & Wang's S against perplexity for both spaces; the chosen perplexities dashed."""
+    fig = Figure(figsize=(10, 4), layout="constrained")
+    ax_kl, ax_s = fig.subplots(1, 2)
+    for i, (space, result) in enumerate(sweeps.items()):
+        perplexity = [r.perplexity for r in result.records]
+        color = f"C{i}"
+        ax_kl.plot(perplexity, [r.kl_divergence for r in result.records], marker="o", color=color, label=space)
+        ax_s.plot(perplexity, [r.criterion for r in result.records], marker="s", color=color, label=space)
+        for ax in (ax_kl, ax_s):
+            ax.axvline(result.perplexity, color=color, linestyle="--", alpha=0.6)
+    rule = next(iter(sweeps.values())).rule
+    ax_kl.set(xlabel="perplexity", ylabel="KL divergence", xscale="log", title="t-SNE KL (the paper's rule: min)")
+    ax_s.set(xlabel="perplexity", ylabel="S = 2 KL + log(n) Perp / n", xscale="log", title="Cao & Wang (2017) S")
+    ax_kl.legend(title=f"dashed: chosen ({rule})", fontsize="small")
+    return fig
+
+
+def latent_figures(results: dict, title: str | None = None) -> dict[str, Figure]:
+    """Fig. 4 A+B (and each alone), C, the PCA spectra and the t-SNE sweep, keyed like ``FIGURE_FILES``."""
+    label, force = results["force_label"], np.asarray(results["force_values"], float)
+    figures = {
+        "fig4c_distance_force": distance_force_plot(
+            results["distance_force"]["encoded"], results["distance_force"]["conditioned"], force_label=label),
+        "pca_spectrum": pca_spectrum_plot(results["pca"]),
+    }
+    tsne = results["tsne"]
+    if tsne is not None:
+        enc, cond = tsne["encoded"], tsne["conditioned"]
+        f_enc, f_cond = force[enc.indices], force[cond.indices]
+        suffix = f" (perplexity {enc.perplexity:g} / {cond.perplexity:g}, {enc.rule})"
+        figures["fig4_tsne"] = tsne_scatter(enc.embedding, f_enc, cond.embedding, f_cond,
+                                                         title=(title or "t-SNE") + suffix, force_label=label)
+        norm = Normalize(min(f_enc.min(), f_cond.min()), max(f_enc.max(), f_cond.max()))
+        figures["fig4a_encoded_tsne"] = tsne_single(
+            enc.embedding, f_enc, norm, f"(A) encoded latent space, perplexity {enc.perplexity:g}", label)
+        figures["fig4b_conditioned_tsne"] = tsne_single(
+            cond.embedding, f_cond, norm, f"(B) conditioned latent space, perplexity {cond.perplexity:g}", label)
+        figures["tsne_sweep"] = tsne_sweeps_plot(tsne)
+    return figures

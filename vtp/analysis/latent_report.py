@@ -14,7 +14,7 @@ Writes to ``--out`` (default ``<run>/analysis/latent``, ``<run>`` being the fold
 The pieces are shared with :class:`vtp.analysis.callbacks.LatentSpaceMonitor` and the sweep's MI:
 :func:`~vtp.analysis.loading.ordered_batches` (a split in its fixed shard order) and
 :func:`~vtp.analysis.loading.collect_latents` (mean latents under no_grad), both in vtp.analysis.loading,
-and :func:`latent_results` / :func:`latent_figures` here (the numbers and the figures from arrays).
+and :func:`latent_results` here (the numbers from arrays; their figures: `latent_plots.latent_figures`).
 """
 
 from __future__ import annotations
@@ -26,8 +26,6 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
-from matplotlib.colors import Normalize
-from matplotlib.figure import Figure
 from threadpoolctl import threadpool_limits
 from tqdm.auto import tqdm
 
@@ -46,6 +44,7 @@ from vtp.analysis.latent import (
     subsample_indices,
     tsne_sweep,
 )
+from vtp.analysis.latent_plots import latent_figures
 from vtp.analysis.loading import (  # noqa: F401  (Latents, MissingForce, split_size: this module's API too)
     Latents,
     MissingForce,
@@ -168,63 +167,6 @@ def results_json(results: dict) -> dict:
         "pca": results["pca"],
         "distance_force": {s: b.to_dict() for s, b in results["distance_force"].items()},
     })
-
-
-# ----------------------------------------------------------------------------------------- figures
-
-
-def tsne_single(embedding, force, norm: Normalize, title: str, force_label: str) -> Figure:
-    """One panel of Fig. 4A or 4B: a t-SNE embedding coloured by force."""
-    embedding, force = np.asarray(embedding, float), np.asarray(force, float)
-    fig = Figure(figsize=(5.5, 4.5), layout="constrained")
-    ax = fig.subplots()
-    order = np.argsort(force)  # high forces on top
-    points = ax.scatter(*embedding[order].T, c=force[order], s=5, cmap="viridis", norm=norm, linewidths=0)
-    ax.set(title=title, xticks=[], yticks=[], aspect="equal")
-    fig.colorbar(points, ax=ax, label=force_label, shrink=0.9)
-    return fig
-
-
-def tsne_sweeps_plot(sweeps: dict[str, TsneResult]) -> Figure:
-    """KL divergence and Cao & Wang's S against perplexity for both spaces; the chosen perplexities dashed."""
-    fig = Figure(figsize=(10, 4), layout="constrained")
-    ax_kl, ax_s = fig.subplots(1, 2)
-    for i, (space, result) in enumerate(sweeps.items()):
-        perplexity = [r.perplexity for r in result.records]
-        color = f"C{i}"
-        ax_kl.plot(perplexity, [r.kl_divergence for r in result.records], marker="o", color=color, label=space)
-        ax_s.plot(perplexity, [r.criterion for r in result.records], marker="s", color=color, label=space)
-        for ax in (ax_kl, ax_s):
-            ax.axvline(result.perplexity, color=color, linestyle="--", alpha=0.6)
-    rule = next(iter(sweeps.values())).rule
-    ax_kl.set(xlabel="perplexity", ylabel="KL divergence", xscale="log", title="t-SNE KL (the paper's rule: min)")
-    ax_s.set(xlabel="perplexity", ylabel="S = 2 KL + log(n) Perp / n", xscale="log", title="Cao & Wang (2017) S")
-    ax_kl.legend(title=f"dashed: chosen ({rule})", fontsize="small")
-    return fig
-
-
-def latent_figures(results: dict, title: str | None = None) -> dict[str, Figure]:
-    """Fig. 4 A+B (and each alone), C, the PCA spectra and the t-SNE sweep, keyed like ``FIGURE_FILES``."""
-    label, force = results["force_label"], np.asarray(results["force_values"], float)
-    figures = {
-        "fig4c_distance_force": latent_plots.distance_force_plot(
-            results["distance_force"]["encoded"], results["distance_force"]["conditioned"], force_label=label),
-        "pca_spectrum": latent_plots.pca_spectrum_plot(results["pca"]),
-    }
-    tsne = results["tsne"]
-    if tsne is not None:
-        enc, cond = tsne["encoded"], tsne["conditioned"]
-        f_enc, f_cond = force[enc.indices], force[cond.indices]
-        suffix = f" (perplexity {enc.perplexity:g} / {cond.perplexity:g}, {enc.rule})"
-        figures["fig4_tsne"] = latent_plots.tsne_scatter(enc.embedding, f_enc, cond.embedding, f_cond,
-                                                         title=(title or "t-SNE") + suffix, force_label=label)
-        norm = Normalize(min(f_enc.min(), f_cond.min()), max(f_enc.max(), f_cond.max()))
-        figures["fig4a_encoded_tsne"] = tsne_single(
-            enc.embedding, f_enc, norm, f"(A) encoded latent space, perplexity {enc.perplexity:g}", label)
-        figures["fig4b_conditioned_tsne"] = tsne_single(
-            cond.embedding, f_cond, norm, f"(B) conditioned latent space, perplexity {cond.perplexity:g}", label)
-        figures["tsne_sweep"] = tsne_sweeps_plot(tsne)
-    return figures
 
 
 # ----------------------------------------------------------------------------------------- Table 1

@@ -15,11 +15,9 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from vtp.checkpointing import CheckpointError, read_checkpoint
+from vtp.checkpointing import RETIRED_HPARAMS, CheckpointError, read_checkpoint
 from vtp.data.datamodule import INPUT_KEYS, ShardDataModule, keys_for
 from vtp.model.module import PerceptionModule
-
-RETIRED_HPARAMS = ("n_figure_samples", "flow_viz_max")
 
 
 def load_model(ckpt_path: str | Path, checkpoint: dict | None = None) -> PerceptionModule:

@@ -10,29 +10,61 @@ from pathlib import Path
 from vtp.config import ConfigError
 
 
+def _part(text: str) -> tuple[int, int]:
+    k, sep, n = text.partition("/")
+    if not (sep and k.isdigit() and n.isdigit() and 1 <= int(k) <= int(n)):
+        raise argparse.ArgumentTypeError(f"expected K/N with 1 <= K <= N, got '{text}'")
+    return int(k), int(n)
+
+
+def _summary(out: str, manifest: dict) -> str:
+    counts = ", ".join(f"{s} {v['samples']} ({len(v['shards'])} shards)" for s, v in manifest["splits"].items())
+    return f"wrote {out}: {counts}; contact share {manifest['contact_share']:.0%}"
+
+
 def _generate(argv: list[str]) -> int:
     from vtp.data.config import load_data_config
-    from vtp.data.writer import PARTS, SimulationError, clear, generate
+    from vtp.data.writer import PARTS, IncompleteError, SimulationError, clear, finalize, generate
 
-    p = argparse.ArgumentParser(prog="vtp data", description="Simulate the soft finger and write webdataset shards.")
+    p = argparse.ArgumentParser(
+        prog="vtp data", description="Simulate the soft finger and write webdataset shards.",
+        epilog="Over several machines: run `vtp data ... --part K/N` for K = 1..N, each with the same config and a "
+               "shared --out. Each writes its own shards; the last to finish writes dataset.json, or run "
+               "`vtp data --finalize --out DIR` once they all have.")
     p.add_argument("--config", help="data config yaml (configs/data/*.yaml); defaults if omitted")
     p.add_argument("--out", default="data/default", help="output folder (default: %(default)s)")
     p.add_argument("--episodes", type=int)
     p.add_argument("--steps", type=int, help="transitions per episode")
     p.add_argument("--workers", type=int, help="parallel simulation processes")
     p.add_argument("--seed", type=int)
+    p.add_argument("--part", type=_part, default=(1, 1), metavar="K/N",
+                   help="write only part K of N of the shards (the same bytes a single run writes for them)")
+    p.add_argument("--finalize", action="store_true",
+                   help="only write dataset.json from the shards in --out, once every part has written its own "
+                        "(the config is the one they were made with unless --config is given)")
     p.add_argument("--overwrite", action="store_true", help="delete what --out holds and start over")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     a = p.parse_args(argv)
     try:
+        if a.finalize:
+            if a.overwrite or a.part != (1, 1):
+                raise ConfigError("--finalize writes dataset.json from the shards there are: no --overwrite, no --part")
+            cfg = None  # the config the shards were made with, from their record
+            if a.config:
+                cfg = load_data_config(a.config, episodes=a.episodes, steps=a.steps, workers=a.workers, seed=a.seed)
+            print(_summary(a.out, finalize(a.out, cfg)))
+            return 0
         cfg = load_data_config(a.config, episodes=a.episodes, steps=a.steps, workers=a.workers, seed=a.seed)
         if a.overwrite:
+            if a.part != (1, 1):
+                raise ConfigError("--overwrite with --part would delete the other parts' shards: clear --out once, "
+                                  "before the parts start")
             clear(a.out)
-        manifest = generate(cfg, a.out, progress=not a.quiet)
-    except ConfigError as err:
+        manifest = generate(cfg, a.out, progress=not a.quiet, part=a.part)
+    except (ConfigError, FileNotFoundError) as err:
         print(f"vtp data: {err}", file=sys.stderr)
         return 2
-    except SimulationError as err:
+    except (SimulationError, IncompleteError) as err:
         print(f"vtp data: {err}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
@@ -41,8 +73,12 @@ def _generate(argv: list[str]) -> int:
         print(f"vtp data: interrupted; {kept} finished shards kept in {out}, rerun the same command to resume",
               file=sys.stderr)
         return 130
-    counts = ", ".join(f"{s} {v['samples']} ({len(v['shards'])} shards)" for s, v in manifest["splits"].items())
-    print(f"wrote {a.out}: {counts}; contact share {manifest['contact_share']:.0%}")
+    if manifest is None:
+        k, n = a.part
+        print(f"vtp data: part {k}/{n} is written into {a.out}; other parts' shards are still missing: the last part "
+              f"to finish writes dataset.json (or run `vtp data --finalize --out {a.out}` once they are all there)")
+        return 0
+    print(_summary(a.out, manifest))
     return 0
 
 

@@ -1,135 +1,72 @@
-"""`vtp data`: simulate episodes in parallel workers and stream them into webdataset shards.
+"""`vtp data`: simulate episodes in parallel workers, each writing whole webdataset shards.
 
-The bytes on disk depend on the seed alone: episodes are seeded by (seed, episode), simulated in a
-fresh world each, and written in episode order whatever the number of workers. Each shard is written
-under a temporary name and renamed when complete, with its running statistics and sha256 beside it in
-``.parts/``; a run started again with the same config keeps the finished shards that still match their
-record (sample count and sha256; a damaged or truncated one is deleted and named) and simulates only
-the episodes that the missing shards need. Ctrl-C (KeyboardInterrupt) drops the shard being written.
+The bytes on disk depend on the seed alone: episodes are seeded by (seed, episode), simulated in a fresh
+world each, and a shard holds the same samples whichever worker, process or machine writes it. Each shard is
+written by one worker under a temporary name and renamed when complete, with its running statistics and
+sha256 beside it in ``.parts/`` (vtp/data/shards.py); the parent only hands out shards and, at the end,
+merges the records into ``dataset.json``. A run started again with the same config keeps the finished shards
+that still match their record (sample count and sha256; a damaged or truncated one is deleted and named) and
+simulates only the episodes that the missing shards need. Ctrl-C (KeyboardInterrupt) drops the shards being
+written.
+
+Several machines: ``part=(K, N)`` (``vtp data --part K/N``) writes only part K of the N near-equal runs of
+consecutive shards into the (shared) folder. The part that finds every shard written writes ``dataset.json``;
+``finalize`` (``vtp data --finalize``) does it from any process once they all are.
 """
 
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-import webdataset as wds
 from tqdm import tqdm
 
 import vtp
-from vtp.config import ConfigError, to_dict
+from vtp.config import ConfigError, from_dict, to_dict
+from vtp.data import shards as _shards
 from vtp.data.config import DataConfig
-from vtp.data.integrity import sha256_file, shard_problem, value_problem
-from vtp.data.schema import KEY_FORMAT, SAMPLE_KEYS, SCHEMA_VERSION, SPLITS, split_shard_name
+from vtp.data.integrity import MANIFEST, shard_problem
+from vtp.data.schema import KEY_FORMAT, SAMPLE_KEYS, SCHEMA_VERSION, SPLITS
+from vtp.data.shards import PARTS, Shard, ShardJob, ShardSink, SimulationError, part_of, temporary_name, write_atomic
 from vtp.data.stats import CONTACT_THRESHOLD_N, SampleStats
 from vtp.sim.scene import Camera
-from vtp.sim.workers import run_episodes
+from vtp.sim.workers import run_shards
 
-PARTS = ".parts"
-
-
-class SimulationError(RuntimeError):
-    """The simulator produced a sample that cannot be right (NaN, infinity, absurd magnitude)."""
+CONFIG_MARKER = "config.json"
+__all__ = ["PARTS", "IncompleteError", "Shard", "ShardSink", "SimulationError", "clear", "finalize", "generate",
+           "plan_shards", "split_episodes"]
 
 
-@dataclass
-class Shard:
-    split: str
-    index: int
-    start: int  # first sample of the split in this shard
-    stop: int
-
-    @property
-    def name(self) -> str:
-        return split_shard_name(self.split, self.index)
+class IncompleteError(RuntimeError):
+    """`vtp data --finalize` found shards missing or damaged: dataset.json is not written."""
 
 
 def split_episodes(cfg: DataConfig) -> dict[str, list[int]]:
     """Assign whole episodes to splits (never samples), reproducibly from the seed."""
-    order = np.random.default_rng(np.random.SeedSequence([cfg.seed, 2**31])).permutation(cfg.episodes)
-    counts = {s: max(1, int(round(cfg.split_fractions[s] * cfg.episodes))) for s in ("val", "test")}
-    counts["train"] = cfg.episodes - counts["val"] - counts["test"]
-    if counts["train"] < 1:
-        raise ConfigError(f"config key 'episodes': {cfg.episodes} episodes leave none for training")
-    out, start = {}, 0
-    for split in SPLITS:
-        out[split] = sorted(int(e) for e in order[start : start + counts[split]])
-        start += counts[split]
-    return out
+    return _shards.split_episodes(cfg.seed, cfg.episodes, cfg.split_fractions)
 
 
 def plan_shards(split: str, n_samples: int, cfg: DataConfig) -> list[Shard]:
-    n = min(n_samples, max(cfg.min_shards, -(-n_samples // cfg.shard_size)))
-    bounds = [i * n_samples // n for i in range(n + 1)]
-    return [Shard(split, i, bounds[i], bounds[i + 1]) for i in range(n)]
+    return _shards.plan_split(split, n_samples, cfg.shard_size, cfg.min_shards)
 
 
-# --- writer side -------------------------------------------------------------------------------
+@dataclass
+class Plan:
+    """Every shard of a config, split by split, and the episodes behind them."""
 
+    episodes: dict[str, list[int]]
+    shards: dict[str, list[Shard]]
 
-class ShardSink:
-    """One split's sample stream, cut into its planned shards; finished shards are skipped."""
+    @classmethod
+    def of(cls, cfg: DataConfig) -> Plan:
+        episodes = split_episodes(cfg)
+        return cls(episodes, {s: plan_shards(s, len(episodes[s]) * cfg.steps, cfg) for s in SPLITS})
 
-    def __init__(self, out: Path, shards: list[Shard]):
-        self.out, self.shards = out, shards
-        self.done = {s.index for s in shards if _finished(out, s)}
-        self.position = 0
-        self.writer = self.stats = self.current = None
-
-    def needed(self) -> range | None:
-        missing = [s for s in self.shards if s.index not in self.done]
-        return None if not missing else range(missing[0].start, missing[-1].stop)
-
-    def _shard_of(self, position: int) -> Shard:
-        return next(s for s in self.shards if s.start <= position < s.stop)
-
-    def write(self, sample: dict) -> None:
-        shard = self._shard_of(self.position)
-        self.position += 1
-        if shard.index in self.done:
-            return
-        _check_values(sample)
-        if self.current is None:
-            self.current, self.stats = shard, SampleStats()
-            self.tmp = self.out / f"{shard.name}.tmp"
-            self.writer = wds.TarWriter(str(self.tmp), mtime=0)
-        self.writer.write(sample)
-        self.stats.add(sample)
-        if self.position == shard.stop:
-            self._finish()
-
-    def _finish(self) -> None:
-        self.writer.close()
-        part = self.out / PARTS / f"{self.current.name}.json"
-        # the shard's sha256 beside its statistics (the count is theirs): checked on resume and by `vtp data verify`
-        part.write_text(json.dumps(self.stats.to_dict() | {"sha256": sha256_file(self.tmp)}))
-        os.replace(self.tmp, self.out / self.current.name)
-        self.done.add(self.current.index)
-        self.current = self.writer = None
-
-    def abort(self) -> None:
-        """Drop the shard being written (the run stops): the finished ones stay."""
-        if self.current is not None:
-            self.writer.close()
-            self.tmp.unlink(missing_ok=True)
-            self.current = self.writer = None
-
-
-def _check_values(sample: dict) -> None:
-    for name, value in sample.items():
-        if isinstance(value, np.ndarray) and value.dtype.kind == "f":
-            problem = value_problem(value)
-            if problem:
-                meta = sample.get("meta.json", {})
-                raise SimulationError(
-                    f"episode {meta.get('episode')} step {meta.get('step')}: {name} {problem}; the simulation is "
-                    "unstable with this config (try a larger physics_hz, or less stiffness or damping)"
-                )
+    def all(self) -> list[Shard]:
+        return [shard for split in SPLITS for shard in self.shards[split]]
 
 
 def _finished(out: Path, shard: Shard) -> bool:
@@ -137,93 +74,130 @@ def _finished(out: Path, shard: Shard) -> bool:
 
     A damaged or truncated one is deleted with its part file, so that this run writes it again.
     """
+    problem = _shard_record_problem(out, shard)
+    if problem is None:
+        return True
+    if problem != "missing":
+        print(f"vtp data: replacing {shard.name}: {problem}", file=sys.stderr)
+        (out / shard.name).unlink(missing_ok=True)
+        (out / PARTS / f"{shard.name}.json").unlink(missing_ok=True)
+    return False
+
+
+def _shard_record_problem(out: Path, shard: Shard) -> str | None:
+    """What is wrong with a shard on disk against its record in .parts/ ("missing": not written yet)."""
     path, part = out / shard.name, out / PARTS / f"{shard.name}.json"
     if not (path.is_file() and part.is_file()):
-        return False
+        return "missing"
     expected = shard.stop - shard.start
     try:
         held = json.loads(part.read_text())
         recorded, sha256 = held["count"], held.get("sha256")  # no sha256: written before vtp recorded it
     except (ValueError, KeyError, TypeError) as err:
-        problem = f"its record {part} is unreadable ({err})"
-    else:
-        problem = (f"its record says {recorded} samples, {expected} expected" if recorded != expected
-                   else shard_problem(path, expected, sha256))
-    if problem is None:
-        if sha256 is None:
-            part.write_text(json.dumps(held | {"sha256": sha256_file(path)}))
-        return True
-    print(f"vtp data: replacing {shard.name}: {problem}", file=sys.stderr)
-    path.unlink()
-    part.unlink()
-    return False
+        return f"its record {part} is unreadable ({err})"
+    if recorded != expected:
+        return f"its record says {recorded} samples, {expected} expected"
+    problem = shard_problem(path, expected, sha256)
+    if problem is None and sha256 is None:
+        from vtp.data.integrity import sha256_file
+
+        write_atomic(part, json.dumps(held | {"sha256": sha256_file(path)}))
+    return problem
 
 
-def _check_resume(out: Path, cfg: DataConfig) -> None:
+def _comparable(config: dict | DataConfig) -> dict:
+    """A config as JSON holds it (tuples as lists), less ``workers``: how many made the shards changes no byte."""
+    if isinstance(config, DataConfig):
+        config = json.loads(json.dumps(to_dict(config)))
+    return {k: v for k, v in config.items() if k != "workers"}
+
+
+def _check_resume(out: Path, cfg: DataConfig, mine: list[Shard]) -> None:
     parts = out / PARTS
     parts.mkdir(parents=True, exist_ok=True)
-    marker = parts / "config.json"
-    wanted = json.dumps(to_dict(cfg), sort_keys=True)
-    if marker.is_file():
-        held = json.loads(marker.read_text())
-        held.pop("workers", None)
-        mine = json.loads(wanted)
-        mine.pop("workers", None)
-        if held != mine:
-            raise ConfigError(
-                f"{out} holds shards made with another config; pass a new --out, or delete {out} to start over"
-            )
-    marker.write_text(wanted)
-    for stale in out.glob("*.tar.tmp"):  # a shard that was being written when the last run stopped
-        stale.unlink()
+    marker = parts / CONFIG_MARKER
+    wanted = json.dumps(to_dict(cfg))  # in field order: `vtp data --finalize` rebuilds the config from it
+    if marker.is_file() and _comparable(json.loads(marker.read_text())) != _comparable(cfg):
+        raise ConfigError(
+            f"{out} holds shards made with another config; pass a new --out, or delete {out} to start over"
+        )
+    write_atomic(marker, wanted)
+    for shard in mine:  # a shard of this run's that was being written when the last one stopped; other
+        temporary_name(out, shard).unlink(missing_ok=True)  # parts' may be being written right now
 
 
-def generate(cfg: DataConfig, out: str | Path, progress: bool = True) -> dict:
-    """Write (or complete) the dataset in ``out``; return the content of its dataset.json."""
+def generate(cfg: DataConfig, out: str | Path, progress: bool = True, part: tuple[int, int] = (1, 1)) -> dict | None:
+    """Write (or complete) the dataset in ``out``, or part ``part`` = (K, N) of its shards; return the
+    content of its dataset.json, or None when shards of other parts are still missing."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    _check_resume(out, cfg)
-    episodes = split_episodes(cfg)
-    sinks = {s: ShardSink(out, plan_shards(s, len(episodes[s]) * cfg.steps, cfg)) for s in SPLITS}
+    plan = Plan.of(cfg)
+    mine = part_of(plan.all(), part)
+    _check_resume(out, cfg, mine)
+    todo = [s for s in mine if not _finished(out, s)]
+    jobs = [ShardJob(str(out), s, tuple(plan.episodes[s.split]), cfg.steps, cfg.seed) for s in todo]
 
-    # episodes in global order; for each, the split it feeds and whether any of its samples are missing
-    route = {e: s for s, eps in episodes.items() for e in eps}
-    first_sample = {e: i * cfg.steps for s, eps in episodes.items() for i, e in enumerate(eps)}
-    todo = []
-    for e in sorted(route):
-        need = sinks[route[e]].needed()
-        if need is not None and first_sample[e] + cfg.steps > need.start and first_sample[e] < need.stop:
-            todo.append(e)
-    for split, sink in sinks.items():  # skip straight to the first episode this split still needs
-        eps = [e for e in todo if route[e] == split]
-        sink.position = first_sample[eps[0]] if eps else 0
-
-    bar = tqdm(total=len(todo) * cfg.steps, unit="sample", desc=f"vtp data -> {out}", disable=not progress, smoothing=0.05)
+    where = f"vtp data -> {out}" + ("" if part == (1, 1) else f" (part {part[0]}/{part[1]})")
+    bar = tqdm(total=sum(s.stop - s.start for s in todo), unit="sample", desc=where, disable=not progress,
+               smoothing=0.05)
+    results = run_shards(cfg.sim, jobs, cfg.workers)
     try:
-        for episode_samples in run_episodes(cfg.sim, cfg.seed, todo, cfg.steps, cfg.workers):
-            split = route[int(episode_samples[0]["meta.json"]["episode"])]
-            for sample in episode_samples:
-                sinks[split].write(sample)
-            bar.update(len(episode_samples))
+        for _, count in results:
+            bar.update(count)
     except BaseException:  # Ctrl-C or a failure: keep the finished shards, drop the ones half written
-        for sink in sinks.values():
-            sink.abort()
+        results.close()  # the pool's workers are stopped before their temporary files are removed
+        for job in jobs:
+            temporary_name(out, job.shard).unlink(missing_ok=True)
         raise
     finally:
         bar.close()
-    return write_manifest(out, cfg, episodes, sinks)
+    if part == (1, 1):  # every shard is this run's own, and checked or just written
+        return write_manifest(out, cfg, plan)
+    return finalize(out, cfg, checked={s.name for s in mine}, wait=True)
 
 
-def write_manifest(out: Path, cfg: DataConfig, episodes: dict, sinks: dict[str, ShardSink]) -> dict:
+def finalize(out: str | Path, cfg: DataConfig | None = None, checked: set[str] = frozenset(),
+             wait: bool = False) -> dict | None:
+    """Write ``out``'s dataset.json from its shards' records once every shard is written and whole.
+
+    ``cfg`` None: the config the shards were made with (``.parts/config.json``). Shards not in ``checked``
+    are checked (count and sha256) first. A shard missing or bad raises IncompleteError naming them, or, with
+    ``wait`` and nothing bad but shards missing, returns None (other parts are still writing them)."""
+    out = Path(out)
+    marker = out / PARTS / CONFIG_MARKER
+    if not marker.is_file():
+        raise FileNotFoundError(f"{marker} not found: {out} holds no `vtp data` output (run `vtp data --out {out}` first)")
+    held = json.loads(marker.read_text())
+    if cfg is None:
+        cfg = from_dict(DataConfig, held)
+        if _comparable(cfg) != _comparable(held):
+            raise ConfigError(f"{marker} was written by another vtp version; run `vtp data --finalize` with it")
+    elif _comparable(cfg) != _comparable(held):
+        raise ConfigError(f"{out} holds shards made with another config than the one given")
+    plan = Plan.of(cfg)
+    problems = {s.name: _shard_record_problem(out, s) if s.name not in checked else None for s in plan.all()}
+    missing = [name for name, p in problems.items() if p == "missing"]
+    bad = {name: p for name, p in problems.items() if p not in (None, "missing")}
+    if bad or (missing and not wait):
+        lines = [f"{name}: {p}" for name, p in bad.items()] + ([f"missing: {', '.join(missing)}"] if missing else [])
+        raise IncompleteError(f"{out}: {len(bad) + len(missing)} of {len(problems)} shards are not whole ("
+                              + "; ".join(lines) + "); rerun the parts that write them")
+    if missing:
+        return None
+    return write_manifest(out, cfg, plan)
+
+
+def write_manifest(out: Path, cfg: DataConfig, plan: Plan) -> dict:
     splits, stats = {}, {}
-    for split, sink in sinks.items():
-        parts = [json.loads((out / PARTS / f"{s.name}.json").read_text()) for s in sink.shards]
+    for split, shards in plan.shards.items():
+        parts = [json.loads((out / PARTS / f"{s.name}.json").read_text()) for s in shards]
         merged = SampleStats.merge(parts)
         stats[split] = merged
         splits[split] = {
-            "episodes": episodes[split], "samples": merged.count, "contact_share": merged.contacts / max(merged.count, 1),
+            "episodes": plan.episodes[split], "samples": merged.count,
+            "contact_share": merged.contacts / max(merged.count, 1),
             **merged.shares(),
-            "shards": [s.name for s in sink.shards], "shard_sizes": [s.stop - s.start for s in sink.shards],
+            "shards": [s.name for s in shards], "shard_sizes": [s.stop - s.start for s in shards],
             "shard_sha256": [part["sha256"] for part in parts],
         }
     total = SampleStats.merge([split_stats.to_dict() for split_stats in stats.values()])
@@ -244,14 +218,12 @@ def write_manifest(out: Path, cfg: DataConfig, episodes: dict, sinks: dict[str, 
         "stats": stats["train"].mean_std(),  # normalisation comes from the training split only
         "camera": Camera(cfg.sim.camera).matrices(),
     }
-    tmp = out / "dataset.json.tmp"
-    tmp.write_text(json.dumps(manifest, indent=1))
-    os.replace(tmp, out / "dataset.json")
+    write_atomic(out / MANIFEST, json.dumps(manifest, indent=1))
     return manifest
 
 
 def clear(out: str | Path) -> None:
     out = Path(out)
-    for path in list(out.glob("*.tar")) + list(out.glob("*.tmp")) + [out / "dataset.json"]:
+    for path in list(out.glob("*.tar")) + list(out.glob("*.tmp")) + [out / MANIFEST]:
         path.unlink(missing_ok=True)
     shutil.rmtree(out / PARTS, ignore_errors=True)

@@ -83,7 +83,13 @@ class PerceptionCVAE(nn.Module):
         logvar_min: float = DEFAULTS.logvar_min,
         logvar_max: float = DEFAULTS.logvar_max,
         residual: bool = DEFAULTS.residual,
+        droppable: Sequence[str] = (),
     ):
+        """
+        Args:
+            droppable: inputs that may be absent (modality dropout): each has a learned code that stands in for
+                its encoder's where a sample lacks it; see :meth:`encode`.
+        """
         super().__init__()
         self.inputs = check_modalities("input", inputs, INPUT_MODALITIES)
         self.outputs = check_modalities("output", outputs, OUTPUT_MODALITIES)
@@ -111,6 +117,9 @@ class PerceptionCVAE(nn.Module):
             return mlp(latent_dim, hidden_dim, VECTOR_DIMS[m], depth)
 
         self.encoders = nn.ModuleDict({m: encoder(m) for m in self.inputs})
+        if unknown := sorted(set(droppable) - set(self.inputs)):
+            raise ValueError(f"droppable inputs {unknown} are not inputs; inputs: {self.inputs}")
+        self.absent_codes = nn.ParameterDict({m: nn.Parameter(torch.zeros(code_dim)) for m in self.inputs if m in droppable})
         self.fusion = mlp(code_dim * len(self.inputs), hidden_dim, 2 * latent_dim, depth)
         self.conditioning = mlp(latent_dim + ACTION_DIM, hidden_dim, latent_dim, depth)
         self.decoders = nn.ModuleDict({m: decoder(m) for m in self.outputs})
@@ -120,25 +129,40 @@ class PerceptionCVAE(nn.Module):
         mid, half = (self.logvar_max + self.logvar_min) / 2, (self.logvar_max - self.logvar_min) / 2
         return mid + half * torch.tanh((raw - mid) / half)
 
-    def encode(self, batch: Mapping[str, Tensor]) -> tuple[Tensor, Tensor]:
-        codes = [self.encoders[m](take(batch, m)) for m in self.inputs]
+    def encode(self, batch: Mapping[str, Tensor], absent: Mapping[str, Tensor] | None = None) -> tuple[Tensor, Tensor]:
+        """(mu, logvar) of the encoded latent. A droppable input missing from ``batch`` is absent for every
+        sample; ``absent`` marks it absent for some ({input: bool [B]}, training's modality dropout)."""
+        codes = [self._code(m, batch, (absent or {}).get(m)) for m in self.inputs]
         mu, raw_logvar = self.fusion(torch.cat(codes, dim=-1)).chunk(2, dim=-1)
         return mu, self.bound_logvar(raw_logvar)
+
+    def _code(self, m: str, batch: Mapping[str, Tensor], absent: Tensor | None) -> Tensor:
+        if m not in batch and m in self.absent_codes:
+            return self.absent_codes[m].expand(len(take(batch, "action")), -1)
+        code = self.encoders[m](take(batch, m))
+        if absent is not None:
+            code = torch.where(absent[:, None], self.absent_codes[m].to(code), code)
+        return code
 
     def condition(self, z: Tensor, action: Tensor) -> Tensor:
         return self.conditioning(torch.cat([z, action], dim=-1))
 
     def decode(self, c: Tensor, batch: Mapping[str, Tensor] | None = None) -> dict[str, Tensor]:
-        """Predictions of s_t+1 from the conditioned latent; residual outputs need the state at t in ``batch``."""
+        """Predictions of s_t+1 from the conditioned latent; residual outputs need the state at t in ``batch``
+        (where a droppable input is absent from it, the output that is its change is not predicted)."""
         out = {m: self.decoders[m](c) for m in self.outputs}
         for m in self.residual:
             if batch is None:
                 raise ValueError(f"{m} is predicted as a change of its input: decode(c, batch) needs the batch")
+            if m not in batch and m in self.absent_codes:
+                del out[m]
+                continue
             out[m] = out[m] + take(batch, m)
         return out
 
-    def forward(self, batch: Mapping[str, Tensor], sample: bool = True) -> CVAEOutput:
-        mu, logvar = self.encode(batch)
+    def forward(self, batch: Mapping[str, Tensor], sample: bool = True, absent: Mapping[str, Tensor] | None = None,
+                ) -> CVAEOutput:
+        mu, logvar = self.encode(batch, absent)
         z = mu + torch.randn_like(mu) * torch.exp(0.5 * logvar) if sample else mu
         c = self.condition(z, take(batch, "action"))
         return CVAEOutput(self.decode(c, batch), mu, logvar, z, c)

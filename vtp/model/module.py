@@ -25,6 +25,7 @@ from vtp.data.normalization import STAT_SHAPES, Normalization
 from vtp.data.schema import FORCE_NAMES, PROPRIO_NAMES
 from vtp.model.contact_metrics import ContactMetrics
 from vtp.model.cvae import DEFAULTS, TARGET_KEYS, CVAEOutput, PerceptionCVAE, take
+from vtp.model.dropout import FOLLOWS, modality_dropouts, with_followers
 
 STAGES = ("train", "val", "test")
 EVAL_STAGES = ("val", "test")
@@ -72,6 +73,8 @@ class PerceptionModule(L.LightningModule):
         lr_schedule: Literal["constant", "cosine"] = "cosine",
         lr_warmup_epochs: int = 0,
         lr_min_ratio: float = 0.01,
+        modality_dropout: dict[str, float] | None = None,
+        absent_inputs: list[str] | None = None,
     ):
         """
         Args:
@@ -81,6 +84,12 @@ class PerceptionModule(L.LightningModule):
                 val/test losses use `beta` itself so that they compare across epochs).
             free_bits: nats per latent dimension below which the (batch-mean) KL of that dimension is not penalised.
             loss_weights: per output modality weight of its reconstruction MSE; missing ones weigh 1.
+            modality_dropout: per input, the probability that a training sample lacks it ({vision: 0.3, proprio: 0.3});
+                a learned code stands in for its encoder's. Velocity is absent wherever proprio is (it is proprio's
+                change). Off by default, as in the paper.
+            absent_inputs: inputs that validation, test and predict go without (the model must have been trained with
+                modality_dropout for them): `vtp test ... --model.init_args.absent_inputs [vision]`. An output predicted
+                as the change of an absent input (proprio) is then not predicted.
             lr_schedule: "cosine": linear warm-up over `lr_warmup_epochs`, then cosine decay, epoch by epoch, to
                 `lr * lr_min_ratio` in the last of `trainer.max_epochs`; "constant": `lr` throughout. (Per epoch, not
                 per step: a step schedule needs the epoch's length before the fit starts, and asking Lightning for
@@ -93,9 +102,13 @@ class PerceptionModule(L.LightningModule):
         if not lr > 0 or weight_decay < 0 or lr_warmup_epochs < 0 or not 0 <= lr_min_ratio <= 1:
             raise ValueError(f"need lr > 0, weight_decay >= 0, lr_warmup_epochs >= 0 and 0 <= lr_min_ratio <= 1; got "
                              f"{lr}, {weight_decay}, {lr_warmup_epochs}, {lr_min_ratio}")
+        self.dropout = modality_dropouts(modality_dropout or {}, inputs)
+        self.absent = with_followers(absent_inputs or [], inputs)
+        if untrained := sorted(set(self.absent) - set(self.dropout)):
+            raise ValueError(f"absent_inputs {untrained} need a model trained with modality_dropout for them")
         self.model = PerceptionCVAE(
             inputs, outputs, latent_dim, code_dim, hidden_dim, depth, tuple(cnn_channels), logvar_min, logvar_max,
-            residual,
+            residual, droppable=tuple(self.dropout),
         )
         self.inputs, self.outputs = self.model.inputs, self.model.outputs
         weights = dict(loss_weights or {})
@@ -176,16 +189,30 @@ class PerceptionModule(L.LightningModule):
         warmup = self.hparams.kl_warmup_steps
         return self.hparams.beta * (min(1.0, step / warmup) if warmup > 0 else 1.0)
 
+    def _run(self, batch: Mapping[str, Tensor], train: bool) -> CVAEOutput:
+        """The model on a batch: training samples z and drops inputs (modality_dropout); the other stages use
+        the mean latent, without the absent_inputs."""
+        if train:
+            n = len(take(batch, "action"))
+            absent = {m: torch.rand(n, device=self.device) < p for m, p in self.dropout.items() if p > 0}
+            for m, sensor in FOLLOWS.items():
+                if sensor in absent and m in self.dropout:
+                    absent[m] = absent[m] | absent[sensor] if m in absent else absent[sensor]
+            return self.model(batch, sample=True, absent=absent or None)
+        if self.absent:
+            batch = {k: v for k, v in batch.items() if k not in self.absent}
+        return self.model(batch, sample=False)
+
     def compute_loss(self, batch: Mapping[str, Tensor], stage: str) -> tuple[Tensor, dict[str, Tensor], CVAEOutput]:
         """ELBO in standardised space: sum_m w_m MSE_m + beta KL; training samples z, other stages use the mean."""
-        out = self.model(batch, sample=stage == "train")
-        terms = {f"recon_{m}": F.mse_loss(out.predictions[m], take(batch, TARGET_KEYS[m])) for m in self.outputs}
+        out = self._run(batch, train=stage == "train")
+        terms = {f"recon_{m}": F.mse_loss(p, take(batch, TARGET_KEYS[m])) for m, p in out.predictions.items()}
         kl_per_dim = 0.5 * (out.mu.square() + out.logvar.exp() - 1.0 - out.logvar)  # KL(N(mu, sigma) || N(0, 1))
         terms["kl"] = kl_per_dim.sum(dim=-1).mean()
         free_bits = self.hparams.free_bits
         kl_loss = kl_per_dim.mean(dim=0).clamp_min(free_bits).sum() if free_bits > 0 else terms["kl"]
         beta = self.beta_at(self.global_step) if stage == "train" else self.hparams.beta
-        loss = sum(w * terms[f"recon_{m}"] for m, w in self.loss_weights.items()) + beta * kl_loss
+        loss = sum(w * terms[f"recon_{m}"] for m, w in self.loss_weights.items() if m in out.predictions) + beta * kl_loss
         self._check_finite(stage, batch, {"loss": loss, **terms})
         return loss, terms, out
 
@@ -207,7 +234,7 @@ class PerceptionModule(L.LightningModule):
     def _update_metrics(self, stage: str, batch: Mapping[str, Tensor], out: CVAEOutput) -> dict[str, tuple[Tensor, Tensor]]:
         """Update the physical-unit metrics; returns {modality: (true, predicted)} in physical units."""
         norm, n, physical = self.normalization(), len(take(batch, "action")), {}
-        for m in self.outputs:
+        for m in out.predictions:
             pred = norm.denormalize(m, out.predictions[m].detach())
             true = norm.denormalize(m, take(batch, TARGET_KEYS[m]))
             physical[m] = (true, pred)
@@ -255,7 +282,7 @@ class PerceptionModule(L.LightningModule):
 
     def predict_step(self, batch: Mapping[str, Tensor], batch_idx: int, dataloader_idx: int = 0) -> dict[str, Tensor]:
         """Physical-unit predictions per output modality, plus the "encoded" (mu) and "conditioned" latents."""
-        out = self.model(batch, sample=False)
+        out = self._run(batch, train=False)
         norm = self.normalization()
         result = {m: norm.denormalize(m, p) for m, p in out.predictions.items()}
         result.update(encoded=out.mu, conditioned=out.c)

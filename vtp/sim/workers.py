@@ -1,6 +1,11 @@
-"""Episodes simulated in parallel processes, returned in episode order whatever their number.
+"""Episodes and whole shards simulated in parallel processes.
 
-Kept free of torch and webdataset: each spawned worker imports only this module and the simulator.
+``run_shards`` is what `vtp data` uses: each worker simulates the episodes a shard needs and writes the shard
+itself (vtp/data/shards.py), so that nothing but a shard's name passes back through the parent, which would
+otherwise serialise the workers. ``run_episodes`` returns the episodes' samples, in episode order.
+
+Kept free of torch and webdataset: each spawned worker imports only this module, the simulator and
+vtp/data/shards.py.
 """
 
 from __future__ import annotations
@@ -10,15 +15,19 @@ import signal
 import threading
 from collections.abc import Iterator
 
+from vtp.data.shards import ShardJob, write_shard
 from vtp.sim.config import SimConfig
 from vtp.sim.episode import Simulation
 
 _sim: Simulation | None = None
+_last: tuple[tuple[int, int, int], list[dict]] | None = None  # the last episode simulated, for the next shard
 
 
 def _init_worker(cfg: SimConfig) -> None:
-    global _sim
-    _sim = Simulation(cfg)
+    global _sim, _last
+    if _sim is not None:  # in-process runs, one after another: one PyBullet client at a time
+        _sim.close()
+    _sim, _last = Simulation(cfg), None
 
 
 def _init_pool_worker(cfg: SimConfig) -> None:
@@ -31,13 +40,20 @@ def _simulate(job: tuple[int, int, int]) -> list[dict]:
     return list(_sim.episode(seed, episode, steps))
 
 
-def run_episodes(cfg: SimConfig, seed: int, episodes: list[int], steps: int, workers: int) -> Iterator[list[dict]]:
-    """Yield the transitions of each episode, in the order given."""
-    jobs = [(seed, e, steps) for e in episodes]
-    if workers <= 1 or len(jobs) <= 1:
-        _init_worker(cfg)
-        yield from map(_simulate, jobs)
-        return
+def _episode_samples(seed: int, episode: int, steps: int) -> list[dict]:
+    """The samples of one episode; an episode that two shards share is simulated once per worker that needs it."""
+    global _last
+    key = (seed, episode, steps)
+    if _last is None or _last[0] != key:
+        _last = (key, list(_sim.episode(seed, episode, steps)))
+    return _last[1]
+
+
+def _write(job: ShardJob) -> tuple[str, int]:
+    return job.shard.name, write_shard(job, lambda e: _episode_samples(job.seed, e, job.steps))
+
+
+def _pool(cfg: SimConfig, workers: int):
     ctx = mp.get_context("spawn")  # a fresh interpreter per worker: no PyBullet state is inherited
     # the workers start with SIGINT ignored (inherited through exec), so that a Ctrl-C, which the terminal
     # sends to every process of the group, reaches the parent alone, even while a worker still imports;
@@ -45,9 +61,30 @@ def run_episodes(cfg: SimConfig, seed: int, episodes: list[int], steps: int, wor
     main_thread = threading.current_thread() is threading.main_thread()  # where signal handlers may be set
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if main_thread else None
     try:
-        pool = ctx.Pool(min(workers, len(jobs)), initializer=_init_pool_worker, initargs=(cfg,))
+        return ctx.Pool(workers, initializer=_init_pool_worker, initargs=(cfg,))
     finally:
         if previous is not None:  # None: no handler to give back (not the main thread, or one set from C)
             signal.signal(signal.SIGINT, previous)
-    with pool:
+
+
+def run_shards(cfg: SimConfig, jobs: list[ShardJob], workers: int) -> Iterator[tuple[str, int]]:
+    """Write the shard of each job; yield (shard name, samples) as each is finished, in no fixed order.
+
+    Jobs are handed out in the order given, one at a time: a worker that is done takes the next."""
+    if workers <= 1 or len(jobs) <= 1:
+        _init_worker(cfg)
+        yield from map(_write, jobs)
+        return
+    with _pool(cfg, min(workers, len(jobs))) as pool:
+        yield from pool.imap_unordered(_write, jobs)
+
+
+def run_episodes(cfg: SimConfig, seed: int, episodes: list[int], steps: int, workers: int) -> Iterator[list[dict]]:
+    """Yield the transitions of each episode, in the order given."""
+    jobs = [(seed, e, steps) for e in episodes]
+    if workers <= 1 or len(jobs) <= 1:
+        _init_worker(cfg)
+        yield from map(_simulate, jobs)
+        return
+    with _pool(cfg, min(workers, len(jobs))) as pool:
         yield from pool.imap(_simulate, jobs)

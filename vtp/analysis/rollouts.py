@@ -1,0 +1,168 @@
+"""Fig. 5E, the feedback loop: predictions fed back as the next input for K steps (vtp.analysis.generative, E).
+
+Predicted proprioception is fed back as it is (next_* shares the input's statistics), velocity as the predicted
+change of proprioception, and vision, where flow is an output, as the frame forward-warped by the predicted flow.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import torch
+from torch import Tensor
+from tqdm import tqdm
+
+from vtp.analysis.latent import jsonable
+from vtp.analysis.split_data import Probe, SplitData, predict, rmse
+from vtp.cases import UNITS
+from vtp.data.normalization import Normalization
+from vtp.model.cvae import TARGET_KEYS
+
+# ----------------------------------------------------------------------------------------- E: feedback loop
+
+
+def find_windows(episode: np.ndarray, step: np.ndarray, horizon: int) -> np.ndarray:
+    """[W, horizon] sample indices of every run of ``horizon`` consecutive steps within one episode."""
+    if horizon < 1:
+        raise ValueError(f"horizon must be >= 1, got {horizon}")
+    lookup = {(int(e), int(s)): i for i, (e, s) in enumerate(zip(episode, step))}
+    rows = []
+    for e, s in zip(episode, step):
+        row = [lookup.get((int(e), int(s) + k)) for k in range(horizon)]
+        if None not in row:
+            rows.append(row)
+    return np.array(rows, dtype=np.int64).reshape(-1, horizon)
+
+
+def forward_warp(image: np.ndarray, flow: np.ndarray) -> np.ndarray:
+    """Approximately warp frame t [H, W, C] forward by the flow t->t+1 [H, W, 2] (pixels): frame t+1.
+
+    Exact forward warping would splat each pixel p of frame t to p + flow(p). This samples frame t at
+    q - flow(q) instead (cv2.remap with the negated flow, looked up at the target pixel q): the usual
+    backward approximation, exact where the flow is locally constant, smeared at motion boundaries.
+    (``vtp.sim.flow.warp_back`` is the opposite direction: frame t from frame t+1.)
+    """
+    v, u = np.mgrid[0: flow.shape[0], 0: flow.shape[1]].astype(np.float32)
+    map_x, map_y = u - flow[..., 0].astype(np.float32), v - flow[..., 1].astype(np.float32)
+    out = cv2.remap(np.ascontiguousarray(image, dtype=np.float32), map_x, map_y, interpolation=cv2.INTER_LINEAR,
+                    borderMode=cv2.BORDER_REPLICATE)
+    return out.reshape(image.shape)
+
+
+def _warp_vision(norm: Normalization, vision: Tensor, flow: Tensor) -> Tensor:
+    """Standardised frames [N, 3, H, W] warped by standardised flow [N, 2, H, W]."""
+    img = norm.denormalize("vision", vision).permute(0, 2, 3, 1).numpy()
+    px = norm.denormalize("flow", flow).permute(0, 2, 3, 1).numpy()
+    warped = np.stack([np.clip(forward_warp(i, f), 0.0, 1.0) for i, f in zip(img, px)])
+    return norm.normalize("vision", torch.from_numpy(warped).permute(0, 3, 1, 2).contiguous())
+
+
+@torch.no_grad()
+def rollout_predictions(module, data: SplitData, windows: np.ndarray, vision_feedback: str = "hold", chunk: int = 256,
+                        progress: bool = False) -> dict[str, dict[str, Tensor]]:
+    """Closed-loop and one-step predictions over ``windows`` [W, K] (standardised, [K, W, ...] per modality).
+
+    Step k predicts s_t+k+1 from the action of sample t+k and, in closed loop, from the fed-back state:
+    predicted proprioception (and force, were it an input) directly, as next_* shares the statistics of
+    the input; velocity as the predicted change of proprioception; for vision, with a flow output, frame t+k
+    forward-warped by the predicted flow; otherwise
+    the first frame is held (``vision_feedback="hold"``) or the true frame is given (``"true"``).
+    ``onestep`` predicts each step from the true state. With K = 1 both are the same computation.
+    Returns {"rollout": ..., "onestep": ..., "vision": [K, W, 3, H, W] fed-back frames, when vision is an input}.
+    """
+    if vision_feedback not in ("hold", "true"):
+        raise ValueError(f"vision_feedback must be 'hold' or 'true', got {vision_feedback!r}")
+    cvae, norm = module.model, module.normalization()
+    inputs, outputs = cvae.inputs, cvae.outputs
+    windows = torch.as_tensor(windows, dtype=torch.long)
+    horizon = windows.shape[1]
+    b = data.batch
+    state = {m: b[m][windows[:, 0]] for m in inputs}
+    rollout: dict[str, list[Tensor]] = {m: [] for m in outputs}
+    onestep: dict[str, list[Tensor]] = {m: [] for m in outputs}
+    frames: list[Tensor] = []
+    for k in tqdm(range(horizon), desc="E rollouts", disable=not progress, leave=False):
+        idx = windows[:, k]
+        action = b["action"][idx]
+        if "vision" in inputs:
+            frames.append(state["vision"])
+        pred = predict(cvae, {**state, "action": action}, chunk)
+        one = predict(cvae, {**{m: b[m][idx] for m in inputs}, "action": action}, chunk)
+        for m in outputs:
+            rollout[m].append(pred[m])
+            onestep[m].append(one[m])
+        if k + 1 == horizon:
+            break
+        nxt = {}
+        for m in inputs:
+            if m in outputs:
+                nxt[m] = pred[m]
+            elif m == "velocity" and "proprio" in outputs and "proprio" in state:  # standardised alike: the change of standardised proprio
+                nxt[m] = pred["proprio"] - state["proprio"]
+            elif m == "vision" and "flow" in outputs:
+                nxt[m] = _warp_vision(norm, state[m], pred["flow"])
+            elif vision_feedback == "true":
+                nxt[m] = b[m][windows[:, k + 1]]
+            else:
+                nxt[m] = state[m]
+        state = nxt
+    out = {"rollout": {m: torch.stack(v) for m, v in rollout.items()}, "onestep": {m: torch.stack(v) for m, v in onestep.items()}}
+    if frames:
+        out["vision"] = torch.stack(frames)
+    return out
+
+
+def rollouts(module, data: SplitData, horizon: int = 5, vision_feedback: str = "hold", chunk: int = 256,
+             max_windows: int | None = None, seed: int = 0, progress: bool = True) -> Probe:
+    """Fig. 5E: RMSE against horizon k = 1..K of closed-loop rollouts, one-step predictions and persistence.
+
+    Every start point whose K consecutive steps lie in one episode is used (``max_windows``: a seeded
+    subset). Persistence predicts s_t+k = s_t (no motion for flow). ``feedback_mismatch`` checks the data:
+    the largest |next_proprio(t) - proprio(t+1)| (standardised) over the windows, 0 for contiguous samples.
+    """
+    from vtp.analysis.generative_plots import rollouts_figure
+
+    cvae, norm, outputs = module.model, module.normalization(), module.model.outputs
+    windows = find_windows(data.episode, data.step, horizon)
+    if len(windows) == 0:
+        raise ValueError(f"no run of {horizon} consecutive steps within one episode in {len(data)} samples: lower --horizon")
+    if max_windows is not None and len(windows) > max_windows:
+        keep = np.sort(np.random.default_rng(seed).choice(len(windows), max_windows, replace=False))
+        windows = windows[keep]
+    res = rollout_predictions(module, data, windows, vision_feedback, chunk, progress)
+    b, w = data.batch, torch.as_tensor(windows)
+    start = {m: torch.zeros(()) if m == "flow" else norm.denormalize(m, b[m][w[:, 0]]) for m in outputs}
+    numbers: dict = {"horizon": horizon, "n_windows": len(windows), "n_inputs": len(data), "vision_feedback": vision_feedback,
+                     "fed_back": [m for m in cvae.inputs if m in outputs or (m == "vision" and "flow" in outputs)],
+                     "units": UNITS, "rmse": {"rollout": {}, "onestep": {}, "persistence": {}}}
+    true_k = {m: torch.stack([norm.denormalize(m, b[TARGET_KEYS[m]][w[:, k]]) for k in range(horizon)]) for m in outputs}
+    for m in outputs:
+        roll, one = norm.denormalize(m, res["rollout"][m]), norm.denormalize(m, res["onestep"][m])
+        numbers["rmse"]["rollout"][m] = [rmse(roll[k], true_k[m][k]) for k in range(horizon)]
+        numbers["rmse"]["onestep"][m] = [rmse(one[k], true_k[m][k]) for k in range(horizon)]
+        numbers["rmse"]["persistence"][m] = [rmse(true_k[m][k], start[m]) for k in range(horizon)]
+    if horizon > 1:
+        numbers["feedback_mismatch"] = float((b["next_proprio"][w[:, :-1]] - b["proprio"][w[:, 1:]]).abs().max())
+    panels: dict = {}
+    if "force" in outputs:  # the window with the most force over its horizon
+        total_true = true_k["force"].sum(-1)  # [K, W]
+        j = int(total_true.sum(0).argmax())
+        panels["force_window"] = {
+            "index": int(windows[j, 0]), "true": total_true[:, j],
+            "rollout": norm.denormalize("force", res["rollout"]["force"][:, j]).sum(-1),
+            "onestep": norm.denormalize("force", res["onestep"]["force"][:, j]).sum(-1),
+            "start": start["force"][j].sum(),
+        }
+        numbers["example_window"] = {"start_index": int(windows[j, 0]), "episode": int(data.episode[windows[j, 0]]),
+                                     "step": int(data.step[windows[j, 0]]), **{k: v for k, v in panels["force_window"].items() if k != "index"}}
+    if "vision" in res and horizon > 1:  # the frames fed back at steps 1..K-1 against the true frames t+1..t+K-1
+        fed = norm.denormalize("vision", res["vision"][1:])
+        truth = torch.stack([norm.denormalize("vision", b["vision"][w[:, k]]) for k in range(1, horizon)])
+        first = norm.denormalize("vision", b["vision"][w[:, 0]])
+        numbers["vision_rmse"] = {"fed_back": [rmse(fed[k], truth[k]) for k in range(horizon - 1)],
+                                  "first_frame": [rmse(first, truth[k]) for k in range(horizon - 1)]}
+        col = int(np.flatnonzero(windows[:, 0] == panels["force_window"]["index"])[0]) if "force_window" in panels else 0
+        label = "warped" if "flow" in outputs else ("held" if vision_feedback == "hold" else "given")
+        panels["frames"] = {"true": truth[:, col], "fed_back": fed[:, col], "first": first[col], "label": label}
+    numbers = jsonable(numbers)
+    return Probe("rollouts", numbers, rollouts_figure(numbers, panels))

@@ -1,0 +1,218 @@
+"""The shard plan of a `vtp data` run and the writing of one shard, free of torch and webdataset.
+
+A shard is a run of consecutive samples of one split; its samples come from the split's episodes in order
+(sample i of a split is step i % steps of its episode i // steps). Each shard is written whole by one
+simulation worker (``write_shard``): under a temporary name, then renamed, with its statistics and sha256
+beside it in ``.parts/``. So the bytes of a shard depend on the seed and the config alone, whichever process,
+worker or machine (``vtp data --part``) writes it.
+
+The tar layout is webdataset's ``TarWriter(path, mtime=0)`` byte for byte (tests/test_parts.py checks it):
+members in the order of their sorted keys, named ``{key}.{ext}``, mode 0o444, user and group "bigdata",
+``.npy`` as numpy's format, ``.json`` as ``json.dumps``.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import tarfile
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import numpy.lib.format as npy_format
+
+from vtp.config import ConfigError
+from vtp.data.integrity import sha256_file, value_problem
+from vtp.data.schema import SPLITS, split_shard_name
+from vtp.data.stats import SampleStats
+
+PARTS = ".parts"
+
+
+class SimulationError(RuntimeError):
+    """The simulator produced a sample that cannot be right (NaN, infinity, absurd magnitude)."""
+
+
+@dataclass(frozen=True)
+class Shard:
+    split: str
+    index: int
+    start: int  # first sample of the split in this shard
+    stop: int
+
+    @property
+    def name(self) -> str:
+        return split_shard_name(self.split, self.index)
+
+
+@dataclass(frozen=True)
+class ShardJob:
+    """What a worker needs to write one shard: the shard, the split's episodes in order, their length."""
+
+    out: str
+    shard: Shard
+    episodes: tuple[int, ...]
+    steps: int
+    seed: int
+
+    def pieces(self) -> list[tuple[int, int, int]]:
+        """(episode, first step, stop step) of each episode this shard takes samples from, in order."""
+        s, steps = self.shard, self.steps
+        return [(self.episodes[i], max(s.start - i * steps, 0), min(s.stop - i * steps, steps))
+                for i in range(s.start // steps, (s.stop - 1) // steps + 1)]
+
+
+def split_episodes(seed: int, episodes: int, fractions: dict) -> dict[str, list[int]]:
+    """Assign whole episodes to splits (never samples), reproducibly from the seed."""
+    order = np.random.default_rng(np.random.SeedSequence([seed, 2**31])).permutation(episodes)
+    counts = {s: max(1, int(round(fractions[s] * episodes))) for s in ("val", "test")}
+    counts["train"] = episodes - counts["val"] - counts["test"]
+    if counts["train"] < 1:
+        raise ConfigError(f"config key 'episodes': {episodes} episodes leave none for training")
+    out, start = {}, 0
+    for split in SPLITS:
+        out[split] = sorted(int(e) for e in order[start : start + counts[split]])
+        start += counts[split]
+    return out
+
+
+def plan_split(split: str, n_samples: int, shard_size: int, min_shards: int) -> list[Shard]:
+    n = min(n_samples, max(min_shards, -(-n_samples // shard_size)))
+    bounds = [i * n_samples // n for i in range(n + 1)]
+    return [Shard(split, i, bounds[i], bounds[i + 1]) for i in range(n)]
+
+
+def part_of(shards: list[Shard], part: tuple[int, int]) -> list[Shard]:
+    """Part K of N (1-based): the K-th of N runs of consecutive shards (train, then val, then test), near
+    equal in count."""
+    k, n = part
+    total = len(shards)
+    return shards[(k - 1) * total // n : k * total // n]
+
+
+# --- one shard on disk ---------------------------------------------------------------------------
+
+
+def check_values(sample: dict) -> None:
+    for name, value in sample.items():
+        if isinstance(value, np.ndarray) and value.dtype.kind == "f":
+            problem = value_problem(value)
+            if problem:
+                meta = sample.get("meta.json", {})
+                raise SimulationError(
+                    f"episode {meta.get('episode')} step {meta.get('step')}: {name} {problem}; the simulation is "
+                    "unstable with this config (try a larger physics_hz, or less stiffness or damping)"
+                )
+
+
+def _encode(key: str, value) -> bytes:
+    if isinstance(value, (bytes, bytearray, memoryview)):
+        return bytes(value)
+    if isinstance(value, str):
+        return value.encode("utf-8")
+    extension = key.rsplit(".", 1)[-1].lower()
+    if extension == "npy":
+        stream = io.BytesIO()
+        npy_format.write_array(stream, value)
+        return stream.getvalue()
+    if extension == "json":
+        return json.dumps(value).encode("utf-8")
+    raise ValueError(f"no encoder for '{key}' (only .npy and .json are written)")
+
+
+class TarShardWriter:
+    """Samples (dicts with a ``__key__``) into a tar file, as webdataset's ``TarWriter(path, mtime=0)``."""
+
+    def __init__(self, path: str | Path):
+        self.file = open(path, "wb")
+        self.tar = tarfile.open(fileobj=self.file, mode="w|")
+
+    def write(self, sample: dict) -> None:
+        key = sample["__key__"]
+        for name in sorted(sample):
+            if name.startswith("_"):
+                continue
+            data = _encode(name, sample[name])
+            info = tarfile.TarInfo(f"{key}.{name}")
+            info.size, info.mtime, info.mode, info.uname, info.gname = len(data), 0, 0o444, "bigdata", "bigdata"
+            self.tar.addfile(info, io.BytesIO(data))
+
+    def close(self) -> None:
+        self.tar.close()
+        self.file.close()
+
+
+def temporary_name(out: Path, shard: Shard) -> Path:
+    return out / f"{shard.name}.tmp"
+
+
+class ShardSink:
+    """One split's sample stream cut into its planned shards; ``done`` shards (indices) are skipped.
+
+    A shard is written under a temporary name and renamed when complete, its record (statistics, count and
+    sha256) written first into ``.parts/``."""
+
+    def __init__(self, out: Path, shards: list[Shard], done: Iterable[int] = ()):
+        self.out, self.shards = Path(out), shards
+        self.done = set(done)
+        self.position = shards[0].start if shards else 0
+        self.writer = self.stats = self.current = None
+
+    def _shard_of(self, position: int) -> Shard:
+        return next(s for s in self.shards if s.start <= position < s.stop)
+
+    def write(self, sample: dict) -> None:
+        shard = self._shard_of(self.position)
+        self.position += 1
+        if shard.index in self.done:
+            return
+        check_values(sample)
+        if self.current is None:
+            self.current, self.stats = shard, SampleStats()
+            self.tmp = temporary_name(self.out, shard)
+            self.writer = TarShardWriter(self.tmp)
+        self.writer.write(sample)
+        self.stats.add(sample)
+        if self.position == shard.stop:
+            self._finish()
+
+    def _finish(self) -> None:
+        self.writer.close()
+        part = self.out / PARTS / f"{self.current.name}.json"
+        # the shard's sha256 beside its statistics (the count is theirs): checked on resume and by `vtp data verify`
+        write_atomic(part, json.dumps(self.stats.to_dict() | {"sha256": sha256_file(self.tmp)}))
+        os.replace(self.tmp, self.out / self.current.name)
+        self.done.add(self.current.index)
+        self.current = self.writer = None
+
+    def abort(self) -> None:
+        """Drop the shard being written (the run stops): the finished ones stay."""
+        if self.current is not None:
+            self.writer.close()
+            self.tmp.unlink(missing_ok=True)
+            self.current = self.writer = None
+
+
+def write_atomic(path: Path, text: str) -> None:
+    """Write ``text`` under a name of this process's own, then rename: a reader (or another process writing
+    the same content) never sees half a file."""
+    tmp = path.with_name(f"{path.name}.{os.getpid()}.{os.uname().nodename}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def write_shard(job: ShardJob, episode: Callable[[int], list[dict]]) -> int:
+    """Write the shard of ``job`` from the samples ``episode(e)`` gives for each episode it needs; return its
+    sample count. Ctrl-C or a failure leaves no temporary file behind."""
+    sink = ShardSink(Path(job.out), [job.shard])
+    try:
+        for e, first, stop in job.pieces():
+            for sample in episode(e)[first:stop]:
+                sink.write(sample)
+    except BaseException:
+        sink.abort()
+        raise
+    return job.shard.stop - job.shard.start

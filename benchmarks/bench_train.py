@@ -6,6 +6,7 @@ Reference: a hand-written loop over tensors held in memory (the same PerceptionM
 as a ratio of the loop's, measured in the same run.
 
     python benchmarks/bench_train.py --data data/small [--configs proprio vision_prop] [--batches 150] [--threads 2]
+        [--set model.init_args.depth=2 --set model.init_args.hidden_dim=256 ...]   # another variant of the configs
 """
 
 from __future__ import annotations
@@ -41,10 +42,11 @@ class EpochClock(Callback):
         self.rates.append(self.samples / (time.perf_counter() - self.start))
 
 
-def vtp_fit_rate(config: str, data: str, batches: int, epochs: int) -> tuple[float, object]:
+def vtp_fit_rate(config: str, data: str, batches: int, epochs: int, overrides: list[str] = ()) -> tuple[float, object]:
     clock = EpochClock()
+    extra = [arg for item in overrides for arg in ("--" + item.split("=", 1)[0], item.split("=", 1)[1])]
     with tempfile.TemporaryDirectory() as out:
-        cli = run_lightning(["--config", f"configs/{config}.yaml", "--data.init_args.root", data,
+        cli = run_lightning(["--config", f"configs/{config}.yaml", *extra, "--data.init_args.root", data,
                              "--trainer.max_epochs", str(epochs), "--trainer.limit_train_batches", str(batches),
                              "--trainer.limit_val_batches", "2", "--trainer.enable_progress_bar", "false",
                              "--trainer.enable_model_summary", "false", "--trainer.callbacks=[]",
@@ -82,11 +84,14 @@ def main() -> None:
     p.add_argument("--configs", nargs="+", default=["proprio", "vision_prop"])
     p.add_argument("--batches", type=int, default=150, help="training batches per epoch")
     p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="a LightningCLI override of every config, e.g. model.init_args.depth=2 (repeatable)")
     a = p.parse_args()
     torch.set_num_threads(a.threads)
-    print(f"{a.threads} torch thread(s), data {a.data}, {a.batches} batches per epoch")
+    print(f"{a.threads} torch thread(s), data {a.data}, {a.batches} batches per epoch"
+          + (f", with {' '.join(a.set)}" if a.set else ""))
     for config in a.configs:
-        ours, model = vtp_fit_rate(config, a.data, a.batches, epochs=3)
+        ours, model = vtp_fit_rate(config, a.data, a.batches, epochs=3, overrides=a.set)
         batch_size = model.trainer.datamodule.batch_size
         reference = plain_loop_rate(model, a.data, batch_size, a.batches)
         print(f"{config:17s} vtp fit {ours:8.0f} samples/s | plain torch loop {reference:8.0f} samples/s | "

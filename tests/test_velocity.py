@@ -76,8 +76,14 @@ def test_a_shard_out_of_step_order_is_named(crossing_data):
         list(stream.every_sample())
 
 
-def test_fit_with_velocity(tiny_data, tmp_path):
-    main(fit_args("proprio", tiny_data, tmp_path, "--model.init_args.inputs", "[proprio, velocity]",
+def test_fit_and_analyze_with_velocity(tiny_data, tmp_path):
+    main(fit_args("vision_prop", tiny_data, tmp_path, "--model.init_args.inputs", "[vision, proprio, velocity]",
                   "--trainer.max_epochs", "1", "--test_after_fit", "true"))
     metrics = json.loads(next(tmp_path.rglob("test_metrics.json")).read_text())
     assert np.isfinite(metrics["test/rmse_proprio"]) and np.isfinite(metrics["test/rmse_force"])
+    ckpt = str(tmp_path / "checkpoints" / "last.ckpt")
+    assert main(["analyze", "latent", "--ckpt_path", ckpt, "--no_tsne", "--no_progress", "--out", str(tmp_path / "l")]) == 0
+    assert main(["analyze", "generative", "--ckpt_path", ckpt, "--probes", "rollouts", "--horizon", "3", "--no_progress",
+                 "--out", str(tmp_path / "g")]) == 0
+    rollouts = json.loads((tmp_path / "g" / "rollouts.json").read_text())
+    assert rollouts["fed_back"] == ["proprio", "velocity"]  # the predicted change of proprio: the next velocity

@@ -133,7 +133,8 @@ def rollouts(module, data: SplitData, horizon: int = 5, vision_feedback: str = "
     b, w = data.batch, torch.as_tensor(windows)
     start = {m: torch.zeros(()) if m == "flow" else norm.denormalize(m, b[m][w[:, 0]]) for m in outputs}
     numbers: dict = {"horizon": horizon, "n_windows": len(windows), "n_inputs": len(data), "vision_feedback": vision_feedback,
-                     "fed_back": [m for m in cvae.inputs if m in outputs or (m == "vision" and "flow" in outputs)],
+                     "fed_back": [m for m in cvae.inputs if m in outputs or (m == "vision" and "flow" in outputs)
+                                  or (m == "velocity" and "proprio" in outputs and "proprio" in cvae.inputs)],
                      "units": UNITS, "rmse": {"rollout": {}, "onestep": {}, "persistence": {}}}
     true_k = {m: torch.stack([norm.denormalize(m, b[TARGET_KEYS[m]][w[:, k]]) for k in range(horizon)]) for m in outputs}
     for m in outputs:

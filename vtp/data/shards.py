@@ -124,24 +124,32 @@ def _encode(key: str, value) -> bytes:
 
 
 class TarShardWriter:
-    """Samples (dicts with a ``__key__``) into a tar file, as webdataset's ``TarWriter(path, mtime=0)``."""
+    """Samples (dicts with a ``__key__``) into a tar file, as webdataset's ``TarWriter(path, mtime=0)``.
+
+    The headers are tarfile's own (``TarInfo.tobuf``, the format and encoding ``tarfile.open(mode="w|")``
+    uses); header, data and padding of a sample go out in one write."""
 
     def __init__(self, path: str | Path):
         self.file = open(path, "wb")
-        self.tar = tarfile.open(fileobj=self.file, mode="w|")
+        self.offset = 0
 
     def write(self, sample: dict) -> None:
-        key = sample["__key__"]
+        key, blocks = sample["__key__"], []
         for name in sorted(sample):
             if name.startswith("_"):
                 continue
             data = _encode(name, sample[name])
             info = tarfile.TarInfo(f"{key}.{name}")
             info.size, info.mtime, info.mode, info.uname, info.gname = len(data), 0, 0o444, "bigdata", "bigdata"
-            self.tar.addfile(info, io.BytesIO(data))
+            blocks += [info.tobuf(tarfile.DEFAULT_FORMAT, tarfile.ENCODING, "surrogateescape"), data,
+                       bytes(-len(data) % tarfile.BLOCKSIZE)]
+        record = b"".join(blocks)
+        self.file.write(record)
+        self.offset += len(record)
 
     def close(self) -> None:
-        self.tar.close()
+        end = self.offset + 2 * tarfile.BLOCKSIZE  # two zero blocks, then zeros up to a whole record
+        self.file.write(bytes(2 * tarfile.BLOCKSIZE + (-end % tarfile.RECORDSIZE)))
         self.file.close()
 
 

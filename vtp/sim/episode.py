@@ -65,18 +65,20 @@ class Simulation:
         and from the boxes alone. One getContactPoints per step, split by the partner body: the ground's
         share is the total minus the boxes'. Both sums add the same non-negative terms in the same order, so
         the object force never exceeds the total, bit for bit."""
-        robot, client, ground = self.robot, self.client, self.ground
+        robot, client, ground, uid = self.robot, self.client, self.ground, self.robot.uid
         first = robot.finger_joints[0]
-        force = np.zeros(self.cfg.finger.n_links)
-        from_objects = np.zeros(self.cfg.finger.n_links)
+        force = [0.0] * self.cfg.finger.n_links  # plain floats: the same sums as numpy's, in the same order
+        from_objects = [0.0] * self.cfg.finger.n_links
+        springs, step, contacts = robot.apply_springs, pb.stepSimulation, pb.getContactPoints
         for _ in range(steps):
-            robot.apply_springs()
-            pb.stepSimulation(physicsClientId=client)
-            for contact in pb.getContactPoints(bodyA=robot.uid, physicsClientId=client):
-                force[contact[3] - first] += contact[9]
+            springs()
+            step(physicsClientId=client)
+            for contact in contacts(bodyA=uid, physicsClientId=client):
+                link, normal = contact[3] - first, contact[9]
+                force[link] += normal
                 if contact[2] != ground:
-                    from_objects[contact[3] - first] += contact[9]
-        return (force / steps).astype(np.float32), (from_objects / steps).astype(np.float32)
+                    from_objects[link] += normal
+        return (np.array(force) / steps).astype(np.float32), (np.array(from_objects) / steps).astype(np.float32)
 
     def step_interval(self, steps: int) -> np.ndarray:
         """Advance ``steps`` physics steps; return the per-link normal force averaged over them (N)."""

@@ -1,8 +1,8 @@
-"""Episodes and whole shards simulated in parallel processes.
+"""Whole shards simulated and written in parallel processes.
 
-``run_shards`` is what `vtp data` uses: each worker simulates the episodes a shard needs and writes the shard
-itself (vtp/data/shards.py), so that nothing but a shard's name passes back through the parent, which would
-otherwise serialise the workers. ``run_episodes`` returns the episodes' samples, in episode order.
+Each worker simulates the episodes a shard needs and writes the shard itself (vtp/data/shards.py): nothing but
+a shard's name and sample count passes back through the parent, which would otherwise serialise the workers
+(it used to receive every sample and write all shards).
 
 Kept free of torch and webdataset: each spawned worker imports only this module, the simulator and
 vtp/data/shards.py.
@@ -33,11 +33,6 @@ def _init_worker(cfg: SimConfig) -> None:
 def _init_pool_worker(cfg: SimConfig) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle: it terminates the pool
     _init_worker(cfg)
-
-
-def _simulate(job: tuple[int, int, int]) -> list[dict]:
-    seed, episode, steps = job
-    return list(_sim.episode(seed, episode, steps))
 
 
 def _episode_samples(seed: int, episode: int, steps: int) -> list[dict]:
@@ -77,14 +72,3 @@ def run_shards(cfg: SimConfig, jobs: list[ShardJob], workers: int) -> Iterator[t
         return
     with _pool(cfg, min(workers, len(jobs))) as pool:
         yield from pool.imap_unordered(_write, jobs)
-
-
-def run_episodes(cfg: SimConfig, seed: int, episodes: list[int], steps: int, workers: int) -> Iterator[list[dict]]:
-    """Yield the transitions of each episode, in the order given."""
-    jobs = [(seed, e, steps) for e in episodes]
-    if workers <= 1 or len(jobs) <= 1:
-        _init_worker(cfg)
-        yield from map(_simulate, jobs)
-        return
-    with _pool(cfg, min(workers, len(jobs))) as pool:
-        yield from pool.imap(_simulate, jobs)

@@ -1,0 +1,134 @@
+"""What `vtp control` runs: the task, its episodes, the controllers and the planners' budgets (configs/control/).
+
+Loaded strictly through vtp.config: an unknown key or an impossible value names itself and its file.
+Lengths in m, angles in rad, forces in N, time in 10 Hz steps (0.1 s).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+from vtp.config import ConfigError, load_config, ranged
+
+CONTROLLERS = ("learned", "random", "reactive", "privileged")
+CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs" / "control"  # the repository's task yamls
+
+
+@dataclass
+class PlannerConfig:
+    """The cross-entropy method (PlaNet's planner): ``candidates`` action sequences of ``horizon`` steps are
+    drawn from a Gaussian per step and axis, the ``elites`` of lowest cost refit it, ``iterations`` times; the
+    first action of the final mean is executed. Each step starts from the previous plan shifted by one.
+    ``init_std`` and ``min_std`` are fractions of each axis' largest step (the data policy's max_step)."""
+
+    candidates: int = ranged(128, min=2)
+    elites: int = ranged(16, min=1)
+    iterations: int = ranged(3, min=1)
+    horizon: int = ranged(8, min=1)
+    init_std: float = ranged(0.5, gt=0)
+    min_std: float = ranged(0.05, min=0)
+
+    def check(self):
+        if self.elites > self.candidates:
+            yield "elites", f"must be at most candidates ({self.candidates}), got {self.elites}"
+
+
+@dataclass
+class TouchConfig:
+    """Bring finger link ``link`` (0 base .. 19 tip) into contact with the chosen box and hold its force within
+    ``target_force`` ± ``tolerance`` for ``hold_steps`` consecutive steps. The chosen box is the heaviest whose
+    top lies at most ``max_box_top`` above the ground (the tip reaches 0.14 m at the arm's top height)."""
+
+    link: int = ranged(19, min=0, max=19)
+    target_force: float = ranged(0.5, gt=0)
+    tolerance: float = ranged(0.2, gt=0)
+    hold_steps: int = ranged(10, min=1)
+    other_limit: float = ranged(0.5, gt=0)  # other links' force above this is penalised in the cost
+    max_box_top: float = ranged(0.13, gt=0)
+    contact_distance: float = ranged(0.002, min=0)  # the link counts as on the box within this distance
+    # cost weights: per cm of the link's distance to the box, per squared tolerance of force error
+    distance_weight: float = ranged(1.0, min=0)
+    force_weight: float = ranged(1.0, min=0)
+    other_weight: float = ranged(1.0, min=0)
+
+
+@dataclass
+class AvoidConfig:
+    """Move the arm from its start to a goal pose (drawn per episode, the finger's tip ``goal_height`` above
+    the ground and ``clearance`` clear of every box) without any link's force exceeding ``force_limit``;
+    reached when each of q1, q2, q3 is within ``tolerance`` of the goal."""
+
+    force_limit: float = ranged(0.5, gt=0)
+    goal_height: tuple[float, float] = ranged((0.03, 0.08), min=0)
+    tolerance: tuple[float, float, float] = ranged((0.03, 0.01, 0.01), gt=0)
+    clearance: float = ranged(0.03, min=0)
+    # cost weights: per step of distance to the goal (each axis in units of its largest step), and per
+    # squared 0.1 N of force above ``margin`` x force_limit
+    goal_weight: float = ranged(1.0, min=0)
+    force_weight: float = ranged(1.0, min=0)
+    margin: float = ranged(0.5, min=0, max=1)
+
+    def check(self):
+        if not self.goal_height[0] <= self.goal_height[1]:
+            yield "goal_height", f"needs low <= high, got {self.goal_height}"
+
+
+def _privileged_budget() -> PlannerConfig:
+    return PlannerConfig(candidates=12, elites=3, iterations=2, horizon=5)
+
+
+@dataclass
+class ControlConfig:
+    task: Literal["touch", "avoid"] = "touch"
+    episodes: int = ranged(50, min=1)
+    # the data scene's seed for these episodes: one that no training set used (data/default has seed 0)
+    seed: int = ranged(1, min=0)
+    max_steps: int = ranged(50, min=1)
+    scene: str = "configs/data/default.yaml"  # the data config whose `sim` section is the scene
+    controllers: list[str] = field(default_factory=lambda: list(CONTROLLERS))
+    # the privileged planner is slow (the simulator as its model): it runs the first N episodes (None: all)
+    privileged_episodes: int | None = ranged(None, min=1)
+    touch: TouchConfig = field(default_factory=TouchConfig)
+    avoid: AvoidConfig = field(default_factory=AvoidConfig)
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
+    privileged: PlannerConfig = field(default_factory=_privileged_budget)
+
+    def check(self):
+        for name in self.controllers:
+            if name not in CONTROLLERS:
+                yield "controllers", f"unknown controller {name!r}; known: {', '.join(CONTROLLERS)}"
+        if not self.controllers:
+            yield "controllers", "name at least one controller"
+
+    def episodes_for(self, controller: str) -> int:
+        if controller == "privileged" and self.privileged_episodes is not None:
+            return min(self.episodes, self.privileged_episodes)
+        return self.episodes
+
+
+def task_path(task: str) -> Path:
+    """A task name (touch, avoid: configs/control/NAME.yaml) or a yaml path."""
+    path = Path(task)
+    if path.suffix in (".yaml", ".yml"):
+        return path
+    for folder in (Path("configs") / "control", CONFIG_DIR):
+        if (folder / f"{task}.yaml").is_file():
+            return folder / f"{task}.yaml"
+    known = sorted(p.stem for p in CONFIG_DIR.glob("*.yaml"))
+    raise ConfigError(f"unknown task {task!r}: neither a yaml file nor one of {', '.join(known) or 'configs/control/*.yaml'}")
+
+
+def load_control_config(task: str, **overrides) -> ControlConfig:
+    """The task's yaml (a name or a path) with top-level command-line ``overrides`` (None: not given)."""
+    return load_config(ControlConfig, task_path(task), overrides)
+
+
+def resolve(path: str) -> Path:
+    """A path of a config relative to the working directory, or else to the repository."""
+    p = Path(path)
+    if p.is_absolute() or p.exists():
+        return p
+    repo = CONFIG_DIR.parents[1] / p
+    return repo if repo.exists() else p

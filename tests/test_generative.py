@@ -82,7 +82,7 @@ def test_a_model_of_other_statistics_is_warned_of(tiny_checkpoint, tiny_data):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         _check_normalization(model, dm, tiny_checkpoint)  # trained on this data: silent
-    model.norm_std_proprio.mul_(2)
+    model.stats.std_proprio.mul_(2)
     with pytest.warns(UserWarning, match="statistics differ"):
         _check_normalization(model, dm, tiny_checkpoint)
 

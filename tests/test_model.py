@@ -129,7 +129,7 @@ def test_validation_metrics_are_physical_rmse_with_persistence_baseline():
     batches = [make_batch(outputs, n=6, seed=s) for s in range(2)]
     module = PerceptionModule(inputs, outputs, **TINY)
     metrics = trainer().validate(module, datamodule=DictBatches(batches, normalization=norm), verbose=False)[0]
-    torch.testing.assert_close(module.norm_std_force, norm.std["force"])  # setup() copied the statistics
+    torch.testing.assert_close(module.stats.std_force, norm.std["force"])  # setup() copied the statistics
 
     def rmse(pairs):
         return math.sqrt(sum(float(((p - t) ** 2).sum()) for p, t in pairs) / sum(t.numel() for _, t in pairs))
@@ -157,7 +157,7 @@ def test_statistics_mismatch_with_the_data_module_warns():
     module.set_normalization(nontrivial_normalization())  # as if trained on another dataset
     with pytest.warns(UserWarning, match="statistics differ"):
         trainer().validate(module, datamodule=DictBatches([make_batch(n=4)], normalization=Normalization.identity()), verbose=False)
-    torch.testing.assert_close(module.norm_std_force, torch.ones(FORCE_DIM))  # the data module's win
+    torch.testing.assert_close(module.stats.std_force, torch.ones(FORCE_DIM))  # the data module's win
 
 
 def test_metric_objects_are_separate_per_stage():
@@ -264,7 +264,7 @@ def test_checkpoint_roundtrip_keeps_predictions_and_statistics(tmp_path):
     module.eval()
     assert reloaded.hparams.inputs == inputs and reloaded.outputs == outputs
     for m in STAT_SHAPES:
-        torch.testing.assert_close(getattr(reloaded, f"norm_mean_{m}"), norm.mean[m])
+        torch.testing.assert_close(getattr(reloaded.stats, f"mean_{m}"), norm.mean[m])
         torch.testing.assert_close(reloaded.normalization().std[m], norm.std[m])
     with torch.no_grad():
         for b in batches:

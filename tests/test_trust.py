@@ -118,3 +118,24 @@ def test_a_fit_resumed_from_its_run_folder_logs_into_it(tiny_data, tmp_path):
     main([*args, "--trainer.max_epochs", "2", "--ckpt_path", str(last)])
     assert [p.name for p in (tmp_path / "proprio").iterdir()] == ["version_0"]
     assert torch.load(last, weights_only=True)["epoch"] == 1
+
+
+def test_a_checkpoint_of_an_older_vtp_still_loads_and_tests(tiny_checkpoint, tiny_data, tmp_path):
+    """Statistics as model buffers (norm_mean_*), the figure settings as hyperparameters: how vtp wrote them."""
+    from vtp.analysis.loading import load_model
+
+    ckpt = torch.load(tiny_checkpoint, weights_only=True)
+    state = ckpt["state_dict"]
+    for key in [k for k in state if k.startswith("stats.")]:
+        state["norm_" + key.removeprefix("stats.")] = state.pop(key)
+    ckpt["hyper_parameters"].update(n_figure_samples=4, flow_viz_max=None)
+    old = tmp_path / "old.ckpt"
+    torch.save(ckpt, old)
+    new, reloaded = load_model(tiny_checkpoint), load_model(old)
+    for m, mean in new.normalization().mean.items():
+        torch.testing.assert_close(reloaded.normalization().mean[m], mean)
+    assert not reloaded.stats.is_identity()
+    config = next(tiny_checkpoint.parent.parent.rglob("config.yaml"))
+    assert main(["test", "--config", str(config), "--ckpt_path", str(old), "--data.init_args.root", str(tiny_data),
+                 "--trainer.logger.init_args.save_dir", str(tmp_path / "test")]) == 0
+    assert next((tmp_path / "test").rglob("test_metrics.json")).is_file()

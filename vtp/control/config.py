@@ -90,6 +90,7 @@ class ControlConfig:
     controllers: list[str] = field(default_factory=lambda: list(CONTROLLERS))
     # the privileged planner is slow (the simulator as its model): it runs the first N episodes (None: all)
     privileged_episodes: int | None = ranged(None, min=1)
+    vision_feedback: Literal["hold", "warp"] = "hold"  # a vision model's frame in its rollouts (warp: by its flow)
     touch: TouchConfig = field(default_factory=TouchConfig)
     avoid: AvoidConfig = field(default_factory=AvoidConfig)
     planner: PlannerConfig = field(default_factory=PlannerConfig)

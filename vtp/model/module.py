@@ -21,11 +21,12 @@ from torch import Tensor, nn
 from torchmetrics import Metric
 from torchmetrics.regression import MeanSquaredError
 
-from vtp.data.normalization import STAT_SHAPES, Normalization
+from vtp.data.normalization import Normalization
 from vtp.data.schema import FORCE_NAMES, PROPRIO_NAMES
 from vtp.model.contact_metrics import ContactMetrics
 from vtp.model.cvae import DEFAULTS, TARGET_KEYS, CVAEOutput, PerceptionCVAE, take
 from vtp.model.dropout import FOLLOWS, modality_dropouts, with_followers
+from vtp.model.statistics import Statistics, rename_old_keys
 
 STAGES = ("train", "val", "test")
 EVAL_STAGES = ("val", "test")
@@ -116,9 +117,8 @@ class PerceptionModule(L.LightningModule):
             raise ValueError(f"loss_weights for {unknown}, which are not outputs; outputs: {self.outputs}")
         self.loss_weights = {m: float(weights.get(m, 1.0)) for m in self.outputs}
 
-        for m, n in STAT_SHAPES.items():  # identity until setup() copies the data module's statistics
-            self.register_buffer(f"norm_mean_{m}", torch.zeros(n))
-            self.register_buffer(f"norm_std_{m}", torch.ones(n))
+        self.stats = Statistics()  # identity until setup() copies the data module's statistics
+        self.register_load_state_dict_pre_hook(rename_old_keys)
 
         self.rmse = self._per_stage("rmse", STAGES, lambda m: MeanSquaredError(squared=False))
         self.baseline_rmse = self._per_stage("baseline_rmse", EVAL_STAGES, lambda m: MeanSquaredError(squared=False))
@@ -145,25 +145,10 @@ class PerceptionModule(L.LightningModule):
 
     def normalization(self) -> Normalization:
         """The statistics held in the buffers, to de-normalise predictions into physical units."""
-        return Normalization(
-            {m: getattr(self, f"norm_mean_{m}") for m in STAT_SHAPES}, {m: getattr(self, f"norm_std_{m}") for m in STAT_SHAPES}
-        )
+        return self.stats.normalization()
 
     def set_normalization(self, norm: Normalization) -> None:
-        for m in STAT_SHAPES:
-            for kind, stats in (("mean", norm.mean), ("std", norm.std)):
-                buf = getattr(self, f"norm_{kind}_{m}")
-                value = torch.as_tensor(stats[m], dtype=buf.dtype, device=buf.device).reshape(-1)
-                if value.shape != buf.shape:
-                    raise ValueError(f"{kind} of {m!r} has shape {tuple(value.shape)}, expected {tuple(buf.shape)}")
-                buf.copy_(value)
-
-    def _holds_identity(self) -> bool:
-        norm = self.normalization()
-        return all(bool((norm.mean[m] == 0).all() and (norm.std[m] == 1).all()) for m in STAT_SHAPES)
-
-    def _norm_buffers(self) -> list[Tensor]:
-        return [getattr(self, f"norm_{kind}_{m}") for m in STAT_SHAPES for kind in ("mean", "std")]
+        self.stats.load(norm)
 
     def setup(self, stage: str) -> None:
         norm = getattr(getattr(self.trainer, "datamodule", None), "normalization", None)
@@ -171,10 +156,7 @@ class PerceptionModule(L.LightningModule):
             return
         if not isinstance(norm, Normalization):
             raise TypeError(f"datamodule.normalization must be a vtp.data.normalization.Normalization, got {type(norm)}")
-        had_stats = not self._holds_identity()
-        before = [b.clone() for b in self._norm_buffers()]
-        self.set_normalization(norm)
-        if had_stats and not all(torch.allclose(a, b) for a, b in zip(before, self._norm_buffers())):
+        if self.stats.load(norm):
             rank_zero_warn(
                 f"{stage}: the data module's statistics differ from those this model holds (a checkpoint trained on "
                 "another dataset?); using the data module's, as they standardise the batches."

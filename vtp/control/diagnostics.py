@@ -1,0 +1,61 @@
+"""Where the learned planner's model fails: its error along the trajectories it executed.
+
+From each step t of each learned-planner episode, the model rolls out the actions that were actually executed
+next (t .. t+k-1, open loop, predicted proprioception fed back) and its force for the task (the chosen link's
+for touch, the largest link's for avoid) is compared with the force measured after step t+k, for k = 1..H:
+the model's error at each depth of the planner's horizon, beside persistence (the force at t held). The
+k = 1 figures also score contact (> CONTACT_N) as a detector.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+CONTACT_N = 0.05  # N: a link in contact, for the diagnostics
+
+
+def _rmse(a, b) -> float | None:
+    return float(np.sqrt(np.mean((np.asarray(a) - np.asarray(b)) ** 2))) if len(a) else None
+
+
+def rollout_error(model, task, runs, horizon: int) -> dict:
+    """{"k": [1..H], "rmse": [...], "rmse_persistence": [...], "rmse_contact": [...], "rmse_free": [...],
+    "n": [...], "onset"...}: force errors (N) of the task's value, over every executed step of ``runs``."""
+    pred = {k: [] for k in range(1, horizon + 1)}
+    true = {k: [] for k in range(1, horizon + 1)}
+    held = {k: [] for k in range(1, horizon + 1)}
+    for run in runs:
+        steps = len(run.actions)
+        measured = [float(task.value_of(r.force)) for r in run.readings]
+        for t in range(steps):
+            depth = min(horizon, steps - t)
+            actions = torch.as_tensor(np.stack(run.actions[t:t + depth]))[None]
+            out = model.rollout(run.readings[t], actions)
+            values = task.value_of(out.force[0]).tolist()
+            for k in range(1, depth + 1):
+                pred[k].append(values[k - 1])
+                true[k].append(measured[t + k])
+                held[k].append(measured[t])
+    out: dict = {"k": [], "n": [], "rmse": [], "rmse_persistence": [], "rmse_contact": [], "rmse_free": [],
+                 "n_contact": []}
+    for k in range(1, horizon + 1):
+        if not true[k]:
+            break
+        p, y, h = np.array(pred[k]), np.array(true[k]), np.array(held[k])
+        contact = y > CONTACT_N
+        out["k"].append(k)
+        out["n"].append(len(y))
+        out["n_contact"].append(int(contact.sum()))
+        out["rmse"].append(_rmse(p, y))
+        out["rmse_persistence"].append(_rmse(h, y))
+        out["rmse_contact"].append(_rmse(p[contact], y[contact]))
+        out["rmse_free"].append(_rmse(p[~contact], y[~contact]))
+    if true[1]:
+        p, y, h = np.array(pred[1]) > CONTACT_N, np.array(true[1]) > CONTACT_N, np.array(held[1]) > CONTACT_N
+        onset = y & ~h
+        out["contact_k1"] = {
+            "precision": float((p & y).sum() / max(p.sum(), 1)), "recall": float((p & y).sum() / max(y.sum(), 1)),
+            "onsets": int(onset.sum()), "onsets_predicted": int((p & onset).sum()),
+        }
+    return out

@@ -1,0 +1,128 @@
+"""The closed loop at 10 Hz: read, choose an action (timed), execute it for 0.1 s in the simulator, judge.
+
+``run_episode`` plays one episode of one controller; ``run_task`` plays every controller of a config on the
+same episodes (the data scene's episodes 0..N-1 of the config's seed) and gathers their records.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from vtp.config import ConfigError
+from vtp.control.config import ControlConfig
+from vtp.control.controllers import PlannerController, RandomController, reactive_controller
+from vtp.control.models import LearnedModel, SimulatorModel
+from vtp.control.planner import CEMPlanner
+from vtp.control.scene import Reading, Scene
+from vtp.control.tasks import make_task
+
+
+@dataclass
+class EpisodeRun:
+    record: dict  # JSON-ready: the outcome and the per-step traces
+    readings: list[Reading] = field(default_factory=list)  # before each step, then the last (for diagnostics)
+    actions: list[np.ndarray] = field(default_factory=list)
+
+
+def run_episode(scene: Scene, task, controller, seed: int, episode: int, max_steps: int,
+                progress: bool = True) -> EpisodeRun:
+    reading = scene.reset(seed, episode)
+    goal = task.start(seed, episode)
+    controller.reset(seed, episode)
+    run = EpisodeRun({}, [reading])
+    values, oks, plan_ms, costs = [], [], [], []
+    success_step = None
+    label = f"{task.name} {controller.name} episode {episode}"
+    with tqdm(total=max_steps, desc=label, unit="step", disable=not progress, leave=False) as bar:
+        for t in range(max_steps):
+            task.update()
+            start = time.perf_counter()
+            action = np.asarray(controller.act(reading), dtype=np.float64)
+            plan_ms.append((time.perf_counter() - start) * 1e3)
+            if hasattr(controller, "last"):
+                costs.append(controller.last.get("cost"))
+            executed = scene.clip(reading.command, action)
+            reading = scene.step(action)
+            run.readings.append(reading)
+            run.actions.append(executed)
+            judged = task.judge(reading, t)
+            values.append(judged.value)
+            oks.append(judged.ok)
+            bar.update(1)
+            bar.set_postfix(force=f"{judged.value:.2f} N")
+            if judged.success:
+                success_step = t + 1
+            if judged.done:
+                break
+    dt = 1.0 / scene.cfg.log_hz
+    run.record = {
+        "episode": episode, "success": success_step is not None, "steps": len(values),
+        "time_to_success_s": None if success_step is None else success_step * dt,
+        "force_error": task.force_error(values), "goal": goal,
+        "value": [round(v, 5) for v in values], "ok": oks, "plan_ms": [round(m, 3) for m in plan_ms],
+        **({"plan_cost": costs} if costs else {}),
+    }
+    return run
+
+
+def build_controllers(cfg: ControlConfig, scene: Scene, task, predictor) -> dict:
+    """Each named controller of ``cfg``, in its order; the planners on the scene's arm limits."""
+    out = {}
+    limits = (scene.max_step, scene.low, scene.high)
+    for name in cfg.controllers:
+        if name == "learned":
+            model = LearnedModel(predictor, cfg.vision_feedback)
+            out[name] = PlannerController(name, CEMPlanner(cfg.planner, *limits), model, task)
+        elif name == "privileged":
+            out[name] = PlannerController(name, CEMPlanner(cfg.privileged, *limits), SimulatorModel(scene), task)
+        elif name == "random":
+            out[name] = RandomController(scene)
+        else:
+            out[name] = reactive_controller(task, scene)
+    return out
+
+
+def scene_config(cfg: ControlConfig, data_seed: int | None = None):
+    """The data scene (``cfg.scene``'s sim section); refuses a seed a training set used."""
+    from vtp.control.config import resolve
+    from vtp.data.config import load_data_config
+
+    data = load_data_config(str(resolve(cfg.scene)))
+    used = {data.seed} | ({data_seed} if data_seed is not None else set())
+    if cfg.seed in used:
+        raise ConfigError(f"seed {cfg.seed} made training data ({cfg.scene} or the checkpoint's data): "
+                          "control episodes must come from a seed no training set used (--seed)")
+    return data.sim
+
+
+def run_task(cfg: ControlConfig, predictor, data_seed: int | None = None, progress: bool = True,
+             diagnose: bool = True) -> dict:
+    """Every controller of ``cfg`` on its episodes: {controller: [EpisodeRun]}, plus the learned model's
+    error along the executed trajectories (``diagnose``) under "diagnostics"."""
+    from vtp.control.diagnostics import rollout_error
+
+    sim_cfg = scene_config(cfg, data_seed)
+    needs_rgb = predictor is not None and "vision" in predictor.graph.cvae.inputs
+    scene = Scene(sim_cfg, render=needs_rgb and "learned" in cfg.controllers)
+    try:
+        task = make_task(cfg, scene)
+        controllers = build_controllers(cfg, scene, task, predictor)
+        runs: dict = {}
+        for name, controller in controllers.items():
+            runs[name] = [run_episode(scene, task, controller, cfg.seed, e, cfg.max_steps, progress)
+                          for e in range(cfg.episodes_for(name))]
+            if progress:
+                done = runs[name]
+                wins = sum(r.record["success"] for r in done)
+                ms = np.mean([m for r in done for m in r.record["plan_ms"]])
+                tqdm.write(f"{task.name} {name}: {wins}/{len(done)} succeeded, {ms:.1f} ms per step to choose")
+        diagnostics = {}
+        if diagnose and "learned" in controllers:
+            diagnostics = rollout_error(controllers["learned"].model, task, runs["learned"], cfg.planner.horizon)
+        return {"runs": runs, "diagnostics": diagnostics, "task": task, "scene": sim_cfg}
+    finally:
+        scene.close()

@@ -1,0 +1,142 @@
+"""The planners' models: what candidate action sequences lead to, from the state now.
+
+Both answer ``rollout(reading, actions [N, H, 3]) -> Outcome`` (predicted proprioception and per-link force
+after each of the H steps), the actions already as executed (within the arm's limits, ``Scene.clip``).
+
+- :class:`LearnedModel`: a checkpoint's feedback rollouts (vtp.analysis.rollouts, Fig. 5E), all N candidates
+  as one batch per step, in standardised units: predicted proprioception is fed back, velocity is its
+  predicted change, vision is held (its code computed once) or, for a model with a flow output and
+  ``vision_feedback="warp"``, warped by the predicted flow. Force is the predicted mean over the next 0.1 s.
+- :class:`SimulatorModel`: the privileged model, the simulator itself: each candidate is played in the same
+  PyBullet world from a saved state, which is restored after each, as the scene steps (the same physics).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from vtp.control.scene import Reading, Scene
+from vtp.data.schema import IMAGE_SIZE
+
+
+@dataclass
+class Outcome:
+    proprio: Tensor  # [N, H, 23] rad and m
+    force: Tensor  # [N, H, 20] N, >= 0
+
+
+class LearnedModel:
+    name = "learned"
+
+    def __init__(self, predictor, vision_feedback: str = "hold"):
+        self.predictor = predictor
+        self.cvae = predictor.graph.cvae.eval()
+        self.norm = predictor.graph.normalization()
+        self.inputs, self.outputs = list(self.cvae.inputs), list(self.cvae.outputs)
+        missing = {"proprio", "force"} - set(self.outputs)
+        if missing:
+            raise ValueError(f"the planner reads predicted proprio and force; this model predicts {self.outputs}")
+        unknown = set(self.inputs) - {"vision", "proprio", "velocity", "force"}
+        if unknown:
+            raise ValueError(f"the scene cannot give the model's inputs {sorted(unknown)}")
+        if vision_feedback not in ("hold", "warp"):
+            raise ValueError(f"vision_feedback must be 'hold' or 'warp', got {vision_feedback!r}")
+        if vision_feedback == "warp" and "flow" not in self.outputs:
+            raise ValueError("vision_feedback 'warp' needs a model that predicts flow")
+        self.needs_rgb = "vision" in self.inputs
+        self.warp = self.needs_rgb and vision_feedback == "warp"
+
+    def _state(self, reading: Reading) -> dict[str, Tensor]:
+        """The reading as a standardised batch of one, as the data module hands it to the model."""
+        raw = {"proprio": reading.proprio, "velocity": reading.velocity, "force": reading.force}
+        state = {}
+        for m in self.inputs:
+            if m == "vision":
+                if reading.rgb is None:
+                    raise ValueError("this model sees the camera: the scene must render (Scene(render=True))")
+                x = torch.from_numpy(np.ascontiguousarray(reading.rgb)).float().div(255.0).permute(2, 0, 1)[None]
+            else:
+                x = torch.as_tensor(raw[m], dtype=torch.float32)[None]
+            state[m] = self.norm.normalize(m, x)
+        return state
+
+    def _mu(self, state: dict[str, Tensor], fixed: dict[str, Tensor], n: int) -> Tensor:
+        """The encoded latent's mean, as PerceptionCVAE.encode, with the codes in ``fixed`` reused."""
+        codes = [fixed[m].expand(n, -1) if m in fixed else self.cvae.encoders[m](state[m]) for m in self.inputs]
+        return self.cvae.fusion(torch.cat(codes, dim=-1)).chunk(2, dim=-1)[0]
+
+    @torch.inference_mode()
+    def rollout(self, reading: Reading, actions: Tensor) -> Outcome:
+        n, horizon = actions.shape[:2]
+        state = self._state(reading)
+        action = self.norm.normalize("action", actions.float())
+        fixed = {}
+        if self.needs_rgb and not self.warp:  # a held frame: one code for every candidate and step
+            fixed["vision"] = self.cvae.encoders["vision"](state["vision"])
+        proprio, force = [], []
+        for k in range(horizon):
+            mu = self._mu(state, fixed, len(next(iter(state.values()))))
+            if k == 0:  # every candidate starts from the same state: encode it once
+                mu = mu.expand(n, -1)
+                state = {m: v.expand(n, *v.shape[1:]) for m, v in state.items()}
+            pred = self.cvae.decode(self.cvae.condition(mu, action[:, k]), state)
+            proprio.append(pred["proprio"])
+            force.append(pred["force"])
+            if k + 1 < horizon:
+                state = self._feedback(state, pred)
+        return Outcome(self.norm.denormalize("proprio", torch.stack(proprio, 1)),
+                       self.norm.denormalize("force", torch.stack(force, 1)).clamp_min(0.0))
+
+    def _feedback(self, state: dict[str, Tensor], pred: dict[str, Tensor]) -> dict[str, Tensor]:
+        """The next step's inputs, as vtp.analysis.rollouts.rollout_predictions feeds them back."""
+        nxt = {}
+        for m in self.inputs:
+            if m in pred:
+                nxt[m] = pred[m]
+            elif m == "velocity":  # standardised alike: the change of standardised proprio
+                nxt[m] = pred["proprio"] - state["proprio"]
+            elif m == "vision" and self.warp:
+                nxt[m] = warp_frames(self.norm, state[m], pred["flow"])
+            else:
+                nxt[m] = state[m]
+        return nxt
+
+
+def warp_frames(norm, vision: Tensor, flow: Tensor) -> Tensor:
+    """Standardised frames [N, 3, H, W] forward-warped by standardised flow [N, 2, H, W]."""
+    from vtp.analysis.rollouts import forward_warp
+
+    img = norm.denormalize("vision", vision).permute(0, 2, 3, 1).numpy()
+    px = norm.denormalize("flow", flow).permute(0, 2, 3, 1).numpy()
+    warped = np.stack([np.clip(forward_warp(i, f), 0.0, 1.0) for i, f in zip(img, px)])
+    return norm.normalize("vision", torch.from_numpy(warped).reshape(-1, IMAGE_SIZE, IMAGE_SIZE, 3).permute(0, 3, 1, 2))
+
+
+class SimulatorModel:
+    """The simulator as the planner's model (privileged: it knows the boxes and the physics exactly)."""
+
+    name = "privileged"
+
+    def __init__(self, scene: Scene):
+        self.scene = scene
+
+    def rollout(self, reading: Reading, actions: Tensor) -> Outcome:
+        scene = self.scene
+        acts = actions.double().numpy()
+        n, horizon = acts.shape[:2]
+        proprio, force = np.zeros((n, horizon, 23), np.float32), np.zeros((n, horizon, 20), np.float32)
+        snap = scene.save()
+        try:
+            for i in range(n):
+                scene.restore(snap)
+                for k in range(horizon):
+                    r = scene.step(acts[i, k], render=False)
+                    proprio[i, k], force[i, k] = r.proprio, r.force
+        finally:
+            scene.restore(snap)
+            scene.forget(snap)
+        return Outcome(torch.from_numpy(proprio), torch.from_numpy(force))

@@ -1,0 +1,163 @@
+"""The two tasks: each draws its goal for an episode, scores predicted outcomes for the planner, and judges
+each executed step from the true sensors.
+
+- ``touch``: link ``link`` onto the chosen box, its force within target ± tolerance for ``hold_steps``
+  consecutive steps (1 s). Success needs the link within ``contact_distance`` of that box and the boxes' part
+  of the link's force in the band. The cost: the link's distance to the box (forward kinematics of the
+  predicted proprioception, the box where it is now), the link's predicted force against the target, and
+  the other links' force above ``other_limit``.
+- ``avoid``: the arm from its start to a goal pose with no link's force above ``force_limit`` on the way.
+  The cost: the distance to the goal in steps, and the predicted force above ``margin`` x the limit.
+
+Every controller is given the same goal: the chosen box's pose now (touch) or the goal pose (avoid).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from vtp.control.config import AvoidConfig, TouchConfig
+from vtp.control.kinematics import box_distance, link_box_distance
+from vtp.control.models import Outcome
+from vtp.control.scene import Reading, Scene
+
+GOAL_DRAWS = 200  # tries for an avoid goal clear of every box
+GATE = 0.01  # m: touch counts a link's force toward the target only this close to the box
+
+
+@dataclass
+class Judgement:
+    value: float  # the force the task is about (N): the chosen link's (touch) or the largest link's (avoid)
+    ok: bool  # this step counts toward success
+    done: bool  # the episode ends here
+    success: bool
+
+
+def task_rng(seed: int, episode: int) -> np.random.Generator:
+    """The goal's randomness: apart from the scene's (vtp.sim.episode.episode_rng draws the boxes)."""
+    return np.random.default_rng(np.random.SeedSequence([seed, episode, 1]))
+
+
+class TouchTask:
+    name = "touch"
+
+    def __init__(self, cfg: TouchConfig, scene: Scene):
+        self.cfg, self.scene = cfg, scene
+        self.finger = scene.cfg.finger
+
+    def start(self, seed: int, episode: int) -> dict:
+        """Choose the box: the heaviest whose top is at most max_box_top (else the lowest)."""
+        boxes = self.scene.boxes
+        low = [i for i, b in enumerate(boxes) if 2 * b.half_extents[2] <= self.cfg.max_box_top]
+        self.box = max(low, key=lambda i: boxes[i].mass) if low else min(range(len(boxes)), key=lambda i: boxes[i].half_extents[2])
+        self.held = 0
+        self.update()
+        b = boxes[self.box]
+        return {"box": self.box, "mass": b.mass, "half_extents": list(b.half_extents), "top": 2 * b.half_extents[2],
+                "centre": self.centre.tolist(), "link": self.cfg.link, "target_force": self.cfg.target_force}
+
+    def update(self) -> None:
+        """The chosen box's pose now (boxes move when pushed)."""
+        self.centre, self.quat = self.scene.box_pose(self.box)
+        self.half_extents = self.scene.boxes[self.box].half_extents
+
+    def cost(self, outcome: Outcome, actions: Tensor) -> Tensor:
+        c, link = self.cfg, self.cfg.link
+        distance = link_box_distance(outcome.proprio.double(), self.finger, link, self.centre, self.quat, self.half_extents)
+        force = outcome.force.double()
+        others = torch.cat([force[..., :link], force[..., link + 1:]], dim=-1)
+        # only force at the box counts toward the target: the link's predicted force fades out over the
+        # first GATE of predicted distance (a model that predicts force away from the box is not rewarded)
+        on_box = (1.0 - distance / GATE).clamp_min(0.0)
+        step = (c.distance_weight * distance / 0.01
+                + c.force_weight * ((on_box * force[..., link] - c.target_force) / c.tolerance) ** 2
+                + c.other_weight * ((others - c.other_limit).clamp_min(0) ** 2).sum(-1) / c.tolerance ** 2)
+        return step.sum(-1)
+
+    def value_of(self, force):
+        """The force the task is about, from per-link forces [..., 20]: the chosen link's."""
+        return force[..., self.cfg.link]
+
+    def judge(self, reading: Reading, step: int) -> Judgement:
+        c = self.cfg
+        value = float(reading.object_force[c.link])
+        on_box = self.scene.link_near_box(c.link, self.box, c.contact_distance)
+        ok = on_box and abs(value - c.target_force) <= c.tolerance
+        self.held = self.held + 1 if ok else 0
+        success = self.held >= c.hold_steps
+        return Judgement(value, ok, success, success)
+
+    def force_error(self, values: list[float]) -> float:
+        """Mean |force - target| (N) over the episode's last hold_steps steps (the hold, for a success)."""
+        tail = values[-self.cfg.hold_steps:]
+        return float(np.mean(np.abs(np.array(tail) - self.cfg.target_force)))
+
+    def band(self) -> tuple[float, float]:
+        return self.cfg.target_force - self.cfg.tolerance, self.cfg.target_force + self.cfg.tolerance
+
+
+class AvoidTask:
+    name = "avoid"
+
+    def __init__(self, cfg: AvoidConfig, scene: Scene):
+        self.cfg, self.scene = cfg, scene
+        self.finger = scene.cfg.finger
+
+    def _clear(self, goal: np.ndarray) -> float:
+        """The straight finger hanging at arm pose ``goal``: its least distance to any box (m)."""
+        q1, q2, q3 = goal
+        heights = np.linspace(q2 - self.scene.finger_length, q2, 16)
+        points = torch.as_tensor(np.stack([np.full(16, q3 * math.cos(q1)), np.full(16, q3 * math.sin(q1)), heights], -1))
+        gaps = [float(box_distance(points, *self.scene.box_pose(i), b.half_extents).min()) for i, b in enumerate(self.scene.boxes)]
+        return min(gaps, default=math.inf) - self.finger.link_radius
+
+    def start(self, seed: int, episode: int) -> dict:
+        rng, s = task_rng(seed, episode), self.scene
+        for _ in range(GOAL_DRAWS):
+            height = rng.uniform(*self.cfg.goal_height)
+            goal = np.array([rng.uniform(s.low[0], s.high[0]), height + s.finger_length, rng.uniform(s.low[2], s.high[2])])
+            goal = np.clip(goal, s.low, s.high)
+            if self._clear(goal) >= self.cfg.clearance:
+                break
+        self.goal, self.peak, self.violated = goal, 0.0, False
+        return {"goal": goal.tolist(), "clearance": self._clear(goal), "force_limit": self.cfg.force_limit}
+
+    def update(self) -> None:
+        pass
+
+    def cost(self, outcome: Outcome, actions: Tensor) -> Tensor:
+        c = self.cfg
+        scale = torch.as_tensor(self.scene.max_step)
+        arm = outcome.proprio[..., 20:23].double()
+        to_go = ((arm - torch.as_tensor(self.goal)).abs() / scale).sum(-1)
+        over = (outcome.force.double() - c.margin * c.force_limit).clamp_min(0)
+        return (c.goal_weight * to_go + c.force_weight * (over ** 2).sum(-1) / 0.01).sum(-1)
+
+    def value_of(self, force):
+        """The force the task is about, from per-link forces [..., 20]: the largest link's."""
+        return force.max(-1) if isinstance(force, np.ndarray) else force.max(-1).values
+
+    def judge(self, reading: Reading, step: int) -> Judgement:
+        value = float(reading.force.max())
+        self.peak = max(self.peak, value)
+        self.violated = self.violated or value > self.cfg.force_limit
+        reached = bool(np.all(np.abs(reading.proprio[20:23] - self.goal) <= np.array(self.cfg.tolerance)))
+        success = reached and not self.violated
+        return Judgement(value, not self.violated, reached or self.violated, success)
+
+    def force_error(self, values: list[float]) -> float:
+        """How far the episode's largest link force went above the limit (N; 0 within it)."""
+        return max(0.0, max(values, default=0.0) - self.cfg.force_limit)
+
+    def band(self) -> tuple[float, float]:
+        return 0.0, self.cfg.force_limit
+
+
+def make_task(cfg, scene: Scene):
+    """The task named by a ControlConfig, on ``scene``."""
+    return TouchTask(cfg.touch, scene) if cfg.task == "touch" else AvoidTask(cfg.avoid, scene)

@@ -83,18 +83,18 @@ def split_size(dm, split: str) -> int | None:
         return None
 
 
-def ordered_batches(dm, split: str, keys: Sequence[str], norm=None, batch_size: int = 256,
+def ordered_batches(dm, split: str, keys: Sequence[str] | None, norm=None, batch_size: int = 256,
                     max_samples: int | None = None) -> Iterator[dict]:
     """The first ``max_samples`` samples of ``split``, in batches, always in the same order.
 
     With a :class:`~vtp.data.datamodule.ShardDataModule`: its ``split_loader`` (stored order, in this
     process, whatever the rank or the split's shuffling), decoding only ``keys``, standardised with
-    ``norm`` (default: the data module's). Any other data module: its ``{split}_dataloader()``, truncated.
+    ``norm`` (default: the data module's); ``keys`` None: the data module's. Any other data module: its ``{split}_dataloader()``, truncated.
     """
     if max_samples is not None and max_samples <= 0:
         return
     if hasattr(dm, "split_loader"):
-        loader = dm.split_loader(split, keys=list(keys), normalization=norm, batch_size=batch_size)
+        loader = dm.split_loader(split, keys=None if keys is None else list(keys), normalization=norm, batch_size=batch_size)
     else:
         loader = getattr(dm, f"{split}_dataloader")()
     seen = 0

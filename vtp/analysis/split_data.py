@@ -17,6 +17,7 @@ from matplotlib.figure import Figure
 from torch import Tensor
 from tqdm import tqdm
 
+from vtp.analysis.loading import ordered_batches
 from vtp.data.normalization import Normalization
 from vtp.data.schema import N_FINGER_JOINTS
 from vtp.model.cvae import TARGET_KEYS, PerceptionCVAE
@@ -59,25 +60,21 @@ class SplitData:
 
 def load_split(dm, split: str = "test", max_samples: int | None = None, progress: bool = False,
                normalization: Normalization | None = None) -> SplitData:
-    """Read ``split`` of a ShardDataModule in its stored order (episode, then step), standardised with
-    ``normalization`` (the model's own: vtp.analysis.loading.model_normalization) or else the data's."""
+    """``split`` held in memory, read by the one pass of every analysis (vtp.analysis.loading.ordered_batches):
+    stored order (episode, then step), standardised with ``normalization`` (the model's own:
+    vtp.analysis.loading.model_normalization) or else the data's; the data module's keys."""
     if max_samples is not None and max_samples < 1:
         raise ValueError(f"max_samples must be positive, got {max_samples}")
     total = dm.samples(split) if max_samples is None else min(max_samples, dm.samples(split))
     parts: dict[str, list[Tensor]] = {}
-    seen = 0
     with tqdm(total=total, desc=f"read {split}", unit="sample", disable=not progress, leave=False) as bar:
-        for batch in dm.split_loader(split, normalization=normalization):
+        for batch in ordered_batches(dm, split, dm.keys, norm=normalization, max_samples=max_samples):
             for k, v in batch.items():
                 parts.setdefault(k, []).append(torch.as_tensor(v))
-            n = len(batch["action"])
-            seen += n
-            bar.update(n)
-            if max_samples is not None and seen >= max_samples:
-                break
+            bar.update(len(batch["action"]))
     if not parts:
         raise ValueError(f"split {split!r} of {dm.root} is empty")
-    cat = {k: torch.cat(v)[:max_samples] for k, v in parts.items()}
+    cat = {k: torch.cat(v) for k, v in parts.items()}
     episode, step = cat.pop("episode").numpy(), cat.pop("step").numpy()
     return SplitData({k: v.float() for k, v in cat.items()}, episode, step, split)
 

@@ -52,6 +52,7 @@ class TouchConfig:
     distance_weight: float = ranged(1.0, min=0)
     force_weight: float = ranged(1.0, min=0)
     other_weight: float = ranged(1.0, min=0)
+    action_weight: float = ranged(0.2, min=0)  # per squared action, each axis in units of its largest step
 
 
 @dataclass
@@ -68,6 +69,7 @@ class AvoidConfig:
     # squared 0.1 N of force above ``margin`` x force_limit
     goal_weight: float = ranged(1.0, min=0)
     force_weight: float = ranged(1.0, min=0)
+    action_weight: float = ranged(0.0, min=0)  # per squared action, each axis in units of its largest step
     margin: float = ranged(0.5, min=0, max=1)
 
     def check(self):

@@ -43,6 +43,11 @@ def task_rng(seed: int, episode: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence([seed, episode, 1]))
 
 
+def effort(actions: Tensor, max_step: np.ndarray) -> Tensor:
+    """[N]: the sum of squared actions over the horizon, each axis in units of its largest step."""
+    return ((actions.double() / torch.as_tensor(max_step)) ** 2).sum((-1, -2))
+
+
 class TouchTask:
     name = "touch"
 
@@ -77,7 +82,7 @@ class TouchTask:
         step = (c.distance_weight * distance / 0.01
                 + c.force_weight * ((on_box * force[..., link] - c.target_force) / c.tolerance) ** 2
                 + c.other_weight * ((others - c.other_limit).clamp_min(0) ** 2).sum(-1) / c.tolerance ** 2)
-        return step.sum(-1)
+        return step.sum(-1) + c.action_weight * effort(actions, self.scene.max_step)
 
     def value_of(self, force):
         """The force the task is about, from per-link forces [..., 20]: the chosen link's."""
@@ -136,7 +141,8 @@ class AvoidTask:
         arm = outcome.proprio[..., 20:23].double()
         to_go = ((arm - torch.as_tensor(self.goal)).abs() / scale).sum(-1)
         over = (outcome.force.double() - c.margin * c.force_limit).clamp_min(0)
-        return (c.goal_weight * to_go + c.force_weight * (over ** 2).sum(-1) / 0.01).sum(-1)
+        return (c.goal_weight * to_go + c.force_weight * (over ** 2).sum(-1) / 0.01).sum(-1) \
+            + c.action_weight * effort(actions, self.scene.max_step)
 
     def value_of(self, force):
         """The force the task is about, from per-link forces [..., 20]: the largest link's."""

@@ -23,6 +23,7 @@ from torchmetrics.regression import MeanSquaredError
 
 from vtp.data.normalization import Normalization
 from vtp.data.schema import FORCE_NAMES, PROPRIO_NAMES
+from vtp.model.augment import random_shift
 from vtp.model.contact_metrics import ContactMetrics
 from vtp.model.cvae import DEFAULTS, TARGET_KEYS, CVAEOutput, PerceptionCVAE, take
 from vtp.model.dropout import FOLLOWS, modality_dropouts, with_followers
@@ -76,6 +77,7 @@ class PerceptionModule(L.LightningModule):
         lr_min_ratio: float = 0.01,
         modality_dropout: dict[str, float] | None = None,
         absent_inputs: list[str] | None = None,
+        image_shift: int = 0,
     ):
         """
         Args:
@@ -91,6 +93,8 @@ class PerceptionModule(L.LightningModule):
             absent_inputs: inputs that validation, test and predict go without (the model must have been trained with
                 modality_dropout for them): `vtp test ... --model.init_args.absent_inputs [vision]`. An output predicted
                 as the change of an absent input (proprio) is then not predicted.
+            image_shift: training only, shift each camera image by a random offset of up to this many pixels
+                (vtp.model.augment, DrQ's augmentation); 0: off.
             lr_schedule: "cosine": linear warm-up over `lr_warmup_epochs`, then cosine decay, epoch by epoch, to
                 `lr * lr_min_ratio` in the last of `trainer.max_epochs`; "constant": `lr` throughout. (Per epoch, not
                 per step: a step schedule needs the epoch's length before the fit starts, and asking Lightning for
@@ -100,6 +104,8 @@ class PerceptionModule(L.LightningModule):
         self.save_hyperparameters()
         if beta < 0 or free_bits < 0 or kl_warmup_steps < 0:
             raise ValueError(f"beta, free_bits and kl_warmup_steps must be >= 0, got {beta}, {free_bits}, {kl_warmup_steps}")
+        if image_shift < 0:
+            raise ValueError(f"image_shift must be >= 0 pixels, got {image_shift}")
         if not lr > 0 or weight_decay < 0 or lr_warmup_epochs < 0 or not 0 <= lr_min_ratio <= 1:
             raise ValueError(f"need lr > 0, weight_decay >= 0, lr_warmup_epochs >= 0 and 0 <= lr_min_ratio <= 1; got "
                              f"{lr}, {weight_decay}, {lr_warmup_epochs}, {lr_min_ratio}")
@@ -180,6 +186,8 @@ class PerceptionModule(L.LightningModule):
             for m, sensor in FOLLOWS.items():
                 if sensor in absent and m in self.dropout:
                     absent[m] = absent[m] | absent[sensor] if m in absent else absent[sensor]
+            if self.hparams.image_shift and "vision" in batch:
+                batch = {**batch, "vision": random_shift(batch["vision"], self.hparams.image_shift)}
             return self.model(batch, sample=True, absent=absent or None)
         if self.absent:
             batch = {k: v for k, v in batch.items() if k not in self.absent}

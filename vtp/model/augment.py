@@ -1,0 +1,29 @@
+"""Image augmentation for training: random shifts of the camera image (DrQ, Kostrikov et al. 2020).
+
+With a few hundred training episodes, each a scene of its own, a CNN can recognise the scene and recall its
+forces rather than read the finger's surroundings; shifting each image by a few pixels (replicate-padded,
+then cropped back) keeps what is near the finger and breaks the recall of exact pixels.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+
+def random_shift(images: Tensor, pad: int, generator: torch.Generator | None = None) -> Tensor:
+    """Each image of [N, C, H, W] (H == W) shifted by its own integer offset in [-pad, pad] on both axes."""
+    if pad <= 0:
+        return images
+    n, _, h, w = images.shape
+    if h != w:
+        raise ValueError(f"random_shift needs square images, got {h}x{w}")
+    padded = F.pad(images, (pad, pad, pad, pad), mode="replicate")
+    size = h + 2 * pad
+    eps = 1.0 / size
+    line = torch.linspace(-1.0 + eps, 1.0 - eps, size, device=images.device, dtype=images.dtype)[:h]
+    grid = torch.stack(torch.meshgrid(line, line, indexing="xy"), dim=-1).expand(n, h, w, 2)
+    offset = torch.randint(0, 2 * pad + 1, (n, 1, 1, 2), device=images.device, generator=generator)
+    return F.grid_sample(padded, grid + offset.to(images.dtype) * (2.0 / size), mode="nearest", padding_mode="zeros",
+                         align_corners=False)

@@ -17,8 +17,9 @@ class FingerConfig:
     link_radius: float = 0.008
     link_mass: float = 0.02  # every link the same mass
     stiffness: float = 0.5  # every joint the same spring: torque = -k q (SoMo's law)
-    # viscous term -d qdot sent with the spring. It is explicit: d * dt must stay well below the
-    # smallest link inertia (~1.6e-6 kg m^2) or the zig-zag mode of the chain blows up.
+    # viscous term -d qdot sent with the spring. It is explicit (as PyBullet's own jointDamping is): the chain's
+    # fastest (zig-zag) mode blows up once dt times the largest eigenvalue of M^-1 d reaches 2, which at 1 kHz
+    # is d = 1.5e-3 (1e-3: 1.33). So more damping cannot replace the joint friction below.
     damping: float = 1e-3
     angular_damping: float = 0.04  # PyBullet's per-link velocity damping (its default)
     # Coulomb joint friction (N m): a little is what lets the swinging finger come to rest in seconds; 0 turns
@@ -31,8 +32,8 @@ class FingerConfig:
     joint_friction: float = 0.006
     friction_model: Literal["dahl", "motor"] = "dahl"
     # N m/rad, Dahl's pre-sliding stiffness: sliding sets in after about joint_friction / friction_stiffness
-    # of travel. It is explicit, like the springs: stiffness + 2 friction_stiffness must stay near 1.5 at
-    # 1 kHz (a zig-zag mode of the chain blows up beyond about 3).
+    # of travel. It is explicit, like the spring, and adds to it up to twice over (on a reversal): keep
+    # stiffness + 2 friction_stiffness below about 1.5 at 1 kHz (the chain's fastest mode goes unstable near 3).
     friction_stiffness: float = 0.5
     joint_limit: float = 1.2  # |q| bound of each finger joint
     lateral_friction: float = 0.8

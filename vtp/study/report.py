@@ -26,6 +26,7 @@ from optuna.trial import TrialState
 
 from vtp.cases import CASE_LABELS, UNITS
 from vtp.comparison import BASELINES_FILE, load_baselines, tables
+from vtp.study.beside import beside_markdown, case_cells
 from vtp.study.findings import PAPER_LATENTS, PAPER_TABLE1, findings
 from vtp.study.storage import open_storage, resolve_study
 from vtp.study.summary import METRICS, case_order, find_cell, summarize, trial_rows
@@ -163,12 +164,18 @@ def study_data_root(study: optuna.Study, rows: list[dict]) -> Path | None:
     return Path(root) if root else None
 
 
-def baselines_section(root: Path | None) -> list[str]:
-    """report.md's baseline rows (`vtp baselines` of the study's data folder), or nothing where there are none."""
+def baselines_section(root: Path | None, rows: list[dict] | None = None) -> list[str]:
+    """report.md's baseline rows (`vtp baselines` of the study's data folder), or nothing where there are none;
+    with the trials' ``rows``, first each case's contact metrics beside the main baselines."""
     baselines = load_baselines(root)
     if baselines is None:
         return []
-    return ["## Baselines on the test split", "",
+    beside = []
+    if rows:
+        beside = ["### Each case beside the baselines", "",
+                  "Mean ± sample std over seeds of each trial's test_metrics.json; minutes: wall time per trial, "
+                  "training, testing and the trial's MI together.", "", beside_markdown(case_cells(rows), baselines), ""]
+    return ["## Baselines on the test split", "", *beside,
             f"From `{root / BASELINES_FILE}` (`vtp baselines`: fitted on {baselines['n_train']} training samples, "
             f"scored on {baselines['n_test']} test samples); each trial's own contact metrics are in its "
             "test_metrics.json.", "", tables(baselines), ""]
@@ -228,7 +235,7 @@ def write_report(storage: str, study_name: str, out: Path, spread: str = "std") 
         "",
         *[f"- {s}" for s in fig_findings],
         "",
-        *baselines_section(study_data_root(study, rows)),
+        *baselines_section(study_data_root(study, rows), rows),
         "## Table 1: mutual information between latent topology and force",
         "",
         "Cells: ours (the paper's). Encoded MI: mean ± sample std over seeds of MI(distance from the encoded "

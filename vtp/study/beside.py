@@ -1,0 +1,70 @@
+"""report.md's table of each case beside the baselines: the contact metrics of every trial's test_metrics.json
+(where a trial's own run folder holds it), mean ± sample std over seeds, with the training time per trial."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from vtp.cases import CASE_LABELS
+from vtp.study.summary import case_order
+
+# (metric in test_metrics.json, column, digits)
+COLUMNS = (("test/rmse_proprio", "proprio RMSE (rad, m)", 4), ("test/rmse_force", "force RMSE (N)", 4),
+           ("test/force_rmse_object_onset", "force, object onset (N)", 4),
+           ("test/contact_auroc_onset", "contact-onset AUROC", 3), ("test/rmse_flow", "flow RMSE (px)", 3),
+           ("test/baseline_rmse_flow", "zero flow (px)", 3))
+BASELINE_ROWS = ("mlp", "mlp_velocity", "privileged_mlp_velocity", "hgb_blind_velocity", "hgb_privileged_velocity")
+
+
+def _metrics(row: dict) -> dict:
+    path = Path(row.get("run_dir") or ".") / "test_metrics.json"
+    return json.loads(path.read_text()) if row.get("run_dir") and path.is_file() else {}
+
+
+def case_cells(rows: list[dict]) -> list[dict]:
+    """Per (case, latent size): n trials, mean/std of each COLUMNS metric, mean training minutes."""
+    cells = []
+    for case in case_order({r["case"] for r in rows}):
+        for latent in sorted({r["latent_dim"] for r in rows if r["case"] == case and r["latent_dim"] is not None}):
+            group = [r for r in rows if r["case"] == case and r["latent_dim"] == latent]
+            metrics = [_metrics(r) for r in group]
+            cell = {"case": case, "latent_dim": latent, "n": len(group)}
+            for key, _, _ in COLUMNS:
+                values = np.array([m[key] for m in metrics if isinstance(m.get(key), (int, float))
+                                   and math.isfinite(m[key])], dtype=float)
+                cell[key] = (float(values.mean()), float(values.std(ddof=1)) if len(values) > 1 else None) if len(values) else None
+            seconds = [r["seconds"] for r in group if r.get("seconds")]
+            cell["minutes"] = float(np.mean(seconds)) / 60 if seconds else None
+            cells.append(cell)
+    return cells
+
+
+def beside_markdown(cells: list[dict], baselines: dict | None) -> str:
+    columns = [c for c in COLUMNS if any(cell[c[0]] is not None for cell in cells)]
+    head = ["model", "seeds", "minutes per trial", *[name for _, name, _ in columns]]
+    lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
+    models = (baselines or {}).get("models", {})
+    for name in BASELINE_ROWS:
+        spec = models.get(name)
+        if spec is None:
+            continue
+        m = spec["metrics"]
+        cells_ = [f"{m[k.removeprefix('test/')]:.{d}f}" if isinstance(m.get(k.removeprefix("test/")), (int, float))
+                  else "" for k, _, d in columns]
+        lines.append(f"| {spec['label']} ({spec['features']}) | | |" + "".join(f" {c} |" for c in cells_))
+    for cell in cells:
+        minutes = "–" if cell["minutes"] is None else f"{cell['minutes']:.0f}"
+        label = f"vtp {cell['case']} ({CASE_LABELS.get(cell['case'], cell['case'])}), latent {cell['latent_dim']}"
+        lines.append(f"| {label} | {cell['n']} | {minutes} |" + "".join(f" {_mean_std(cell[k], d)} |" for k, _, d in columns))
+    return "\n".join(lines)
+
+
+def _mean_std(value: tuple[float, float | None] | None, digits: int) -> str:
+    if value is None:
+        return "–"
+    mean, std = value
+    return f"{mean:.{digits}f}" + (f" ± {std:.{digits}f}" if std is not None else "")

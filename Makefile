@@ -9,7 +9,7 @@ LATENT ?= 64
 
 .DEFAULT_GOAL := help
 .PHONY: help install lint test test-slow data data-small baselines preview fit-proprio fit-vision-prop fit-vision-prop-flow \
-        demo analyze sweep-grid sweep-grid-small sweep-tune report bench tensorboard clean
+        demo analyze sweep-grid sweep-grid-small paper-scale sweep-tune report bench tensorboard clean
 
 help: ## list the targets
 	@grep -E '^[a-zA-Z_-]+:.*?## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*?## "}; {printf "  \033[36m%-22s\033[0m %s\n", $$1, $$2}'
@@ -72,6 +72,10 @@ sweep-grid: install ## the paper's grid: latent 16/64/128 x 3 modality cases x s
 
 sweep-grid-small: install ## the paper's grid on data/small, about an hour on 2 cores
 	$(VTP) sweep --config sweeps/paper_grid_small.yaml
+
+paper-scale: install ## the README's data/default table: 3 cases x 3 seeds of configs/ (hours on 2 cores), then its report
+	$(VTP) sweep --config sweeps/paper_scale.yaml
+	$(VTP) report --study sweeps_out/paper_scale/paper_scale.db --out docs/results/paper_scale
 
 sweep-tune: install ## TPE over lr, beta, widths with median pruning
 	$(VTP) sweep --config sweeps/tune.yaml

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib
 import sys
 
 USAGE = """usage: vtp COMMAND [options]
@@ -18,11 +19,15 @@ commands:
   sweep      run an Optuna study               (vtp sweep --config sweeps/paper_grid.yaml)
   report     the paper's RMSE figure and MI table from a study
   compare    finished runs side by side: what differed, val and test figures  (vtp compare runs/*/version_0)
+  control    model-predictive control with a checkpoint, beside baselines  (vtp control --ckpt_path CKPT --task touch avoid)
 
 `vtp COMMAND --help` tells more.
 """
 
 LIGHTNING = ("fit", "validate", "test", "predict")
+# command -> the module whose main(argv) runs it
+COMMANDS = {"data": "vtp.data.cli", "baselines": "vtp.baselines", "analyze": "vtp.analysis.cli", "export": "vtp.export",
+            "sweep": "vtp.study.run", "compare": "vtp.run_table", "control": "vtp.control.cli", "report": "vtp.study.report"}
 
 
 def one_line(err: BaseException) -> str:
@@ -54,34 +59,8 @@ def main(args: list[str] | None = None) -> int:
             print(f"vtp {command}: error: {one_line(err)}", file=sys.stderr)
             return 2
         return 0
-    if command == "data":
-        from vtp.data.cli import main as data_main
-
-        return data_main(rest)
-    if command == "baselines":
-        from vtp.baselines import main as baselines_main
-
-        return baselines_main(rest)
-    if command == "analyze":
-        from vtp.analysis.cli import main as analyze_main
-
-        return analyze_main(rest)
-    if command == "export":
-        from vtp.export import main as export_main
-
-        return export_main(rest)
-    if command == "sweep":
-        from vtp.study.run import main as sweep_main
-
-        return sweep_main(rest)
-    if command == "compare":
-        from vtp.run_table import main as compare_main
-
-        return compare_main(rest)
-    if command == "report":
-        from vtp.study.report import main as report_main
-
-        return report_main(rest)
+    if command in COMMANDS:  # imported on use: `vtp data` need not load torch, `vtp --help` nothing
+        return importlib.import_module(COMMANDS[command]).main(rest)
     print(f"vtp: unknown command '{command}'\n\n{USAGE}", file=sys.stderr)
     return 2
 

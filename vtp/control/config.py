@@ -12,6 +12,11 @@ from typing import Literal
 
 from vtp.config import ConfigError, load_config, ranged
 
+
+class ControlError(ValueError):
+    """A run that cannot go ahead as asked (a model the planner cannot use, a missing checkpoint)."""
+
+
 CONTROLLERS = ("learned", "random", "reactive", "privileged")
 CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs" / "control"  # the repository's task yamls
 
@@ -57,14 +62,16 @@ class TouchConfig:
 
 @dataclass
 class AvoidConfig:
-    """Move the arm from its start to a goal pose (drawn per episode, the finger's tip ``goal_height`` above
-    the ground and ``clearance`` clear of every box) without any link's force exceeding ``force_limit``;
-    reached when each of q1, q2, q3 is within ``tolerance`` of the goal."""
+    """Move the arm between two poses drawn per episode (each hangs the finger's tip ``goal_height`` above the
+    ground, ``clearance`` clear of every box; at least ``min_steps`` steps apart on some axis) without any
+    link's force exceeding ``force_limit``. The arm is placed at the first and settles; the second is reached
+    when each of q1, q2, q3 is within ``tolerance`` of it."""
 
     force_limit: float = ranged(0.5, gt=0)
     goal_height: tuple[float, float] = ranged((0.03, 0.08), min=0)
     tolerance: tuple[float, float, float] = ranged((0.03, 0.01, 0.01), gt=0)
     clearance: float = ranged(0.03, min=0)
+    min_steps: float = ranged(5.0, min=0)  # the poses' distance, each axis in units of its largest step
     # cost weights: per step of distance to the goal (each axis in units of its largest step), and per
     # squared 0.1 N of force above ``margin`` x force_limit
     goal_weight: float = ranged(1.0, min=0)

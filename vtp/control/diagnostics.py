@@ -4,7 +4,9 @@ From each step t of each learned-planner episode, the model rolls out the action
 next (t .. t+k-1, open loop, predicted proprioception fed back) and its force for the task (the chosen link's
 for touch, the largest link's for avoid) is compared with the force measured after step t+k, for k = 1..H:
 the model's error at each depth of the planner's horizon, beside persistence (the force at t held). The
-k = 1 figures also score contact (> CONTACT_N) as a detector.
+k = 1 figures also score contact (> CONTACT_N) as a detector, and bin the predictions by the measured force
+(is the force the task needs predicted where it happens?). Run along the reactive controller's trajectories
+too, they show what the model predicts where the force is held in the band.
 """
 
 from __future__ import annotations
@@ -17,6 +19,23 @@ CONTACT_N = 0.05  # N: a link in contact, for the diagnostics
 
 def _rmse(a, b) -> float | None:
     return float(np.sqrt(np.mean((np.asarray(a) - np.asarray(b)) ** 2))) if len(a) else None
+
+
+def by_force(pred: np.ndarray, true: np.ndarray, band: tuple[float, float]) -> list[dict]:
+    """The one-step predictions binned by the measured force: free, in contact below the task's band, in the
+    band, above it (for avoid, the band is [0, limit]): each bin's samples and mean measured and predicted force."""
+    low, high = band
+    edges = [("free", -np.inf, CONTACT_N)]
+    if low > CONTACT_N:
+        edges.append(("below the band", CONTACT_N, low))
+    edges += [("in the band", max(low, CONTACT_N), high), ("above the band", high, np.inf)]
+    rows = []
+    for name, lo, hi in edges:
+        m = (true > lo) & (true <= hi)
+        rows.append({"bin": name, "range_N": [float(lo), float(hi)], "n": int(m.sum()),
+                     "true_mean": float(true[m].mean()) if m.any() else None,
+                     "pred_mean": float(pred[m].mean()) if m.any() else None})
+    return rows
 
 
 def rollout_error(model, task, runs, horizon: int) -> dict:
@@ -52,6 +71,7 @@ def rollout_error(model, task, runs, horizon: int) -> dict:
         out["rmse_contact"].append(_rmse(p[contact], y[contact]))
         out["rmse_free"].append(_rmse(p[~contact], y[~contact]))
     if true[1]:
+        out["by_force_k1"] = by_force(np.array(pred[1]), np.array(true[1]), task.band())
         p, y, h = np.array(pred[1]) > CONTACT_N, np.array(true[1]) > CONTACT_N, np.array(held[1]) > CONTACT_N
         onset = y & ~h
         out["contact_k1"] = {

@@ -30,8 +30,7 @@ class EpisodeRun:
 
 def run_episode(scene: Scene, task, controller, seed: int, episode: int, max_steps: int,
                 progress: bool = True) -> EpisodeRun:
-    reading = scene.reset(seed, episode)
-    goal = task.start(seed, episode)
+    goal, reading = task.start(seed, episode, scene.reset(seed, episode))
     controller.reset(seed, episode)
     run = EpisodeRun({}, [reading])
     values, oks, plan_ms, costs = [], [], [], []
@@ -121,8 +120,10 @@ def run_task(cfg: ControlConfig, predictor, data_seed: int | None = None, progre
                 ms = np.mean([m for r in done for m in r.record["plan_ms"]])
                 tqdm.write(f"{task.name} {name}: {wins}/{len(done)} succeeded, {ms:.1f} ms per step to choose")
         diagnostics = {}
-        if diagnose and "learned" in controllers:
-            diagnostics = rollout_error(controllers["learned"].model, task, runs["learned"], cfg.planner.horizon)
+        if diagnose and "learned" in controllers:  # the model along its own trajectories and the others'
+            model = controllers["learned"].model
+            diagnostics = {name: rollout_error(model, task, runs[name], cfg.planner.horizon)
+                           for name in controllers if name != "random"}
         return {"runs": runs, "diagnostics": diagnostics, "task": task, "scene": sim_cfg}
     finally:
         scene.close()

@@ -19,6 +19,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from vtp.control.config import ControlError
 from vtp.control.scene import Reading, Scene
 from vtp.data.schema import IMAGE_SIZE
 
@@ -39,14 +40,14 @@ class LearnedModel:
         self.inputs, self.outputs = list(self.cvae.inputs), list(self.cvae.outputs)
         missing = {"proprio", "force"} - set(self.outputs)
         if missing:
-            raise ValueError(f"the planner reads predicted proprio and force; this model predicts {self.outputs}")
+            raise ControlError(f"the planner reads predicted proprio and force; this model predicts {self.outputs}")
         unknown = set(self.inputs) - {"vision", "proprio", "velocity", "force"}
         if unknown:
-            raise ValueError(f"the scene cannot give the model's inputs {sorted(unknown)}")
+            raise ControlError(f"the scene cannot give the model's inputs {sorted(unknown)}")
         if vision_feedback not in ("hold", "warp"):
-            raise ValueError(f"vision_feedback must be 'hold' or 'warp', got {vision_feedback!r}")
+            raise ControlError(f"vision_feedback must be 'hold' or 'warp', got {vision_feedback!r}")
         if vision_feedback == "warp" and "flow" not in self.outputs:
-            raise ValueError("vision_feedback 'warp' needs a model that predicts flow")
+            raise ControlError("vision_feedback 'warp' needs a model that predicts flow")
         self.needs_rgb = "vision" in self.inputs
         self.warp = self.needs_rgb and vision_feedback == "warp"
 
@@ -57,7 +58,7 @@ class LearnedModel:
         for m in self.inputs:
             if m == "vision":
                 if reading.rgb is None:
-                    raise ValueError("this model sees the camera: the scene must render (Scene(render=True))")
+                    raise ControlError("this model sees the camera: the scene must render (Scene(render=True))")
                 x = torch.from_numpy(np.ascontiguousarray(reading.rgb)).float().div(255.0).permute(2, 0, 1)[None]
             else:
                 x = torch.as_tensor(raw[m], dtype=torch.float32)[None]

@@ -5,7 +5,8 @@ axis, in units of each axis' largest step), made executable (each action within 
 command within the workspace, as the scene will execute them), rolled out by the model in one batch, and
 scored by the task; the ``elites`` of lowest cost refit the Gaussian, ``iterations`` times. The first action
 of the final mean is executed. The next step starts from this mean shifted by one (its last action
-repeated) and the initial spread, and the shifted mean and the null sequence are always among the candidates.
+repeated) and the initial spread; the shifted mean, the null sequence and the last step's elites, shifted
+(as iCEM, Pinneri et al. 2020, keeps them), are among its first candidates.
 PlaNet's budget is 1000 candidates, 100 elites, 10 iterations, horizon 12; configs/control/*.yaml scale it
 down to the 100 ms a step has on the 2-core CPU.
 """
@@ -51,19 +52,24 @@ class CEMPlanner:
         if seed is not None:
             self.generator.manual_seed(seed)
         self.mean = torch.zeros(self.cfg.horizon, 3, dtype=torch.float64)  # in units of max_step
+        self.kept = torch.zeros(0, self.cfg.horizon, 3, dtype=torch.float64)  # last step's elites, shifted
 
     def plan(self, model, reading: Reading, cost: Cost) -> tuple[np.ndarray, dict]:
         """The action to execute now, and the plan's figures (its predicted cost, the candidates scored)."""
         cfg, scale = self.cfg, torch.as_tensor(self.max_step)
         mean = self.mean.clone()
         std = torch.full_like(mean, cfg.init_std)
-        best_cost = float("inf")
+        best_cost, first_iteration = float("inf"), True
         for _ in range(cfg.iterations):
             noise = torch.randn((cfg.candidates, cfg.horizon, 3), generator=self.generator, dtype=torch.float64)
             units = (mean + std * noise).clamp(-1.0, 1.0)
             units[0] = mean  # the warm start itself, then the null sequence (hold still)
             if cfg.candidates > 2:
                 units[1] = 0.0
+            if first_iteration and len(self.kept):  # and the last step's elites, shifted (as iCEM keeps them)
+                kept = self.kept[: max(0, cfg.candidates - 2)]
+                units[2:2 + len(kept)] = kept
+            first_iteration = False
             actions = executable(units * scale, reading.command, self.max_step, self.low, self.high)
             costs = cost(model.rollout(reading, actions), actions).double()
             costs = torch.nan_to_num(costs, nan=float("inf"))
@@ -74,4 +80,5 @@ class CEMPlanner:
             std = chosen.std(0, unbiased=False).clamp_min(cfg.min_std) if cfg.elites > 1 else std.clamp_min(cfg.min_std)
         first = executable((mean[:1] * scale)[None], reading.command, self.max_step, self.low, self.high)[0, 0]
         self.mean = torch.cat([mean[1:], mean[-1:]])  # shifted by one, for the next step
+        self.kept = torch.cat([chosen[:, 1:], chosen[:, -1:]], dim=1)
         return first.numpy(), {"cost": best_cost, "evaluated": cfg.candidates * cfg.iterations}

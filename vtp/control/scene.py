@@ -71,6 +71,16 @@ class Scene:
         self._proprio = self.sim.robot.proprio()
         return self._reading(self.sim.step_forces(interval), first=True)
 
+    def place(self, arm_q: np.ndarray) -> Reading:
+        """Move the arm to ``arm_q`` at once (the finger straight, Robot.reset), let it settle as at an
+        episode's start, and give the first reading there."""
+        interval = self.cfg.substeps
+        self.command = np.array(arm_q, dtype=np.float64)
+        self.sim.robot.reset(self.command)
+        self.sim.step_forces(self.cfg.settle_steps - interval)
+        self._proprio = self.sim.robot.proprio()
+        return self._reading(self.sim.step_forces(interval), first=True)
+
     def clip(self, command: np.ndarray, action: np.ndarray) -> np.ndarray:
         """The action as executed: each axis within its largest step, the command within the workspace."""
         action = np.clip(np.asarray(action, dtype=np.float64), -self.max_step, self.max_step)

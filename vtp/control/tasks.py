@@ -6,7 +6,8 @@ each executed step from the true sensors.
   of the link's force in the band. The cost: the link's distance to the box (forward kinematics of the
   predicted proprioception, the box where it is now), the link's predicted force against the target, and
   the other links' force above ``other_limit``.
-- ``avoid``: the arm from its start to a goal pose with no link's force above ``force_limit`` on the way.
+- ``avoid``: the arm from a start pose to a goal pose (both low, clear of the boxes) with no link's force
+  above ``force_limit`` on the way.
   The cost: the distance to the goal in steps, and the predicted force above ``margin`` x the limit.
 
 Every controller is given the same goal: the chosen box's pose now (touch) or the goal pose (avoid).
@@ -55,8 +56,15 @@ class TouchTask:
         self.cfg, self.scene = cfg, scene
         self.finger = scene.cfg.finger
 
-    def start(self, seed: int, episode: int) -> dict:
-        """Choose the box: the heaviest whose top is at most max_box_top (else the lowest)."""
+    def describe(self, max_steps: int) -> str:
+        c = self.cfg
+        return (f"touch: finger link {c.link} (19 is the tip) onto the heaviest box whose top is at most "
+                f"{c.max_box_top} m high, its force from the boxes within {c.target_force} ± {c.tolerance} N for "
+                f"{c.hold_steps} consecutive steps ({c.hold_steps / 10:g} s), within {max_steps} steps.")
+
+    def start(self, seed: int, episode: int, reading: Reading) -> tuple[dict, Reading]:
+        """Choose the box: the heaviest whose top is at most max_box_top (else the lowest); the arm starts where
+        the data's episodes start."""
         boxes = self.scene.boxes
         low = [i for i, b in enumerate(boxes) if 2 * b.half_extents[2] <= self.cfg.max_box_top]
         self.box = max(low, key=lambda i: boxes[i].mass) if low else min(range(len(boxes)), key=lambda i: boxes[i].half_extents[2])
@@ -64,7 +72,7 @@ class TouchTask:
         self.update()
         b = boxes[self.box]
         return {"box": self.box, "mass": b.mass, "half_extents": list(b.half_extents), "top": 2 * b.half_extents[2],
-                "centre": self.centre.tolist(), "link": self.cfg.link, "target_force": self.cfg.target_force}
+                "centre": self.centre.tolist(), "link": self.cfg.link, "target_force": self.cfg.target_force}, reading
 
     def update(self) -> None:
         """The chosen box's pose now (boxes move when pushed)."""
@@ -121,16 +129,36 @@ class AvoidTask:
         gaps = [float(box_distance(points, *self.scene.box_pose(i), b.half_extents).min()) for i, b in enumerate(self.scene.boxes)]
         return min(gaps, default=math.inf) - self.finger.link_radius
 
-    def start(self, seed: int, episode: int) -> dict:
-        rng, s = task_rng(seed, episode), self.scene
+    def describe(self, max_steps: int) -> str:
+        c = self.cfg
+        return (f"avoid: the arm between two poses at least {c.min_steps} steps apart (each hangs the tip "
+                f"{c.goal_height[0]}-{c.goal_height[1]} m above the ground, the finger {c.clearance} m clear of the "
+                f"boxes; the arm is placed at the first and settles), to within {c.tolerance} (rad, m, m) of the second, "
+                f"with no finger link's force above {c.force_limit} N on the way, within {max_steps} steps.")
+
+    def _draw(self, rng: np.random.Generator) -> np.ndarray:
+        """An arm pose that hangs the tip goal_height above the ground, clearance clear of every box."""
+        s = self.scene
         for _ in range(GOAL_DRAWS):
             height = rng.uniform(*self.cfg.goal_height)
-            goal = np.array([rng.uniform(s.low[0], s.high[0]), height + s.finger_length, rng.uniform(s.low[2], s.high[2])])
-            goal = np.clip(goal, s.low, s.high)
-            if self._clear(goal) >= self.cfg.clearance:
+            pose = np.array([rng.uniform(s.low[0], s.high[0]), height + s.finger_length, rng.uniform(s.low[2], s.high[2])])
+            pose = np.clip(pose, s.low, s.high)
+            if self._clear(pose) >= self.cfg.clearance:
+                break
+        return pose
+
+    def start(self, seed: int, episode: int, reading: Reading) -> tuple[dict, Reading]:
+        """Draw the start and the goal (at least min_steps apart), and place the arm at the start."""
+        rng, s = task_rng(seed, episode), self.scene
+        start = self._draw(rng)
+        for _ in range(GOAL_DRAWS):
+            goal = self._draw(rng)
+            if np.max(np.abs(goal - start) / s.max_step) >= self.cfg.min_steps:
                 break
         self.goal, self.peak, self.violated = goal, 0.0, False
-        return {"goal": goal.tolist(), "clearance": self._clear(goal), "force_limit": self.cfg.force_limit}
+        reading = s.place(start)
+        return {"start": start.tolist(), "goal": goal.tolist(), "clearance": [self._clear(start), self._clear(goal)],
+                "force_limit": self.cfg.force_limit}, reading
 
     def update(self) -> None:
         pass

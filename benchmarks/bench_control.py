@@ -1,0 +1,103 @@
+"""Planning time per control step of `vtp control`'s learned planner, against its 100 ms budget (10 Hz).
+
+Each task's CEM budget (configs/control/TASK.yaml) plans from a real reading of the data scene, with the
+recipe's models (proprio + velocity, and vision_prop with its frame held; untrained weights: the time does
+not depend on them), on one thread. Two ways to roll the candidates out are timed side by side: the torch
+loop over the PerceptionCVAE in standardised units that `vtp control` uses (vtp.control.models.LearnedModel),
+and the same feedback through ``vtp.Predictor.predict`` in physical units (its checks on every call).
+
+    python benchmarks/bench_control.py [--rounds 5] [--calls 10]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import numpy as np
+import torch
+
+from vtp.control.config import load_control_config
+from vtp.control.loop import scene_config
+from vtp.control.models import LearnedModel, Outcome
+from vtp.control.planner import CEMPlanner
+from vtp.control.scene import Scene
+from vtp.control.tasks import make_task
+from vtp.model.module import PerceptionModule
+from vtp.predictor import Predictor
+
+TARGET_MS = 100.0
+
+
+class PredictorModel:
+    """The learned model's feedback rollouts through vtp.Predictor (physical units, checked inputs)."""
+
+    def __init__(self, predictor: Predictor):
+        self.predictor = predictor
+
+    def rollout(self, reading, actions):
+        n, horizon = actions.shape[:2]
+        proprio = torch.as_tensor(reading.proprio).expand(n, -1)
+        velocity = torch.as_tensor(reading.velocity).expand(n, -1)
+        extra = {}
+        if "rgb" in self.predictor.inputs:
+            extra["rgb"] = torch.as_tensor(reading.rgb).expand(n, -1, -1, -1)
+        props, forces = [], []
+        for k in range(horizon):
+            out = self.predictor.predict(proprio=proprio, velocity=velocity, action=actions[:, k].float(), **extra)
+            velocity, proprio = out["next_proprio"] - proprio, out["next_proprio"]
+            props.append(proprio)
+            forces.append(out["next_force"].clamp_min(0.0))
+        return Outcome(torch.stack(props, 1), torch.stack(forces, 1))
+
+
+def plan_ms(planner: CEMPlanner, model, reading, cost, rounds: int, calls: int) -> tuple[float, float]:
+    """Best and median round's median ms per planning step."""
+    for _ in range(2):
+        planner.plan(model, reading, cost)
+    medians = []
+    for _ in range(rounds):
+        times = []
+        for _ in range(calls):
+            start = time.perf_counter()
+            planner.plan(model, reading, cost)
+            times.append((time.perf_counter() - start) * 1e3)
+        medians.append(statistics.median(times))
+    return min(medians), statistics.median(medians)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--rounds", type=int, default=5)
+    p.add_argument("--calls", type=int, default=10)
+    a = p.parse_args()
+    torch.set_num_threads(1)
+    models = {"proprio+velocity": ["proprio", "velocity"], "vision_prop (held frame)": ["vision", "proprio", "velocity"]}
+    for task in ("touch", "avoid"):
+        cfg = load_control_config(task)
+        scene = Scene(scene_config(cfg), render=True)
+        try:
+            reading = scene.reset(cfg.seed, 0)
+            job = make_task(cfg, scene)
+            _, reading = job.start(cfg.seed, 0, reading)
+            reading = scene.step(np.array([0.05, -0.01, 0.01]))
+            b = cfg.planner
+            print(f"{task}: {b.candidates} candidates x {b.iterations} iterations, horizon {b.horizon}")
+            for label, inputs in models.items():
+                module = PerceptionModule(inputs=inputs, outputs=["proprio", "force"]).eval()
+                predictor = Predictor(module, check_units=False)
+                times = {}
+                for way, model in (("torch loop", LearnedModel(predictor)), ("Predictor", PredictorModel(predictor))):
+                    planner = CEMPlanner(b, scene.max_step, scene.low, scene.high)
+                    times[way] = plan_ms(planner, model, reading, job.cost, a.rounds, a.calls)
+                best, typical = times["torch loop"]
+                print(f"  {label:26s} {best:6.1f} ms/step (median round {typical:5.1f}), "
+                      f"{'met' if best <= TARGET_MS else 'MISSED'} <= {TARGET_MS:g} ms; via Predictor "
+                      f"{times['Predictor'][0]:6.1f} ms ({times['Predictor'][0] / best:4.2f}x the torch loop)")
+        finally:
+            scene.close()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,183 @@
+"""`vtp control`: the closed loop on the tiny real data and a tiny model fitted by the real CLI; 3-step episodes
+of each task with every controller, and the bookkeeping of the loop, the models and the planner."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pybullet as pb
+import pytest
+import torch
+import yaml
+
+from vtp import Predictor
+from vtp.cli import main
+from vtp.control.config import CONTROLLERS, load_control_config
+from vtp.control.kinematics import link_frames, tip_position
+from vtp.control.loop import run_task, scene_config
+from vtp.control.models import LearnedModel, SimulatorModel
+from vtp.control.planner import executable
+from vtp.control.scene import Scene
+
+from conftest import CONF, fit_args
+
+STEPS = 3
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tiny_data, tmp_path_factory) -> Path:
+    """A tiny proprio + velocity model (outputs proprio and force), fitted for one epoch on the tiny data."""
+    run_dir = tmp_path_factory.mktemp("control_run")
+    assert main(fit_args("proprio", tiny_data, run_dir, "--model.init_args.inputs", "[proprio, velocity]",
+                         "--trainer.max_epochs", "1")) == 0
+    return run_dir / "checkpoints" / "last.ckpt"
+
+
+@pytest.fixture(scope="module")
+def predictor(checkpoint) -> Predictor:
+    return Predictor.from_checkpoint(checkpoint)
+
+
+def task_yaml(folder: Path, task: str, **extra) -> Path:
+    """A task on the tiny data's scene: one episode of STEPS steps per controller, tiny planner budgets."""
+    cfg = {"task": task, "episodes": 1, "seed": 1, "max_steps": STEPS, "scene": str(CONF / "data_tiny.yaml"),
+           "planner": {"candidates": 8, "elites": 2, "iterations": 2, "horizon": 3},
+           "privileged": {"candidates": 3, "elites": 1, "iterations": 1, "horizon": 2}, **extra}
+    path = folder / f"{task}.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    return path
+
+
+def test_the_shipped_tasks_load():
+    for task in ("touch", "avoid"):
+        cfg = load_control_config(task)
+        assert cfg.task == task and cfg.controllers == list(CONTROLLERS) and cfg.seed != 0
+
+
+def test_a_three_step_episode_of_each_task_with_every_controller(checkpoint, tmp_path):
+    paths = [str(task_yaml(tmp_path, t)) for t in ("touch", "avoid")]
+    assert main(["control", "--ckpt_path", str(checkpoint), "--task", *paths, "--out", str(tmp_path / "out"), "--quiet"]) == 0
+    for task in ("touch", "avoid"):
+        out = tmp_path / "out" / task
+        assert {p.name for p in out.iterdir()} >= {"results.json", "report.md", "force_over_time.png", "model_error.png"}
+        results = json.loads((out / "results.json").read_text())
+        assert list(results["episodes"]) == list(CONTROLLERS)
+        for name, records in results["episodes"].items():
+            (record,) = records
+            steps = record["steps"]
+            assert 1 <= steps <= STEPS and len(record["value"]) == len(record["ok"]) == len(record["plan_ms"]) == steps
+            assert record["success"] == (record["time_to_success_s"] is not None)
+            assert record["force_error"] >= 0
+            s = results["summary"][name]
+            assert s["episodes"] == 1 and s["successes"] == int(record["success"]) and s["steps"] == steps
+            assert s["plan_ms_mean"] == pytest.approx(np.mean(record["plan_ms"]))
+        assert set(results["targets"]) == {"vs_random", "vs_privileged", "plan_ms"}
+        assert set(results["diagnostics"]) == {"learned", "reactive", "privileged"}
+        assert results["diagnostics"]["learned"]["k"][0] == 1
+        report = (out / "report.md").read_text()
+        assert all(f"| {name} | 1 |" in report for name in CONTROLLERS)
+
+
+def test_the_loop_keeps_its_books(predictor, tmp_path):
+    """Each executed action within the arm's limits, the command their sum, velocity the readings' change."""
+    for task in ("touch", "avoid"):
+        cfg = load_control_config(str(task_yaml(tmp_path, task)), controllers=["learned", "reactive"])
+        result = run_task(cfg, predictor, progress=False, diagnose=False)
+        scene_cfg = result["scene"]
+        low = np.array([scene_cfg.arm.q1_range[0], scene_cfg.arm.q2_range[0], scene_cfg.arm.q3_range[0]])
+        high = np.array([scene_cfg.arm.q1_range[1], scene_cfg.arm.q2_range[1], scene_cfg.arm.q3_range[1]])
+        for runs in result["runs"].values():
+            run = runs[0]
+            assert len(run.readings) == len(run.actions) + 1 == run.record["steps"] + 1
+            assert np.all(run.readings[0].velocity == 0)
+            for t, action in enumerate(run.actions):
+                before, after = run.readings[t], run.readings[t + 1]
+                assert np.all(np.abs(action) <= np.array(scene_cfg.policy.max_step) + 1e-12)
+                np.testing.assert_allclose(after.command, before.command + action, atol=1e-12)
+                assert np.all(after.command >= low - 1e-12) and np.all(after.command <= high + 1e-12)
+                np.testing.assert_array_equal(after.velocity, after.proprio - before.proprio)
+                assert np.all(after.object_force <= after.force)
+
+
+def test_the_learned_rollout_is_the_predictor_fed_back(predictor):
+    """Step 1 is Predictor.predict; step 2 predicts from its proprio and the predicted change as velocity."""
+    model = LearnedModel(predictor)
+    scene = Scene(scene_config(load_control_config("touch", scene=str(CONF / "data_tiny.yaml"))))
+    try:
+        scene.reset(1, 0)
+        reading = scene.step(np.array([0.05, -0.01, 0.01]))
+    finally:
+        scene.close()
+    actions = torch.tensor([[[0.02, -0.01, 0.0], [0.0, 0.01, 0.02]], [[-0.1, 0.0, 0.0], [0.0, 0.0, 0.0]]], dtype=torch.float64)
+    out = model.rollout(reading, actions)
+    for i in range(2):
+        one = predictor.predict(proprio=reading.proprio, velocity=reading.velocity, action=actions[i, 0].float().numpy())
+        np.testing.assert_allclose(out.proprio[i, 0].numpy(), one["next_proprio"], atol=1e-5)
+        np.testing.assert_allclose(out.force[i, 0].numpy(), np.clip(one["next_force"], 0, None), atol=1e-5)
+        two = predictor.predict(proprio=one["next_proprio"], velocity=one["next_proprio"] - reading.proprio,
+                                action=actions[i, 1].float().numpy())
+        np.testing.assert_allclose(out.proprio[i, 1].numpy(), two["next_proprio"], atol=1e-4)
+        np.testing.assert_allclose(out.force[i, 1].numpy(), np.clip(two["next_force"], 0, None), atol=1e-4)
+
+
+def test_the_simulator_model_rewinds_the_scene_exactly():
+    """A step after the privileged planner's rollouts is the step it would have been without them."""
+    scene = Scene(scene_config(load_control_config("touch", scene=str(CONF / "data_tiny.yaml"))))
+    try:
+        scene.reset(1, 0)
+        for _ in range(3):
+            scene.step(np.array([0.1, -0.02, 0.02]))
+        snap = scene.save()
+        plain = scene.step(np.array([0.05, -0.03, 0.0]))
+        scene.restore(snap)
+        out = SimulatorModel(scene).rollout(plain, torch.rand(3, 4, 3, dtype=torch.float64) * 0.02)
+        assert out.proprio.shape == (3, 4, 23) and out.force.shape == (3, 4, 20)
+        again = scene.step(np.array([0.05, -0.03, 0.0]))
+        np.testing.assert_array_equal(again.proprio, plain.proprio)
+        np.testing.assert_array_equal(again.force, plain.force)
+        np.testing.assert_array_equal(again.command, plain.command)
+    finally:
+        scene.close()
+
+
+def test_forward_kinematics_match_pybullet():
+    scene = Scene(scene_config(load_control_config("touch", scene=str(CONF / "data_tiny.yaml"))))
+    try:
+        scene.reset(1, 2)
+        for _ in range(6):
+            reading = scene.step(np.array([0.1, -0.02, 0.03]))
+        robot = scene.sim.robot
+        positions, _ = link_frames(torch.tensor(reading.proprio, dtype=torch.float64), scene.cfg.finger)
+        truth = [pb.getLinkState(robot.uid, j, computeForwardKinematics=True, physicsClientId=scene.client)[4]
+                 for j in robot.finger_joints]
+        np.testing.assert_allclose(positions.numpy(), np.array(truth), atol=1e-6)
+        np.testing.assert_allclose(tip_position(torch.tensor(reading.proprio, dtype=torch.float64), scene.cfg.finger).numpy(),
+                                   robot.tip_position(), atol=1e-6)
+    finally:
+        scene.close()
+
+
+def test_executable_actions_stay_within_the_limits():
+    step, low, high = np.array([0.12, 0.03, 0.03]), np.array([-1.0, 0.30, 0.28]), np.array([1.0, 0.46, 0.56])
+    actions = torch.tensor(np.random.default_rng(0).uniform(-0.2, 0.2, (64, 6, 3)))
+    out = executable(actions, np.array([0.95, 0.31, 0.55]), step, low, high)
+    commands = np.array([0.95, 0.31, 0.55]) + np.cumsum(out.numpy(), axis=1)
+    assert np.all(np.abs(out.numpy()) <= step + 1e-12)
+    assert np.all(commands >= low - 1e-12) and np.all(commands <= high + 1e-12)
+    inside = executable(torch.full((1, 2, 3), 0.01, dtype=torch.float64), np.array([0.0, 0.38, 0.42]), step, low, high)
+    np.testing.assert_allclose(inside.numpy(), 0.01, rtol=1e-12)  # nothing to clip: the actions as given
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--task", "nosuchtask"], "unknown task"),
+    (["--task", "touch", "--seed", "0", "--controllers", "random"], "seed 0 made training data"),
+    (["--task", "touch", "--controllers", "learned,oracle"], "unknown controller 'oracle'"),
+    (["--task", "touch", "--episodes", "0"], "must be at least 1"),
+    (["--task", "touch"], "needs --ckpt_path"),
+])
+def test_bad_input_ends_in_one_line_and_exit_2(args, message, capsys):
+    assert main(["control", *args]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and message in err, err

@@ -1,0 +1,114 @@
+"""`vtp control`: model-predictive control in the data scene with a checkpoint, beside the baselines.
+
+    vtp control --ckpt_path CKPT --task touch avoid [--episodes N] [--out runs/control]
+
+For each task (configs/control/TASK.yaml, or a yaml path), every controller of the config plays the same
+episodes; OUT/TASK/ receives results.json, report.md and force_over_time.png (vtp.control.report).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+DESCRIPTION = ("Closed-loop control at 10 Hz in the data scene: a CEM planner over the checkpoint's feedback "
+               "rollouts, beside random actions, a reactive controller on the true force sensor and the same "
+               "planner with the simulator as its model (privileged).")
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="vtp control", description=DESCRIPTION)
+    p.add_argument("--ckpt_path", help="a `vtp fit` checkpoint predicting proprio and force (needed by 'learned')")
+    p.add_argument("--task", nargs="+", default=["touch"],
+                   help="task names (configs/control/NAME.yaml: touch, avoid) or yaml paths (default: touch)")
+    p.add_argument("--episodes", type=int, help="episodes per controller (the config's: 50)")
+    p.add_argument("--privileged_episodes", type=int, help="episodes of the privileged planner (the first N)")
+    p.add_argument("--max_steps", type=int, help="steps per episode at 10 Hz")
+    p.add_argument("--seed", type=int, help="the data scene's seed to draw episodes from (not a training seed)")
+    p.add_argument("--controllers", help="comma-separated, of learned,random,reactive,privileged (the config's)")
+    p.add_argument("--out", default="runs/control", help="folder; each task writes OUT/TASK/ (default: %(default)s)")
+    p.add_argument("--threads", type=int, default=1, help="torch threads (default: %(default)s, as timed)")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    return p
+
+
+def _data_seed(checkpoint: dict) -> int | None:
+    """The seed of the data the checkpoint was trained on, where its dataset.json is readable."""
+    from vtp.data.integrity import read_manifest
+
+    root = (checkpoint.get("datamodule_hyper_parameters") or {}).get("root")
+    try:
+        return int(read_manifest(root)["seed"]) if root else None
+    except Exception:  # the data folder moved or is gone: the scene file's seed is still checked
+        return None
+
+
+def run(a: argparse.Namespace) -> list[Path]:
+    import torch
+
+    from vtp.control.config import ControlError, load_control_config
+    from vtp.control.loop import run_task
+    from vtp.control.report import write
+
+    torch.set_num_threads(a.threads)
+    controllers = a.controllers.split(",") if a.controllers else None
+    configs = [(task, load_control_config(task, episodes=a.episodes, privileged_episodes=a.privileged_episodes,
+                                          max_steps=a.max_steps, seed=a.seed, controllers=controllers))
+               for task in a.task]
+    predictor, data_seed = None, None
+    if any("learned" in cfg.controllers for _, cfg in configs):
+        if not a.ckpt_path:
+            raise ControlError("the 'learned' controller needs --ckpt_path (or leave it out with --controllers)")
+        from vtp.analysis.loading import load_model
+        from vtp.checkpointing import read_checkpoint
+        from vtp.predictor import Predictor
+
+        checkpoint = read_checkpoint(a.ckpt_path)
+        predictor, data_seed = Predictor(load_model(a.ckpt_path, checkpoint)), _data_seed(checkpoint)
+    written = []
+    for task, cfg in configs:
+        result = run_task(cfg, predictor, data_seed, progress=not a.quiet)
+        out = Path(a.out) / (cfg.task if task == cfg.task else Path(task).stem)
+        meta = {
+            "task": cfg.task, "description": result["task"].describe(cfg.max_steps), "seed": cfg.seed,
+            "scene": cfg.scene, "ckpt_path": a.ckpt_path, "config": _jsonable(cfg),
+            "budgets": {"learned": _budget(cfg.planner), "privileged": _budget(cfg.privileged)},
+        }
+        records = {name: [r.record for r in runs] for name, runs in result["runs"].items()}
+        results = write(out, result["task"], meta, records, result["diagnostics"])
+        for name, s in results["summary"].items():
+            print(f"{cfg.task} {name}: success {s['successes']}/{s['episodes']}, force error "
+                  f"{s['force_error_N']:.3f} N, {s['plan_ms_mean']:.1f} ms per step")
+        written.append(out)
+    return written
+
+
+def _budget(p) -> str:
+    return f"{p.candidates} x {p.iterations} iterations, horizon {p.horizon}"
+
+
+def _jsonable(cfg) -> dict:
+    import json
+
+    from vtp.config import to_dict
+
+    return json.loads(json.dumps(to_dict(cfg)))
+
+
+def main(argv: list[str]) -> int:
+    from vtp.checkpointing import CheckpointError
+    from vtp.config import ConfigError
+    from vtp.control.config import ControlError
+
+    a = _parser().parse_args(argv)
+    try:
+        for out in run(a):
+            print(f"wrote {out}/results.json, report.md, force_over_time.png")
+    except (ConfigError, CheckpointError, ControlError) as err:
+        print(f"vtp control: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("vtp control: interrupted", file=sys.stderr)
+        return 130
+    return 0

@@ -116,3 +116,20 @@ def test_report_shows_the_baselines_of_the_study_data(baselines_of_tiny):
     section = "\n".join(baselines_section(root))
     assert all(f"| {label} | {features} |" in section for label, features in LABELS) and "## Baselines on the test split" in section
     assert baselines_section(None) == [] and baselines_section(baselines_of_tiny / "nothing") == []
+
+
+def test_report_puts_each_case_beside_the_baselines(baselines_of_tiny, tmp_path):
+    from vtp.study.beside import beside_markdown, case_cells
+
+    rows = []
+    for seed, force in enumerate((0.20, 0.22)):
+        run = tmp_path / f"trial_{seed}"
+        run.mkdir()
+        (run / "test_metrics.json").write_text(json.dumps({"test/rmse_force": force, "test/rmse_proprio": 0.03}))
+        rows.append({"case": "proprio", "latent_dim": 64, "run_dir": str(run), "seconds": 60.0 * (seed + 1)})
+    cells = case_cells(rows)
+    assert cells[0]["n"] == 2 and cells[0]["minutes"] == pytest.approx(1.5)
+    assert cells[0]["test/rmse_force"] == pytest.approx((0.21, float(np.std([0.20, 0.22], ddof=1))))
+    table = beside_markdown(cells, json.loads((baselines_of_tiny / "baselines.json").read_text()))
+    assert "| vtp proprio (only proprioception), latent 64 | 2 | 2 | 0.0300 ± 0.0000 | 0.2100 ± 0.0141 |" in table
+    assert "| MLP (256, 256) (proprio, velocity, action) |" in table

@@ -17,7 +17,7 @@ COLUMNS = (("test/rmse_proprio", "proprio RMSE (rad, m)", 4), ("test/rmse_force"
            ("test/force_rmse_object_onset", "force, object onset (N)", 4),
            ("test/contact_auroc_onset", "contact-onset AUROC", 3), ("test/rmse_flow", "flow RMSE (px)", 3),
            ("test/baseline_rmse_flow", "zero flow (px)", 3))
-BASELINE_ROWS = ("mlp", "mlp_velocity", "privileged_mlp_velocity", "hgb_blind_velocity", "hgb_privileged_velocity")
+BASELINE_ROWS = ("persistence", "ridge", "mlp", "mlp_velocity", "privileged_mlp_velocity", "hgb_blind_velocity", "hgb_privileged_velocity")
 
 
 def _metrics(row: dict) -> dict:

@@ -70,7 +70,7 @@ analyze: install ## interpret a checkpoint: make analyze CKPT=runs/.../best.ckpt
 sweep-grid: install ## the paper's grid: latent 16/64/128 x 3 modality cases x seeds (long)
 	$(VTP) sweep --config sweeps/paper_grid.yaml
 
-sweep-grid-small: install ## the paper's grid on data/small, about an hour on 2 cores
+sweep-grid-small: install ## the paper's grid on data/small, under half an hour with one worker on 2 cores
 	$(VTP) sweep --config sweeps/paper_grid_small.yaml
 
 paper-scale: install ## the README's data/default table: 3 cases x 3 seeds of configs/ (hours on 2 cores), then its report

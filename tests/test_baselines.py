@@ -131,5 +131,5 @@ def test_report_puts_each_case_beside_the_baselines(baselines_of_tiny, tmp_path)
     assert cells[0]["n"] == 2 and cells[0]["minutes"] == pytest.approx(1.5)
     assert cells[0]["test/rmse_force"] == pytest.approx((0.21, float(np.std([0.20, 0.22], ddof=1))))
     table = beside_markdown(cells, json.loads((baselines_of_tiny / "baselines.json").read_text()))
-    assert "| vtp proprio (only proprioception), latent 64 | 2 | 2 | 0.0300 ± 0.0000 | 0.2100 ± 0.0141 |" in table
+    assert "| vtp proprio (only proprioception), latent 64 | 2 | 1.5 | 0.0300 ± 0.0000 | 0.2100 ± 0.0141 |" in table
     assert "| MLP (256, 256) (proprio, velocity, action) |" in table

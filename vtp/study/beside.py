@@ -57,7 +57,7 @@ def beside_markdown(cells: list[dict], baselines: dict | None) -> str:
                   else "" for k, _, d in columns]
         lines.append(f"| {spec['label']} ({spec['features']}) | | |" + "".join(f" {c} |" for c in cells_))
     for cell in cells:
-        minutes = "–" if cell["minutes"] is None else f"{cell['minutes']:.0f}"
+        minutes = "–" if cell["minutes"] is None else f"{cell['minutes']:.{1 if cell['minutes'] < 10 else 0}f}"
         label = f"vtp {cell['case']} ({CASE_LABELS.get(cell['case'], cell['case'])}), latent {cell['latent_dim']}"
         lines.append(f"| {label} | {cell['n']} | {minutes} |" + "".join(f" {_mean_std(cell[k], d)} |" for k, _, d in columns))
     return "\n".join(lines)

@@ -137,11 +137,12 @@ class Features:
     def privileged(self, data: dict) -> np.ndarray:
         return np.concatenate([self.blind(data), (self._extra(data) - self.extra_mean) / self.extra_std], 1)
 
-    def design(self, kind: str, data: dict) -> np.ndarray:
-        """The design matrix of a FEATURE_LABELS set."""
-        base, _, extra = kind.partition("+")
-        x = self.privileged(data) if base == "privileged" else self.blind(data)
-        return np.concatenate([x, self.standardize("velocity", data["velocity"])], 1) if extra else x
+    def designs(self, data: dict) -> dict[str, np.ndarray]:
+        """The design matrix of each FEATURE_LABELS set; the box features computed once."""
+        base = {"blind": self.blind(data), "privileged": self.privileged(data)}
+        velocity = self.standardize("velocity", data["velocity"])
+        return {kind: np.concatenate([base[kind.partition("+")[0]], velocity], 1) if "+" in kind else base[kind]
+                for kind in FEATURE_LABELS}
 
     def targets(self, data: dict) -> np.ndarray:
         """Standardised change of proprio and standardised next force."""
@@ -204,7 +205,8 @@ def fit_baselines(dm: ShardDataModule, max_train: int | None = None, seed: int =
     log(f"vtp baselines: {len(train['meta'])} of {len(full_train['meta'])} training samples, {len(test['meta'])} test "
         f"samples, {'with' if partner else 'without'} the contact partner, distance to the boxes "
         f"{'given' if DISTANCE in test else 'absent'} (read in {time.monotonic() - start:.1f} s)")
-    x = {kind: (features.design(kind, train), features.design(kind, test)) for kind in FEATURE_LABELS}
+    x_train, x_test = features.designs(train), features.designs(test)
+    x = {kind: (x_train[kind], x_test[kind]) for kind in FEATURE_LABELS}
     y_train = features.targets(train)
     label_train = in_contact(train["next_force"]).astype(np.int64)
     mean_force = np.broadcast_to(train["next_force"].mean(0), test["next_force"].shape)

@@ -168,7 +168,7 @@ class ShardStream(IterableDataset):
                                                f"`vtp data verify {Path(raw.get('__url__', '.')).parent}` checks the shards")
             out[key] = torch.from_numpy(array)
         if "velocity" in self.keys:
-            proprio = self.npy(raw[velocity.SOURCE])
+            proprio = out["proprio"].numpy() if "proprio" in out else self.npy(raw[velocity.SOURCE])
             previous = raw[velocity.PREVIOUS]
             out["velocity"] = torch.from_numpy(proprio - self.npy(previous) if previous is not None else np.zeros_like(proprio))
         key = raw["__key__"]

@@ -20,6 +20,14 @@ from lightning.pytorch.callbacks import Callback, ModelCheckpoint
 RETIRED_HPARAMS = ("n_figure_samples", "flow_viz_max")
 
 
+def current_hparams(hparams: dict) -> dict:
+    """A checkpoint's model hyperparameters as this vtp takes them: the retired ones dropped, and ``residual``
+    False where it is absent (checkpoints from before residual decoding decoded s_t+1 directly)."""
+    out = {k: v for k, v in hparams.items() if k not in RETIRED_HPARAMS}
+    out.setdefault("residual", False)
+    return out
+
+
 class CheckpointError(ValueError):
     """A checkpoint that is missing, damaged, or holds more than tensors and plain data."""
 

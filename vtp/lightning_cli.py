@@ -11,7 +11,7 @@ from lightning.pytorch.cli import LightningArgumentParser, LightningCLI
 from lightning.pytorch.trainer import Trainer
 
 from vtp.cases import UNITS
-from vtp.checkpointing import RETIRED_HPARAMS, LastCheckpoint, StepSeed, read_checkpoint, run_version_of
+from vtp.checkpointing import LastCheckpoint, StepSeed, current_hparams, read_checkpoint, run_version_of
 from vtp.config import ConfigError
 from vtp.data.datamodule import ShardDataModule
 from vtp.model.figures import PredictionFigures
@@ -59,14 +59,12 @@ class VtpCLI(LightningCLI):
             return
         hparams = dict(read_checkpoint(ckpt_path).get("hyper_parameters", {}))
         hparams.pop("_instantiator", None)
-        for key in RETIRED_HPARAMS:
-            hparams.pop(key, None)
         if not hparams:
             return
         chosen = self.config[self.config.subcommand].get("model", {}).get("init_args", {}) or {}
         for key in EVALUATION_HPARAMS:
             hparams[key] = chosen.get(key)
-        hparams.setdefault("residual", False)  # older checkpoints decoded s_t+1 directly
+        hparams = current_hparams(hparams)
         if "_class_path" in hparams:
             hparams = {"class_path": hparams.pop("_class_path"), "dict_kwargs": hparams}
         self.config = self.parser.parse_object({self.config.subcommand: {"model": hparams}}, self.config)

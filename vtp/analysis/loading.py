@@ -15,7 +15,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from vtp.checkpointing import RETIRED_HPARAMS, CheckpointError, read_checkpoint
+from vtp.checkpointing import CheckpointError, current_hparams, read_checkpoint
 from vtp.data.datamodule import INPUT_KEYS, ShardDataModule, keys_for
 from vtp.model.module import PerceptionModule
 
@@ -24,11 +24,8 @@ def load_model(ckpt_path: str | Path, checkpoint: dict | None = None) -> Percept
     """The model of a `vtp fit` checkpoint, in eval mode, read without unpickling anything but data
     (``checkpoint``: the file's content when the caller has read it already)."""
     checkpoint = checkpoint or read_checkpoint(ckpt_path)
-    # LightningCLI adds its own "_class_path"/"_instantiator" entries; checkpoints from before residual
-    # decoding existed decoded s_t+1 directly; the figure settings moved to the PredictionFigures callback
-    hparams = {k: v for k, v in checkpoint["hyper_parameters"].items()
-               if not k.startswith("_") and k not in RETIRED_HPARAMS}
-    hparams.setdefault("residual", False)
+    # LightningCLI adds its own "_class_path"/"_instantiator" entries; current_hparams upgrades older checkpoints
+    hparams = current_hparams({k: v for k, v in checkpoint["hyper_parameters"].items() if not k.startswith("_")})
     try:
         model = PerceptionModule(**hparams)
         model.load_state_dict(checkpoint["state_dict"])

@@ -15,7 +15,7 @@ run is wall time, with the CPU time its workers and the parent spent beside it.
   across workers when the parent's share is small and the workers' CPU per sample is the single worker's;
 - `make data`: 500 x 100 samples with 2 workers, from the CPU per sample (an idle 2-core machine) and from
   the N-worker wall rate measured now; target <= 6 min on the 2-core machine;
-- peak memory per worker (target < 500 MB), and the three behaviour checks of tests/test_physics.py.
+- peak memory per worker (target < 500 MB), and the four behaviour checks of tests/test_physics.py.
 
     python benchmarks/bench_sim.py [--episodes 6] [--steps 40] [--workers 2] [--config configs/data/ground_heavy.yaml]
 
@@ -102,7 +102,7 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=40)
     p.add_argument("--workers", type=int, default=min(2, len(os.sched_getaffinity(0))))
     p.add_argument("--config", default=None, help="a data config whose scene to time (default: the defaults)")
-    p.add_argument("--no-behaviour", action="store_true", help="skip the three behaviour checks (about 5 s)")
+    p.add_argument("--no-behaviour", action="store_true", help="skip the four behaviour checks (about 6 s)")
     a = p.parse_args()
     new = load_data_config(a.config, episodes=a.episodes, steps=a.steps, min_shards=1, shard_size=a.steps)
     today = copy.deepcopy(new)
@@ -151,8 +151,10 @@ def main() -> None:
         for name in ("today", "new"):
             cfg = steps[name].sim
             ring, rest, force = behaviour.ring_down(cfg), behaviour.rest_shape(cfg), behaviour.pressed_force(cfg)
+            kick = behaviour.kick_decay(cfg)
             print(f"behaviour, {name:5s}  : ring-down {ring['seconds']:.2f} s, rest shape q0..q4 "
-                  f"{np.round(rest[:5:2], 4).tolist()} rad, pressed link {int(np.argmax(force))} {force.max():.4f} N")
+                  f"{np.round(rest[:5:2], 4).tolist()} rad, pressed link {int(np.argmax(force))} {force.max():.4f} N, "
+                  f"2 s after a zig-zag kick {kick:.2f} rad/s")
 
 
 if __name__ == "__main__":

@@ -119,3 +119,24 @@ def test_a_shard_cut_at_a_sample_boundary_stops_fit_in_one_line(tiny_data, tmp_p
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
     last = proc.stderr.strip().splitlines()[-1]
     assert last.startswith("vtp fit: error: shard ") and "val-000000.tar" in last and "dataset.json says" in last
+
+
+def test_the_contact_and_distance_heads_fit_and_test_through_the_cli(tiny_data, tmp_path):
+    """vision_prop with both training heads: test_metrics.json holds the distance head's RMSE (m), the one its
+    outputs give over the test split, and the contact scores of its probabilities."""
+    from vtp.analysis.loading import load_model
+    from vtp.data.datamodule import ShardDataModule
+    from vtp.data.schema import OBJECT_DISTANCE_CLIP
+
+    main(fit_args("vision_prop", tiny_data, tmp_path, "--trainer.max_epochs", "1", "--test_after_fit", "true",
+                  "--model.init_args.contact_weight", "1.0", "--model.init_args.distance_weight", "1.0"))
+    metrics = json.loads(next(tmp_path.rglob("test_metrics.json")).read_text())
+    assert np.isfinite(metrics["test/contact_bce"]) and np.isfinite(metrics["test/distance_mse"])
+    module = load_model(tmp_path / "checkpoints" / "last.ckpt").eval()
+    data = ShardDataModule(root=str(tiny_data))
+    keys = ["vision", "proprio", "velocity", "action", "object_distance"]
+    with torch.no_grad():
+        errors = [(module(b).distance - b["object_distance"]) * OBJECT_DISTANCE_CLIP
+                  for b in data.split_loader("test", keys=keys, normalization=module.normalization())]
+    expected = float(torch.cat(errors).square().mean().sqrt())
+    assert metrics["test/rmse_object_distance"] == pytest.approx(expected, rel=1e-4)

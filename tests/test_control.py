@@ -181,3 +181,37 @@ def test_bad_input_ends_in_one_line_and_exit_2(args, message, capsys):
     assert main(["control", *args]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and message in err, err
+
+
+def test_a_contact_head_reaches_the_planners_cost(tiny_data, tmp_path):
+    """A checkpoint with a contact head: the rollout's contact is its probabilities (step 1: Predictor's
+    next_contact), and each task's contact_weight adds its term to the cost; without a head nothing changes."""
+    from vtp.control.models import Outcome
+    from vtp.control.tasks import AvoidTask, TouchTask
+
+    assert main(fit_args("proprio", tiny_data, tmp_path, "--model.init_args.inputs", "[proprio, velocity]",
+                         "--model.init_args.contact_weight", "1.0", "--trainer.max_epochs", "1")) == 0
+    predictor = Predictor.from_checkpoint(tmp_path / "checkpoints" / "last.ckpt")
+    cfg = load_control_config("avoid", scene=str(CONF / "data_tiny.yaml"))
+    scene = Scene(scene_config(cfg))
+    try:
+        scene.reset(1, 0)
+        reading = scene.step(np.array([0.05, -0.01, 0.01]))
+        actions = torch.rand(4, 3, 3, dtype=torch.float64) * 0.02
+        out = LearnedModel(predictor).rollout(reading, actions)
+        one = predictor.predict(proprio=reading.proprio, velocity=reading.velocity, action=actions[0, 0].float().numpy())
+        np.testing.assert_allclose(out.contact[0, 0].numpy(), one["next_contact"], atol=1e-5)
+        blind = Outcome(out.proprio, out.force)
+        for task, term in ((AvoidTask(cfg.avoid, scene), out.contact.double().sum(-1).sum(-1)),
+                           (TouchTask(cfg.touch, scene), (1 - out.contact[..., cfg.touch.link].double()).sum(-1))):
+            if isinstance(task, AvoidTask):
+                task.goal = np.array(cfg.avoid.tolerance)  # any pose: the goal term is the same in both costs
+            else:
+                task.box = 0
+                task.update()
+            task.cfg.contact_weight = 0.0
+            assert torch.equal(task.cost(out, actions), task.cost(blind, actions))
+            task.cfg.contact_weight = 2.0
+            torch.testing.assert_close(task.cost(out, actions) - task.cost(blind, actions), 2.0 * term)
+    finally:
+        scene.close()

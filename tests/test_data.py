@@ -62,6 +62,22 @@ def test_resuming_with_another_config_is_refused(tiny_data, tmp_path):
         generate(tiny_config(steps=5), tmp_path / "d", progress=False)
 
 
+def test_completing_a_folder_of_another_simulator_revision_is_refused(tiny_data, tmp_path):
+    """Shards of an older simulator (no .parts/simulator.json: revision 1) are not completed with this one's;
+    a complete folder of theirs still verifies and gets its manifest, naming revision 1."""
+    from vtp.data.writer import SIMULATOR_MARKER
+    from vtp.sim.episode import SIMULATOR_REVISION
+
+    old = tmp_path / "old"
+    shutil.copytree(tiny_data, old)
+    (old / PARTS / SIMULATOR_MARKER).unlink()
+    assert generate(tiny_config(), old, progress=False)["simulator_revision"] == 1  # nothing to simulate
+    (old / "train-000001.tar").unlink()
+    with pytest.raises(ConfigError, match=f"simulator revision 1, and this vtp simulates revision {SIMULATOR_REVISION}"):
+        generate(tiny_config(), old, progress=False)
+    assert json.loads((tiny_data / "dataset.json").read_text())["simulator_revision"] == SIMULATOR_REVISION
+
+
 def test_manifest_tells_counts_splits_stats_and_camera(tiny_data):
     m = json.loads((tiny_data / "dataset.json").read_text())
     splits = m["splits"]

@@ -351,3 +351,47 @@ def test_contact_metrics_of_val_and_test_equal_the_numpy_reference(partner):
         assert_matches({k.removeprefix(f"{stage}/"): v for k, v in metrics.items()
                         if k.removeprefix(f"{stage}/") in reference}, reference)
         assert not any(k.startswith(f"{stage}/force_rmse_object") for k in metrics) or partner
+
+
+def test_contact_head_learns_each_links_contact_and_the_contact_metrics_score_its_probabilities():
+    """With contact_weight the model also classifies each link's contact at t+1: its BCE falls in training, and
+    val's contact metrics rank by the head's max link probability, not by the predicted force."""
+    from test_contact_metrics import assert_matches, reference_metrics
+
+    torch.manual_seed(0)
+    batches, norm = contact_batches(partner=True, sizes=(16, 16, 16, 16))
+    for b in batches:  # contact at t+1 a function of the inputs: links 0-2 where their proprio is high
+        touching = torch.zeros(len(b["proprio"]), FORCE_DIM, dtype=torch.bool)
+        touching[:, :3] = b["proprio"][:, :3] > 1.0
+        b["next_force"] = norm.normalize("force", touching.float() * 0.5)
+    module = PerceptionModule(["proprio"], ["proprio", "force"], contact_weight=1.0, lr=3e-3, **TINY)
+    assert PerceptionModule(["proprio"], ["proprio", "force"], **TINY).model.contact_head is None
+
+    def bce() -> float:
+        module.eval()
+        with torch.no_grad():
+            return sum(float(module.compute_loss(b, "val")[1]["contact_bce"]) for b in batches) / len(batches)
+
+    start = bce()
+    data = DictBatches(batches, normalization=norm)
+    trainer(max_steps=300, limit_val_batches=0).fit(module, datamodule=data)
+    assert bce() < 0.4 * start
+    val = trainer().validate(module, datamodule=data, verbose=False)[0]
+    module.eval()
+    with torch.no_grad():
+        outs = [module(b) for b in batches]
+    probability = torch.cat([torch.sigmoid(o.contact) for o in outs]).numpy()
+    pred = torch.cat([norm.denormalize("force", o.predictions["force"]) for o in outs]).numpy()
+    truth = {k: torch.cat([norm.denormalize("force", b[k]) for b in batches]).numpy()
+             for k in ("force", "next_force", "object_force", "next_object_force")}
+    reference = reference_metrics(pred, **truth, score=probability.max(1), predicted=(probability > 0.5).any(1))
+    assert_matches({k.removeprefix("val/"): v for k, v in val.items() if k.removeprefix("val/") in reference}, reference)
+    assert val["val/contact_auroc"] > 0.9
+    assert module.predict_step(batches[0], 0)["contact"].shape == (16, FORCE_DIM)
+
+
+def test_contact_head_needs_the_force_output():
+    with pytest.raises(ValueError, match="contact_weight"):
+        PerceptionModule(["proprio"], ["proprio"], contact_weight=1.0, **TINY)
+    with pytest.raises(ValueError, match="contact_weight"):
+        PerceptionModule(["proprio"], ["proprio", "force"], contact_weight=-1.0, **TINY)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vtp.sim.behaviour import pressed_force, reference_step, rest_shape, ring_down
+from vtp.sim.behaviour import kick_decay, pressed_force, reference_step, rest_shape, ring_down
 from vtp.sim.config import SimConfig
 
 # --- recorded with the motors' friction (reference_step), and the tolerances ---
@@ -31,6 +31,10 @@ REST_TOLERANCE = 0.01
 PRESSED_LINK, PRESSED_FORCE_N = 16, 0.22641  # the one link that touches the box's edge, and its force
 PRESSED_TOLERANCE = 0.10  # relative: the friction of the bent joints can hold about a tenth of the torques
 # (default step: +3.0%)
+
+# rad/s, the peak joint speed 2 s after a zig-zag kick: (3 rad/s, 10 rad/s) -> reference 0.37 and 2.30 (default
+# step: 0.48, 2.48); Dahl's law driven by each step's own speed kept the mode going at 29.3 for both
+KICKS = {3.0: 1.0, 10.0: 5.0}
 
 STEPS = {"reference": reference_step(SimConfig()), "default": SimConfig()}
 
@@ -52,6 +56,12 @@ def test_force_of_a_pressed_link_on_a_fixed_box(step):
     force = pressed_force(STEPS[step])
     assert np.nonzero(force)[0].tolist() == [PRESSED_LINK], force
     assert force[PRESSED_LINK] == pytest.approx(PRESSED_FORCE_N, rel=PRESSED_TOLERANCE)
+
+
+@pytest.mark.parametrize("step", STEPS)
+@pytest.mark.parametrize("kick", KICKS)
+def test_a_kick_of_the_fastest_mode_dies_out(step, kick):
+    assert kick_decay(STEPS[step], kick) < KICKS[kick]
 
 
 def test_the_reference_step_is_vtps_first_step():

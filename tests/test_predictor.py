@@ -207,3 +207,22 @@ def test_export_errors_are_one_line_and_exit_2(tiny_checkpoint, tmp_path, capsys
     err = capsys.readouterr().err.strip()
     assert err.startswith(f"vtp export: error: checkpoint {garbage} cannot be read") and "\n" not in err
     assert not list(tmp_path.glob("*.onnx"))
+
+
+def test_a_model_with_a_contact_head_predicts_and_exports_each_links_contact_probability(tiny_data, tmp_path):
+    torch.manual_seed(0)
+    module = PerceptionModule(inputs=["proprio"], outputs=["proprio", "force"], latent_dim=8, code_dim=16,
+                              hidden_dim=32, depth=1, contact_weight=1.0)
+    module.set_normalization(Normalization.from_dataset(tiny_data))
+    predictor = Predictor(module)
+    inputs = good_inputs(predictor, 5)
+    out = predictor.predict(**inputs)
+    assert out["next_contact"].shape == (5, 20) and ((out["next_contact"] >= 0) & (out["next_contact"] <= 1)).all()
+    with torch.no_grad():
+        logits = module.model({"proprio": module.normalization().normalize("proprio", torch.from_numpy(inputs["proprio"])),
+                               "action": module.normalization().normalize("action", torch.from_numpy(inputs["action"]))},
+                              sample=False).contact
+    np.testing.assert_allclose(out["next_contact"], torch.sigmoid(logits).numpy(), atol=1e-6)
+    path = export(predictor, tmp_path / "contact.onnx", "onnx")
+    got = load_exported(path)(**inputs)
+    assert abs(got["next_contact"] - out["next_contact"]).max() <= TOLERANCE

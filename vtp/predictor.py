@@ -10,7 +10,8 @@ The inputs are those the model was trained on, in the units and dtypes the shard
 ``action`` (float32 [3]). They are standardised with the checkpoint's own statistics through
 ``vtp.data.datamodule.standardize``, the code that standardises the training batches, and the predictions
 come back in physical units, as ``vtp predict`` writes them: ``next_proprio`` (rad, m), ``next_force`` (N),
-``flow`` (px, [64, 64, 2], where trained), and the ``encoded`` and ``conditioned`` latents. The latent is
+``flow`` (px, [64, 64, 2], where trained), ``next_contact`` (each link's probability of contact at t+1, where
+the model has a contact head), and the ``encoded`` and ``conditioned`` latents. The latent is
 its mean (no sampling), so a prediction is deterministic.
 
 :class:`PredictorGraph` is that computation as one plain module of tensors (no Python-side checks), which
@@ -95,7 +96,8 @@ class PredictorGraph(nn.Module):
         self.keys = [*module.model.inputs, "action"]
         self.input_names = [argument_name(k) for k in self.keys]
         self.outputs = list(module.model.outputs)
-        self.output_names = [TARGET_KEYS[m] for m in self.outputs] + list(LATENT_NAMES)
+        contact = ["next_contact"] if module.model.contact_head is not None else []
+        self.output_names = [TARGET_KEYS[m] for m in self.outputs] + contact + list(LATENT_NAMES)
         norm = module.normalization()
         self.stats = list(norm.mean)
         for m in self.stats:
@@ -121,6 +123,8 @@ class PredictorGraph(nn.Module):
             if value.dim() == 4:  # an image [B, C, H, W] -> channels-last, as the shards store it
                 value = value.permute(0, 2, 3, 1)
             results[TARGET_KEYS[m]] = value
+        if out.contact is not None:
+            results["next_contact"] = torch.sigmoid(out.contact)
         return {**results, "encoded": out.mu, "conditioned": out.c}
 
 

@@ -58,6 +58,8 @@ class TouchConfig:
     force_weight: float = ranged(1.0, min=0)
     other_weight: float = ranged(1.0, min=0)
     action_weight: float = ranged(0.2, min=0)  # per squared action, each axis in units of its largest step
+    # per step of the link predicted out of contact (1 - its contact probability), where the model has a contact head
+    contact_weight: float = ranged(0.0, min=0)
 
 
 @dataclass
@@ -78,6 +80,9 @@ class AvoidConfig:
     force_weight: float = ranged(1.0, min=0)
     action_weight: float = ranged(0.0, min=0)  # per squared action, each axis in units of its largest step
     margin: float = ranged(0.5, min=0, max=1)
+    # per link predicted in contact (the sum of the links' contact probabilities) and step, where the model has
+    # a contact head
+    contact_weight: float = ranged(0.0, min=0)
 
     def check(self):
         if not self.goal_height[0] <= self.goal_height[1]:

@@ -1,14 +1,17 @@
 """The planners' models: what candidate action sequences lead to, from the state now.
 
 Both answer ``rollout(reading, actions [N, H, 3]) -> Outcome`` (predicted proprioception and per-link force
-after each of the H steps), the actions already as executed (within the arm's limits, ``Scene.clip``).
+after each of the H steps, and each link's probability of contact where the model tells it), the actions
+already as executed (within the arm's limits, ``Scene.clip``).
 
 - :class:`LearnedModel`: a checkpoint's feedback rollouts (vtp.analysis.rollouts, Fig. 5E), all N candidates
   as one batch per step, in standardised units: predicted proprioception is fed back, velocity is its
   predicted change, vision is held (its code computed once) or, for a model with a flow output and
-  ``vision_feedback="warp"``, warped by the predicted flow. Force is the predicted mean over the next 0.1 s.
+  ``vision_feedback="warp"``, warped by the predicted flow. Force is the predicted mean over the next 0.1 s;
+  contact, where the checkpoint has a contact head, its probabilities.
 - :class:`SimulatorModel`: the privileged model, the simulator itself: each candidate is played in the same
-  PyBullet world from a saved state, which is restored after each, as the scene steps (the same physics).
+  PyBullet world from a saved state, which is restored after each, as the scene steps (the same physics);
+  its contact is 1 where a link's force is above the contact threshold, else 0.
 """
 
 from __future__ import annotations
@@ -22,12 +25,14 @@ from torch import Tensor
 from vtp.control.config import ControlError
 from vtp.control.scene import Reading, Scene
 from vtp.data.schema import IMAGE_SIZE
+from vtp.data.stats import CONTACT_THRESHOLD_N
 
 
 @dataclass
 class Outcome:
     proprio: Tensor  # [N, H, 23] rad and m
     force: Tensor  # [N, H, 20] N, >= 0
+    contact: Tensor | None = None  # [N, H, 20] each link's probability of contact; None: the model has no head
 
 
 class LearnedModel:
@@ -78,19 +83,24 @@ class LearnedModel:
         fixed = {}
         if self.needs_rgb and not self.warp:  # a held frame: one code for every candidate and step
             fixed["vision"] = self.cvae.encoders["vision"](state["vision"])
-        proprio, force = [], []
+        proprio, force, contact = [], [], []
+        head = self.cvae.contact_head
         for k in range(horizon):
             mu = self._mu(state, fixed, len(next(iter(state.values()))))
             if k == 0:  # every candidate starts from the same state: encode it once
                 mu = mu.expand(n, -1)
                 state = {m: v.expand(n, *v.shape[1:]) for m, v in state.items()}
-            pred = self.cvae.decode(self.cvae.condition(mu, action[:, k]), state)
+            c = self.cvae.condition(mu, action[:, k])
+            pred = self.cvae.decode(c, state)
             proprio.append(pred["proprio"])
             force.append(pred["force"])
+            if head is not None:
+                contact.append(torch.sigmoid(head(c)))
             if k + 1 < horizon:
                 state = self._feedback(state, pred)
         return Outcome(self.norm.denormalize("proprio", torch.stack(proprio, 1)),
-                       self.norm.denormalize("force", torch.stack(force, 1)).clamp_min(0.0))
+                       self.norm.denormalize("force", torch.stack(force, 1)).clamp_min(0.0),
+                       torch.stack(contact, 1) if contact else None)
 
     def _feedback(self, state: dict[str, Tensor], pred: dict[str, Tensor]) -> dict[str, Tensor]:
         """The next step's inputs, as vtp.analysis.rollouts.rollout_predictions feeds them back."""
@@ -140,4 +150,5 @@ class SimulatorModel:
         finally:
             scene.restore(snap)
             scene.forget(snap)
-        return Outcome(torch.from_numpy(proprio), torch.from_numpy(force))
+        return Outcome(torch.from_numpy(proprio), torch.from_numpy(force),
+                       torch.from_numpy((force > CONTACT_THRESHOLD_N).astype(np.float32)))

@@ -34,7 +34,7 @@ class Snapshot:
     """A saved physics state (pb.saveState) and the Python-side state the next step depends on."""
 
     state: int
-    friction: list
+    friction: tuple  # Robot.friction_state()
     command: np.ndarray
     proprio: np.ndarray
 
@@ -102,12 +102,12 @@ class Scene:
     # --- the privileged planner's model: the simulator itself, rewound after each candidate ---------------
 
     def save(self) -> Snapshot:
-        return Snapshot(pb.saveState(physicsClientId=self.client), list(self.sim.robot.friction),
+        return Snapshot(pb.saveState(physicsClientId=self.client), self.sim.robot.friction_state(),
                         self.command.copy(), self._proprio.copy())
 
     def restore(self, snap: Snapshot) -> None:
         pb.restoreState(snap.state, physicsClientId=self.client)
-        self.sim.robot.friction = list(snap.friction)
+        self.sim.robot.restore_friction_state(snap.friction)
         self.command, self._proprio = snap.command.copy(), snap.proprio.copy()
 
     def forget(self, snap: Snapshot) -> None:

@@ -4,11 +4,12 @@ each executed step from the true sensors.
 - ``touch``: link ``link`` onto the chosen box, its force within target ± tolerance for ``hold_steps``
   consecutive steps (1 s). Success needs the link within ``contact_distance`` of that box and the boxes' part
   of the link's force in the band. The cost: the link's distance to the box (forward kinematics of the
-  predicted proprioception, the box where it is now), the link's predicted force against the target, and
-  the other links' force above ``other_limit``.
+  predicted proprioception, the box where it is now), the link's predicted force against the target, the
+  other links' force above ``other_limit``, and (``contact_weight``) the link predicted out of contact.
 - ``avoid``: the arm from a start pose to a goal pose (both low, clear of the boxes) with no link's force
   above ``force_limit`` on the way.
-  The cost: the distance to the goal in steps, and the predicted force above ``margin`` x the limit.
+  The cost: the distance to the goal in steps, the predicted force above ``margin`` x the limit, and
+  (``contact_weight``) the links predicted in contact.
 
 Every controller is given the same goal: the chosen box's pose now (touch) or the goal pose (avoid).
 """
@@ -90,6 +91,8 @@ class TouchTask:
         step = (c.distance_weight * distance / 0.01
                 + c.force_weight * ((on_box * force[..., link] - c.target_force) / c.tolerance) ** 2
                 + c.other_weight * ((others - c.other_limit).clamp_min(0) ** 2).sum(-1) / c.tolerance ** 2)
+        if outcome.contact is not None and c.contact_weight > 0:
+            step = step + c.contact_weight * (1.0 - outcome.contact[..., link].double())
         return step.sum(-1) + c.action_weight * effort(actions, self.scene.max_step)
 
     def value_of(self, force):
@@ -169,8 +172,10 @@ class AvoidTask:
         arm = outcome.proprio[..., 20:23].double()
         to_go = ((arm - torch.as_tensor(self.goal)).abs() / scale).sum(-1)
         over = (outcome.force.double() - c.margin * c.force_limit).clamp_min(0)
-        return (c.goal_weight * to_go + c.force_weight * (over ** 2).sum(-1) / 0.01).sum(-1) \
-            + c.action_weight * effort(actions, self.scene.max_step)
+        step = c.goal_weight * to_go + c.force_weight * (over ** 2).sum(-1) / 0.01
+        if outcome.contact is not None and c.contact_weight > 0:
+            step = step + c.contact_weight * outcome.contact.double().sum(-1)
+        return step.sum(-1) + c.action_weight * effort(actions, self.scene.max_step)
 
     def value_of(self, force):
         """The force the task is about, from per-link forces [..., 20]: the largest link's."""

@@ -39,10 +39,11 @@ FIELDS = {
     "action": ("action.npy", "action", False),
     "flow": ("flow.npy", "flow", True),
     # schema 2, the contact partner: the boxes' part of the force (N, force's statistics); the contact metrics
-    # split by partner with them. object_distance.npy is not a batch key: no statistics standardise a distance
-    # (the baselines read it from the shards as it is)
+    # split by partner with them. object_distance: each link's distance to the nearest box at t (m, over its
+    # clip), a training target only (PerceptionModule's distance_weight)
     "object_force": ("object_force.npy", "force", False),
     "next_object_force": ("next_object_force.npy", "force", False),
+    "object_distance": ("object_distance.npy", "distance", False),
     # derived from proprio.npy of this and the previous step (vtp.data.velocity)
     "velocity": (velocity.SOURCE, "velocity", False),
 }
@@ -61,10 +62,10 @@ class NonFiniteSampleError(CorruptShardError, FloatingPointError):
     """A sample holds a NaN, an infinity or an absurd magnitude: the loader stops before the loss does."""
 
 
-def keys_for(inputs: list[str] | None, outputs: list[str] | None, available=None) -> list[str]:
-    """The batch keys a model of these modalities needs; ``available``: the file names the dataset holds
-    (dataset.json's ``keys``), which adds the partner keys of schema 2 where it has them. No modalities:
-    every key the dataset holds."""
+def keys_for(inputs: list[str] | None, outputs: list[str] | None, available=None, extra=()) -> list[str]:
+    """The batch keys a model of these modalities needs, and its ``extra`` ones (training targets beside the
+    outputs); ``available``: the file names the dataset holds (dataset.json's ``keys``), which adds the
+    partner keys of schema 2 where it has them. No modalities: every key the dataset holds."""
     def held(key: str) -> bool:
         return available is not None and FIELDS[key][0] in available
 
@@ -77,6 +78,7 @@ def keys_for(inputs: list[str] | None, outputs: list[str] | None, available=None
     for m in outputs:
         keys.update(OUTPUT_KEYS[m])
         keys.update(k for k in PARTNER_KEYS.get(m, []) if held(k))
+    keys.update(k for k in extra if held(k))
     return [k for k in FIELDS if k in keys]
 
 
@@ -274,7 +276,8 @@ class ShardDataModule(pl.LightningDataModule):
         if self.keys is None:
             model = getattr(self.trainer, "lightning_module", None) if self.trainer else None
             hp = getattr(model, "hparams", {})
-            self.keys = keys_for(hp.get("inputs"), hp.get("outputs"), self.manifest.get("keys"))
+            self.keys = keys_for(hp.get("inputs"), hp.get("outputs"), self.manifest.get("keys"),
+                                 getattr(model, "extra_batch_keys", ()))
         unknown = set(self.keys) - set(FIELDS)
         if unknown:
             raise ValueError(f"unknown batch keys {sorted(unknown)}; known: {list(FIELDS)}")

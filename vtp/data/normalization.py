@@ -14,7 +14,7 @@ from pathlib import Path
 import torch
 
 from vtp.data.integrity import read_manifest  # one-line errors naming the file
-from vtp.data.schema import ACTION_DIM, FORCE_DIM, PROPRIO_DIM
+from vtp.data.schema import ACTION_DIM, FORCE_DIM, OBJECT_DISTANCE_CLIP, PROPRIO_DIM
 
 # modality -> number of channels its statistics have
 STAT_SHAPES = {"proprio": PROPRIO_DIM, "force": FORCE_DIM, "action": ACTION_DIM, "vision": 3, "flow": 2}
@@ -22,6 +22,8 @@ IMAGE_MODALITIES = {"vision", "flow"}
 MIN_STD = 1e-3  # links that never touch anything have zero force variance
 # modalities scaled by another's statistics, centred at zero: velocity, a change of proprio, by proprio's std
 SCALED_AS = {"velocity": "proprio"}
+# modalities with a fixed scale, no statistics: each link's distance to the nearest box, 0..1 of its clip
+FIXED_SCALES = {"distance": OBJECT_DISTANCE_CLIP}
 
 
 @dataclass
@@ -47,6 +49,8 @@ class Normalization:
         return cls({k: torch.zeros(n) for k, n in STAT_SHAPES.items()}, {k: torch.ones(n) for k, n in STAT_SHAPES.items()})
 
     def _stats(self, modality: str, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        if modality in FIXED_SCALES:
+            return x.new_zeros(()), x.new_full((), FIXED_SCALES[modality])
         if modality in SCALED_AS:
             s = self.std[SCALED_AS[modality]].to(x)
             return torch.zeros_like(s), s

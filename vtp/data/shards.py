@@ -189,6 +189,7 @@ class ShardSink:
 
     def _finish(self) -> None:
         self.writer.close()
+        self.writer = None  # closed: an abort after a failure below only drops the temporary file
         part = self.out / PARTS / f"{self.current.name}.json"
         # the shard's sha256 beside its statistics (the count is theirs): checked on resume and by `vtp data verify`
         write_atomic(part, json.dumps(self.stats.to_dict() | {"sha256": sha256_file(self.tmp)}))
@@ -199,7 +200,8 @@ class ShardSink:
     def abort(self) -> None:
         """Drop the shard being written (the run stops): the finished ones stay."""
         if self.current is not None:
-            self.writer.close()
+            if self.writer is not None:
+                self.writer.close()
             self.tmp.unlink(missing_ok=True)
             self.current = self.writer = None
 

@@ -32,10 +32,12 @@ from vtp.data.integrity import MANIFEST, shard_problem
 from vtp.data.schema import KEY_FORMAT, SAMPLE_KEYS, SCHEMA_VERSION, SPLITS
 from vtp.data.shards import PARTS, Shard, ShardJob, ShardSink, SimulationError, part_of, temporary_name, write_atomic
 from vtp.data.stats import CONTACT_THRESHOLD_N, SampleStats
+from vtp.sim.episode import SIMULATOR_REVISION
 from vtp.sim.scene import Camera
 from vtp.sim.workers import run_shards
 
 CONFIG_MARKER = "config.json"
+SIMULATOR_MARKER = "simulator.json"  # the simulator revision the folder's shards were written with
 __all__ = ["PARTS", "IncompleteError", "Shard", "ShardSink", "SimulationError", "clear", "finalize", "generate",
            "plan_shards", "split_episodes"]
 
@@ -126,6 +128,22 @@ def _check_resume(out: Path, cfg: DataConfig, mine: list[Shard]) -> None:
         temporary_name(out, shard).unlink(missing_ok=True)  # parts' may be being written right now
 
 
+def _check_simulator(out: Path, wrote: bool, writes: bool) -> None:
+    """Refuse to add shards to a folder whose shards (``wrote``: it holds some) another revision of the
+    simulator wrote, as the same config gives other bytes now; a folder with none yet, or a run that ``writes``
+    none, is fine. A folder without the marker was written before vtp recorded it: revision 1."""
+    marker = out / PARTS / SIMULATOR_MARKER
+    held = json.loads(marker.read_text())["revision"] if marker.is_file() else (1 if wrote else None)
+    if writes and held is not None and held != SIMULATOR_REVISION:
+        raise ConfigError(
+            f"{out} holds shards of simulator revision {held}, and this vtp simulates revision {SIMULATOR_REVISION} "
+            f"(vtp.sim.episode.SIMULATOR_REVISION): the same config gives other bytes now; pass a new --out, or delete "
+            f"{out} to start over"
+        )
+    if writes:
+        write_atomic(marker, json.dumps({"revision": SIMULATOR_REVISION}))
+
+
 def generate(cfg: DataConfig, out: str | Path, progress: bool = True, part: tuple[int, int] = (1, 1)) -> dict | None:
     """Write (or complete) the dataset in ``out``, or part ``part`` = (K, N) of its shards; return the
     content of its dataset.json, or None when shards of other parts are still missing."""
@@ -135,6 +153,7 @@ def generate(cfg: DataConfig, out: str | Path, progress: bool = True, part: tupl
     mine = part_of(plan.all(), part)
     _check_resume(out, cfg, mine)
     todo = [s for s in mine if not _finished(out, s)]
+    _check_simulator(out, wrote=any(out.glob("*.tar")), writes=bool(todo))
     jobs = [ShardJob(str(out), s, tuple(plan.episodes[s.split]), cfg.steps, cfg.seed) for s in todo]
 
     where = f"vtp data -> {out}" + ("" if part == (1, 1) else f" (part {part[0]}/{part[1]})")
@@ -204,6 +223,7 @@ def write_manifest(out: Path, cfg: DataConfig, plan: Plan) -> dict:
     manifest = {
         "schema_version": SCHEMA_VERSION,
         "vtp_version": vtp.__version__,
+        "simulator_revision": _simulator_revision(out),
         "seed": cfg.seed,
         "config": to_dict(cfg),
         "keys": {k: {"dtype": str(d), "shape": list(s)} for k, (d, s) in SAMPLE_KEYS.items()},
@@ -220,6 +240,11 @@ def write_manifest(out: Path, cfg: DataConfig, plan: Plan) -> dict:
     }
     write_atomic(out / MANIFEST, json.dumps(manifest, indent=1))
     return manifest
+
+
+def _simulator_revision(out: Path) -> int:
+    marker = out / PARTS / SIMULATOR_MARKER
+    return json.loads(marker.read_text())["revision"] if marker.is_file() else 1  # 1: before vtp recorded it
 
 
 def clear(out: str | Path) -> None:

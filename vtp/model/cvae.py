@@ -2,6 +2,9 @@
 
     s_t (one encoder per input modality) -> codes -> fusion -> encoded latent N(mu, sigma) -> z
     (z, a_t) -> action conditioning -> conditioned latent c -> one decoder per output modality -> s_t+1
+                                                            -> contact head (optional) -> logit of each link's
+                                                               contact at t+1
+    z -> distance head (optional, training only) -> each link's distance to the nearest box at t
 
 Everything in and out is in standardised units (see vtp.data.normalization).
 """
@@ -68,6 +71,8 @@ class CVAEOutput(NamedTuple):
     logvar: Tensor  # encoded latent log-variance, within [logvar_min, logvar_max]
     z: Tensor  # encoded latent sample (mu itself when not sampling)
     c: Tensor  # conditioned latent [B, latent_dim]
+    contact: Tensor | None = None  # logits [B, links] of each link's contact at t+1 (the contact head), or None
+    distance: Tensor | None = None  # each link's distance to the nearest box at t [B, links] (the distance head)
 
 
 class PerceptionCVAE(nn.Module):
@@ -84,11 +89,17 @@ class PerceptionCVAE(nn.Module):
         logvar_max: float = DEFAULTS.logvar_max,
         residual: bool = DEFAULTS.residual,
         droppable: Sequence[str] = (),
+        contact_head: bool = False,
+        distance_head: bool = False,
     ):
         """
         Args:
             droppable: inputs that may be absent (modality dropout): each has a learned code that stands in for
                 its encoder's where a sample lacks it; see :meth:`encode`.
+            contact_head: also decode, from the conditioned latent, the logit of each finger link's contact at
+                t+1 (a classifier beside the force regression, as Lee et al. 2019 predict contact).
+            distance_head: also decode, from the encoded latent, each link's distance to the nearest box at t: a
+                training target that asks the encoded state to hold where the boxes are, which only vision sees.
         """
         super().__init__()
         self.inputs = check_modalities("input", inputs, INPUT_MODALITIES)
@@ -123,6 +134,8 @@ class PerceptionCVAE(nn.Module):
         self.fusion = mlp(code_dim * len(self.inputs), hidden_dim, 2 * latent_dim, depth)
         self.conditioning = mlp(latent_dim + ACTION_DIM, hidden_dim, latent_dim, depth)
         self.decoders = nn.ModuleDict({m: decoder(m) for m in self.outputs})
+        self.contact_head = mlp(latent_dim, hidden_dim, FORCE_DIM, depth) if contact_head else None
+        self.distance_head = mlp(latent_dim, hidden_dim, FORCE_DIM, depth) if distance_head else None
 
     def bound_logvar(self, raw: Tensor) -> Tensor:
         """Smoothly squash into [logvar_min, logvar_max]; slope 1 at the midpoint, so near-identity there."""
@@ -165,7 +178,9 @@ class PerceptionCVAE(nn.Module):
         mu, logvar = self.encode(batch, absent)
         z = mu + torch.randn_like(mu) * torch.exp(0.5 * logvar) if sample else mu
         c = self.condition(z, take(batch, "action"))
-        return CVAEOutput(self.decode(c, batch), mu, logvar, z, c)
+        contact = self.contact_head(c) if self.contact_head is not None else None
+        distance = self.distance_head(z) if self.distance_head is not None else None
+        return CVAEOutput(self.decode(c, batch), mu, logvar, z, c, contact, distance)
 
     def latents(self, batch: Mapping[str, Tensor]) -> tuple[Tensor, Tensor]:
         """(encoded, conditioned) latents from the mean, no sampling: for the analysis tools.

@@ -23,6 +23,7 @@ from torchmetrics.regression import MeanSquaredError
 
 from vtp.data.normalization import Normalization
 from vtp.data.schema import FORCE_NAMES, PROPRIO_NAMES
+from vtp.data.stats import CONTACT_THRESHOLD_N
 from vtp.model.augment import random_shift
 from vtp.model.contact_metrics import ContactMetrics
 from vtp.model.cvae import DEFAULTS, TARGET_KEYS, CVAEOutput, PerceptionCVAE, take
@@ -78,6 +79,8 @@ class PerceptionModule(L.LightningModule):
         modality_dropout: dict[str, float] | None = None,
         absent_inputs: list[str] | None = None,
         image_shift: int = 0,
+        contact_weight: float = 0.0,
+        distance_weight: float = 0.0,
     ):
         """
         Args:
@@ -95,6 +98,13 @@ class PerceptionModule(L.LightningModule):
                 as the change of an absent input (proprio) is then not predicted.
             image_shift: training only, shift each camera image by a random offset of up to this many pixels
                 (vtp.model.augment, DrQ's augmentation); 0: off.
+            contact_weight: weight of the contact head's loss, the binary cross-entropy of each link's contact at t+1
+                (force above the contact threshold, vtp.data.stats); 0: no head. With the head, the contact metrics
+                (onset AUROC, ...) score its probabilities, not the predicted force.
+            distance_weight: weight of the distance head's loss, the MSE of each link's distance to the nearest box at
+                t (object_distance.npy, schema-2 data, over its 0.1 m clip) decoded from the encoded latent; 0: no
+                head. A training target only, never an input: it asks the encoded state to hold where the boxes
+                are. Validation and test log its RMSE in m ({stage}/rmse_object_distance).
             lr_schedule: "cosine": linear warm-up over `lr_warmup_epochs`, then cosine decay, epoch by epoch, to
                 `lr * lr_min_ratio` in the last of `trainer.max_epochs`; "constant": `lr` throughout. (Per epoch, not
                 per step: a step schedule needs the epoch's length before the fit starts, and asking Lightning for
@@ -109,14 +119,21 @@ class PerceptionModule(L.LightningModule):
         if not lr > 0 or weight_decay < 0 or lr_warmup_epochs < 0 or not 0 <= lr_min_ratio <= 1:
             raise ValueError(f"need lr > 0, weight_decay >= 0, lr_warmup_epochs >= 0 and 0 <= lr_min_ratio <= 1; got "
                              f"{lr}, {weight_decay}, {lr_warmup_epochs}, {lr_min_ratio}")
+        if contact_weight < 0 or (contact_weight > 0 and "force" not in outputs):
+            raise ValueError(f"contact_weight must be >= 0, and > 0 only with force among the outputs; got {contact_weight} "
+                             f"with outputs {list(outputs)}")
+        if distance_weight < 0:
+            raise ValueError(f"distance_weight must be >= 0, got {distance_weight}")
         self.dropout = modality_dropouts(modality_dropout or {}, inputs)
         self.absent = with_followers(absent_inputs or [], inputs)
         if untrained := sorted(set(self.absent) - set(self.dropout)):
             raise ValueError(f"absent_inputs {untrained} need a model trained with modality_dropout for them")
         self.model = PerceptionCVAE(
             inputs, outputs, latent_dim, code_dim, hidden_dim, depth, tuple(cnn_channels), logvar_min, logvar_max,
-            residual, droppable=tuple(self.dropout),
+            residual, droppable=tuple(self.dropout), contact_head=contact_weight > 0, distance_head=distance_weight > 0,
         )
+        # batch keys beyond the inputs' and outputs' (vtp.data.datamodule reads them): the distance head's target
+        self.extra_batch_keys = ["object_distance"] if distance_weight > 0 else []
         self.inputs, self.outputs = self.model.inputs, self.model.outputs
         weights = dict(loss_weights or {})
         if unknown := sorted(set(weights) - set(self.outputs)):
@@ -127,6 +144,9 @@ class PerceptionModule(L.LightningModule):
         self.register_load_state_dict_pre_hook(rename_old_keys)
 
         self.rmse = self._per_stage("rmse", STAGES, lambda m: MeanSquaredError(squared=False))
+        self.distance_rmse = {stage: MeanSquaredError(squared=False) for stage in EVAL_STAGES}
+        for stage, metric in self.distance_rmse.items():
+            setattr(self, f"{stage}_distance_rmse", metric)
         self.baseline_rmse = self._per_stage("baseline_rmse", EVAL_STAGES, lambda m: MeanSquaredError(squared=False))
         self.channel_rmse = self._per_stage("channel_rmse", EVAL_STAGES, lambda m: PerChannelRMSE(len(CHANNEL_NAMES[m])))
         self.per_channel_rmse: dict[str, dict[str, list[float]]] = {}  # stage -> modality -> RMSE per channel
@@ -203,8 +223,21 @@ class PerceptionModule(L.LightningModule):
         kl_loss = kl_per_dim.mean(dim=0).clamp_min(free_bits).sum() if free_bits > 0 else terms["kl"]
         beta = self.beta_at(self.global_step) if stage == "train" else self.hparams.beta
         loss = sum(w * terms[f"recon_{m}"] for m, w in self.loss_weights.items() if m in out.predictions) + beta * kl_loss
+        if out.contact is not None:
+            terms["contact_bce"] = F.binary_cross_entropy_with_logits(out.contact, self._contact_target(batch))
+            loss = loss + self.hparams.contact_weight * terms["contact_bce"]
+        if out.distance is not None:
+            if "object_distance" not in batch:
+                raise KeyError("distance_weight > 0 needs each link's distance to the nearest box, object_distance.npy, "
+                               f"which schema-2 data hold; this batch has {sorted(batch)}")
+            terms["distance_mse"] = F.mse_loss(out.distance, batch["object_distance"])
+            loss = loss + self.hparams.distance_weight * terms["distance_mse"]
         self._check_finite(stage, batch, {"loss": loss, **terms})
         return loss, terms, out
+
+    def _contact_target(self, batch: Mapping[str, Tensor]) -> Tensor:
+        """1.0 where a link's force at t+1 is above the contact threshold, else 0.0 [B, links]."""
+        return (self.normalization().denormalize("force", take(batch, "next_force")) > CONTACT_THRESHOLD_N).float()
 
     def _check_finite(self, stage: str, batch: Mapping[str, Tensor], terms: dict[str, Tensor]) -> None:
         if torch.isfinite(torch.stack([t.detach() for t in terms.values()])).all():
@@ -240,8 +273,21 @@ class PerceptionModule(L.LightningModule):
             if m == "force":  # the object's part of the force, where the data has it (schema 2)
                 partner = [norm.denormalize("force", batch[k]) if k in batch else None
                            for k in ("object_force", "next_object_force")]
-                self.contact[stage].update(pred, baseline, true, *partner)
+                scored = {}
+                if out.contact is not None:  # the head's probabilities, in place of the predicted force
+                    probability = torch.sigmoid(out.contact.detach())
+                    scored = {"score": probability.amax(-1), "predicted": (probability > 0.5).any(-1)}
+                self.contact[stage].update(pred, baseline, true, *partner, **scored)
         return physical
+
+    def _update_distance(self, stage: str, batch: Mapping[str, Tensor], out: CVAEOutput) -> None:
+        if out.distance is None or stage not in EVAL_STAGES:
+            return
+        norm = self.normalization()
+        self.distance_rmse[stage].update(norm.denormalize("distance", out.distance.detach()),
+                                         norm.denormalize("distance", batch["object_distance"]))
+        self.log(f"{stage}/rmse_object_distance", self.distance_rmse[stage], on_step=False, on_epoch=True,
+                 batch_size=len(batch["object_distance"]))
 
     def _logs_this_step(self, batch_idx: int) -> bool:
         """Whether this training step logs: the steps Lightning writes (every `log_every_n_steps`) and each
@@ -261,6 +307,7 @@ class PerceptionModule(L.LightningModule):
     def _eval_step(self, stage: str, batch: Mapping[str, Tensor]) -> dict[str, tuple[Tensor, Tensor]]:
         loss, terms, out = self.compute_loss(batch, stage)
         self._log_step(stage, batch, loss, terms)
+        self._update_distance(stage, batch, out)
         return self._update_metrics(stage, batch, out)
 
     def validation_step(self, batch: Mapping[str, Tensor], batch_idx: int, dataloader_idx: int = 0) -> dict:
@@ -276,6 +323,8 @@ class PerceptionModule(L.LightningModule):
         norm = self.normalization()
         result = {m: norm.denormalize(m, p) for m, p in out.predictions.items()}
         result.update(encoded=out.mu, conditioned=out.c)
+        if out.contact is not None:
+            result["contact"] = torch.sigmoid(out.contact)
         result.update({k: batch[k] for k in ("episode", "step") if k in batch})
         return result
 

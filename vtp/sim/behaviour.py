@@ -6,6 +6,10 @@
   were tilted), ramped in over 2 s and held 2 s: the joint angles, base to tip.
 - ``pressed_force``: the finger lowered beside a fixed box (no mass: it cannot move) and pushed 2 cm into its
   side by the arm: the normal force on each link, mean over the last 0.1 s.
+- ``kick_decay``: the free finger's fastest (zig-zag) mode kicked, the joints' peak speed 2 s later: it must die
+  out. An explicit friction law can feed that mode, whose velocity flips sign about every physics step, and
+  keep it going for ever (Dahl's law driven by each step's speed did, at 29 rad/s: one episode in 40 of the
+  default scene then blew up).
 
 tests/test_physics.py holds the values that vtp's first step (velocity motors as joint friction, springs sent
 from Python) gave, and the tolerance the current step must keep; benchmarks/bench_sim.py prints them for both.
@@ -26,6 +30,7 @@ RING_DOWN_BAND = 0.05  # rad
 RING_DOWN_SECONDS = 15.0  # the longest ring-down measured
 REST_TILT = math.radians(15)
 PRESS_DEPTH = 0.02  # m, arm travel beyond first touch
+KICK_SECONDS = 2.0
 
 
 def reference_step(cfg: SimConfig) -> SimConfig:
@@ -100,5 +105,25 @@ def pressed_force(cfg: SimConfig, depth: float = PRESS_DEPTH) -> np.ndarray:
         _hold(sim, (q1, low, q3), seconds=1.5)
         _hold(sim, (q1, low, q3 + gap + depth), seconds=1.5)
         return sim.step_forces(cfg.substeps)[0]
+    finally:
+        sim.close()
+
+
+def kick_decay(cfg: SimConfig, speed: float = 3.0, seconds: float = KICK_SECONDS) -> float:
+    """The peak joint speed (rad/s) of the free finger over the last 0.25 s of ``seconds`` after its flexion
+    and adduction joints were set moving at ``speed``, in alternating pairs (the chain's zig-zag mode)."""
+    sim = _scene(cfg)
+    try:
+        robot = sim.robot
+        for i, j in enumerate(robot.finger_joints):
+            pb.resetJointState(robot.uid, j, 0.0, targetVelocity=speed * (-1) ** (i // 2), physicsClientId=sim.client)
+        last = round(0.25 * cfg.physics_hz)
+        sim.step_forces(round(seconds * cfg.physics_hz) - last)
+        peak = 0.0
+        for _ in range(last):
+            sim.step_forces(1)
+            states = pb.getJointStates(robot.uid, robot.finger_joints, physicsClientId=sim.client)
+            peak = max(peak, max(abs(s[1]) for s in states))
+        return float(peak)
     finally:
         sim.close()

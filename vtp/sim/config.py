@@ -32,8 +32,9 @@ class FingerConfig:
     joint_friction: float = 0.006
     friction_model: Literal["dahl", "motor"] = "dahl"
     # N m/rad, Dahl's pre-sliding stiffness: sliding sets in after about joint_friction / friction_stiffness
-    # of travel. It is explicit, like the spring, and adds to it up to twice over (on a reversal): keep
-    # stiffness + 2 friction_stiffness below about 1.5 at 1 kHz (the chain's fastest mode goes unstable near 3).
+    # of travel. Explicit, like the spring; its law is driven by the joint's speed averaged over two physics
+    # steps, which the chain's fastest (zig-zag) mode, flipping sign about every step, averages away (driven by
+    # each step's own speed, 0.5 kept a kicked zig-zag mode going at 29 rad/s: vtp.sim.behaviour.kick_decay).
     friction_stiffness: float = 0.5
     joint_limit: float = 1.2  # |q| bound of each finger joint
     lateral_friction: float = 0.8

@@ -14,6 +14,11 @@ from vtp.sim.policy import WaypointPolicy
 from vtp.sim.robot import Robot
 from vtp.sim.scene import Box, Camera, add_boxes, add_ground, configure_physics
 
+# Which simulator wrote a dataset (dataset.json's simulator_revision): raised whenever a change of the code gives
+# other bytes for the same config, so that `vtp data` never completes a folder with shards of two revisions.
+# 1: vtp's first step and the first Dahl step; 2: Dahl's law driven by the two-step mean speed (vtp.sim.robot).
+SIMULATOR_REVISION = 2
+
 
 @dataclass
 class Observation:

@@ -30,6 +30,7 @@ class Robot:
         self.finger_joints = list(range(3, 3 + finger.n_links))
         self.dahl = finger.friction_model == "dahl" and finger.joint_friction > 0
         self.friction = [0.0] * finger.n_links  # Dahl's friction torque of each joint (N m), along its motion
+        self.previous_speed = [0.0] * finger.n_links  # each joint's speed at the step before (rad/s)
         self.uid = self._build()
         self._configure()
 
@@ -94,7 +95,16 @@ class Robot:
         for j in self.finger_joints:
             pb.resetJointState(self.uid, j, 0.0, physicsClientId=self.client)
         self.friction = [0.0] * self.finger.n_links
+        self.previous_speed = [0.0] * self.finger.n_links
         self.command(arm_q, duration=None)
+
+    def friction_state(self) -> tuple[list[float], list[float]]:
+        """What the next step's friction depends on beside PyBullet's state (saveState keeps none of it): each
+        joint's Dahl torque and its speed at the last step."""
+        return list(self.friction), list(self.previous_speed)
+
+    def restore_friction_state(self, state: tuple[list[float], list[float]]) -> None:
+        self.friction, self.previous_speed = list(state[0]), list(state[1])
 
     def command(self, arm_q, duration: float | None) -> None:
         """Position targets for (q1, q2, q3), reached at constant speed over ``duration`` seconds."""
@@ -112,7 +122,9 @@ class Robot:
         One state read and one command per step, in plain Python: for 20 joints that is faster than numpy.
         Dahl's model (1968): the friction torque F of a joint follows its travel, dF = sigma (1 - F/f
         sign(qdot)) qdot dt, within the Coulomb limit f: a joint that slides feels f against its motion, one
-        that reverses or sticks a stiff spring (sigma) that holds it short of f. Explicit, like the springs.
+        that reverses or sticks a stiff spring (sigma) that holds it short of f. Explicit, like the springs, with
+        qdot the mean of this step's and the last one's: the chain's zig-zag mode, whose speed flips sign about
+        every step, would otherwise find the friction a step late, pushing along its motion, and never die out.
         """
         f = self.finger
         states = pb.getJointStates(self.uid, self.finger_joints, physicsClientId=self.client)
@@ -121,10 +133,11 @@ class Robot:
             torques = [-k * s[0] - d * s[1] for s in states]
         else:
             limit, gain, inverse = f.joint_friction, f.friction_stiffness * self.dt, 1.0 / f.joint_friction
-            friction, torques = self.friction, []
+            friction, previous, torques = self.friction, self.previous_speed, []
             for i, (q, qdot, _, _) in enumerate(states):
-                value = friction[i]
-                value += gain * qdot * (1.0 - value * inverse) if qdot > 0 else gain * qdot * (1.0 + value * inverse)
+                value, speed = friction[i], 0.5 * (qdot + previous[i])
+                previous[i] = qdot
+                value += gain * speed * (1.0 - value * inverse) if speed > 0 else gain * speed * (1.0 + value * inverse)
                 value = limit if value > limit else (-limit if value < -limit else value)
                 friction[i] = value
                 torques.append(-k * q - d * qdot - value)

@@ -16,6 +16,11 @@ model:
     lr: 0.001
     lr_schedule: cosine      # to lr * lr_min_ratio at trainer.max_epochs
     lr_min_ratio: 0.01
+    # training targets beside the outputs, as in the vision configs (README, "The recipe"): each link's contact
+    # at t+1, and each link's distance to the nearest box at t (which proprioception alone tells badly). The
+    # paper's model: --model.init_args.contact_weight 0 --model.init_args.distance_weight 0
+    contact_weight: 1.0
+    distance_weight: 10.0
 data:
   class_path: vtp.data.ShardDataModule
   init_args:

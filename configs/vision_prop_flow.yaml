@@ -19,6 +19,13 @@ model:
     lr: 0.001
     lr_schedule: cosine      # to lr * lr_min_ratio at trainer.max_epochs
     lr_min_ratio: 0.01
+    # training targets beside the outputs (README, "The recipe"): each link's contact at t+1 (a classifier the
+    # contact metrics score), and each link's distance to the nearest box at t from the encoded latent, which
+    # makes the image encoder find the boxes; plus random image shifts of up to 4 px. The paper's model:
+    # --model.init_args.contact_weight 0 --model.init_args.distance_weight 0 --model.init_args.image_shift 0
+    contact_weight: 1.0
+    distance_weight: 10.0
+    image_shift: 4
 data:
   class_path: vtp.data.ShardDataModule
   init_args:

@@ -140,3 +140,27 @@ def test_the_contact_and_distance_heads_fit_and_test_through_the_cli(tiny_data, 
                   for b in data.split_loader("test", keys=keys, normalization=module.normalization())]
     expected = float(torch.cat(errors).square().mean().sqrt())
     assert metrics["test/rmse_object_distance"] == pytest.approx(expected, rel=1e-4)
+
+
+def test_compare_tabulates_runs_and_their_seeds(tiny_data, tmp_path, capsys):
+    """`vtp compare` on real run folders: the setting that differs, the test figures of each run, and with
+    --seeds one row per setting with the mean ± std over its seeds."""
+    runs = []
+    for name, extra in (("a0", ["--seed_everything", "0"]), ("a1", ["--seed_everything", "1"]),
+                        ("b0", ["--seed_everything", "0", "--model.init_args.latent_dim", "4"])):
+        main(fit_args("proprio", tiny_data, tmp_path / name, "--trainer.max_epochs", "1", "--test_after_fit", "true",
+                      *extra))
+        runs.append(next((tmp_path / name).rglob("config.yaml")).parent)
+    capsys.readouterr()
+    assert main(["compare", *map(str, runs)]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert "latent_dim" in lines[0] and "seed_everything" in lines[0] and len(lines) == 5
+    assert main(["compare", "--seeds", *map(str, runs), "--out", str(tmp_path / "table")]) == 0
+    rows = json.loads((tmp_path / "table" / "compare.json").read_text())
+    assert [len(r["runs"]) for r in rows] == [2, 1]
+    forces = [json.loads((r / "test_metrics.json").read_text())["test/rmse_force"] for r in runs[:2]]
+    assert rows[0]["test"]["test/rmse_force"] == pytest.approx(forces)
+    mean, std = np.mean(forces), np.std(forces, ddof=1)
+    assert f"{mean:.4f} ± {std:.4f}" in (tmp_path / "table" / "compare.md").read_text()
+    assert main(["compare", str(tmp_path)]) == 2
+    assert "not a `vtp fit` run folder" in capsys.readouterr().err

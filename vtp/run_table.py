@@ -1,10 +1,12 @@
 """`vtp compare`: finished runs side by side, as an ablation table (what differed, the val and test figures).
 
-    vtp compare runs/proprio/version_0 runs/proprio/version_1 ... [--out docs/results/ablation]
+    vtp compare runs/proprio/version_0 runs/proprio/version_1 ... [--seeds] [--out docs/results/ablation]
 
 Each run is a `vtp fit` log folder (``version_N``: config.yaml, the TensorBoard events, test_metrics.json
 when it was tested). The table shows the settings that differ between the runs, the epochs run, the epoch
 of lowest val/loss and the val RMSEs there (read from the TensorBoard events), and the test RMSEs.
+``--seeds``: one row per setting, over the runs that differ only in ``seed_everything``: their count and
+each figure's mean ± standard deviation (ddof 1).
 """
 
 from __future__ import annotations
@@ -18,7 +20,8 @@ import yaml
 
 VAL = ("val/loss", "val/rmse_proprio", "val/rmse_force")
 TEST = ("test/rmse_proprio", "test/rmse_force", "test/force_rmse_object_onset", "test/contact_auroc_onset",
-        "test/rmse_flow")
+        "test/rmse_flow", "test/rmse_object_distance")
+SEED = "seed_everything"
 IGNORED = ("trainer.logger", "trainer.callbacks", "checkpoint", "ckpt_path", "config")  # where, not what
 
 
@@ -86,9 +89,58 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def by_seed(rows: list[dict]) -> list[dict]:
+    """The runs grouped by their config less the seed, in the order first met: per group its runs, seeds and,
+    per figure, the list of values (a run without the figure adds none)."""
+    groups: dict[str, dict] = {}
+    for r in rows:
+        config = {k: v for k, v in r["config"].items() if k != SEED}
+        group = groups.setdefault(json.dumps(config, sort_keys=True, default=str),
+                                  {"config": config, "runs": [], "seeds": [], "epochs": [], "val": {}, "test": {}})
+        group["runs"].append(r["run"])
+        group["seeds"].append(r["config"].get(SEED))
+        group["epochs"].append(r["epochs"])
+        for part in ("val", "test"):
+            for k, v in r[part].items():
+                group[part].setdefault(k, []).append(v)
+    return list(groups.values())
+
+
+def _mean_std(values: list[float] | None) -> str:
+    if not values:
+        return "–"
+    mean = sum(values) / len(values)
+    if len(values) == 1:
+        return f"{mean:.4f}"
+    std = (sum((v - mean) ** 2 for v in values) / (len(values) - 1)) ** 0.5
+    return f"{mean:.4f} ± {std:.4f}"
+
+
+def _setting_name(run: Path, seed) -> str:
+    """The run's name (runs/NAME/version_N) less a trailing ``_s{seed}``: the setting's, not the seed's."""
+    name = run.parent.name if run.name.startswith("version_") else run.name
+    return name.removesuffix(f"_s{seed}") or name
+
+
+def seed_table(groups: list[dict]) -> str:
+    keys = sorted({k for g in groups for k in g["config"]})
+    differing = [k for k in keys if len({json.dumps(g["config"].get(k), default=str) for g in groups}) > 1]
+    tests = [k for k in TEST if any(k in g["test"] for g in groups)]
+    head = ["run", *map(_short, differing), "seeds", *VAL, *tests]
+    lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
+    for g in groups:
+        cells = [_setting_name(Path(g["runs"][0]), g["seeds"][0]),
+                 *[str(g["config"].get(k, "–")) for k in differing], str(len(g["runs"])),
+                 *[_mean_std(g["val"].get(t)) for t in VAL], *[_mean_std(g["test"].get(t)) for t in tests]]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="vtp compare", description=__doc__.split("\n\n")[0])
     p.add_argument("runs", nargs="+", help="run folders (runs/NAME/version_N)")
+    p.add_argument("--seeds", action="store_true", help="one row per setting: mean ± std over the runs that differ "
+                   "only in seed_everything")
     p.add_argument("--out", help="write compare.md and compare.json into this folder too")
     args = p.parse_args(argv)
     try:
@@ -96,7 +148,9 @@ def main(argv: list[str] | None = None) -> int:
     except (FileNotFoundError, yaml.YAMLError) as err:
         print(f"vtp compare: {err}", file=sys.stderr)
         return 2
-    text = table(rows)
+    if args.seeds:
+        rows = by_seed(rows)
+    text = seed_table(rows) if args.seeds else table(rows)
     print(text)
     if args.out:
         out = Path(args.out)

@@ -85,7 +85,8 @@ def main() -> None:
             b = cfg.planner
             print(f"{task}: {b.candidates} candidates x {b.iterations} iterations, horizon {b.horizon}")
             for label, inputs in models.items():
-                module = PerceptionModule(inputs=inputs, outputs=["proprio", "force"]).eval()
+                # with the configs' contact head: its probabilities join every rollout step
+                module = PerceptionModule(inputs=inputs, outputs=["proprio", "force"], contact_weight=1.0).eval()
                 predictor = Predictor(module, check_units=False)
                 times = {}
                 for way, model in (("torch loop", LearnedModel(predictor)), ("Predictor", PredictorModel(predictor))):

@@ -13,6 +13,8 @@ avoid:
   goal_height: [0.03, 0.08]
   tolerance: [0.03, 0.01, 0.01]
   clearance: 0.03
+  contact_weight: 0.0         # > 0: cost per link predicted in contact and step (a model with a contact head);
+                              # 1.0 gave 44-48% against 46-50% without, over 50 episodes
 planner:                      # PlaNet: 1000 candidates, 100 elites, 10 iterations, horizon 12
   candidates: 128
   elites: 16

@@ -14,6 +14,7 @@ touch:
   hold_steps: 10
   other_limit: 0.5
   max_box_top: 0.13           # the heaviest box whose top the tip can pass over
+  contact_weight: 0.0         # > 0: cost per step of the tip predicted out of contact (a model with a contact head)
 planner:                      # PlaNet: 1000 candidates, 100 elites, 10 iterations, horizon 12
   candidates: 128
   elites: 16

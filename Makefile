@@ -77,7 +77,7 @@ paper-scale: install ## the README's data/default table: 3 cases x 3 seeds of co
 	$(VTP) sweep --config sweeps/paper_scale.yaml
 	$(VTP) report --study sweeps_out/paper_scale/paper_scale.db --out docs/results/paper_scale
 
-RECIPE_CASES ?= proprio vision_prop
+RECIPE_CASES ?= proprio vision_prop vision_prop_flow
 recipe-table: install ## the README's recipe table: seeds 0-2 of each of $(RECIPE_CASES) on data/default, then `vtp compare --seeds`
 	for case in $(RECIPE_CASES); do for seed in 0 1 2; do \
 	  $(VTP) fit --config configs/$$case.yaml --data.init_args.root data/default --seed_everything $$seed \

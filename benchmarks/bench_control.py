@@ -12,11 +12,10 @@ and the same feedback through ``vtp.Predictor.predict`` in physical units (its c
 from __future__ import annotations
 
 import argparse
-import statistics
-import time
 
 import numpy as np
 import torch
+from timing import round_medians
 
 from vtp.control.config import load_control_config
 from vtp.control.loop import scene_config
@@ -54,17 +53,8 @@ class PredictorModel:
 
 def plan_ms(planner: CEMPlanner, model, reading, cost, rounds: int, calls: int) -> tuple[float, float]:
     """Best and median round's median ms per planning step."""
-    for _ in range(2):
-        planner.plan(model, reading, cost)
-    medians = []
-    for _ in range(rounds):
-        times = []
-        for _ in range(calls):
-            start = time.perf_counter()
-            planner.plan(model, reading, cost)
-            times.append((time.perf_counter() - start) * 1e3)
-        medians.append(statistics.median(times))
-    return min(medians), statistics.median(medians)
+    best, typical = round_medians(lambda: planner.plan(model, reading, cost), calls, rounds, warmup=2)
+    return best * 1e3, typical * 1e3
 
 
 def main() -> None:

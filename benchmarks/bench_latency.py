@@ -13,13 +13,12 @@ physical units, the statistics folded in, mean latent), in the same run.
 from __future__ import annotations
 
 import argparse
-import statistics
 import tempfile
-import time
 from collections.abc import Callable
 from pathlib import Path
 
 import torch
+from timing import round_medians
 
 from vtp.cases import CASES
 from vtp.export import export_onnx, onnx_session
@@ -37,22 +36,8 @@ def batch_of(n: int) -> dict:
 
 
 def per_call_seconds(call: Callable[[], object], repeats: int, rounds: int = 5) -> tuple[float, float]:
-    """Median seconds per call in each of ``rounds`` rounds: the best round and the median round.
-
-    The best round is what the code costs (as timeit advises: noise only ever adds time); on a shared
-    machine the median round also holds the other tenants' load.
-    """
-    for _ in range(10):
-        call()
-    medians = []
-    for _ in range(rounds):
-        times = []
-        for _ in range(max(1, repeats // rounds)):
-            start = time.perf_counter()
-            call()
-            times.append(time.perf_counter() - start)
-        medians.append(statistics.median(times))
-    return min(medians), statistics.median(medians)
+    """Seconds per call, best and median round, over ``repeats`` calls in ``rounds`` rounds (timing.round_medians)."""
+    return round_medians(call, max(1, repeats // rounds), rounds)
 
 
 @torch.inference_mode()

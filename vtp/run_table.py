@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import statistics
 import sys
 from pathlib import Path
 
@@ -73,9 +74,14 @@ def describe(run: Path) -> dict:
             "test": {k: test[k] for k in TEST if k in test}}
 
 
-def table(rows: list[dict]) -> str:
+def _differing(rows: list[dict]) -> list[str]:
+    """The config keys whose value is not the same in every row (a row without the key counts as None)."""
     keys = sorted({k for r in rows for k in r["config"]})
-    differing = [k for k in keys if len({json.dumps(r["config"].get(k), default=str) for r in rows}) > 1]
+    return [k for k in keys if len({json.dumps(r["config"].get(k), default=str) for r in rows}) > 1]
+
+
+def table(rows: list[dict]) -> str:
+    differing = _differing(rows)
     tests = [k for k in TEST if any(k in r["test"] for r in rows)]
     head = ["run", *map(_short, differing), "epochs", "best epoch", *VAL, *tests]
     lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
@@ -109,11 +115,9 @@ def by_seed(rows: list[dict]) -> list[dict]:
 def _mean_std(values: list[float] | None) -> str:
     if not values:
         return "–"
-    mean = sum(values) / len(values)
     if len(values) == 1:
-        return f"{mean:.4f}"
-    std = (sum((v - mean) ** 2 for v in values) / (len(values) - 1)) ** 0.5
-    return f"{mean:.4f} ± {std:.4f}"
+        return f"{values[0]:.4f}"
+    return f"{statistics.mean(values):.4f} ± {statistics.stdev(values):.4f}"
 
 
 def _setting_name(run: Path, seed) -> str:
@@ -123,8 +127,7 @@ def _setting_name(run: Path, seed) -> str:
 
 
 def seed_table(groups: list[dict]) -> str:
-    keys = sorted({k for g in groups for k in g["config"]})
-    differing = [k for k in keys if len({json.dumps(g["config"].get(k), default=str) for g in groups}) > 1]
+    differing = _differing(groups)
     tests = [k for k in TEST if any(k in g["test"] for g in groups)]
     head = ["run", *map(_short, differing), "seeds", *VAL, *tests]
     lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]

@@ -132,8 +132,7 @@ def _check_simulator(out: Path, wrote: bool, writes: bool) -> None:
     """Refuse to add shards to a folder whose shards (``wrote``: it holds some) another revision of the
     simulator wrote, as the same config gives other bytes now; a folder with none yet, or a run that ``writes``
     none, is fine. A folder without the marker was written before vtp recorded it: revision 1."""
-    marker = out / PARTS / SIMULATOR_MARKER
-    held = json.loads(marker.read_text())["revision"] if marker.is_file() else (1 if wrote else None)
+    held = _simulator_revision(out) if wrote or (out / PARTS / SIMULATOR_MARKER).is_file() else None
     if writes and held is not None and held != SIMULATOR_REVISION:
         raise ConfigError(
             f"{out} holds shards of simulator revision {held}, and this vtp simulates revision {SIMULATOR_REVISION} "
@@ -141,7 +140,7 @@ def _check_simulator(out: Path, wrote: bool, writes: bool) -> None:
             f"{out} to start over"
         )
     if writes:
-        write_atomic(marker, json.dumps({"revision": SIMULATOR_REVISION}))
+        write_atomic(out / PARTS / SIMULATOR_MARKER, json.dumps({"revision": SIMULATOR_REVISION}))
 
 
 def generate(cfg: DataConfig, out: str | Path, progress: bool = True, part: tuple[int, int] = (1, 1)) -> dict | None:

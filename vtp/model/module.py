@@ -144,9 +144,7 @@ class PerceptionModule(L.LightningModule):
         self.register_load_state_dict_pre_hook(rename_old_keys)
 
         self.rmse = self._per_stage("rmse", STAGES, lambda m: MeanSquaredError(squared=False))
-        self.distance_rmse = {stage: MeanSquaredError(squared=False) for stage in EVAL_STAGES}
-        for stage, metric in self.distance_rmse.items():
-            setattr(self, f"{stage}_distance_rmse", metric)
+        self.distance_rmse = nn.ModuleDict({stage: MeanSquaredError(squared=False) for stage in EVAL_STAGES})
         self.baseline_rmse = self._per_stage("baseline_rmse", EVAL_STAGES, lambda m: MeanSquaredError(squared=False))
         self.channel_rmse = self._per_stage("channel_rmse", EVAL_STAGES, lambda m: PerChannelRMSE(len(CHANNEL_NAMES[m])))
         self.per_channel_rmse: dict[str, dict[str, list[float]]] = {}  # stage -> modality -> RMSE per channel

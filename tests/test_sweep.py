@@ -94,6 +94,22 @@ def test_shipped_definitions_load_and_instantiate(name, points, sampler):
     assert sw.storage == f"sqlite:///{sw.out / name}.db"
 
 
+@pytest.mark.parametrize("name", ["paper_scale", "paper_grid_small"])
+def test_the_dry_run_lists_the_points_in_the_order_the_trials_get_them(name, capsys):
+    """GridSampler shuffles its grid: trial n gets run_order()[n], which `vtp sweep --dry_run` prints in turn."""
+    sw = load_sweep(ROOT / "sweeps" / f"{name}.yaml")
+    space = {k: s["choices"] for k, s in sw.space.items()}
+    study = optuna.create_study(sampler=instantiate(sw.sampler, search_space=space))
+    order = sw.run_order()
+    assert sorted(order, key=str) == sorted(sw.grid, key=str) and order != sw.grid
+    seen = []
+    study.optimize(lambda trial: seen.append(tuple(trial.suggest_categorical(k, v) for k, v in space.items())) or 0.0)
+    assert seen == order  # the sampler stops the study once its grid is done
+    assert main(["sweep", "--config", str(ROOT / "sweeps" / f"{name}.yaml"), "--dry_run"]) == 0
+    lines = capsys.readouterr().out.splitlines()[:-1]
+    assert [f"--seed_everything {point[-1]}" in line for line, point in zip(lines, order, strict=True)] == [True] * len(order)
+
+
 def test_fit_arguments_and_values():
     sw = load_sweep(CONF / "sweep_pair.yaml", {"data.init_args.root": "/d"}, out="/tmp/s")
     argv = fit_argv(sw, {"modality": "vision_prop", "model.init_args.latent_dim": 4}, Path("/tmp/s/trial_0003"))

@@ -38,7 +38,8 @@ of Table 1 (`mi_encoded`, `mi_conditioned`, `mi_gain_percent`), `modality`, `lat
 `checkpoint`, `duration_s`; a crash records `error` and the trial is FAILED, the sweep goes on.
 
 Workers: any number of `vtp sweep` processes with the same definition and storage share the study. A grid
-point is never run twice: GridSampler gives trial n the grid point n, and beyond that a trial whose point is
+point is never run twice: GridSampler gives trial n the n-th point of its shuffled grid
+(`Sweep.run_order`, what `--dry_run` lists), and beyond that a trial whose point is
 already done or running elsewhere is recorded FAILED with `duplicate_of` and not run. Restarting continues
 the study: finished points are not redone; a trial stopped by Ctrl-C or SIGTERM is run again; a trial left
 RUNNING by a killed process is failed and retried once its heartbeat is older than `grace_period` (RDB
@@ -55,6 +56,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import optuna
 import yaml
 
@@ -96,6 +98,17 @@ class Sweep:
         if not self.is_grid:
             return None
         return list(itertools.product(*(spec["choices"] for spec in self.space.values())))
+
+    def run_order(self) -> list[tuple] | None:
+        """The grid's points (tuples in `space` order) in the order the trials run them: optuna's GridSampler
+        gives trial n the n-th point of its grid over the sorted parameter names, shuffled by
+        numpy.random.RandomState(seed or 0), so the file's order of the choices is not the run order."""
+        if not self.is_grid:
+            return None
+        names = sorted(self.space)
+        points = list(itertools.product(*(self.space[k]["choices"] for k in names)))
+        np.random.RandomState((self.sampler.get("init_args") or {}).get("seed") or 0).shuffle(points)
+        return [tuple(point[names.index(k)] for k in self.space) for point in points]
 
     @property
     def is_grid(self) -> bool:

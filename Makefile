@@ -9,7 +9,7 @@ LATENT ?= 64
 
 .DEFAULT_GOAL := help
 .PHONY: help install lint test test-slow data data-small baselines preview fit-proprio fit-vision-prop fit-vision-prop-flow \
-        demo analyze sweep-grid sweep-grid-small paper-scale recipe-table sweep-tune report bench tensorboard clean
+        demo analyze sweep-grid sweep-grid-small paper-scale sweep-tune report bench tensorboard clean
 
 help: ## list the targets
 	@grep -E '^[a-zA-Z_-]+:.*?## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*?## "}; {printf "  \033[36m%-22s\033[0m %s\n", $$1, $$2}'
@@ -73,17 +73,10 @@ sweep-grid: install ## the paper's grid: latent 16/64/128 x 3 modality cases x s
 sweep-grid-small: install ## the paper's grid on data/small, under half an hour with one worker on 2 cores
 	$(VTP) sweep --config sweeps/paper_grid_small.yaml
 
-paper-scale: install ## the README's data/default table: 3 cases x 3 seeds of configs/ (hours on 2 cores), then its report
+paper-scale: install ## the README's data/default table: 3 cases x 3 seeds of configs/ (~2 1/4 h, one worker), its report, the per-case table
 	$(VTP) sweep --config sweeps/paper_scale.yaml
 	$(VTP) report --study sweeps_out/paper_scale/paper_scale.db --out docs/results/paper_scale
-
-RECIPE_CASES ?= proprio vision_prop vision_prop_flow
-recipe-table: install ## the README's recipe table: seeds 0-2 of each of $(RECIPE_CASES) on data/default, then `vtp compare --seeds`
-	for case in $(RECIPE_CASES); do for seed in 0 1 2; do \
-	  $(VTP) fit --config configs/$$case.yaml --data.init_args.root data/default --seed_everything $$seed \
-	    --trainer.logger.init_args.save_dir runs/recipe_table --trainer.logger.init_args.name $${case}_s$$seed \
-	    --trainer.enable_progress_bar false --test_after_fit true || exit 1; done; done
-	$(VTP) compare --seeds runs/recipe_table/*/version_* --out docs/results/recipe/table
+	$(VTP) compare --seeds sweeps_out/paper_scale/trial_* --out docs/results/paper_scale
 
 sweep-tune: install ## TPE over lr, beta, widths with median pruning
 	$(VTP) sweep --config sweeps/tune.yaml
@@ -97,6 +90,7 @@ bench: install ## the benchmarks, each printing its ratio against its reference
 	$(VENV)/bin/python benchmarks/bench_loader.py --data $(DATA)
 	$(VENV)/bin/python benchmarks/bench_latency.py
 	$(VENV)/bin/python benchmarks/bench_train.py --data $(DATA)
+	$(VENV)/bin/python benchmarks/bench_control.py
 
 tensorboard: install ## TensorBoard over every run
 	$(VENV)/bin/tensorboard --logdir runs

@@ -1,10 +1,12 @@
 # The README's paper-scale table: the three modality cases at latent 64, three seeds, the recipe of configs/
 # as it is (velocity input, one hidden layer of 512, cosine schedule over 20 epochs, early stopping, in-memory
-# data) on data/default (40k training samples). About 2 h of one core; two workers side by side halve it:
-# run the `vtp sweep` line twice, in two shells (the study is shared through its SQLite file).
+# data) on data/default (40k training samples). About 2 1/4 h of one core (per trial: proprio 2-3 min,
+# vision_prop 12-17, vision_prop_flow 27-29); two workers side by side took 72 min on the 2-core CPU: run the
+# `vtp sweep` line twice, in two shells (the study is shared through its SQLite file).
 #   make data && vtp baselines --data data/default
 #   vtp sweep --config sweeps/paper_scale.yaml
 #   vtp report --study paper_scale --out docs/results/paper_scale
+#   vtp compare --seeds sweeps_out/paper_scale/trial_* --out docs/results/paper_scale
 study:
   name: paper_scale
   directions: [minimize, minimize]

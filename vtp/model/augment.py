@@ -3,6 +3,10 @@
 With a few hundred training episodes, each a scene of its own, a CNN can recognise the scene and recall its
 forces rather than read the finger's surroundings; shifting each image by a few pixels (replicate-padded,
 then cropped back) keeps what is near the finger and breaks the recall of exact pixels.
+
+The flow target is not shifted: it stays in the fixed camera's frame, where proprioception places the finger.
+Shifting it with its image (tried on data/default, vision_prop_flow) made training slower to fit the flow: val
+flow RMSE after epoch 6 0.2478 / 0.2527 px (seeds 0 / 1) against 0.2443 / 0.2422 with the target left alone.
 """
 
 from __future__ import annotations

@@ -73,8 +73,11 @@ sweep-grid: install ## the paper's grid: latent 16/64/128 x 3 modality cases x s
 sweep-grid-small: install ## the paper's grid on data/small, under half an hour with one worker on 2 cores
 	$(VTP) sweep --config sweeps/paper_grid_small.yaml
 
-paper-scale: install ## the README's data/default table: 3 cases x 3 seeds of configs/ (~2 1/4 h, one worker), its report, the per-case table
-	$(VTP) sweep --config sweeps/paper_scale.yaml
+# `vtp sweep` workers side by side on one study (its SQLite file); each trial of paper_scale.yaml uses one thread
+SWEEP_WORKERS ?= 2
+paper-scale: install ## the README's data/default table: 3 cases x 3 seeds (~75 min, 2 workers on 2 cores), its report, the per-case table
+	pids=""; for i in $$(seq $(SWEEP_WORKERS)); do $(VTP) sweep --config sweeps/paper_scale.yaml & pids="$$pids $$!"; done; \
+	  for p in $$pids; do wait $$p || exit 1; done
 	$(VTP) report --study sweeps_out/paper_scale/paper_scale.db --out docs/results/paper_scale
 	$(VTP) compare --seeds sweeps_out/paper_scale/trial_* --out docs/results/paper_scale
 

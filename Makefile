@@ -67,17 +67,22 @@ analyze: install ## interpret a checkpoint: make analyze CKPT=runs/.../best.ckpt
 	$(VTP) analyze latent --ckpt_path $(CKPT)
 	$(VTP) analyze generative --ckpt_path $(CKPT)
 
+# SWEEP_WORKERS `vtp sweep` processes side by side on one study (its SQLite file), one thread per trial; the
+# target fails if any of them does
+SWEEP_WORKERS ?= 2
+define sweep_workers
+pids=""; for i in $$(seq $(SWEEP_WORKERS)); do $(VTP) sweep --config $(1) & pids="$$pids $$!"; done; for p in $$pids; do wait $$p || exit 1; done
+endef
+
 sweep-grid: install ## the paper's grid: latent 16/64/128 x 3 modality cases x seeds (long)
 	$(VTP) sweep --config sweeps/paper_grid.yaml
 
-sweep-grid-small: install ## the paper's grid on data/small, under half an hour with one worker on 2 cores
-	$(VTP) sweep --config sweeps/paper_grid_small.yaml
+sweep-grid-small: install ## the paper's grid on data/small (2 workers on 2 cores), then its report
+	$(call sweep_workers,sweeps/paper_grid_small.yaml)
+	$(VTP) report --study sweeps_out/paper_grid_small/paper_grid_small.db --out docs/results/paper_grid_small
 
-# `vtp sweep` workers side by side on one study (its SQLite file); each trial of paper_scale.yaml uses one thread
-SWEEP_WORKERS ?= 2
 paper-scale: install ## the README's data/default table: 3 cases x 3 seeds (~75 min, 2 workers on 2 cores), its report, the per-case table
-	pids=""; for i in $$(seq $(SWEEP_WORKERS)); do $(VTP) sweep --config sweeps/paper_scale.yaml & pids="$$pids $$!"; done; \
-	  for p in $$pids; do wait $$p || exit 1; done
+	$(call sweep_workers,sweeps/paper_scale.yaml)
 	$(VTP) report --study sweeps_out/paper_scale/paper_scale.db --out docs/results/paper_scale
 	$(VTP) compare --seeds sweeps_out/paper_scale/trial_* --out docs/results/paper_scale
 

@@ -1,7 +1,7 @@
 # paper_grid on data/small (4000 samples: `vtp data --config configs/data/small.yaml --out data/small`), sized
 # to finish within the hour on a 2-core CPU: 3 latent sizes x 3 modality cases x 3 seeds = 27 trials of 8 epochs.
-# With the recipe of configs/ (velocity, one hidden layer of 512) it took 12 min with two workers side by side
-# (run the `vtp sweep` line in two shells); an earlier recipe took 51 min with one worker at load ~5.
+# With the recipe of configs/ (velocity, the contact and distance heads, image shifts) it took 12.5 min with two
+# workers side by side (`make sweep-grid-small`, or the `vtp sweep` line in two shells).
 #   vtp sweep --config sweeps/paper_grid_small.yaml
 #   vtp report --study sweeps_out/paper_grid_small/paper_grid_small.db
 # Config paths are relative to this file's folder; `fixed` values go to LightningCLI unchanged.

@@ -14,7 +14,9 @@ import numpy as np
 import pytest
 import torch
 import webdataset as wds
+import yaml
 
+from vtp.cases import case_name
 from vtp.cli import main
 
 from conftest import CONF, fit_args
@@ -162,5 +164,11 @@ def test_compare_tabulates_runs_and_their_seeds(tiny_data, tmp_path, capsys):
     assert rows[0]["test"]["test/rmse_force"] == pytest.approx(forces)
     mean, std = np.mean(forces), np.std(forces, ddof=1)
     assert f"{mean:.4f} ± {std:.4f}" in (tmp_path / "table" / "compare.md").read_text()
+    trial = tmp_path / "sweep" / "trial_0007"  # a sweep's trial folder is named for the trial: the case goes first
+    shutil.copytree(runs[2], trial)
+    capsys.readouterr()
+    assert main(["compare", "--seeds", str(trial)]) == 0
+    model = yaml.safe_load((trial / "config.yaml").read_text())["model"]["init_args"]
+    assert f"| {case_name(model['inputs'], model['outputs'])} (trial_0007) |" in capsys.readouterr().out
     assert main(["compare", str(tmp_path)]) == 2
     assert "not a `vtp fit` run folder" in capsys.readouterr().err

@@ -13,11 +13,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import statistics
 import sys
 from pathlib import Path
 
 import yaml
+
+from vtp.cases import case_name
 
 VAL = ("val/loss", "val/rmse_proprio", "val/rmse_force")
 TEST = ("test/rmse_proprio", "test/rmse_force", "test/force_rmse_object_onset", "test/contact_auroc_onset",
@@ -120,9 +123,13 @@ def _mean_std(values: list[float] | None) -> str:
     return f"{statistics.mean(values):.4f} ± {statistics.stdev(values):.4f}"
 
 
-def _setting_name(run: Path, seed) -> str:
-    """The run's name (runs/NAME/version_N) less a trailing ``_s{seed}``: the setting's, not the seed's."""
+def _setting_name(run: Path, seed, config: dict) -> str:
+    """The run's name (runs/NAME/version_N) less a trailing ``_s{seed}``: the setting's, not the seed's. A sweep's
+    trial folder (trial_NNNN) names the trial, not the setting: its case (vtp.cases.case_name) goes first."""
     name = run.parent.name if run.name.startswith("version_") else run.name
+    inputs, outputs = config.get("model.init_args.inputs"), config.get("model.init_args.outputs")
+    if re.fullmatch(r"trial_\d+", name) and inputs and outputs:
+        return f"{case_name(json.loads(inputs), json.loads(outputs))} ({name})"
     return name.removesuffix(f"_s{seed}") or name
 
 
@@ -132,7 +139,7 @@ def seed_table(groups: list[dict]) -> str:
     head = ["run", *map(_short, differing), "seeds", *VAL, *tests]
     lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
     for g in groups:
-        cells = [_setting_name(Path(g["runs"][0]), g["seeds"][0]),
+        cells = [_setting_name(Path(g["runs"][0]), g["seeds"][0], g["config"]),
                  *[str(g["config"].get(k, "–")) for k in differing], str(len(g["runs"])),
                  *[_mean_std(g["val"].get(t)) for t in VAL], *[_mean_std(g["test"].get(t)) for t in tests]]
         lines.append("| " + " | ".join(cells) + " |")

@@ -8,6 +8,7 @@ grid, killed workers) are marked slow; `vtp sweep` and `vtp report` also run in-
 from __future__ import annotations
 
 import csv
+import itertools
 import json
 import math
 import os
@@ -96,12 +97,12 @@ def test_shipped_definitions_load_and_instantiate(name, points, sampler):
 
 @pytest.mark.parametrize("name", ["paper_scale", "paper_grid_small"])
 def test_the_dry_run_lists_the_points_in_the_order_the_trials_get_them(name, capsys):
-    """GridSampler shuffles its grid: trial n gets run_order()[n], which `vtp sweep --dry_run` prints in turn."""
+    """GridSampler shuffles its grid: trial n gets grid[n], which `vtp sweep --dry_run` prints in turn."""
     sw = load_sweep(ROOT / "sweeps" / f"{name}.yaml")
     space = {k: s["choices"] for k, s in sw.space.items()}
     study = optuna.create_study(sampler=instantiate(sw.sampler, search_space=space))
-    order = sw.run_order()
-    assert sorted(order, key=str) == sorted(sw.grid, key=str) and order != sw.grid
+    order, in_file_order = sw.grid, list(itertools.product(*space.values()))
+    assert sorted(order, key=str) == sorted(in_file_order, key=str) and order != in_file_order
     seen = []
     study.optimize(lambda trial: seen.append(tuple(trial.suggest_categorical(k, v) for k, v in space.items())) or 0.0)
     assert seen == order  # the sampler stops the study once its grid is done

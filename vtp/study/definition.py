@@ -39,7 +39,7 @@ of Table 1 (`mi_encoded`, `mi_conditioned`, `mi_gain_percent`), `modality`, `lat
 
 Workers: any number of `vtp sweep` processes with the same definition and storage share the study. A grid
 point is never run twice: GridSampler gives trial n the n-th point of its shuffled grid
-(`Sweep.run_order`, what `--dry_run` lists), and beyond that a trial whose point is
+(`Sweep.grid`, what `--dry_run` lists), and beyond that a trial whose point is
 already done or running elsewhere is recorded FAILED with `duplicate_of` and not run. Restarting continues
 the study: finished points are not redone; a trial stopped by Ctrl-C or SIGTERM is run again; a trial left
 RUNNING by a killed process is failed and retried once its heartbeat is older than `grace_period` (RDB
@@ -94,15 +94,9 @@ class Sweep:
 
     @property
     def grid(self) -> list[tuple] | None:
-        """All points of an all-categorical space (tuples in `space` order), when the sampler is a grid."""
-        if not self.is_grid:
-            return None
-        return list(itertools.product(*(spec["choices"] for spec in self.space.values())))
-
-    def run_order(self) -> list[tuple] | None:
-        """The grid's points (tuples in `space` order) in the order the trials run them: optuna's GridSampler
-        gives trial n the n-th point of its grid over the sorted parameter names, shuffled by
-        numpy.random.RandomState(seed or 0), so the file's order of the choices is not the run order."""
+        """All points of an all-categorical space (tuples in `space` order), when the sampler is a grid, in the
+        order the trials run them: optuna's GridSampler gives trial n the n-th point of its grid over the sorted
+        parameter names, shuffled by numpy.random.RandomState(seed or 0), so not the file's order of the choices."""
         if not self.is_grid:
             return None
         names = sorted(self.space)

@@ -191,7 +191,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"vtp sweep: {err}", file=sys.stderr)
         return 2
     if args.dry_run:
-        points = sweep.run_order() or []
+        points = sweep.grid or []
         for point in points:
             print("vtp " + shlex.join(fit_argv(sweep, dict(zip(sweep.space, point)), sweep.out / "trial_NNNN")))
         print(f"# {len(points)} grid point(s), run in the sampler's order (NNNN: the trial number); storage "

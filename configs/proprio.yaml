@@ -20,6 +20,7 @@ model:
     # at t+1, and each link's distance to the nearest box at t (which proprioception alone tells badly). The
     # paper's model: --model.init_args.contact_weight 0 --model.init_args.distance_weight 0
     contact_weight: 1.0
+    # 10, not the vision configs' 30: val force 0.1842 vs 0.1863 N at 30 on data/default (2 seeds)
     distance_weight: 10.0
 data:
   class_path: vtp.data.ShardDataModule

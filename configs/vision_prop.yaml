@@ -24,7 +24,8 @@ model:
     # makes the image encoder find the boxes; plus random image shifts of up to 4 px. The paper's model:
     # --model.init_args.contact_weight 0 --model.init_args.distance_weight 0 --model.init_args.image_shift 0
     contact_weight: 1.0
-    distance_weight: 10.0
+    # 30, not proprio's 10: val force 0.1800 vs 0.1830 N on data/default, 3 seeds (README, "The recipe")
+    distance_weight: 30.0
     image_shift: 4
 data:
   class_path: vtp.data.ShardDataModule

@@ -8,7 +8,7 @@ EPOCHS ?= 20
 LATENT ?= 64
 
 .DEFAULT_GOAL := help
-.PHONY: help install lint test test-slow data data-small baselines preview fit-proprio fit-vision-prop fit-vision-prop-flow \
+.PHONY: help install lint test test-slow data data-small data-control floor control baselines preview fit-proprio fit-vision-prop fit-vision-prop-flow \
         demo analyze sweep-grid sweep-grid-small paper-scale sweep-tune report bench tensorboard clean
 
 help: ## list the targets
@@ -36,6 +36,12 @@ data: install ## the paper-scale dataset (~50k samples, 40k for training) into d
 
 data-small: install ## the small dataset (4000 samples) into data/small
 	$(VTP) data --config configs/data/small.yaml --out data/small
+
+data-control: install ## data for the closed loop: data/default's scene with held presses, into data/control
+	$(VTP) data --config configs/data/control.yaml --out data/control
+
+floor: install ## the next-force RMSE the scene leaves to chance, by branching the simulator: $(DATA)/floor
+	$(VTP) data floor --data $(DATA)
 
 baselines: install ## fit and score the baselines of $(DATA) (persistence, Ridge, MLP, privileged, contact classifiers)
 	$(VTP) baselines --data $(DATA)
@@ -92,6 +98,14 @@ sweep-tune: install ## TPE over lr, beta, widths with median pruning
 STUDY ?= paper_grid_small
 report: install ## Fig. 8A and Table 1 from a study: make report STUDY=paper_grid_small
 	$(VTP) report --study $(STUDY) --out reports/$(STUDY)
+
+CONTROL_RUN := runs/control_model
+control: data-control ## vision_prop fitted on data/control, then `vtp control` touch and avoid with it (~1 h)
+	$(VTP) fit --config configs/vision_prop.yaml --data.init_args.root data/control --test_after_fit true \
+	  --trainer.logger.init_args.save_dir runs --trainer.logger.init_args.name control_model \
+	  --checkpoint.dirpath $(CONTROL_RUN)/checkpoints
+	$(VTP) control --ckpt_path $$(ls -t $(CONTROL_RUN)/checkpoints/best-*.ckpt | head -1) --task touch avoid \
+	  --controllers learned,random,reactive --out docs/results/control
 
 bench: install ## the benchmarks, each printing its ratio against its reference
 	$(VENV)/bin/python benchmarks/bench_sim.py

@@ -15,6 +15,7 @@ import pybullet as pb
 
 from vtp.sim.config import SimConfig
 from vtp.sim.episode import Simulation, episode_rng
+from vtp.sim.robot import finger_hang
 
 
 @dataclass
@@ -47,7 +48,7 @@ class Scene:
         self.low = np.array([arm.q1_range[0], arm.q2_range[0], arm.q3_range[0]])
         self.high = np.array([arm.q1_range[1], arm.q2_range[1], arm.q3_range[1]])
         self.max_step = np.array(cfg.policy.max_step, dtype=np.float64)
-        self.finger_length = cfg.finger.n_links * cfg.finger.link_length + 0.02  # mount + links, as hung
+        self.finger_length = finger_hang(cfg.finger)
         self.command = np.array(arm.initial, dtype=np.float64)
         self._proprio = np.zeros(23, np.float32)
 

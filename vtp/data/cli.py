@@ -1,5 +1,6 @@
-"""`vtp data` (generate shards), `vtp data preview` (a PNG strip of one episode) and `vtp data verify`
-(every shard checked against dataset.json)."""
+"""`vtp data` (generate shards), `vtp data preview` (a PNG strip of one episode), `vtp data verify`
+(every shard checked against dataset.json) and `vtp data floor` (the next-force error the scene leaves to
+chance, vtp.data.floor)."""
 
 from __future__ import annotations
 
@@ -137,4 +138,8 @@ def main(argv: list[str]) -> int:
         return _preview(argv[1:])
     if argv and argv[0] == "verify":
         return _verify(argv[1:])
+    if argv and argv[0] == "floor":
+        from vtp.data.floor import main as floor
+
+        return floor(argv[1:])
     return _generate(argv)

@@ -144,6 +144,12 @@ class PolicyConfig:
     ``object_bias`` is drawn over a box: q1 and q3 put the finger above that box's current centre (within
     ``object_jitter``), so that the finger reaches for boxes, presses on them and pushes them. Defaults:
     0.6 and 0.7 (the first scene, configs/data/ground_heavy.yaml: 0.5 and 0, uniform over the workspace).
+    A share ``press_prob`` of the box waypoints takes, instead of the drawn height, the one that commands the
+    straight finger's tip ``press_depth`` (m) below the box's top: the tip pressed onto the box. A share
+    ``dwell_prob`` of the waypoints, once reached, is held for a number of intervals drawn from
+    ``dwell_steps`` (inclusive): the arm stands still where it reached, a press held, which the plain walk
+    never holds for more than a few steps. Both are off by default and then draw nothing, so that the data
+    of a config without them stay as they were (configs/data/control.yaml turns them on).
     """
 
     max_step: tuple[float, float, float] = (0.12, 0.03, 0.03)  # rad, m, m per 0.1 s
@@ -153,6 +159,10 @@ class PolicyConfig:
     low_bias: float = 0.6  # share of waypoints drawn in the lower half of q2: more contact
     object_bias: float = 0.7  # share of waypoints drawn over a box (its current centre, q1 and q3)
     object_jitter: float = 0.03  # m, uniform offset of such a waypoint from the box centre, in x and in y
+    press_prob: float = 0.0  # share of the box waypoints whose height presses the tip onto the box's top
+    press_depth: tuple[float, float] = (0.0, 0.03)  # m the tip is commanded below the top, drawn uniformly
+    dwell_prob: float = 0.0  # share of waypoints held still once reached
+    dwell_steps: tuple[int, int] = (5, 20)  # intervals such a waypoint is held, drawn uniformly (inclusive)
 
     def check(self):
         if any(s <= 0 for s in self.max_step):
@@ -165,6 +175,14 @@ class PolicyConfig:
             yield "object_bias", "is a probability"
         if self.object_jitter < 0:
             yield "object_jitter", "must be non-negative"
+        if not 0 <= self.press_prob <= 1:
+            yield "press_prob", "is a probability"
+        if not self.press_depth[0] <= self.press_depth[1]:
+            yield "press_depth", "needs low <= high"
+        if not 0 <= self.dwell_prob <= 1:
+            yield "dwell_prob", "is a probability"
+        if not 1 <= self.dwell_steps[0] <= self.dwell_steps[1]:
+            yield "dwell_steps", "needs 1 <= low <= high"
 
 
 @dataclass

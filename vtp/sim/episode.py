@@ -11,7 +11,7 @@ from vtp.data.schema import OBJECT_DISTANCE_CLIP, sample_key
 from vtp.sim.config import SimConfig
 from vtp.sim.flow import exact_flow, farneback_flow, scene_poses
 from vtp.sim.policy import WaypointPolicy
-from vtp.sim.robot import Robot
+from vtp.sim.robot import Robot, finger_hang
 from vtp.sim.scene import Box, Camera, add_boxes, add_ground, configure_physics
 
 # Which simulator wrote a dataset (dataset.json's simulator_revision): raised whenever a change of the code gives
@@ -61,9 +61,14 @@ class Simulation:
         self.boxes = add_boxes(self.client, self.cfg.boxes, self.cfg.arm.q1_range, rng, keep_clear=start)
         self.command = np.array(self.cfg.arm.initial, dtype=np.float64)
 
-    def box_positions(self) -> list[tuple[float, float]]:
-        """The boxes' (x, y) now (m): what the policy reaches for."""
-        return [pb.getBasePositionAndOrientation(b.uid, physicsClientId=self.client)[0][:2] for b in self.boxes]
+    def box_targets(self) -> list[tuple[float, float, float]]:
+        """What the policy reaches for, per box now: its centre's x and y (m), and the q2 (m) at which the
+        straight finger's tip meets its top."""
+        hang, targets = finger_hang(self.cfg.finger), []
+        for box in self.boxes:
+            (x, y, z), _ = pb.getBasePositionAndOrientation(box.uid, physicsClientId=self.client)
+            targets.append((x, y, z + box.half_extents[2] + hang))
+        return targets
 
     def step_forces(self, steps: int) -> tuple[np.ndarray, np.ndarray]:
         """Advance ``steps`` physics steps; return the per-link normal force averaged over them (N), in total
@@ -113,11 +118,14 @@ class Simulation:
             return farneback_flow(obs.rgb, nxt.rgb)
         return exact_flow(obs.depth, obs.seg, obs.poses, nxt.poses, self.camera.view_proj)
 
-    def episode(self, seed: int, episode: int, steps: int):
-        """Yield ``steps`` transitions (dicts in the sample schema) of one episode."""
+    def episode(self, seed: int, episode: int, steps: int, branch=None):
+        """Yield ``steps`` transitions (dicts in the sample schema) of one episode.
+
+        ``branch(t)``, where given, runs at each step once the arm holds its new command and before the
+        interval's physics; whatever it simulates there it must rewind (vtp.sim.branching)."""
         rng = episode_rng(seed, episode)
         self.reset(rng)
-        policy = WaypointPolicy(self.cfg.arm, self.cfg.policy, rng, targets=self.box_positions)
+        policy = WaypointPolicy(self.cfg.arm, self.cfg.policy, rng, targets=self.box_targets)
         interval, dt = self.cfg.substeps, 1.0 / self.cfg.log_hz
         settle = self.cfg.settle_steps
         self.step_forces(settle - interval)
@@ -130,6 +138,8 @@ class Simulation:
             action = policy(self.command)
             self.command = self.command + action
             self.robot.command(self.command, duration=dt)
+            if branch is not None:
+                branch(t)
             nxt = self.observe(self.step_forces(interval))
             yield {
                 "__key__": sample_key(episode, t),

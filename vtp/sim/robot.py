@@ -21,6 +21,12 @@ FINGER_COLOR = (0.95, 0.45, 0.1, 1.0)
 ARM_COLOR = (0.25, 0.27, 0.3, 1.0)
 COLUMN_HEIGHT = 0.5
 ARM_BAR_LENGTH = 0.6
+FINGER_MOUNT = 0.02  # m from the arm's tip (q2's height) down to the first finger joint
+
+
+def finger_hang(finger: FingerConfig) -> float:
+    """How far (m) the straight finger's tip hangs below q2: the mount and every link."""
+    return FINGER_MOUNT + finger.n_links * finger.link_length
 
 
 class Robot:
@@ -51,7 +57,7 @@ class Robot:
 
         shapes = [column, carriage, bar] + [segment] * f.n_links
         masses = [a.link_mass] * 3 + [f.link_mass] * f.n_links
-        positions = [(0, 0, 0), (0, 0, 0), (0, 0, 0), (0, 0, -0.02)] + [(0, 0, -f.link_length)] * (f.n_links - 1)
+        positions = [(0, 0, 0), (0, 0, 0), (0, 0, 0), (0, 0, -FINGER_MOUNT)] + [(0, 0, -f.link_length)] * (f.n_links - 1)
         inertial = [(0, 0, COLUMN_HEIGHT / 2), (0, 0, 0), (-ARM_BAR_LENGTH / 2, 0, 0)] + [(0, 0, -f.link_length / 2)] * f.n_links
         joint_types = [pb.JOINT_REVOLUTE, pb.JOINT_PRISMATIC, pb.JOINT_PRISMATIC] + [pb.JOINT_REVOLUTE] * f.n_links
         axes = [(0, 0, 1), (0, 0, 1), (1, 0, 0)] + [(0, 1, 0) if i % 2 == 0 else (1, 0, 0) for i in range(f.n_links)]

@@ -218,7 +218,7 @@ def main(argv: list[str]) -> int:
 
     p = argparse.ArgumentParser(prog="vtp data floor", description=__doc__.split("\n\n")[0],
                                 epilog="Cost: (1 + branches x jitters) intervals per branched step; data/default's "
-                                       "test split with the defaults: ~10 min on one core.")
+                                       "test split with the defaults: 20 min of one core on a busy machine.")
     p.add_argument("--data", default="data/small", help="a `vtp data` output folder (default: %(default)s)")
     p.add_argument("--split", default="test")
     p.add_argument("--jitter", type=float, nargs="+", default=list(JITTERS_M), help="box offsets' std (m), each axis")

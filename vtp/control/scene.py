@@ -14,7 +14,7 @@ import numpy as np
 import pybullet as pb
 
 from vtp.sim.config import SimConfig
-from vtp.sim.episode import Simulation, episode_rng
+from vtp.sim.episode import PhysicsState, Simulation, episode_rng
 from vtp.sim.robot import finger_hang
 
 
@@ -32,10 +32,9 @@ class Reading:
 
 @dataclass
 class Snapshot:
-    """A saved physics state (pb.saveState) and the Python-side state the next step depends on."""
+    """The simulation's saved state (Simulation.save) and the scene's own: its command and last reading."""
 
-    state: int
-    friction: tuple  # Robot.friction_state()
+    physics: PhysicsState
     command: np.ndarray
     proprio: np.ndarray
 
@@ -103,16 +102,14 @@ class Scene:
     # --- the privileged planner's model: the simulator itself, rewound after each candidate ---------------
 
     def save(self) -> Snapshot:
-        return Snapshot(pb.saveState(physicsClientId=self.client), self.sim.robot.friction_state(),
-                        self.command.copy(), self._proprio.copy())
+        return Snapshot(self.sim.save(), self.command.copy(), self._proprio.copy())
 
     def restore(self, snap: Snapshot) -> None:
-        pb.restoreState(snap.state, physicsClientId=self.client)
-        self.sim.robot.restore_friction_state(snap.friction)
+        self.sim.restore(snap.physics)
         self.command, self._proprio = snap.command.copy(), snap.proprio.copy()
 
     def forget(self, snap: Snapshot) -> None:
-        pb.removeState(snap.state, physicsClientId=self.client)
+        self.sim.forget(snap.physics)
 
     # --- geometry the tasks read ---------------------------------------------------------------------------
 

@@ -135,10 +135,12 @@ def measure_floor(root: str | Path, split: str = "test", jitters=JITTERS_M, bran
 
 def _baselines(root: Path) -> dict:
     """The data folder's baseline rows (force RMSE per regime), where `vtp baselines` wrote them."""
-    path = root / "baselines.json"
-    if not path.is_file():
+    from vtp.comparison import load_baselines
+
+    baselines = load_baselines(root)
+    if baselines is None:
         return {}
-    models = json.loads(path.read_text())["models"]
+    models = baselines["models"]
     rows = {}
     for name in BASELINE_ROWS:
         if name in models:

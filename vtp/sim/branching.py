@@ -2,7 +2,7 @@
 whose boxes start a hair apart: how much of the next force the present state decides (vtp.data.floor).
 
 At step t, once the arm holds its new command and before the interval's physics runs, the state is saved
-(pb.saveState and the joints' Dahl friction, which PyBullet does not keep); each branch restores it, moves every
+(Simulation.save: PyBullet's and the joints' Dahl friction, which PyBullet does not keep); each branch restores it, moves every
 box the finger does not touch by a random horizontal offset of the given size (velocities kept; an offset that
 would push it into the finger or another box drawn again), runs the interval and records its mean force; then the saved state is restored and the episode goes on as `vtp data` ran it. One branch per step runs
 without an offset: it must give the recorded next force exactly, or the replay is not the dataset's physics.
@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet as pb
 
-from vtp.sim.episode import Simulation
+from vtp.sim.episode import PhysicsState, Simulation
 
 
 @dataclass
@@ -67,28 +67,27 @@ def branch_episode(sim: Simulation, seed: int, episode: int, steps: int, jitters
     branched: list[int] = []
     forces: dict[float, list[np.ndarray]] = {j: [] for j in jitters}
     unperturbed: list[np.ndarray] = []
-    kept = [0]
+    kept = 0
 
-    def run_interval(state: int, friction, jitter: float) -> np.ndarray:
-        pb.restoreState(state, physicsClientId=sim.client)
-        sim.robot.restore_friction_state(friction)
+    def run_interval(saved: PhysicsState, jitter: float) -> np.ndarray:
+        nonlocal kept
+        sim.restore(saved)
         if jitter > 0:
-            kept[0] += jitter_boxes(sim, rng, jitter)
+            kept += jitter_boxes(sim, rng, jitter)
         return sim.step_forces(interval)[0]
 
     def branch(t: int) -> None:
         if t % every:
             return
-        state, friction = pb.saveState(physicsClientId=sim.client), sim.robot.friction_state()
+        saved = sim.save()
         branched.append(t)
-        unperturbed.append(run_interval(state, friction, 0.0))
+        unperturbed.append(run_interval(saved, 0.0))
         for j in jitters:
-            forces[j].append(np.stack([run_interval(state, friction, j) for _ in range(branches)]))
-        pb.restoreState(state, physicsClientId=sim.client)
-        sim.robot.restore_friction_state(friction)
-        pb.removeState(state, physicsClientId=sim.client)
+            forces[j].append(np.stack([run_interval(saved, j) for _ in range(branches)]))
+        sim.restore(saved)
+        sim.forget(saved)
 
     recorded = {s["meta.json"]["step"]: s["next_force.npy"] for s in sim.episode(seed, episode, steps, branch=branch)}
     error = max((float(np.abs(u - recorded[t]).max()) for t, u in zip(branched, unperturbed)), default=0.0)
     return EpisodeBranches(episode, np.array(branched), {j: np.stack(v) for j, v in forces.items()},
-                           np.stack([recorded[t] for t in range(steps)]), error, kept[0])
+                           np.stack([recorded[t] for t in range(steps)]), error, kept)

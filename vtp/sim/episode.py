@@ -33,6 +33,15 @@ class Observation:
     boxes: list  # per box: position and quaternion
 
 
+@dataclass
+class PhysicsState:
+    """A saved PyBullet state (pb.saveState) and the Python-side state the next step depends on, which
+    saveState does not keep."""
+
+    state: int
+    friction: tuple  # Robot.friction_state()
+
+
 def episode_rng(seed: int, episode: int) -> np.random.Generator:
     """Each episode's randomness depends on (seed, episode) alone, never on which worker runs it."""
     return np.random.default_rng(np.random.SeedSequence([seed, episode]))
@@ -69,6 +78,17 @@ class Simulation:
             (x, y, z), _ = pb.getBasePositionAndOrientation(box.uid, physicsClientId=self.client)
             targets.append((x, y, z + box.half_extents[2] + hang))
         return targets
+
+    def save(self) -> PhysicsState:
+        """What the next step depends on, to rewind to: PyBullet's state and the joints' Dahl friction."""
+        return PhysicsState(pb.saveState(physicsClientId=self.client), self.robot.friction_state())
+
+    def restore(self, saved: PhysicsState) -> None:
+        pb.restoreState(saved.state, physicsClientId=self.client)
+        self.robot.restore_friction_state(saved.friction)
+
+    def forget(self, saved: PhysicsState) -> None:
+        pb.removeState(saved.state, physicsClientId=self.client)
 
     def step_forces(self, steps: int) -> tuple[np.ndarray, np.ndarray]:
         """Advance ``steps`` physics steps; return the per-link normal force averaged over them (N), in total

@@ -8,7 +8,7 @@ EPOCHS ?= 20
 LATENT ?= 64
 
 .DEFAULT_GOAL := help
-.PHONY: help install lint test test-slow data data-small data-control floor control baselines preview fit-proprio fit-vision-prop fit-vision-prop-flow \
+.PHONY: help install lint test test-slow data data-small data-control data-x2 floor control data-curve baselines preview fit-proprio fit-vision-prop fit-vision-prop-flow \
         demo analyze sweep-grid sweep-grid-small paper-scale sweep-tune report bench tensorboard clean
 
 help: ## list the targets
@@ -39,6 +39,9 @@ data-small: install ## the small dataset (4000 samples) into data/small
 
 data-control: install ## data for the closed loop: data/default's scene with held presses, into data/control
 	$(VTP) data --config configs/data/control.yaml --out data/control
+
+data-x2: install ## twice data/default: its scene, 1000 episodes (80k training samples), into data/x2 (~20 min)
+	$(VTP) data --config configs/data/default.yaml --episodes 1000 --out data/x2
 
 floor: install ## the next-force RMSE the scene leaves to chance, by branching the simulator: $(DATA)/floor
 	$(VTP) data floor --data $(DATA)
@@ -106,6 +109,20 @@ control: data-control ## vision_prop fitted on data/control, then `vtp control` 
 	  --checkpoint.dirpath $(CONTROL_RUN)/checkpoints
 	$(VTP) control --ckpt_path $$(ls -t $(CONTROL_RUN)/checkpoints/best-*.ckpt | head -1) --task touch avoid \
 	  --controllers learned,random,reactive --out docs/results/control
+
+# test RMSE against training samples: vtp fits and the baselines on the first N training shards of CURVE_DATA
+CURVE_DATA ?= data/default
+CURVE_SHARDS ?= 10 20 40
+CURVE_CASES ?= proprio vision_prop
+CURVE_RUNS = runs/data_curve/$(notdir $(CURVE_DATA))
+data-curve: install ## the learning curve in data on $(CURVE_DATA) (shards $(CURVE_SHARDS); ~1.5 h on data/default)
+	set -e; for n in $(CURVE_SHARDS); do \
+	  $(VTP) baselines --data $(CURVE_DATA) --train_shards $$n --out $(CURVE_RUNS)/baselines_$$n; \
+	  for c in $(CURVE_CASES); do \
+	    $(VTP) fit --config configs/$$c.yaml --data.init_args.root $(CURVE_DATA) --data.init_args.train_shards $$n \
+	      --test_after_fit true --trainer.logger.init_args.save_dir $(CURVE_RUNS) --trainer.logger.init_args.name $${c}_$$n; \
+	  done; done
+	$(VTP) data-curve $(CURVE_RUNS) --out docs/results/data_curve/$(notdir $(CURVE_DATA))
 
 bench: install ## the benchmarks, each printing its ratio against its reference
 	$(VENV)/bin/python benchmarks/bench_sim.py

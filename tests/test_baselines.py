@@ -90,7 +90,13 @@ def test_schema1_data_and_max_train(tiny_data, tmp_path, capsys):
     assert not any(k.endswith(("_object", "_ground")) for m in result["models"].values() for k in m["metrics"])
     assert "object_distance" not in " ".join(result["features"]["privileged"])
     assert NO_PARTNER in (data / "baselines.md").read_text()
+    first = json.loads((data / "dataset.json").read_text())["splits"]["train"]["shard_sizes"][0]
+    assert main(["baselines", "--data", str(data), "--train_shards", "1", "--out", str(tmp_path / "first")]) == 0
+    result = json.loads((tmp_path / "first" / "baselines.json").read_text())
+    assert result["n_train"] == result["n_train_total"] == first and result["train_shards"] == 1
+    assert "(the first 1 shards)" in (tmp_path / "first" / "baselines.md").read_text()
     assert main(["baselines", "--data", str(tmp_path / "nowhere")]) == 2
+    assert main(["baselines", "--data", str(data), "--train_shards", "99"]) == 2
 
 
 def test_fit_prints_the_baseline_rows_and_the_gap_share(tiny_data, tmp_path, capsys):

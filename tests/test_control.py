@@ -17,7 +17,7 @@ from vtp.cli import main
 from vtp.control.config import CONTROLLERS, load_control_config
 from vtp.control.kinematics import link_frames, tip_position
 from vtp.control.loop import run_task, scene_config
-from vtp.control.models import LearnedModel, SimulatorModel
+from vtp.control.models import LearnedModel, OffsetCorrected, SimulatorModel
 from vtp.control.planner import executable
 from vtp.control.scene import Scene
 
@@ -82,9 +82,10 @@ def test_a_three_step_episode_of_each_task_with_every_controller(checkpoint, tmp
 
 def test_the_loop_keeps_its_books(predictor, tmp_path):
     """Each executed action within the arm's limits, the command their sum, velocity the readings' change."""
-    for task in ("touch", "avoid"):
-        cfg = load_control_config(str(task_yaml(tmp_path, task)), controllers=["learned", "reactive"])
-        result = run_task(cfg, predictor, progress=False, diagnose=False)
+    for task, correction in (("touch", False), ("avoid", False), ("touch", True)):
+        cfg = load_control_config(str(task_yaml(tmp_path, task, offset_correction=correction)),
+                                  controllers=["learned", "reactive"])
+        result = run_task(cfg, predictor, progress=False, diagnose=correction)
         scene_cfg = result["scene"]
         low = np.array([scene_cfg.arm.q1_range[0], scene_cfg.arm.q2_range[0], scene_cfg.arm.q3_range[0]])
         high = np.array([scene_cfg.arm.q1_range[1], scene_cfg.arm.q2_range[1], scene_cfg.arm.q3_range[1]])
@@ -120,6 +121,37 @@ def test_the_learned_rollout_is_the_predictor_fed_back(predictor):
                                 action=actions[i, 1].float().numpy())
         np.testing.assert_allclose(out.proprio[i, 1].numpy(), two["next_proprio"], atol=1e-4)
         np.testing.assert_allclose(out.force[i, 1].numpy(), np.clip(two["next_force"], 0, None), atol=1e-4)
+
+
+def test_offset_correction_adds_the_last_one_step_residual(predictor):
+    """Nothing before two readings; then the force measured minus the one predicted for the executed step,
+    updated once per reading (the planner rolls out from one reading several times), cleared by reset."""
+    raw = LearnedModel(predictor)
+    model = OffsetCorrected(LearnedModel(predictor))
+    scene = Scene(scene_config(load_control_config("touch", scene=str(CONF / "data_tiny.yaml"))))
+    try:
+        first = scene.reset(1, 0)
+        second = scene.step(np.array([0.05, -0.02, 0.01]))
+        third = scene.step(np.array([0.0, -0.02, 0.0]))
+    finally:
+        scene.close()
+    actions = torch.tensor([[[0.02, -0.01, 0.0], [0.0, 0.01, 0.02]]], dtype=torch.float64)
+    torch.testing.assert_close(model.rollout(first, actions).force, raw.rollout(first, actions).force)
+    executed = torch.as_tensor(second.command - first.command)[None, None]
+    residual = torch.as_tensor(second.force) - raw.rollout(first, executed).force[0, 0]
+    for _ in range(2):
+        torch.testing.assert_close(model.rollout(second, actions).force,
+                                   (raw.rollout(second, actions).force + residual).clamp_min(0.0))
+    model.rollout(third, actions)
+    assert not torch.equal(model.offset, residual)
+    model.reset()
+    torch.testing.assert_close(model.rollout(third, actions).force, raw.rollout(third, actions).force)
+    half = OffsetCorrected(LearnedModel(predictor), gain=0.5)
+    for reading in (first, second, third):
+        half.rollout(reading, actions)
+    executed = torch.as_tensor(third.command - second.command)[None, None]
+    last = torch.as_tensor(third.force) - raw.rollout(second, executed).force[0, 0]
+    torch.testing.assert_close(half.offset, residual + 0.5 * (last - residual))
 
 
 def test_the_simulator_model_rewinds_the_scene_exactly():

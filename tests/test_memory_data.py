@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import pytest
 import torch
 
 from vtp.cli import main
@@ -47,3 +48,20 @@ def test_fit_in_memory(tiny_data, tmp_path):
                   "--test_after_fit", "true"))
     metrics = json.loads(next(tmp_path.rglob("test_metrics.json")).read_text())
     assert metrics["test/rmse_force"] > 0
+
+
+def test_train_shards_takes_the_first_training_shards(tiny_data):
+    manifest = json.loads((tiny_data / "dataset.json").read_text())["splits"]
+    first = manifest["train"]["shard_sizes"][0]
+    full = ShardDataModule(root=str(tiny_data), batch_size=4, keys=KEYS, in_memory=True)
+    part = ShardDataModule(root=str(tiny_data), batch_size=4, keys=KEYS, in_memory=True, train_shards=1)
+    assert part.samples("train") == first < full.samples("train")
+    held = part.held("train")
+    assert len(held["action"]) == first
+    assert torch.equal(held["action"], full.held("train")["action"][:first])  # the stored order's prefix
+    assert part.samples("val") == full.samples("val") and part.samples("test") == full.samples("test")
+    streamed = ShardDataModule(root=str(tiny_data), batch_size=4, keys=KEYS, num_workers=0, train_shards=1)
+    assert sorted(sample_ids(streamed.train_dataloader())) == sorted(sample_ids(part.train_dataloader()))
+    for bad in (0, len(manifest["train"]["shards"]) + 1, True):
+        with pytest.raises(ValueError, match="train_shards"):
+            ShardDataModule(root=str(tiny_data), train_shards=bad)

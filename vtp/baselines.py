@@ -68,7 +68,7 @@ def read_split(dm: ShardDataModule, split: str) -> dict:
     held = set(dm.manifest.get("keys", {}))
     names = [*ARRAYS, *(k for k in (*PARTNER_ARRAYS, DISTANCE) if f"{k}.npy" in held)]
     npy, columns, metas = NpyDecoder(), {k: [] for k in names}, []
-    for shard, size in zip(dm.shards(split), dm.manifest["splits"][split]["shard_sizes"]):
+    for shard, size in zip(dm.shards(split), dm.shard_sizes(split)):
         for raw in read_samples(shard, size):  # the count dataset.json records, as the loader checks it
             for k in names:
                 columns[k].append(np.array(npy(raw[f"{k}.npy"]), dtype=np.float32))
@@ -251,7 +251,8 @@ def fit_baselines(dm: ShardDataModule, max_train: int | None = None, seed: int =
     top5 = float(sse[: max(1, len(sse) // 20)].sum() / max(sse.sum(), 1e-12))
     return {
         "data": str(dm.root), "schema_version": dm.manifest.get("schema_version"), "seed": seed, "boxes": boxes,
-        "n_train": len(train["meta"]), "n_train_total": len(full_train["meta"]), "n_test": len(test["meta"]),
+        "n_train": len(train["meta"]), "n_train_total": len(full_train["meta"]),
+        "train_shards": dm.train_shards, "n_test": len(test["meta"]),
         "contact_threshold_N": CONTACT_THRESHOLD_N, "partner": partner,
         "features": {"blind": "standardised proprio [23] and action [3]",
                      "privileged": ["blind", *box_names, *([f"{DISTANCE}[20]"] if DISTANCE in test else [])],
@@ -268,7 +269,8 @@ def markdown(result: dict) -> str:
     lines = [
         f"# Baselines of `{result['data']}`",
         "",
-        f"Fitted on {result['n_train']} of the {result['n_train_total']} training samples, scored on the "
+        f"Fitted on {result['n_train']} of the {result['n_train_total']} training samples"
+        + (f" (the first {result['train_shards']} shards)" if result.get("train_shards") else "") + ", scored on the "
         f"{result['n_test']} test samples (schema {result['schema_version']}, seed {result['seed']}, "
         f"{result['seconds']} s). Contact: some link's force above {result['contact_threshold_N']} N. "
         "Regressors predict the standardised change of proprioception and the next force; the privileged "
@@ -306,6 +308,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--data", required=True, help="a `vtp data` output folder (holds dataset.json)")
     p.add_argument("--out", help="where baselines.json and baselines.md go (default: the data folder)")
     p.add_argument("--max_train", type=int, help="fit on at most this many training samples (random, seeded)")
+    p.add_argument("--train_shards", type=int,
+                   help="fit on the first N training shards only (whole episodes, as `vtp fit`'s data.train_shards)")
     p.add_argument("--seed", type=int, default=0, help="seed of the subsample and of the MLPs and classifiers")
     p.add_argument("--boxes", type=int, default=BOXES,
                    help="boxes whose state the privileged baselines get, nearest the arm's azimuth first")
@@ -318,7 +322,7 @@ def main(argv: list[str] | None = None) -> int:
         print("vtp baselines: --max_train must be >= 2 and --boxes >= 0", file=sys.stderr)
         return 2
     try:
-        dm = ShardDataModule(args.data, num_workers=0)
+        dm = ShardDataModule(args.data, num_workers=0, train_shards=args.train_shards)
         result = _json_safe(fit_baselines(dm, args.max_train, args.seed, args.boxes, log=lambda s: print(s, flush=True)))
     except (ValueError, FileNotFoundError, KeyError) as err:
         print(f"vtp baselines: {err}", file=sys.stderr)

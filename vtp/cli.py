@@ -20,6 +20,7 @@ commands:
   sweep      run an Optuna study               (vtp sweep --config sweeps/paper_grid.yaml)
   report     the paper's RMSE figure and MI table from a study
   compare    finished runs side by side: what differed, val and test figures  (vtp compare runs/*/version_0)
+  data-curve test RMSE against training samples, runs beside baselines  (vtp data-curve RUNS BASELINES)
   control    model-predictive control with a checkpoint, beside baselines  (vtp control --ckpt_path CKPT --task touch avoid)
 
 `vtp COMMAND --help` tells more.
@@ -28,7 +29,8 @@ commands:
 LIGHTNING = ("fit", "validate", "test", "predict")
 # command -> the module whose main(argv) runs it
 COMMANDS = {"data": "vtp.data.cli", "baselines": "vtp.baselines", "analyze": "vtp.analysis.cli", "export": "vtp.export",
-            "sweep": "vtp.study.run", "compare": "vtp.run_table", "control": "vtp.control.cli", "report": "vtp.study.report"}
+            "sweep": "vtp.study.run", "compare": "vtp.run_table", "control": "vtp.control.cli", "report": "vtp.study.report",
+            "data-curve": "vtp.study.data_curve"}
 
 
 def one_line(err: BaseException) -> str:

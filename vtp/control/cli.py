@@ -27,6 +27,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--max_steps", type=int, help="steps per episode at 10 Hz")
     p.add_argument("--seed", type=int, help="the data scene's seed to draw episodes from (not a training seed)")
     p.add_argument("--controllers", help="comma-separated, of learned,random,reactive,privileged (the config's)")
+    p.add_argument("--offset_correction", action="store_true", default=None,
+                   help="correct the learned model by its last one-step force residual (offset-free MPC)")
     p.add_argument("--out", default="runs/control", help="folder; each task writes OUT/TASK/ (default: %(default)s)")
     p.add_argument("--threads", type=int, default=1, help="torch threads (default: %(default)s, as timed)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
@@ -54,7 +56,8 @@ def run(a: argparse.Namespace) -> list[Path]:
     torch.set_num_threads(a.threads)
     controllers = a.controllers.split(",") if a.controllers else None
     configs = [(task, load_control_config(task, episodes=a.episodes, privileged_episodes=a.privileged_episodes,
-                                          max_steps=a.max_steps, seed=a.seed, controllers=controllers))
+                                          max_steps=a.max_steps, seed=a.seed, controllers=controllers,
+                                          offset_correction=a.offset_correction))
                for task in a.task]
     predictor, data_seed = None, None
     if any("learned" in cfg.controllers for _, cfg in configs):

@@ -105,6 +105,10 @@ class ControlConfig:
     # the privileged planner is slow (the simulator as its model): it runs the first N episodes (None: all)
     privileged_episodes: int | None = ranged(None, min=1)
     vision_feedback: Literal["hold", "warp"] = "hold"  # a vision model's frame in its rollouts (warp: by its flow)
+    # the learned planner's model corrected by its last one-step force residual (offset-free MPC,
+    # vtp.control.models.OffsetCorrected); offset_gain filters the residual (1: the last one alone)
+    offset_correction: bool = False
+    offset_gain: float = ranged(1.0, gt=0, max=1)
     touch: TouchConfig = field(default_factory=TouchConfig)
     avoid: AvoidConfig = field(default_factory=AvoidConfig)
     planner: PlannerConfig = field(default_factory=PlannerConfig)

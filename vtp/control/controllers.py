@@ -30,6 +30,8 @@ class PlannerController:
 
     def reset(self, seed: int, episode: int) -> None:
         self.planner.reset(seed=seed * 100_003 + episode)
+        if hasattr(self.model, "reset"):  # a model that tracks the episode's readings (OffsetCorrected)
+            self.model.reset()
 
     def act(self, reading: Reading) -> np.ndarray:
         action, self.last = self.planner.plan(self.model, reading, self.task.cost)

@@ -15,7 +15,7 @@ from tqdm.auto import tqdm
 from vtp.config import ConfigError
 from vtp.control.config import ControlConfig
 from vtp.control.controllers import PlannerController, RandomController, reactive_controller
-from vtp.control.models import LearnedModel, SimulatorModel
+from vtp.control.models import LearnedModel, OffsetCorrected, SimulatorModel
 from vtp.control.planner import CEMPlanner
 from vtp.control.scene import Reading, Scene
 from vtp.control.tasks import make_task
@@ -75,6 +75,8 @@ def build_controllers(cfg: ControlConfig, scene: Scene, task, predictor) -> dict
     for name in cfg.controllers:
         if name == "learned":
             model = LearnedModel(predictor, cfg.vision_feedback)
+            if cfg.offset_correction:
+                model = OffsetCorrected(model, cfg.offset_gain)
             out[name] = PlannerController(name, CEMPlanner(cfg.planner, *limits), model, task)
         elif name == "privileged":
             out[name] = PlannerController(name, CEMPlanner(cfg.privileged, *limits), SimulatorModel(scene), task)
@@ -122,6 +124,7 @@ def run_task(cfg: ControlConfig, predictor, data_seed: int | None = None, progre
         diagnostics = {}
         if diagnose and "learned" in controllers:  # the model along its own trajectories and the others'
             model = controllers["learned"].model
+            model = getattr(model, "model", model)  # the model itself, not its correction by the loop's readings
             diagnostics = {name: rollout_error(model, task, runs[name], cfg.planner.horizon)
                            for name in controllers if name != "random"}
         return {"runs": runs, "diagnostics": diagnostics, "task": task, "scene": sim_cfg}

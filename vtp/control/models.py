@@ -9,6 +9,12 @@ already as executed (within the arm's limits, ``Scene.clip``).
   predicted change, vision is held (its code computed once) or, for a model with a flow output and
   ``vision_feedback="warp"``, warped by the predicted flow. Force is the predicted mean over the next 0.1 s;
   contact, where the checkpoint has a contact head, its probabilities.
+- :class:`OffsetCorrected`: a model with offset-free correction (a constant output disturbance, as offset-free
+  MPC estimates it: Muske & Badgwell 2002, Pannocchia & Rawlings 2003): each step, the per-link force the
+  wrapped model predicted for the step just executed is compared with the force measured, and that residual
+  is added to every force it predicts next. The model then predicts the change from a force the loop has
+  measured, not the force from scratch, so the planner cannot steer into a contact the model under-predicts
+  for long.
 - :class:`SimulatorModel`: the privileged model, the simulator itself: each candidate is played in the same
   PyBullet world from a saved state, which is restored after each, as the scene steps (the same physics);
   its contact is 1 where a link's force is above the contact threshold, else 0.
@@ -115,6 +121,41 @@ class LearnedModel:
             else:
                 nxt[m] = state[m]
         return nxt
+
+
+class OffsetCorrected:
+    """``model`` with its last one-step force residual added to its predictions (see the module's docstring);
+    ``gain`` in (0, 1] filters the residual (1: the last one alone)."""
+
+    def __init__(self, model, gain: float = 1.0):
+        self.model, self.gain = model, gain
+        self.name = model.name
+        self.reset()
+
+    def reset(self) -> None:
+        """A new episode: nothing measured yet."""
+        self.previous: Reading | None = None
+        self.current: Reading | None = None
+        self.offset: Tensor | None = None
+
+    def _observe(self, reading: Reading) -> None:
+        """Update the offset once per new reading (the planner rolls out from the same one several times)."""
+        if reading is self.current:
+            return
+        self.previous, self.current = self.current, reading
+        if self.previous is None:
+            return
+        executed = torch.as_tensor(reading.command - self.previous.command)[None, None]
+        predicted = self.model.rollout(self.previous, executed).force[0, 0]
+        residual = torch.as_tensor(reading.force, dtype=predicted.dtype) - predicted
+        self.offset = residual if self.offset is None else self.offset + self.gain * (residual - self.offset)
+
+    def rollout(self, reading: Reading, actions: Tensor) -> Outcome:
+        self._observe(reading)
+        out = self.model.rollout(reading, actions)
+        if self.offset is not None:
+            out.force = (out.force + self.offset).clamp_min(0.0)
+        return out
 
 
 def warp_frames(norm, vision: Tensor, flow: Tensor) -> Tensor:

@@ -240,21 +240,31 @@ class ShardDataModule(pl.LightningDataModule):
         in_memory: read each split once into memory and serve batches sliced from it, in the main process
             (``num_workers`` and ``shuffle_buffer`` then unused; every epoch a full permutation). Several times
             faster for small models; data/default needs ~0.5 GB per image modality.
+        train_shards: fit on the first N training shards only (whole episodes, in stored order: a learning
+            curve in data); None: all. Validation and test, and the standardisation statistics, stay the full
+            dataset's.
     """
 
     def __init__(self, root: str = "data/small", batch_size: int = 64, num_workers: int = 2,
-                 shuffle_buffer: int = 1000, keys: list[str] | None = None, seed: int = 0, in_memory: bool = False):
+                 shuffle_buffer: int = 1000, keys: list[str] | None = None, seed: int = 0, in_memory: bool = False,
+                 train_shards: int | None = None):
         super().__init__()
         for name, value, least in (("batch_size", batch_size, 1), ("num_workers", num_workers, 0),
                                    ("shuffle_buffer", shuffle_buffer, 1)):
             if isinstance(value, bool) or not isinstance(value, int) or value < least:
                 raise ValueError(f"ShardDataModule: {name} must be an integer >= {least}, got {value!r}")
+        if train_shards is not None and (isinstance(train_shards, bool) or not isinstance(train_shards, int) or train_shards < 1):
+            raise ValueError(f"ShardDataModule: train_shards must be an integer >= 1 or null, got {train_shards!r}")
         self.save_hyperparameters()  # stored in checkpoints: the analysis tools find the data again
         self.root = Path(root)
         self.batch_size, self.num_workers = batch_size, num_workers
         self.shuffle_buffer, self.keys, self.seed, self.in_memory = shuffle_buffer, keys, seed, in_memory
         self._held: dict[str, dict[str, torch.Tensor]] = {}  # split -> stacked tensors (in_memory)
         self.manifest = self._read_manifest()
+        available = len(self.manifest["splits"]["train"]["shards"])
+        if train_shards is not None and train_shards > available:
+            raise ValueError(f"ShardDataModule: train_shards {train_shards}, but {self.root} has {available} training shards")
+        self.train_shards = train_shards
         try:
             self.normalization = Normalization.from_stats(self.manifest["stats"])
         except (KeyError, TypeError, ValueError, RuntimeError) as err:
@@ -282,11 +292,19 @@ class ShardDataModule(pl.LightningDataModule):
         if unknown:
             raise ValueError(f"unknown batch keys {sorted(unknown)}; known: {list(FIELDS)}")
 
+    def _used(self, split: str) -> int:
+        """How many of ``split``'s shards are used: all, or the first train_shards of train."""
+        n = len(self.manifest["splits"][split]["shards"])
+        return min(n, self.train_shards) if split == "train" and self.train_shards is not None else n
+
     def shards(self, split: str) -> list[str]:
-        return [str(self.root / s) for s in self.manifest["splits"][split]["shards"]]
+        return [str(self.root / s) for s in self.manifest["splits"][split]["shards"][: self._used(split)]]
+
+    def shard_sizes(self, split: str) -> list[int]:
+        return self.manifest["splits"][split]["shard_sizes"][: self._used(split)]
 
     def samples(self, split: str) -> int:
-        return self.manifest["splits"][split]["samples"]
+        return sum(self.shard_sizes(split))
 
     def dataset(self, split: str, keys: list[str] | None = None, ordered: bool = False) -> ShardStream:
         """The stream of ``split``: shuffled if it is train, unless ``ordered`` (stored order, finite)."""
@@ -294,7 +312,7 @@ class ShardDataModule(pl.LightningDataModule):
             self.setup()
         return ShardStream(self.shards(split), keys or self.keys, train=split == "train" and not ordered,
                            samples=self.samples(split), shuffle_buffer=self.shuffle_buffer, seed=self.seed,
-                           shard_sizes=self.manifest["splits"][split]["shard_sizes"])
+                           shard_sizes=self.shard_sizes(split))
 
     def _loader(self, split: str) -> DataLoader:
         train = split == "train"

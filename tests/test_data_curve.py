@@ -1,0 +1,33 @@
+"""`vtp data-curve`: real tiny fits on part of the training shards and all of them, beside real baselines."""
+
+from __future__ import annotations
+
+import json
+
+from vtp.cli import main
+
+from conftest import fit_args
+
+
+def test_a_curve_of_fits_and_baselines(tiny_data, tmp_path, capsys):
+    sizes = json.loads((tiny_data / "dataset.json").read_text())["splits"]["train"]["shard_sizes"]
+    runs = tmp_path / "runs"
+    for name, extra in (("part", ["--data.init_args.train_shards", "1"]), ("all", [])):
+        assert main(fit_args("proprio", tiny_data, runs / name, "--trainer.max_epochs", "1",
+                             "--test_after_fit", "true", *extra)) == 0
+    assert main(["baselines", "--data", str(tiny_data), "--train_shards", "1", "--out", str(tmp_path / "b1")]) == 0
+    capsys.readouterr()
+    out = tmp_path / "curve"
+    assert main(["data-curve", str(runs), str(tmp_path / "b1"), "--out", str(out)]) == 0
+    groups = json.loads((out / "data_curve.json").read_text())
+    vtp = sorted((g["n_train"], len(g["runs"])) for g in groups if g["model"].startswith("vtp "))
+    assert vtp == [(sizes[0], 1), (sum(sizes), 1)]
+    assert {g["model"] for g in groups if not g["model"].startswith("vtp ")} >= {"MLP (proprio, action)"}
+    assert all(g["n_train"] == sizes[0] for g in groups if not g["model"].startswith("vtp "))
+    assert f"| MLP (proprio, action) | {sizes[0]} | 1 |" in (out / "data_curve.md").read_text()
+    assert (out / "data_curve.png").stat().st_size > 0
+
+
+def test_a_folder_with_neither_runs_nor_baselines_is_refused(tmp_path, capsys):
+    assert main(["data-curve", str(tmp_path), "--out", str(tmp_path / "out")]) == 2
+    assert "neither a tested `vtp fit` run" in capsys.readouterr().err

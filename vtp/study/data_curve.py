@@ -1,0 +1,170 @@
+"""`vtp data-curve`: test RMSE against the number of training samples, for `vtp fit` runs and the baselines.
+
+    vtp data-curve RUN_OR_FOLDER ... [--out docs/results/data_curve]
+
+Each argument is a `vtp fit` run folder (runs/NAME/version_N, or a folder above such runs), a `vtp baselines`
+output folder (baselines.json) or a data folder whose baselines.json covers its whole training split. A run
+fitted with ``data.train_shards N`` used the first N training shards; the samples they hold come from its
+data's dataset.json. Rows are grouped by data folder (each has its own test split), then by case; runs that
+differ only in the seed give a mean and a spread. Writes data_curve.md, data_curve.json and data_curve.png
+(force and proprioception RMSE against training samples, log2 axis, a panel row per data folder).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+from pathlib import Path
+
+from vtp.cases import case_name
+from vtp.run_table import SEED, describe
+
+BASELINES = {"mlp": "MLP (proprio, action)", "mlp_velocity": "MLP (proprio, velocity, action)",
+             "privileged_mlp_velocity": "privileged MLP (+ velocity, box state)"}
+FIGURES = (("test/rmse_force", "rmse_force", "next-force RMSE (N)"), ("test/rmse_proprio", "rmse_proprio",
+                                                                      "next-proprio RMSE (rad, m)"))
+
+
+class CurveError(ValueError):
+    pass
+
+
+def _manifest(root: Path) -> dict:
+    path = root / "dataset.json"
+    if not path.is_file():
+        raise CurveError(f"{path} is missing: the data of a run or baselines file must be on disk to count its samples")
+    return json.loads(path.read_text())
+
+
+def train_samples(root: Path, shards: int | None) -> int:
+    sizes = _manifest(root)["splits"]["train"]["shard_sizes"]
+    return sum(sizes if shards is None else sizes[:shards])
+
+
+def _fit_run(run: Path) -> dict:
+    info = describe(run)
+    if not info["test"]:
+        raise CurveError(f"{run} has no test_metrics.json: fit it with --test_after_fit true (or `vtp test`)")
+    config = info["config"]
+    root = Path(config.get("data.init_args.root", "data/small"))
+    shards = config.get("data.init_args.train_shards")
+    inputs, outputs = (json.loads(config[k]) for k in ("model.init_args.inputs", "model.init_args.outputs"))
+    return {"data": str(root), "model": f"vtp {case_name(inputs, outputs)}", "n_train": train_samples(root, shards),
+            "seed": config.get(SEED), "run": str(run), "test": info["test"]}
+
+
+def _baseline_rows(path: Path) -> list[dict]:
+    result = json.loads(path.read_text())
+    rows = []
+    for name, label in BASELINES.items():
+        metrics = result["models"].get(name, {}).get("metrics")
+        if metrics:
+            rows.append({"data": result["data"], "model": label, "n_train": result["n_train"], "seed": result["seed"],
+                         "run": str(path), "test": {f"test/{k}": metrics[k] for _, k, _ in FIGURES if k in metrics}})
+    return rows
+
+
+def collect(paths: list[str]) -> list[dict]:
+    rows = []
+    for arg in paths:
+        path = Path(arg)
+        if (path / "baselines.json").is_file():
+            rows += _baseline_rows(path / "baselines.json")
+        runs = sorted({p.parent for p in path.rglob("config.yaml") if (p.parent / "test_metrics.json").is_file()}) \
+            if path.is_dir() else []
+        if (path / "config.yaml").is_file():
+            runs = [path]
+        if not runs and not (path / "baselines.json").is_file():
+            raise CurveError(f"{arg}: neither a tested `vtp fit` run (config.yaml, test_metrics.json) nor a folder "
+                             "holding baselines.json")
+        rows += [_fit_run(r) for r in runs]
+    return rows
+
+
+def curves(rows: list[dict]) -> list[dict]:
+    """Per (data, model, training samples): the seeds' mean and std of each figure, sorted."""
+    groups: dict[tuple, dict] = {}
+    for r in rows:
+        g = groups.setdefault((r["data"], r["model"], r["n_train"]),
+                              {"data": r["data"], "model": r["model"], "n_train": r["n_train"], "runs": [], "values": {}})
+        g["runs"].append(r["run"])
+        for tag, _, _ in FIGURES:
+            if tag in r["test"]:
+                g["values"].setdefault(tag, []).append(r["test"][tag])
+    out = []
+    for g in groups.values():
+        g["mean"] = {t: statistics.mean(v) for t, v in g["values"].items()}
+        g["std"] = {t: statistics.stdev(v) if len(v) > 1 else None for t, v in g["values"].items()}
+        out.append(g)
+    return sorted(out, key=lambda g: (g["data"], g["model"], g["n_train"]))
+
+
+def _cell(g: dict, tag: str) -> str:
+    if tag not in g["mean"]:
+        return "–"
+    std = g["std"][tag]
+    return f"{g['mean'][tag]:.4f}" + (f" ± {std:.4f}" if std is not None else "")
+
+
+def markdown(groups: list[dict]) -> str:
+    lines = ["# Test RMSE against training samples", "",
+             "Each data folder's own test split; a vtp row's seeds give mean ± std (ddof 1). `vtp data-curve`.", ""]
+    for data in dict.fromkeys(g["data"] for g in groups):
+        lines += [f"## {data}", "", "| model | training samples | runs | force RMSE (N) | proprio RMSE |",
+                  "| --- | --- | --- | --- | --- |"]
+        for g in (g for g in groups if g["data"] == data):
+            lines.append(f"| {g['model']} | {g['n_train']} | {len(g['runs'])} | {_cell(g, 'test/rmse_force')} | "
+                         f"{_cell(g, 'test/rmse_proprio')} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def plot(groups: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    datas = list(dict.fromkeys(g["data"] for g in groups))
+    fig, axes = plt.subplots(len(datas), 2, figsize=(10, 3.6 * len(datas)), squeeze=False)
+    for row, data in zip(axes, datas):
+        mine = [g for g in groups if g["data"] == data]
+        for ax, (tag, _, label) in zip(row, FIGURES):
+            for model in dict.fromkeys(g["model"] for g in mine):
+                pts = [g for g in mine if g["model"] == model and tag in g["mean"]]
+                if not pts:
+                    continue
+                style = "--" if model in BASELINES.values() else "-"
+                ax.errorbar([g["n_train"] for g in pts], [g["mean"][tag] for g in pts],
+                            yerr=[g["std"][tag] or 0.0 for g in pts], fmt="o" + style, capsize=3, label=model)
+            ax.set_xscale("log", base=2)
+            ax.set_xlabel("training samples")
+            ax.set_ylabel(label)
+            ax.set_title(data, fontsize=9)
+            ax.grid(alpha=0.3)
+        row[0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="vtp data-curve", description=__doc__.split("\n\n")[0])
+    p.add_argument("paths", nargs="+", help="`vtp fit` run folders (or folders above them), `vtp baselines` outputs")
+    p.add_argument("--out", default="runs/data_curve", help="folder for data_curve.md/.json/.png (default: %(default)s)")
+    a = p.parse_args(argv)
+    try:
+        groups = curves(collect(a.paths))
+    except (CurveError, FileNotFoundError, KeyError, json.JSONDecodeError) as err:
+        print(f"vtp data-curve: error: {err}", file=sys.stderr)
+        return 2
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "data_curve.json").write_text(json.dumps(groups, indent=1))
+    (out / "data_curve.md").write_text(markdown(groups))
+    plot(groups, out / "data_curve.png")
+    print(markdown(groups))
+    print(f"wrote {out}/data_curve.md, data_curve.json, data_curve.png")
+    return 0

@@ -12,7 +12,7 @@ LATENT ?= 64
         demo analyze sweep-grid sweep-grid-small paper-scale sweep-tune report bench tensorboard clean
 
 help: ## list the targets
-	@grep -E '^[a-zA-Z_-]+:.*?## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*?## "}; {printf "  \033[36m%-22s\033[0m %s\n", $$1, $$2}'
+	@grep -E '^[a-zA-Z0-9_-]+:.*?## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*?## "}; {printf "  \033[36m%-22s\033[0m %s\n", $$1, $$2}'
 
 $(VENV)/.installed: pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -40,7 +40,7 @@ data-small: install ## the small dataset (4000 samples) into data/small
 data-control: install ## data for the closed loop: data/default's scene with held presses, into data/control
 	$(VTP) data --config configs/data/control.yaml --out data/control
 
-data-x2: install ## twice data/default: its scene, 1000 episodes (80k training samples), into data/x2 (~20 min)
+data-x2: install ## twice data/default: its scene, 1000 episodes (80k training samples), into data/x2 (~19 min)
 	$(VTP) data --config configs/data/default.yaml --episodes 1000 --out data/x2
 
 floor: install ## the next-force RMSE the scene leaves to chance, by branching the simulator: $(DATA)/floor
@@ -115,7 +115,7 @@ CURVE_DATA ?= data/default
 CURVE_SHARDS ?= 10 20 40
 CURVE_CASES ?= proprio vision_prop
 CURVE_RUNS = runs/data_curve/$(notdir $(CURVE_DATA))
-data-curve: install ## the learning curve in data on $(CURVE_DATA) (shards $(CURVE_SHARDS); ~1.5 h on data/default)
+data-curve: install ## the learning curve in data: fits and baselines on the first CURVE_SHARDS (10 20 40) training shards of CURVE_DATA (data/default; ~1.2 h)
 	set -e; for n in $(CURVE_SHARDS); do \
 	  $(VTP) baselines --data $(CURVE_DATA) --train_shards $$n --out $(CURVE_RUNS)/baselines_$$n; \
 	  for c in $(CURVE_CASES); do \

@@ -7,7 +7,8 @@ output folder (baselines.json) or a data folder whose baselines.json covers its 
 fitted with ``data.train_shards N`` used the first N training shards; the samples they hold come from its
 data's dataset.json. Rows are grouped by data folder (each has its own test split), then by case; runs that
 differ only in the seed give a mean and a spread. Writes data_curve.md, data_curve.json and data_curve.png
-(force and proprioception RMSE against training samples, log2 axis, a panel row per data folder).
+(force and proprioception RMSE, the force at object onsets and the onset AUROC against training samples,
+log2 axis, a panel row per data folder).
 """
 
 from __future__ import annotations
@@ -22,9 +23,13 @@ from vtp.cases import case_name
 from vtp.run_table import SEED, describe
 
 BASELINES = {"mlp": "MLP (proprio, action)", "mlp_velocity": "MLP (proprio, velocity, action)",
-             "privileged_mlp_velocity": "privileged MLP (+ velocity, box state)"}
-FIGURES = (("test/rmse_force", "rmse_force", "next-force RMSE (N)"), ("test/rmse_proprio", "rmse_proprio",
-                                                                      "next-proprio RMSE (rad, m)"))
+             "privileged_mlp_velocity": "privileged MLP (+ velocity, box state)",
+             "hgb_blind_velocity": "HGB contact (proprio, velocity, action)",
+             "hgb_privileged_velocity": "HGB contact (+ box state)"}
+FIGURES = (("test/rmse_force", "rmse_force", "next-force RMSE (N)"),
+           ("test/rmse_proprio", "rmse_proprio", "next-proprio RMSE (rad, m)"),
+           ("test/force_rmse_object_onset", "force_rmse_object_onset", "force RMSE at object onsets (N)"),
+           ("test/contact_auroc_onset", "contact_auroc_onset", "contact-onset AUROC"))
 
 
 class CurveError(ValueError):
@@ -112,11 +117,11 @@ def markdown(groups: list[dict]) -> str:
     lines = ["# Test RMSE against training samples", "",
              "Each data folder's own test split; a vtp row's seeds give mean ± std (ddof 1). `vtp data-curve`.", ""]
     for data in dict.fromkeys(g["data"] for g in groups):
-        lines += [f"## {data}", "", "| model | training samples | runs | force RMSE (N) | proprio RMSE |",
-                  "| --- | --- | --- | --- | --- |"]
+        lines += [f"## {data}", "", "| model | training samples | runs | " + " | ".join(f[2] for f in FIGURES) + " |",
+                  "| --- | --- | --- |" + " --- |" * len(FIGURES)]
         for g in (g for g in groups if g["data"] == data):
-            lines.append(f"| {g['model']} | {g['n_train']} | {len(g['runs'])} | {_cell(g, 'test/rmse_force')} | "
-                         f"{_cell(g, 'test/rmse_proprio')} |")
+            cells = [g["model"], str(g["n_train"]), str(len(g["runs"])), *(_cell(g, tag) for tag, _, _ in FIGURES)]
+            lines.append("| " + " | ".join(cells) + " |")
         lines.append("")
     return "\n".join(lines)
 
@@ -128,23 +133,26 @@ def plot(groups: list[dict], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     datas = list(dict.fromkeys(g["data"] for g in groups))
-    fig, axes = plt.subplots(len(datas), 2, figsize=(10, 3.6 * len(datas)), squeeze=False)
+    fig, axes = plt.subplots(len(datas), len(FIGURES), figsize=(5 * len(FIGURES), 3.8 * len(datas)), squeeze=False)
     for row, data in zip(axes, datas):
         mine = [g for g in groups if g["data"] == data]
+        models = list(dict.fromkeys(g["model"] for g in mine))
+        colour = {m: plt.cm.tab10(i % 10) for i, m in enumerate(models)}  # one colour a model in every panel
         for ax, (tag, _, label) in zip(row, FIGURES):
-            for model in dict.fromkeys(g["model"] for g in mine):
+            for model in models:
                 pts = [g for g in mine if g["model"] == model and tag in g["mean"]]
                 if not pts:
                     continue
                 style = "--" if model in BASELINES.values() else "-"
                 ax.errorbar([g["n_train"] for g in pts], [g["mean"][tag] for g in pts],
-                            yerr=[g["std"][tag] or 0.0 for g in pts], fmt="o" + style, capsize=3, label=model)
+                            yerr=[g["std"][tag] or 0.0 for g in pts], fmt="o" + style, capsize=3, label=model, color=colour[model])
             ax.set_xscale("log", base=2)
             ax.set_xlabel("training samples")
             ax.set_ylabel(label)
             ax.set_title(data, fontsize=9)
             ax.grid(alpha=0.3)
-        row[0].legend(fontsize=7)
+        handles = {h.get_label(): h for ax in row for h in ax.get_legend_handles_labels()[0]}
+        row[-1].legend(handles.values(), handles.keys(), fontsize=7, loc="center left", bbox_to_anchor=(1.02, 0.5))
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

@@ -133,11 +133,11 @@ def plot(groups: list[dict], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     datas = list(dict.fromkeys(g["data"] for g in groups))
+    colour = {m: plt.cm.tab10(i % 10) for i, m in enumerate(dict.fromkeys(g["model"] for g in groups))}  # in every panel
     fig, axes = plt.subplots(len(datas), len(FIGURES), figsize=(5 * len(FIGURES), 3.8 * len(datas)), squeeze=False)
     for row, data in zip(axes, datas):
         mine = [g for g in groups if g["data"] == data]
-        models = list(dict.fromkeys(g["model"] for g in mine))
-        colour = {m: plt.cm.tab10(i % 10) for i, m in enumerate(models)}  # one colour a model in every panel
+        models = [m for m in colour if any(g["model"] == m for g in mine)]
         for ax, (tag, _, label) in zip(row, FIGURES):
             for model in models:
                 pts = [g for g in mine if g["model"] == model and tag in g["mean"]]

@@ -61,20 +61,29 @@ def val_curve(run: Path) -> dict[str, list[float]]:
     return curves
 
 
-def describe(run: Path) -> dict:
+def run_config(run: Path) -> dict[str, object]:
+    """The run's config.yaml, flattened to dotted keys, less the keys that say where rather than what."""
     config_path = run / "config.yaml"
     if not config_path.is_file():
         raise FileNotFoundError(f"{run} holds no config.yaml: not a `vtp fit` run folder (runs/NAME/version_N)")
-    config = {k: v for k, v in flatten(yaml.safe_load(config_path.read_text()) or {}).items()
-              if not k.startswith(IGNORED)}
+    return {k: v for k, v in flatten(yaml.safe_load(config_path.read_text()) or {}).items() if not k.startswith(IGNORED)}
+
+
+def test_figures(run: Path) -> dict[str, float]:
+    """The TEST figures of the run's test_metrics.json ({} when it was not tested)."""
+    test_path = run / "test_metrics.json"
+    test = json.loads(test_path.read_text()) if test_path.is_file() else {}
+    return {k: test[k] for k in TEST if k in test}
+
+
+def describe(run: Path) -> dict:
+    config = run_config(run)
     curves = val_curve(run)
     losses = curves.get("val/loss", [])
     best = min(range(len(losses)), key=losses.__getitem__) if losses else None
-    test_path = run / "test_metrics.json"
-    test = json.loads(test_path.read_text()) if test_path.is_file() else {}
     return {"run": str(run), "config": config, "epochs": len(losses), "best_epoch": best,
             "val": {tag: curves[tag][best] for tag in VAL if best is not None and len(curves.get(tag, [])) > best},
-            "test": {k: test[k] for k in TEST if k in test}}
+            "test": test_figures(run)}
 
 
 def _differing(rows: list[dict]) -> list[str]:

@@ -294,8 +294,9 @@ class ShardDataModule(pl.LightningDataModule):
 
     def _used(self, split: str) -> int:
         """How many of ``split``'s shards are used: all, or the first train_shards of train."""
-        n = len(self.manifest["splits"][split]["shards"])
-        return min(n, self.train_shards) if split == "train" and self.train_shards is not None else n
+        if split == "train" and self.train_shards is not None:  # at most the shards there (checked on init)
+            return self.train_shards
+        return len(self.manifest["splits"][split]["shards"])
 
     def shards(self, split: str) -> list[str]:
         return [str(self.root / s) for s in self.manifest["splits"][split]["shards"][: self._used(split)]]

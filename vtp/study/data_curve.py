@@ -20,7 +20,8 @@ import sys
 from pathlib import Path
 
 from vtp.cases import case_name
-from vtp.run_table import SEED, describe
+from vtp.data.integrity import ManifestError, read_manifest
+from vtp.run_table import SEED, run_config, test_figures
 
 BASELINES = {"mlp": "MLP (proprio, action)", "mlp_velocity": "MLP (proprio, velocity, action)",
              "privileged_mlp_velocity": "privileged MLP (+ velocity, box state)",
@@ -36,28 +37,21 @@ class CurveError(ValueError):
     pass
 
 
-def _manifest(root: Path) -> dict:
-    path = root / "dataset.json"
-    if not path.is_file():
-        raise CurveError(f"{path} is missing: the data of a run or baselines file must be on disk to count its samples")
-    return json.loads(path.read_text())
-
-
 def train_samples(root: Path, shards: int | None) -> int:
-    sizes = _manifest(root)["splits"]["train"]["shard_sizes"]
+    """The training samples in the first ``shards`` training shards of ``root`` (None: all), from its dataset.json."""
+    sizes = read_manifest(root)["splits"]["train"]["shard_sizes"]
     return sum(sizes if shards is None else sizes[:shards])
 
 
 def _fit_run(run: Path) -> dict:
-    info = describe(run)
-    if not info["test"]:
+    config, test = run_config(run), test_figures(run)
+    if not test:
         raise CurveError(f"{run} has no test_metrics.json: fit it with --test_after_fit true (or `vtp test`)")
-    config = info["config"]
     root = Path(config.get("data.init_args.root", "data/small"))
     shards = config.get("data.init_args.train_shards")
     inputs, outputs = (json.loads(config[k]) for k in ("model.init_args.inputs", "model.init_args.outputs"))
     return {"data": str(root), "model": f"vtp {case_name(inputs, outputs)}", "n_train": train_samples(root, shards),
-            "seed": config.get(SEED), "run": str(run), "test": info["test"]}
+            "seed": config.get(SEED), "run": str(run), "test": test}
 
 
 def _baseline_rows(path: Path) -> list[dict]:
@@ -75,13 +69,16 @@ def collect(paths: list[str]) -> list[dict]:
     rows = []
     for arg in paths:
         path = Path(arg)
-        if (path / "baselines.json").is_file():
-            rows += _baseline_rows(path / "baselines.json")
-        runs = sorted({p.parent for p in path.rglob("config.yaml") if (p.parent / "test_metrics.json").is_file()}) \
-            if path.is_dir() else []
+        baselines = path / "baselines.json"
+        if baselines.is_file():
+            rows += _baseline_rows(baselines)
         if (path / "config.yaml").is_file():
             runs = [path]
-        if not runs and not (path / "baselines.json").is_file():
+        elif path.is_dir():  # a folder above runs: each tested run under it
+            runs = sorted({p.parent for p in path.rglob("config.yaml") if (p.parent / "test_metrics.json").is_file()})
+        else:
+            runs = []
+        if not runs and not baselines.is_file():
             raise CurveError(f"{arg}: neither a tested `vtp fit` run (config.yaml, test_metrics.json) nor a folder "
                              "holding baselines.json")
         rows += [_fit_run(r) for r in runs]
@@ -165,7 +162,7 @@ def main(argv: list[str] | None = None) -> int:
     a = p.parse_args(argv)
     try:
         groups = curves(collect(a.paths))
-    except (CurveError, FileNotFoundError, KeyError, json.JSONDecodeError) as err:
+    except (CurveError, ManifestError, FileNotFoundError, KeyError, json.JSONDecodeError) as err:
         print(f"vtp data-curve: error: {err}", file=sys.stderr)
         return 2
     out = Path(a.out)

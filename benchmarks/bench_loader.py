@@ -67,7 +67,7 @@ def step_rate(dm: ShardDataModule, batch: dict, steps: int) -> float:
     model.train()
 
     def step():
-        loss, _, _ = model.compute_loss(dm.on_after_batch_transfer(dict(batch), 0), "train")
+        loss, _, _ = model.compute_loss(model.augment(dm.on_after_batch_transfer(dict(batch), 0)), "train")
         opt.zero_grad()
         loss.backward()
         opt.step()

@@ -70,7 +70,7 @@ def plain_loop_rate(model, data: str, batch_size: int, batches: int) -> float:
         order, start = torch.randperm(n), time.perf_counter()
         for i in range(0, n - batch_size + 1, batch_size):
             rows = order[i : i + batch_size]
-            loss = model.compute_loss({k: v[rows] for k, v in tensors.items()}, "train")[0]
+            loss = model.compute_loss(model.augment({k: v[rows] for k, v in tensors.items()}), "train")[0]
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             optimizer.step()

@@ -22,6 +22,9 @@ model:
     contact_weight: 1.0
     # 10, not the vision configs' 30: val force 0.1842 vs 0.1863 N at 30 on data/default (2 seeds)
     distance_weight: 10.0
+    # each training sample replaced by its mirror image across the scene's plane of symmetry half the time
+    # (vtp/data/mirror.py; README, "The recipe"): every box layout and motion seen both ways. Off: --model.init_args.mirror 0
+    mirror: 0.5
 data:
   class_path: vtp.data.ShardDataModule
   init_args:

@@ -27,6 +27,9 @@ model:
     # 30, not proprio's 10: val force 0.1800 vs 0.1830 N on data/default, 3 seeds (README, "The recipe")
     distance_weight: 30.0
     image_shift: 4
+    # each training sample replaced by its mirror image across the scene's plane of symmetry half the time
+    # (vtp/data/mirror.py; README, "The recipe"): every box layout and motion seen both ways. Off: --model.init_args.mirror 0
+    mirror: 0.5
 data:
   class_path: vtp.data.ShardDataModule
   init_args:

@@ -13,10 +13,11 @@ import pytest
 import webdataset as wds
 from test_contact_metrics import assert_matches, reference_metrics
 
-from vtp.baselines import read_split
+from vtp.baselines import BOX_FEATURES, Q1, box_features, read_split, with_mirror_images
 from vtp.cli import main
 from vtp.comparison import NO_PARTNER
 from vtp.data.datamodule import ShardDataModule
+from vtp.data.mirror import PROPRIO_SIGNS
 from vtp.study.report import baselines_section, study_data_root
 
 from conftest import fit_args
@@ -139,3 +140,25 @@ def test_report_puts_each_case_beside_the_baselines(baselines_of_tiny, tmp_path)
     table = beside_markdown(cells, json.loads((baselines_of_tiny / "baselines.json").read_text()))
     assert "| vtp proprio (only proprioception), latent 64 | 2 | 1.5 | 0.0300 ± 0.0000 | 0.2100 ± 0.0141 |" in table
     assert "| MLP (256, 256) (proprio, velocity, action) |" in table
+
+
+def test_mirror_fits_on_the_training_samples_and_their_mirror_images(tiny_data, tmp_path):
+    train = read_split(ShardDataModule(tiny_data, num_workers=0), "train")
+    both = with_mirror_images(train)
+    n = len(train["meta"])
+    assert len(both["meta"]) == 2 * n and both["proprio"].shape == (2 * n, 23)
+    np.testing.assert_array_equal(both["proprio"][n:], train["proprio"] * PROPRIO_SIGNS)
+    np.testing.assert_array_equal(both["velocity"][n:], train["velocity"] * PROPRIO_SIGNS)
+    np.testing.assert_array_equal(both["next_force"][n:], train["next_force"])
+    # the privileged features of a mirror image: the nearest box on the other side, its yaw mirrored, all else kept
+    plain = box_features(train["meta"], train["proprio"][:, Q1], 1)
+    mirrored = box_features(both["meta"][n:], both["proprio"][n:, Q1], 1)
+    odd = [BOX_FEATURES.index("sin_dangle"), BOX_FEATURES.index("sin_4yaw")]
+    even = [i for i in range(len(BOX_FEATURES)) if i not in odd]
+    np.testing.assert_allclose(mirrored[:, odd], -plain[:, odd], atol=1e-5)
+    np.testing.assert_allclose(mirrored[:, even], plain[:, even], atol=1e-5)
+
+    assert main(["baselines", "--data", str(tiny_data), "--mirror", "--out", str(tmp_path)]) == 0
+    result = json.loads((tmp_path / "baselines.json").read_text())
+    assert result["mirror"] and result["n_train"] == 2 * n and result["n_train_total"] == n
+    assert f"Fitted on {n} of the {n} training samples and their mirror images" in (tmp_path / "baselines.md").read_text()

@@ -1,6 +1,6 @@
 """`vtp baselines`: what a model must beat, fitted on the training split and scored on the test split.
 
-    vtp baselines --data data/small [--out DIR] [--max_train N] [--seed 0]
+    vtp baselines --data data/small [--out DIR] [--max_train N] [--train_shards N] [--mirror] [--seed 0]
 
 Regressors of (proprio, action) -> (next_proprio, next_force), standardised with the dataset's own
 statistics (dataset.json, vtp.data.normalization) and, like the model, predicting proprioception as a
@@ -35,6 +35,7 @@ import torch
 
 from vtp.comparison import BASELINES_FILE, NO_PARTNER, has_partner, tables
 from vtp.data.datamodule import ShardDataModule
+from vtp.data.mirror import mirror_arrays, mirror_pose, symmetry_problems
 from vtp.data.shard_reader import NpyDecoder, read_samples
 from vtp.data.stats import CONTACT_THRESHOLD_N
 from vtp.data.velocity import velocity
@@ -87,6 +88,16 @@ def subsample(data: dict, n: int | None, seed: int) -> dict:
         return data
     keep = np.sort(np.random.default_rng(seed).choice(total, size=n, replace=False))
     return {k: ([v[i] for i in keep] if k == "meta" else v[keep]) for k, v in data.items()}
+
+
+def with_mirror_images(data: dict) -> dict:
+    """The split and, after it, each sample's mirror image across the scene's plane of symmetry (vtp.data.mirror):
+    the augmentation `vtp fit` has as ``mirror``, given to the baselines."""
+    arrays = {k: v for k, v in data.items() if k != "meta"}
+    mirrored = mirror_arrays(arrays)
+    metas = [{**m, "box_poses": [dict(zip(("position", "orientation"), mirror_pose(p["position"], p["orientation"])))
+                                 for p in m["box_poses"]]} for m in data["meta"]]
+    return {**{k: np.concatenate([arrays[k], mirrored[k]]) for k in arrays}, "meta": data["meta"] + metas}
 
 
 def box_features(metas: list[dict], q1: np.ndarray, slots: int) -> np.ndarray:
@@ -193,16 +204,23 @@ def _classifier(x: np.ndarray, y: np.ndarray, seed: int) -> Callable[[np.ndarray
 
 
 def fit_baselines(dm: ShardDataModule, max_train: int | None = None, seed: int = 0, boxes: int = BOXES,
-                  log: Callable[[str], None] = print) -> dict:
-    """Fit every baseline on the training split, score it on the test split; the content of baselines.json."""
+                  log: Callable[[str], None] = print, mirror: bool = False) -> dict:
+    """Fit every baseline on the training split (``mirror``: and its mirror images), score it on the test split;
+    the content of baselines.json."""
     from sklearn.exceptions import ConvergenceWarning
 
     start = time.monotonic()
     full_train, test = read_split(dm, "train"), read_split(dm, "test")
     train = subsample(full_train, max_train, seed)
+    if mirror:
+        if problems := list(symmetry_problems(dm.manifest.get("config", {}).get("sim", {}))):
+            raise ValueError(f"{dm.root}: --mirror needs a mirror-symmetric scene, and its dataset.json says: "
+                             + "; ".join(problems))
+        train = with_mirror_images(train)
     features = Features(dm, train, boxes)
     partner = all(k in test for k in PARTNER_ARRAYS)
-    log(f"vtp baselines: {len(train['meta'])} of {len(full_train['meta'])} training samples, {len(test['meta'])} test "
+    log(f"vtp baselines: {len(train['meta'])} {'(with their mirror images) ' if mirror else ''}of "
+        f"{len(full_train['meta'])} training samples, {len(test['meta'])} test "
         f"samples, {'with' if partner else 'without'} the contact partner, distance to the boxes "
         f"{'given' if DISTANCE in test else 'absent'} (read in {time.monotonic() - start:.1f} s)")
     x_train, x_test = features.designs(train), features.designs(test)
@@ -252,7 +270,7 @@ def fit_baselines(dm: ShardDataModule, max_train: int | None = None, seed: int =
     return {
         "data": str(dm.root), "schema_version": dm.manifest.get("schema_version"), "seed": seed, "boxes": boxes,
         "n_train": len(train["meta"]), "n_train_total": len(full_train["meta"]),
-        "train_shards": dm.train_shards, "n_test": len(test["meta"]),
+        "train_shards": dm.train_shards, "mirror": mirror, "n_test": len(test["meta"]),
         "contact_threshold_N": CONTACT_THRESHOLD_N, "partner": partner,
         "features": {"blind": "standardised proprio [23] and action [3]",
                      "privileged": ["blind", *box_names, *([f"{DISTANCE}[20]"] if DISTANCE in test else [])],
@@ -269,7 +287,9 @@ def markdown(result: dict) -> str:
     lines = [
         f"# Baselines of `{result['data']}`",
         "",
-        f"Fitted on {result['n_train']} of the {result['n_train_total']} training samples"
+        (f"Fitted on {result['n_train'] // 2} of the {result['n_train_total']} training samples and their mirror images "
+         "(`--mirror`)" if result.get("mirror") else f"Fitted on {result['n_train']} of the {result['n_train_total']} "
+         "training samples")
         + (f" (the first {result['train_shards']} shards)" if result.get("train_shards") else "") + ", scored on the "
         f"{result['n_test']} test samples (schema {result['schema_version']}, seed {result['seed']}, "
         f"{result['seconds']} s). Contact: some link's force above {result['contact_threshold_N']} N. "
@@ -310,6 +330,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max_train", type=int, help="fit on at most this many training samples (random, seeded)")
     p.add_argument("--train_shards", type=int,
                    help="fit on the first N training shards only (whole episodes, as `vtp fit`'s data.train_shards)")
+    p.add_argument("--mirror", action="store_true",
+                   help="fit on the training samples and their mirror images (vtp.data.mirror), as `vtp fit`'s model.mirror")
     p.add_argument("--seed", type=int, default=0, help="seed of the subsample and of the MLPs and classifiers")
     p.add_argument("--boxes", type=int, default=BOXES,
                    help="boxes whose state the privileged baselines get, nearest the arm's azimuth first")
@@ -323,7 +345,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         dm = ShardDataModule(args.data, num_workers=0, train_shards=args.train_shards)
-        result = _json_safe(fit_baselines(dm, args.max_train, args.seed, args.boxes, log=lambda s: print(s, flush=True)))
+        result = _json_safe(fit_baselines(dm, args.max_train, args.seed, args.boxes, log=lambda s: print(s, flush=True),
+                                           mirror=args.mirror))
     except (ValueError, FileNotFoundError, KeyError) as err:
         print(f"vtp baselines: {err}", file=sys.stderr)
         return 2

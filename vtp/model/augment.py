@@ -1,4 +1,5 @@
-"""Image augmentation for training: random shifts of the camera image (DrQ, Kostrikov et al. 2020).
+"""Augmentation for training: random shifts of the camera image (DrQ, Kostrikov et al. 2020), and the
+scene's mirror image (vtp.data.mirror).
 
 With a few hundred training episodes, each a scene of its own, a CNN can recognise the scene and recall its
 forces rather than read the finger's surroundings; shifting each image by a few pixels (replicate-padded,
@@ -11,9 +12,15 @@ flow RMSE after epoch 6 0.2478 / 0.2527 px (seeds 0 / 1) against 0.2443 / 0.2422
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import torch
 import torch.nn.functional as F
 from torch import Tensor
+
+from vtp.data.datamodule import FIELDS  # batch key -> its statistics
+from vtp.data.mirror import FLIPPED, SIGNED, check_keys
+from vtp.data.normalization import Normalization
 
 
 def random_shift(images: Tensor, pad: int, generator: torch.Generator | None = None) -> Tensor:
@@ -31,3 +38,28 @@ def random_shift(images: Tensor, pad: int, generator: torch.Generator | None = N
     offset = torch.randint(0, 2 * pad + 1, (n, 1, 1, 2), device=images.device, generator=generator)
     return F.grid_sample(padded, grid + offset.to(images.dtype) * (2.0 / size), mode="nearest", padding_mode="zeros",
                          align_corners=False)
+
+
+def mirror_batch(batch: Mapping[str, Tensor], norm: Normalization, probability: float,
+           generator: torch.Generator | None = None) -> dict[str, Tensor]:
+    """The batch with each sample reflected across the scene's plane of symmetry with ``probability``
+    (vtp.data.mirror), in the standardised space the batches hold: images [N, C, H, W] flip their columns,
+    signed channels are reflected in physical units and standardised again (their means need not be 0)."""
+    check_keys(batch)
+    action = batch["action"]
+    rows = torch.rand(len(action), device=action.device, generator=generator) < probability
+    out = dict(batch)
+    for key, x in batch.items():
+        if key not in SIGNED and key not in FLIPPED:
+            continue
+        stats = FIELDS[key][1]
+        if key in FLIPPED:
+            reflected, signs = x.flip(-1), FLIPPED[key]
+            shape = (-1, 1, 1)
+        else:
+            reflected, signs, shape = x, SIGNED[key], (-1,)
+        if signs is not None:
+            signs = torch.as_tensor(signs, device=x.device, dtype=x.dtype).view(shape)
+            reflected = norm.normalize(stats, norm.denormalize(stats, reflected) * signs)
+        out[key] = torch.where(rows.view(-1, *[1] * (x.dim() - 1)), reflected, x)
+    return out

@@ -21,10 +21,12 @@ from torch import Tensor, nn
 from torchmetrics import Metric
 from torchmetrics.regression import MeanSquaredError
 
+from vtp.config import ConfigError
+from vtp.data.mirror import symmetry_problems
 from vtp.data.normalization import Normalization
 from vtp.data.schema import FORCE_NAMES, PROPRIO_NAMES
 from vtp.data.stats import CONTACT_THRESHOLD_N
-from vtp.model.augment import random_shift
+from vtp.model.augment import mirror_batch, random_shift
 from vtp.model.contact_metrics import ContactMetrics
 from vtp.model.cvae import DEFAULTS, TARGET_KEYS, CVAEOutput, PerceptionCVAE, take
 from vtp.model.dropout import FOLLOWS, modality_dropouts, with_followers
@@ -79,6 +81,7 @@ class PerceptionModule(L.LightningModule):
         modality_dropout: dict[str, float] | None = None,
         absent_inputs: list[str] | None = None,
         image_shift: int = 0,
+        mirror: float = 0.0,
         contact_weight: float = 0.0,
         distance_weight: float = 0.0,
     ):
@@ -98,6 +101,9 @@ class PerceptionModule(L.LightningModule):
                 as the change of an absent input (proprio) is then not predicted.
             image_shift: training only, shift each camera image by a random offset of up to this many pixels
                 (vtp.model.augment, DrQ's augmentation); 0: off.
+            mirror: training only, the probability that a sample is replaced by its mirror image across the scene's
+                plane of symmetry (vtp.data.mirror: the same physics, a box layout and a motion the data may not
+                hold); 0: off. Refused for data whose scene is not mirror-symmetric.
             contact_weight: weight of the contact head's loss, the binary cross-entropy of each link's contact at t+1
                 (force above the contact threshold, vtp.data.stats); 0: no head. With the head, the contact metrics
                 (onset AUROC, ...) score its probabilities, not the predicted force.
@@ -116,6 +122,8 @@ class PerceptionModule(L.LightningModule):
             raise ValueError(f"beta, free_bits and kl_warmup_steps must be >= 0, got {beta}, {free_bits}, {kl_warmup_steps}")
         if image_shift < 0:
             raise ValueError(f"image_shift must be >= 0 pixels, got {image_shift}")
+        if not 0 <= mirror <= 1:
+            raise ValueError(f"mirror is a probability, in [0, 1]; got {mirror}")
         if not lr > 0 or weight_decay < 0 or lr_warmup_epochs < 0 or not 0 <= lr_min_ratio <= 1:
             raise ValueError(f"need lr > 0, weight_decay >= 0, lr_warmup_epochs >= 0 and 0 <= lr_min_ratio <= 1; got "
                              f"{lr}, {weight_decay}, {lr_warmup_epochs}, {lr_min_ratio}")
@@ -175,7 +183,9 @@ class PerceptionModule(L.LightningModule):
         self.stats.load(norm)
 
     def setup(self, stage: str) -> None:
-        norm = getattr(getattr(self.trainer, "datamodule", None), "normalization", None)
+        datamodule = getattr(self.trainer, "datamodule", None)
+        self._check_symmetry(getattr(datamodule, "manifest", None), getattr(datamodule, "root", "the data"))
+        norm = getattr(datamodule, "normalization", None)
         if norm is None:
             return
         if not isinstance(norm, Normalization):
@@ -186,6 +196,14 @@ class PerceptionModule(L.LightningModule):
                 "another dataset?); using the data module's, as they standardise the batches."
             )
 
+    def _check_symmetry(self, manifest: Mapping | None, root) -> None:
+        if not self.hparams.mirror or manifest is None:
+            return
+        if problems := list(symmetry_problems(manifest.get("config", {}).get("sim", {}))):
+            raise ConfigError(f"{root}: mirror {self.hparams.mirror} needs a scene that is mirror-symmetric across the "
+                             f"x-z plane (vtp/data/mirror.py), and its dataset.json says: {'; '.join(problems)}. "
+                             "Train with --model.init_args.mirror 0", key="model.init_args.mirror")
+
     # --- loss ----------------------------------------------------------------------------------------------
 
     def forward(self, batch: Mapping[str, Tensor], sample: bool = False) -> CVAEOutput:
@@ -194,6 +212,15 @@ class PerceptionModule(L.LightningModule):
     def beta_at(self, step: int) -> float:
         warmup = self.hparams.kl_warmup_steps
         return self.hparams.beta * (min(1.0, step / warmup) if warmup > 0 else 1.0)
+
+    def augment(self, batch: Mapping[str, Tensor]) -> Mapping[str, Tensor]:
+        """A training batch as the loss sees it: mirror images (``mirror``, inputs and targets together), then
+        shifted camera images (``image_shift``, the input only)."""
+        if self.hparams.mirror:
+            batch = mirror_batch(batch, self.normalization(), self.hparams.mirror)
+        if self.hparams.image_shift and "vision" in batch:
+            batch = {**batch, "vision": random_shift(batch["vision"], self.hparams.image_shift)}
+        return batch
 
     def _run(self, batch: Mapping[str, Tensor], train: bool) -> CVAEOutput:
         """The model on a batch: training samples z and drops inputs (modality_dropout); the other stages use
@@ -204,8 +231,6 @@ class PerceptionModule(L.LightningModule):
             for m, sensor in FOLLOWS.items():
                 if sensor in absent and m in self.dropout:
                     absent[m] = absent[m] | absent[sensor] if m in absent else absent[sensor]
-            if self.hparams.image_shift and "vision" in batch:
-                batch = {**batch, "vision": random_shift(batch["vision"], self.hparams.image_shift)}
             return self.model(batch, sample=True, absent=absent or None)
         if self.absent:
             batch = {k: v for k, v in batch.items() if k not in self.absent}
@@ -295,6 +320,7 @@ class PerceptionModule(L.LightningModule):
         return batch_idx == 0 or (self.global_step + 1) % max(every, 1) == 0
 
     def training_step(self, batch: Mapping[str, Tensor], batch_idx: int) -> Tensor:
+        batch = self.augment(batch)
         loss, terms, out = self.compute_loss(batch, "train")
         if self._logs_this_step(batch_idx):
             self._log_step("train", batch, loss, terms)

@@ -19,6 +19,7 @@ import torch
 from lightning.pytorch.callbacks import Callback
 
 from vtp.data.datamodule import ShardDataModule, keys_for, standardize
+from vtp.data.integrity import read_manifest
 from vtp.lightning_cli import run_lightning
 
 
@@ -59,7 +60,8 @@ def vtp_fit_rate(config: str, data: str, batches: int, epochs: int, overrides: l
 def plain_loop_rate(model, data: str, batch_size: int, batches: int) -> float:
     """The same network and loss, a plain loop over standardised tensors in memory."""
     model = type(model)(**{k: v for k, v in model.hparams.items() if not k.startswith("_")}).train()
-    dm = ShardDataModule(root=data, batch_size=batch_size, keys=keys_for(model.inputs, model.outputs), in_memory=True)
+    dm = ShardDataModule(root=data, batch_size=batch_size, in_memory=True,
+                         keys=keys_for(model.inputs, model.outputs, read_manifest(data)["keys"], model.extra_batch_keys))
     held = dm.held("train")
     n = min(len(held["action"]), batch_size * batches)
     tensors = standardize({k: v[:n] for k, v in held.items() if k not in ("episode", "step")}, dm.normalization)

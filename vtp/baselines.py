@@ -35,7 +35,7 @@ import torch
 
 from vtp.comparison import BASELINES_FILE, NO_PARTNER, has_partner, tables
 from vtp.data.datamodule import ShardDataModule
-from vtp.data.mirror import mirror_arrays, mirror_pose, symmetry_problems
+from vtp.data.mirror import mirror_arrays, mirror_pose, require_symmetric
 from vtp.data.shard_reader import NpyDecoder, read_samples
 from vtp.data.stats import CONTACT_THRESHOLD_N
 from vtp.data.velocity import velocity
@@ -213,9 +213,7 @@ def fit_baselines(dm: ShardDataModule, max_train: int | None = None, seed: int =
     full_train, test = read_split(dm, "train"), read_split(dm, "test")
     train = subsample(full_train, max_train, seed)
     if mirror:
-        if problems := list(symmetry_problems(dm.manifest.get("config", {}).get("sim", {}))):
-            raise ValueError(f"{dm.root}: --mirror needs a mirror-symmetric scene, and its dataset.json says: "
-                             + "; ".join(problems))
+        require_symmetric(dm.manifest, dm.root, "--mirror")
         train = with_mirror_images(train)
     features = Features(dm, train, boxes)
     partner = all(k in test for k in PARTNER_ARRAYS)

@@ -249,12 +249,11 @@ class ShardDataModule(pl.LightningDataModule):
                  shuffle_buffer: int = 1000, keys: list[str] | None = None, seed: int = 0, in_memory: bool = False,
                  train_shards: int | None = None):
         super().__init__()
+        optional = (("train_shards", train_shards, 1),) if train_shards is not None else ()
         for name, value, least in (("batch_size", batch_size, 1), ("num_workers", num_workers, 0),
-                                   ("shuffle_buffer", shuffle_buffer, 1)):
+                                   ("shuffle_buffer", shuffle_buffer, 1), *optional):
             if isinstance(value, bool) or not isinstance(value, int) or value < least:
                 raise ValueError(f"ShardDataModule: {name} must be an integer >= {least}, got {value!r}")
-        if train_shards is not None and (isinstance(train_shards, bool) or not isinstance(train_shards, int) or train_shards < 1):
-            raise ValueError(f"ShardDataModule: train_shards must be an integer >= 1 or null, got {train_shards!r}")
         self.save_hyperparameters()  # stored in checkpoints: the analysis tools find the data again
         self.root = Path(root)
         self.batch_size, self.num_workers = batch_size, num_workers

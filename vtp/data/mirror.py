@@ -29,6 +29,7 @@ from collections.abc import Iterator, Mapping
 
 import numpy as np
 
+from vtp.config import ConfigError
 from vtp.data.schema import ACTION_DIM, N_FINGER_JOINTS, PROPRIO_DIM
 
 PROPRIO_SIGNS = np.ones(PROPRIO_DIM, dtype=np.float32)
@@ -70,6 +71,14 @@ def mirror_pose(position, orientation) -> tuple[list[float], list[float]]:
     """A body's pose (position, xyzw quaternion) reflected across the x-z plane."""
     (x, y, z), (qx, qy, qz, qw) = position, orientation
     return [x, -y, z], [-qx, qy, -qz, qw]
+
+
+def require_symmetric(manifest: Mapping, root, what: str, hint: str = "", key: str | None = None) -> None:
+    """Refuse ``what`` (an option that needs the reflection) for a dataset whose scene breaks it: a ConfigError
+    naming the data folder and each problem its dataset.json shows."""
+    if problems := list(symmetry_problems(manifest.get("config", {}).get("sim", {}))):
+        raise ConfigError(f"{root}: {what} needs a scene that is mirror-symmetric across the x-z plane "
+                          f"(vtp/data/mirror.py), and its dataset.json says: {'; '.join(problems)}" + hint, key=key)
 
 
 def symmetry_problems(sim: Mapping) -> Iterator[str]:

@@ -41,7 +41,7 @@ def random_shift(images: Tensor, pad: int, generator: torch.Generator | None = N
 
 
 def mirror_batch(batch: Mapping[str, Tensor], norm: Normalization, probability: float,
-           generator: torch.Generator | None = None) -> dict[str, Tensor]:
+                 generator: torch.Generator | None = None) -> dict[str, Tensor]:
     """The batch with each sample reflected across the scene's plane of symmetry with ``probability``
     (vtp.data.mirror), in the standardised space the batches hold: images [N, C, H, W] flip their columns,
     signed channels are reflected in physical units and standardised again (their means need not be 0)."""

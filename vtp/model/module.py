@@ -21,8 +21,7 @@ from torch import Tensor, nn
 from torchmetrics import Metric
 from torchmetrics.regression import MeanSquaredError
 
-from vtp.config import ConfigError
-from vtp.data.mirror import symmetry_problems
+from vtp.data.mirror import require_symmetric
 from vtp.data.normalization import Normalization
 from vtp.data.schema import FORCE_NAMES, PROPRIO_NAMES
 from vtp.data.stats import CONTACT_THRESHOLD_N
@@ -197,12 +196,9 @@ class PerceptionModule(L.LightningModule):
             )
 
     def _check_symmetry(self, manifest: Mapping | None, root) -> None:
-        if not self.hparams.mirror or manifest is None:
-            return
-        if problems := list(symmetry_problems(manifest.get("config", {}).get("sim", {}))):
-            raise ConfigError(f"{root}: mirror {self.hparams.mirror} needs a scene that is mirror-symmetric across the "
-                             f"x-z plane (vtp/data/mirror.py), and its dataset.json says: {'; '.join(problems)}. "
-                             "Train with --model.init_args.mirror 0", key="model.init_args.mirror")
+        if self.hparams.mirror and manifest is not None:
+            require_symmetric(manifest, root, f"mirror {self.hparams.mirror}",
+                              hint=". Train with --model.init_args.mirror 0", key="model.init_args.mirror")
 
     # --- loss ----------------------------------------------------------------------------------------------
 

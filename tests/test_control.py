@@ -247,3 +247,54 @@ def test_a_contact_head_reaches_the_planners_cost(tiny_data, tmp_path):
             torch.testing.assert_close(task.cost(out, actions) - task.cost(blind, actions), 2.0 * term)
     finally:
         scene.close()
+
+
+def test_an_ensemble_plans_on_the_mean_of_its_members_costs(checkpoint, tmp_path, tiny_data):
+    """Two checkpoints: the outcome stacks the members' rollouts, the planner ranks candidates by the mean of the
+    members' costs (PETS), and `vtp control` runs an episode with both and names them in its report."""
+    from vtp.control.models import Ensemble
+    from vtp.control.planner import CEMPlanner
+    from vtp.control.tasks import TouchTask
+
+    other = tmp_path / "other"
+    assert main(fit_args("proprio", tiny_data, other, "--model.init_args.inputs", "[proprio, velocity]",
+                         "--trainer.max_epochs", "1", "--seed_everything", "7")) == 0
+    paths = [checkpoint, other / "checkpoints" / "last.ckpt"]
+    members = [LearnedModel(Predictor.from_checkpoint(p)) for p in paths]
+    ensemble = Ensemble(members)
+    cfg = load_control_config(str(task_yaml(tmp_path, "touch")))
+    scene = Scene(scene_config(cfg))
+    try:
+        reading = scene.reset(1, 0)
+        task = TouchTask(cfg.touch, scene)
+        task.box = 0
+        task.update()
+        actions = torch.rand(5, 3, 3, dtype=torch.float64) * 0.02
+        out = ensemble.rollout(reading, actions)
+        alone = [m.rollout(reading, actions) for m in members]
+        assert out.force.shape == (2, 5, 3, 20)
+        for i, one in enumerate(alone):
+            torch.testing.assert_close(out.force[i], one.force)
+        costs = torch.stack([task.cost(one, actions) for one in alone])
+        torch.testing.assert_close(task.cost(out, actions), costs)
+        torch.testing.assert_close(out.mean_force(), (alone[0].force + alone[1].force) / 2)
+        assert not torch.allclose(costs[0], costs[1])  # two different models: the mean is not either one
+
+        class Scored:  # the planner's cost, wrapped to see what it ranked
+            def __call__(self, outcome, acts):
+                self.members = task.cost(outcome, acts)
+                return self.members
+
+        scored = Scored()
+        planner = CEMPlanner(cfg.planner, scene.max_step, scene.low, scene.high)
+        _, info = planner.plan(ensemble, reading, scored)
+        assert scored.members.shape == (2, cfg.planner.candidates)
+        assert info["cost"] <= float(scored.members.mean(0).min()) + 1e-9
+    finally:
+        scene.close()
+    out_dir = tmp_path / "out"
+    assert main(["control", "--ckpt_path", *map(str, paths), "--task", str(task_yaml(tmp_path, "touch")),
+                 "--controllers", "learned", "--out", str(out_dir), "--quiet"]) == 0
+    results = json.loads((out_dir / "touch" / "results.json").read_text())
+    assert results["ckpt_path"] == [str(p) for p in paths]
+    assert "an ensemble of 2 checkpoints" in (out_dir / "touch" / "report.md").read_text()

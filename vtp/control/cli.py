@@ -19,7 +19,9 @@ DESCRIPTION = ("Closed-loop control at 10 Hz in the data scene: a CEM planner ov
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="vtp control", description=DESCRIPTION)
-    p.add_argument("--ckpt_path", help="a `vtp fit` checkpoint predicting proprio and force (needed by 'learned')")
+    p.add_argument("--ckpt_path", nargs="+",
+                   help="a `vtp fit` checkpoint predicting proprio and force (needed by 'learned'); several: an "
+                        "ensemble, the planner's cost averaged over them (PETS)")
     p.add_argument("--task", nargs="+", default=["touch"],
                    help="task names (configs/control/NAME.yaml: touch, avoid) or yaml paths (default: touch)")
     p.add_argument("--episodes", type=int, help="episodes per controller (the config's: 50)")
@@ -30,28 +32,31 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--offset_correction", action="store_true", default=None,
                    help="correct the learned model by its last one-step force residual (offset-free MPC)")
     p.add_argument("--out", default="runs/control", help="folder; each task writes OUT/TASK/ (default: %(default)s)")
+    p.add_argument("--record", metavar="DIR",
+                   help="write every executed transition to DIR as training shards (vtp.control.record), for "
+                        "`vtp data merge`")
     p.add_argument("--threads", type=int, default=1, help="torch threads (default: %(default)s, as timed)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     return p
 
 
-def _data_seed(checkpoint: dict) -> int | None:
-    """The seed of the data the checkpoint was trained on, where its dataset.json is readable."""
+def _data_seeds(checkpoint: dict) -> list[int]:
+    """The seeds of the data the checkpoint was trained on, where its dataset.json is readable: its own and,
+    for a merged dataset (`vtp data merge`), those of the recordings merged in."""
     from vtp.data.integrity import read_manifest
 
     root = (checkpoint.get("datamodule_hyper_parameters") or {}).get("root")
     try:
-        return int(read_manifest(root)["seed"]) if root else None
+        manifest = read_manifest(root) if root else {}
     except Exception:  # the data folder moved or is gone: the scene file's seed is still checked
-        return None
+        return []
+    return [int(s) for s in manifest.get("seeds", [manifest["seed"]] if "seed" in manifest else [])]
 
 
 def run(a: argparse.Namespace) -> list[Path]:
     import torch
 
     from vtp.control.config import ControlError, load_control_config
-    from vtp.control.loop import run_task
-    from vtp.control.report import write
 
     torch.set_num_threads(a.threads)
     controllers = a.controllers.split(",") if a.controllers else None
@@ -59,7 +64,7 @@ def run(a: argparse.Namespace) -> list[Path]:
                                           max_steps=a.max_steps, seed=a.seed, controllers=controllers,
                                           offset_correction=a.offset_correction))
                for task in a.task]
-    predictor, data_seed = None, None
+    predictor, data_seeds = None, []
     if any("learned" in cfg.controllers for _, cfg in configs):
         if not a.ckpt_path:
             raise ControlError("the 'learned' controller needs --ckpt_path (or leave it out with --controllers)")
@@ -67,15 +72,41 @@ def run(a: argparse.Namespace) -> list[Path]:
         from vtp.checkpointing import read_checkpoint
         from vtp.predictor import Predictor
 
-        checkpoint = read_checkpoint(a.ckpt_path)
-        predictor, data_seed = Predictor(load_model(a.ckpt_path, checkpoint)), _data_seed(checkpoint)
+        predictor = []
+        for path in a.ckpt_path:
+            checkpoint = read_checkpoint(path)
+            predictor.append(Predictor(load_model(path, checkpoint)))
+            data_seeds += _data_seeds(checkpoint)
+    recorder = None
+    if a.record:
+        from vtp.control.record import Recorder
+
+        recorder = Recorder(a.record, ckpt_path=_one_or_all(a.ckpt_path), tasks=[cfg.task for _, cfg in configs],
+                            controllers=sorted({c for _, cfg in configs for c in cfg.controllers}))
+    try:
+        written = _run_tasks(a, configs, predictor, data_seeds, recorder)
+    except BaseException:
+        if recorder is not None:
+            recorder.abort()
+        raise
+    if recorder is not None:
+        recording = recorder.close()
+        print(f"recorded {recording['samples']} samples of {len(recording['episodes'])} episodes in {a.record}: "
+              f"`vtp data merge` adds them to a dataset's training split")
+    return written
+
+
+def _run_tasks(a, configs, predictor, data_seeds, recorder) -> list[Path]:
+    from vtp.control.loop import run_task
+    from vtp.control.report import write
+
     written = []
     for task, cfg in configs:
-        result = run_task(cfg, predictor, data_seed, progress=not a.quiet)
+        result = run_task(cfg, predictor, data_seeds, progress=not a.quiet, recorder=recorder)
         out = Path(a.out) / (cfg.task if task == cfg.task else Path(task).stem)
         meta = {
             "task": cfg.task, "description": result["task"].describe(cfg.max_steps), "seed": cfg.seed,
-            "scene": cfg.scene, "ckpt_path": a.ckpt_path, "config": _jsonable(cfg),
+            "scene": cfg.scene, "ckpt_path": _one_or_all(a.ckpt_path), "config": _jsonable(cfg),
             "budgets": {"learned": _budget(cfg.planner), "privileged": _budget(cfg.privileged)},
         }
         records = {name: [r.record for r in runs] for name, runs in result["runs"].items()}
@@ -85,6 +116,11 @@ def run(a: argparse.Namespace) -> list[Path]:
                   f"{s['force_error_N']:.3f} N, {s['plan_ms_mean']:.1f} ms per step")
         written.append(out)
     return written
+
+
+def _one_or_all(paths: list[str] | None):
+    """The checkpoint as results.json names it: its path, an ensemble's paths, or None."""
+    return paths[0] if paths and len(paths) == 1 else paths
 
 
 def _budget(p) -> str:

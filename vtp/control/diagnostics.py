@@ -51,7 +51,7 @@ def rollout_error(model, task, runs, horizon: int) -> dict:
             depth = min(horizon, steps - t)
             actions = torch.as_tensor(np.stack(run.actions[t:t + depth]))[None]
             out = model.rollout(run.readings[t], actions)
-            values = task.value_of(out.force[0]).tolist()
+            values = task.value_of(out.mean_force()[0]).tolist()
             for k in range(1, depth + 1):
                 pred[k].append(values[k - 1])
                 true[k].append(measured[t + k])

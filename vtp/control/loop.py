@@ -15,7 +15,7 @@ from tqdm.auto import tqdm
 from vtp.config import ConfigError
 from vtp.control.config import ControlConfig
 from vtp.control.controllers import PlannerController, RandomController, reactive_controller
-from vtp.control.models import LearnedModel, OffsetCorrected, SimulatorModel
+from vtp.control.models import Ensemble, LearnedModel, OffsetCorrected, SimulatorModel
 from vtp.control.planner import CEMPlanner
 from vtp.control.scene import Reading, Scene
 from vtp.control.tasks import make_task
@@ -29,9 +29,12 @@ class EpisodeRun:
 
 
 def run_episode(scene: Scene, task, controller, seed: int, episode: int, max_steps: int,
-                progress: bool = True) -> EpisodeRun:
+                progress: bool = True, recorder=None) -> EpisodeRun:
+    """One episode; ``recorder`` (vtp.control.record.Recorder), where given, keeps its executed transitions."""
     goal, reading = task.start(seed, episode, scene.reset(seed, episode))
     controller.reset(seed, episode)
+    if recorder is not None:
+        recorder.begin(scene, seed, task.name, controller.name, episode, reading)
     run = EpisodeRun({}, [reading])
     values, oks, plan_ms, costs = [], [], [], []
     success_step = None
@@ -48,6 +51,8 @@ def run_episode(scene: Scene, task, controller, seed: int, episode: int, max_ste
             reading = scene.step(action)
             run.readings.append(reading)
             run.actions.append(executed)
+            if recorder is not None:
+                recorder.step(executed, reading)
             judged = task.judge(reading, t)
             values.append(judged.value)
             oks.append(judged.ok)
@@ -68,13 +73,20 @@ def run_episode(scene: Scene, task, controller, seed: int, episode: int, max_ste
     return run
 
 
+def _predictors(predictor) -> list:
+    """A predictor, several (an ensemble) or None, as a list."""
+    return [] if predictor is None else list(predictor) if isinstance(predictor, (list, tuple)) else [predictor]
+
+
 def build_controllers(cfg: ControlConfig, scene: Scene, task, predictor) -> dict:
-    """Each named controller of ``cfg``, in its order; the planners on the scene's arm limits."""
+    """Each named controller of ``cfg``, in its order; the planners on the scene's arm limits. ``predictor``:
+    the learned planner's model, or a list of several (an ensemble)."""
     out = {}
     limits = (scene.max_step, scene.low, scene.high)
     for name in cfg.controllers:
         if name == "learned":
-            model = LearnedModel(predictor, cfg.vision_feedback)
+            members = [LearnedModel(p, cfg.vision_feedback) for p in _predictors(predictor)]
+            model = members[0] if len(members) == 1 else Ensemble(members)
             if cfg.offset_correction:
                 model = OffsetCorrected(model, cfg.offset_gain)
             out[name] = PlannerController(name, CEMPlanner(cfg.planner, *limits), model, task)
@@ -87,34 +99,37 @@ def build_controllers(cfg: ControlConfig, scene: Scene, task, predictor) -> dict
     return out
 
 
-def scene_config(cfg: ControlConfig, data_seed: int | None = None):
-    """The data scene (``cfg.scene``'s sim section); refuses a seed a training set used."""
+def scene_config(cfg: ControlConfig, data_seeds=()):
+    """The data scene (``cfg.scene``'s sim section); refuses a seed a training set used (the scene file's, or
+    one of ``data_seeds``, the checkpoint's data's)."""
     from vtp.control.config import resolve
     from vtp.data.config import load_data_config
 
     data = load_data_config(str(resolve(cfg.scene)))
-    used = {data.seed} | ({data_seed} if data_seed is not None else set())
-    if cfg.seed in used:
+    if cfg.seed in {data.seed, *data_seeds}:
         raise ConfigError(f"seed {cfg.seed} made training data ({cfg.scene} or the checkpoint's data): "
                           "control episodes must come from a seed no training set used (--seed)")
     return data.sim
 
 
-def run_task(cfg: ControlConfig, predictor, data_seed: int | None = None, progress: bool = True,
-             diagnose: bool = True) -> dict:
-    """Every controller of ``cfg`` on its episodes: {controller: [EpisodeRun]}, plus the learned model's
-    error along the executed trajectories (``diagnose``) under "diagnostics"."""
+def run_task(cfg: ControlConfig, predictor, data_seeds=(), progress: bool = True,
+             diagnose: bool = True, recorder=None) -> dict:
+    """Every controller of ``cfg`` on its episodes: {controller: [EpisodeRun]}, plus the learned model's (an
+    ensemble's: its mean force)
+    error along the executed trajectories (``diagnose``) under "diagnostics". ``data_seeds``: the seeds of the
+    checkpoint's data (refused as the episodes' seed); ``recorder``: keeps every executed transition."""
     from vtp.control.diagnostics import rollout_error
 
-    sim_cfg = scene_config(cfg, data_seed)
-    needs_rgb = predictor is not None and "vision" in predictor.graph.cvae.inputs
+    sim_cfg = scene_config(cfg, data_seeds)
+    needs_rgb = any("vision" in p.graph.cvae.inputs for p in _predictors(predictor))
     scene = Scene(sim_cfg, render=needs_rgb and "learned" in cfg.controllers)
     try:
         task = make_task(cfg, scene)
         controllers = build_controllers(cfg, scene, task, predictor)
         runs: dict = {}
         for name, controller in controllers.items():
-            runs[name] = [run_episode(scene, task, controller, cfg.seed, e, cfg.max_steps, progress)
+            runs[name] = [run_episode(scene, task, controller, cfg.seed, e, cfg.max_steps, progress,
+                                       recorder)
                           for e in range(cfg.episodes_for(name))]
             if progress:
                 done = runs[name]

@@ -15,6 +15,10 @@ already as executed (within the arm's limits, ``Scene.clip``).
   is added to every force it predicts next. The model then predicts the change from a force the loop has
   measured, not the force from scratch, so the planner cannot steer into a contact the model under-predicts
   for long.
+- :class:`Ensemble`: several learned models as one (PETS, Chua et al. 2018): every candidate is rolled out
+  by each member, the outcome holds the members as a leading dimension, the task's cost is computed for each
+  and the planner averages it. An action is then good only where the members agree that it is: where the
+  data left them apart, the planner's search for low predicted cost cannot exploit one model's error.
 - :class:`SimulatorModel`: the privileged model, the simulator itself: each candidate is played in the same
   PyBullet world from a saved state, which is restored after each, as the scene steps (the same physics);
   its contact is 1 where a link's force is above the contact threshold, else 0.
@@ -36,9 +40,15 @@ from vtp.data.stats import CONTACT_THRESHOLD_N
 
 @dataclass
 class Outcome:
+    """What H steps of N candidates lead to; an ensemble's outcome has its M members first: [M, N, H, ...]."""
+
     proprio: Tensor  # [N, H, 23] rad and m
     force: Tensor  # [N, H, 20] N, >= 0
     contact: Tensor | None = None  # [N, H, 20] each link's probability of contact; None: the model has no head
+
+    def mean_force(self) -> Tensor:
+        """[N, H, 20]: the force, averaged over an ensemble's members."""
+        return self.force.mean(0) if self.force.dim() == 4 else self.force
 
 
 class LearnedModel:
@@ -146,7 +156,7 @@ class OffsetCorrected:
         if self.previous is None:
             return
         executed = torch.as_tensor(reading.command - self.previous.command)[None, None]
-        predicted = self.model.rollout(self.previous, executed).force[0, 0]
+        predicted = self.model.rollout(self.previous, executed).mean_force()[0, 0]
         residual = torch.as_tensor(reading.force, dtype=predicted.dtype) - predicted
         self.offset = residual if self.offset is None else self.offset + self.gain * (residual - self.offset)
 
@@ -156,6 +166,23 @@ class OffsetCorrected:
         if self.offset is not None:
             out.force = (out.force + self.offset).clamp_min(0.0)
         return out
+
+
+class Ensemble:
+    """Learned models rolled out together (see the module's docstring); ``members`` answer ``rollout``."""
+
+    name = "learned"
+
+    def __init__(self, members: list):
+        if len(members) < 2:
+            raise ControlError("an ensemble needs at least two checkpoints")
+        self.members = members
+
+    def rollout(self, reading: Reading, actions: Tensor) -> Outcome:
+        outs = [m.rollout(reading, actions) for m in self.members]
+        contact = [o.contact for o in outs]
+        return Outcome(torch.stack([o.proprio for o in outs]), torch.stack([o.force for o in outs]),
+                       torch.stack(contact) if all(c is not None for c in contact) else None)
 
 
 def warp_frames(norm, vision: Tensor, flow: Tensor) -> Tensor:

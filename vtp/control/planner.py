@@ -72,6 +72,8 @@ class CEMPlanner:
             first_iteration = False
             actions = executable(units * scale, reading.command, self.max_step, self.low, self.high)
             costs = cost(model.rollout(reading, actions), actions).double()
+            if costs.dim() == 2:  # an ensemble's members: the mean cost over them (PETS)
+                costs = costs.mean(0)
             costs = torch.nan_to_num(costs, nan=float("inf"))
             elite = torch.topk(-costs, cfg.elites).indices
             best_cost = min(best_cost, float(costs[elite[0]]))

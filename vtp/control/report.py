@@ -61,11 +61,17 @@ def _fmt(value, digits: int = 2, pct: bool = False) -> str:
     return f"{value * 100:.0f}%" if pct else f"{value:.{digits}f}"
 
 
+def _checkpoints(path) -> str:
+    if isinstance(path, list):
+        return f"an ensemble of {len(path)} checkpoints (the cost averaged over them): " + ", ".join(f"`{p}`" for p in path)
+    return f"checkpoint `{path}`"
+
+
 def markdown(task: str, meta: dict, summary: dict, goals: dict, diagnostics: dict) -> str:
     value = "chosen link's force vs target, last 1 s" if task == "touch" else "peak link force above the limit"
     lines = [f"# `vtp control --task {task}`", "", meta["description"], "",
              f"Episodes: the data scene's episodes 0..N-1 of seed {meta['seed']} ({meta['scene']}); "
-             f"checkpoint `{meta['ckpt_path']}`.", "",
+             f"{_checkpoints(meta['ckpt_path'])}.", "",
              f"| controller | episodes | success rate | force error (N, {value}) | time to success (s) | "
              "planning ms/step (mean / p95) | budget |",
              "| --- | --- | --- | --- | --- | --- | --- |"]

@@ -1,6 +1,7 @@
 """`vtp data` (generate shards), `vtp data preview` (a PNG strip of one episode), `vtp data verify`
-(every shard checked against dataset.json) and `vtp data floor` (the next-force error the scene leaves to
-chance, vtp.data.floor)."""
+(every shard checked against dataset.json), `vtp data merge` (recorded control episodes added to a dataset's
+training split, vtp.data.merge) and `vtp data floor` (the next-force error the scene leaves to chance,
+vtp.data.floor)."""
 
 from __future__ import annotations
 
@@ -133,7 +134,30 @@ def _verify(argv: list[str]) -> int:
     return 0
 
 
+def _merge(argv: list[str]) -> int:
+    from vtp.data.merge import merge
+
+    p = argparse.ArgumentParser(
+        prog="vtp data merge",
+        description="A dataset whose training split adds the episodes of `vtp control --record` folders to a `vtp data` "
+                    "folder's (validation and test stay the base's; vtp.data.merge).")
+    p.add_argument("base", help="a `vtp data` output folder")
+    p.add_argument("recordings", nargs="+", help="`vtp control --record` folders")
+    p.add_argument("--out", required=True, help="a new folder for the merged dataset")
+    a = p.parse_args(argv)
+    try:
+        manifest = merge(a.out, a.base, a.recordings)
+    except (ConfigError, OSError, ValueError) as err:
+        print(f"vtp data merge: {err}", file=sys.stderr)
+        return 2
+    added = sum(s["samples"] for s in manifest["sources"][1:])
+    print(_summary(a.out, manifest) + f"; {added} recorded training samples")
+    return 0
+
+
 def main(argv: list[str]) -> int:
+    if argv and argv[0] == "merge":
+        return _merge(argv[1:])
     if argv and argv[0] == "preview":
         return _preview(argv[1:])
     if argv and argv[0] == "verify":

@@ -19,6 +19,7 @@ from vtp.data.schema import SPLITS
 from vtp.data.shard_reader import ShardFormatError, count_samples
 
 MANIFEST = "dataset.json"
+RECORDING = "recording.json"  # what `vtp control --record` writes beside its shards (vtp.control.record)
 VALUE_LIMIT = 1e6  # no float of the schema (rad, m, N, px) comes near it: beyond, the simulator blew up
 
 

@@ -29,6 +29,7 @@ from vtp.config import ConfigError, from_dict, to_dict
 from vtp.data import shards as _shards
 from vtp.data.config import DataConfig
 from vtp.data.integrity import MANIFEST, shard_problem
+from vtp.data.merge import MERGED
 from vtp.data.schema import KEY_FORMAT, SAMPLE_KEYS, SCHEMA_VERSION, SPLITS
 from vtp.data.shards import PARTS, Shard, ShardJob, ShardSink, SimulationError, part_of, temporary_name, write_atomic
 from vtp.data.stats import CONTACT_THRESHOLD_N, SampleStats
@@ -116,6 +117,8 @@ def _comparable(config: dict | DataConfig) -> dict:
 
 def _check_resume(out: Path, cfg: DataConfig, mine: list[Shard]) -> None:
     parts = out / PARTS
+    if (parts / MERGED).is_file():
+        raise ConfigError(f"{out} was written by `vtp data merge`, not simulated: pass a new --out")
     parts.mkdir(parents=True, exist_ok=True)
     marker = parts / CONFIG_MARKER
     wanted = json.dumps(to_dict(cfg))  # in field order: `vtp data --finalize` rebuilds the config from it

@@ -138,6 +138,35 @@ class Simulation:
             return farneback_flow(obs.rgb, nxt.rgb)
         return exact_flow(obs.depth, obs.seg, obs.poses, nxt.poses, self.camera.view_proj)
 
+    def scene_meta(self) -> dict:
+        """What every sample's meta.json says of the episode's scene: the boxes' sizes and masses, the camera."""
+        return {"boxes": [{"half_extents": list(b.half_extents), "mass": b.mass} for b in self.boxes],
+                "camera": self.camera.matrices()}
+
+    def transition(self, obs: Observation, action: np.ndarray, nxt: Observation, episode: int, step: int, seed: int,
+                   scene: dict, **meta) -> dict:
+        """The sample (the schema's keys) of the transition from ``obs`` by ``action`` to ``nxt``; ``meta`` is
+        added to its meta.json after the scene."""
+        return {
+            "__key__": sample_key(episode, step),
+            "proprio.npy": obs.proprio,
+            "force.npy": obs.force,
+            "object_force.npy": obs.object_force,
+            "object_distance.npy": obs.object_distance,
+            "rgb.npy": obs.rgb,
+            "action.npy": np.asarray(action, dtype=np.float32),
+            "next_proprio.npy": nxt.proprio,
+            "next_force.npy": nxt.force,
+            "next_object_force.npy": nxt.object_force,
+            "next_rgb.npy": nxt.rgb,
+            "flow.npy": self.flow(obs, nxt).astype(np.float16),
+            "meta.json": {
+                "episode": episode, "step": step, "seed": seed,
+                "box_poses": [{"position": list(p), "orientation": list(q)} for p, q in obs.boxes],
+                **scene, **meta,
+            },
+        }
+
     def episode(self, seed: int, episode: int, steps: int, branch=None):
         """Yield ``steps`` transitions (dicts in the sample schema) of one episode.
 
@@ -150,10 +179,7 @@ class Simulation:
         settle = self.cfg.settle_steps
         self.step_forces(settle - interval)
         obs = self.observe(self.step_forces(interval))
-        scene = {
-            "boxes": [{"half_extents": list(b.half_extents), "mass": b.mass} for b in self.boxes],
-            "camera": self.camera.matrices(),
-        }
+        scene = self.scene_meta()
         for t in range(steps):
             action = policy(self.command)
             self.command = self.command + action
@@ -161,23 +187,5 @@ class Simulation:
             if branch is not None:
                 branch(t)
             nxt = self.observe(self.step_forces(interval))
-            yield {
-                "__key__": sample_key(episode, t),
-                "proprio.npy": obs.proprio,
-                "force.npy": obs.force,
-                "object_force.npy": obs.object_force,
-                "object_distance.npy": obs.object_distance,
-                "rgb.npy": obs.rgb,
-                "action.npy": action,
-                "next_proprio.npy": nxt.proprio,
-                "next_force.npy": nxt.force,
-                "next_object_force.npy": nxt.object_force,
-                "next_rgb.npy": nxt.rgb,
-                "flow.npy": self.flow(obs, nxt).astype(np.float16),
-                "meta.json": {
-                    "episode": episode, "step": t, "seed": seed,
-                    "box_poses": [{"position": list(p), "orientation": list(q)} for p, q in obs.boxes],
-                    **scene,
-                },
-            }
+            yield self.transition(obs, action, nxt, episode, t, seed, scene)
             obs = nxt

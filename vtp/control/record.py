@@ -1,0 +1,131 @@
+"""`vtp control --record DIR`: the transitions the controllers executed, as `vtp data` samples.
+
+A model-based controller is only as good as its model where the controller takes the robot. Data from the
+random waypoint policy seldom holds the tip against a box's edge, or pushes a box hard, and that is where the
+touch task lives. PlaNet (Hafner et al. 2019) closes this gap by adding the planner's own episodes to the
+training data and training again; `vtp data merge` adds a recording to a dataset's training split.
+
+Each executed step becomes one sample of the schema (vtp.data.schema), built by the simulator as `vtp data`
+builds it (``Simulation.observe`` and ``Simulation.transition``: the camera image, the exact flow, the boxes'
+force and distance), its action the one executed. The privileged planner's rollouts are not recorded: only
+what the robot did. Episodes are numbered in the order they were played; each sample's meta.json names the
+task, controller and the scene's episode under ``recorded``.
+
+DIR receives ``train-NNNNNN.tar`` shards of up to ``shard_size`` samples (each written under a temporary
+name, its statistics and sha256 in ``.parts/``, then renamed, as `vtp data` writes them) and, at the end,
+``recording.json``: the scene, the seed, the episodes and the shards.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+import vtp
+from vtp.config import ConfigError, to_dict
+from vtp.control.scene import Reading, Scene
+from vtp.data.integrity import RECORDING, sha256_file
+from vtp.data.schema import KEY_FORMAT, SCHEMA_VERSION, split_shard_name
+from vtp.data.shards import PARTS, TarShardWriter, check_values, write_atomic
+from vtp.data.stats import SampleStats
+from vtp.sim.episode import SIMULATOR_REVISION
+
+
+class ShardStreamWriter:
+    """Training shards of an open-ended stream of samples: a new shard every ``shard_size`` samples."""
+
+    def __init__(self, out: Path, shard_size: int = 1000):
+        self.out, self.shard_size = out, shard_size
+        (out / PARTS).mkdir(parents=True, exist_ok=True)
+        self.shards: list[dict] = []
+        self.writer = None
+
+    def write(self, sample: dict) -> None:
+        check_values(sample)
+        if self.writer is None:
+            self.name = split_shard_name("train", len(self.shards))
+            self.tmp = self.out / f"{self.name}.tmp"
+            self.writer, self.stats = TarShardWriter(self.tmp), SampleStats()
+        self.writer.write(sample)
+        self.stats.add(sample)
+        if self.stats.count == self.shard_size:
+            self._finish()
+
+    def _finish(self) -> None:
+        self.writer.close()
+        self.writer = None
+        sha256 = sha256_file(self.tmp)
+        write_atomic(self.out / PARTS / f"{self.name}.json", json.dumps(self.stats.to_dict() | {"sha256": sha256}))
+        os.replace(self.tmp, self.out / self.name)
+        self.shards.append({"name": self.name, "samples": self.stats.count, "sha256": sha256})
+
+    def close(self) -> list[dict]:
+        """Finish the shard being written; the shards written, in order."""
+        if self.writer is not None:
+            self._finish()
+        return self.shards
+
+    def abort(self) -> None:
+        """Drop the shard being written (the run stops): the finished ones stay."""
+        if self.writer is not None:
+            self.writer.close()
+            self.tmp.unlink(missing_ok=True)
+            self.writer = None
+
+
+class Recorder:
+    """Record the episodes played in ``scene`` into ``out`` (see the module's docstring)."""
+
+    def __init__(self, out: str | Path, shard_size: int = 1000, **about):
+        self.out = Path(out)
+        if (self.out / RECORDING).exists() or any(self.out.glob("train-*.tar")):
+            raise ConfigError(f"{self.out} already holds a recording: pass a new --record folder")
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.about, self.sim, self.seed = about, None, None
+        self.sink = ShardStreamWriter(self.out, shard_size)
+        self.episodes: list[dict] = []
+        self.obs = None
+
+    def begin(self, scene: Scene, seed: int, task: str, controller: str, episode: int, reading: Reading) -> None:
+        """A new episode of ``scene`` (the data scene's episode ``episode`` of ``seed``), the arm where
+        ``reading`` was taken. Every episode of a recording comes from the same scene and seed."""
+        sim = json.loads(json.dumps(to_dict(scene.cfg)))
+        if self.sim is not None and (sim, seed) != (self.sim, self.seed):
+            raise ConfigError(f"{self.out}: a recording holds the episodes of one scene and seed; this episode's "
+                              f"differ from the first's (seed {seed} against {self.seed})")
+        self.scene, self.sim, self.seed = scene, sim, seed
+        self.index, self.t = len(self.episodes), 0
+        self.meta = self.scene.sim.scene_meta()
+        self.episodes.append({"episode": self.index, "task": task, "controller": controller, "scene_episode": episode,
+                              "steps": 0})
+        self.obs = self._observe(reading)
+
+    def _observe(self, reading: Reading):
+        return self.scene.sim.observe((reading.force, reading.object_force))
+
+    def step(self, executed: np.ndarray, reading: Reading) -> None:
+        """The transition by the ``executed`` action to ``reading``."""
+        nxt = self._observe(reading)
+        record = self.episodes[-1]
+        recorded = {k: record[k] for k in ("task", "controller", "scene_episode")}
+        self.sink.write(self.scene.sim.transition(self.obs, executed, nxt, self.index, self.t, self.seed, self.meta,
+                                                  recorded=recorded))
+        self.obs, self.t = nxt, self.t + 1
+        record["steps"] = self.t
+
+    def close(self) -> dict:
+        """Finish the last shard and write recording.json; its content."""
+        shards = self.sink.close()
+        recording = {
+            "schema_version": SCHEMA_VERSION, "vtp_version": vtp.__version__, "simulator_revision": SIMULATOR_REVISION,
+            "key_format": KEY_FORMAT, "seed": self.seed, "sim": self.sim,
+            **self.about, "samples": sum(s["samples"] for s in shards), "episodes": self.episodes, "shards": shards,
+        }
+        write_atomic(self.out / RECORDING, json.dumps(recording, indent=1))
+        return recording
+
+    def abort(self) -> None:
+        self.sink.abort()

@@ -8,7 +8,7 @@ EPOCHS ?= 20
 LATENT ?= 64
 
 .DEFAULT_GOAL := help
-.PHONY: help install lint test test-slow data data-small data-control data-x2 floor control data-curve baselines preview fit-proprio fit-vision-prop fit-vision-prop-flow \
+.PHONY: help install lint test test-slow data data-small data-control data-x2 floor control control-loop data-curve baselines preview fit-proprio fit-vision-prop fit-vision-prop-flow \
         demo analyze sweep-grid sweep-grid-small paper-scale sweep-tune report bench tensorboard clean
 
 help: ## list the targets
@@ -109,6 +109,25 @@ control: data-control ## vision_prop fitted on data/control, then `vtp control` 
 	  --checkpoint.dirpath $(CONTROL_RUN)/checkpoints
 	$(VTP) control --ckpt_path $$(ls -t $(CONTROL_RUN)/checkpoints/best-*.ckpt | head -1) --task touch avoid \
 	  --controllers learned,random,reactive --out docs/results/control
+
+# PlaNet's loop on the `make control` model: each round records touch and avoid on the next seed with the
+# latest model, merges every recording so far into data/control's training split, and fits again
+LOOP_SEEDS ?= 2 5 6
+LOOP := runs/control_loop
+control-loop: install ## PlaNet's loop: record with the latest model on each of LOOP_SEEDS (2 5 6), merge, fit again; then control (~1.5 h)
+	@ckpt=$$(ls -t $(CONTROL_RUN)/checkpoints/best-*.ckpt | head -1); recordings=""; \
+	test -n "$$ckpt" || { echo "no model in $(CONTROL_RUN): run make control first"; exit 1; }; \
+	for seed in $(LOOP_SEEDS); do \
+	  $(VTP) control --ckpt_path $$ckpt --task touch avoid --seed $$seed --controllers learned,reactive --quiet \
+	    --record $(LOOP)/s$$seed/record --out $(LOOP)/s$$seed/reports || exit 1; \
+	  recordings="$$recordings $(LOOP)/s$$seed/record"; \
+	  $(VTP) data merge data/control $$recordings --out $(LOOP)/s$$seed/data || exit 1; \
+	  $(VTP) fit --config configs/vision_prop.yaml --data.init_args.root $(LOOP)/s$$seed/data --test_after_fit true \
+	    --trainer.logger.init_args.save_dir $(LOOP)/s$$seed --trainer.logger.init_args.name model \
+	    --checkpoint.dirpath $(LOOP)/s$$seed/checkpoints || exit 1; \
+	  ckpt=$$(ls -t $(LOOP)/s$$seed/checkpoints/best-*.ckpt | head -1); \
+	done; \
+	$(VTP) control --ckpt_path $$ckpt --task touch avoid --controllers learned,random,reactive --out $(LOOP)/control
 
 # test RMSE against training samples: vtp fits and the baselines on the first N training shards of CURVE_DATA
 CURVE_DATA ?= data/default

@@ -11,6 +11,7 @@ commands:
   data       simulate the soft finger and write webdataset shards  (vtp data --config configs/data/small.yaml)
   data preview   a PNG strip of one episode: frames, flow, force
   data verify    check every shard's sample count and sha256 against dataset.json  (vtp data verify data/small)
+  data merge     a dataset's training split plus recorded control episodes  (vtp data merge BASE REC --out DIR)
   data floor     the next-force RMSE no model of these sensors can beat, by branching the simulator
   baselines  fit persistence, Ridge, MLP and privileged baselines on a dataset  (vtp baselines --data data/small)
   fit        train a model                     (vtp fit --config configs/vision_prop.yaml)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import json
 import math
 import types
 import typing
@@ -161,3 +162,8 @@ def _coerce(kind: Any, value: Any, where: str) -> Any:
 
 def to_dict(obj: Any) -> dict:
     return dataclasses.asdict(obj)
+
+
+def to_json_dict(obj: Any) -> dict:
+    """A config as JSON holds it: tuples as lists (what a config written to a file reads back as)."""
+    return json.loads(json.dumps(to_dict(obj)))

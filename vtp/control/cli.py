@@ -41,16 +41,14 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _data_seeds(checkpoint: dict) -> list[int]:
-    """The seeds of the data the checkpoint was trained on, where its dataset.json is readable: its own and,
-    for a merged dataset (`vtp data merge`), those of the recordings merged in."""
-    from vtp.data.integrity import read_manifest
+    """The seeds of the data the checkpoint was trained on, where its dataset.json is readable."""
+    from vtp.data.integrity import read_manifest, training_seeds
 
     root = (checkpoint.get("datamodule_hyper_parameters") or {}).get("root")
     try:
-        manifest = read_manifest(root) if root else {}
+        return training_seeds(read_manifest(root)) if root else []
     except Exception:  # the data folder moved or is gone: the scene file's seed is still checked
         return []
-    return [int(s) for s in manifest.get("seeds", [manifest["seed"]] if "seed" in manifest else [])]
 
 
 def run(a: argparse.Namespace) -> list[Path]:
@@ -97,6 +95,7 @@ def run(a: argparse.Namespace) -> list[Path]:
 
 
 def _run_tasks(a, configs, predictor, data_seeds, recorder) -> list[Path]:
+    from vtp.config import to_json_dict
     from vtp.control.loop import run_task
     from vtp.control.report import write
 
@@ -106,7 +105,7 @@ def _run_tasks(a, configs, predictor, data_seeds, recorder) -> list[Path]:
         out = Path(a.out) / (cfg.task if task == cfg.task else Path(task).stem)
         meta = {
             "task": cfg.task, "description": result["task"].describe(cfg.max_steps), "seed": cfg.seed,
-            "scene": cfg.scene, "ckpt_path": _one_or_all(a.ckpt_path), "config": _jsonable(cfg),
+            "scene": cfg.scene, "ckpt_path": _one_or_all(a.ckpt_path), "config": to_json_dict(cfg),
             "budgets": {"learned": _budget(cfg.planner), "privileged": _budget(cfg.privileged)},
         }
         records = {name: [r.record for r in runs] for name, runs in result["runs"].items()}
@@ -125,14 +124,6 @@ def _one_or_all(paths: list[str] | None):
 
 def _budget(p) -> str:
     return f"{p.candidates} x {p.iterations} iterations, horizon {p.horizon}"
-
-
-def _jsonable(cfg) -> dict:
-    import json
-
-    from vtp.config import to_dict
-
-    return json.loads(json.dumps(to_dict(cfg)))
 
 
 def main(argv: list[str]) -> int:

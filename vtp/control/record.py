@@ -19,17 +19,16 @@ name, its statistics and sha256 in ``.parts/``, then renamed, as `vtp data` writ
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 import numpy as np
 
 import vtp
-from vtp.config import ConfigError, to_dict
+from vtp.config import ConfigError, to_json_dict
 from vtp.control.scene import Reading, Scene
-from vtp.data.integrity import RECORDING, sha256_file
+from vtp.data.integrity import RECORDING
 from vtp.data.schema import KEY_FORMAT, SCHEMA_VERSION, split_shard_name
-from vtp.data.shards import PARTS, TarShardWriter, check_values, write_atomic
+from vtp.data.shards import PARTS, TarShardWriter, check_values, finish_shard, write_atomic
 from vtp.data.stats import SampleStats
 from vtp.sim.episode import SIMULATOR_REVISION
 
@@ -57,9 +56,7 @@ class ShardStreamWriter:
     def _finish(self) -> None:
         self.writer.close()
         self.writer = None
-        sha256 = sha256_file(self.tmp)
-        write_atomic(self.out / PARTS / f"{self.name}.json", json.dumps(self.stats.to_dict() | {"sha256": sha256}))
-        os.replace(self.tmp, self.out / self.name)
+        sha256 = finish_shard(self.out, self.tmp, self.name, self.stats.to_dict())
         self.shards.append({"name": self.name, "samples": self.stats.count, "sha256": sha256})
 
     def close(self) -> list[dict]:
@@ -92,7 +89,7 @@ class Recorder:
     def begin(self, scene: Scene, seed: int, task: str, controller: str, episode: int, reading: Reading) -> None:
         """A new episode of ``scene`` (the data scene's episode ``episode`` of ``seed``), the arm where
         ``reading`` was taken. Every episode of a recording comes from the same scene and seed."""
-        sim = json.loads(json.dumps(to_dict(scene.cfg)))
+        sim = to_json_dict(scene.cfg)
         if self.sim is not None and (sim, seed) != (self.sim, self.seed):
             raise ConfigError(f"{self.out}: a recording holds the episodes of one scene and seed; this episode's "
                               f"differ from the first's (seed {seed} against {self.seed})")

@@ -104,6 +104,14 @@ def read_manifest(root: str | Path) -> dict:
     return manifest
 
 
+def training_seeds(manifest: dict) -> list[int]:
+    """Every seed that made a dataset's training data: its own and, for a merged dataset (`vtp data merge`),
+    those of the recordings merged in (``seeds``)."""
+    if "seeds" in manifest:
+        return [int(s) for s in manifest["seeds"]]
+    return [int(manifest["seed"])] if "seed" in manifest else []
+
+
 def _structure_problem(manifest) -> str | None:
     if not isinstance(manifest, dict):
         return f"expected a JSON object, got {type(manifest).__name__}"

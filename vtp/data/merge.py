@@ -26,10 +26,10 @@ import shutil
 from pathlib import Path
 
 from vtp.config import ConfigError
-from vtp.data.integrity import MANIFEST, RECORDING, read_manifest, sha256_file
+from vtp.data.integrity import MANIFEST, RECORDING, read_manifest, sha256_file, training_seeds
 from vtp.data.schema import SPLITS, parse_sample_key, sample_key, split_shard_name
 from vtp.data.shard_reader import read_samples
-from vtp.data.shards import PARTS, TarShardWriter, write_atomic
+from vtp.data.shards import PARTS, TarShardWriter, finish_shard, write_atomic
 from vtp.data.stats import SampleStats
 
 MERGED = "merged.json"  # in OUT/.parts: `vtp data` refuses to resume into a merged folder
@@ -70,9 +70,9 @@ def _check(base: dict, base_root: Path, recording: dict, root: Path) -> None:
         raise ConfigError(f"{root} was recorded in another scene than {base_root}'s ({difference})")
 
 
-def _renumbered(root: Path, shard: dict, out: Path, name: str, renumber: dict[int, int]) -> dict:
+def _renumbered(root: Path, shard: dict, out: Path, name: str, renumber: dict[int, int]) -> tuple[dict, dict]:
     """Recorded ``shard`` of ``root`` written to ``out/name`` with its episodes renumbered, its statistics
-    (which keys do not change) beside it; its name, samples and sha256."""
+    (which keys do not change) beside it: its name, samples and sha256, and its statistics."""
     path = root / shard["name"]
     if not path.is_file() or sha256_file(path) != shard["sha256"]:
         raise ConfigError(f"{path} is missing or not as recorded (its sha256 differs from {root / RECORDING}'s): "
@@ -86,11 +86,9 @@ def _renumbered(root: Path, shard: dict, out: Path, name: str, renumber: dict[in
             writer.write({"__key__": sample_key(renumber[episode], step), **sample})
     finally:
         writer.close()
-    sha256 = sha256_file(tmp)
     stats = json.loads((root / PARTS / f"{shard['name']}.json").read_text())
-    write_atomic(out / PARTS / f"{name}.json", json.dumps(stats | {"sha256": sha256}))
-    os.replace(tmp, out / name)
-    return {"name": name, "samples": shard["samples"], "sha256": sha256}
+    sha256 = finish_shard(out, tmp, name, stats)
+    return {"name": name, "samples": shard["samples"], "sha256": sha256}, stats
 
 
 def _link(source: Path, target: Path) -> None:
@@ -134,25 +132,23 @@ def merge(out: str | Path, base: str | Path, recordings: list[str | Path]) -> di
         next_episode += len(renumber)
         new = [_renumbered(root, shard, out, split_shard_name("train", len(train["shards"]) + i), renumber)
                for i, shard in enumerate(recording["shards"])]
-        for shard in new:
+        for shard, stats in new:
             train["shards"].append(shard["name"])
             train["shard_sizes"].append(shard["samples"])
             train["shard_sha256"].append(shard["sha256"])
-            parts["train"].append(json.loads((out / PARTS / f"{shard['name']}.json").read_text()))
+            parts["train"].append(stats)
         train["episodes"] += sorted(renumber.values())
         sources.append({"kind": "vtp control --record", "root": str(root), "seed": recording["seed"],
                         "samples": recording["samples"], "episodes": len(renumber),
                         "tasks": recording.get("tasks"), "controllers": recording.get("controllers"),
-                        "ckpt_path": recording.get("ckpt_path"), "shards": [s["name"] for s in new]})
+                        "ckpt_path": recording.get("ckpt_path"), "shards": [s["name"] for s, _ in new]})
 
-    merged = {split: SampleStats.merge(parts[split]) for split in SPLITS}
+    train_stats = SampleStats.merge(parts["train"])
     total = SampleStats.merge([p for split in SPLITS for p in parts[split]])
-    train.update(samples=merged["train"].count, contact_share=merged["train"].contacts / max(merged["train"].count, 1),
-                 **merged["train"].shares())
-    seeds = sorted({*manifest.get("seeds", [manifest["seed"]]), *(r["seed"] for _, r in held)})
-    result = {**manifest, "splits": {**manifest["splits"], "train": train}, "samples": total.count,
-              "contact_share": total.contacts / max(total.count, 1), **total.shares(),
-              "stats": merged["train"].mean_std(), "seeds": seeds, "sources": sources}
+    train.update(train_stats.summary())
+    seeds = sorted({*training_seeds(manifest), *(r["seed"] for _, r in held)})
+    result = {**manifest, "splits": {**manifest["splits"], "train": train}, **total.summary(),
+              "stats": train_stats.mean_std(), "seeds": seeds, "sources": sources}
     write_atomic(out / PARTS / MERGED, json.dumps({"sources": sources}))
     write_atomic(out / MANIFEST, json.dumps(result, indent=1))
     return result

@@ -190,10 +190,7 @@ class ShardSink:
     def _finish(self) -> None:
         self.writer.close()
         self.writer = None  # closed: an abort after a failure below only drops the temporary file
-        part = self.out / PARTS / f"{self.current.name}.json"
-        # the shard's sha256 beside its statistics (the count is theirs): checked on resume and by `vtp data verify`
-        write_atomic(part, json.dumps(self.stats.to_dict() | {"sha256": sha256_file(self.tmp)}))
-        os.replace(self.tmp, self.out / self.current.name)
+        finish_shard(self.out, self.tmp, self.current.name, self.stats.to_dict())
         self.done.add(self.current.index)
         self.current = self.writer = None
 
@@ -204,6 +201,16 @@ class ShardSink:
                 self.writer.close()
             self.tmp.unlink(missing_ok=True)
             self.current = self.writer = None
+
+
+def finish_shard(out: Path, tmp: Path, name: str, stats: dict) -> str:
+    """Put the finished shard ``tmp`` in place as ``out/name``: first its record in ``.parts/``, its statistics
+    (the count is theirs) and its sha256 (checked on resume and by `vtp data verify`), then the rename. Returns
+    the sha256."""
+    sha256 = sha256_file(tmp)
+    write_atomic(out / PARTS / f"{name}.json", json.dumps(stats | {"sha256": sha256}))
+    os.replace(tmp, out / name)
+    return sha256
 
 
 def write_atomic(path: Path, text: str) -> None:

@@ -90,6 +90,11 @@ class SampleStats:
             "object_onset_share": self.object_onsets / n,
         }
 
+    def summary(self) -> dict:
+        """What dataset.json says of a split (or of them all): its samples, the share in contact, and the contact
+        partner's shares."""
+        return {"samples": self.count, "contact_share": self.contacts / max(self.count, 1), **self.shares()}
+
     def mean_std(self) -> dict:
         out = {}
         for k in self.sums:

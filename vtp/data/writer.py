@@ -25,7 +25,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 import vtp
-from vtp.config import ConfigError, from_dict, to_dict
+from vtp.config import ConfigError, from_dict, to_dict, to_json_dict
 from vtp.data import shards as _shards
 from vtp.data.config import DataConfig
 from vtp.data.integrity import MANIFEST, shard_problem
@@ -111,7 +111,7 @@ def _shard_record_problem(out: Path, shard: Shard) -> str | None:
 def _comparable(config: dict | DataConfig) -> dict:
     """A config as JSON holds it (tuples as lists), less ``workers``: how many made the shards changes no byte."""
     if isinstance(config, DataConfig):
-        config = json.loads(json.dumps(to_dict(config)))
+        config = to_json_dict(config)
     return {k: v for k, v in config.items() if k != "workers"}
 
 
@@ -215,9 +215,7 @@ def write_manifest(out: Path, cfg: DataConfig, plan: Plan) -> dict:
         merged = SampleStats.merge(parts)
         stats[split] = merged
         splits[split] = {
-            "episodes": plan.episodes[split], "samples": merged.count,
-            "contact_share": merged.contacts / max(merged.count, 1),
-            **merged.shares(),
+            "episodes": plan.episodes[split], **merged.summary(),
             "shards": [s.name for s in shards], "shard_sizes": [s.stop - s.start for s in shards],
             "shard_sha256": [part["sha256"] for part in parts],
         }
@@ -231,11 +229,10 @@ def write_manifest(out: Path, cfg: DataConfig, plan: Plan) -> dict:
         "keys": {k: {"dtype": str(d), "shape": list(s)} for k, (d, s) in SAMPLE_KEYS.items()},
         "key_format": KEY_FORMAT,
         "splits": splits,
-        "samples": total.count,
-        "contact_share": total.contacts / max(total.count, 1),
-        # the contact partner: share of the force from the boxes, of samples touching a box, of onsets
-        # (no box contact at t, some at t+1); box contact = some link's object force > contact_threshold_N
-        **total.shares(),
+        # the samples, the share in contact and the contact partner's: share of the force from the boxes, of samples
+        # touching a box, of onsets (no box contact at t, some at t+1); box contact = some link's object force >
+        # contact_threshold_N
+        **total.summary(),
         "contact_threshold_N": CONTACT_THRESHOLD_N,
         "stats": stats["train"].mean_std(),  # normalisation comes from the training split only
         "camera": Camera(cfg.sim.camera).matrices(),

@@ -298,3 +298,54 @@ def test_an_ensemble_plans_on_the_mean_of_its_members_costs(checkpoint, tmp_path
     results = json.loads((out_dir / "touch" / "results.json").read_text())
     assert results["ckpt_path"] == [str(p) for p in paths]
     assert "an ensemble of 2 checkpoints" in (out_dir / "touch" / "report.md").read_text()
+
+
+def test_the_expected_costs_are_the_gaussians_expectations():
+    from vtp.control.tasks import expected_excess_square, expected_square
+
+    g = torch.Generator().manual_seed(0)
+    mean, std = torch.tensor([-0.3, 0.2, 0.5, 1.4], dtype=torch.float64), torch.tensor([0.1, 0.4, 0.05, 0.7], dtype=torch.float64)
+    x = mean + std * torch.randn(400_000, 4, generator=g, dtype=torch.float64)
+    torch.testing.assert_close(expected_excess_square(mean, std, 0.5), ((x - 0.5).clamp_min(0) ** 2).mean(0), rtol=0.02, atol=1e-4)
+    torch.testing.assert_close(expected_square(mean, std, 0.5), ((x - 0.5) ** 2).mean(0), rtol=0.02, atol=1e-4)
+    assert torch.equal(expected_excess_square(mean, None, 0.5), (mean - 0.5).clamp_min(0) ** 2)
+    torch.testing.assert_close(expected_excess_square(mean, torch.zeros(4, dtype=torch.float64), 0.5),
+                               (mean - 0.5).clamp_min(0) ** 2)  # a spread of 0 is the mean's cost
+
+
+def test_a_variance_head_reaches_the_planners_cost_and_the_report(tiny_data, tmp_path):
+    """A checkpoint with a variance head: the rollout carries the force's standard deviation (step 1: Predictor's
+    next_force_std, times force_uncertainty), each task's cost is the expected cost under it (never below the
+    mean's), force_uncertainty 0 leaves the head out, and the report shows the head along the trajectories."""
+    from vtp.control.models import Ensemble, Outcome
+    from vtp.control.tasks import AvoidTask, TouchTask
+
+    assert main(fit_args("proprio", tiny_data, tmp_path, "--model.init_args.inputs", "[proprio, velocity]",
+                         "--model.init_args.variance_weight", "1.0", "--trainer.max_epochs", "1")) == 0
+    ckpt = tmp_path / "checkpoints" / "last.ckpt"
+    predictor = Predictor.from_checkpoint(ckpt)
+    cfg = load_control_config("avoid", scene=str(CONF / "data_tiny.yaml"))
+    scene = Scene(scene_config(cfg))
+    try:
+        scene.reset(1, 0)
+        reading = scene.step(np.array([0.05, -0.01, 0.01]))
+        actions = torch.rand(4, 3, 3, dtype=torch.float64) * 0.02
+        out = LearnedModel(predictor, uncertainty=2.0).rollout(reading, actions)
+        one = predictor.predict(proprio=reading.proprio, velocity=reading.velocity, action=actions[0, 0].float().numpy())
+        np.testing.assert_allclose(out.force_std[0, 0].numpy(), 2.0 * one["next_force_std"], rtol=1e-4)
+        assert LearnedModel(predictor, uncertainty=0.0).rollout(reading, actions).force_std is None
+        mean_only = Outcome(out.proprio, out.force)
+        touch, avoid = TouchTask(cfg.touch, scene), AvoidTask(cfg.avoid, scene)
+        touch.box, avoid.goal = 0, np.array(cfg.avoid.tolerance)
+        touch.update()
+        for task in (touch, avoid):
+            assert (task.cost(out, actions) >= task.cost(mean_only, actions) - 1e-9).all()
+        pair = Ensemble([LearnedModel(predictor), LearnedModel(predictor)]).rollout(reading, actions)
+        torch.testing.assert_close(pair.total_std(), pair.force_std[0])  # identical members: no spread between them
+    finally:
+        scene.close()
+    out_dir = tmp_path / "out"
+    assert main(["control", "--ckpt_path", str(ckpt), "--task", str(task_yaml(tmp_path, "touch")),
+                 "--controllers", "learned", "--out", str(out_dir), "--quiet"]) == 0
+    report = (out_dir / "touch" / "report.md").read_text()
+    assert "predicted std" in report and "in predicted variances" in report

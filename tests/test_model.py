@@ -395,3 +395,41 @@ def test_contact_head_needs_the_force_output():
         PerceptionModule(["proprio"], ["proprio"], contact_weight=1.0, **TINY)
     with pytest.raises(ValueError, match="contact_weight"):
         PerceptionModule(["proprio"], ["proprio", "force"], contact_weight=-1.0, **TINY)
+
+
+def test_variance_head_learns_where_the_force_is_noisy_and_leaves_the_model_as_it_is():
+    """With variance_weight the model also predicts the log-variance of each link's next-force error: its NLL
+    leaves every other parameter's gradient at zero, and it learns that the force is noisier where it is."""
+    torch.manual_seed(0)
+    batches = [make_batch(("proprio", "force"), n=64, seed=s) for s in range(4)]
+    for b in batches:  # noise of std 1 where proprio[0] > 0, 0.1 elsewhere
+        scale = torch.where(b["proprio"][:, :1] > 0, 1.0, 0.1)
+        b["next_force"] = b["next_force"] + scale * torch.randn_like(b["next_force"])
+    module = PerceptionModule(["proprio"], ["proprio", "force"], variance_weight=1.0, lr=3e-3, **TINY)
+    assert PerceptionModule(["proprio"], ["proprio", "force"], **TINY).model.variance_head is None
+
+    loss, terms, _ = module.compute_loss(batches[0], "val")
+    terms["force_nll"].backward()
+    head = {id(p) for p in module.model.variance_head.parameters()}
+    assert all(p.grad is None or not p.grad.any() for p in module.parameters() if id(p) not in head)
+    assert any(p.grad is not None and p.grad.any() for p in module.model.variance_head.parameters())
+    module.zero_grad()
+
+    data = DictBatches(batches, normalization=Normalization.identity())
+    trainer(max_steps=400, limit_val_batches=0).fit(module, datamodule=data)
+    module.eval()
+    with torch.no_grad():
+        out = [(module(b).force_logvar, b["proprio"][:, 0] > 0) for b in batches]
+    logvar, noisy = torch.cat([o[0] for o in out]), torch.cat([o[1] for o in out])
+    assert logvar[noisy].mean() > logvar[~noisy].mean() + 0.5  # the mean's own misfit is in both
+    val = trainer().validate(module, datamodule=data, verbose=False)[0]
+    assert 0.3 < val["val/force_error_z2"] < 3.0  # about calibrated
+    std = module.predict_step(batches[0], 0)["force_std"]
+    assert std.shape == (64, FORCE_DIM) and (std > 0).all()
+
+
+def test_variance_head_needs_the_force_output():
+    with pytest.raises(ValueError, match="variance_weight"):
+        PerceptionModule(["proprio"], ["proprio"], variance_weight=1.0, **TINY)
+    with pytest.raises(ValueError, match="variance_weight"):
+        PerceptionModule(["proprio"], ["proprio", "force"], variance_weight=-1.0, **TINY)

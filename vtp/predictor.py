@@ -11,7 +11,8 @@ The inputs are those the model was trained on, in the units and dtypes the shard
 ``vtp.data.datamodule.standardize``, the code that standardises the training batches, and the predictions
 come back in physical units, as ``vtp predict`` writes them: ``next_proprio`` (rad, m), ``next_force`` (N),
 ``flow`` (px, [64, 64, 2], where trained), ``next_contact`` (each link's probability of contact at t+1, where
-the model has a contact head), and the ``encoded`` and ``conditioned`` latents. The latent is
+the model has a contact head), ``next_force_std`` (N, the standard deviation of each link's force error, where
+it has a variance head), and the ``encoded`` and ``conditioned`` latents. The latent is
 its mean (no sampling), so a prediction is deterministic.
 
 :class:`PredictorGraph` is that computation as one plain module of tensors (no Python-side checks), which
@@ -96,8 +97,9 @@ class PredictorGraph(nn.Module):
         self.keys = [*module.model.inputs, "action"]
         self.input_names = [argument_name(k) for k in self.keys]
         self.outputs = list(module.model.outputs)
-        contact = ["next_contact"] if module.model.contact_head is not None else []
-        self.output_names = [TARGET_KEYS[m] for m in self.outputs] + contact + list(LATENT_NAMES)
+        heads = ["next_contact"] if module.model.contact_head is not None else []
+        heads += ["next_force_std"] if module.model.variance_head is not None else []
+        self.output_names = [TARGET_KEYS[m] for m in self.outputs] + heads + list(LATENT_NAMES)
         norm = module.normalization()
         self.stats = list(norm.mean)
         for m in self.stats:
@@ -125,6 +127,8 @@ class PredictorGraph(nn.Module):
             results[TARGET_KEYS[m]] = value
         if out.contact is not None:
             results["next_contact"] = torch.sigmoid(out.contact)
+        if out.force_logvar is not None:
+            results["next_force_std"] = torch.exp(0.5 * out.force_logvar) * norm.std["force"]
         return {**results, "encoded": out.mu, "conditioned": out.c}
 
 

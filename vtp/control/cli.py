@@ -31,6 +31,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--controllers", help="comma-separated, of learned,random,reactive,privileged (the config's)")
     p.add_argument("--offset_correction", action="store_true", default=None,
                    help="correct the learned model by its last one-step force residual (offset-free MPC)")
+    p.add_argument("--force_uncertainty", type=float,
+                   help="for a checkpoint with a variance head: the factor on its predicted force spread, under "
+                        "which the tasks score the expected cost (0: the mean alone; the config's: 1)")
     p.add_argument("--out", default="runs/control", help="folder; each task writes OUT/TASK/ (default: %(default)s)")
     p.add_argument("--record", metavar="DIR",
                    help="write every executed transition to DIR as training shards (vtp.control.record), for "
@@ -60,7 +63,8 @@ def run(a: argparse.Namespace) -> list[Path]:
     controllers = a.controllers.split(",") if a.controllers else None
     configs = [(task, load_control_config(task, episodes=a.episodes, privileged_episodes=a.privileged_episodes,
                                           max_steps=a.max_steps, seed=a.seed, controllers=controllers,
-                                          offset_correction=a.offset_correction))
+                                          offset_correction=a.offset_correction,
+                                          force_uncertainty=a.force_uncertainty))
                for task in a.task]
     predictor, data_seeds = None, []
     if any("learned" in cfg.controllers for _, cfg in configs):
@@ -106,7 +110,7 @@ def _run_tasks(a, configs, predictor, data_seeds, recorder) -> list[Path]:
         meta = {
             "task": cfg.task, "description": result["task"].describe(cfg.max_steps), "seed": cfg.seed,
             "scene": cfg.scene, "ckpt_path": _one_or_all(a.ckpt_path), "config": to_json_dict(cfg),
-            "budgets": {"learned": _budget(cfg.planner), "privileged": _budget(cfg.privileged)},
+            "budgets": {"learned": _budget(cfg.planner) + _scoring(cfg, predictor), "privileged": _budget(cfg.privileged)},
         }
         records = {name: [r.record for r in runs] for name, runs in result["runs"].items()}
         results = write(out, result["task"], meta, records, result["diagnostics"])
@@ -120,6 +124,14 @@ def _run_tasks(a, configs, predictor, data_seeds, recorder) -> list[Path]:
 def _one_or_all(paths: list[str] | None):
     """The checkpoint as results.json names it: its path, an ensemble's paths, or None."""
     return paths[0] if paths and len(paths) == 1 else paths
+
+
+def _scoring(cfg, predictor) -> str:
+    """How the learned planner scores a rollout, where it is not the mean's cost."""
+    heads = [p.graph.cvae.variance_head is not None for p in predictor or []]
+    if heads and all(heads) and cfg.force_uncertainty > 0:
+        return f"; the expected cost, force spread x {cfg.force_uncertainty:g}"
+    return ""
 
 
 def _budget(p) -> str:

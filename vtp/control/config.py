@@ -109,6 +109,9 @@ class ControlConfig:
     # vtp.control.models.OffsetCorrected); offset_gain filters the residual (1: the last one alone)
     offset_correction: bool = False
     offset_gain: float = ranged(1.0, gt=0, max=1)
+    # for a model with a variance head (vtp fit ... --model.init_args.variance_weight 1): the factor on its predicted
+    # standard deviation of each link's force, under which the tasks score the expected cost (0: the mean alone)
+    force_uncertainty: float = ranged(1.0, min=0)
     touch: TouchConfig = field(default_factory=TouchConfig)
     avoid: AvoidConfig = field(default_factory=AvoidConfig)
     planner: PlannerConfig = field(default_factory=PlannerConfig)

@@ -6,7 +6,9 @@ for touch, the largest link's for avoid) is compared with the force measured aft
 the model's error at each depth of the planner's horizon, beside persistence (the force at t held). The
 k = 1 figures also score contact (> CONTACT_N) as a detector, and bin the predictions by the measured force
 (is the force the task needs predicted where it happens?). Run along the reactive controller's trajectories
-too, they show what the model predicts where the force is held in the band.
+too, they show what the model predicts where the force is held in the band. A model with a variance head also
+gives each bin's mean predicted standard deviation and, over all k = 1 steps, the mean squared error in
+predicted variances (1 where the head is calibrated).
 """
 
 from __future__ import annotations
@@ -21,9 +23,10 @@ def _rmse(a, b) -> float | None:
     return float(np.sqrt(np.mean((np.asarray(a) - np.asarray(b)) ** 2))) if len(a) else None
 
 
-def by_force(pred: np.ndarray, true: np.ndarray, band: tuple[float, float]) -> list[dict]:
+def by_force(pred: np.ndarray, true: np.ndarray, band: tuple[float, float], std: np.ndarray | None = None) -> list[dict]:
     """The one-step predictions binned by the measured force: free, in contact below the task's band, in the
-    band, above it (for avoid, the band is [0, limit]): each bin's samples and mean measured and predicted force."""
+    band, above it (for avoid, the band is [0, limit]): each bin's samples and mean measured and predicted force,
+    and with ``std`` its mean predicted standard deviation."""
     low, high = band
     edges = [("free", -np.inf, CONTACT_N)]
     if low > CONTACT_N:
@@ -35,7 +38,21 @@ def by_force(pred: np.ndarray, true: np.ndarray, band: tuple[float, float]) -> l
         rows.append({"bin": name, "range_N": [float(lo), float(hi)], "n": int(m.sum()),
                      "true_mean": float(true[m].mean()) if m.any() else None,
                      "pred_mean": float(pred[m].mean()) if m.any() else None})
+        if std is not None:
+            rows[-1]["pred_std_mean"] = float(std[m].mean()) if m.any() else None
     return rows
+
+
+def value_std(task, outcome) -> torch.Tensor | None:
+    """[N, H]: the predicted standard deviation of the task's value: the chosen link's (touch), the link's of
+    the largest predicted force (avoid); None without a variance head."""
+    std = outcome.total_std()
+    if std is None:
+        return None
+    link = getattr(task.cfg, "link", None)
+    if link is not None:
+        return std[..., link]
+    return std.gather(-1, outcome.mean_force().argmax(-1, keepdim=True)).squeeze(-1)
 
 
 def rollout_error(model, task, runs, horizon: int) -> dict:
@@ -44,6 +61,7 @@ def rollout_error(model, task, runs, horizon: int) -> dict:
     pred = {k: [] for k in range(1, horizon + 1)}
     true = {k: [] for k in range(1, horizon + 1)}
     held = {k: [] for k in range(1, horizon + 1)}
+    spread = []  # the one-step predicted standard deviations, with a variance head
     for run in runs:
         steps = len(run.actions)
         measured = [float(task.value_of(r.force)) for r in run.readings]
@@ -52,6 +70,9 @@ def rollout_error(model, task, runs, horizon: int) -> dict:
             actions = torch.as_tensor(np.stack(run.actions[t:t + depth]))[None]
             out = model.rollout(run.readings[t], actions)
             values = task.value_of(out.mean_force()[0]).tolist()
+            std = value_std(task, out)
+            if std is not None:
+                spread.append(float(std[0, 0]))
             for k in range(1, depth + 1):
                 pred[k].append(values[k - 1])
                 true[k].append(measured[t + k])
@@ -71,7 +92,10 @@ def rollout_error(model, task, runs, horizon: int) -> dict:
         out["rmse_contact"].append(_rmse(p[contact], y[contact]))
         out["rmse_free"].append(_rmse(p[~contact], y[~contact]))
     if true[1]:
-        out["by_force_k1"] = by_force(np.array(pred[1]), np.array(true[1]), task.band())
+        std = np.array(spread) if len(spread) == len(true[1]) else None
+        out["by_force_k1"] = by_force(np.array(pred[1]), np.array(true[1]), task.band(), std)
+        if std is not None:
+            out["error_z2_k1"] = float(np.mean((np.array(pred[1]) - np.array(true[1])) ** 2 / np.maximum(std, 1e-9) ** 2))
         p, y, h = np.array(pred[1]) > CONTACT_N, np.array(true[1]) > CONTACT_N, np.array(held[1]) > CONTACT_N
         onset = y & ~h
         out["contact_k1"] = {

@@ -1,14 +1,17 @@
 """The planners' models: what candidate action sequences lead to, from the state now.
 
 Both answer ``rollout(reading, actions [N, H, 3]) -> Outcome`` (predicted proprioception and per-link force
-after each of the H steps, and each link's probability of contact where the model tells it), the actions
-already as executed (within the arm's limits, ``Scene.clip``).
+after each of the H steps, each link's probability of contact where the model tells it, and the standard
+deviation of each link's force where it has a variance head), the actions already as executed (within the
+arm's limits, ``Scene.clip``).
 
 - :class:`LearnedModel`: a checkpoint's feedback rollouts (vtp.analysis.rollouts, Fig. 5E), all N candidates
   as one batch per step, in standardised units: predicted proprioception is fed back, velocity is its
   predicted change, vision is held (its code computed once) or, for a model with a flow output and
   ``vision_feedback="warp"``, warped by the predicted flow. Force is the predicted mean over the next 0.1 s;
-  contact, where the checkpoint has a contact head, its probabilities.
+  contact, where the checkpoint has a contact head, its probabilities; the force's standard deviation, where
+  it has a variance head, what the head expects the force prediction to be off by at that step, times
+  ``uncertainty`` (the tasks then score the expected cost under it: vtp.control.tasks).
 - :class:`OffsetCorrected`: a model with offset-free correction (a constant output disturbance, as offset-free
   MPC estimates it: Muske & Badgwell 2002, Pannocchia & Rawlings 2003): each step, the per-link force the
   wrapped model predicted for the step just executed is compared with the force measured, and that residual
@@ -45,16 +48,26 @@ class Outcome:
     proprio: Tensor  # [N, H, 23] rad and m
     force: Tensor  # [N, H, 20] N, >= 0
     contact: Tensor | None = None  # [N, H, 20] each link's probability of contact; None: the model has no head
+    force_std: Tensor | None = None  # [N, H, 20] N, the force's predicted standard deviation; None: no variance head
 
     def mean_force(self) -> Tensor:
         """[N, H, 20]: the force, averaged over an ensemble's members."""
         return self.force.mean(0) if self.force.dim() == 4 else self.force
 
+    def total_std(self) -> Tensor | None:
+        """[N, H, 20]: the force's standard deviation, over an ensemble's members by the law of total variance
+        (their mean variance plus the variance of their means); None without a variance head."""
+        if self.force_std is None:
+            return None
+        if self.force.dim() < 4:
+            return self.force_std
+        return (self.force_std.square().mean(0) + self.force.var(0, unbiased=False)).sqrt()
+
 
 class LearnedModel:
     name = "learned"
 
-    def __init__(self, predictor, vision_feedback: str = "hold"):
+    def __init__(self, predictor, vision_feedback: str = "hold", uncertainty: float = 1.0):
         self.predictor = predictor
         self.cvae = predictor.graph.cvae.eval()
         self.norm = predictor.graph.normalization()
@@ -71,6 +84,9 @@ class LearnedModel:
             raise ControlError("vision_feedback 'warp' needs a model that predicts flow")
         self.needs_rgb = "vision" in self.inputs
         self.warp = self.needs_rgb and vision_feedback == "warp"
+        if uncertainty < 0:
+            raise ControlError(f"uncertainty is a factor on the predicted standard deviation, >= 0; got {uncertainty}")
+        self.uncertainty = uncertainty if self.cvae.variance_head is not None else 0.0
 
     def _state(self, reading: Reading) -> dict[str, Tensor]:
         """The reading as a standardised batch of one, as the data module hands it to the model."""
@@ -99,7 +115,7 @@ class LearnedModel:
         fixed = {}
         if self.needs_rgb and not self.warp:  # a held frame: one code for every candidate and step
             fixed["vision"] = self.cvae.encoders["vision"](state["vision"])
-        proprio, force, contact = [], [], []
+        proprio, force, contact, logvar = [], [], [], []
         head = self.cvae.contact_head
         for k in range(horizon):
             mu = self._mu(state, fixed, len(next(iter(state.values()))))
@@ -112,11 +128,16 @@ class LearnedModel:
             force.append(pred["force"])
             if head is not None:
                 contact.append(torch.sigmoid(head(c)))
+            if self.uncertainty > 0:
+                logvar.append(self.cvae.force_logvar(c))
             if k + 1 < horizon:
                 state = self._feedback(state, pred)
+        std = None
+        if logvar:
+            std = self.uncertainty * torch.exp(0.5 * torch.stack(logvar, 1)) * self.norm.std["force"]
         return Outcome(self.norm.denormalize("proprio", torch.stack(proprio, 1)),
                        self.norm.denormalize("force", torch.stack(force, 1)).clamp_min(0.0),
-                       torch.stack(contact, 1) if contact else None)
+                       torch.stack(contact, 1) if contact else None, std)
 
     def _feedback(self, state: dict[str, Tensor], pred: dict[str, Tensor]) -> dict[str, Tensor]:
         """The next step's inputs, as vtp.analysis.rollouts.rollout_predictions feeds them back."""
@@ -180,9 +201,12 @@ class Ensemble:
 
     def rollout(self, reading: Reading, actions: Tensor) -> Outcome:
         outs = [m.rollout(reading, actions) for m in self.members]
-        contact = [o.contact for o in outs]
-        return Outcome(torch.stack([o.proprio for o in outs]), torch.stack([o.force for o in outs]),
-                       torch.stack(contact) if all(c is not None for c in contact) else None)
+
+        def stacked(field: str) -> Tensor | None:
+            parts = [getattr(o, field) for o in outs]
+            return torch.stack(parts) if all(p is not None for p in parts) else None
+
+        return Outcome(stacked("proprio"), stacked("force"), stacked("contact"), stacked("force_std"))
 
 
 def warp_frames(norm, vision: Tensor, flow: Tensor) -> Tensor:

@@ -103,11 +103,19 @@ def diagnostics_markdown(diagnostics: dict) -> list[str]:
         for i in sorted({0, len(ks) // 2, len(ks) - 1}) if ks else []:
             lines.append(f"| {name} | {ks[i]} | {d['n'][i]} | {_fmt(d['rmse'][i], 3)} | {_fmt(d['rmse_persistence'][i], 3)} | "
                          f"{_fmt(d['rmse_contact'][i], 3)} | {_fmt(d['rmse_free'][i], 3)} | {d['n_contact'][i]} |")
-    lines += ["", "One step ahead, binned by the measured force: the mean measured and the mean predicted force (N):", "",
-              "| trajectories of | measured force | samples | measured mean | predicted mean |", "| --- | --- | --- | --- | --- |"]
+    spread = any("pred_std_mean" in row for d in diagnostics.values() for row in d.get("by_force_k1", []))
+    lines += ["", "One step ahead, binned by the measured force: the mean measured and the mean predicted force (N)"
+              + (", and the mean predicted standard deviation (the variance head's):" if spread else ":"), "",
+              "| trajectories of | measured force | samples | measured mean | predicted mean |" + (" predicted std |" if spread else ""),
+              "| --- | --- | --- | --- | --- |" + (" --- |" if spread else "")]
     for name, d in diagnostics.items():
         for row in d.get("by_force_k1", []):
-            lines.append(f"| {name} | {row['bin']} | {row['n']} | {_fmt(row['true_mean'], 3)} | {_fmt(row['pred_mean'], 3)} |")
+            lines.append(f"| {name} | {row['bin']} | {row['n']} | {_fmt(row['true_mean'], 3)} | {_fmt(row['pred_mean'], 3)} |"
+                         + (f" {_fmt(row.get('pred_std_mean'), 3)} |" if spread else ""))
+    for name, d in diagnostics.items():
+        if "error_z2_k1" in d:
+            lines.append(f"\nThe variance head along the {name} trajectories, one step ahead: the squared force error in "
+                         f"predicted variances is {d['error_z2_k1']:.2f} on the mean (1: calibrated; above: over-confident).")
     for name, d in diagnostics.items():
         if "contact_k1" in d:
             c = d["contact_k1"]

@@ -12,6 +12,11 @@ each executed step from the true sensors.
   (``contact_weight``) the links predicted in contact.
 
 Every controller is given the same goal: the chosen box's pose now (touch) or the goal pose (avoid).
+
+Where the model predicts each link's force as a Gaussian (a variance head: ``Outcome.force_std``), both tasks
+score the expected cost under it (closed forms, :func:`expected_square` and :func:`expected_excess_square`)
+in place of the cost of the mean: an action whose outcome the model is unsure of costs its spread too, so the
+planner prefers the contacts the model can predict to those it merely predicts in its favour.
 """
 
 from __future__ import annotations
@@ -43,6 +48,29 @@ class Judgement:
 def task_rng(seed: int, episode: int) -> np.random.Generator:
     """The goal's randomness: apart from the scene's (vtp.sim.episode.episode_rng draws the boxes)."""
     return np.random.default_rng(np.random.SeedSequence([seed, episode, 1]))
+
+
+def expected_square(mean: Tensor, std: Tensor | None, target: float) -> Tensor:
+    """E[(X - target)^2] for X ~ N(mean, std^2); (mean - target)^2 where std is None."""
+    square = (mean - target) ** 2
+    return square if std is None else square + std ** 2
+
+
+def expected_excess_square(mean: Tensor, std: Tensor | None, limit: float) -> Tensor:
+    """E[max(X - limit, 0)^2] for X ~ N(mean, std^2): (d^2 + s^2) Phi(d/s) + d s phi(d/s), d = mean - limit;
+    max(d, 0)^2 where std is None."""
+    d = mean - limit
+    if std is None:
+        return d.clamp_min(0) ** 2
+    s = std.clamp_min(1e-9)
+    u = d / s
+    cdf = 0.5 * (1.0 + torch.erf(u / math.sqrt(2.0)))
+    pdf = torch.exp(-0.5 * u ** 2) / math.sqrt(2.0 * math.pi)
+    return (d ** 2 + s ** 2) * cdf + d * s * pdf
+
+
+def _std(outcome: Outcome) -> Tensor | None:
+    return None if outcome.force_std is None else outcome.force_std.double()
 
 
 def effort(actions: Tensor, max_step: np.ndarray) -> Tensor:
@@ -83,14 +111,20 @@ class TouchTask:
     def cost(self, outcome: Outcome, actions: Tensor) -> Tensor:
         c, link = self.cfg, self.cfg.link
         distance = link_box_distance(outcome.proprio.double(), self.finger, link, self.centre, self.quat, self.half_extents)
-        force = outcome.force.double()
-        others = torch.cat([force[..., :link], force[..., link + 1:]], dim=-1)
+        force, std = outcome.force.double(), _std(outcome)
+
+        def others(x: Tensor) -> Tensor:
+            return torch.cat([x[..., :link], x[..., link + 1:]], dim=-1)
+
         # only force at the box counts toward the target: the link's predicted force fades out over the
         # first GATE of predicted distance (a model that predicts force away from the box is not rewarded)
         on_box = (1.0 - distance / GATE).clamp_min(0.0)
+        on_target = expected_square(on_box * force[..., link], None if std is None else on_box * std[..., link],
+                                    c.target_force)
+        over = expected_excess_square(others(force), None if std is None else others(std), c.other_limit)
         step = (c.distance_weight * distance / 0.01
-                + c.force_weight * ((on_box * force[..., link] - c.target_force) / c.tolerance) ** 2
-                + c.other_weight * ((others - c.other_limit).clamp_min(0) ** 2).sum(-1) / c.tolerance ** 2)
+                + c.force_weight * on_target / c.tolerance ** 2
+                + c.other_weight * over.sum(-1) / c.tolerance ** 2)
         if outcome.contact is not None and c.contact_weight > 0:
             step = step + c.contact_weight * (1.0 - outcome.contact[..., link].double())
         return step.sum(-1) + c.action_weight * effort(actions, self.scene.max_step)
@@ -171,8 +205,8 @@ class AvoidTask:
         scale = torch.as_tensor(self.scene.max_step)
         arm = outcome.proprio[..., 20:23].double()
         to_go = ((arm - torch.as_tensor(self.goal)).abs() / scale).sum(-1)
-        over = (outcome.force.double() - c.margin * c.force_limit).clamp_min(0)
-        step = c.goal_weight * to_go + c.force_weight * (over ** 2).sum(-1) / 0.01
+        over = expected_excess_square(outcome.force.double(), _std(outcome), c.margin * c.force_limit)
+        step = c.goal_weight * to_go + c.force_weight * over.sum(-1) / 0.01
         if outcome.contact is not None and c.contact_weight > 0:
             step = step + c.contact_weight * outcome.contact.double().sum(-1)
         return step.sum(-1) + c.action_weight * effort(actions, self.scene.max_step)

@@ -4,6 +4,8 @@
     (z, a_t) -> action conditioning -> conditioned latent c -> one decoder per output modality -> s_t+1
                                                             -> contact head (optional) -> logit of each link's
                                                                contact at t+1
+                                                            -> variance head (optional) -> log-variance of
+                                                               each link's next-force error
     z -> distance head (optional, training only) -> each link's distance to the nearest box at t
 
 Everything in and out is in standardised units (see vtp.data.normalization).
@@ -73,6 +75,7 @@ class CVAEOutput(NamedTuple):
     c: Tensor  # conditioned latent [B, latent_dim]
     contact: Tensor | None = None  # logits [B, links] of each link's contact at t+1 (the contact head), or None
     distance: Tensor | None = None  # each link's distance to the nearest box at t [B, links] (the distance head)
+    force_logvar: Tensor | None = None  # [B, links] log-variance of the force prediction's error (the variance head)
 
 
 class PerceptionCVAE(nn.Module):
@@ -91,6 +94,7 @@ class PerceptionCVAE(nn.Module):
         droppable: Sequence[str] = (),
         contact_head: bool = False,
         distance_head: bool = False,
+        variance_head: bool = False,
     ):
         """
         Args:
@@ -100,6 +104,9 @@ class PerceptionCVAE(nn.Module):
                 t+1 (a classifier beside the force regression, as Lee et al. 2019 predict contact).
             distance_head: also decode, from the encoded latent, each link's distance to the nearest box at t: a
                 training target that asks the encoded state to hold where the boxes are, which only vision sees.
+            variance_head: also decode, from the conditioned latent (detached: the head does not change the
+                model), the log-variance of each link's next-force error in standardised units, bounded as the
+                latent's: what the model expects to get wrong, for a planner that weighs it (vtp.control).
         """
         super().__init__()
         self.inputs = check_modalities("input", inputs, INPUT_MODALITIES)
@@ -136,11 +143,19 @@ class PerceptionCVAE(nn.Module):
         self.decoders = nn.ModuleDict({m: decoder(m) for m in self.outputs})
         self.contact_head = mlp(latent_dim, hidden_dim, FORCE_DIM, depth) if contact_head else None
         self.distance_head = mlp(latent_dim, hidden_dim, FORCE_DIM, depth) if distance_head else None
+        if variance_head and "force" not in self.outputs:
+            raise ValueError(f"the variance head is the force prediction's: force must be an output, got {self.outputs}")
+        self.variance_head = mlp(latent_dim, hidden_dim, FORCE_DIM, depth) if variance_head else None
 
     def bound_logvar(self, raw: Tensor) -> Tensor:
         """Smoothly squash into [logvar_min, logvar_max]; slope 1 at the midpoint, so near-identity there."""
         mid, half = (self.logvar_max + self.logvar_min) / 2, (self.logvar_max - self.logvar_min) / 2
         return mid + half * torch.tanh((raw - mid) / half)
+
+    def force_logvar(self, c: Tensor) -> Tensor | None:
+        """[B, links]: the variance head's log-variance of the force error, from conditioned latents; None without
+        the head."""
+        return None if self.variance_head is None else self.bound_logvar(self.variance_head(c.detach()))
 
     def encode(self, batch: Mapping[str, Tensor], absent: Mapping[str, Tensor] | None = None) -> tuple[Tensor, Tensor]:
         """(mu, logvar) of the encoded latent. A droppable input missing from ``batch`` is absent for every
@@ -180,7 +195,7 @@ class PerceptionCVAE(nn.Module):
         c = self.condition(z, take(batch, "action"))
         contact = self.contact_head(c) if self.contact_head is not None else None
         distance = self.distance_head(z) if self.distance_head is not None else None
-        return CVAEOutput(self.decode(c, batch), mu, logvar, z, c, contact, distance)
+        return CVAEOutput(self.decode(c, batch), mu, logvar, z, c, contact, distance, self.force_logvar(c))
 
     def latents(self, batch: Mapping[str, Tensor]) -> tuple[Tensor, Tensor]:
         """(encoded, conditioned) latents from the mean, no sampling: for the analysis tools.

@@ -83,6 +83,7 @@ class PerceptionModule(L.LightningModule):
         mirror: float = 0.0,
         contact_weight: float = 0.0,
         distance_weight: float = 0.0,
+        variance_weight: float = 0.0,
     ):
         """
         Args:
@@ -110,6 +111,11 @@ class PerceptionModule(L.LightningModule):
                 t (object_distance.npy, schema-2 data, over its 0.1 m clip) decoded from the encoded latent; 0: no
                 head. A training target only, never an input: it asks the encoded state to hold where the boxes
                 are. Validation and test log its RMSE in m ({stage}/rmse_object_distance).
+            variance_weight: weight of the variance head's loss, the Gaussian negative log-likelihood of each link's
+                next-force error (the force prediction's, held fixed) under the head's variance; 0: no head. The head
+                reads the conditioned latent detached, so the model and its force predictions are what they would be
+                without it: it only learns how far off they are, state by state and action by action (the
+                aleatoric variance of PETS, Chua et al. 2018), for a planner that scores the expected cost.
             lr_schedule: "cosine": linear warm-up over `lr_warmup_epochs`, then cosine decay, epoch by epoch, to
                 `lr * lr_min_ratio` in the last of `trainer.max_epochs`; "constant": `lr` throughout. (Per epoch, not
                 per step: a step schedule needs the epoch's length before the fit starts, and asking Lightning for
@@ -131,6 +137,9 @@ class PerceptionModule(L.LightningModule):
                              f"with outputs {list(outputs)}")
         if distance_weight < 0:
             raise ValueError(f"distance_weight must be >= 0, got {distance_weight}")
+        if variance_weight < 0 or (variance_weight > 0 and "force" not in outputs):
+            raise ValueError(f"variance_weight must be >= 0, and > 0 only with force among the outputs; got "
+                             f"{variance_weight} with outputs {list(outputs)}")
         self.dropout = modality_dropouts(modality_dropout or {}, inputs)
         self.absent = with_followers(absent_inputs or [], inputs)
         if untrained := sorted(set(self.absent) - set(self.dropout)):
@@ -138,6 +147,7 @@ class PerceptionModule(L.LightningModule):
         self.model = PerceptionCVAE(
             inputs, outputs, latent_dim, code_dim, hidden_dim, depth, tuple(cnn_channels), logvar_min, logvar_max,
             residual, droppable=tuple(self.dropout), contact_head=contact_weight > 0, distance_head=distance_weight > 0,
+            variance_head=variance_weight > 0,
         )
         # batch keys beyond the inputs' and outputs' (vtp.data.datamodule reads them): the distance head's target
         self.extra_batch_keys = ["object_distance"] if distance_weight > 0 else []
@@ -251,6 +261,10 @@ class PerceptionModule(L.LightningModule):
                                f"which schema-2 data hold; this batch has {sorted(batch)}")
             terms["distance_mse"] = F.mse_loss(out.distance, batch["object_distance"])
             loss = loss + self.hparams.distance_weight * terms["distance_mse"]
+        if out.force_logvar is not None and "force" in out.predictions:
+            error = out.predictions["force"].detach() - take(batch, TARGET_KEYS["force"])
+            terms["force_nll"] = 0.5 * (out.force_logvar + error.square() * torch.exp(-out.force_logvar)).mean()
+            loss = loss + self.hparams.variance_weight * terms["force_nll"]
         self._check_finite(stage, batch, {"loss": loss, **terms})
         return loss, terms, out
 
@@ -289,6 +303,9 @@ class PerceptionModule(L.LightningModule):
             baseline = torch.zeros_like(true) if m == "flow" else norm.denormalize(m, take(batch, m))
             self.baseline_rmse[stage][m].update(baseline, true)
             self.log(f"{stage}/baseline_rmse_{m}", self.baseline_rmse[stage][m], on_step=False, on_epoch=True, batch_size=n)
+            if m == "force" and out.force_logvar is not None:  # calibrated: 1 (the squared error in predicted variances)
+                z2 = (out.predictions[m].detach() - take(batch, TARGET_KEYS[m])).square() * torch.exp(-out.force_logvar.detach())
+                self.log(f"{stage}/force_error_z2", z2.mean(), on_step=False, on_epoch=True, batch_size=n)
             if m == "force":  # the object's part of the force, where the data has it (schema 2)
                 partner = [norm.denormalize("force", batch[k]) if k in batch else None
                            for k in ("object_force", "next_object_force")]
@@ -345,6 +362,8 @@ class PerceptionModule(L.LightningModule):
         result.update(encoded=out.mu, conditioned=out.c)
         if out.contact is not None:
             result["contact"] = torch.sigmoid(out.contact)
+        if out.force_logvar is not None:  # the variance head's standard deviation of the force error, in N
+            result["force_std"] = torch.exp(0.5 * out.force_logvar) * norm.std["force"].to(out.force_logvar)
         result.update({k: batch[k] for k in ("episode", "step") if k in batch})
         return result
 

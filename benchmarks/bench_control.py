@@ -1,8 +1,8 @@
 """Planning time per control step of `vtp control`'s learned planner, against its 100 ms budget (10 Hz).
 
 Each task's CEM budget (configs/control/TASK.yaml) plans from a real reading of the data scene, with the
-recipe's models (proprio + velocity, and vision_prop with its frame held; untrained weights: the time does
-not depend on them), on one thread. Two ways to roll the candidates out are timed side by side: the torch
+recipe's models (proprio + velocity, and vision_prop with its frame held, also with a variance head, whose
+expected cost the tasks then score; untrained weights: the time does not depend on them), on one thread. Two ways to roll the candidates out are timed side by side: the torch
 loop over the PerceptionCVAE in standardised units that `vtp control` uses (vtp.control.models.LearnedModel),
 and the same feedback through ``vtp.Predictor.predict`` in physical units (its checks on every call).
 
@@ -63,7 +63,9 @@ def main() -> None:
     p.add_argument("--calls", type=int, default=10)
     a = p.parse_args()
     torch.set_num_threads(1)
-    models = {"proprio+velocity": ["proprio", "velocity"], "vision_prop (held frame)": ["vision", "proprio", "velocity"]}
+    vision = ["vision", "proprio", "velocity"]
+    models = {"proprio+velocity": (["proprio", "velocity"], {}), "vision_prop (held frame)": (vision, {}),
+              "vision_prop, variance head": (vision, {"variance_weight": 1.0})}
     for task in ("touch", "avoid"):
         cfg = load_control_config(task)
         scene = Scene(scene_config(cfg), render=True)
@@ -74,9 +76,9 @@ def main() -> None:
             reading = scene.step(np.array([0.05, -0.01, 0.01]))
             b = cfg.planner
             print(f"{task}: {b.candidates} candidates x {b.iterations} iterations, horizon {b.horizon}")
-            for label, inputs in models.items():
+            for label, (inputs, heads) in models.items():
                 # with the configs' contact head: its probabilities join every rollout step
-                module = PerceptionModule(inputs=inputs, outputs=["proprio", "force"], contact_weight=1.0).eval()
+                module = PerceptionModule(inputs=inputs, outputs=["proprio", "force"], contact_weight=1.0, **heads).eval()
                 predictor = Predictor(module, check_units=False)
                 times = {}
                 for way, model in (("torch loop", LearnedModel(predictor)), ("Predictor", PredictorModel(predictor))):

@@ -4,6 +4,7 @@ of each task with every controller, and the bookkeeping of the loop, the models 
 from __future__ import annotations
 
 import json
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -48,6 +49,26 @@ def task_yaml(folder: Path, task: str, **extra) -> Path:
     path = folder / f"{task}.yaml"
     path.write_text(yaml.safe_dump(cfg))
     return path
+
+
+@contextmanager
+def head_rollout(tiny_data, folder: Path, *head: str):
+    """A proprio + velocity checkpoint fitted for one epoch into ``folder`` with the ``head`` arguments, rolled out
+    from a real reading of the tiny scene: (cfg, scene, actions [4, 3, 3], the rollout, Predictor's prediction for
+    the first action); the scene is closed after."""
+    assert main(fit_args("proprio", tiny_data, folder, "--model.init_args.inputs", "[proprio, velocity]", *head,
+                         "--trainer.max_epochs", "1")) == 0
+    predictor = Predictor.from_checkpoint(folder / "checkpoints" / "last.ckpt")
+    cfg = load_control_config("avoid", scene=str(CONF / "data_tiny.yaml"))
+    scene = Scene(scene_config(cfg))
+    try:
+        scene.reset(1, 0)
+        reading = scene.step(np.array([0.05, -0.01, 0.01]))
+        actions = torch.rand(4, 3, 3, dtype=torch.float64) * 0.02
+        one = predictor.predict(proprio=reading.proprio, velocity=reading.velocity, action=actions[0, 0].float().numpy())
+        yield cfg, scene, actions, LearnedModel(predictor).rollout(reading, actions), one
+    finally:
+        scene.close()
 
 
 def test_the_shipped_tasks_load():
@@ -221,17 +242,7 @@ def test_a_contact_head_reaches_the_planners_cost(tiny_data, tmp_path):
     from vtp.control.models import Outcome
     from vtp.control.tasks import AvoidTask, TouchTask
 
-    assert main(fit_args("proprio", tiny_data, tmp_path, "--model.init_args.inputs", "[proprio, velocity]",
-                         "--model.init_args.contact_weight", "1.0", "--trainer.max_epochs", "1")) == 0
-    predictor = Predictor.from_checkpoint(tmp_path / "checkpoints" / "last.ckpt")
-    cfg = load_control_config("avoid", scene=str(CONF / "data_tiny.yaml"))
-    scene = Scene(scene_config(cfg))
-    try:
-        scene.reset(1, 0)
-        reading = scene.step(np.array([0.05, -0.01, 0.01]))
-        actions = torch.rand(4, 3, 3, dtype=torch.float64) * 0.02
-        out = LearnedModel(predictor).rollout(reading, actions)
-        one = predictor.predict(proprio=reading.proprio, velocity=reading.velocity, action=actions[0, 0].float().numpy())
+    with head_rollout(tiny_data, tmp_path, "--model.init_args.contact_weight", "1.0") as (cfg, scene, actions, out, one):
         np.testing.assert_allclose(out.contact[0, 0].numpy(), one["next_contact"], atol=1e-5)
         blind = Outcome(out.proprio, out.force)
         for task, term in ((AvoidTask(cfg.avoid, scene), out.contact.double().sum(-1).sum(-1)),
@@ -245,8 +256,6 @@ def test_a_contact_head_reaches_the_planners_cost(tiny_data, tmp_path):
             assert torch.equal(task.cost(out, actions), task.cost(blind, actions))
             task.cfg.contact_weight = 2.0
             torch.testing.assert_close(task.cost(out, actions) - task.cost(blind, actions), 2.0 * term)
-    finally:
-        scene.close()
 
 
 def test_an_ensemble_plans_on_the_mean_of_its_members_costs(checkpoint, tmp_path, tiny_data):
@@ -315,37 +324,29 @@ def test_the_expected_costs_are_the_gaussians_expectations():
 
 def test_a_variance_head_reaches_the_planners_cost_and_the_report(tiny_data, tmp_path):
     """A checkpoint with a variance head: the rollout carries the force's standard deviation (step 1: Predictor's
-    next_force_std, times force_uncertainty), each task's cost is the expected cost under it (never below the
-    mean's), force_uncertainty 0 leaves the head out, and the report shows the head along the trajectories."""
+    next_force_std), each task's cost is the expected cost under it times its uncertainty (never below the
+    mean's), uncertainty 0 scores the mean alone, and the report shows the head along the trajectories."""
     from vtp.control.models import Ensemble, Outcome
     from vtp.control.tasks import AvoidTask, TouchTask
 
-    assert main(fit_args("proprio", tiny_data, tmp_path, "--model.init_args.inputs", "[proprio, velocity]",
-                         "--model.init_args.variance_weight", "1.0", "--trainer.max_epochs", "1")) == 0
-    ckpt = tmp_path / "checkpoints" / "last.ckpt"
-    predictor = Predictor.from_checkpoint(ckpt)
-    cfg = load_control_config("avoid", scene=str(CONF / "data_tiny.yaml"))
-    scene = Scene(scene_config(cfg))
-    try:
-        scene.reset(1, 0)
-        reading = scene.step(np.array([0.05, -0.01, 0.01]))
-        actions = torch.rand(4, 3, 3, dtype=torch.float64) * 0.02
-        out = LearnedModel(predictor, uncertainty=2.0).rollout(reading, actions)
-        one = predictor.predict(proprio=reading.proprio, velocity=reading.velocity, action=actions[0, 0].float().numpy())
-        np.testing.assert_allclose(out.force_std[0, 0].numpy(), 2.0 * one["next_force_std"], rtol=1e-4)
-        assert LearnedModel(predictor, uncertainty=0.0).rollout(reading, actions).force_std is None
+    with head_rollout(tiny_data, tmp_path, "--model.init_args.variance_weight", "1.0") as (cfg, scene, actions, out, one):
+        np.testing.assert_allclose(out.force_std[0, 0].numpy(), one["next_force_std"], rtol=1e-4)
         mean_only = Outcome(out.proprio, out.force)
-        touch, avoid = TouchTask(cfg.touch, scene), AvoidTask(cfg.avoid, scene)
+        touch, avoid = TouchTask(cfg.touch, scene, uncertainty=2.0), AvoidTask(cfg.avoid, scene, uncertainty=2.0)
         touch.box, avoid.goal = 0, np.array(cfg.avoid.tolerance)
         touch.update()
         for task in (touch, avoid):
-            assert (task.cost(out, actions) >= task.cost(mean_only, actions) - 1e-9).all()
-        pair = Ensemble([LearnedModel(predictor), LearnedModel(predictor)]).rollout(reading, actions)
+            spread = task.cost(out, actions)
+            assert (spread >= task.cost(mean_only, actions) - 1e-9).all()
+            task.uncertainty = 4.0
+            assert (task.cost(out, actions) >= spread - 1e-9).all()
+            task.uncertainty = 0.0
+            assert torch.equal(task.cost(out, actions), task.cost(mean_only, actions))
+        member = LearnedModel(Predictor.from_checkpoint(tmp_path / "checkpoints" / "last.ckpt"))
+        pair = Ensemble([member, member]).rollout(scene.step(np.zeros(3)), actions)
         torch.testing.assert_close(pair.total_std(), pair.force_std[0])  # identical members: no spread between them
-    finally:
-        scene.close()
     out_dir = tmp_path / "out"
-    assert main(["control", "--ckpt_path", str(ckpt), "--task", str(task_yaml(tmp_path, "touch")),
-                 "--controllers", "learned", "--out", str(out_dir), "--quiet"]) == 0
+    assert main(["control", "--ckpt_path", str(tmp_path / "checkpoints" / "last.ckpt"), "--task",
+                 str(task_yaml(tmp_path, "touch")), "--controllers", "learned", "--out", str(out_dir), "--quiet"]) == 0
     report = (out_dir / "touch" / "report.md").read_text()
     assert "predicted std" in report and "in predicted variances" in report

@@ -110,7 +110,8 @@ class ControlConfig:
     offset_correction: bool = False
     offset_gain: float = ranged(1.0, gt=0, max=1)
     # for a model with a variance head (vtp fit ... --model.init_args.variance_weight 1): the factor on its predicted
-    # standard deviation of each link's force, under which the tasks score the expected cost (0: the mean alone)
+    # standard deviation of each link's force, under which the tasks score the expected cost (vtp.control.tasks;
+    # 0: the cost of the mean alone)
     force_uncertainty: float = ranged(1.0, min=0)
     touch: TouchConfig = field(default_factory=TouchConfig)
     avoid: AvoidConfig = field(default_factory=AvoidConfig)

@@ -85,7 +85,7 @@ def build_controllers(cfg: ControlConfig, scene: Scene, task, predictor) -> dict
     limits = (scene.max_step, scene.low, scene.high)
     for name in cfg.controllers:
         if name == "learned":
-            members = [LearnedModel(p, cfg.vision_feedback, cfg.force_uncertainty) for p in _predictors(predictor)]
+            members = [LearnedModel(p, cfg.vision_feedback) for p in _predictors(predictor)]
             model = members[0] if len(members) == 1 else Ensemble(members)
             if cfg.offset_correction:
                 model = OffsetCorrected(model, cfg.offset_gain)

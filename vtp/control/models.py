@@ -10,8 +10,8 @@ arm's limits, ``Scene.clip``).
   predicted change, vision is held (its code computed once) or, for a model with a flow output and
   ``vision_feedback="warp"``, warped by the predicted flow. Force is the predicted mean over the next 0.1 s;
   contact, where the checkpoint has a contact head, its probabilities; the force's standard deviation, where
-  it has a variance head, what the head expects the force prediction to be off by at that step, times
-  ``uncertainty`` (the tasks then score the expected cost under it: vtp.control.tasks).
+  it has a variance head, what the head expects the force prediction to be off by at that step (the tasks
+  then score the expected cost under it: vtp.control.tasks).
 - :class:`OffsetCorrected`: a model with offset-free correction (a constant output disturbance, as offset-free
   MPC estimates it: Muske & Badgwell 2002, Pannocchia & Rawlings 2003): each step, the per-link force the
   wrapped model predicted for the step just executed is compared with the force measured, and that residual
@@ -67,7 +67,7 @@ class Outcome:
 class LearnedModel:
     name = "learned"
 
-    def __init__(self, predictor, vision_feedback: str = "hold", uncertainty: float = 1.0):
+    def __init__(self, predictor, vision_feedback: str = "hold"):
         self.predictor = predictor
         self.cvae = predictor.graph.cvae.eval()
         self.norm = predictor.graph.normalization()
@@ -84,9 +84,6 @@ class LearnedModel:
             raise ControlError("vision_feedback 'warp' needs a model that predicts flow")
         self.needs_rgb = "vision" in self.inputs
         self.warp = self.needs_rgb and vision_feedback == "warp"
-        if uncertainty < 0:
-            raise ControlError(f"uncertainty is a factor on the predicted standard deviation, >= 0; got {uncertainty}")
-        self.uncertainty = uncertainty if self.cvae.variance_head is not None else 0.0
 
     def _state(self, reading: Reading) -> dict[str, Tensor]:
         """The reading as a standardised batch of one, as the data module hands it to the model."""
@@ -128,13 +125,13 @@ class LearnedModel:
             force.append(pred["force"])
             if head is not None:
                 contact.append(torch.sigmoid(head(c)))
-            if self.uncertainty > 0:
+            if self.cvae.variance_head is not None:
                 logvar.append(self.cvae.force_logvar(c))
             if k + 1 < horizon:
                 state = self._feedback(state, pred)
         std = None
         if logvar:
-            std = self.uncertainty * torch.exp(0.5 * torch.stack(logvar, 1)) * self.norm.std["force"]
+            std = torch.exp(0.5 * torch.stack(logvar, 1)) * self.norm.std["force"]
         return Outcome(self.norm.denormalize("proprio", torch.stack(proprio, 1)),
                        self.norm.denormalize("force", torch.stack(force, 1)).clamp_min(0.0),
                        torch.stack(contact, 1) if contact else None, std)

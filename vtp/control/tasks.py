@@ -14,8 +14,8 @@ each executed step from the true sensors.
 Every controller is given the same goal: the chosen box's pose now (touch) or the goal pose (avoid).
 
 Where the model predicts each link's force as a Gaussian (a variance head: ``Outcome.force_std``), both tasks
-score the expected cost under it (closed forms, :func:`expected_square` and :func:`expected_excess_square`)
-in place of the cost of the mean: an action whose outcome the model is unsure of costs its spread too, so the
+score the expected cost under it, its spread times ``uncertainty`` (ControlConfig.force_uncertainty; closed
+forms, :func:`expected_square` and :func:`expected_excess_square`) in place of the cost of the mean: an action whose outcome the model is unsure of costs its spread too, so the
 planner prefers the contacts the model can predict to those it merely predicts in its favour.
 """
 
@@ -69,20 +69,28 @@ def expected_excess_square(mean: Tensor, std: Tensor | None, limit: float) -> Te
     return (d ** 2 + s ** 2) * cdf + d * s * pdf
 
 
-def _std(outcome: Outcome) -> Tensor | None:
-    return None if outcome.force_std is None else outcome.force_std.double()
-
-
 def effort(actions: Tensor, max_step: np.ndarray) -> Tensor:
     """[N]: the sum of squared actions over the horizon, each axis in units of its largest step."""
     return ((actions.double() / torch.as_tensor(max_step)) ** 2).sum((-1, -2))
 
 
-class TouchTask:
+class ScoredSpread:
+    """A task's view of a predicted force's spread: ``uncertainty`` times the outcome's standard deviation, or
+    None (the mean's cost) where the model has no variance head or ``uncertainty`` is 0."""
+
+    uncertainty: float = 1.0
+
+    def spread(self, outcome: Outcome) -> Tensor | None:
+        if outcome.force_std is None or self.uncertainty == 0:
+            return None
+        return self.uncertainty * outcome.force_std.double()
+
+
+class TouchTask(ScoredSpread):
     name = "touch"
 
-    def __init__(self, cfg: TouchConfig, scene: Scene):
-        self.cfg, self.scene = cfg, scene
+    def __init__(self, cfg: TouchConfig, scene: Scene, uncertainty: float = 1.0):
+        self.cfg, self.scene, self.uncertainty = cfg, scene, uncertainty
         self.finger = scene.cfg.finger
 
     def describe(self, max_steps: int) -> str:
@@ -111,7 +119,7 @@ class TouchTask:
     def cost(self, outcome: Outcome, actions: Tensor) -> Tensor:
         c, link = self.cfg, self.cfg.link
         distance = link_box_distance(outcome.proprio.double(), self.finger, link, self.centre, self.quat, self.half_extents)
-        force, std = outcome.force.double(), _std(outcome)
+        force, std = outcome.force.double(), self.spread(outcome)
 
         def others(x: Tensor) -> Tensor:
             return torch.cat([x[..., :link], x[..., link + 1:]], dim=-1)
@@ -151,11 +159,11 @@ class TouchTask:
         return self.cfg.target_force - self.cfg.tolerance, self.cfg.target_force + self.cfg.tolerance
 
 
-class AvoidTask:
+class AvoidTask(ScoredSpread):
     name = "avoid"
 
-    def __init__(self, cfg: AvoidConfig, scene: Scene):
-        self.cfg, self.scene = cfg, scene
+    def __init__(self, cfg: AvoidConfig, scene: Scene, uncertainty: float = 1.0):
+        self.cfg, self.scene, self.uncertainty = cfg, scene, uncertainty
         self.finger = scene.cfg.finger
 
     def _clear(self, goal: np.ndarray) -> float:
@@ -205,7 +213,7 @@ class AvoidTask:
         scale = torch.as_tensor(self.scene.max_step)
         arm = outcome.proprio[..., 20:23].double()
         to_go = ((arm - torch.as_tensor(self.goal)).abs() / scale).sum(-1)
-        over = expected_excess_square(outcome.force.double(), _std(outcome), c.margin * c.force_limit)
+        over = expected_excess_square(outcome.force.double(), self.spread(outcome), c.margin * c.force_limit)
         step = c.goal_weight * to_go + c.force_weight * over.sum(-1) / 0.01
         if outcome.contact is not None and c.contact_weight > 0:
             step = step + c.contact_weight * outcome.contact.double().sum(-1)
@@ -233,4 +241,6 @@ class AvoidTask:
 
 def make_task(cfg, scene: Scene):
     """The task named by a ControlConfig, on ``scene``."""
-    return TouchTask(cfg.touch, scene) if cfg.task == "touch" else AvoidTask(cfg.avoid, scene)
+    if cfg.task == "touch":
+        return TouchTask(cfg.touch, scene, cfg.force_uncertainty)
+    return AvoidTask(cfg.avoid, scene, cfg.force_uncertainty)

@@ -2,9 +2,10 @@
 
 Each task's CEM budget (configs/control/TASK.yaml) plans from a real reading of the data scene, with the
 recipe's models (proprio + velocity, and vision_prop with its frame held, also with a variance head, whose
-expected cost the tasks then score; untrained weights: the time does not depend on them), on one thread. Two ways to roll the candidates out are timed side by side: the torch
-loop over the PerceptionCVAE in standardised units that `vtp control` uses (vtp.control.models.LearnedModel),
-and the same feedback through ``vtp.Predictor.predict`` in physical units (its checks on every call).
+expected cost the tasks then score; untrained weights: the time does not depend on them), on one thread.
+Two ways to roll the candidates out are timed side by side: the torch loop over the PerceptionCVAE in
+standardised units that `vtp control` uses (vtp.control.models.LearnedModel), and the same feedback through
+``vtp.Predictor.predict`` in physical units (its checks on every call).
 
     python benchmarks/bench_control.py [--rounds 5] [--calls 10]
 """

@@ -128,7 +128,7 @@ class PredictorGraph(nn.Module):
         if out.contact is not None:
             results["next_contact"] = torch.sigmoid(out.contact)
         if out.force_logvar is not None:
-            results["next_force_std"] = torch.exp(0.5 * out.force_logvar) * norm.std["force"]
+            results["next_force_std"] = norm.std_from_logvar("force", out.force_logvar)
         return {**results, "encoded": out.mu, "conditioned": out.c}
 
 

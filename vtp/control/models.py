@@ -129,9 +129,7 @@ class LearnedModel:
                 logvar.append(self.cvae.force_logvar(c))
             if k + 1 < horizon:
                 state = self._feedback(state, pred)
-        std = None
-        if logvar:
-            std = torch.exp(0.5 * torch.stack(logvar, 1)) * self.norm.std["force"]
+        std = self.norm.std_from_logvar("force", torch.stack(logvar, 1)) if logvar else None
         return Outcome(self.norm.denormalize("proprio", torch.stack(proprio, 1)),
                        self.norm.denormalize("force", torch.stack(force, 1)).clamp_min(0.0),
                        torch.stack(contact, 1) if contact else None, std)

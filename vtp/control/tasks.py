@@ -15,8 +15,9 @@ Every controller is given the same goal: the chosen box's pose now (touch) or th
 
 Where the model predicts each link's force as a Gaussian (a variance head: ``Outcome.force_std``), both tasks
 score the expected cost under it, its spread times ``uncertainty`` (ControlConfig.force_uncertainty; closed
-forms, :func:`expected_square` and :func:`expected_excess_square`) in place of the cost of the mean: an action whose outcome the model is unsure of costs its spread too, so the
-planner prefers the contacts the model can predict to those it merely predicts in its favour.
+forms, :func:`expected_square` and :func:`expected_excess_square`), in place of the cost of the mean: an
+action whose outcome the model is unsure of costs its spread too, so the planner prefers the contacts the
+model can predict to those it merely predicts in its favour.
 """
 
 from __future__ import annotations

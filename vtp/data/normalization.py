@@ -66,3 +66,8 @@ class Normalization:
     def denormalize(self, modality: str, x: torch.Tensor) -> torch.Tensor:
         m, s = self._stats(modality, x)
         return x * s + m
+
+    def std_from_logvar(self, modality: str, logvar: torch.Tensor) -> torch.Tensor:
+        """The standard deviation in physical units of a prediction whose log-variance is in standardised units."""
+        _, s = self._stats(modality, logvar)
+        return torch.exp(0.5 * logvar) * s

@@ -363,7 +363,7 @@ class PerceptionModule(L.LightningModule):
         if out.contact is not None:
             result["contact"] = torch.sigmoid(out.contact)
         if out.force_logvar is not None:  # the variance head's standard deviation of the force error, in N
-            result["force_std"] = torch.exp(0.5 * out.force_logvar) * norm.std["force"].to(out.force_logvar)
+            result["force_std"] = norm.std_from_logvar("force", out.force_logvar)
         result.update({k: batch[k] for k in ("episode", "step") if k in batch})
         return result
 

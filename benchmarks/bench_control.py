@@ -2,12 +2,13 @@
 
 Each task's CEM budget (configs/control/TASK.yaml) plans from a real reading of the data scene, with the
 recipe's models (proprio + velocity, and vision_prop with its frame held, also with a variance head, whose
-expected cost the tasks then score; untrained weights: the time does not depend on them), on one thread.
+expected cost the tasks then score; untrained weights: the time does not depend on them), on one thread
+(`--threads`: as many as `vtp control --threads` gives the planner).
 Two ways to roll the candidates out are timed side by side: the torch loop over the PerceptionCVAE in
 standardised units that `vtp control` uses (vtp.control.models.LearnedModel), and the same feedback through
 ``vtp.Predictor.predict`` in physical units (its checks on every call).
 
-    python benchmarks/bench_control.py [--rounds 5] [--calls 10]
+    python benchmarks/bench_control.py [--rounds 5] [--calls 10] [--threads 1]
 """
 
 from __future__ import annotations
@@ -62,8 +63,9 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--rounds", type=int, default=5)
     p.add_argument("--calls", type=int, default=10)
+    p.add_argument("--threads", type=int, default=1, help="torch threads (vtp control --threads; default: %(default)s)")
     a = p.parse_args()
-    torch.set_num_threads(1)
+    torch.set_num_threads(a.threads)
     vision = ["vision", "proprio", "velocity"]
     models = {"proprio+velocity": (["proprio", "velocity"], {}), "vision_prop (held frame)": (vision, {}),
               "vision_prop, variance head": (vision, {"variance_weight": 1.0})}
@@ -78,11 +80,12 @@ def main() -> None:
             b = cfg.planner
             print(f"{task}: {b.candidates} candidates x {b.iterations} iterations, horizon {b.horizon}")
             for label, (inputs, heads) in models.items():
-                # with the configs' contact head: its probabilities join every rollout step
+                # with the configs' contact head, which the rollouts compute where the task's cost reads it (job.reads)
                 module = PerceptionModule(inputs=inputs, outputs=["proprio", "force"], contact_weight=1.0, **heads).eval()
                 predictor = Predictor(module, check_units=False)
                 times = {}
-                for way, model in (("torch loop", LearnedModel(predictor)), ("Predictor", PredictorModel(predictor))):
+                for way, model in (("torch loop", LearnedModel(predictor, reads=job.reads)),
+                                   ("Predictor", PredictorModel(predictor))):
                     planner = CEMPlanner(b, scene.max_step, scene.low, scene.high)
                     times[way] = plan_ms(planner, model, reading, job.cost, a.rounds, a.calls)
                 best, typical = times["torch loop"]

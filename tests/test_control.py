@@ -350,3 +350,41 @@ def test_a_variance_head_reaches_the_planners_cost_and_the_report(tiny_data, tmp
                  str(task_yaml(tmp_path, "touch")), "--controllers", "learned", "--out", str(out_dir), "--quiet"]) == 0
     report = (out_dir / "touch" / "report.md").read_text()
     assert "predicted std" in report and "in predicted variances" in report
+
+
+def test_a_distance_head_reaches_the_avoid_cost(tiny_data, tmp_path, predictor):
+    """A checkpoint with a distance head: asked for (the avoid task's proximity_weight), the rollout carries each
+    link's predicted distance to the boxes after each step, and the cost gains proximity_weight (1 - d/margin)^2
+    per link and step within the margin; a model computes only the optional fields its task reads."""
+    from vtp.control.config import ControlError
+    from vtp.control.models import Outcome
+    from vtp.control.tasks import AvoidTask
+
+    with head_rollout(tiny_data, tmp_path, "--model.init_args.distance_weight", "30.0", "--model.init_args.contact_weight",
+                      "1.0") as (cfg, scene, actions, out, _):
+        headed = Predictor.from_checkpoint(tmp_path / "checkpoints" / "last.ckpt")
+        reading = scene.step(np.zeros(3))
+        assert out.distance is None and out.contact is not None  # the defaults: contact and spread, where the heads are
+        avoid = AvoidTask(cfg.avoid, scene)
+        avoid.goal = np.array(cfg.avoid.tolerance)
+        assert avoid.reads == frozenset({"force_std"})  # no contact_weight, no proximity_weight in avoid.yaml
+        assert LearnedModel(headed, reads=avoid.reads).rollout(reading, actions).contact is None
+        cfg.avoid.proximity_weight, cfg.avoid.proximity_margin = 3.0, 0.05
+        assert "distance" in avoid.reads
+        seen = LearnedModel(headed, reads=avoid.reads).rollout(reading, actions)
+        assert seen.distance.shape == (4, 3, 20) and (seen.distance >= 0).all()
+        assert not torch.equal(seen.distance[:, 0], seen.distance[:, 2])  # each step's state, not the first's
+        near = (1 - seen.distance.double() / 0.05).clamp_min(0)
+        torch.testing.assert_close(avoid.cost(seen, actions) - avoid.cost(Outcome(seen.proprio, seen.force), actions),
+                                   3.0 * (near ** 2).sum((-1, -2)))
+        with pytest.raises(ControlError, match="distance head"):
+            LearnedModel(predictor, reads={"distance"})  # the module's checkpoint has none
+    out_dir = tmp_path / "out"  # the report checks the head one step ahead against the scene's measured distances
+    assert main(["control", "--ckpt_path", str(tmp_path / "checkpoints" / "last.ckpt"), "--task",
+                 str(task_yaml(tmp_path, "avoid", avoid={"proximity_weight": 1.0})), "--controllers", "learned,reactive",
+                 "--out", str(out_dir), "--quiet"]) == 0
+    results = json.loads((out_dir / "avoid" / "results.json").read_text())
+    for name in ("learned", "reactive"):
+        near = results["diagnostics"][name]["distance_k1"]
+        assert near["n"] == results["episodes"][name][0]["steps"] and sum(b["n"] for b in near["bins"]) == near["n"]
+    assert "The distance head one step ahead" in (out_dir / "avoid" / "report.md").read_text()

@@ -65,3 +65,29 @@ def test_train_shards_takes_the_first_training_shards(tiny_data):
     for bad in (0, len(manifest["train"]["shards"]) + 1, True):
         with pytest.raises(ValueError, match="train_shards"):
             ShardDataModule(root=str(tiny_data), train_shards=bad)
+
+
+def test_held_frames_show_an_earlier_frame_of_the_same_episode(tiny_data):
+    """held_frames K: about held_frame_p of the training samples show their episode's frame of 1..K steps before,
+    never another episode's, and everything else of theirs is their own; evaluation keeps its own frames."""
+    held = ShardDataModule(root=str(tiny_data), batch_size=4, keys=KEYS, in_memory=True, held_frames=3, held_frame_p=0.5)
+    table = held.held("train")
+    row = {(int(e), int(s)): i for i, (e, s) in enumerate(zip(table["episode"], table["step"]))}
+    shown_lags = []
+    for batch in held.train_dataloader():
+        for i, (e, s) in enumerate(zip(batch["episode"].tolist(), batch["step"].tolist())):
+            assert torch.equal(batch["proprio"][i], table["proprio"][row[(e, s)]])
+            lags = [lag for lag in range(0, min(s, 3) + 1) if torch.equal(batch["vision"][i], table["vision"][row[(e, s - lag)]])]
+            assert lags, f"episode {e} step {s} shows no frame of its own episode's last 3 steps"
+            shown_lags.append(lags)
+    held_share = sum(0 not in lags for lags in shown_lags) / len(shown_lags)
+    assert 0.2 < held_share < 0.8 and any(3 in lags for lags in shown_lags)
+    val = held.held("val")["vision"]
+    assert torch.equal(torch.cat([b["vision"] for b in held.val_dataloader()]), val)
+
+
+def test_held_frames_need_the_split_in_memory(tiny_data):
+    with pytest.raises(ValueError, match="in_memory"):
+        ShardDataModule(root=str(tiny_data), keys=KEYS, held_frames=2)
+    with pytest.raises(ValueError, match="held_frame_p"):
+        ShardDataModule(root=str(tiny_data), keys=KEYS, in_memory=True, held_frames=2, held_frame_p=1.5)

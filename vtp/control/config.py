@@ -83,6 +83,10 @@ class AvoidConfig:
     # per link predicted in contact (the sum of the links' contact probabilities) and step, where the model has
     # a contact head
     contact_weight: float = ranged(0.0, min=0)
+    # per link and step of predicted proximity to a box, (1 - d / proximity_margin)^2 for a predicted distance d
+    # below the margin (m), where the model has a distance head (vtp.control.models.Outcome.distance)
+    proximity_weight: float = ranged(0.0, min=0)
+    proximity_margin: float = ranged(0.01, gt=0)
 
     def check(self):
         if not self.goal_height[0] <= self.goal_height[1]:

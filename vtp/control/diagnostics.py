@@ -8,7 +8,9 @@ k = 1 figures also score contact (> CONTACT_N) as a detector, and bin the predic
 (is the force the task needs predicted where it happens?). Run along the reactive controller's trajectories
 too, they show what the model predicts where the force is held in the band. A model with a variance head also
 gives each bin's mean predicted standard deviation and, over all k = 1 steps, the mean squared error in
-predicted variances (1 where the head is calibrated).
+predicted variances (1 where the head is calibrated). A model with a distance head, on a scene that measures
+the distances, also gives the finger's least distance to the boxes one step ahead, predicted against measured,
+binned by the measured (does the model see a box coming before it touches it?).
 """
 
 from __future__ import annotations
@@ -43,6 +45,22 @@ def by_force(pred: np.ndarray, true: np.ndarray, band: tuple[float, float], std:
     return rows
 
 
+DISTANCE_BINS = (("touching (< 2 mm)", 0.0, 0.002), ("2 mm - 1 cm", 0.002, 0.01), ("1 - 3 cm", 0.01, 0.03),
+                 ("3 - 10 cm", 0.03, 0.0999), ("10 cm or more (the clip)", 0.0999, np.inf))
+
+
+def by_distance(pred: np.ndarray, true: np.ndarray) -> dict:
+    """One-step predictions of the finger's least distance to the boxes (m) against the measured: their
+    correlation and RMSE, and per bin of the measured distance its samples and mean measured and predicted."""
+    bins = []
+    for name, lo, hi in DISTANCE_BINS:
+        m = (true >= lo) & (true < hi)
+        bins.append({"bin": name, "n": int(m.sum()), "true_mean": float(true[m].mean()) if m.any() else None,
+                     "pred_mean": float(pred[m].mean()) if m.any() else None})
+    corr = float(np.corrcoef(pred, true)[0, 1]) if len(true) > 1 and true.std() > 0 and pred.std() > 0 else None
+    return {"n": len(true), "corr": corr, "rmse_m": _rmse(pred, true), "bins": bins}
+
+
 def value_std(task, outcome) -> torch.Tensor | None:
     """[N, H]: the predicted standard deviation of the task's value: the chosen link's (touch), the link's of
     the largest predicted force (avoid); None without a variance head."""
@@ -62,6 +80,7 @@ def rollout_error(model, task, runs, horizon: int) -> dict:
     true = {k: [] for k in range(1, horizon + 1)}
     held = {k: [] for k in range(1, horizon + 1)}
     spread = []  # the one-step predicted standard deviations, with a variance head
+    near_pred, near_true = [], []  # the finger's least distance to the boxes one step ahead, with a distance head
     for run in runs:
         steps = len(run.actions)
         measured = [float(task.value_of(r.force)) for r in run.readings]
@@ -73,6 +92,10 @@ def rollout_error(model, task, runs, horizon: int) -> dict:
             std = value_std(task, out)
             if std is not None:
                 spread.append(float(std[0, 0]))
+            if out.distance is not None and run.readings[t + 1].object_distance is not None:
+                distance = out.distance.mean(0) if out.distance.dim() == 4 else out.distance  # an ensemble's mean
+                near_pred.append(float(distance[0, 0].min()))
+                near_true.append(float(run.readings[t + 1].object_distance.min()))
             for k in range(1, depth + 1):
                 pred[k].append(values[k - 1])
                 true[k].append(measured[t + k])
@@ -98,6 +121,8 @@ def rollout_error(model, task, runs, horizon: int) -> dict:
             out["error_z2_k1"] = float(np.mean((np.array(pred[1]) - np.array(true[1])) ** 2 / np.maximum(std, 1e-9) ** 2))
         p, y, h = np.array(pred[1]) > CONTACT_N, np.array(true[1]) > CONTACT_N, np.array(held[1]) > CONTACT_N
         onset = y & ~h
+        if near_true:
+            out["distance_k1"] = by_distance(np.array(near_pred), np.array(near_true))
         out["contact_k1"] = {
             "precision": float((p & y).sum() / max(p.sum(), 1)), "recall": float((p & y).sum() / max(y.sum(), 1)),
             "onsets": int(onset.sum()), "onsets_predicted": int((p & onset).sum()),

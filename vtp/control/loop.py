@@ -78,6 +78,16 @@ def _predictors(predictor) -> list:
     return [] if predictor is None else list(predictor) if isinstance(predictor, (list, tuple)) else [predictor]
 
 
+def learned_model(cfg: ControlConfig, predictor, reads):
+    """The checkpoint's (or an ensemble's) rollouts, computing the optional Outcome fields in ``reads``."""
+    members = [LearnedModel(p, cfg.vision_feedback, reads) for p in _predictors(predictor)]
+    return members[0] if len(members) == 1 else Ensemble(members)
+
+
+def has_distance_head(predictor) -> bool:
+    return bool(_predictors(predictor)) and all(p.graph.cvae.distance_head is not None for p in _predictors(predictor))
+
+
 def build_controllers(cfg: ControlConfig, scene: Scene, task, predictor) -> dict:
     """Each named controller of ``cfg``, in its order; the planners on the scene's arm limits. ``predictor``:
     the learned planner's model, or a list of several (an ensemble)."""
@@ -85,8 +95,7 @@ def build_controllers(cfg: ControlConfig, scene: Scene, task, predictor) -> dict
     limits = (scene.max_step, scene.low, scene.high)
     for name in cfg.controllers:
         if name == "learned":
-            members = [LearnedModel(p, cfg.vision_feedback) for p in _predictors(predictor)]
-            model = members[0] if len(members) == 1 else Ensemble(members)
+            model = learned_model(cfg, predictor, task.reads)
             if cfg.offset_correction:
                 model = OffsetCorrected(model, cfg.offset_gain)
             out[name] = PlannerController(name, CEMPlanner(cfg.planner, *limits), model, task)
@@ -122,7 +131,9 @@ def run_task(cfg: ControlConfig, predictor, data_seeds=(), progress: bool = True
 
     sim_cfg = scene_config(cfg, data_seeds)
     needs_rgb = any("vision" in p.graph.cvae.inputs for p in _predictors(predictor))
-    scene = Scene(sim_cfg, render=needs_rgb and "learned" in cfg.controllers)
+    learned = "learned" in cfg.controllers
+    distances = learned and diagnose and has_distance_head(predictor)  # the diagnostics check the head
+    scene = Scene(sim_cfg, render=needs_rgb and learned, distances=distances)
     try:
         task = make_task(cfg, scene)
         controllers = build_controllers(cfg, scene, task, predictor)
@@ -138,8 +149,8 @@ def run_task(cfg: ControlConfig, predictor, data_seeds=(), progress: bool = True
                 tqdm.write(f"{task.name} {name}: {wins}/{len(done)} succeeded, {ms:.1f} ms per step to choose")
         diagnostics = {}
         if diagnose and "learned" in controllers:  # the model along its own trajectories and the others'
-            model = controllers["learned"].model
-            model = getattr(model, "model", model)  # the model itself, not its correction by the loop's readings
+            # the model itself (not its correction by the loop's readings), with every head it has
+            model = learned_model(cfg, predictor, {"contact", "force_std"} | ({"distance"} if distances else set()))
             diagnostics = {name: rollout_error(model, task, runs[name], cfg.planner.horizon)
                            for name in controllers if name != "random"}
         return {"runs": runs, "diagnostics": diagnostics, "task": task, "scene": sim_cfg}

@@ -8,10 +8,13 @@ arm's limits, ``Scene.clip``).
 - :class:`LearnedModel`: a checkpoint's feedback rollouts (vtp.analysis.rollouts, Fig. 5E), all N candidates
   as one batch per step, in standardised units: predicted proprioception is fed back, velocity is its
   predicted change, vision is held (its code computed once) or, for a model with a flow output and
-  ``vision_feedback="warp"``, warped by the predicted flow. Force is the predicted mean over the next 0.1 s;
-  contact, where the checkpoint has a contact head, its probabilities; the force's standard deviation, where
-  it has a variance head, what the head expects the force prediction to be off by at that step (the tasks
-  then score the expected cost under it: vtp.control.tasks).
+  ``vision_feedback="warp"``, warped by the predicted flow. Force is the predicted mean over the next 0.1 s.
+  Of the optional fields, it computes those named in ``reads`` (the task's :attr:`reads`; each costs a head's
+  pass per candidate and step): ``contact``, a contact head's probabilities; ``force_std``, what a variance
+  head expects the force prediction to be off by at that step (the tasks then score the expected cost under
+  it: vtp.control.tasks); ``distance``, each link's distance to the nearest box, a distance head on the
+  encoded latent of each step's predicted state. A field whose head the checkpoint lacks stays None, except
+  ``distance``, which the tasks read only when asked to.
 - :class:`OffsetCorrected`: a model with offset-free correction (a constant output disturbance, as offset-free
   MPC estimates it: Muske & Badgwell 2002, Pannocchia & Rawlings 2003): each step, the per-link force the
   wrapped model predicted for the step just executed is compared with the force measured, and that residual
@@ -49,6 +52,7 @@ class Outcome:
     force: Tensor  # [N, H, 20] N, >= 0
     contact: Tensor | None = None  # [N, H, 20] each link's probability of contact; None: the model has no head
     force_std: Tensor | None = None  # [N, H, 20] N, the force's predicted standard deviation; None: no variance head
+    distance: Tensor | None = None  # [N, H, 20] m, each link's predicted distance to the nearest box; None: not asked
 
     def mean_force(self) -> Tensor:
         """[N, H, 20]: the force, averaged over an ensemble's members."""
@@ -67,7 +71,7 @@ class Outcome:
 class LearnedModel:
     name = "learned"
 
-    def __init__(self, predictor, vision_feedback: str = "hold"):
+    def __init__(self, predictor, vision_feedback: str = "hold", reads=("contact", "force_std")):
         self.predictor = predictor
         self.cvae = predictor.graph.cvae.eval()
         self.norm = predictor.graph.normalization()
@@ -82,6 +86,14 @@ class LearnedModel:
             raise ControlError(f"vision_feedback must be 'hold' or 'warp', got {vision_feedback!r}")
         if vision_feedback == "warp" and "flow" not in self.outputs:
             raise ControlError("vision_feedback 'warp' needs a model that predicts flow")
+        if unknown := set(reads) - {"contact", "force_std", "distance"}:
+            raise ControlError(f"no outcome field {sorted(unknown)}; the optional ones: contact, force_std, distance")
+        if "distance" in reads and self.cvae.distance_head is None:
+            raise ControlError("the task scores each link's predicted distance to the boxes: this model has no distance "
+                               "head (vtp fit ... --model.init_args.distance_weight 30)")
+        self.contact_head = self.cvae.contact_head if "contact" in reads else None
+        self.variance = self.cvae.variance_head is not None and "force_std" in reads
+        self.distance = "distance" in reads
         self.needs_rgb = "vision" in self.inputs
         self.warp = self.needs_rgb and vision_feedback == "warp"
 
@@ -112,27 +124,36 @@ class LearnedModel:
         fixed = {}
         if self.needs_rgb and not self.warp:  # a held frame: one code for every candidate and step
             fixed["vision"] = self.cvae.encoders["vision"](state["vision"])
-        proprio, force, contact, logvar = [], [], [], []
-        head = self.cvae.contact_head
+        proprio, force, contact, logvar, distance = [], [], [], [], []
+        head = self.contact_head
         for k in range(horizon):
             mu = self._mu(state, fixed, len(next(iter(state.values()))))
             if k == 0:  # every candidate starts from the same state: encode it once
                 mu = mu.expand(n, -1)
                 state = {m: v.expand(n, *v.shape[1:]) for m, v in state.items()}
+            elif self.distance:  # the state the last step led to
+                distance.append(self._distance(mu))
             c = self.cvae.condition(mu, action[:, k])
             pred = self.cvae.decode(c, state)
             proprio.append(pred["proprio"])
             force.append(pred["force"])
             if head is not None:
                 contact.append(torch.sigmoid(head(c)))
-            if self.cvae.variance_head is not None:
+            if self.variance:
                 logvar.append(self.cvae.force_logvar(c))
-            if k + 1 < horizon:
+            if k + 1 < horizon or self.distance:
                 state = self._feedback(state, pred)
+        if self.distance:
+            distance.append(self._distance(self._mu(state, fixed, n)))
         std = self.norm.std_from_logvar("force", torch.stack(logvar, 1)) if logvar else None
         return Outcome(self.norm.denormalize("proprio", torch.stack(proprio, 1)),
                        self.norm.denormalize("force", torch.stack(force, 1)).clamp_min(0.0),
-                       torch.stack(contact, 1) if contact else None, std)
+                       torch.stack(contact, 1) if contact else None, std,
+                       torch.stack(distance, 1) if self.distance else None)
+
+    def _distance(self, mu: Tensor) -> Tensor:
+        """[N, 20] m: the distance head on encoded latents."""
+        return self.norm.denormalize("distance", self.cvae.distance_head(mu)).clamp_min(0.0)
 
     def _feedback(self, state: dict[str, Tensor], pred: dict[str, Tensor]) -> dict[str, Tensor]:
         """The next step's inputs, as vtp.analysis.rollouts.rollout_predictions feeds them back."""
@@ -201,7 +222,8 @@ class Ensemble:
             parts = [getattr(o, field) for o in outs]
             return torch.stack(parts) if all(p is not None for p in parts) else None
 
-        return Outcome(stacked("proprio"), stacked("force"), stacked("contact"), stacked("force_std"))
+        return Outcome(stacked("proprio"), stacked("force"), stacked("contact"), stacked("force_std"),
+                       stacked("distance"))
 
 
 def warp_frames(norm, vision: Tensor, flow: Tensor) -> Tensor:

@@ -116,11 +116,30 @@ def diagnostics_markdown(diagnostics: dict) -> list[str]:
         if "error_z2_k1" in d:
             lines.append(f"\nThe variance head along the {name} trajectories, one step ahead: the squared force error in "
                          f"predicted variances is {d['error_z2_k1']:.2f} on the mean (1: calibrated; above: over-confident).")
+    lines += distance_markdown(diagnostics)
     for name, d in diagnostics.items():
         if "contact_k1" in d:
             c = d["contact_k1"]
             lines.append(f"\nContact one step ahead (> 0.05 N) along the {name} trajectories: precision "
                          f"{c['precision']:.2f}, recall {c['recall']:.2f}; {c['onsets_predicted']} of {c['onsets']} onsets predicted.")
+    return lines
+
+
+def distance_markdown(diagnostics: dict) -> list[str]:
+    """The distance head one step ahead along each controller's trajectories, where the report has it."""
+    shown = {name: d["distance_k1"] for name, d in diagnostics.items() if "distance_k1" in d}
+    if not shown:
+        return []
+    lines = ["", "The distance head one step ahead: the finger's least distance to the boxes, binned by the measured "
+             "(cm), with the correlation and RMSE over all steps:", "",
+             "| trajectories of | measured distance | samples | measured mean | predicted mean |",
+             "| --- | --- | --- | --- | --- |"]
+    for name, d in shown.items():
+        for row in d["bins"]:
+            cm = [None if v is None else 100 * v for v in (row["true_mean"], row["pred_mean"])]
+            lines.append(f"| {name} | {row['bin']} | {row['n']} | {_fmt(cm[0], 2)} | {_fmt(cm[1], 2)} |")
+        lines.append(f"| {name} | all (correlation {_fmt(d['corr'], 2)}, RMSE {_fmt(100 * d['rmse_m'], 2)} cm) | "
+                     f"{d['n']} | | |")
     return lines
 
 

@@ -28,6 +28,8 @@ class Reading:
     object_force: np.ndarray  # [20] float32, N: the boxes' part of it
     command: np.ndarray  # [3] float64: the commanded (q1, q2, q3)
     rgb: np.ndarray | None = None  # [64, 64, 3] uint8 when the scene renders
+    object_distance: np.ndarray | None = None  # [20] float32, m: each link's distance to the nearest box, clipped
+    # as in the data (Simulation.object_distance), where the scene measures it (Scene(distances=True))
 
 
 @dataclass
@@ -40,8 +42,12 @@ class Snapshot:
 
 
 class Scene:
-    def __init__(self, cfg: SimConfig, render: bool = False):
-        self.cfg, self.render = cfg, render
+    """``render``: each reading holds the camera image; ``distances``: each link's distance to the boxes (for the
+    diagnostics: a distance head's predictions against the truth). A step with ``render=False`` (the
+    privileged planner's rollouts) takes neither."""
+
+    def __init__(self, cfg: SimConfig, render: bool = False, distances: bool = False):
+        self.cfg, self.render, self.distances = cfg, render, distances
         self.sim = Simulation(cfg)
         arm = cfg.arm
         self.low = np.array([arm.q1_range[0], arm.q2_range[0], arm.q3_range[0]])
@@ -97,7 +103,8 @@ class Scene:
         velocity = np.zeros_like(proprio) if first else proprio - self._proprio
         self._proprio = proprio
         rgb = self.sim.camera.render(self.client)[0] if (self.render if render is None else render) else None
-        return Reading(proprio, velocity, forces[0], forces[1], self.command.copy(), rgb)
+        distance = self.sim.object_distance() if self.distances and render is not False else None
+        return Reading(proprio, velocity, forces[0], forces[1], self.command.copy(), rgb, distance)
 
     # --- the privileged planner's model: the simulator itself, rewound after each candidate ---------------
 

@@ -8,8 +8,10 @@ each executed step from the true sensors.
   other links' force above ``other_limit``, and (``contact_weight``) the link predicted out of contact.
 - ``avoid``: the arm from a start pose to a goal pose (both low, clear of the boxes) with no link's force
   above ``force_limit`` on the way.
-  The cost: the distance to the goal in steps, the predicted force above ``margin`` x the limit, and
-  (``contact_weight``) the links predicted in contact.
+  The cost: the distance to the goal in steps, the predicted force above ``margin`` x the limit,
+  (``contact_weight``) the links predicted in contact, and (``proximity_weight``) the links predicted within
+  ``proximity_margin`` of a box: a model with a distance head tells from its held frame where the boxes are,
+  before any force does.
 
 Every controller is given the same goal: the chosen box's pose now (touch) or the goal pose (avoid).
 
@@ -75,11 +77,21 @@ def effort(actions: Tensor, max_step: np.ndarray) -> Tensor:
     return ((actions.double() / torch.as_tensor(max_step)) ** 2).sum((-1, -2))
 
 
-class ScoredSpread:
-    """A task's view of a predicted force's spread: ``uncertainty`` times the outcome's standard deviation, or
-    None (the mean's cost) where the model has no variance head or ``uncertainty`` is 0."""
+class OutcomeScoring:
+    """What a task's cost reads of a predicted Outcome: :attr:`reads`, its optional fields that the cost scores
+    (a learned model computes those alone), and :meth:`spread`, ``uncertainty`` times the force's standard
+    deviation, or None (the mean's cost) where the model has no variance head or ``uncertainty`` is 0."""
 
     uncertainty: float = 1.0
+
+    @property
+    def reads(self) -> frozenset[str]:
+        fields = {"contact"} if self.cfg.contact_weight > 0 else set()
+        if self.uncertainty > 0:
+            fields.add("force_std")
+        if getattr(self.cfg, "proximity_weight", 0) > 0:
+            fields.add("distance")
+        return frozenset(fields)
 
     def spread(self, outcome: Outcome) -> Tensor | None:
         if outcome.force_std is None or self.uncertainty == 0:
@@ -87,7 +99,7 @@ class ScoredSpread:
         return self.uncertainty * outcome.force_std.double()
 
 
-class TouchTask(ScoredSpread):
+class TouchTask(OutcomeScoring):
     name = "touch"
 
     def __init__(self, cfg: TouchConfig, scene: Scene, uncertainty: float = 1.0):
@@ -160,7 +172,7 @@ class TouchTask(ScoredSpread):
         return self.cfg.target_force - self.cfg.tolerance, self.cfg.target_force + self.cfg.tolerance
 
 
-class AvoidTask(ScoredSpread):
+class AvoidTask(OutcomeScoring):
     name = "avoid"
 
     def __init__(self, cfg: AvoidConfig, scene: Scene, uncertainty: float = 1.0):
@@ -218,6 +230,9 @@ class AvoidTask(ScoredSpread):
         step = c.goal_weight * to_go + c.force_weight * over.sum(-1) / 0.01
         if outcome.contact is not None and c.contact_weight > 0:
             step = step + c.contact_weight * outcome.contact.double().sum(-1)
+        if outcome.distance is not None and c.proximity_weight > 0:
+            near = (1.0 - outcome.distance.double() / c.proximity_margin).clamp_min(0.0)
+            step = step + c.proximity_weight * (near ** 2).sum(-1)
         return step.sum(-1) + c.action_weight * effort(actions, self.scene.max_step)
 
     def value_of(self, force):

@@ -243,17 +243,26 @@ class ShardDataModule(pl.LightningDataModule):
         train_shards: fit on the first N training shards only (whole episodes, in stored order: a learning
             curve in data); None: all. Validation and test, and the standardisation statistics, stay the full
             dataset's.
+        held_frames: training only, with ``in_memory``: each training sample's camera image is, with probability
+            ``held_frame_p``, its episode's frame of 1 to this many steps earlier, as a planner's rollout holds
+            the frame it starts from (vtp.data.memory); 0: off.
+        held_frame_p: the probability of a held frame.
     """
 
     def __init__(self, root: str = "data/small", batch_size: int = 64, num_workers: int = 2,
                  shuffle_buffer: int = 1000, keys: list[str] | None = None, seed: int = 0, in_memory: bool = False,
-                 train_shards: int | None = None):
+                 train_shards: int | None = None, held_frames: int = 0, held_frame_p: float = 0.5):
         super().__init__()
         optional = (("train_shards", train_shards, 1),) if train_shards is not None else ()
         for name, value, least in (("batch_size", batch_size, 1), ("num_workers", num_workers, 0),
-                                   ("shuffle_buffer", shuffle_buffer, 1), *optional):
+                                   ("shuffle_buffer", shuffle_buffer, 1), ("held_frames", held_frames, 0), *optional):
             if isinstance(value, bool) or not isinstance(value, int) or value < least:
                 raise ValueError(f"ShardDataModule: {name} must be an integer >= {least}, got {value!r}")
+        if not 0 <= held_frame_p <= 1:
+            raise ValueError(f"ShardDataModule: held_frame_p is a probability, in [0, 1]; got {held_frame_p!r}")
+        if held_frames and not in_memory:
+            raise ValueError("ShardDataModule: held_frames reads each episode's earlier frames from the split in memory: "
+                             "set in_memory true (--data.init_args.in_memory true)")
         self.save_hyperparameters()  # stored in checkpoints: the analysis tools find the data again
         self.root = Path(root)
         self.batch_size, self.num_workers = batch_size, num_workers
@@ -264,6 +273,7 @@ class ShardDataModule(pl.LightningDataModule):
         if train_shards is not None and train_shards > available:
             raise ValueError(f"ShardDataModule: train_shards {train_shards}, but {self.root} has {available} training shards")
         self.train_shards = train_shards
+        self.held_frames, self.held_frame_p = held_frames, held_frame_p
         try:
             self.normalization = Normalization.from_stats(self.manifest["stats"])
         except (KeyError, TypeError, ValueError, RuntimeError) as err:
@@ -321,7 +331,8 @@ class ShardDataModule(pl.LightningDataModule):
         epoch_fn = (lambda: self.trainer.fit_loop.epoch_progress.current.processed) if (train and self.trainer) else (lambda: 0)
         on_gpu = self.trainer is not None and self.trainer.strategy.root_device.type == "cuda"
         if self.in_memory:
-            batches = MemoryBatches(self.held(split), self.batch_size, train=train, seed=self.seed)
+            batches = MemoryBatches(self.held(split), self.batch_size, train=train, seed=self.seed,
+                                    held_frames=self.held_frames, held_frame_p=self.held_frame_p)
             return EpochLoader(batches, batch_size=None, num_workers=0, pin_memory=on_gpu, epoch_fn=epoch_fn)
         dataset = self.dataset(split)
         return EpochLoader(dataset, batch_size=self.batch_size, num_workers=self.num_workers, drop_last=train,

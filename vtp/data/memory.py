@@ -4,6 +4,15 @@ For models whose training step is cheap (proprioception MLPs; small CNNs on 64x6
 stream's per-sample decode, collate and inter-process hand-over cost more than the step itself. Read
 once (through the same checked reader: counts, values), a split of data/default takes ~15 MB without
 images and ~0.5 GB with them; each batch is then one indexing per key, in the main process.
+
+Held frames (``held_frames``, training only): a model that plans holds the camera frame of the step it
+plans from while it feeds its predicted proprioception back (vtp.control.models.LearnedModel), so from the
+second step of a rollout on its image shows the finger where it was, not where it is. Trained on frames
+that always match the proprioception, the model may read the finger's pose off the image, and its rollouts
+then do not see the finger move. With ``held_frames`` K, each training sample's camera image is, with
+probability ``held_frame_p``, its episode's frame of 1 to K steps earlier (uniform; fewer where the episode
+has not run that long), and everything else its own: the pose then comes from proprioception and the
+boxes from the image, as in a rollout.
 """
 
 from __future__ import annotations
@@ -37,8 +46,11 @@ class MemoryBatches(IterableDataset):
     The epoch is set from outside before each pass (``EpochLoader``), as for the shard stream.
     """
 
-    def __init__(self, tensors: dict[str, Tensor], batch_size: int, train: bool, seed: int = 0):
+    def __init__(self, tensors: dict[str, Tensor], batch_size: int, train: bool, seed: int = 0,
+                 held_frames: int = 0, held_frame_p: float = 0.5):
         self.tensors, self.batch_size, self.train, self.seed = tensors, batch_size, train, seed
+        self.held_frames = held_frames if train and "vision" in tensors else 0
+        self.held_frame_p = held_frame_p
         self.epoch = 0
         self.n = len(next(iter(tensors.values())))
 
@@ -59,6 +71,25 @@ class MemoryBatches(IterableDataset):
     def __iter__(self) -> Iterator[dict[str, Tensor]]:
         index = self._indices()
         stop = len(index) - len(index) % self.batch_size if self.train else len(index)  # train drops the last partial
+        generator = torch.Generator().manual_seed((self.seed * 100_003 + self.epoch) * 2 + 1)  # not the permutation's
         for start in range(0, stop, self.batch_size):
             rows = index[start : start + self.batch_size]
-            yield {k: t[rows] for k, t in self.tensors.items()}
+            batch = {k: t[rows] for k, t in self.tensors.items()}
+            if self.held_frames:
+                batch["vision"] = self.tensors["vision"][self._earlier(rows, generator)]
+            yield batch
+
+    def _earlier(self, rows: Tensor, generator: torch.Generator) -> Tensor:
+        """The rows whose frame each sample of ``rows`` shows: its own, or (with probability held_frame_p) its
+        episode's from 1 to held_frames steps earlier. The split is in stored order (episode, then step), so
+        that frame lies ``lag`` rows before, where the episode has run ``lag`` steps."""
+        step = self.tensors["step"][rows]
+        lag = torch.randint(1, self.held_frames + 1, rows.shape, generator=generator)
+        lag = torch.minimum(lag, step)  # an episode's first steps have fewer frames behind them
+        held = torch.rand(rows.shape, generator=generator) < self.held_frame_p
+        earlier = rows - torch.where(held, lag, torch.zeros_like(lag))
+        same = (self.tensors["episode"][earlier] == self.tensors["episode"][rows]) & (
+            self.tensors["step"][earlier] == step - (rows - earlier))
+        if not bool(same.all()):
+            raise ValueError("held frames need the split in stored order, each episode's steps one after another")
+        return earlier

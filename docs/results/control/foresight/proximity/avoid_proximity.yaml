@@ -1,0 +1,28 @@
+# avoid (configs/control/avoid.yaml) with the distance head's proximity in the cost: proximity_weight 3
+# per link and step of (1 - d / 0.03 m)^2 for a predicted distance d below 3 cm (docs/results/control/foresight).
+task: avoid
+episodes: 50
+seed: 1                       # the data scene's episodes of seed 1: data/default used seed 0
+max_steps: 40                 # 4 s at 10 Hz
+scene: configs/data/default.yaml
+controllers: [learned, random, reactive, privileged]
+privileged_episodes: 10       # the simulator as the model is slow: the first 10 episodes
+avoid:
+  force_limit: 0.5
+  goal_height: [0.03, 0.08]
+  tolerance: [0.03, 0.01, 0.01]
+  clearance: 0.03
+  contact_weight: 0.0         # > 0: cost per link predicted in contact and step (a model with a contact head);
+                              # 1.0 gave 44-48% against 46-50% without, over 50 episodes
+  proximity_weight: 3.0
+  proximity_margin: 0.03
+planner:                      # PlaNet: 1000 candidates, 100 elites, 10 iterations, horizon 12
+  candidates: 128
+  elites: 16
+  iterations: 3
+  horizon: 8
+privileged:
+  candidates: 12
+  elites: 3
+  iterations: 2
+  horizon: 5

@@ -89,8 +89,6 @@ class OutcomeScoring:
         fields = {"contact"} if self.cfg.contact_weight > 0 else set()
         if self.uncertainty > 0:
             fields.add("force_std")
-        if getattr(self.cfg, "proximity_weight", 0) > 0:
-            fields.add("distance")
         return frozenset(fields)
 
     def spread(self, outcome: Outcome) -> Tensor | None:
@@ -220,6 +218,10 @@ class AvoidTask(OutcomeScoring):
 
     def update(self) -> None:
         pass
+
+    @property
+    def reads(self) -> frozenset[str]:
+        return super().reads | ({"distance"} if self.cfg.proximity_weight > 0 else set())
 
     def cost(self, outcome: Outcome, actions: Tensor) -> Tensor:
         c = self.cfg

@@ -1,0 +1,44 @@
+"""The distance head on data/control's test split: with the sample's own frame (lag 0) and with its episode's
+frame from 1 step before (lag 1, as a rollout's first fed-back step sees it); bins of the finger's least
+distance, and the onsets (touching now, 2 mm or more clear a step before).
+
+    python docs/results/control/foresight/distance_on_test.py CKPT [CKPT ...]
+"""
+import sys
+
+import numpy as np
+import torch
+
+from vtp.analysis.loading import load_model
+from vtp.control.diagnostics import by_distance
+from vtp.data import ShardDataModule
+
+torch.set_num_threads(1)
+dm = ShardDataModule("data/control", batch_size=500, in_memory=True, keys=["vision", "proprio", "velocity", "action", "object_distance"])
+dm.setup()
+t = dm.held("test")
+ep, st = t["episode"], t["step"]
+ok = torch.zeros(len(ep), dtype=torch.bool)
+ok[1:] = (ep[1:] == ep[:-1]) & (st[1:] == st[:-1] + 1)
+rows = torch.nonzero(ok).squeeze(1)
+for path in sys.argv[1:]:
+    module = load_model(path).eval()
+    norm = module.normalization()
+    for lag in (0, 1):
+        pred, true, before = [], [], []
+        with torch.no_grad():
+            for i in range(0, len(rows), 500):
+                r = rows[i:i + 500]
+                b = {k: t[k][r] for k in ("vision", "proprio", "velocity", "action", "object_distance")}
+                b["vision"] = t["vision"][r - lag]
+                b = dm.on_after_batch_transfer(b, 0)
+                mu, _ = module.model.encode(b)
+                d = norm.denormalize("distance", module.model.distance_head(mu)).clamp_min(0)
+                pred.append(d.min(-1).values.numpy())
+                true.append(t["object_distance"][r].float().min(-1).values.numpy())
+                before.append(t["object_distance"][r - 1].float().min(-1).values.numpy())
+        p, y, yb = map(np.concatenate, (pred, true, before))
+        res = by_distance(p, y)
+        onset = (y < 0.002) & (yb >= 0.002)
+        print(f"{path} lag {lag}: corr {res['corr']:.2f}, rmse {res['rmse_m']*100:.2f} cm; touching {res['bins'][0]['n']} at "
+              f"{res['bins'][0]['pred_mean']*100:.2f} cm; 1-3 cm at {res['bins'][2]['pred_mean']*100:.2f}; onsets {onset.sum()} at {p[onset].mean()*100:.2f} cm")

@@ -9,9 +9,9 @@ each executed step from the true sensors.
 - ``avoid``: the arm from a start pose to a goal pose (both low, clear of the boxes) with no link's force
   above ``force_limit`` on the way.
   The cost: the distance to the goal in steps, the predicted force above ``margin`` x the limit,
-  (``contact_weight``) the links predicted in contact, and (``proximity_weight``) the links predicted within
-  ``proximity_margin`` of a box: a model with a distance head tells from its held frame where the boxes are,
-  before any force does.
+  (``contact_weight``) the links predicted in contact, and (``proximity_weight``) the links that a distance
+  head predicts within ``proximity_margin`` of a box (docs/results/control/foresight: that head detects a
+  touch from the finger's bend, which a rollout's predicted finger does not show).
 
 Every controller is given the same goal: the chosen box's pose now (touch) or the goal pose (avoid).
 

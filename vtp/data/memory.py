@@ -11,8 +11,8 @@ second step of a rollout on its image shows the finger where it was, not where i
 that always match the proprioception, the model may read the finger's pose off the image, and its rollouts
 then do not see the finger move. With ``held_frames`` K, each training sample's camera image is, with
 probability ``held_frame_p``, its episode's frame of 1 to K steps earlier (uniform; fewer where the episode
-has not run that long), and everything else its own: the pose then comes from proprioception and the
-boxes from the image, as in a rollout.
+has not run that long), and everything else its own: the pose then has to come from proprioception and
+the boxes from the image, as in a rollout (measured: docs/results/control/foresight).
 """
 
 from __future__ import annotations

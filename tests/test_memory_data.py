@@ -86,6 +86,16 @@ def test_held_frames_show_an_earlier_frame_of_the_same_episode(tiny_data):
     assert torch.equal(torch.cat([b["vision"] for b in held.val_dataloader()]), val)
 
 
+def test_held_frames_need_each_episode_in_step_order(tiny_data):
+    from vtp.data.memory import MemoryBatches
+
+    table = ShardDataModule(root=str(tiny_data), batch_size=4, keys=KEYS, in_memory=True).held("train")
+    MemoryBatches(table, 4, train=True, held_frames=2)  # stored order
+    swapped = {k: torch.cat([t[1:2], t[:1], t[2:]]) for k, t in table.items()}
+    with pytest.raises(ValueError, match="stored order"):
+        MemoryBatches(swapped, 4, train=True, held_frames=2)
+
+
 def test_held_frames_need_the_split_in_memory(tiny_data):
     with pytest.raises(ValueError, match="in_memory"):
         ShardDataModule(root=str(tiny_data), keys=KEYS, held_frames=2)

@@ -93,8 +93,7 @@ def rollout_error(model, task, runs, horizon: int) -> dict:
             if std is not None:
                 spread.append(float(std[0, 0]))
             if out.distance is not None and run.readings[t + 1].object_distance is not None:
-                distance = out.distance.mean(0) if out.distance.dim() == 4 else out.distance  # an ensemble's mean
-                near_pred.append(float(distance[0, 0].min()))
+                near_pred.append(float(out.mean_distance()[0, 0].min()))
                 near_true.append(float(run.readings[t + 1].object_distance.min()))
             for k in range(1, depth + 1):
                 pred[k].append(values[k - 1])

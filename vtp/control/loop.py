@@ -15,7 +15,7 @@ from tqdm.auto import tqdm
 from vtp.config import ConfigError
 from vtp.control.config import ControlConfig
 from vtp.control.controllers import PlannerController, RandomController, reactive_controller
-from vtp.control.models import Ensemble, LearnedModel, OffsetCorrected, SimulatorModel
+from vtp.control.models import OPTIONAL_FIELDS, Ensemble, LearnedModel, OffsetCorrected, SimulatorModel
 from vtp.control.planner import CEMPlanner
 from vtp.control.scene import Reading, Scene
 from vtp.control.tasks import make_task
@@ -150,7 +150,7 @@ def run_task(cfg: ControlConfig, predictor, data_seeds=(), progress: bool = True
         diagnostics = {}
         if diagnose and "learned" in controllers:  # the model along its own trajectories and the others'
             # the model itself (not its correction by the loop's readings), with every head it has
-            model = learned_model(cfg, predictor, {"contact", "force_std"} | ({"distance"} if distances else set()))
+            model = learned_model(cfg, predictor, OPTIONAL_FIELDS if distances else OPTIONAL_FIELDS - {"distance"})
             diagnostics = {name: rollout_error(model, task, runs[name], cfg.planner.horizon)
                            for name in controllers if name != "random"}
         return {"runs": runs, "diagnostics": diagnostics, "task": task, "scene": sim_cfg}

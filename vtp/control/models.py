@@ -56,7 +56,11 @@ class Outcome:
 
     def mean_force(self) -> Tensor:
         """[N, H, 20]: the force, averaged over an ensemble's members."""
-        return self.force.mean(0) if self.force.dim() == 4 else self.force
+        return _members_mean(self.force)
+
+    def mean_distance(self) -> Tensor | None:
+        """[N, H, 20]: the predicted distance, averaged over an ensemble's members; None where not asked."""
+        return None if self.distance is None else _members_mean(self.distance)
 
     def total_std(self) -> Tensor | None:
         """[N, H, 20]: the force's standard deviation, over an ensemble's members by the law of total variance
@@ -66,6 +70,14 @@ class Outcome:
         if self.force.dim() < 4:
             return self.force_std
         return (self.force_std.square().mean(0) + self.force.var(0, unbiased=False)).sqrt()
+
+
+def _members_mean(field: Tensor) -> Tensor:
+    """An outcome field [N, H, 20], or an ensemble's [M, N, H, 20] averaged over its members."""
+    return field.mean(0) if field.dim() == 4 else field
+
+
+OPTIONAL_FIELDS = frozenset({"contact", "force_std", "distance"})  # the Outcome fields a model computes when asked
 
 
 class LearnedModel:
@@ -86,8 +98,8 @@ class LearnedModel:
             raise ControlError(f"vision_feedback must be 'hold' or 'warp', got {vision_feedback!r}")
         if vision_feedback == "warp" and "flow" not in self.outputs:
             raise ControlError("vision_feedback 'warp' needs a model that predicts flow")
-        if unknown := set(reads) - {"contact", "force_std", "distance"}:
-            raise ControlError(f"no outcome field {sorted(unknown)}; the optional ones: contact, force_std, distance")
+        if unknown := set(reads) - OPTIONAL_FIELDS:
+            raise ControlError(f"no outcome field {sorted(unknown)}; the optional ones: {', '.join(sorted(OPTIONAL_FIELDS))}")
         if "distance" in reads and self.cvae.distance_head is None:
             raise ControlError("the task scores each link's predicted distance to the boxes: this model has no distance "
                                "head (vtp fit ... --model.init_args.distance_weight 30)")

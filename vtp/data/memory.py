@@ -53,6 +53,17 @@ class MemoryBatches(IterableDataset):
         self.held_frame_p = held_frame_p
         self.epoch = 0
         self.n = len(next(iter(tensors.values())))
+        if self.held_frames:
+            self._require_stored_order()
+
+    def _require_stored_order(self) -> None:
+        """Held frames read an episode's earlier frames some rows before: every sample past its episode's first
+        step must follow its previous step."""
+        episode, step = self.tensors["episode"], self.tensors["step"]
+        later = step[1:] > 0
+        follows = (episode[1:] == episode[:-1]) & (step[1:] == step[:-1] + 1)
+        if bool(step[0] > 0) or not bool(follows[later].all()):
+            raise ValueError("held frames need the split in stored order, each episode's steps one after another")
 
     def _indices(self) -> Tensor:
         rank, world = rank_and_world()
@@ -81,15 +92,9 @@ class MemoryBatches(IterableDataset):
 
     def _earlier(self, rows: Tensor, generator: torch.Generator) -> Tensor:
         """The rows whose frame each sample of ``rows`` shows: its own, or (with probability held_frame_p) its
-        episode's from 1 to held_frames steps earlier. The split is in stored order (episode, then step), so
-        that frame lies ``lag`` rows before, where the episode has run ``lag`` steps."""
-        step = self.tensors["step"][rows]
+        episode's from 1 to held_frames steps earlier. The split is in stored order (episode, then step; checked
+        once, on construction), so that frame lies ``lag`` rows before, where the episode has run ``lag`` steps."""
         lag = torch.randint(1, self.held_frames + 1, rows.shape, generator=generator)
-        lag = torch.minimum(lag, step)  # an episode's first steps have fewer frames behind them
+        lag = torch.minimum(lag, self.tensors["step"][rows])  # an episode's first steps have fewer frames behind them
         held = torch.rand(rows.shape, generator=generator) < self.held_frame_p
-        earlier = rows - torch.where(held, lag, torch.zeros_like(lag))
-        same = (self.tensors["episode"][earlier] == self.tensors["episode"][rows]) & (
-            self.tensors["step"][earlier] == step - (rows - earlier))
-        if not bool(same.all()):
-            raise ValueError("held frames need the split in stored order, each episode's steps one after another")
-        return earlier
+        return rows - torch.where(held, lag, torch.zeros_like(lag))

@@ -388,3 +388,25 @@ def test_a_distance_head_reaches_the_avoid_cost(tiny_data, tmp_path, predictor):
         near = results["diagnostics"][name]["distance_k1"]
         assert near["n"] == results["episodes"][name][0]["steps"] and sum(b["n"] for b in near["bins"]) == near["n"]
     assert "The distance head one step ahead" in (out_dir / "avoid" / "report.md").read_text()
+
+
+def test_a_next_distance_head_foresees_each_steps_distance(tiny_data, tmp_path):
+    """A checkpoint with a next-distance head: the rollout's distance after each step is that head's on the step's
+    conditioned latent (from the state before and the action), not a state head's; val and test log its RMSE over
+    the samples that have a next step."""
+    with head_rollout(tiny_data, tmp_path, "--model.init_args.next_distance_weight", "30.0", "--data.init_args.in_memory",
+                      "true", "--test_after_fit", "true") as (cfg, scene, actions, out, _):
+        predictor = Predictor.from_checkpoint(tmp_path / "checkpoints" / "last.ckpt")
+        cvae = predictor.graph.cvae
+        assert cvae.distance_head is None and cvae.next_distance_head is not None
+        model = LearnedModel(predictor, reads={"distance"})
+        reading = scene.step(np.zeros(3))
+        seen = model.rollout(reading, actions)
+        with torch.no_grad():
+            c = cvae.condition(cvae.encode(model._state(reading))[0].expand(4, -1),
+                               model.norm.normalize("action", actions[:, 0].float()))
+            first = model.norm.denormalize("distance", cvae.next_distance_head(c)).clamp_min(0.0)
+        torch.testing.assert_close(seen.distance[:, 0], first)
+        assert seen.distance.shape == (4, 3, 20) and not torch.equal(seen.distance[:, 0], seen.distance[:, 2])
+    metrics = json.loads(next(tmp_path.rglob("test_metrics.json")).read_text())
+    assert 0 < metrics["test/rmse_next_object_distance"] < 0.2 and np.isfinite(metrics["test/next_distance_mse"])

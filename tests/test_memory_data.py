@@ -101,3 +101,32 @@ def test_held_frames_need_the_split_in_memory(tiny_data):
         ShardDataModule(root=str(tiny_data), keys=KEYS, held_frames=2)
     with pytest.raises(ValueError, match="held_frame_p"):
         ShardDataModule(root=str(tiny_data), keys=KEYS, in_memory=True, held_frames=2, held_frame_p=1.5)
+
+
+def test_next_step_keys_come_from_each_episodes_next_step(tiny_data):
+    """next_object_distance: a row's object_distance of its episode's next step, NaN at an episode's last step,
+    whatever the rows' order; only from the split in memory, and never among the keys of a model-less read."""
+    from vtp.data.datamodule import keys_for
+    from vtp.data.memory import next_step_values
+
+    keys = [*KEYS, "next_object_distance"]
+    table = ShardDataModule(root=str(tiny_data), batch_size=4, keys=keys, in_memory=True).held("train")
+    assert "object_distance" not in table  # read to derive the key asked for, and not kept
+    stored = ShardDataModule(root=str(tiny_data), batch_size=4, keys=["object_distance"], in_memory=True).held("train")
+    row = {(int(e), int(s)): i for i, (e, s) in enumerate(zip(table["episode"], table["step"]))}
+    last = 0
+    for (e, s), i in row.items():
+        if (e, s + 1) in row:
+            assert torch.equal(table["next_object_distance"][i], stored["object_distance"][row[(e, s + 1)]])
+        else:
+            assert torch.isnan(table["next_object_distance"][i]).all()
+            last += 1
+    assert last == len(set(table["episode"].tolist()))  # one last step per episode
+    shuffled = torch.randperm(len(table["step"]), generator=torch.Generator().manual_seed(0))
+    again = next_step_values(stored["object_distance"][shuffled], table["episode"][shuffled], table["step"][shuffled])
+    torch.testing.assert_close(again, table["next_object_distance"][shuffled], equal_nan=True)
+    batch = next(iter(ShardDataModule(root=str(tiny_data), batch_size=4, keys=keys, in_memory=True).train_dataloader()))
+    assert batch["next_object_distance"].shape == (4, 20)
+    with pytest.raises(ValueError, match="in_memory"):
+        ShardDataModule(root=str(tiny_data), keys=keys).setup()
+    assert "next_object_distance" not in keys_for(None, None, ["object_distance.npy"])

@@ -433,3 +433,22 @@ def test_variance_head_needs_the_force_output():
         PerceptionModule(["proprio"], ["proprio"], variance_weight=1.0, **TINY)
     with pytest.raises(ValueError, match="variance_weight"):
         PerceptionModule(["proprio"], ["proprio", "force"], variance_weight=-1.0, **TINY)
+
+
+def test_the_next_distance_head_learns_from_the_steps_that_have_a_next_one():
+    """Its loss is the MSE over the known targets: a NaN target (an episode's last step) adds nothing, and a
+    negative weight is refused."""
+    module = PerceptionModule(["proprio"], ["proprio", "force"], next_distance_weight=1.0, **TINY)
+    assert module.extra_batch_keys == ["next_object_distance"]
+    g = torch.Generator().manual_seed(0)
+    batch = {k: torch.randn(8, d, generator=g) for k, d in (("proprio", 23), ("next_proprio", 23), ("force", 20),
+                                                           ("next_force", 20), ("action", 3), ("next_object_distance", 20))}
+    _, terms, out = module.compute_loss(batch, "val")
+    known = batch["next_object_distance"].clone()
+    batch["next_object_distance"][:3] = float("nan")
+    _, masked, _ = module.compute_loss(batch, "val")
+    expected = (out.next_distance[3:] - known[3:]).square().mean()
+    torch.testing.assert_close(masked["next_distance_mse"], expected)
+    assert not torch.isclose(terms["next_distance_mse"], expected)
+    with pytest.raises(ValueError, match="next_distance_weight"):
+        PerceptionModule(["proprio"], ["proprio", "force"], next_distance_weight=-1.0, **TINY)

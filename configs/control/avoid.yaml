@@ -16,8 +16,9 @@ avoid:
   contact_weight: 0.0         # > 0: cost per link predicted in contact and step (a model with a contact head);
                               # 1.0 gave 44-48% against 46-50% without, over 50 episodes
   proximity_weight: 0.0       # > 0: cost per link and step of (1 - d / proximity_margin)^2 for a link predicted d m from
-  proximity_margin: 0.01      # a box (a model with a distance head); 3 with margin 0.03 gave 27/50 against 21/50
-                              # without, over 50 episodes (docs/results/control/foresight)
+  proximity_margin: 0.01      # a box after the step (a model with a next-distance or distance head); 3 with margin
+                              # 0.03 gave 27/50 against 21/50 without, over 50 episodes (docs/results/control/foresight);
+                              # with contact_weight 3, 10 over 0.04 gave 28/50 (docs/results/control/next_distance)
 planner:                      # PlaNet: 1000 candidates, 100 elites, 10 iterations, horizon 12
   candidates: 128
   elites: 16

@@ -85,7 +85,8 @@ def learned_model(cfg: ControlConfig, predictor, reads):
 
 
 def has_distance_head(predictor) -> bool:
-    return bool(_predictors(predictor)) and all(p.graph.cvae.distance_head is not None for p in _predictors(predictor))
+    cvaes = [p.graph.cvae for p in _predictors(predictor)]
+    return bool(cvaes) and all(c.distance_head is not None or c.next_distance_head is not None for c in cvaes)
 
 
 def build_controllers(cfg: ControlConfig, scene: Scene, task, predictor) -> dict:

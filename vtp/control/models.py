@@ -12,9 +12,12 @@ arm's limits, ``Scene.clip``).
   Of the optional fields, it computes those named in ``reads`` (the task's :attr:`reads`; each costs a head's
   pass per candidate and step): ``contact``, a contact head's probabilities; ``force_std``, what a variance
   head expects the force prediction to be off by at that step (the tasks then score the expected cost under
-  it: vtp.control.tasks); ``distance``, each link's distance to the nearest box, a distance head on the
-  encoded latent of each step's predicted state. A field whose head the checkpoint lacks stays None, except
-  ``distance``, which the tasks read only when asked to.
+  it: vtp.control.tasks); ``distance``, each link's distance to the nearest box after each step: a
+  next-distance head's on the step's conditioned latent where the checkpoint has one (foreseen from the state
+  before and the action), else a distance head's on the encoded latent of each step's predicted state (which
+  reads a contact off the finger's bend, and a predicted finger has not bent: docs/results/control/foresight).
+  A field whose head the checkpoint lacks stays None, except ``distance``, which the tasks read only when asked
+  to.
 - :class:`OffsetCorrected`: a model with offset-free correction (a constant output disturbance, as offset-free
   MPC estimates it: Muske & Badgwell 2002, Pannocchia & Rawlings 2003): each step, the per-link force the
   wrapped model predicted for the step just executed is compared with the force measured, and that residual
@@ -100,12 +103,13 @@ class LearnedModel:
             raise ControlError("vision_feedback 'warp' needs a model that predicts flow")
         if unknown := set(reads) - OPTIONAL_FIELDS:
             raise ControlError(f"no outcome field {sorted(unknown)}; the optional ones: {', '.join(sorted(OPTIONAL_FIELDS))}")
-        if "distance" in reads and self.cvae.distance_head is None:
+        if "distance" in reads and self.cvae.distance_head is None and self.cvae.next_distance_head is None:
             raise ControlError("the task scores each link's predicted distance to the boxes: this model has no distance "
-                               "head (vtp fit ... --model.init_args.distance_weight 30)")
+                               "head (vtp fit ... --model.init_args.next_distance_weight 30)")
         self.contact_head = self.cvae.contact_head if "contact" in reads else None
         self.variance = self.cvae.variance_head is not None and "force_std" in reads
-        self.distance = "distance" in reads
+        self.next_distance = self.cvae.next_distance_head if "distance" in reads else None
+        self.distance = "distance" in reads and self.next_distance is None  # the state's head, on encoded latents
         self.needs_rgb = "vision" in self.inputs
         self.warp = self.needs_rgb and vision_feedback == "warp"
 
@@ -146,6 +150,8 @@ class LearnedModel:
             elif self.distance:  # the state the last step led to
                 distance.append(self._distance(mu))
             c = self.cvae.condition(mu, action[:, k])
+            if self.next_distance is not None:
+                distance.append(self._metres(self.next_distance(c)))
             pred = self.cvae.decode(c, state)
             proprio.append(pred["proprio"])
             force.append(pred["force"])
@@ -161,11 +167,14 @@ class LearnedModel:
         return Outcome(self.norm.denormalize("proprio", torch.stack(proprio, 1)),
                        self.norm.denormalize("force", torch.stack(force, 1)).clamp_min(0.0),
                        torch.stack(contact, 1) if contact else None, std,
-                       torch.stack(distance, 1) if self.distance else None)
+                       torch.stack(distance, 1) if distance else None)
 
     def _distance(self, mu: Tensor) -> Tensor:
         """[N, 20] m: the distance head on encoded latents."""
-        return self.norm.denormalize("distance", self.cvae.distance_head(mu)).clamp_min(0.0)
+        return self._metres(self.cvae.distance_head(mu))
+
+    def _metres(self, distance: Tensor) -> Tensor:
+        return self.norm.denormalize("distance", distance).clamp_min(0.0)
 
     def _feedback(self, state: dict[str, Tensor], pred: dict[str, Tensor]) -> dict[str, Tensor]:
         """The next step's inputs, as vtp.analysis.rollouts.rollout_predictions feeds them back."""

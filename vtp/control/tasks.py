@@ -9,9 +9,10 @@ each executed step from the true sensors.
 - ``avoid``: the arm from a start pose to a goal pose (both low, clear of the boxes) with no link's force
   above ``force_limit`` on the way.
   The cost: the distance to the goal in steps, the predicted force above ``margin`` x the limit,
-  (``contact_weight``) the links predicted in contact, and (``proximity_weight``) the links that a distance
-  head predicts within ``proximity_margin`` of a box (docs/results/control/foresight: that head detects a
-  touch from the finger's bend, which a rollout's predicted finger does not show).
+  (``contact_weight``) the links predicted in contact, and (``proximity_weight``) the links predicted within
+  ``proximity_margin`` of a box after each step: by a next-distance head where the model has one, else by a
+  distance head on each predicted state (docs/results/control/foresight: that one detects a touch from the
+  finger's bend, which a rollout's predicted finger does not show; docs/results/control/next_distance).
 
 Every controller is given the same goal: the chosen box's pose now (touch) or the goal pose (avoid).
 

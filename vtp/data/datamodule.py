@@ -23,7 +23,7 @@ from torch.utils.data import DataLoader, IterableDataset, default_collate, get_w
 
 from vtp.data import velocity
 from vtp.data.integrity import ManifestError, read_manifest, value_problem
-from vtp.data.memory import MemoryBatches, rank_and_world, stack_samples
+from vtp.data.memory import MemoryBatches, next_step_values, rank_and_world, stack_samples
 from vtp.data.normalization import Normalization
 from vtp.data.schema import READABLE_SCHEMA_VERSIONS, SPLITS, parse_sample_key
 from vtp.data.shard_reader import NpyDecoder, ShardFormatError, read_samples
@@ -44,6 +44,9 @@ FIELDS = {
     "object_force": ("object_force.npy", "force", False),
     "next_object_force": ("next_object_force.npy", "force", False),
     "object_distance": ("object_distance.npy", "distance", False),
+    # derived in memory (in_memory splits only) from object_distance.npy of the episode's next step: each link's
+    # distance to the nearest box at t+1, NaN at an episode's last step (PerceptionModule's next_distance_weight)
+    "next_object_distance": ("object_distance.npy", "distance", False),
     # derived from proprio.npy of this and the previous step (vtp.data.velocity)
     "velocity": (velocity.SOURCE, "velocity", False),
 }
@@ -52,6 +55,8 @@ INPUT_KEYS = {"vision": ["vision"], "proprio": ["proprio"], "velocity": ["veloci
 OUTPUT_KEYS = {"proprio": ["next_proprio", "proprio"], "force": ["next_force", "force"], "flow": ["flow"]}
 # keys an output also takes where the dataset holds them (schema 2): the contact metrics by partner
 PARTNER_KEYS = {"force": ["object_force", "next_object_force"]}
+# keys derived from the same key of the episode's next step (vtp.data.memory.next_step_values): key -> source key
+NEXT_STEP_KEYS = {"next_object_distance": "object_distance"}
 
 
 class CorruptShardError(RuntimeError):
@@ -71,7 +76,7 @@ def keys_for(inputs: list[str] | None, outputs: list[str] | None, available=None
 
     if inputs is None or outputs is None:
         partner = {k for ks in PARTNER_KEYS.values() for k in ks}
-        return [k for k in FIELDS if k not in partner or held(k)]
+        return [k for k in FIELDS if (k not in partner or held(k)) and k not in NEXT_STEP_KEYS]
     keys = {"action"}
     for m in inputs:
         keys.update(INPUT_KEYS[m])
@@ -300,6 +305,9 @@ class ShardDataModule(pl.LightningDataModule):
         unknown = set(self.keys) - set(FIELDS)
         if unknown:
             raise ValueError(f"unknown batch keys {sorted(unknown)}; known: {list(FIELDS)}")
+        if (derived := sorted(set(self.keys) & set(NEXT_STEP_KEYS))) and not self.in_memory:
+            raise ValueError(f"ShardDataModule: {derived} come from each episode's next step, read from the split in "
+                             "memory: set in_memory true (--data.init_args.in_memory true)")
 
     def _used(self, split: str) -> int:
         """How many of ``split``'s shards are used: all, or the first train_shards of train."""
@@ -341,7 +349,14 @@ class ShardDataModule(pl.LightningDataModule):
     def held(self, split: str) -> dict[str, torch.Tensor]:
         """``split`` read once, through the checked reader, into stacked tensors of the stored dtypes."""
         if split not in self._held:
-            self._held[split] = stack_samples(self.dataset(split, ordered=True).every_sample())
+            if self.keys is None:
+                self.setup()
+            derived = {k: NEXT_STEP_KEYS[k] for k in self.keys if k in NEXT_STEP_KEYS}
+            stored = [k for k in self.keys if k not in derived] + [s for s in derived.values() if s not in self.keys]
+            held = stack_samples(self.dataset(split, keys=stored, ordered=True).every_sample())
+            for key, source in derived.items():
+                held[key] = next_step_values(held[source], held["episode"], held["step"])
+            self._held[split] = {k: held[k] for k in [*self.keys, "episode", "step"]}
         return self._held[split]
 
     def on_after_batch_transfer(self, batch: dict, dataloader_idx: int) -> dict:

@@ -39,6 +39,18 @@ def stack_samples(samples: Iterable[dict]) -> dict[str, Tensor]:
     return {k: torch.stack(v) if isinstance(v[0], Tensor) else torch.as_tensor(v) for k, v in columns.items()}
 
 
+def next_step_values(values: Tensor, episode: Tensor, step: Tensor) -> Tensor:
+    """Each row's ``values`` at its episode's next step, found among the split's rows in any order; NaN where
+    the split has no next step (an episode's last)."""
+    key = episode.long() * (int(step.max()) + 2) + step.long()
+    order = torch.argsort(key)
+    at = torch.searchsorted(key[order], key + 1).clamp(max=len(key) - 1)
+    found = key[order][at] == key + 1
+    out = torch.full(values.shape, float("nan"), dtype=values.dtype)
+    out[found] = values[order[at[found]]]
+    return out
+
+
 class MemoryBatches(IterableDataset):
     """Batches of a split in memory: a new permutation each epoch (train), else the stored order.
 

@@ -42,7 +42,8 @@ FLOW_SIGNS = np.array([-1.0, 1.0], dtype=np.float32)  # (dx, dy) in pixels: dx a
 # batch key -> channel signs (vectors) ; images flip their columns too. Keys in UNCHANGED stay as they are.
 SIGNED = {"proprio": PROPRIO_SIGNS, "next_proprio": PROPRIO_SIGNS, "velocity": PROPRIO_SIGNS, "action": ACTION_SIGNS}
 FLIPPED = {"vision": None, "next_vision": None, "flow": FLOW_SIGNS}  # image key -> channel signs (None: all +1)
-UNCHANGED = frozenset({"force", "next_force", "object_force", "next_object_force", "object_distance", "episode", "step"})
+UNCHANGED = frozenset({"force", "next_force", "object_force", "next_object_force", "object_distance", "next_object_distance",
+                       "episode", "step"})
 
 
 def check_keys(keys) -> None:

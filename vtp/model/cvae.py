@@ -6,6 +6,8 @@
                                                                contact at t+1
                                                             -> variance head (optional) -> log-variance of
                                                                each link's next-force error
+                                                            -> next-distance head (optional) -> each link's
+                                                               distance to the nearest box at t+1
     z -> distance head (optional, training only) -> each link's distance to the nearest box at t
 
 Everything in and out is in standardised units (see vtp.data.normalization).
@@ -76,6 +78,7 @@ class CVAEOutput(NamedTuple):
     contact: Tensor | None = None  # logits [B, links] of each link's contact at t+1 (the contact head), or None
     distance: Tensor | None = None  # each link's distance to the nearest box at t [B, links] (the distance head)
     force_logvar: Tensor | None = None  # [B, links] log-variance of the force prediction's error (the variance head)
+    next_distance: Tensor | None = None  # each link's distance to the nearest box at t+1 [B, links] (next-distance head)
 
 
 class PerceptionCVAE(nn.Module):
@@ -95,6 +98,7 @@ class PerceptionCVAE(nn.Module):
         contact_head: bool = False,
         distance_head: bool = False,
         variance_head: bool = False,
+        next_distance_head: bool = False,
     ):
         """
         Args:
@@ -107,6 +111,10 @@ class PerceptionCVAE(nn.Module):
             variance_head: also decode, from the conditioned latent (detached: the head does not change the
                 model), the log-variance of each link's next-force error in standardised units, bounded as the
                 latent's: what the model expects to get wrong, for a planner that weighs it (vtp.control).
+            next_distance_head: also decode, from the conditioned latent, each link's distance to the nearest box
+                at t+1: where the action takes the finger with respect to the boxes, which a planner reads ahead
+                of a contact (a distance at t is read off the finger's bend once it touches; one at t+1 must
+                come from where the boxes and the arm are).
         """
         super().__init__()
         self.inputs = check_modalities("input", inputs, INPUT_MODALITIES)
@@ -146,6 +154,7 @@ class PerceptionCVAE(nn.Module):
         if variance_head and "force" not in self.outputs:
             raise ValueError(f"the variance head is the force prediction's: force must be an output, got {self.outputs}")
         self.variance_head = mlp(latent_dim, hidden_dim, FORCE_DIM, depth) if variance_head else None
+        self.next_distance_head = mlp(latent_dim, hidden_dim, FORCE_DIM, depth) if next_distance_head else None
 
     def bound_logvar(self, raw: Tensor) -> Tensor:
         """Smoothly squash into [logvar_min, logvar_max]; slope 1 at the midpoint, so near-identity there."""
@@ -195,7 +204,8 @@ class PerceptionCVAE(nn.Module):
         c = self.condition(z, take(batch, "action"))
         contact = self.contact_head(c) if self.contact_head is not None else None
         distance = self.distance_head(z) if self.distance_head is not None else None
-        return CVAEOutput(self.decode(c, batch), mu, logvar, z, c, contact, distance, self.force_logvar(c))
+        next_distance = self.next_distance_head(c) if self.next_distance_head is not None else None
+        return CVAEOutput(self.decode(c, batch), mu, logvar, z, c, contact, distance, self.force_logvar(c), next_distance)
 
     def latents(self, batch: Mapping[str, Tensor]) -> tuple[Tensor, Tensor]:
         """(encoded, conditioned) latents from the mean, no sampling: for the analysis tools.

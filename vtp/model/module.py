@@ -84,6 +84,7 @@ class PerceptionModule(L.LightningModule):
         contact_weight: float = 0.0,
         distance_weight: float = 0.0,
         variance_weight: float = 0.0,
+        next_distance_weight: float = 0.0,
     ):
         """
         Args:
@@ -116,6 +117,10 @@ class PerceptionModule(L.LightningModule):
                 reads the conditioned latent detached, so the model and its force predictions are what they would be
                 without it: it only learns how far off they are, state by state and action by action (the
                 aleatoric variance of PETS, Chua et al. 2018), for a planner that scores the expected cost.
+            next_distance_weight: weight of the next-distance head's loss, the MSE of each link's distance to the
+                nearest box at t+1 (the episode's next object_distance.npy; needs ``in_memory`` data) decoded from the
+                conditioned latent; 0: no head. A planner scores it ahead of a contact (vtp.control, the avoid
+                task's proximity term). Validation and test log its RMSE in m ({stage}/rmse_next_object_distance).
             lr_schedule: "cosine": linear warm-up over `lr_warmup_epochs`, then cosine decay, epoch by epoch, to
                 `lr * lr_min_ratio` in the last of `trainer.max_epochs`; "constant": `lr` throughout. (Per epoch, not
                 per step: a step schedule needs the epoch's length before the fit starts, and asking Lightning for
@@ -135,8 +140,9 @@ class PerceptionModule(L.LightningModule):
         if contact_weight < 0 or (contact_weight > 0 and "force" not in outputs):
             raise ValueError(f"contact_weight must be >= 0, and > 0 only with force among the outputs; got {contact_weight} "
                              f"with outputs {list(outputs)}")
-        if distance_weight < 0:
-            raise ValueError(f"distance_weight must be >= 0, got {distance_weight}")
+        for name, weight in (("distance_weight", distance_weight), ("next_distance_weight", next_distance_weight)):
+            if weight < 0:
+                raise ValueError(f"{name} must be >= 0, got {weight}")
         if variance_weight < 0 or (variance_weight > 0 and "force" not in outputs):
             raise ValueError(f"variance_weight must be >= 0, and > 0 only with force among the outputs; got "
                              f"{variance_weight} with outputs {list(outputs)}")
@@ -147,10 +153,11 @@ class PerceptionModule(L.LightningModule):
         self.model = PerceptionCVAE(
             inputs, outputs, latent_dim, code_dim, hidden_dim, depth, tuple(cnn_channels), logvar_min, logvar_max,
             residual, droppable=tuple(self.dropout), contact_head=contact_weight > 0, distance_head=distance_weight > 0,
-            variance_head=variance_weight > 0,
+            variance_head=variance_weight > 0, next_distance_head=next_distance_weight > 0,
         )
-        # batch keys beyond the inputs' and outputs' (vtp.data.datamodule reads them): the distance head's target
-        self.extra_batch_keys = ["object_distance"] if distance_weight > 0 else []
+        # batch keys beyond the inputs' and outputs' (vtp.data.datamodule reads them): the distance heads' targets
+        self.extra_batch_keys = [key for key, weight in (("object_distance", distance_weight),
+                                                         ("next_object_distance", next_distance_weight)) if weight > 0]
         self.inputs, self.outputs = self.model.inputs, self.model.outputs
         weights = dict(loss_weights or {})
         if unknown := sorted(set(weights) - set(self.outputs)):
@@ -162,6 +169,7 @@ class PerceptionModule(L.LightningModule):
 
         self.rmse = self._per_stage("rmse", STAGES, lambda m: MeanSquaredError(squared=False))
         self.distance_rmse = nn.ModuleDict({stage: MeanSquaredError(squared=False) for stage in EVAL_STAGES})
+        self.next_distance_rmse = nn.ModuleDict({stage: MeanSquaredError(squared=False) for stage in EVAL_STAGES})
         self.baseline_rmse = self._per_stage("baseline_rmse", EVAL_STAGES, lambda m: MeanSquaredError(squared=False))
         self.channel_rmse = self._per_stage("channel_rmse", EVAL_STAGES, lambda m: PerChannelRMSE(len(CHANNEL_NAMES[m])))
         self.per_channel_rmse: dict[str, dict[str, list[float]]] = {}  # stage -> modality -> RMSE per channel
@@ -261,6 +269,15 @@ class PerceptionModule(L.LightningModule):
                                f"which schema-2 data hold; this batch has {sorted(batch)}")
             terms["distance_mse"] = F.mse_loss(out.distance, batch["object_distance"])
             loss = loss + self.hparams.distance_weight * terms["distance_mse"]
+        if out.next_distance is not None:
+            if "next_object_distance" not in batch:
+                raise KeyError("next_distance_weight > 0 needs each link's distance to the nearest box at t+1, "
+                               f"next_object_distance (in_memory schema-2 data); this batch has {sorted(batch)}")
+            target = batch["next_object_distance"]
+            known = torch.isfinite(target)  # NaN at an episode's last step, which has no next one
+            error = torch.where(known, out.next_distance - target.nan_to_num(), torch.zeros_like(target))
+            terms["next_distance_mse"] = error.square().sum() / known.sum().clamp_min(1)
+            loss = loss + self.hparams.next_distance_weight * terms["next_distance_mse"]
         if out.force_logvar is not None and "force" in out.predictions:
             error = out.predictions["force"].detach() - take(batch, TARGET_KEYS["force"])
             terms["force_nll"] = 0.5 * (out.force_logvar + error.square() * torch.exp(-out.force_logvar)).mean()
@@ -276,7 +293,8 @@ class PerceptionModule(L.LightningModule):
         if torch.isfinite(torch.stack([t.detach() for t in terms.values()])).all():
             return
         bad = ", ".join(f"{k}={t.item()}" for k, t in terms.items() if not torch.isfinite(t))
-        bad_keys = [k for k, v in batch.items() if torch.is_tensor(v) and v.is_floating_point() and not torch.isfinite(v).all()]
+        bad_keys = [k for k, v in batch.items() if torch.is_tensor(v) and v.is_floating_point() and not torch.isfinite(v).all()
+                    and k != "next_object_distance"]  # NaN by design at an episode's last step
         hint = f"non-finite values in batch keys {bad_keys}" if bad_keys else "the batch is finite: diverging? lower lr"
         raise FloatingPointError(f"non-finite loss term(s) in {stage} at global step {self.global_step}: {bad} ({hint})")
 
@@ -317,13 +335,17 @@ class PerceptionModule(L.LightningModule):
         return physical
 
     def _update_distance(self, stage: str, batch: Mapping[str, Tensor], out: CVAEOutput) -> None:
-        if out.distance is None or stage not in EVAL_STAGES:
+        if stage not in EVAL_STAGES:
             return
         norm = self.normalization()
-        self.distance_rmse[stage].update(norm.denormalize("distance", out.distance.detach()),
-                                         norm.denormalize("distance", batch["object_distance"]))
-        self.log(f"{stage}/rmse_object_distance", self.distance_rmse[stage], on_step=False, on_epoch=True,
-                 batch_size=len(batch["object_distance"]))
+        for key, predicted, metric in (("object_distance", out.distance, self.distance_rmse),
+                                       ("next_object_distance", out.next_distance, self.next_distance_rmse)):
+            if predicted is None:
+                continue
+            known = torch.isfinite(batch[key])
+            metric[stage].update(norm.denormalize("distance", predicted.detach())[known],
+                                 norm.denormalize("distance", batch[key])[known])
+            self.log(f"{stage}/rmse_{key}", metric[stage], on_step=False, on_epoch=True, batch_size=len(batch[key]))
 
     def _logs_this_step(self, batch_idx: int) -> bool:
         """Whether this training step logs: the steps Lightning writes (every `log_every_n_steps`) and each

@@ -392,8 +392,8 @@ def test_a_distance_head_reaches_the_avoid_cost(tiny_data, tmp_path, predictor):
 
 def test_a_next_distance_head_foresees_each_steps_distance(tiny_data, tmp_path):
     """A checkpoint with a next-distance head: the rollout's distance after each step is that head's on the step's
-    conditioned latent (from the state before and the action), not a state head's; val and test log its RMSE over
-    the samples that have a next step."""
+    conditioned latent (from the state before and the action), not a state head's, and vtp.Predictor's
+    next_object_distance; val and test log its RMSE over the samples that have a next step."""
     with head_rollout(tiny_data, tmp_path, "--model.init_args.next_distance_weight", "30.0", "--data.init_args.in_memory",
                       "true", "--test_after_fit", "true") as (cfg, scene, actions, out, _):
         predictor = Predictor.from_checkpoint(tmp_path / "checkpoints" / "last.ckpt")
@@ -407,6 +407,8 @@ def test_a_next_distance_head_foresees_each_steps_distance(tiny_data, tmp_path):
                                model.norm.normalize("action", actions[:, 0].float()))
             first = model.norm.denormalize("distance", cvae.next_distance_head(c)).clamp_min(0.0)
         torch.testing.assert_close(seen.distance[:, 0], first)
+        one = predictor.predict(proprio=reading.proprio, velocity=reading.velocity, action=actions[0, 0].float().numpy())
+        np.testing.assert_allclose(one["next_object_distance"], seen.distance[0, 0].numpy(), rtol=1e-4, atol=1e-6)
         assert seen.distance.shape == (4, 3, 20) and not torch.equal(seen.distance[:, 0], seen.distance[:, 2])
     metrics = json.loads(next(tmp_path.rglob("test_metrics.json")).read_text())
     assert 0 < metrics["test/rmse_next_object_distance"] < 0.2 and np.isfinite(metrics["test/next_distance_mse"])

@@ -18,8 +18,9 @@ class PredictionWriter(BasePredictionWriter):
     The file holds ``key`` (the samples' ``ep{episode}t{step}`` keys, in the order read), ``episode``,
     ``step``, one array per predicted modality under its target's name (``next_proprio``, ``next_force``:
     rad/m and N; ``flow``: px, [N, 64, 64, 2]), ``next_contact`` (each link's probability of contact at t+1,
-    where the model has a contact head), ``next_force_std`` (N, where it has a variance head) and the ``encoded``
-    and ``conditioned`` latents.
+    where the model has a contact head), ``next_force_std`` (N, where it has a variance head),
+    ``next_object_distance`` (m, where it has a next-distance head) and the ``encoded`` and ``conditioned``
+    latents.
     ``np.load(path)`` reads it; ``pandas.DataFrame(list(np.load(path)["next_force"]))`` tabulates a modality.
     """
 

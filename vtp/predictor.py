@@ -12,7 +12,8 @@ The inputs are those the model was trained on, in the units and dtypes the shard
 come back in physical units, as ``vtp predict`` writes them: ``next_proprio`` (rad, m), ``next_force`` (N),
 ``flow`` (px, [64, 64, 2], where trained), ``next_contact`` (each link's probability of contact at t+1, where
 the model has a contact head), ``next_force_std`` (N, the standard deviation of each link's force error, where
-it has a variance head), and the ``encoded`` and ``conditioned`` latents. The latent is
+it has a variance head), ``next_object_distance`` (m, each link's distance to the nearest box at t+1, where it
+has a next-distance head), and the ``encoded`` and ``conditioned`` latents. The latent is
 its mean (no sampling), so a prediction is deterministic.
 
 :class:`PredictorGraph` is that computation as one plain module of tensors (no Python-side checks), which
@@ -99,6 +100,7 @@ class PredictorGraph(nn.Module):
         self.outputs = list(module.model.outputs)
         heads = ["next_contact"] if module.model.contact_head is not None else []
         heads += ["next_force_std"] if module.model.variance_head is not None else []
+        heads += ["next_object_distance"] if module.model.next_distance_head is not None else []
         self.output_names = [TARGET_KEYS[m] for m in self.outputs] + heads + list(LATENT_NAMES)
         norm = module.normalization()
         self.stats = list(norm.mean)
@@ -129,6 +131,8 @@ class PredictorGraph(nn.Module):
             results["next_contact"] = torch.sigmoid(out.contact)
         if out.force_logvar is not None:
             results["next_force_std"] = norm.std_from_logvar("force", out.force_logvar)
+        if out.next_distance is not None:
+            results["next_object_distance"] = norm.denormalize("distance", out.next_distance).clamp_min(0.0)
         return {**results, "encoded": out.mu, "conditioned": out.c}
 
 

@@ -386,6 +386,8 @@ class PerceptionModule(L.LightningModule):
             result["contact"] = torch.sigmoid(out.contact)
         if out.force_logvar is not None:  # the variance head's standard deviation of the force error, in N
             result["force_std"] = norm.std_from_logvar("force", out.force_logvar)
+        if out.next_distance is not None:  # the next-distance head's, in m
+            result["next_object_distance"] = norm.denormalize("distance", out.next_distance).clamp_min(0.0)
         result.update({k: batch[k] for k in ("episode", "step") if k in batch})
         return result
 

@@ -132,7 +132,7 @@ class PredictorGraph(nn.Module):
         if out.force_logvar is not None:
             results["next_force_std"] = norm.std_from_logvar("force", out.force_logvar)
         if out.next_distance is not None:
-            results["next_object_distance"] = norm.denormalize("distance", out.next_distance).clamp_min(0.0)
+            results["next_object_distance"] = norm.distance_m(out.next_distance)
         return {**results, "encoded": out.mu, "conditioned": out.c}
 
 

@@ -151,7 +151,7 @@ class LearnedModel:
                 distance.append(self._distance(mu))
             c = self.cvae.condition(mu, action[:, k])
             if self.next_distance is not None:
-                distance.append(self._metres(self.next_distance(c)))
+                distance.append(self.norm.distance_m(self.next_distance(c)))
             pred = self.cvae.decode(c, state)
             proprio.append(pred["proprio"])
             force.append(pred["force"])
@@ -171,10 +171,7 @@ class LearnedModel:
 
     def _distance(self, mu: Tensor) -> Tensor:
         """[N, 20] m: the distance head on encoded latents."""
-        return self._metres(self.cvae.distance_head(mu))
-
-    def _metres(self, distance: Tensor) -> Tensor:
-        return self.norm.denormalize("distance", distance).clamp_min(0.0)
+        return self.norm.distance_m(self.cvae.distance_head(mu))
 
     def _feedback(self, state: dict[str, Tensor], pred: dict[str, Tensor]) -> dict[str, Tensor]:
         """The next step's inputs, as vtp.analysis.rollouts.rollout_predictions feeds them back."""

@@ -71,3 +71,7 @@ class Normalization:
         """The standard deviation in physical units of a prediction whose log-variance is in standardised units."""
         _, s = self._stats(modality, logvar)
         return torch.exp(0.5 * logvar) * s
+
+    def distance_m(self, x: torch.Tensor) -> torch.Tensor:
+        """A distance head's standardised output as distances in m, never below 0."""
+        return self.denormalize("distance", x).clamp_min(0.0)

@@ -21,6 +21,7 @@ from torch import Tensor, nn
 from torchmetrics import Metric
 from torchmetrics.regression import MeanSquaredError
 
+from vtp.data.datamodule import NEXT_STEP_KEYS
 from vtp.data.mirror import require_symmetric
 from vtp.data.normalization import Normalization
 from vtp.data.schema import FORCE_NAMES, PROPRIO_NAMES
@@ -294,7 +295,7 @@ class PerceptionModule(L.LightningModule):
             return
         bad = ", ".join(f"{k}={t.item()}" for k, t in terms.items() if not torch.isfinite(t))
         bad_keys = [k for k, v in batch.items() if torch.is_tensor(v) and v.is_floating_point() and not torch.isfinite(v).all()
-                    and k != "next_object_distance"]  # NaN by design at an episode's last step
+                    and k not in NEXT_STEP_KEYS]  # NaN by design at an episode's last step
         hint = f"non-finite values in batch keys {bad_keys}" if bad_keys else "the batch is finite: diverging? lower lr"
         raise FloatingPointError(f"non-finite loss term(s) in {stage} at global step {self.global_step}: {bad} ({hint})")
 
@@ -387,7 +388,7 @@ class PerceptionModule(L.LightningModule):
         if out.force_logvar is not None:  # the variance head's standard deviation of the force error, in N
             result["force_std"] = norm.std_from_logvar("force", out.force_logvar)
         if out.next_distance is not None:  # the next-distance head's, in m
-            result["next_object_distance"] = norm.denormalize("distance", out.next_distance).clamp_min(0.0)
+            result["next_object_distance"] = norm.distance_m(out.next_distance)
         result.update({k: batch[k] for k in ("episode", "step") if k in batch})
         return result
 

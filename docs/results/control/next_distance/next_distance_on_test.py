@@ -53,12 +53,12 @@ for path in sys.argv[1:]:
             b = dm.on_after_batch_transfer({k: t[k][r] for k in KEYS}, 0)
             mu, _ = cvae.encode(b)
             c = cvae.condition(mu, b["action"])
-            one.append(norm.denormalize("distance", cvae.next_distance_head(c)).clamp_min(0).min(-1).values.numpy())
+            one.append(norm.distance_m(cvae.next_distance_head(c)).min(-1).values.numpy())
             fed = {"vision": b["vision"], "proprio": cvae.decode(c, b)["proprio"]}
             fed["velocity"] = fed["proprio"] - b["proprio"]
             nxt = dm.on_after_batch_transfer({"action": t["action"][r + 1]}, 0)
             c2 = cvae.condition(cvae.encode(fed)[0], nxt["action"])
-            second.append(norm.denormalize("distance", cvae.next_distance_head(c2)).clamp_min(0).min(-1).values.numpy())
+            second.append(norm.distance_m(cvae.next_distance_head(c2)).min(-1).values.numpy())
     print(path)
     report("step 1 (distance at t+1)", np.concatenate(one), least[rows + 1].numpy(), least[rows].numpy())
     report("step 2 (fed back, frame held; distance at t+2)", np.concatenate(second), least[rows + 2].numpy(),

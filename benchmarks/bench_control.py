@@ -4,16 +4,19 @@ Each task's CEM budget (configs/control/TASK.yaml) plans from a real reading of 
 recipe's models (proprio + velocity, and vision_prop with its frame held, also with a variance head, whose
 expected cost the tasks then score; untrained weights: the time does not depend on them), on one thread
 (`--threads`: as many as `vtp control --threads` gives the planner).
-Two ways to roll the candidates out are timed side by side: the torch loop over the PerceptionCVAE in
-standardised units that `vtp control` uses (vtp.control.models.LearnedModel), and the same feedback through
-``vtp.Predictor.predict`` in physical units (its checks on every call).
+Three ways to roll the candidates out are timed side by side: the torch loop over the PerceptionCVAE in
+standardised units that `vtp control` uses (vtp.control.models.LearnedModel, on an inference copy whose linear
+layers store their weights transposed: vtp.model.blocks.PackedLinear), the same loop on the checkpoint's own
+nn.Linear layers, and the same feedback through ``vtp.Predictor.predict`` in physical units (its checks on
+every call). ``--population_decay`` times each budget with iCEM's decaying population as well.
 
-    python benchmarks/bench_control.py [--rounds 5] [--calls 10] [--threads 1]
+    python benchmarks/bench_control.py [--rounds 5] [--calls 10] [--threads 1] [--population_decay 2]
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 
 import numpy as np
 import torch
@@ -64,6 +67,8 @@ def main() -> None:
     p.add_argument("--rounds", type=int, default=5)
     p.add_argument("--calls", type=int, default=10)
     p.add_argument("--threads", type=int, default=1, help="torch threads (vtp control --threads; default: %(default)s)")
+    p.add_argument("--population_decay", type=float, default=2.0,
+                   help="also time each budget with this decay (planner.population_decay; 1: not)")
     a = p.parse_args()
     torch.set_num_threads(a.threads)
     vision = ["vision", "proprio", "velocity"]
@@ -77,21 +82,25 @@ def main() -> None:
             job = make_task(cfg, scene)
             _, reading = job.start(cfg.seed, 0, reading)
             reading = scene.step(np.array([0.05, -0.01, 0.01]))
-            b = cfg.planner
-            print(f"{task}: {b.candidates} candidates x {b.iterations} iterations, horizon {b.horizon}")
-            for label, (inputs, heads) in models.items():
-                # with the configs' contact head, which the rollouts compute where the task's cost reads it (job.reads)
-                module = PerceptionModule(inputs=inputs, outputs=["proprio", "force"], contact_weight=1.0, **heads).eval()
-                predictor = Predictor(module, check_units=False)
-                times = {}
-                for way, model in (("torch loop", LearnedModel(predictor, reads=job.reads)),
-                                   ("Predictor", PredictorModel(predictor))):
-                    planner = CEMPlanner(b, scene.max_step, scene.low, scene.high)
-                    times[way] = plan_ms(planner, model, reading, job.cost, a.rounds, a.calls)
-                best, typical = times["torch loop"]
-                print(f"  {label:26s} {best:6.1f} ms/step (median round {typical:5.1f}), "
-                      f"{'met' if best <= TARGET_MS else 'MISSED'} <= {TARGET_MS:g} ms; via Predictor "
-                      f"{times['Predictor'][0]:6.1f} ms ({times['Predictor'][0] / best:4.2f}x the torch loop)")
+            budgets = [cfg.planner]
+            if a.population_decay != 1:
+                budgets.append(dataclasses.replace(cfg.planner, population_decay=a.population_decay))
+            for b in budgets:
+                print(f"{task}: {b.describe()}")
+                for label, (inputs, heads) in models.items():
+                    # with the configs' contact head, which the rollouts compute where the task's cost reads it (job.reads)
+                    module = PerceptionModule(inputs=inputs, outputs=["proprio", "force"], contact_weight=1.0, **heads).eval()
+                    predictor = Predictor(module, check_units=False)
+                    times = {}
+                    for way, model in (("torch loop", LearnedModel(predictor, reads=job.reads)),
+                                       ("nn.Linear", LearnedModel(predictor, reads=job.reads, packed=False)),
+                                       ("Predictor", PredictorModel(predictor))):
+                        planner = CEMPlanner(b, scene.max_step, scene.low, scene.high)
+                        times[way] = plan_ms(planner, model, reading, job.cost, a.rounds, a.calls)
+                    best, typical = times["torch loop"]
+                    print(f"  {label:26s} {best:6.1f} ms/step (median round {typical:5.1f}), "
+                          f"{'met' if best <= TARGET_MS else 'MISSED'} <= {TARGET_MS:g} ms; nn.Linear layers "
+                          f"{times['nn.Linear'][0] / best:4.2f}x, via Predictor {times['Predictor'][0] / best:4.2f}x the time")
         finally:
             scene.close()
 

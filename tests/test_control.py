@@ -15,6 +15,7 @@ import yaml
 
 from vtp import Predictor
 from vtp.cli import main
+from vtp.config import ConfigError
 from vtp.control.config import CONTROLLERS, load_control_config
 from vtp.control.kinematics import link_frames, tip_position
 from vtp.control.loop import run_task, scene_config
@@ -72,9 +73,11 @@ def head_rollout(tiny_data, folder: Path, *head: str):
 
 
 def test_the_shipped_tasks_load():
-    for task in ("touch", "avoid"):
-        cfg = load_control_config(task)
-        assert cfg.task == task and cfg.controllers == list(CONTROLLERS) and cfg.seed != 0
+    shipped = sorted(p.stem for p in (CONF.parents[1] / "configs" / "control").glob("*.yaml"))
+    assert {"touch", "avoid", "touch_smooth", "avoid_foresight"} <= set(shipped)
+    for name in shipped:
+        cfg = load_control_config(name)
+        assert name.startswith(cfg.task) and cfg.controllers == list(CONTROLLERS) and cfg.seed != 0
 
 
 def test_a_three_step_episode_of_each_task_with_every_controller(checkpoint, tmp_path):
@@ -221,6 +224,41 @@ def test_executable_actions_stay_within_the_limits():
     assert np.all(commands >= low - 1e-12) and np.all(commands <= high + 1e-12)
     inside = executable(torch.full((1, 2, 3), 0.01, dtype=torch.float64), np.array([0.0, 0.38, 0.42]), step, low, high)
     np.testing.assert_allclose(inside.numpy(), 0.01, rtol=1e-12)  # nothing to clip: the actions as given
+
+
+def test_a_decaying_population_rolls_out_fewer_candidates_each_iteration(checkpoint, predictor, tmp_path):
+    """iCEM's decay: 32, 16, then never below twice the elites (8); the planner rolls out exactly those, and the
+    report names them."""
+    from vtp.control.planner import CEMPlanner
+    from vtp.control.tasks import AvoidTask
+
+    planner_cfg = {"candidates": 32, "elites": 4, "iterations": 3, "horizon": 3, "population_decay": 2.0}
+    cfg = load_control_config(str(task_yaml(tmp_path, "avoid", planner=planner_cfg)))
+    assert [cfg.planner.population(i) for i in range(3)] == [32, 16, 8] and cfg.planner.evaluated() == 56
+    scene = Scene(scene_config(cfg))
+    try:
+        task = AvoidTask(cfg.avoid, scene)
+        _, reading = task.start(1, 0, scene.reset(1, 0))
+        drawn = []
+
+        def cost(outcome, actions):
+            drawn.append(len(actions))
+            return task.cost(outcome, actions)
+
+        planner = CEMPlanner(cfg.planner, scene.max_step, scene.low, scene.high)
+        for _ in range(2):  # the second step also starts from the last step's elites
+            action, info = planner.plan(LearnedModel(predictor), reading, cost)
+            reading = scene.step(action)
+        assert drawn == [32, 16, 8] * 2 and info["evaluated"] == 56
+    finally:
+        scene.close()
+    out = tmp_path / "out"
+    assert main(["control", "--ckpt_path", str(checkpoint), "--task",
+                 str(task_yaml(tmp_path, "avoid", planner=planner_cfg)),
+                 "--controllers", "learned", "--out", str(out), "--quiet"]) == 0
+    assert "32 + 16 + 8 candidates (decay 2), horizon 3" in (out / "avoid" / "report.md").read_text()
+    with pytest.raises(ConfigError, match="population_decay"):
+        load_control_config(str(task_yaml(tmp_path, "avoid", planner={**planner_cfg, "population_decay": 0.5})))
 
 
 @pytest.mark.parametrize("args, message", [

@@ -96,11 +96,14 @@ def test_held_frames_need_each_episode_in_step_order(tiny_data):
         MemoryBatches(swapped, 4, train=True, held_frames=2)
 
 
-def test_held_frames_need_the_split_in_memory(tiny_data):
+def test_held_frames_need_the_split_in_memory_and_the_camera(tiny_data):
     with pytest.raises(ValueError, match="in_memory"):
         ShardDataModule(root=str(tiny_data), keys=KEYS, held_frames=2)
     with pytest.raises(ValueError, match="held_frame_p"):
         ShardDataModule(root=str(tiny_data), keys=KEYS, in_memory=True, held_frames=2, held_frame_p=1.5)
+    blind = [k for k in KEYS if k != "vision"]  # a model without the camera has no frame to hold
+    with pytest.raises(ValueError, match="reads none"):
+        ShardDataModule(root=str(tiny_data), keys=blind, in_memory=True, held_frames=2).setup()
 
 
 def test_next_step_keys_come_from_each_episodes_next_step(tiny_data):

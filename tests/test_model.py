@@ -106,6 +106,22 @@ def test_sampling_only_when_asked():
     assert not torch.allclose(model(batch, sample=True).z, det.mu)
 
 
+def test_the_inference_copy_is_the_same_function_with_packed_linear_layers():
+    from vtp.model.blocks import PackedLinear, inference_copy
+
+    model = PerceptionCVAE(["vision", "proprio"], ["proprio", "force"], contact_head=True,
+                           **(TINY | {"cnn_channels": (8, 8, 16, 16)}))
+    copy = inference_copy(model)
+    batch = make_batch(n=5)
+    with torch.no_grad():
+        for field in ("mu", "c", "contact"):
+            torch.testing.assert_close(getattr(copy(batch, sample=False), field), getattr(model(batch, sample=False), field))
+    assert not any(isinstance(m, torch.nn.Linear) for m in copy.modules())
+    assert any(isinstance(m, PackedLinear) for m in copy.encoders["vision"].modules())  # the CNN's head too
+    assert not list(copy.parameters()) or not any(p.requires_grad for p in copy.parameters())
+    assert isinstance(model.fusion[0], torch.nn.Linear) and model.training  # the original is left as it was
+
+
 def test_predict_step_is_in_physical_units():
     inputs, outputs = PAPER_CASES[2]
     norm = nontrivial_normalization()

@@ -110,7 +110,7 @@ def _run_tasks(a, configs, predictor, data_seeds, recorder) -> list[Path]:
         meta = {
             "task": cfg.task, "description": result["task"].describe(cfg.max_steps), "seed": cfg.seed,
             "scene": cfg.scene, "ckpt_path": _one_or_all(a.ckpt_path), "config": to_json_dict(cfg),
-            "budgets": {"learned": _budget(cfg.planner) + _scoring(cfg, predictor), "privileged": _budget(cfg.privileged)},
+            "budgets": {"learned": cfg.planner.describe() + _scoring(cfg, predictor), "privileged": cfg.privileged.describe()},
         }
         records = {name: [r.record for r in runs] for name, runs in result["runs"].items()}
         results = write(out, result["task"], meta, records, result["diagnostics"])
@@ -132,10 +132,6 @@ def _scoring(cfg, predictor) -> str:
     if heads and all(heads) and cfg.force_uncertainty > 0:
         return f"; the expected cost, force spread x {cfg.force_uncertainty:g}"
     return ""
-
-
-def _budget(p) -> str:
-    return f"{p.candidates} x {p.iterations} iterations, horizon {p.horizon}"
 
 
 def main(argv: list[str]) -> int:

@@ -26,7 +26,9 @@ class PlannerConfig:
     """The cross-entropy method (PlaNet's planner): ``candidates`` action sequences of ``horizon`` steps are
     drawn from a Gaussian per step and axis, the ``elites`` of lowest cost refit it, ``iterations`` times; the
     first action of the final mean is executed. Each step starts from the previous plan shifted by one.
-    ``init_std`` and ``min_std`` are fractions of each axis' largest step (the data policy's max_step)."""
+    ``init_std`` and ``min_std`` are fractions of each axis' largest step (the data policy's max_step).
+    ``population_decay`` (iCEM's gamma, Pinneri et al. 2020): iteration i draws candidates / decay**i of them,
+    never fewer than twice the elites; 1 draws the same number each iteration."""
 
     candidates: int = ranged(128, min=2)
     elites: int = ranged(16, min=1)
@@ -34,10 +36,27 @@ class PlannerConfig:
     horizon: int = ranged(8, min=1)
     init_std: float = ranged(0.5, gt=0)
     min_std: float = ranged(0.05, min=0)
+    population_decay: float = ranged(1.0, min=1)
 
     def check(self):
         if self.elites > self.candidates:
             yield "elites", f"must be at most candidates ({self.candidates}), got {self.elites}"
+
+    def population(self, iteration: int) -> int:
+        """The candidates drawn at ``iteration`` (0 first)."""
+        decayed = round(self.candidates / self.population_decay ** iteration)
+        return min(self.candidates, max(decayed, 2 * self.elites))
+
+    def evaluated(self) -> int:
+        """The candidates rolled out per step, over every iteration."""
+        return sum(self.population(i) for i in range(self.iterations))
+
+    def describe(self) -> str:
+        """The budget, as the reports name it."""
+        if self.population_decay == 1:
+            return f"{self.candidates} x {self.iterations} iterations, horizon {self.horizon}"
+        drawn = " + ".join(str(self.population(i)) for i in range(self.iterations))
+        return f"{drawn} candidates (decay {self.population_decay:g}), horizon {self.horizon}"
 
 
 @dataclass

@@ -86,7 +86,7 @@ def learned_model(cfg: ControlConfig, predictor, reads):
 
 def has_distance_head(predictor) -> bool:
     cvaes = [p.graph.cvae for p in _predictors(predictor)]
-    return bool(cvaes) and all(c.distance_head is not None or c.next_distance_head is not None for c in cvaes)
+    return bool(cvaes) and all(c.predicts_distance for c in cvaes)
 
 
 def build_controllers(cfg: ControlConfig, scene: Scene, task, predictor) -> dict:

@@ -7,7 +7,7 @@ arm's limits, ``Scene.clip``).
 
 - :class:`LearnedModel`: a checkpoint's feedback rollouts (vtp.analysis.rollouts, Fig. 5E), all N candidates
   as one batch per step, in standardised units: predicted proprioception is fed back, velocity is its
-  predicted change, vision is held (its code computed once) or, for a model with a flow output and
+  predicted change, vision is held (its code computed once per reading) or, for a model with a flow output and
   ``vision_feedback="warp"``, warped by the predicted flow. Force is the predicted mean over the next 0.1 s.
   Of the optional fields, it computes those named in ``reads`` (the task's :attr:`reads`; each costs a head's
   pass per candidate and step): ``contact``, a contact head's probabilities; ``force_std``, what a variance
@@ -45,6 +45,7 @@ from vtp.control.config import ControlError
 from vtp.control.scene import Reading, Scene
 from vtp.data.schema import IMAGE_SIZE
 from vtp.data.stats import CONTACT_THRESHOLD_N
+from vtp.model.blocks import inference_copy
 
 
 @dataclass
@@ -86,9 +87,11 @@ OPTIONAL_FIELDS = frozenset({"contact", "force_std", "distance"})  # the Outcome
 class LearnedModel:
     name = "learned"
 
-    def __init__(self, predictor, vision_feedback: str = "hold", reads=("contact", "force_std")):
+    def __init__(self, predictor, vision_feedback: str = "hold", reads=("contact", "force_std"), packed: bool = True):
         self.predictor = predictor
-        self.cvae = predictor.graph.cvae.eval()
+        # the same function, its linear layers faster (vtp.model.blocks.PackedLinear); packed False: the
+        # checkpoint's own modules (benchmarks/bench_control.py's reference)
+        self.cvae = inference_copy(predictor.graph.cvae) if packed else predictor.graph.cvae.eval()
         self.norm = predictor.graph.normalization()
         self.inputs, self.outputs = list(self.cvae.inputs), list(self.cvae.outputs)
         missing = {"proprio", "force"} - set(self.outputs)
@@ -103,7 +106,7 @@ class LearnedModel:
             raise ControlError("vision_feedback 'warp' needs a model that predicts flow")
         if unknown := set(reads) - OPTIONAL_FIELDS:
             raise ControlError(f"no outcome field {sorted(unknown)}; the optional ones: {', '.join(sorted(OPTIONAL_FIELDS))}")
-        if "distance" in reads and self.cvae.distance_head is None and self.cvae.next_distance_head is None:
+        if "distance" in reads and not self.cvae.predicts_distance:
             raise ControlError("the task scores each link's predicted distance to the boxes: this model has no distance "
                                "head (vtp fit ... --model.init_args.next_distance_weight 30)")
         self.contact_head = self.cvae.contact_head if "contact" in reads else None
@@ -112,6 +115,7 @@ class LearnedModel:
         self.distance = "distance" in reads and self.next_distance is None  # the state's head, on encoded latents
         self.needs_rgb = "vision" in self.inputs
         self.warp = self.needs_rgb and vision_feedback == "warp"
+        self._started = None  # (reading, what _start computed of it)
 
     def _state(self, reading: Reading) -> dict[str, Tensor]:
         """The reading as a standardised batch of one, as the data module hands it to the model."""
@@ -132,23 +136,32 @@ class LearnedModel:
         codes = [fixed[m].expand(n, -1) if m in fixed else self.cvae.encoders[m](state[m]) for m in self.inputs]
         return self.cvae.fusion(torch.cat(codes, dim=-1)).chunk(2, dim=-1)[0]
 
+    def _start(self, reading: Reading) -> tuple[dict[str, Tensor], dict[str, Tensor], Tensor]:
+        """The reading's standardised state, the codes held for every candidate and step (a held frame's) and
+        its encoded latent [1, latent]: computed once per reading, as the planner rolls out from the same
+        reading in each of its iterations."""
+        if self._started is None or self._started[0] is not reading:
+            state, fixed = self._state(reading), {}
+            if self.needs_rgb and not self.warp:
+                fixed["vision"] = self.cvae.encoders["vision"](state["vision"])
+            self._started = (reading, state, fixed, self._mu(state, fixed, 1))
+        return self._started[1:]
+
     @torch.inference_mode()
     def rollout(self, reading: Reading, actions: Tensor) -> Outcome:
         n, horizon = actions.shape[:2]
-        state = self._state(reading)
+        state, fixed, mu = self._start(reading)
         action = self.norm.normalize("action", actions.float())
-        fixed = {}
-        if self.needs_rgb and not self.warp:  # a held frame: one code for every candidate and step
-            fixed["vision"] = self.cvae.encoders["vision"](state["vision"])
         proprio, force, contact, logvar, distance = [], [], [], [], []
         head = self.contact_head
         for k in range(horizon):
-            mu = self._mu(state, fixed, len(next(iter(state.values()))))
-            if k == 0:  # every candidate starts from the same state: encode it once
+            if k == 0:  # every candidate starts from the same state
                 mu = mu.expand(n, -1)
                 state = {m: v.expand(n, *v.shape[1:]) for m, v in state.items()}
-            elif self.distance:  # the state the last step led to
-                distance.append(self._distance(mu))
+            else:
+                mu = self._mu(state, fixed, n)
+                if self.distance:  # the state the last step led to
+                    distance.append(self._distance(mu))
             c = self.cvae.condition(mu, action[:, k])
             if self.next_distance is not None:
                 distance.append(self.norm.distance_m(self.next_distance(c)))

@@ -6,7 +6,8 @@ command within the workspace, as the scene will execute them), rolled out by the
 scored by the task; the ``elites`` of lowest cost refit the Gaussian, ``iterations`` times. The first action
 of the final mean is executed. The next step starts from this mean shifted by one (its last action
 repeated) and the initial spread; the shifted mean, the null sequence and the last step's elites, shifted
-(as iCEM, Pinneri et al. 2020, keeps them), are among its first candidates.
+(as iCEM, Pinneri et al. 2020, keeps them), are among its first candidates. With ``population_decay`` > 1 the
+later iterations, which refine around the elites, draw fewer candidates (iCEM's decay of the population).
 PlaNet's budget is 1000 candidates, 100 elites, 10 iterations, horizon 12; configs/control/*.yaml scale it
 down to the 100 ms a step has on the 2-core CPU.
 """
@@ -59,17 +60,17 @@ class CEMPlanner:
         cfg, scale = self.cfg, torch.as_tensor(self.max_step)
         mean = self.mean.clone()
         std = torch.full_like(mean, cfg.init_std)
-        best_cost, first_iteration = float("inf"), True
-        for _ in range(cfg.iterations):
-            noise = torch.randn((cfg.candidates, cfg.horizon, 3), generator=self.generator, dtype=torch.float64)
+        best_cost = float("inf")
+        for i in range(cfg.iterations):
+            n = cfg.population(i)
+            noise = torch.randn((n, cfg.horizon, 3), generator=self.generator, dtype=torch.float64)
             units = (mean + std * noise).clamp(-1.0, 1.0)
             units[0] = mean  # the warm start itself, then the null sequence (hold still)
-            if cfg.candidates > 2:
+            if n > 2:
                 units[1] = 0.0
-            if first_iteration and len(self.kept):  # and the last step's elites, shifted (as iCEM keeps them)
-                kept = self.kept[: max(0, cfg.candidates - 2)]
+            if i == 0 and len(self.kept):  # and the last step's elites, shifted (as iCEM keeps them)
+                kept = self.kept[: max(0, n - 2)]
                 units[2:2 + len(kept)] = kept
-            first_iteration = False
             actions = executable(units * scale, reading.command, self.max_step, self.low, self.high)
             costs = cost(model.rollout(reading, actions), actions).double()
             if costs.dim() == 2:  # an ensemble's members: the mean cost over them (PETS)
@@ -83,4 +84,4 @@ class CEMPlanner:
         first = executable((mean[:1] * scale)[None], reading.command, self.max_step, self.low, self.high)[0, 0]
         self.mean = torch.cat([mean[1:], mean[-1:]])  # shifted by one, for the next step
         self.kept = torch.cat([chosen[:, 1:], chosen[:, -1:]], dim=1)
-        return first.numpy(), {"cost": best_cost, "evaluated": cfg.candidates * cfg.iterations}
+        return first.numpy(), {"cost": best_cost, "evaluated": cfg.evaluated()}

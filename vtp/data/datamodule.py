@@ -308,6 +308,9 @@ class ShardDataModule(pl.LightningDataModule):
         if (derived := sorted(set(self.keys) & set(NEXT_STEP_KEYS))) and not self.in_memory:
             raise ValueError(f"ShardDataModule: {derived} come from each episode's next step, read from the split in "
                              "memory: set in_memory true (--data.init_args.in_memory true)")
+        if self.held_frames and "vision" not in self.keys:
+            raise ValueError(f"ShardDataModule: held_frames holds camera frames, and this run reads none (keys "
+                             f"{self.keys}): leave held_frames at 0 for a model without vision")
 
     def _used(self, split: str) -> int:
         """How many of ``split``'s shards are used: all, or the first train_shards of train."""

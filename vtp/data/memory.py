@@ -61,11 +61,13 @@ class MemoryBatches(IterableDataset):
     def __init__(self, tensors: dict[str, Tensor], batch_size: int, train: bool, seed: int = 0,
                  held_frames: int = 0, held_frame_p: float = 0.5):
         self.tensors, self.batch_size, self.train, self.seed = tensors, batch_size, train, seed
-        self.held_frames = held_frames if train and "vision" in tensors else 0
+        self.held_frames = held_frames if train else 0
         self.held_frame_p = held_frame_p
         self.epoch = 0
         self.n = len(next(iter(tensors.values())))
         if self.held_frames:
+            if "vision" not in tensors:
+                raise ValueError(f"held_frames holds camera frames: these batches have none ({sorted(tensors)})")
             self._require_stored_order()
 
     def _require_stored_order(self) -> None:

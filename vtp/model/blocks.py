@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import math
 from collections.abc import Iterator, Sequence
+from copy import deepcopy
 
 import torch
 from torch import Tensor, nn
@@ -88,3 +89,31 @@ class ConvDecoder(nn.Module):
 
     def forward(self, z: Tensor) -> Tensor:
         return self.deconvs(self.stem(z))
+
+
+class PackedLinear(nn.Module):
+    """An inference copy of an ``nn.Linear`` that stores its weight transposed, [in, out]: ``x @ W.T`` from W
+    stored [out, in] is up to 2.6x slower on the CPU at the planner's shapes (32-128 rows, 512 -> 64), and a
+    planner multiplies by the same weights thousands of times a second (benchmarks/bench_control.py)."""
+
+    def __init__(self, linear: nn.Linear):
+        super().__init__()
+        self.register_buffer("weight_t", linear.weight.detach().t().contiguous())
+        self.register_buffer("bias", None if linear.bias is None else linear.bias.detach().clone())
+
+    def forward(self, x: Tensor) -> Tensor:
+        if x.dim() == 2 and self.bias is not None:
+            return torch.addmm(self.bias, x, self.weight_t)
+        out = x @ self.weight_t
+        return out if self.bias is None else out + self.bias
+
+
+def inference_copy(module: nn.Module) -> nn.Module:
+    """A copy of ``module`` in eval mode, with every ``nn.Linear`` a :class:`PackedLinear`: the same function
+    (to float rounding), for inference only (it has no parameters to train)."""
+    copy = deepcopy(module).eval()
+    for parent in list(copy.modules()):
+        for name, child in parent.named_children():
+            if isinstance(child, nn.Linear):
+                setattr(parent, name, PackedLinear(child))
+    return copy.requires_grad_(False)

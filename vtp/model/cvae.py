@@ -156,6 +156,11 @@ class PerceptionCVAE(nn.Module):
         self.variance_head = mlp(latent_dim, hidden_dim, FORCE_DIM, depth) if variance_head else None
         self.next_distance_head = mlp(latent_dim, hidden_dim, FORCE_DIM, depth) if next_distance_head else None
 
+    @property
+    def predicts_distance(self) -> bool:
+        """Whether a head predicts each link's distance to the boxes (the state's, or the next step's)."""
+        return self.distance_head is not None or self.next_distance_head is not None
+
     def bound_logvar(self, raw: Tensor) -> Tensor:
         """Smoothly squash into [logvar_min, logvar_max]; slope 1 at the midpoint, so near-identity there."""
         mid, half = (self.logvar_max + self.logvar_min) / 2, (self.logvar_max - self.logvar_min) / 2

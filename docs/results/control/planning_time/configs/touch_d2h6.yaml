@@ -1,0 +1,28 @@
+# `vtp control --task touch`: bring the finger's tip onto a chosen box and hold 0.5 N +- 0.2 N for 1 s.
+# Keys and units: vtp/control/config.py (ControlConfig, TouchConfig, PlannerConfig).
+task: touch
+episodes: 50
+seed: 1                       # the data scene's episodes of seed 1: data/default used seed 0
+max_steps: 50                 # 5 s at 10 Hz
+scene: configs/data/default.yaml
+controllers: [learned, random, reactive, privileged]
+privileged_episodes: 10       # the simulator as the model is slow: the first 10 episodes
+touch:
+  link: 19                    # the tip
+  target_force: 0.5
+  tolerance: 0.2
+  hold_steps: 10
+  other_limit: 0.5
+  max_box_top: 0.13           # the heaviest box whose top the tip can pass over
+  contact_weight: 0.0         # > 0: cost per step of the tip predicted out of contact (a model with a contact head)
+planner:                      # PlaNet: 1000 candidates, 100 elites, 10 iterations, horizon 12
+  candidates: 128
+  elites: 16
+  iterations: 3
+  horizon: 6
+  population_decay: 2
+privileged:
+  candidates: 12
+  elites: 3
+  iterations: 2
+  horizon: 5

@@ -1,4 +1,5 @@
-"""Building blocks of the perception model: an MLP and a strided-conv encoder/decoder pair for 64x64 images."""
+"""Building blocks of the perception model: an MLP, a strided-conv encoder/decoder pair for 64x64 images, and
+an inference copy of a model with packed linear layers (`inference_copy`, for the planner's rollouts)."""
 
 from __future__ import annotations
 

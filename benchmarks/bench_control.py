@@ -28,8 +28,8 @@ from vtp.control.models import LearnedModel, Outcome
 from vtp.control.planner import CEMPlanner
 from vtp.control.scene import Scene
 from vtp.control.tasks import make_task
+from vtp.inference.predictor import Predictor
 from vtp.model.module import PerceptionModule
-from vtp.predictor import Predictor
 
 TARGET_MS = 100.0
 

@@ -20,10 +20,10 @@ from pathlib import Path
 import torch
 from timing import round_medians
 
-from vtp.cases import CASES
-from vtp.export import export_onnx, onnx_session
+from vtp.core.cases import CASES
+from vtp.inference.export import export_onnx, onnx_session
+from vtp.inference.predictor import Predictor
 from vtp.model.module import PerceptionModule
-from vtp.predictor import Predictor
 
 PAPER_MS = 78.0
 TARGET_MS = 2.0

@@ -88,7 +88,7 @@ def _noop(_):
 
 
 def pool_start_seconds(cfg, workers: int) -> float:
-    from vtp.sim.workers import _pool
+    from vtp.data.workers import _pool
 
     start = time.perf_counter()
     with _pool(cfg.sim, workers) as pool:

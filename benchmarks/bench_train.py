@@ -20,7 +20,7 @@ from lightning.pytorch.callbacks import Callback
 
 from vtp.data.datamodule import ShardDataModule, keys_for, standardize
 from vtp.data.integrity import read_manifest
-from vtp.lightning_cli import run_lightning
+from vtp.training.lightning_cli import run_lightning
 
 
 class EpochClock(Callback):

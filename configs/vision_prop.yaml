@@ -52,7 +52,7 @@ trainer:
       init_args: {logging_interval: epoch}
     # Table 1 MI scalars, Fig. 4 figures and the projector, on the first 1000 val samples, every 5 epochs
     # (about 3 s a time on 2 CPU cores). The full t-SNE perplexity sweep: `vtp analyze latent`.
-    - class_path: vtp.analysis.callbacks.LatentSpaceMonitor
+    - class_path: vtp.training.callbacks.LatentSpaceMonitor
       init_args:
         every_n_epochs: 5
         max_samples: 1000

@@ -13,11 +13,11 @@ import pytest
 import webdataset as wds
 from test_contact_metrics import assert_matches, reference_metrics
 
-from vtp.baselines import BOX_FEATURES, Q1, box_features, read_split, with_mirror_images
 from vtp.cli import main
-from vtp.comparison import NO_PARTNER
 from vtp.data.datamodule import ShardDataModule
 from vtp.data.mirror import PROPRIO_SIGNS
+from vtp.evaluation.against_baselines import NO_PARTNER
+from vtp.evaluation.baselines import BOX_FEATURES, Q1, box_features, read_split, with_mirror_images
 from vtp.study.report import baselines_section, study_data_root
 
 from conftest import fit_args
@@ -126,7 +126,7 @@ def test_report_shows_the_baselines_of_the_study_data(baselines_of_tiny):
 
 
 def test_report_puts_each_case_beside_the_baselines(baselines_of_tiny, tmp_path):
-    from vtp.study.beside import beside_markdown, case_cells
+    from vtp.study.case_table import beside_markdown, case_cells
 
     rows = []
     for seed, force in enumerate((0.20, 0.22)):

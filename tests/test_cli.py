@@ -16,8 +16,8 @@ import torch
 import webdataset as wds
 import yaml
 
-from vtp.cases import case_name
 from vtp.cli import main
+from vtp.core.cases import case_name
 
 from conftest import CONF, fit_args
 
@@ -126,9 +126,9 @@ def test_a_shard_cut_at_a_sample_boundary_stops_fit_in_one_line(tiny_data, tmp_p
 def test_the_contact_and_distance_heads_fit_and_test_through_the_cli(tiny_data, tmp_path):
     """vision_prop with both training heads: test_metrics.json holds the distance head's RMSE (m), the one its
     outputs give over the test split, and the contact scores of its probabilities."""
-    from vtp.analysis.loading import load_model
+    from vtp.core.schema import OBJECT_DISTANCE_CLIP
     from vtp.data.datamodule import ShardDataModule
-    from vtp.data.schema import OBJECT_DISTANCE_CLIP
+    from vtp.inference.loading import load_model
 
     main(fit_args("vision_prop", tiny_data, tmp_path, "--trainer.max_epochs", "1", "--test_after_fit", "true",
                   "--model.init_args.contact_weight", "1.0", "--model.init_args.distance_weight", "1.0"))

@@ -15,7 +15,7 @@ import pytest
 import webdataset as wds
 
 from vtp.cli import main
-from vtp.data.schema import ADDED_IN_VERSION, OBJECT_DISTANCE_CLIP
+from vtp.core.schema import ADDED_IN_VERSION, OBJECT_DISTANCE_CLIP
 from vtp.data.stats import CONTACT_THRESHOLD_N, SampleStats
 from vtp.sim.config import SimConfig
 from vtp.sim.episode import Simulation

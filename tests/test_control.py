@@ -15,13 +15,13 @@ import yaml
 
 from vtp import Predictor
 from vtp.cli import main
-from vtp.config import ConfigError
 from vtp.control.config import CONTROLLERS, load_control_config
 from vtp.control.kinematics import link_frames, tip_position
 from vtp.control.loop import run_task, scene_config
 from vtp.control.models import LearnedModel, OffsetCorrected, SimulatorModel
 from vtp.control.planner import executable
 from vtp.control.scene import Scene
+from vtp.core.config import ConfigError
 
 from conftest import CONF, fit_args
 

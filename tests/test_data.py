@@ -12,10 +12,10 @@ import pytest
 import torch
 
 from vtp.cli import main
-from vtp.config import ConfigError
+from vtp.core.config import ConfigError
+from vtp.core.schema import SCHEMA_VERSION
 from vtp.data.config import load_data_config
 from vtp.data.datamodule import CorruptShardError, ShardDataModule, keys_for
-from vtp.data.schema import SCHEMA_VERSION
 from vtp.data.writer import PARTS, generate
 
 CONF = Path(__file__).parent / "conf"
@@ -106,7 +106,7 @@ def test_manifest_tells_counts_splits_stats_and_camera(tiny_data):
         ("sim:\n  finger:\n    stiffness: -1.0\n", "sim.finger.stiffness"),
         ("sim:\n  arm:\n    q2_range: [0.5, 0.2]\n", "sim.arm.q2_range"),
         ("split_fractions: {train: 0.9, val: 0.2, test: 0.1}\n", "split_fractions"),
-        ("steps: 1\n", "steps"),  # ranges declared beside the fields (vtp.config.ranged)
+        ("steps: 1\n", "steps"),  # ranges declared beside the fields (vtp.core.config.ranged)
         ("workers: 0\n", "workers"),
         ("shard_size: 0\n", "shard_size"),
         ("seed: -1\n", "seed"),

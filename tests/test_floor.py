@@ -10,7 +10,7 @@ import pybullet as pb
 import pytest
 
 from vtp.cli import main
-from vtp.data.floor import REPLAY_TOLERANCE_N, measure_floor
+from vtp.evaluation.force_floor import REPLAY_TOLERANCE_N, measure_floor
 from vtp.sim.branching import jitter_boxes
 
 from conftest import one_box_scene

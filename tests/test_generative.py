@@ -16,10 +16,11 @@ from matplotlib.figure import Figure
 from vtp.analysis import generative as gen
 from vtp.analysis.generative_report import PROBES, _check_normalization
 from vtp.analysis.importance import feature_importance, gradient_importance, permutation_importance
-from vtp.analysis.loading import load_datamodule, load_model, model_normalization
+from vtp.analysis.loading import load_datamodule, model_normalization
 from vtp.cli import main
 from vtp.data.config import load_data_config
 from vtp.data.writer import generate
+from vtp.inference.loading import load_model
 from vtp.model.cvae import TARGET_KEYS
 from vtp.sim.flow import warp_back
 

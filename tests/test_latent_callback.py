@@ -11,17 +11,11 @@ import pytest
 import torch
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-from vtp.analysis.callbacks import LatentSpaceMonitor
 from vtp.analysis.latent_report import FIGURE_FILES, analyze_latent, default_out_dir
-from vtp.analysis.loading import (
-    MissingForce,
-    analysis_keys,
-    collect_latents,
-    load_datamodule,
-    load_model,
-    ordered_batches,
-)
+from vtp.analysis.loading import MissingForce, analysis_keys, collect_latents, load_datamodule, ordered_batches
 from vtp.cli import main
+from vtp.inference.loading import load_model
+from vtp.training.callbacks import LatentSpaceMonitor
 
 from conftest import fit_args
 
@@ -37,7 +31,7 @@ def finite(x) -> bool:
 def test_monitor_logs_mi_figures_and_projector_during_fit(tiny_data, tmp_path):
     main(fit_args(
         "vision_prop", tiny_data, tmp_path,
-        "--trainer.callbacks+=vtp.analysis.callbacks.LatentSpaceMonitor",
+        "--trainer.callbacks+=vtp.training.callbacks.LatentSpaceMonitor",
         "--trainer.callbacks.every_n_epochs=1", "--trainer.callbacks.perplexities=[2,5]",
     ))
     log_dir = tmp_path / "vision_prop" / "version_0"

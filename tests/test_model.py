@@ -11,11 +11,11 @@ import torch
 from lightning.pytorch.loggers import TensorBoardLogger
 from torch.utils.data import DataLoader
 
+from vtp.core.flow_colours import flow_to_rgb
+from vtp.core.schema import ACTION_DIM, FORCE_DIM, IMAGE_SIZE, PROPRIO_DIM
 from vtp.data.normalization import STAT_SHAPES, Normalization
-from vtp.data.schema import ACTION_DIM, FORCE_DIM, IMAGE_SIZE, PROPRIO_DIM
 from vtp.model import PerceptionCVAE, PerceptionModule
-from vtp.model.figures import PredictionFigures
-from vtp.viz import flow_to_rgb
+from vtp.training.figures import PredictionFigures
 
 PAPER_CASES = [
     (["proprio"], ["proprio", "force"]),

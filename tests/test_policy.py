@@ -8,7 +8,7 @@ from itertools import groupby
 import numpy as np
 import pytest
 
-from vtp.config import ConfigError
+from vtp.core.config import ConfigError
 from vtp.data.config import load_data_config
 from vtp.sim.config import ArmConfig, PolicyConfig, SimConfig
 from vtp.sim.episode import Simulation

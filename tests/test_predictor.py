@@ -10,15 +10,15 @@ import pytest
 import torch
 
 from vtp import Predictor
-from vtp.checkpointing import CheckpointError
 from vtp.cli import main
+from vtp.core.schema import sample_key
 from vtp.data.datamodule import ShardDataModule
 from vtp.data.normalization import Normalization
-from vtp.data.schema import sample_key
-from vtp.export import export, load_exported, onnx_session, read_metadata
+from vtp.inference.export import export, load_exported, onnx_session, read_metadata
+from vtp.inference.predictor import InputError
+from vtp.model.checkpoint import CheckpointError
 from vtp.model.module import PerceptionModule
-from vtp.predictions import load_predictions
-from vtp.predictor import InputError
+from vtp.training.prediction_writer import load_predictions
 
 from conftest import CONF, fit_args
 

@@ -17,9 +17,9 @@ from vtp.cli import main
 from vtp.control.config import load_control_config
 from vtp.control.loop import run_task
 from vtp.control.record import Recorder
+from vtp.core.schema import SAMPLE_KEYS, parse_sample_key
 from vtp.data.datamodule import ShardDataModule
 from vtp.data.integrity import RECORDING, verify
-from vtp.data.schema import SAMPLE_KEYS, parse_sample_key
 from vtp.data.shard_reader import read_samples
 from vtp.data.stats import SampleStats
 

@@ -22,8 +22,8 @@ import optuna
 import pytest
 from optuna.trial import TrialState
 
-from vtp.cases import case_name
 from vtp.cli import main
+from vtp.core.cases import case_name
 from vtp.study.definition import SweepError, instantiate, load_sweep
 from vtp.study.findings import PAPER_TABLE1, findings
 from vtp.study.report import table1

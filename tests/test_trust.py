@@ -13,7 +13,7 @@ import torch
 
 from vtp.cli import main
 from vtp.data.datamodule import ShardDataModule
-from vtp.predictions import load_predictions
+from vtp.training.prediction_writer import load_predictions
 
 from conftest import CONF, fit_args
 
@@ -122,7 +122,7 @@ def test_a_fit_resumed_from_its_run_folder_logs_into_it(tiny_data, tmp_path):
 
 def test_a_checkpoint_of_an_older_vtp_still_loads_and_tests(tiny_checkpoint, tiny_data, tmp_path):
     """Statistics as model buffers (norm_mean_*), the figure settings as hyperparameters: how vtp wrote them."""
-    from vtp.analysis.loading import load_model
+    from vtp.inference.loading import load_model
 
     ckpt = torch.load(tiny_checkpoint, weights_only=True)
     state = ckpt["state_dict"]

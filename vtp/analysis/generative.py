@@ -27,7 +27,7 @@ from torch import Tensor
 from tqdm import tqdm
 
 from vtp.analysis.latent import jsonable
-from vtp.analysis.rollouts import find_windows, forward_warp, rollout_predictions, rollouts  # noqa: F401 (probe E)
+from vtp.analysis.rollouts import find_windows, rollout_predictions, rollouts  # noqa: F401 (probe E)
 from vtp.analysis.split_data import (  # noqa: F401 (the probes' shared parts, importable from here too)
     ANALYSIS_KEYS,
     ARM,
@@ -49,10 +49,10 @@ from vtp.analysis.split_data import (  # noqa: F401 (the probes' shared parts, i
     rmse,
     targets,
 )
-from vtp.cases import UNITS
+from vtp.core.cases import UNITS
+from vtp.core.flow_colours import flow_scale
+from vtp.core.schema import ACTION_NAMES
 from vtp.data.normalization import Normalization
-from vtp.data.schema import ACTION_NAMES
-from vtp.model.figures import flow_scale
 
 # ----------------------------------------------------------------------------------------- A: sampling
 

@@ -22,9 +22,10 @@ import torch
 
 from vtp.analysis import generative as gen
 from vtp.analysis.importance import feature_importance, importance_markdown, top_groups
-from vtp.analysis.loading import load_datamodule, load_model, model_normalization
-from vtp.checkpointing import read_checkpoint
+from vtp.analysis.loading import load_datamodule, model_normalization
 from vtp.data.datamodule import keys_for
+from vtp.inference.loading import load_model
+from vtp.model.checkpoint import read_checkpoint
 
 PROBES = ("sampling_stability", "action_probes", "synthetic_observations", "synthetic_actions", "rollouts",
           "feature_importance")

@@ -29,8 +29,8 @@ from tqdm import tqdm
 
 from vtp.analysis.latent import jsonable
 from vtp.analysis.split_data import Probe, SplitData, chunks, physical, predict, residual_state, rmse, targets
-from vtp.cases import UNITS
-from vtp.data.schema import ACTION_NAMES, FORCE_NAMES, N_FINGER_JOINTS, PROPRIO_NAMES
+from vtp.core.cases import UNITS
+from vtp.core.schema import ACTION_NAMES, FORCE_NAMES, N_FINGER_JOINTS, PROPRIO_NAMES
 from vtp.model.cvae import PerceptionCVAE
 
 FLOW_EPS = 1e-12

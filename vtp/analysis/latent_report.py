@@ -11,7 +11,7 @@ Writes to ``--out`` (default ``<run>/analysis/latent``, ``<run>`` being the fold
 - ``table1.md``: this model's cells of Table 1 (encoded MI, conditioned as a gain in percent);
 - ``latents.npz``: the latents, forces, episode/step ids and t-SNE embeddings, for re-plotting.
 
-The pieces are shared with :class:`vtp.analysis.callbacks.LatentSpaceMonitor` and the sweep's MI:
+The pieces are shared with :class:`vtp.training.callbacks.LatentSpaceMonitor` and the sweep's MI:
 :func:`~vtp.analysis.loading.ordered_batches` (a split in its fixed shard order) and
 :func:`~vtp.analysis.loading.collect_latents` (mean latents under no_grad), both in vtp.analysis.loading,
 and :func:`latent_results` here (the numbers from arrays; their figures: `latent_plots.latent_figures`).
@@ -54,7 +54,7 @@ from vtp.analysis.loading import (  # noqa: F401  (Latents, MissingForce, split_
     ordered_batches,
     split_size,
 )
-from vtp.cases import modality_label
+from vtp.core.cases import modality_label
 from vtp.data.stats import CONTACT_THRESHOLD_N
 
 SPACES = ("encoded", "conditioned")
@@ -296,8 +296,9 @@ def main(argv: list[str] | None = None) -> int:
         return _error("--max_samples must be >= 0, --tsne_max_points >= 4 and --n_bins >= 1")
     if any(p <= 0 for p in args.perplexities):
         return _error("perplexities must be > 0")
-    from vtp.analysis.loading import load_datamodule, load_model
-    from vtp.checkpointing import read_checkpoint
+    from vtp.analysis.loading import load_datamodule
+    from vtp.inference.loading import load_model
+    from vtp.model.checkpoint import read_checkpoint
 
     try:
         checkpoint = read_checkpoint(args.ckpt_path)

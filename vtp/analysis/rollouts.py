@@ -6,7 +6,6 @@ change of proprioception, and vision, where flow is an output, as the frame forw
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 import torch
 from torch import Tensor
@@ -14,9 +13,10 @@ from tqdm import tqdm
 
 from vtp.analysis.latent import jsonable
 from vtp.analysis.split_data import Probe, SplitData, predict, rmse
-from vtp.cases import UNITS
+from vtp.core.cases import UNITS
 from vtp.data.normalization import Normalization
 from vtp.model.cvae import TARGET_KEYS
+from vtp.sim.flow import forward_warp
 
 # ----------------------------------------------------------------------------------------- E: feedback loop
 
@@ -33,20 +33,6 @@ def find_windows(episode: np.ndarray, step: np.ndarray, horizon: int) -> np.ndar
             rows.append(row)
     return np.array(rows, dtype=np.int64).reshape(-1, horizon)
 
-
-def forward_warp(image: np.ndarray, flow: np.ndarray) -> np.ndarray:
-    """Approximately warp frame t [H, W, C] forward by the flow t->t+1 [H, W, 2] (pixels): frame t+1.
-
-    Exact forward warping would splat each pixel p of frame t to p + flow(p). This samples frame t at
-    q - flow(q) instead (cv2.remap with the negated flow, looked up at the target pixel q): the usual
-    backward approximation, exact where the flow is locally constant, smeared at motion boundaries.
-    (``vtp.sim.flow.warp_back`` is the opposite direction: frame t from frame t+1.)
-    """
-    v, u = np.mgrid[0: flow.shape[0], 0: flow.shape[1]].astype(np.float32)
-    map_x, map_y = u - flow[..., 0].astype(np.float32), v - flow[..., 1].astype(np.float32)
-    out = cv2.remap(np.ascontiguousarray(image, dtype=np.float32), map_x, map_y, interpolation=cv2.INTER_LINEAR,
-                    borderMode=cv2.BORDER_REPLICATE)
-    return out.reshape(image.shape)
 
 
 def _warp_vision(norm: Normalization, vision: Tensor, flow: Tensor) -> Tensor:

@@ -18,8 +18,8 @@ from torch import Tensor
 from tqdm import tqdm
 
 from vtp.analysis.loading import ordered_batches
+from vtp.core.schema import N_FINGER_JOINTS
 from vtp.data.normalization import Normalization
-from vtp.data.schema import N_FINGER_JOINTS
 from vtp.model.cvae import TARGET_KEYS, PerceptionCVAE
 
 # batch keys every probe may read, beyond what the model needs (persistence baselines, distances to s_t)

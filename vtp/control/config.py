@@ -1,6 +1,6 @@
 """What `vtp control` runs: the task, its episodes, the controllers and the planners' budgets (configs/control/).
 
-Loaded strictly through vtp.config: an unknown key or an impossible value names itself and its file.
+Loaded strictly through vtp.core.config: an unknown key or an impossible value names itself and its file.
 Lengths in m, angles in rad, forces in N, time in 10 Hz steps (0.1 s).
 """
 
@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
-from vtp.config import ConfigError, load_config, ranged
+from vtp.core.config import ConfigError, load_config, ranged
 
 
 class ControlError(ValueError):

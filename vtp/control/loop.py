@@ -12,13 +12,13 @@ from dataclasses import dataclass, field
 import numpy as np
 from tqdm.auto import tqdm
 
-from vtp.config import ConfigError
 from vtp.control.config import ControlConfig
 from vtp.control.controllers import PlannerController, RandomController, reactive_controller
 from vtp.control.models import OPTIONAL_FIELDS, Ensemble, LearnedModel, OffsetCorrected, SimulatorModel
 from vtp.control.planner import CEMPlanner
 from vtp.control.scene import Reading, Scene
 from vtp.control.tasks import make_task
+from vtp.core.config import ConfigError
 
 
 @dataclass

@@ -43,7 +43,7 @@ from torch import Tensor
 
 from vtp.control.config import ControlError
 from vtp.control.scene import Reading, Scene
-from vtp.data.schema import IMAGE_SIZE
+from vtp.core.schema import IMAGE_SIZE
 from vtp.data.stats import CONTACT_THRESHOLD_N
 from vtp.model.blocks import inference_copy
 
@@ -259,7 +259,7 @@ class Ensemble:
 
 def warp_frames(norm, vision: Tensor, flow: Tensor) -> Tensor:
     """Standardised frames [N, 3, H, W] forward-warped by standardised flow [N, 2, H, W]."""
-    from vtp.analysis.rollouts import forward_warp
+    from vtp.sim.flow import forward_warp
 
     img = norm.denormalize("vision", vision).permute(0, 2, 3, 1).numpy()
     px = norm.denormalize("flow", flow).permute(0, 2, 3, 1).numpy()

@@ -5,7 +5,7 @@ random waypoint policy seldom holds the tip against a box's edge, or pushes a bo
 touch task lives. PlaNet (Hafner et al. 2019) closes this gap by adding the planner's own episodes to the
 training data and training again; `vtp data merge` adds a recording to a dataset's training split.
 
-Each executed step becomes one sample of the schema (vtp.data.schema), built by the simulator as `vtp data`
+Each executed step becomes one sample of the schema (vtp.core.schema), built by the simulator as `vtp data`
 builds it (``Simulation.observe`` and ``Simulation.transition``: the camera image, the exact flow, the boxes'
 force and distance), its action the one executed. The privileged planner's rollouts are not recorded: only
 what the robot did. Episodes are numbered in the order they were played; each sample's meta.json names the
@@ -23,11 +23,11 @@ from pathlib import Path
 
 import numpy as np
 
-import vtp
-from vtp.config import ConfigError, to_json_dict
 from vtp.control.scene import Reading, Scene
+from vtp.core.config import ConfigError, to_json_dict
+from vtp.core.schema import KEY_FORMAT, SCHEMA_VERSION, split_shard_name
+from vtp.core.version import __version__
 from vtp.data.integrity import RECORDING
-from vtp.data.schema import KEY_FORMAT, SCHEMA_VERSION, split_shard_name
 from vtp.data.shards import PARTS, TarShardWriter, check_values, finish_shard, write_atomic
 from vtp.data.stats import SampleStats
 from vtp.sim.episode import SIMULATOR_REVISION
@@ -117,7 +117,7 @@ class Recorder:
         """Finish the last shard and write recording.json; its content."""
         shards = self.sink.close()
         recording = {
-            "schema_version": SCHEMA_VERSION, "vtp_version": vtp.__version__, "simulator_revision": SIMULATOR_REVISION,
+            "schema_version": SCHEMA_VERSION, "vtp_version": __version__, "simulator_revision": SIMULATOR_REVISION,
             "key_format": KEY_FORMAT, "seed": self.seed, "sim": self.sim,
             **self.about, "samples": sum(s["samples"] for s in shards), "episodes": self.episodes, "shards": shards,
         }

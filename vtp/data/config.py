@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from vtp.config import load_config, ranged
+from vtp.core.config import load_config, ranged
 from vtp.sim.config import SimConfig
 
 

@@ -21,11 +21,11 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, IterableDataset, default_collate, get_worker_info
 
+from vtp.core.schema import READABLE_SCHEMA_VERSIONS, SPLITS, parse_sample_key
 from vtp.data import velocity
 from vtp.data.integrity import ManifestError, read_manifest, value_problem
 from vtp.data.memory import MemoryBatches, next_step_values, rank_and_world, stack_samples
 from vtp.data.normalization import Normalization
-from vtp.data.schema import READABLE_SCHEMA_VERSIONS, SPLITS, parse_sample_key
 from vtp.data.shard_reader import NpyDecoder, ShardFormatError, read_samples
 
 # model-side key -> (file in the shard, normalisation statistics, image?)

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vtp.data.schema import SPLITS
+from vtp.core.schema import SPLITS
 from vtp.data.shard_reader import ShardFormatError, count_samples
 
 MANIFEST = "dataset.json"

@@ -25,9 +25,9 @@ import os
 import shutil
 from pathlib import Path
 
-from vtp.config import ConfigError
+from vtp.core.config import ConfigError
+from vtp.core.schema import SPLITS, parse_sample_key, sample_key, split_shard_name
 from vtp.data.integrity import MANIFEST, RECORDING, read_manifest, sha256_file, training_seeds
-from vtp.data.schema import SPLITS, parse_sample_key, sample_key, split_shard_name
 from vtp.data.shard_reader import read_samples
 from vtp.data.shards import PARTS, TarShardWriter, finish_shard, write_atomic
 from vtp.data.stats import SampleStats

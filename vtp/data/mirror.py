@@ -29,8 +29,8 @@ from collections.abc import Iterator, Mapping
 
 import numpy as np
 
-from vtp.config import ConfigError
-from vtp.data.schema import ACTION_DIM, N_FINGER_JOINTS, PROPRIO_DIM
+from vtp.core.config import ConfigError
+from vtp.core.schema import ACTION_DIM, N_FINGER_JOINTS, PROPRIO_DIM
 
 PROPRIO_SIGNS = np.ones(PROPRIO_DIM, dtype=np.float32)
 PROPRIO_SIGNS[1:N_FINGER_JOINTS:2] = -1.0  # adduction/abduction, about x

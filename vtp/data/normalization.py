@@ -13,8 +13,8 @@ from pathlib import Path
 
 import torch
 
+from vtp.core.schema import ACTION_DIM, FORCE_DIM, OBJECT_DISTANCE_CLIP, PROPRIO_DIM
 from vtp.data.integrity import read_manifest  # one-line errors naming the file
-from vtp.data.schema import ACTION_DIM, FORCE_DIM, OBJECT_DISTANCE_CLIP, PROPRIO_DIM
 
 # modality -> number of channels its statistics have
 STAT_SHAPES = {"proprio": PROPRIO_DIM, "force": FORCE_DIM, "action": ACTION_DIM, "vision": 3, "flow": 2}

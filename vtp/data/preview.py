@@ -7,10 +7,10 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
+from vtp.core.flow_colours import flow_to_rgb
+from vtp.core.schema import parse_sample_key
 from vtp.data.integrity import read_manifest
-from vtp.data.schema import parse_sample_key
 from vtp.data.shard_reader import NpyDecoder, read_samples
-from vtp.viz import flow_to_rgb
 
 FLOW_SCALE_PX = 4.0  # fixed colour-wheel scale, so that frames and datasets compare
 

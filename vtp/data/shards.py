@@ -24,9 +24,9 @@ from pathlib import Path
 import numpy as np
 import numpy.lib.format as npy_format
 
-from vtp.config import ConfigError
+from vtp.core.config import ConfigError
+from vtp.core.schema import SPLITS, split_shard_name
 from vtp.data.integrity import sha256_file, value_problem
-from vtp.data.schema import SPLITS, split_shard_name
 from vtp.data.stats import SampleStats
 
 PARTS = ".parts"

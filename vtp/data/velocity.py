@@ -14,7 +14,7 @@ from collections.abc import Callable, Iterator
 
 import numpy as np
 
-from vtp.data.schema import parse_sample_key
+from vtp.core.schema import parse_sample_key
 
 SOURCE = "proprio.npy"  # the file velocity is derived from
 PREVIOUS = "__previous_proprio__"  # raw-sample field: the previous step's proprio.npy bytes, None at step 0

@@ -24,18 +24,18 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-import vtp
-from vtp.config import ConfigError, from_dict, to_dict, to_json_dict
+from vtp.core.config import ConfigError, from_dict, to_dict, to_json_dict
+from vtp.core.schema import KEY_FORMAT, SAMPLE_KEYS, SCHEMA_VERSION, SPLITS
+from vtp.core.version import __version__
 from vtp.data import shards as _shards
 from vtp.data.config import DataConfig
 from vtp.data.integrity import MANIFEST, shard_problem
 from vtp.data.merge import MERGED
-from vtp.data.schema import KEY_FORMAT, SAMPLE_KEYS, SCHEMA_VERSION, SPLITS
 from vtp.data.shards import PARTS, Shard, ShardJob, ShardSink, SimulationError, part_of, temporary_name, write_atomic
 from vtp.data.stats import CONTACT_THRESHOLD_N, SampleStats
+from vtp.data.workers import run_shards
 from vtp.sim.episode import SIMULATOR_REVISION
 from vtp.sim.scene import Camera
-from vtp.sim.workers import run_shards
 
 CONFIG_MARKER = "config.json"
 SIMULATOR_MARKER = "simulator.json"  # the simulator revision the folder's shards were written with
@@ -222,7 +222,7 @@ def write_manifest(out: Path, cfg: DataConfig, plan: Plan) -> dict:
     total = SampleStats.merge([split_stats.to_dict() for split_stats in stats.values()])
     manifest = {
         "schema_version": SCHEMA_VERSION,
-        "vtp_version": vtp.__version__,
+        "vtp_version": __version__,
         "simulator_revision": _simulator_revision(out),
         "seed": cfg.seed,
         "config": to_dict(cfg),

@@ -22,7 +22,7 @@ from typing import NamedTuple
 import torch
 from torch import Tensor, nn
 
-from vtp.data.schema import ACTION_DIM, FORCE_DIM, IMAGE_SIZE, INPUT_MODALITIES, OUTPUT_MODALITIES, PROPRIO_DIM
+from vtp.core.schema import ACTION_DIM, FORCE_DIM, IMAGE_SIZE, INPUT_MODALITIES, OUTPUT_MODALITIES, PROPRIO_DIM
 from vtp.model.blocks import ConvDecoder, ConvEncoder, mlp
 
 VECTOR_DIMS = {"proprio": PROPRIO_DIM, "velocity": PROPRIO_DIM, "force": FORCE_DIM}

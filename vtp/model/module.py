@@ -21,10 +21,10 @@ from torch import Tensor, nn
 from torchmetrics import Metric
 from torchmetrics.regression import MeanSquaredError
 
+from vtp.core.schema import FORCE_NAMES, PROPRIO_NAMES
 from vtp.data.datamodule import NEXT_STEP_KEYS
 from vtp.data.mirror import require_symmetric
 from vtp.data.normalization import Normalization
-from vtp.data.schema import FORCE_NAMES, PROPRIO_NAMES
 from vtp.data.stats import CONTACT_THRESHOLD_N
 from vtp.model.augment import mirror_batch, random_shift
 from vtp.model.contact_metrics import ContactMetrics
@@ -371,7 +371,7 @@ class PerceptionModule(L.LightningModule):
         return self._update_metrics(stage, batch, out)
 
     def validation_step(self, batch: Mapping[str, Tensor], batch_idx: int, dataloader_idx: int = 0) -> dict:
-        """{modality: (true, predicted)} in physical units, for callbacks (vtp.model.figures.PredictionFigures)."""
+        """{modality: (true, predicted)} in physical units, for callbacks (vtp.training.figures.PredictionFigures)."""
         return self._eval_step("val", batch)
 
     def test_step(self, batch: Mapping[str, Tensor], batch_idx: int, dataloader_idx: int = 0) -> None:

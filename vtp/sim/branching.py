@@ -1,5 +1,5 @@
 """An episode of the data scene replayed, bit for bit, and branched at each step into copies of its next interval
-whose boxes start a hair apart: how much of the next force the present state decides (vtp.data.floor).
+whose boxes start a hair apart: how much of the next force the present state decides (vtp.evaluation.force_floor).
 
 At step t, once the arm holds its new command and before the interval's physics runs, the state is saved
 (Simulation.save: PyBullet's and the joints' Dahl friction, which PyBullet does not keep); each branch restores it, moves every

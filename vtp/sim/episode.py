@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet as pb
 
-from vtp.data.schema import OBJECT_DISTANCE_CLIP, sample_key
+from vtp.core.schema import OBJECT_DISTANCE_CLIP, sample_key
 from vtp.sim.config import SimConfig
 from vtp.sim.flow import exact_flow, farneback_flow, scene_poses
 from vtp.sim.policy import WaypointPolicy

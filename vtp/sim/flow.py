@@ -68,3 +68,17 @@ def warp_back(image_next: np.ndarray, flow: np.ndarray) -> np.ndarray:
     u, v = _pixel_grid(flow.shape[0])
     map_x, map_y = (u + flow[..., 0]).astype(np.float32), (v + flow[..., 1]).astype(np.float32)
     return cv2.remap(image_next, map_x, map_y, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+
+def forward_warp(image: np.ndarray, flow: np.ndarray) -> np.ndarray:
+    """Approximately warp frame t [H, W, C] forward by the flow t->t+1 [H, W, 2] (pixels): frame t+1.
+
+    Exact forward warping would splat each pixel p of frame t to p + flow(p). This samples frame t at
+    q - flow(q) instead (cv2.remap with the negated flow, looked up at the target pixel q): the usual
+    backward approximation, exact where the flow is locally constant, smeared at motion boundaries.
+    (:func:`warp_back` is the opposite direction: frame t from frame t+1.)
+    """
+    v, u = np.mgrid[0: flow.shape[0], 0: flow.shape[1]].astype(np.float32)
+    map_x, map_y = u - flow[..., 0].astype(np.float32), v - flow[..., 1].astype(np.float32)
+    out = cv2.remap(np.ascontiguousarray(image, dtype=np.float32), map_x, map_y, interpolation=cv2.INTER_LINEAR,
+                    borderMode=cv2.BORDER_REPLICATE)
+    return out.reshape(image.shape)

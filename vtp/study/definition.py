@@ -31,7 +31,7 @@ Paths: config files (`config`, `modalities`) are relative to the definition's fo
 Values under `fixed` and `--set` go to LightningCLI unchanged, so a relative data root is relative to the
 working directory, as for `vtp fit`. `out` and a relative storage path are relative to the working directory.
 
-Each trial runs `vtp fit` through `vtp.lightning_cli.run_lightning` (the same code path) with
+Each trial runs `vtp fit` through `vtp.training.lightning_cli.run_lightning` (the same code path) with
 `--test_after_fit true`, its TensorBoard run, config.yaml and checkpoints in `<out>/trial_NNNN/`, and records
 as user attributes: the test metrics (`test/rmse_<m>`, `test/baseline_rmse_<m>`, ...), the mutual information
 of Table 1 (`mi_encoded`, `mi_conditioned`, `mi_gain_percent`), `modality`, `latent_dim`, `seed`, `run_dir`,

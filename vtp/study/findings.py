@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from vtp.cases import CASE_LABELS
+from vtp.core.cases import CASE_LABELS
 from vtp.study.summary import MI_EPS, find_cell
 
 PAPER_LATENTS = (16, 64, 128)

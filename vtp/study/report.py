@@ -24,9 +24,9 @@ import numpy as np
 import optuna
 from optuna.trial import TrialState
 
-from vtp.cases import CASE_LABELS, UNITS
-from vtp.comparison import BASELINES_FILE, load_baselines, tables
-from vtp.study.beside import beside_markdown, case_cells
+from vtp.core.cases import CASE_LABELS, UNITS
+from vtp.evaluation.against_baselines import BASELINES_FILE, load_baselines, tables
+from vtp.study.case_table import beside_markdown, case_cells
 from vtp.study.findings import PAPER_LATENTS, PAPER_TABLE1, findings
 from vtp.study.storage import open_storage, resolve_study
 from vtp.study.summary import METRICS, case_order, find_cell, summarize, trial_rows

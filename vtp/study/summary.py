@@ -8,7 +8,7 @@ import numpy as np
 import optuna
 from optuna.trial import TrialState
 
-from vtp.cases import CASES, case_name
+from vtp.core.cases import CASES, case_name
 
 METRICS = ("test/rmse_proprio", "test/rmse_force", "test/baseline_rmse_proprio", "test/baseline_rmse_force",
            "test/rmse_flow", "test/baseline_rmse_flow", "mi_encoded", "mi_conditioned", "mi_gain_percent")

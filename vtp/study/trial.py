@@ -15,7 +15,7 @@ import optuna
 from lightning.pytorch.callbacks import Callback
 from optuna.trial import TrialState
 
-from vtp.cases import case_name
+from vtp.core.cases import case_name
 from vtp.study.definition import MODALITY, Sweep, SweepError
 
 
@@ -104,7 +104,7 @@ class ValidationHistory(Callback):
 
 
 def make_objective(sweep: Sweep):
-    from vtp.lightning_cli import run_lightning
+    from vtp.training.lightning_cli import run_lightning
 
     def objective(trial: optuna.Trial):
         params = {key: suggest(trial, key, spec) for key, spec in sweep.space.items()}

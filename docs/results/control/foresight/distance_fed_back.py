@@ -10,9 +10,9 @@ import sys
 import numpy as np
 import torch
 
-from vtp.analysis.loading import load_model
 from vtp.control.diagnostics import by_distance
 from vtp.data import ShardDataModule
+from vtp.inference.loading import load_model
 
 torch.set_num_threads(1)
 dm = ShardDataModule("data/control", batch_size=500, in_memory=True, keys=["vision", "proprio", "velocity", "action", "object_distance", "next_proprio"])

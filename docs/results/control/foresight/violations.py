@@ -14,7 +14,7 @@ from vtp.control.config import load_control_config
 from vtp.control.loop import build_controllers, scene_config
 from vtp.control.scene import Scene
 from vtp.control.tasks import make_task
-from vtp.predictor import Predictor
+from vtp.inference.predictor import Predictor
 
 ck, task_yaml, seed, eps = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4])
 torch.set_num_threads(1)

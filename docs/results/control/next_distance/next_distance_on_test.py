@@ -13,9 +13,9 @@ import sys
 import numpy as np
 import torch
 
-from vtp.analysis.loading import load_model
 from vtp.control.diagnostics import by_distance
 from vtp.data import ShardDataModule
+from vtp.inference.loading import load_model
 
 KEYS = ["vision", "proprio", "velocity", "action", "object_distance", "next_object_distance"]
 TOUCH = 0.002  # m

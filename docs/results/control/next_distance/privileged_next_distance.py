@@ -1,6 +1,6 @@
 """How well the distance at t+1 can be foreseen without the camera: an MLP on data/control's training split
 from (proprio, velocity, action) alone; from those plus each link's measured distance to the nearest box at t;
-and from those plus the true state of the three boxes nearest the arm's azimuth (vtp.baselines.box_features:
+and from those plus the true state of the three boxes nearest the arm's azimuth (vtp.evaluation.baselines.box_features:
 pose in the arm's frame, size, mass; privileged: what a perfect image reader would give), to each link's
 distance at t+1. Scored on the test split as next_distance_on_test.py scores the model's head (step 1),
 onsets included.
@@ -10,10 +10,10 @@ onsets included.
 import torch
 from torch import nn
 
-from vtp.baselines import Q1, box_features, read_split
 from vtp.control.diagnostics import by_distance
+from vtp.core.schema import OBJECT_DISTANCE_CLIP
 from vtp.data import ShardDataModule
-from vtp.data.schema import OBJECT_DISTANCE_CLIP
+from vtp.evaluation.baselines import Q1, box_features, read_split
 
 KEYS = ["proprio", "velocity", "action", "object_distance", "next_object_distance"]
 TOUCH = 0.002  # m

@@ -16,15 +16,15 @@ import time
 import numpy as np
 import torch
 
-from vtp.analysis.loading import load_model
-from vtp.checkpointing import read_checkpoint
 from vtp.control.config import load_control_config
 from vtp.control.loop import scene_config
 from vtp.control.models import LearnedModel
 from vtp.control.planner import CEMPlanner
 from vtp.control.scene import Scene
 from vtp.control.tasks import make_task
-from vtp.predictor import Predictor
+from vtp.inference.loading import load_model
+from vtp.inference.predictor import Predictor
+from vtp.model.checkpoint import read_checkpoint
 
 
 def main() -> None:

@@ -29,7 +29,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from vtp.predictor import Predictor
+from vtp.inference.predictor import Predictor
 
 FORMATS = {"onnx": ".onnx", "torchscript": ".pt"}
 EXAMPLE_BATCH = 2  # the batch size traced at; the files take any
@@ -41,7 +41,7 @@ JIT_DEPRECATION = r"`torch\.jit\.\w+` is deprecated"
 
 
 def metadata(predictor: Predictor, ckpt_path: str | Path | None = None) -> dict:
-    from vtp import __version__
+    from vtp.core.version import __version__
 
     return {
         "vtp_version": __version__,
@@ -209,7 +209,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.format not in FORMATS:
         return _error(f"--format must be {' or '.join(FORMATS)}, got {args.format!r}")
-    from vtp.checkpointing import CheckpointError
+    from vtp.model.checkpoint import CheckpointError
 
     try:
         predictor = Predictor.from_checkpoint(args.ckpt_path)

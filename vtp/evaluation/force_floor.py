@@ -61,10 +61,10 @@ def measure_floor(root: str | Path, split: str = "test", jitters=JITTERS_M, bran
     """Replay and branch the split's episodes; the floor per jitter and regime (floor.json's content)."""
     from tqdm.auto import tqdm
 
-    from vtp.baselines import read_split
-    from vtp.config import from_dict
+    from vtp.core.config import from_dict
     from vtp.data.config import DataConfig
     from vtp.data.datamodule import ShardDataModule
+    from vtp.evaluation.baselines import read_split
     from vtp.model.contact_metrics import regime_masks
     from vtp.sim.branching import branch_episode
     from vtp.sim.episode import SIMULATOR_REVISION, Simulation
@@ -135,7 +135,7 @@ def measure_floor(root: str | Path, split: str = "test", jitters=JITTERS_M, bran
 
 def _baselines(root: Path) -> dict:
     """The data folder's baseline rows (force RMSE per regime), where `vtp baselines` wrote them."""
-    from vtp.comparison import load_baselines
+    from vtp.evaluation.against_baselines import load_baselines
 
     baselines = load_baselines(root)
     if baselines is None:

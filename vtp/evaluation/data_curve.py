@@ -19,9 +19,9 @@ import statistics
 import sys
 from pathlib import Path
 
-from vtp.cases import case_name
+from vtp.core.cases import case_name
 from vtp.data.integrity import ManifestError, read_manifest
-from vtp.run_table import SEED, run_config, test_figures
+from vtp.evaluation.run_comparison import SEED, run_config, test_figures
 
 BASELINES = {"mlp": "MLP (proprio, action)", "mlp_velocity": "MLP (proprio, velocity, action)",
              "privileged_mlp_velocity": "privileged MLP (+ velocity, box state)",

@@ -5,7 +5,7 @@ validation epochs, on a fixed validation subset. In a LightningCLI yaml::
 
     trainer:
       callbacks:
-        - class_path: vtp.analysis.callbacks.LatentSpaceMonitor
+        - class_path: vtp.training.callbacks.LatentSpaceMonitor
           init_args: {every_n_epochs: 5}
 """
 

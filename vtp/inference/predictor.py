@@ -5,7 +5,7 @@
     out["next_proprio"], out["next_force"]                             # rad and m, N
 
 The inputs are those the model was trained on, in the units and dtypes the shards store them
-(``vtp.data.schema``): each input modality is one argument, named as its file in the shards (vision ->
+(``vtp.core.schema``): each input modality is one argument, named as its file in the shards (vision ->
 ``rgb``, uint8 [64, 64, 3]; the others by their modality name, e.g. ``proprio``, float32 [23]), then
 ``action`` (float32 [3]). They are standardised with the checkpoint's own statistics through
 ``vtp.data.datamodule.standardize``, the code that standardises the training batches, and the predictions
@@ -32,9 +32,9 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from vtp.core.schema import ACTION_NAMES, FORCE_NAMES, PROPRIO_NAMES, SAMPLE_KEYS
 from vtp.data.datamodule import FIELDS, standardize
 from vtp.data.normalization import MIN_STD, Normalization
-from vtp.data.schema import ACTION_NAMES, FORCE_NAMES, PROPRIO_NAMES, SAMPLE_KEYS
 from vtp.model.cvae import TARGET_KEYS, VECTOR_DIMS
 
 # model-side modality -> argument name where they differ (the name of its file in the shards)
@@ -69,7 +69,7 @@ class InputSpec:
 
 
 def input_spec(key: str) -> InputSpec:
-    """The dtype and shape of one sample of batch key ``key``, as the shards store it (vtp.data.schema)."""
+    """The dtype and shape of one sample of batch key ``key``, as the shards store it (vtp.core.schema)."""
     file = FIELDS[key][0] if key in FIELDS else None
     if file in SAMPLE_KEYS:
         dtype, shape = SAMPLE_KEYS[file]
@@ -161,7 +161,7 @@ class Predictor:
     def from_checkpoint(cls, path: str | Path, device: str | torch.device = "cpu",
                         check_units: bool = True) -> Predictor:
         """The model of a `vtp fit` checkpoint, read weights-only (a CheckpointError names a bad file)."""
-        from vtp.analysis.loading import load_model
+        from vtp.inference.loading import load_model
 
         return cls(load_model(path), device=device, check_units=check_units)
 

@@ -10,13 +10,14 @@ from lightning.pytorch.callbacks import Callback, ModelCheckpoint
 from lightning.pytorch.cli import LightningArgumentParser, LightningCLI
 from lightning.pytorch.trainer import Trainer
 
-from vtp.cases import UNITS
-from vtp.checkpointing import LastCheckpoint, StepSeed, current_hparams, read_checkpoint, run_version_of
-from vtp.config import ConfigError
+from vtp.core.cases import UNITS
+from vtp.core.config import ConfigError
 from vtp.data.datamodule import ShardDataModule
-from vtp.model.figures import PredictionFigures
+from vtp.model.checkpoint import current_hparams, read_checkpoint
 from vtp.model.module import PerceptionModule
-from vtp.predictions import PredictionWriter
+from vtp.training.checkpoints import LastCheckpoint, StepSeed, run_version_of
+from vtp.training.figures import PredictionFigures
+from vtp.training.prediction_writer import PredictionWriter
 
 # Each loader worker of ShardStream reads its own shards, so the length it reports holds (to a batch per worker)
 warnings.filterwarnings("ignore", message="Your `IterableDataset` has `__len__` defined", category=UserWarning)
@@ -113,7 +114,7 @@ class VtpCLI(LightningCLI):
             print(f"predictions of the {writer.split} split: {writer.written}")
 
     def after_test(self) -> None:
-        from vtp.comparison import test_comparison
+        from vtp.evaluation.against_baselines import test_comparison
 
         metrics = {k: float(v) for k, v in self.trainer.callback_metrics.items() if k.startswith("test/")}
         # the contact metrics beside the baselines of the data folder (`vtp baselines`), and a vision model's gap share

@@ -15,8 +15,8 @@ from lightning.pytorch.callbacks import Callback
 from lightning.pytorch.loggers import TensorBoardLogger
 from matplotlib.figure import Figure
 
-from vtp.data.schema import FORCE_NAMES
-from vtp.viz import flow_to_rgb
+from vtp.core.flow_colours import flow_scale, flow_to_rgb
+from vtp.core.schema import FORCE_NAMES
 
 
 def flow_figure(true: np.ndarray, pred: np.ndarray, max_magnitude: float) -> Figure:
@@ -47,10 +47,6 @@ def force_figure(true: np.ndarray, pred: np.ndarray, names: Sequence[str]) -> Fi
     axes[-1].set_xticks(x, list(names), rotation=90, fontsize=7)
     return fig
 
-
-def flow_scale(norm) -> float:
-    """The flow magnitude (px) at full colour saturation by default: 3 x the dataset's flow std."""
-    return float(3 * norm.std["flow"].norm())
 
 
 class PredictionFigures(Callback):

@@ -9,7 +9,7 @@ import lightning.pytorch as pl
 import numpy as np
 from lightning.pytorch.callbacks import BasePredictionWriter
 
-from vtp.data.schema import sample_key
+from vtp.core.schema import sample_key
 
 
 class PredictionWriter(BasePredictionWriter):

@@ -1,7 +1,7 @@
 """`vtp data` (generate shards), `vtp data preview` (a PNG strip of one episode), `vtp data verify`
 (every shard checked against dataset.json), `vtp data merge` (recorded control episodes added to a dataset's
 training split, vtp.data.merge) and `vtp data floor` (the next-force error the scene leaves to chance,
-vtp.data.floor)."""
+vtp.evaluation.force_floor)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from vtp.config import ConfigError
+from vtp.core.config import ConfigError
 
 
 def _part(text: str) -> tuple[int, int]:
@@ -163,7 +163,7 @@ def main(argv: list[str]) -> int:
     if argv and argv[0] == "verify":
         return _verify(argv[1:])
     if argv and argv[0] == "floor":
-        from vtp.data.floor import main as floor
+        from vtp.evaluation.force_floor import main as floor
 
         return floor(argv[1:])
     return _generate(argv)

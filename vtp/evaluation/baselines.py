@@ -33,12 +33,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from vtp.comparison import BASELINES_FILE, NO_PARTNER, has_partner, tables
 from vtp.data.datamodule import ShardDataModule
 from vtp.data.mirror import mirror_arrays, mirror_pose, require_symmetric
 from vtp.data.shard_reader import NpyDecoder, read_samples
 from vtp.data.stats import CONTACT_THRESHOLD_N
 from vtp.data.velocity import velocity
+from vtp.evaluation.against_baselines import BASELINES_FILE, NO_PARTNER, has_partner, tables
 from vtp.model.contact_metrics import contact_metrics, in_contact
 
 ARRAYS = ("proprio", "action", "next_proprio", "force", "next_force")
@@ -50,7 +50,7 @@ Q1 = 20  # index of q1 (rotary, about the vertical axis) in proprio
 BOX_FEATURES = ("present", "sin_dangle", "cos_dangle", "radius", "z", "sin_4yaw", "cos_4yaw",
                 "half_x", "half_y", "half_z", "mass")
 BOXES = 1  # boxes given to the privileged baselines, nearest the arm's azimuth first
-# which rows the gap share compares (see vtp.comparison); the velocity pair for models given velocity
+# which rows the gap share compares (see vtp.evaluation.against_baselines); the velocity pair for models given velocity
 GAP = {"force_rmse": ("mlp", "privileged_mlp"), "force_rmse_object_onset": ("mlp", "privileged_mlp"),
        "contact_auroc_onset": ("hgb_blind", "hgb_privileged")}
 GAP_VELOCITY = {"force_rmse": ("mlp_velocity", "privileged_mlp_velocity"),

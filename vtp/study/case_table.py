@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vtp.cases import CASE_LABELS
+from vtp.core.cases import CASE_LABELS
 from vtp.study.summary import case_order
 
 # (metric in test_metrics.json, column, digits)

@@ -21,3 +21,7 @@ def flow_to_rgb(flow: np.ndarray, max_magnitude: float) -> np.ndarray:
     sat = np.clip(np.hypot(dx, dy) / max_magnitude, 0.0, 1.0)
     hsv = np.stack([hue, sat, np.ones_like(hue)], axis=-1)
     return np.round(hsv_to_rgb(hsv) * 255).astype(np.uint8)
+
+def flow_scale(norm) -> float:
+    """The flow magnitude (px) at full colour saturation by default: 3 x the dataset's flow std."""
+    return float(3 * norm.std["flow"].norm())

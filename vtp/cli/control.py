@@ -70,9 +70,9 @@ def run(a: argparse.Namespace) -> list[Path]:
     if any("learned" in cfg.controllers for _, cfg in configs):
         if not a.ckpt_path:
             raise ControlError("the 'learned' controller needs --ckpt_path (or leave it out with --controllers)")
-        from vtp.analysis.loading import load_model
-        from vtp.checkpointing import read_checkpoint
-        from vtp.predictor import Predictor
+        from vtp.inference.loading import load_model
+        from vtp.inference.predictor import Predictor
+        from vtp.model.checkpoint import read_checkpoint
 
         predictor = []
         for path in a.ckpt_path:
@@ -99,9 +99,9 @@ def run(a: argparse.Namespace) -> list[Path]:
 
 
 def _run_tasks(a, configs, predictor, data_seeds, recorder) -> list[Path]:
-    from vtp.config import to_json_dict
     from vtp.control.loop import run_task
     from vtp.control.report import write
+    from vtp.core.config import to_json_dict
 
     written = []
     for task, cfg in configs:
@@ -135,9 +135,9 @@ def _scoring(cfg, predictor) -> str:
 
 
 def main(argv: list[str]) -> int:
-    from vtp.checkpointing import CheckpointError
-    from vtp.config import ConfigError
     from vtp.control.config import ControlError
+    from vtp.core.config import ConfigError
+    from vtp.model.checkpoint import CheckpointError
 
     a = _parser().parse_args(argv)
     try:

@@ -29,9 +29,9 @@ commands:
 
 LIGHTNING = ("fit", "validate", "test", "predict")
 # command -> the module whose main(argv) runs it
-COMMANDS = {"data": "vtp.data.cli", "baselines": "vtp.baselines", "analyze": "vtp.analysis.cli", "export": "vtp.export",
-            "sweep": "vtp.study.run", "compare": "vtp.run_table", "control": "vtp.control.cli", "report": "vtp.study.report",
-            "data-curve": "vtp.study.data_curve"}
+COMMANDS = {"data": "vtp.cli.data", "baselines": "vtp.evaluation.baselines", "analyze": "vtp.cli.analyze", "export": "vtp.inference.export",
+            "sweep": "vtp.study.run", "compare": "vtp.evaluation.run_comparison", "control": "vtp.cli.control", "report": "vtp.study.report",
+            "data-curve": "vtp.evaluation.data_curve"}
 
 
 def one_line(err: BaseException) -> str:
@@ -51,11 +51,11 @@ def main(args: list[str] | None = None) -> int:
         return 0
     command, rest = args[0], args[1:]
     if command in LIGHTNING:
-        from vtp.checkpointing import CheckpointError
-        from vtp.config import ConfigError
+        from vtp.core.config import ConfigError
         from vtp.data.datamodule import CorruptShardError
         from vtp.data.integrity import ManifestError
-        from vtp.lightning_cli import run_lightning
+        from vtp.model.checkpoint import CheckpointError
+        from vtp.training.lightning_cli import run_lightning
 
         try:
             run_lightning(None if from_command_line else [command, *rest])  # LightningCLI reads sys.argv itself

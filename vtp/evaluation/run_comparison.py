@@ -20,7 +20,7 @@ from pathlib import Path
 
 import yaml
 
-from vtp.cases import case_name
+from vtp.core.cases import case_name
 
 VAL = ("val/loss", "val/rmse_proprio", "val/rmse_force")
 TEST = ("test/rmse_proprio", "test/rmse_force", "test/force_rmse_object_onset", "test/contact_auroc_onset",
@@ -134,7 +134,7 @@ def _mean_std(values: list[float] | None) -> str:
 
 def _setting_name(run: Path, seed, config: dict) -> str:
     """The run's name (runs/NAME/version_N) less a trailing ``_s{seed}``: the setting's, not the seed's. A sweep's
-    trial folder (trial_NNNN) names the trial, not the setting: its case (vtp.cases.case_name) goes first."""
+    trial folder (trial_NNNN) names the trial, not the setting: its case (vtp.core.cases.case_name) goes first."""
     name = run.parent.name if run.name.startswith("version_") else run.name
     inputs, outputs = config.get("model.init_args.inputs"), config.get("model.init_args.outputs")
     if re.fullmatch(r"trial_\d+", name) and inputs and outputs:

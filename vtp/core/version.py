@@ -1,0 +1,3 @@
+"""The version of vtp, which every file it writes records."""
+
+__version__ = "0.1.0"

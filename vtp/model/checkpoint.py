@@ -1,0 +1,49 @@
+"""Reading a checkpoint safely: every checkpoint vtp reads goes through ``read_checkpoint``
+(``torch.load(weights_only=True)``), so one holding a pickled callable is refused instead of executed.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+from typing import Any
+
+import torch
+
+# hyperparameters of older checkpoints that the model no longer takes (the figures moved to PredictionFigures)
+RETIRED_HPARAMS = ("n_figure_samples", "flow_viz_max")
+
+
+def current_hparams(hparams: dict) -> dict:
+    """A checkpoint's model hyperparameters as this vtp takes them: the retired ones dropped, and ``residual``
+    False where it is absent (checkpoints from before residual decoding decoded s_t+1 directly)."""
+    out = {k: v for k, v in hparams.items() if k not in RETIRED_HPARAMS}
+    out.setdefault("residual", False)
+    return out
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that is missing, damaged, or holds more than tensors and plain data."""
+
+
+def read_checkpoint(path: str | Path) -> dict[str, Any]:
+    """The checkpoint's dict, loaded without running any code it may hold."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint {path} not found (fit writes them under runs/NAME/version_N/checkpoints/)")
+    try:
+        checkpoint = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # pickle, zip and torch errors alike: one message
+        if "Weights only load failed" in str(err) and "GLOBAL" in str(err):  # a class or function to import
+            found = re.search(r"GLOBAL (\S+)", str(err))
+            raise CheckpointError(
+                f"checkpoint {path} holds objects other than tensors and plain data ({found.group(1) if found else '?'}), "
+                "which vtp refuses to unpickle "
+                "(a checkpoint can run code when loaded: only a file written by `vtp fit` is safe)"
+            ) from None
+        detail = str(err).splitlines()[0] if "Weights only" not in str(err) else "not a torch checkpoint, or damaged"
+        raise CheckpointError(f"checkpoint {path} cannot be read ({type(err).__name__}: {detail})") from None
+    for key in ("state_dict", "hyper_parameters"):
+        if not isinstance(checkpoint, dict) or key not in checkpoint:
+            raise CheckpointError(f"checkpoint {path} has no {key!r}: not written by `vtp fit`")
+    return checkpoint

@@ -1,28 +1,90 @@
-"""Shared fixtures: tiny shards from the real simulator, and the real CLI on tiny configs."""
+"""Shared fixtures and helpers of the whole suite (tests/ mirrors vtp/: tests/data tests vtp/data, ...).
+
+Tiny shards from the real simulator and tiny models fitted by the real CLI, each built once per session: a
+variant of the tiny data (``tiny_variant``) or of a fit (``fitted``) asked for twice is the first one's folder.
+Every command a fixture runs must succeed, or the fixture fails there, naming it.
+"""
 
 from __future__ import annotations
 
+import copy
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import pybullet as pb
 import pytest
+import torch
+import yaml
 
 from vtp.cli import main
+from vtp.core.schema import ACTION_DIM, FORCE_DIM, IMAGE_SIZE, PROPRIO_DIM
 from vtp.data.config import load_data_config
+from vtp.data.stats import CONTACT_THRESHOLD_N
 from vtp.data.writer import generate
 from vtp.sim.config import SimConfig
 from vtp.sim.episode import Simulation
 
-CONF = Path(__file__).parent / "conf"
+TESTS = Path(__file__).parent
+CONF = TESTS / "conf"
+REPO = TESTS.parent
+TINY = CONF / "data_tiny.yaml"
+
+
+def run_vtp(argv: list[str]) -> None:
+    """`vtp ARGV` in this process; fails the caller unless it exits 0."""
+    code = main(argv)
+    assert code == 0, f"vtp {' '.join(map(str, argv))} exited {code}"
+
+
+# ----------------------------------------------------------------------------------------- tiny data
+
+
+def merged(base: dict, overrides: dict) -> dict:
+    """``base`` with ``overrides`` written over it, nested mappings key by key."""
+    out = copy.deepcopy(base)
+    for key, value in overrides.items():
+        out[key] = merged(out.get(key) or {}, value) if isinstance(value, dict) else value
+    return out
 
 
 @pytest.fixture(scope="session")
-def tiny_data(tmp_path_factory) -> Path:
+def tiny_variant(tmp_path_factory) -> Callable[..., Path]:
+    """``tiny_variant(**overrides)``: the shards of tests/conf/data_tiny.yaml with ``overrides`` (nested keys as
+    dicts: ``sim={"policy": {...}}``), generated once per distinct overrides; the config of a variant is
+    ``data.yaml`` beside its data folder."""
+    made: dict[str, Path] = {}
+
+    def make(**overrides) -> Path:
+        key = yaml.safe_dump(overrides, sort_keys=True)
+        if key not in made:
+            folder = tmp_path_factory.mktemp("tiny_data")
+            config = folder / "data.yaml"
+            if overrides:
+                config.write_text(yaml.safe_dump(merged(yaml.safe_load(TINY.read_text()), overrides)))
+            else:
+                config = TINY
+            assert generate(load_data_config(config), folder / "data", progress=False) is not None
+            made[key] = folder / "data"
+        return made[key]
+
+    return make
+
+
+@pytest.fixture(scope="session")
+def tiny_data(tiny_variant) -> Path:
     """6 episodes x 12 transitions of the real scene: train 48, val 12, test 12 samples, 2+ shards each."""
-    out = tmp_path_factory.mktemp("tiny_data")
-    generate(load_data_config(CONF / "data_tiny.yaml"), out, progress=False)
-    return out
+    return tiny_variant()
+
+
+@pytest.fixture(scope="session")
+def crossing_data(tiny_variant) -> Path:
+    """Shards of 5 samples, episodes of 6 steps (4 episodes): most shards start inside an episode. Its config
+    is ``crossing_data.parent / "data.yaml"``."""
+    return tiny_variant(episodes=4, steps=6, shard_size=5, min_shards=1)
+
+
+# ----------------------------------------------------------------------------------------- tiny fits
 
 
 def fit_args(config: str, data: Path, run_dir: Path, *extra: str) -> list[str]:
@@ -37,11 +99,142 @@ def fit_args(config: str, data: Path, run_dir: Path, *extra: str) -> list[str]:
 
 
 @pytest.fixture(scope="session")
-def tiny_checkpoint(tiny_data, tmp_path_factory) -> Path:
+def fitted(tmp_path_factory) -> Callable[..., Path]:
+    """``fitted(config, data, *extra)``: the last.ckpt of `vtp fit` with a tiny config of tests/conf on ``data``
+    and the ``extra`` arguments, fitted once per distinct arguments; its run folder is ``ckpt.parents[1]``."""
+    runs: dict[tuple, Path] = {}
+
+    def fit(config: str, data: Path, *extra: str) -> Path:
+        key = (config, str(data), extra)
+        if key not in runs:
+            run_dir = tmp_path_factory.mktemp(f"fit_{config}")
+            run_vtp(fit_args(config, data, run_dir, *extra))
+            runs[key] = run_dir / "checkpoints" / "last.ckpt"
+            assert runs[key].is_file(), runs[key]
+        return runs[key]
+
+    return fit
+
+
+VELOCITY = ("--model.init_args.inputs", "[proprio, velocity]", "--trainer.max_epochs", "1")
+
+
+@pytest.fixture(scope="session")
+def tiny_checkpoint(fitted, tiny_data) -> Path:
     """A vision_prop model fitted for 2 epochs on the tiny data, through the real CLI."""
-    run_dir = tmp_path_factory.mktemp("tiny_run")
-    main(fit_args("vision_prop", tiny_data, run_dir))
-    return run_dir / "checkpoints" / "last.ckpt"
+    return fitted("vision_prop", tiny_data)
+
+
+@pytest.fixture(scope="session")
+def flow_checkpoint(fitted, tiny_data) -> Path:
+    """vision + proprio -> proprio, force, flow, fitted for one epoch on the tiny data."""
+    return fitted("vision_prop_flow", tiny_data, "--trainer.max_epochs", "1")
+
+
+@pytest.fixture(scope="session")
+def velocity_checkpoint(fitted, tiny_data) -> Path:
+    """A tiny proprio + velocity model (outputs proprio and force), fitted for one epoch: the control recipe's."""
+    return fitted("proprio", tiny_data, *VELOCITY)
+
+
+@pytest.fixture(scope="session")
+def head_checkpoint(fitted, tiny_data) -> Callable[..., Path]:
+    """``head_checkpoint(*head)``: the proprio + velocity model of ``velocity_checkpoint`` with the head
+    arguments ``head`` (e.g. ``"--model.init_args.contact_weight", "1.0"``), fitted once per distinct heads."""
+    return lambda *head: fitted("proprio", tiny_data, *VELOCITY[:2], *head, *VELOCITY[2:])
+
+
+DISTANCE_HEADS = ("--model.init_args.distance_weight", "30.0", "--model.init_args.contact_weight", "1.0")
+NEXT_DISTANCE_HEAD = ("--model.init_args.next_distance_weight", "30.0", "--data.init_args.in_memory", "true",
+                      "--test_after_fit", "true")
+
+
+# ----------------------------------------------------------------------------------------- tiny models and batches
+
+TINY_MODEL = dict(latent_dim=8, code_dim=16, hidden_dim=32, depth=1, cnn_channels=(8, 8, 16, 16))
+_W = torch.randn(PROPRIO_DIM + ACTION_DIM, PROPRIO_DIM, generator=torch.Generator().manual_seed(123)) / 5
+
+
+def make_batch(outputs=("proprio", "force", "flow"), n: int = 8, seed: int = 0) -> dict[str, torch.Tensor]:
+    """A standardised batch of the data module's form; next states are a smooth function of (s_t, a_t); the
+    velocity input drawn last (the other keys are those of a batch without it)."""
+    g = torch.Generator().manual_seed(seed)
+    proprio, action = torch.randn(n, PROPRIO_DIM, generator=g), torch.randn(n, ACTION_DIM, generator=g)
+    batch = {
+        "vision": torch.randn(n, 3, IMAGE_SIZE, IMAGE_SIZE, generator=g),
+        "proprio": proprio,
+        "force": torch.randn(n, FORCE_DIM, generator=g),
+        "action": action,
+        "next_proprio": proprio + torch.tanh(torch.cat([proprio, action], 1) @ _W),
+        "next_force": torch.relu(proprio[:, :FORCE_DIM] + action[:, :1]) - 0.4,
+        "episode": torch.arange(n), "step": torch.zeros(n, dtype=torch.long),
+    }  # fmt: skip
+    if "flow" in outputs:
+        batch["flow"] = action[:, :2, None, None].expand(n, 2, IMAGE_SIZE, IMAGE_SIZE).clone()
+    batch["velocity"] = torch.randn(n, PROPRIO_DIM, generator=g)
+    return batch
+
+
+# ----------------------------------------------------------------------------------------- contact metrics, in numpy
+
+THR = CONTACT_THRESHOLD_N
+
+
+def reference_metrics(pred, force, next_force, object_force=None, next_object_force=None, score=None, predicted=None):
+    """The contact metrics written out in numpy, one definition at a time (AUROC by counting pairs)."""
+    now, nxt = (force > THR).any(1), (next_force > THR).any(1)
+    masks = {"free": ~now & ~nxt, "sustained": now & nxt, "onset": ~now & nxt, "release": now & ~nxt}
+    if object_force is not None:
+        obj_now, obj_next = (object_force > THR).any(1), (next_object_force > THR).any(1)
+        masks.update(object=obj_next, ground=nxt & ~obj_next, object_onset=~obj_now & obj_next)
+    out = {}
+    for name, m in masks.items():
+        out[f"n_{name}"] = float(m.sum())
+        if pred is not None and m.any():
+            out[f"force_rmse_{name}"] = float(np.sqrt(np.mean((pred[m].astype(np.float64) - next_force[m]) ** 2)))
+    score = pred.max(1) if score is None else score
+    predicted = (pred > THR).any(1) if predicted is None else predicted
+    for suffix, subset in (("", np.ones_like(now)), ("_onset", ~now)):
+        p, t, s = predicted[subset], nxt[subset], score[subset]
+        tp, fp, fn = (p & t).sum(), (p & ~t).sum(), (~p & t).sum()
+        out[f"contact_precision{suffix}"] = tp / (tp + fp) if tp + fp else 0.0
+        out[f"contact_recall{suffix}"] = tp / (tp + fn) if tp + fn else 0.0
+        out[f"contact_f1{suffix}"] = 2 * tp / (2 * tp + fp + fn) if tp + fp + fn else 0.0
+        pos, neg = s[t], s[~t]
+        if len(pos) and len(neg):
+            diff = pos[:, None] - neg[None, :]
+            out[f"contact_auroc{suffix}"] = float((diff > 0).mean() + 0.5 * (diff == 0).mean())
+    return out
+
+
+def fixed_batch(n: int = 90, seed: int = 0) -> dict[str, np.ndarray]:
+    """Sparse non-negative forces (most links untouched), every regime present, object force a part of the
+    total, predictions with noise, negative values and tied scores."""
+    rng = np.random.default_rng(seed)
+
+    def sparse(p):
+        touch = rng.random((n, 20)) < p * rng.random((n, 1))
+        return np.where(touch, rng.gamma(1.5, 0.8, (n, 20)), 0.0).astype(np.float32)
+
+    force, next_force = sparse(0.4), sparse(0.4)
+    force[:10] = 0  # some free at t
+    next_force[5:10] = 0
+    object_force = force * (rng.random((n, 1)) < 0.5)
+    next_object_force = next_force * (rng.random((n, 1)) < 0.5)
+    pred = (next_force + rng.normal(0, 0.3, next_force.shape)).astype(np.float32)
+    pred[::7] = np.round(pred[::7], 1)  # tied scores
+    pred[20:25] = -0.1  # predicted free
+    return dict(pred=pred, force=force, next_force=next_force, object_force=object_force,
+                next_object_force=next_object_force)
+
+
+def assert_matches(values: dict, reference: dict) -> None:
+    assert set(values) == set(reference)
+    for k, v in reference.items():
+        assert values[k] == pytest.approx(v, rel=1e-5, abs=1e-7), k
+
+
+# ----------------------------------------------------------------------------------------- scenes and tasks
 
 
 def one_box_scene(seed: int = 3) -> tuple[Simulation, object, float, float, float]:
@@ -55,3 +248,17 @@ def one_box_scene(seed: int = 3) -> tuple[Simulation, object, float, float, floa
     (x, y, _), _ = pb.getBasePositionAndOrientation(box.uid, physicsClientId=sim.client)
     finger_length = cfg.finger.n_links * cfg.finger.link_length + 0.02
     return sim, box, float(np.arctan2(y, x)), 2 * box.half_extents[2] + finger_length, float(np.hypot(x, y))
+
+
+CONTROL_STEPS = 3  # the steps of each test episode of `vtp control`
+
+
+def task_yaml(folder: Path, task: str, **extra) -> Path:
+    """A control task on the tiny data's scene: one episode of CONTROL_STEPS steps per controller, tiny planner
+    budgets."""
+    cfg = {"task": task, "episodes": 1, "seed": 1, "max_steps": CONTROL_STEPS, "scene": str(TINY),
+           "planner": {"candidates": 8, "elites": 2, "iterations": 2, "horizon": 3},
+           "privileged": {"candidates": 3, "elites": 1, "iterations": 1, "horizon": 2}, **extra}
+    path = folder / f"{task}.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    return path

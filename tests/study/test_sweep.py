@@ -31,8 +31,8 @@ from vtp.study.storage import open_storage
 from vtp.study.summary import summarize
 from vtp.study.trial import cli_value, fit_argv
 
-CONF = Path(__file__).parent / "conf"
-ROOT = Path(__file__).parent.parent
+CONF = Path(__file__).parents[1] / "conf"
+ROOT = Path(__file__).parents[2]
 
 
 def sweep_args(name: str, data: Path, out: Path, *extra: str) -> list[str]:

@@ -10,61 +10,9 @@ from vtp.data.datamodule import ShardDataModule
 from vtp.data.stats import CONTACT_THRESHOLD_N
 from vtp.model.contact_metrics import PARTNER_REGIMES, REGIMES, ContactMetrics, contact_metrics, regime_masks
 
+from conftest import assert_matches, fixed_batch, reference_metrics
+
 THR = CONTACT_THRESHOLD_N
-
-
-def reference_metrics(pred, force, next_force, object_force=None, next_object_force=None, score=None, predicted=None):
-    """The metrics written out in numpy, one definition at a time (AUROC by counting pairs)."""
-    now, nxt = (force > THR).any(1), (next_force > THR).any(1)
-    masks = {"free": ~now & ~nxt, "sustained": now & nxt, "onset": ~now & nxt, "release": now & ~nxt}
-    if object_force is not None:
-        obj_now, obj_next = (object_force > THR).any(1), (next_object_force > THR).any(1)
-        masks.update(object=obj_next, ground=nxt & ~obj_next, object_onset=~obj_now & obj_next)
-    out = {}
-    for name, m in masks.items():
-        out[f"n_{name}"] = float(m.sum())
-        if pred is not None and m.any():
-            out[f"force_rmse_{name}"] = float(np.sqrt(np.mean((pred[m].astype(np.float64) - next_force[m]) ** 2)))
-    score = pred.max(1) if score is None else score
-    predicted = (pred > THR).any(1) if predicted is None else predicted
-    for suffix, subset in (("", np.ones_like(now)), ("_onset", ~now)):
-        p, t, s = predicted[subset], nxt[subset], score[subset]
-        tp, fp, fn = (p & t).sum(), (p & ~t).sum(), (~p & t).sum()
-        out[f"contact_precision{suffix}"] = tp / (tp + fp) if tp + fp else 0.0
-        out[f"contact_recall{suffix}"] = tp / (tp + fn) if tp + fn else 0.0
-        out[f"contact_f1{suffix}"] = 2 * tp / (2 * tp + fp + fn) if tp + fp + fn else 0.0
-        pos, neg = s[t], s[~t]
-        if len(pos) and len(neg):
-            diff = pos[:, None] - neg[None, :]
-            out[f"contact_auroc{suffix}"] = float((diff > 0).mean() + 0.5 * (diff == 0).mean())
-    return out
-
-
-def fixed_batch(n: int = 90, seed: int = 0) -> dict[str, np.ndarray]:
-    """Sparse non-negative forces (most links untouched), every regime present, object force a part of the
-    total, predictions with noise, negative values and tied scores."""
-    rng = np.random.default_rng(seed)
-
-    def sparse(p):
-        touch = rng.random((n, 20)) < p * rng.random((n, 1))
-        return np.where(touch, rng.gamma(1.5, 0.8, (n, 20)), 0.0).astype(np.float32)
-
-    force, next_force = sparse(0.4), sparse(0.4)
-    force[:10] = 0  # some free at t
-    next_force[5:10] = 0
-    object_force = force * (rng.random((n, 1)) < 0.5)
-    next_object_force = next_force * (rng.random((n, 1)) < 0.5)
-    pred = (next_force + rng.normal(0, 0.3, next_force.shape)).astype(np.float32)
-    pred[::7] = np.round(pred[::7], 1)  # tied scores
-    pred[20:25] = -0.1  # predicted free
-    return dict(pred=pred, force=force, next_force=next_force, object_force=object_force,
-                next_object_force=next_object_force)
-
-
-def assert_matches(values: dict, reference: dict) -> None:
-    assert set(values) == set(reference)
-    for k, v in reference.items():
-        assert values[k] == pytest.approx(v, rel=1e-5, abs=1e-7), k
 
 
 def test_regime_masks_partition_the_samples_in_numpy_and_torch():

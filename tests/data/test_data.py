@@ -18,7 +18,7 @@ from vtp.data.config import load_data_config
 from vtp.data.datamodule import CorruptShardError, ShardDataModule, keys_for
 from vtp.data.writer import PARTS, generate
 
-CONF = Path(__file__).parent / "conf"
+CONF = Path(__file__).parents[1] / "conf"
 
 
 def tiny_config(**overrides):

@@ -11,7 +11,6 @@ import numpy as np
 import optuna
 import pytest
 import webdataset as wds
-from test_contact_metrics import assert_matches, reference_metrics
 
 from vtp.cli import main
 from vtp.data.datamodule import ShardDataModule
@@ -20,7 +19,7 @@ from vtp.evaluation.against_baselines import NO_PARTNER
 from vtp.evaluation.baselines import BOX_FEATURES, Q1, box_features, read_split, with_mirror_images
 from vtp.study.report import baselines_section, study_data_root
 
-from conftest import fit_args
+from conftest import assert_matches, fit_args, reference_metrics
 
 # (label, features) of each row: the blind and privileged ones twice, without and with velocity
 LABELS = [("persistence (s_t+1 = s_t)", "–"), ("mean training force", "–"), ("Ridge", "proprio, action"),

@@ -21,7 +21,7 @@ from vtp.core.cases import case_name
 
 from conftest import CONF, fit_args
 
-REPO = Path(__file__).parents[1]
+REPO = Path(__file__).parents[2]
 
 
 @pytest.mark.parametrize("config", ["proprio", "vision_prop", "vision_prop_flow"])

@@ -27,7 +27,7 @@ from vtp.data.writer import PARTS, ShardSink, SimulationError, plan_shards
 
 from conftest import CONF, fit_args
 
-REPO = Path(__file__).parents[1]
+REPO = Path(__file__).parents[2]
 TINY = CONF / "data_tiny.yaml"
 
 

@@ -9,7 +9,7 @@ import pytest
 
 from vtp.cli import main
 
-REPO = Path(__file__).parents[1]
+REPO = Path(__file__).parents[2]
 
 
 @pytest.mark.slow

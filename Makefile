@@ -8,22 +8,33 @@ EPOCHS ?= 20
 LATENT ?= 64
 
 .DEFAULT_GOAL := help
-.PHONY: help install lint test test-slow data data-small data-control data-x2 floor control control-loop data-curve baselines preview fit-proprio fit-vision-prop fit-vision-prop-flow \
+.PHONY: help install lint test test-slow docs data data-small data-control data-x2 floor control control-loop data-curve baselines preview fit-proprio fit-vision-prop fit-vision-prop-flow \
         demo analyze sweep-grid sweep-grid-small paper-scale sweep-tune report bench tensorboard clean
 
 help: ## list the targets
 	@grep -E '^[a-zA-Z0-9_-]+:.*?## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*?## "}; {printf "  \033[36m%-22s\033[0m %s\n", $$1, $$2}'
 
+# pip quiet, and its build's setuptools output (the editable-install notice) quieter still: -qq keeps errors
+PIP := $(VENV)/bin/pip --disable-pip-version-check --no-input
 $(VENV)/.installed: pyproject.toml
-	$(PY) -m venv $(VENV)
-	$(VENV)/bin/pip install --quiet --upgrade pip
-	$(VENV)/bin/pip install --quiet -e '.[test]'
-	touch $@
+	@echo "installing vtp and its test and docs tools into $(VENV) (a few minutes the first time) ..."
+	@$(PY) -m venv $(VENV)
+	@$(PIP) install -qq --upgrade pip
+	@$(PIP) install -qq -e '.[test,docs]'
+	@touch $@
 
-install: $(VENV)/.installed ## create .venv and install vtp with its test tools
+install: $(VENV)/.installed ## create .venv and install vtp with its test and docs tools
+	@$(VENV)/bin/python -c 'import sys, vtp; v = sys.version_info; print(f"vtp {vtp.__version__} installed in $(VENV) (python {v.major}.{v.minor}): $(VTP)")'
 
-test: install lint ## lint, then the test suite (fast tests; CI runs this)
+test: install lint docs ## lint, the docs build, then the test suite (fast tests; CI runs this)
 	$(VENV)/bin/python -m pytest
+
+# mkdocs and mkdocs-material print notices about their future on every build; the variables silence them. The
+# INFO lines are filtered, not --quiet'ed: --quiet drops the warnings that --strict counts, and the build passes
+docs: install ## build the documentation site into site/ (mkdocs build --strict: a broken link or API name fails)
+	@set -o pipefail; NO_MKDOCS_2_WARNING=1 DISABLE_MKDOCS_2_WARNING=true $(VENV)/bin/mkdocs build --strict 2>&1 \
+	  | { grep -v -e '^INFO ' -e '^  - ' || true; }
+	@echo "docs: built site/ with mkdocs build --strict (open site/index.html)"
 
 lint: install ## ruff over the code, the tests and the benchmarks
 	$(VENV)/bin/ruff check vtp tests benchmarks

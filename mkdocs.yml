@@ -1,0 +1,114 @@
+# The documentation site: `make docs` builds it with `mkdocs build --strict` into site/.
+site_name: vtp
+site_description: Visuo-tactile predictive models for soft robots — simulate, train, interpret.
+docs_dir: docs
+site_dir: site
+strict: true
+
+theme:
+  name: material
+  features:
+    - navigation.sections
+    - navigation.top
+    - navigation.indexes
+    - search.highlight
+    - content.code.copy
+  palette:
+    - scheme: default
+      primary: indigo
+
+# the generator scripts build pages; they are not pages themselves
+exclude_docs: |
+  /gen_*.py
+
+validation:
+  omitted_files: info
+  absolute_links: warn
+  unrecognized_links: warn
+  anchors: warn
+  not_found: warn
+
+markdown_extensions:
+  - admonition
+  - attr_list
+  - tables
+  - toc:
+      permalink: true
+  - pymdownx.details
+  - pymdownx.superfences
+  - pymdownx.highlight
+  - pymdownx.inlinehilite
+
+plugins:
+  - search
+  - gen-files:
+      scripts:
+        - docs/gen_cli_reference.py
+        - docs/gen_config_reference.py
+  - mkdocstrings:
+      default_handler: python
+      handlers:
+        python:
+          paths: [.]
+          options:
+            docstring_style: google
+            docstring_options:
+              warn_unknown_params: false
+              warn_missing_types: false
+            show_source: false
+            show_root_heading: true
+            show_root_full_path: true
+            show_signature_annotations: true
+            separate_signature: true
+            merge_init_into_class: true
+            members_order: source
+            filters: ["!^_"]
+            heading_level: 2
+
+nav:
+  - Home: index.md
+  - Getting started:
+      - Install: getting-started/install.md
+      - The demo: getting-started/demo.md
+      - A first own fit: getting-started/first-fit.md
+      - Reading TensorBoard: getting-started/tensorboard.md
+  - Concepts:
+      - The scene and its sensors: concepts/scene.md
+      - The data contract: concepts/data-contract.md
+      - The model and its heads: concepts/model.md
+      - Metrics and regimes: concepts/metrics.md
+      - The baselines: concepts/baselines.md
+  - Guides:
+      - Changing the scene, generating data: guides/data.md
+      - The training recipe: guides/recipe.md
+      - Sweeps and the paper's figures: guides/sweeps.md
+      - Predictor and export: guides/predictor.md
+      - Missing sensors: guides/missing-sensors.md
+      - Closed-loop control: guides/control.md
+      - Running on many machines: guides/many-machines.md
+  - Reference:
+      - Commands: reference/cli.md
+      - Config files: reference/configs.md
+      - Python API: reference/api.md
+  - Results:
+      - results/index.md
+      - The demo: results/demo.md
+      - Paper scale: results/paper_scale/index.md
+      - The paper's grid on data/small: results/paper_grid_small/index.md
+      - The learning curve in data: results/data_curve/index.md
+      - The next-force floor: results/force_floor/index.md
+      - The recipe's ablations: results/recipe/index.md
+      - Paper scale before the mirror images: results/recipe/paper_scale_nomirror/README.md
+      - The datasets: results/datasets.md
+      - The physics step: results/physics_step.md
+      - Missing sensors: results/missing_sensors.md
+      - Benchmarks: results/benchmarks.md
+      - Closed-loop control:
+          - results/control/index.md
+          - PlaNet's loop: results/control/loop/README.md
+          - A variance head: results/control/variance/README.md
+          - Foresight: results/control/foresight/README.md
+          - Half the budget: results/control/budget64/README.md
+          - A next-distance head: results/control/next_distance/README.md
+          - Planning within 10 Hz: results/control/planning_time/README.md
+  - Contributing: contributing.md

@@ -11,6 +11,7 @@ nn.Linear layers, and the same feedback through ``vtp.Predictor.predict`` in phy
 every call). ``--population_decay`` times each budget with iCEM's decaying population as well.
 
     python benchmarks/bench_control.py [--rounds 5] [--calls 10] [--threads 1] [--population_decay 2]
+    python benchmarks/bench_control.py --smoke [--scene tests/conf/data_tiny.yaml]   # tiny budgets: that it runs
 """
 
 from __future__ import annotations
@@ -56,9 +57,9 @@ class PredictorModel:
         return Outcome(torch.stack(props, 1), torch.stack(forces, 1))
 
 
-def plan_ms(planner: CEMPlanner, model, reading, cost, rounds: int, calls: int) -> tuple[float, float]:
+def plan_ms(planner: CEMPlanner, model, reading, cost, rounds: int, calls: int, warmup: int = 2) -> tuple[float, float]:
     """Best and median round's median ms per planning step."""
-    best, typical = round_medians(lambda: planner.plan(model, reading, cost), calls, rounds, warmup=2)
+    best, typical = round_medians(lambda: planner.plan(model, reading, cost), calls, rounds, warmup=warmup)
     return best * 1e3, typical * 1e3
 
 
@@ -69,13 +70,21 @@ def main() -> None:
     p.add_argument("--threads", type=int, default=1, help="torch threads (vtp control --threads; default: %(default)s)")
     p.add_argument("--population_decay", type=float, default=2.0,
                    help="also time each budget with this decay (planner.population_decay; 1: not)")
+    p.add_argument("--scene", default=None, help="a data config whose scene to plan in (default: each task's)")
+    p.add_argument("--smoke", action="store_true",
+                   help="one call of one budget (16 candidates x 2 iterations, horizon 3) per model and way: that it runs "
+                        "(the test suite's)")
     a = p.parse_args()
+    if a.smoke:
+        a.rounds, a.calls, a.population_decay = 1, 1, 1
     torch.set_num_threads(a.threads)
     vision = ["vision", "proprio", "velocity"]
     models = {"proprio+velocity": (["proprio", "velocity"], {}), "vision_prop (held frame)": (vision, {}),
               "vision_prop, variance head": (vision, {"variance_weight": 1.0})}
     for task in ("touch", "avoid"):
-        cfg = load_control_config(task)
+        cfg = load_control_config(task, **({"scene": a.scene} if a.scene else {}))
+        if a.smoke:
+            cfg.planner = dataclasses.replace(cfg.planner, candidates=16, elites=4, iterations=2, horizon=3)
         scene = Scene(scene_config(cfg), render=True)
         try:
             reading = scene.reset(cfg.seed, 0)
@@ -96,7 +105,7 @@ def main() -> None:
                                        ("nn.Linear", LearnedModel(predictor, reads=job.reads, packed=False)),
                                        ("Predictor", PredictorModel(predictor))):
                         planner = CEMPlanner(b, scene.max_step, scene.low, scene.high)
-                        times[way] = plan_ms(planner, model, reading, job.cost, a.rounds, a.calls)
+                        times[way] = plan_ms(planner, model, reading, job.cost, a.rounds, a.calls, 0 if a.smoke else 2)
                     best, typical = times["torch loop"]
                     print(f"  {label:26s} {best:6.1f} ms/step (median round {typical:5.1f}), "
                           f"{'met' if best <= TARGET_MS else 'MISSED'} <= {TARGET_MS:g} ms; nn.Linear layers "

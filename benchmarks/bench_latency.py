@@ -8,6 +8,7 @@ Runtime is measured against PyTorch eager running the same computation (vtp.Pred
 physical units, the statistics folded in, mean latent), in the same run.
 
     python benchmarks/bench_latency.py [--repeats 300] [--batch 256]
+    python benchmarks/bench_latency.py --smoke   # tiny sizes, one round: that it runs
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ from vtp.model.module import PerceptionModule
 PAPER_MS = 78.0
 TARGET_MS = 2.0
 ONNX_TARGET_MS = 1.0
+ROUNDS, WARMUP = 5, 10  # --smoke: 1 round, 1 warm-up call
 
 
 def batch_of(n: int) -> dict:
@@ -35,9 +37,9 @@ def batch_of(n: int) -> dict:
             "action": torch.randn(n, 3)}
 
 
-def per_call_seconds(call: Callable[[], object], repeats: int, rounds: int = 5) -> tuple[float, float]:
-    """Seconds per call, best and median round, over ``repeats`` calls in ``rounds`` rounds (timing.round_medians)."""
-    return round_medians(call, max(1, repeats // rounds), rounds)
+def per_call_seconds(call: Callable[[], object], repeats: int) -> tuple[float, float]:
+    """Seconds per call, best and median round, over ``repeats`` calls in ROUNDS rounds (timing.round_medians)."""
+    return round_medians(call, max(1, repeats // ROUNDS), ROUNDS, warmup=WARMUP)
 
 
 @torch.inference_mode()
@@ -68,11 +70,18 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--repeats", type=int, default=300)
     p.add_argument("--batch", type=int, default=256)
+    p.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES), help="default: all")
+    p.add_argument("--smoke", action="store_true",
+                   help="vision_prop alone, 2 calls in 1 round, batch 4: that it runs (the test suite's)")
     a = p.parse_args()
+    if a.smoke:
+        global ROUNDS, WARMUP
+        ROUNDS, WARMUP, a.repeats, a.batch, a.cases = 1, 1, 2, 4, ["vision_prop"]
     torch.set_num_threads(1)
     print(f"one CPU thread, eval mode, latent 64; paper: {PAPER_MS:g} ms per prediction")
     with tempfile.TemporaryDirectory() as tmp:
-        for name, (inputs, outputs) in CASES.items():
+        for name in a.cases:
+            inputs, outputs = CASES[name]
             model = PerceptionModule(inputs=list(inputs), outputs=list(outputs)).eval()
             best, typical, batched = eager_ms(model, a.batch, a.repeats)
             flag = (f"target < {TARGET_MS:g} ms: {'met' if best < TARGET_MS else 'MISSED'}"

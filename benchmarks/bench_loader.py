@@ -7,6 +7,7 @@ Target (issue #3): the loader at least 5x faster than the step.
 Reference for the reader: webdataset's own tar iteration and np.load on the same shards, one process.
 
     python benchmarks/bench_loader.py [--data data/small] [--batch_size 64] [--num_workers 2]
+    python benchmarks/bench_loader.py --data tests' tiny data --smoke   # tiny sizes, one round: that it runs
 """
 
 from __future__ import annotations
@@ -16,11 +17,13 @@ import io
 import statistics
 import time
 
+import lightning.pytorch as L
 import numpy as np
 import torch
 import webdataset as wds
 
-from vtp.data.datamodule import FIELDS, ShardDataModule, keys_for
+from vtp.core.modalities import BATCH_KEYS, keys_for
+from vtp.data.datamodule import ShardDataModule
 from vtp.data.shard_reader import NpyDecoder, read_samples
 from vtp.model.module import PerceptionModule
 
@@ -42,7 +45,7 @@ def loader_rate(dm: ShardDataModule, batches: int) -> float:
 
 def reader_rates(shards: list[str], keys: list[str]) -> tuple[float, float]:
     """Samples/s of reading and decoding the members `keys` need: vtp's shard reader, webdataset's."""
-    names = [FIELDS[k][0] for k in keys]
+    names = [BATCH_KEYS[k][0] for k in keys]
     decode = NpyDecoder()
 
     def rate(samples, load) -> float:
@@ -59,10 +62,14 @@ def reader_rates(shards: list[str], keys: list[str]) -> tuple[float, float]:
     return ours, theirs
 
 
-def step_rate(dm: ShardDataModule, batch: dict, steps: int) -> float:
-    """One optimiser step on a loader batch, standardised first as the trainer does (on_after_batch_transfer)."""
-    model = PerceptionModule(inputs=INPUTS, outputs=OUTPUTS)
+def step_rate(dm: ShardDataModule, batch: dict, steps: int, **sizes) -> float:
+    """One optimiser step on a loader batch, standardised first as the trainer does (on_after_batch_transfer);
+    ``sizes``: the model's, where not the defaults."""
+    model = PerceptionModule(inputs=INPUTS, outputs=OUTPUTS, **sizes)
+    # the optimiser `vtp fit` makes: configure_optimizers reads the trainer's max_epochs for its schedule
+    model.trainer = L.Trainer(max_epochs=1, logger=False, enable_checkpointing=False, enable_progress_bar=False)
     opt = model.configure_optimizers()
+    model.trainer = None  # compute_loss logs only inside a fit
     opt = opt["optimizer"] if isinstance(opt, dict) else opt
     model.train()
 
@@ -86,13 +93,20 @@ def main() -> None:
     p.add_argument("--num_workers", type=int, default=2)
     p.add_argument("--batches", type=int, default=200, help="batches timed per measure (steady state)")
     p.add_argument("--repeats", type=int, default=3, help="loader and step measured in turn; medians reported")
+    p.add_argument("--steps", type=int, default=10, help="optimiser steps timed per measure")
+    p.add_argument("--smoke", action="store_true",
+                   help="batches of 8, a tiny model, one round: that it runs (the test suite's)")
     a = p.parse_args()
+    sizes = {}
+    if a.smoke:
+        a.batch_size, a.batches, a.repeats, a.steps = min(a.batch_size, 8), 3, 1, 2
+        sizes = dict(latent_dim=8, code_dim=16, hidden_dim=32, depth=1, cnn_channels=[8, 8, 16, 16])
     dm = ShardDataModule(a.data, batch_size=a.batch_size, num_workers=a.num_workers, keys=keys_for(INPUTS, OUTPUTS))
     batch = next(iter(ShardDataModule(a.data, batch_size=a.batch_size, num_workers=0, keys=dm.keys).train_dataloader()))
     loader, step, reading = [], [], []
     for _ in range(a.repeats):
         loader.append(loader_rate(dm, a.batches))
-        step.append(step_rate(dm, batch, steps=10))
+        step.append(step_rate(dm, batch, steps=a.steps, **sizes))
         reading.append(reader_rates(dm.shards("train")[:4], dm.keys))
     ours, theirs = statistics.median(r[0] for r in reading), statistics.median(r[1] for r in reading)
     print(f"torch threads {torch.get_num_threads()}, batch {a.batch_size}, loader workers {a.num_workers}, "
@@ -100,7 +114,7 @@ def main() -> None:
     print(f"shard reading : {ours:8.0f} samples/s in one process, webdataset + np.load {theirs:.0f}: {ours / theirs:.1f}x")
     print(f"loader        : {statistics.median(loader):8.0f} samples/s (range {min(loader):.0f}-{max(loader):.0f})")
     print(f"training step : {statistics.median(step):8.0f} samples/s (range {min(step):.0f}-{max(step):.0f}; "
-          "vision_prop, latent 64)")
+          f"vision_prop, {'a tiny model' if sizes else 'latent 64'})")
     print(f"ratio loader/step {statistics.median(loader) / statistics.median(step):.1f}x (target >= 5)")
 
 

@@ -18,6 +18,7 @@ run is wall time, with the CPU time its workers and the parent spent beside it.
 - peak memory per worker (target < 500 MB), and the four behaviour checks of tests/test_physics.py.
 
     python benchmarks/bench_sim.py [--episodes 6] [--steps 40] [--workers 2] [--config configs/data/ground_heavy.yaml]
+    python benchmarks/bench_sim.py --smoke [--config tests/conf/data_tiny.yaml]   # tiny sizes: that it runs
 
 The scene is the default one (vtp/sim/config.py) unless --config names a data config.
 """
@@ -50,7 +51,7 @@ def physics_seconds(sim_cfg, seed: int, episode: int, steps: int) -> tuple[float
     sim = Simulation(sim_cfg)
     rng = episode_rng(seed, episode)
     sim.reset(rng)
-    policy = WaypointPolicy(sim_cfg.arm, sim_cfg.policy, rng, targets=sim.box_positions)
+    policy = WaypointPolicy(sim_cfg.arm, sim_cfg.policy, rng, targets=sim.box_targets)
     robot, client = sim.robot, sim.client
     start = time.process_time()
     for _ in range(sim_cfg.settle_steps):
@@ -103,7 +104,11 @@ def main() -> None:
     p.add_argument("--workers", type=int, default=min(2, len(os.sched_getaffinity(0))))
     p.add_argument("--config", default=None, help="a data config whose scene to time (default: the defaults)")
     p.add_argument("--no-behaviour", action="store_true", help="skip the four behaviour checks (about 6 s)")
+    p.add_argument("--smoke", action="store_true",
+                   help="3 episodes x 3 steps, no behaviour checks: that it runs (the test suite's)")
     a = p.parse_args()
+    if a.smoke:
+        a.episodes, a.steps, a.no_behaviour = 3, 3, True
     new = load_data_config(a.config, episodes=a.episodes, steps=a.steps, min_shards=1, shard_size=a.steps)
     today = copy.deepcopy(new)
     today.sim = behaviour.reference_step(new.sim)

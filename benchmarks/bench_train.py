@@ -7,6 +7,7 @@ as a ratio of the loop's, measured in the same run.
 
     python benchmarks/bench_train.py --data data/small [--configs proprio vision_prop] [--batches 150] [--threads 2]
         [--set model.init_args.depth=2 --set model.init_args.hidden_dim=256 ...]   # another variant of the configs
+    python benchmarks/bench_train.py --data tests' tiny data --smoke   # proprio, 2 epochs of 2 batches: that it runs
 """
 
 from __future__ import annotations
@@ -18,8 +19,10 @@ import time
 import torch
 from lightning.pytorch.callbacks import Callback
 
-from vtp.data.datamodule import ShardDataModule, keys_for, standardize
+from vtp.core.modalities import keys_for
+from vtp.data.datamodule import ShardDataModule
 from vtp.data.integrity import read_manifest
+from vtp.data.normalization import standardize
 from vtp.training.lightning_cli import run_lightning
 
 
@@ -83,17 +86,23 @@ def plain_loop_rate(model, data: str, batch_size: int, batches: int) -> float:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--data", default="data/small")
-    p.add_argument("--configs", nargs="+", default=["proprio", "vision_prop"])
+    p.add_argument("--configs", nargs="+", default=None, help="default: proprio vision_prop (--smoke: proprio)")
     p.add_argument("--batches", type=int, default=150, help="training batches per epoch")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="a LightningCLI override of every config, e.g. model.init_args.depth=2 (repeatable)")
+    p.add_argument("--smoke", action="store_true",
+                   help="proprio, 2 epochs of 2 batches of 8, no loader workers: that it runs (the test suite's)")
     a = p.parse_args()
+    epochs = 3  # the first also reads the data into memory: the best of the others is reported
+    if a.smoke:
+        a.batches, a.set, epochs = 2, [*a.set, "data.init_args.batch_size=8", "data.init_args.num_workers=0"], 2
+    a.configs = a.configs or (["proprio"] if a.smoke else ["proprio", "vision_prop"])
     torch.set_num_threads(a.threads)
     print(f"{a.threads} torch thread(s), data {a.data}, {a.batches} batches per epoch"
           + (f", with {' '.join(a.set)}" if a.set else ""))
     for config in a.configs:
-        ours, model = vtp_fit_rate(config, a.data, a.batches, epochs=3, overrides=a.set)
+        ours, model = vtp_fit_rate(config, a.data, a.batches, epochs=epochs, overrides=a.set)
         batch_size = model.trainer.datamodule.batch_size
         reference = plain_loop_rate(model, a.data, batch_size, a.batches)
         print(f"{config:17s} vtp fit {ours:8.0f} samples/s | plain torch loop {reference:8.0f} samples/s | "

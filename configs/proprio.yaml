@@ -4,26 +4,26 @@ seed_everything: 0
 model:
   class_path: vtp.model.PerceptionModule
   init_args:
-    # velocity: proprio_t - proprio_t-1, which no single reading shows (README, "The recipe"); the paper's case
+    # velocity: proprio_t - proprio_t-1, which no single reading shows (docs/guides/recipe.md); the paper's case
     # without it: --model.init_args.inputs "[proprio]"
     inputs: [proprio, velocity]
     outputs: [proprio, force]
     latent_dim: 64
-    hidden_dim: 512          # one hidden layer of 512 per MLP (README, "The recipe")
+    hidden_dim: 512          # one hidden layer of 512 per MLP (docs/guides/recipe.md)
     depth: 1
     beta: 0.001
     kl_warmup_steps: 500
     lr: 0.001
     lr_schedule: cosine      # to lr * lr_min_ratio at trainer.max_epochs
     lr_min_ratio: 0.01
-    # training targets beside the outputs, as in the vision configs (README, "The recipe"): each link's contact
+    # training targets beside the outputs, as in the vision configs (docs/guides/recipe.md): each link's contact
     # at t+1, and each link's distance to the nearest box at t (which proprioception alone tells badly). The
     # paper's model: --model.init_args.contact_weight 0 --model.init_args.distance_weight 0
     contact_weight: 1.0
-    # 10, not the vision configs' 30: val force 0.1842 vs 0.1863 N at 30 on data/default (2 seeds)
+    # 10, not the vision configs' 30: without a camera the heavier head costs force (measured: docs/results/recipe)
     distance_weight: 10.0
     # each training sample replaced by its mirror image across the scene's plane of symmetry half the time
-    # (vtp/data/mirror.py; README, "The recipe"): every box layout and motion seen both ways. Off: --model.init_args.mirror 0
+    # (vtp/data/mirror.py; docs/guides/recipe.md): every box layout and motion seen both ways. Off: --model.init_args.mirror 0
     mirror: 0.5
 data:
   class_path: vtp.data.ShardDataModule

@@ -4,31 +4,31 @@ seed_everything: 0
 model:
   class_path: vtp.model.PerceptionModule
   init_args:
-    # velocity: proprio_t - proprio_t-1, which no single reading shows (README, "The recipe"); the paper's case
+    # velocity: proprio_t - proprio_t-1, which no single reading shows (docs/guides/recipe.md); the paper's case
     # without it: --model.init_args.inputs "[vision, proprio]"
     inputs: [vision, proprio, velocity]
     outputs: [proprio, force, flow]
     latent_dim: 64
-    hidden_dim: 512          # one hidden layer of 512 per MLP (README, "The recipe")
+    hidden_dim: 512          # one hidden layer of 512 per MLP (docs/guides/recipe.md)
     depth: 1
-    # a third of the FLOPs of (32, 64, 128, 256), 3.6x the training samples/s on the 2-core CPU, and the same
-    # test RMSE on data/small (20 epochs: force 0.289 vs 0.292 N, proprio 0.068 vs 0.067)
+    # a third of the FLOPs of (32, 64, 128, 256), several times the training throughput, and the same test RMSE
+    # (measured: docs/results/recipe)
     cnn_channels: [16, 32, 64, 128]
     beta: 0.001
     kl_warmup_steps: 500
     lr: 0.001
     lr_schedule: cosine      # to lr * lr_min_ratio at trainer.max_epochs
     lr_min_ratio: 0.01
-    # training targets beside the outputs (README, "The recipe"): each link's contact at t+1 (a classifier the
+    # training targets beside the outputs (docs/guides/recipe.md): each link's contact at t+1 (a classifier the
     # contact metrics score), and each link's distance to the nearest box at t from the encoded latent, which
     # makes the image encoder find the boxes; plus random image shifts of up to 4 px. The paper's model:
     # --model.init_args.contact_weight 0 --model.init_args.distance_weight 0 --model.init_args.image_shift 0
     contact_weight: 1.0
-    # 30, not proprio's 10: val force 0.1800 vs 0.1830 N on data/default, 3 seeds (README, "The recipe")
+    # 30, not proprio's 10: the camera is what the heavier head asks more of (measured: docs/results/recipe)
     distance_weight: 30.0
     image_shift: 4
     # each training sample replaced by its mirror image across the scene's plane of symmetry half the time
-    # (vtp/data/mirror.py; README, "The recipe"): every box layout and motion seen both ways. Off: --model.init_args.mirror 0
+    # (vtp/data/mirror.py; docs/guides/recipe.md): every box layout and motion seen both ways. Off: --model.init_args.mirror 0
     mirror: 0.5
 data:
   class_path: vtp.data.ShardDataModule
@@ -51,7 +51,7 @@ trainer:
     - class_path: lightning.pytorch.callbacks.LearningRateMonitor
       init_args: {logging_interval: epoch}
     # Table 1 MI scalars, Fig. 4 figures and the projector, on the first 1000 val samples, every 5 epochs
-    # (about 3 s a time on 2 CPU cores). The full t-SNE perplexity sweep: `vtp analyze latent`.
+    # (its cost: docs/results/benchmarks). The full t-SNE perplexity sweep: `vtp analyze latent`.
     - class_path: vtp.training.callbacks.LatentSpaceMonitor
       init_args:
         every_n_epochs: 5

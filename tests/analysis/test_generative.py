@@ -18,11 +18,11 @@ from vtp.analysis.generative_report import PROBES, _check_normalization
 from vtp.analysis.importance import feature_importance, gradient_importance, permutation_importance
 from vtp.analysis.loading import load_datamodule, model_normalization
 from vtp.cli import main
+from vtp.core.modalities import TARGET_KEYS
 from vtp.data.config import load_data_config
 from vtp.data.writer import generate
 from vtp.inference.loading import load_model
-from vtp.model.cvae import TARGET_KEYS
-from vtp.sim.flow import warp_back
+from vtp.sim.flow import forward_warp, warp_back
 
 from conftest import CONF, fit_args
 
@@ -108,7 +108,7 @@ def test_forward_warp_moves_content_along_the_flow():
     img[6:10, 4:8] = 1.0
     flow = np.zeros((16, 16, 2), np.float32)
     flow[..., 0], flow[..., 1] = 3.0, -2.0  # 3 px right, 2 px up
-    out = gen.forward_warp(img, flow)
+    out = forward_warp(img, flow)
     expected = np.zeros_like(img)
     expected[4:8, 7:11] = 1.0
     np.testing.assert_array_equal(out, expected)

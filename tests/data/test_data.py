@@ -13,9 +13,10 @@ import torch
 
 from vtp.cli import main
 from vtp.core.config import ConfigError
+from vtp.core.modalities import keys_for
 from vtp.core.schema import SCHEMA_VERSION
 from vtp.data.config import load_data_config
-from vtp.data.datamodule import CorruptShardError, ShardDataModule, keys_for
+from vtp.data.datamodule import CorruptShardError, ShardDataModule
 from vtp.data.writer import PARTS, generate
 
 CONF = Path(__file__).parents[1] / "conf"

@@ -109,7 +109,7 @@ def test_held_frames_need_the_split_in_memory_and_the_camera(tiny_data):
 def test_next_step_keys_come_from_each_episodes_next_step(tiny_data):
     """next_object_distance: a row's object_distance of its episode's next step, NaN at an episode's last step,
     whatever the rows' order; only from the split in memory, and never among the keys of a model-less read."""
-    from vtp.data.datamodule import keys_for
+    from vtp.core.modalities import keys_for
     from vtp.data.memory import next_step_values
 
     keys = [*KEYS, "next_object_distance"]

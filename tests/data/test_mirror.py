@@ -10,8 +10,8 @@ import torch
 
 from tests.conftest import CONF, fit_args
 from vtp.cli import main
+from vtp.core.modalities import BATCH_KEYS
 from vtp.data.config import load_data_config
-from vtp.data.datamodule import FIELDS
 from vtp.data.integrity import read_manifest
 from vtp.data.mirror import PROPRIO_SIGNS, check_keys, mirror_arrays, mirror_pose, symmetry_problems
 from vtp.data.normalization import Normalization
@@ -98,7 +98,7 @@ def test_mirror_batch_reflects_the_physical_readings_of_the_chosen_rows(tiny_dat
     images = {"vision", "flow"}
 
     def standardised(arrays):
-        return {k: norm.normalize(FIELDS[k][1], torch.from_numpy(np.ascontiguousarray(v.transpose(0, 3, 1, 2) if k in images else v)))
+        return {k: norm.normalize(BATCH_KEYS[k][1], torch.from_numpy(np.ascontiguousarray(v.transpose(0, 3, 1, 2) if k in images else v)))
                 for k, v in arrays.items()}
 
     batch, reflected = standardised(physical), standardised(mirror_arrays(physical))

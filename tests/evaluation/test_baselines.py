@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 import re
@@ -13,13 +14,15 @@ import pytest
 import webdataset as wds
 
 from vtp.cli import main
+from vtp.core.schema import Q1_INDEX as Q1
 from vtp.data.datamodule import ShardDataModule
 from vtp.data.mirror import PROPRIO_SIGNS
-from vtp.evaluation.against_baselines import NO_PARTNER
-from vtp.evaluation.baselines import BOX_FEATURES, Q1, box_features, read_split, with_mirror_images
+from vtp.evaluation.against_baselines import NO_PARTNER, gap_lines, gap_shares
+from vtp.evaluation.against_baselines import test_comparison as compare_with_baselines
+from vtp.evaluation.baseline_features import BOX_FEATURES, box_features, read_split, with_mirror_images
 from vtp.study.report import baselines_section, study_data_root
 
-from conftest import assert_matches, fit_args, reference_metrics
+from conftest import assert_matches, fit_args, reference_metrics, run_vtp
 
 # (label, features) of each row: the blind and privileged ones twice, without and with velocity
 LABELS = [("persistence (s_t+1 = s_t)", "–"), ("mean training force", "–"), ("Ridge", "proprio, action"),
@@ -104,15 +107,50 @@ def test_fit_prints_the_baseline_rows_and_the_gap_share(tiny_data, tmp_path, cap
     shutil.copytree(tiny_data, data)
     assert main(["baselines", "--data", str(data)]) == 0
     capsys.readouterr()
-    main(fit_args("vision_prop", data, tmp_path / "run", "--trainer.max_epochs", "1", "--test_after_fit", "true"))
+    run_vtp(fit_args("vision_prop", data, tmp_path / "run", "--trainer.max_epochs", "1", "--test_after_fit", "true"))
     out = capsys.readouterr().out
     for label, features in LABELS:
         assert f"| {label} | {features} |" in out
     assert "| **this model** | vision, proprio, action |" in out and "persistence RMSE" in out
     assert "blind → privileged gap" in out
+    assert "This model's RMSE against the best baselines" in out and "- next force: " in out
     metrics = json.loads(next((tmp_path / "run").rglob("test_metrics.json")).read_text())
     for key in ("test/force_rmse_sustained", "test/contact_f1_onset", "test/contact_precision", "test/n_onset"):
         assert key in metrics and math.isfinite(metrics[key])
+
+
+def test_the_comparison_says_in_words_where_the_model_stands(baselines_of_tiny):
+    """The lines after the tables: each RMSE in % of the best blind and privileged baselines, and a gap share
+    only where the privileged baseline is ahead of the blind one by more than noise."""
+    baselines = json.loads((baselines_of_tiny / "baselines.json").read_text())
+    models = baselines["models"]
+
+    def best(key, privileged):
+        return min(((m["metrics"][key], n) for n, m in models.items() if m["kind"] == "regressor"
+                    and ("privileged" in n) == privileged and m["metrics"].get(key) is not None))
+
+    (force, force_name), (proprio, _) = best("rmse_force", False), best("rmse_proprio", False)
+    model = dict(models["persistence"]["metrics"], rmse_force=0.9 * force, rmse_proprio=1.05 * proprio)
+    text, _ = compare_with_baselines({f"test/{k}": v for k, v in model.items()}, baselines_of_tiny, ["vision", "proprio"])
+    spec = models[force_name]
+    named = spec["label"] if spec["features"] == "–" else f"{spec['label']} on {spec['features']}"
+    assert f"- next force: {0.9 * force:.4f} N, 10.0% below the best blind baseline ({named}: {force:.4f} N)" in text
+    assert "- next proprio (rad and m, pooled): " in text and "5.0% above the best blind baseline (" in text
+    assert "below the best privileged one (" in text or "above the best privileged one (" in text
+
+    blind, privileged = baselines["gap"]["force_rmse"]
+    value = models[blind]["metrics"]["rmse_force"]
+    for lead, share in ((-0.2, None), (0.005, None), (0.2, "50% of the way from the blind to the privileged baseline")):
+        changed = copy.deepcopy(baselines)
+        changed["models"][privileged]["metrics"]["rmse_force"] = (1 - lead) * value
+        ours = {"rmse_force": (1 - lead / 2) * value}
+        shares = gap_shares(changed, ours)
+        line = next(x for x in gap_lines(shares, changed) if x.startswith("- next-force RMSE:"))
+        if share is None:  # a privileged baseline behind or barely ahead: no percentage, and why
+            assert shares["force_rmse"]["share"] is None and "no share: the box state does not help" in line
+            assert not re.search(r"\d+% (of the way|beyond|behind)", line)
+        else:
+            assert shares["force_rmse"]["share"] == pytest.approx(0.5) and share in line
 
 
 def test_report_shows_the_baselines_of_the_study_data(baselines_of_tiny):

@@ -30,14 +30,6 @@ def predictor(tiny_checkpoint) -> Predictor:
     return Predictor.from_checkpoint(tiny_checkpoint)
 
 
-@pytest.fixture(scope="module")
-def flow_checkpoint(tiny_data, tmp_path_factory) -> Path:
-    """A vision_prop_flow model fitted for one epoch on the tiny data, through the real CLI."""
-    run_dir = tmp_path_factory.mktemp("tiny_flow_run")
-    main(fit_args("vision_prop_flow", tiny_data, run_dir, "--trainer.max_epochs", "1"))
-    return run_dir / "checkpoints" / "last.ckpt"
-
-
 def split_samples(root: Path, predictor: Predictor) -> tuple[list[str], dict[str, np.ndarray]]:
     """The test split's samples in stored order as the predictor's arguments (stored dtypes, physical units)."""
     keys = predictor.graph.keys  # the model's input modalities and the action: batch keys
@@ -226,3 +218,25 @@ def test_a_model_with_a_contact_head_predicts_and_exports_each_links_contact_pro
     path = export(predictor, tmp_path / "contact.onnx", "onnx")
     got = load_exported(path)(**inputs)
     assert abs(got["next_contact"] - out["next_contact"]).max() <= TOLERANCE
+
+
+def test_predict_the_predictor_and_onnx_name_every_output_the_same(tiny_data, tmp_path):
+    """One table of outputs (vtp.core.modalities): the npz of `vtp predict`, Predictor.predict and the ONNX graph
+    hold the same names, heads included."""
+    run = tmp_path / "heads"
+    assert main(fit_args("vision_prop_flow", tiny_data, run, "--trainer.max_epochs", "1",
+                         "--model.init_args.contact_weight", "1", "--model.init_args.variance_weight", "1")) == 0
+    ckpt = run / "checkpoints" / "last.ckpt"
+    npz = tmp_path / "predictions.npz"
+    assert main(["predict", "--config", str(CONF / "vision_prop_flow.yaml"), "--data.init_args.root", str(tiny_data),
+                 "--trainer.logger.init_args.save_dir", str(tmp_path / "predict"), "--ckpt_path", str(ckpt),
+                 "--predictions", str(npz)]) == 0
+    onnx = tmp_path / "model.onnx"
+    assert main(["export", "--ckpt_path", str(ckpt), "--out", str(onnx)]) == 0
+    predictor = Predictor.from_checkpoint(ckpt)
+    predicted = set(predictor.predict(**predictor.example_inputs(2)))
+    written = set(load_predictions(npz)) - {"key", "episode", "step"}
+    exported = {o.name for o in onnx_session(onnx).get_outputs()}
+    assert predicted == written == exported == {"next_proprio", "next_force", "flow", "next_contact", "next_force_std",
+                                                "encoded", "conditioned"}
+    assert load_predictions(npz)["flow"].shape[1:] == (64, 64, 2)  # channels-last, as flow.npy

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch
 
+from vtp.core.schema import CONTACT_THRESHOLD_N
 from vtp.data.datamodule import ShardDataModule
-from vtp.data.stats import CONTACT_THRESHOLD_N
 from vtp.model.contact_metrics import PARTNER_REGIMES, REGIMES, ContactMetrics, contact_metrics, regime_masks
 
 from conftest import assert_matches, fixed_batch, reference_metrics

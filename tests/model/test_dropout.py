@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,15 +14,13 @@ from vtp.cli import main
 from vtp.data.datamodule import ShardDataModule
 from vtp.model import PerceptionCVAE, PerceptionModule
 
-from conftest import fit_args
-
-TINY = dict(latent_dim=8, code_dim=16, hidden_dim=32, depth=1, cnn_channels=(8, 8, 16, 16))
+from conftest import TINY_MODEL as TINY
+from conftest import make_batch
 
 
 def batch(n: int = 4) -> dict[str, torch.Tensor]:
-    g = torch.Generator().manual_seed(0)
-    return {"vision": torch.randn(n, 3, 64, 64, generator=g), "proprio": torch.randn(n, 23, generator=g),
-            "velocity": torch.randn(n, 23, generator=g), "action": torch.randn(n, 3, generator=g)}
+    """The model's inputs of a batch: the frame, proprio, its velocity and the action."""
+    return {k: v for k, v in make_batch(n=n).items() if k in ("vision", "proprio", "velocity", "action")}
 
 
 def test_an_absent_input_takes_the_learned_code():
@@ -67,11 +66,10 @@ def test_velocity_goes_with_proprio():
 
 
 @pytest.fixture(scope="module")
-def dropout_checkpoint(tiny_data, tmp_path_factory):
-    run = tmp_path_factory.mktemp("dropout")
-    main(fit_args("vision_prop", tiny_data, run, "--model.init_args.inputs", "[vision, proprio, velocity]",
-                  "--model.init_args.modality_dropout", "{vision: 0.5, proprio: 0.5}"))
-    return run
+def dropout_checkpoint(fitted, tiny_data) -> Path:
+    """The run folder of vision_prop with velocity, fitted for 2 epochs with vision and proprio dropped at random."""
+    return fitted("vision_prop", tiny_data, "--model.init_args.inputs", "[vision, proprio, velocity]",
+                  "--model.init_args.modality_dropout", "{vision: 0.5, proprio: 0.5}").parents[1]
 
 
 def test_test_without_an_input(dropout_checkpoint, tiny_data, tmp_path):

@@ -12,6 +12,7 @@ from lightning.pytorch.loggers import TensorBoardLogger
 from torch.utils.data import DataLoader
 
 from vtp.core.flow_colours import flow_to_rgb
+from vtp.core.modalities import MODALITIES, output_names
 from vtp.core.schema import ACTION_DIM, FORCE_DIM, IMAGE_SIZE, PROPRIO_DIM
 from vtp.data.normalization import STAT_SHAPES, Normalization
 from vtp.model import PerceptionCVAE, PerceptionModule
@@ -93,8 +94,10 @@ def test_shapes_for_the_paper_cases(inputs, outputs):
     torch.testing.assert_close(encoded, out.mu)
     with torch.no_grad():
         pred = module.predict_step(batch, 0)
-    assert set(pred) == set(outputs) | {"encoded", "conditioned", "episode", "step"}
-    assert all(pred[m].shape == (5, *OUT_SHAPES[m]) for m in outputs)
+    assert set(pred) == set(output_names(outputs)) | {"episode", "step"}  # the names vtp.Predictor and ONNX give
+    for m in outputs:  # images channels-last, as the shards store them
+        shape = OUT_SHAPES[m] if len(OUT_SHAPES[m]) == 1 else (*OUT_SHAPES[m][1:], OUT_SHAPES[m][0])
+        assert pred[MODALITIES[m].output_name].shape == (5, *shape)
 
 
 def test_sampling_only_when_asked():
@@ -135,8 +138,10 @@ def test_predict_step_is_in_physical_units():
         expected = standardised[m] * norm.std[m].view(-1, *([1] * (standardised[m].dim() - 2))) + norm.mean[m].view(
             -1, *([1] * (standardised[m].dim() - 2))
         )
-        torch.testing.assert_close(physical[m], expected)
-        assert not torch.allclose(physical[m], standardised[m])
+        got = physical[MODALITIES[m].output_name]
+        got = got.permute(0, 3, 1, 2) if got.dim() == 4 else got  # flow comes channels-last
+        torch.testing.assert_close(got, expected)
+        assert not torch.allclose(got, standardised[m])
 
 
 def test_validation_metrics_are_physical_rmse_with_persistence_baseline():
@@ -178,7 +183,7 @@ def test_statistics_mismatch_with_the_data_module_warns():
 
 def test_metric_objects_are_separate_per_stage():
     module = PerceptionModule(["proprio"], ["proprio", "force"], **TINY)
-    objects = [module.rmse[s]["force"] for s in ("train", "val", "test")] + [module.baseline_rmse[s]["force"] for s in ("val", "test")]
+    objects = [module.metrics.rmse[s]["force"] for s in ("train", "val", "test")] + [module.metrics.baseline_rmse[s]["force"] for s in ("val", "test")]
     assert len({id(o) for o in objects}) == len(objects)
     registered = {id(m) for m in module.modules()}
     assert all(id(o) in registered for o in objects)  # moved to the device with the module
@@ -288,7 +293,7 @@ def test_checkpoint_roundtrip_keeps_predictions_and_statistics(tmp_path):
             for k in expected:
                 torch.testing.assert_close(got[k], expected[k])
     predicted = trainer().predict(reloaded, datamodule=DictBatches(batches))  # no statistics: the checkpoint's are kept
-    torch.testing.assert_close(predicted[0]["force"], expected_force := module.predict_step(batches[0], 0)["force"].detach())
+    torch.testing.assert_close(predicted[0]["next_force"], expected_force := module.predict_step(batches[0], 0)["next_force"].detach())
     assert not torch.allclose(expected_force, module(batches[0]).predictions["force"].detach())
 
 
@@ -403,7 +408,7 @@ def test_contact_head_learns_each_links_contact_and_the_contact_metrics_score_it
     reference = reference_metrics(pred, **truth, score=probability.max(1), predicted=(probability > 0.5).any(1))
     assert_matches({k.removeprefix("val/"): v for k, v in val.items() if k.removeprefix("val/") in reference}, reference)
     assert val["val/contact_auroc"] > 0.9
-    assert module.predict_step(batches[0], 0)["contact"].shape == (16, FORCE_DIM)
+    assert module.predict_step(batches[0], 0)["next_contact"].shape == (16, FORCE_DIM)
 
 
 def test_contact_head_needs_the_force_output():
@@ -440,7 +445,7 @@ def test_variance_head_learns_where_the_force_is_noisy_and_leaves_the_model_as_i
     assert logvar[noisy].mean() > logvar[~noisy].mean() + 0.5  # the mean's own misfit is in both
     val = trainer().validate(module, datamodule=data, verbose=False)[0]
     assert 0.3 < val["val/force_error_z2"] < 3.0  # about calibrated
-    std = module.predict_step(batches[0], 0)["force_std"]
+    std = module.predict_step(batches[0], 0)["next_force_std"]
     assert std.shape == (64, FORCE_DIM) and (std > 0).all()
 
 

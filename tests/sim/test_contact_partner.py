@@ -15,8 +15,8 @@ import pytest
 import webdataset as wds
 
 from vtp.cli import main
-from vtp.core.schema import ADDED_IN_VERSION, OBJECT_DISTANCE_CLIP
-from vtp.data.stats import CONTACT_THRESHOLD_N, SampleStats
+from vtp.core.schema import ADDED_IN_VERSION, CONTACT_THRESHOLD_N, OBJECT_DISTANCE_CLIP
+from vtp.data.stats import SampleStats
 from vtp.sim.config import SimConfig
 from vtp.sim.episode import Simulation
 
@@ -140,7 +140,8 @@ def write_v1_copy(src: Path, dst: Path) -> None:
 
 
 def test_schema_1_dataset_still_loads_and_trains(tiny_data, tmp_path):
-    from vtp.data.datamodule import ShardDataModule, keys_for
+    from vtp.core.modalities import keys_for
+    from vtp.data.datamodule import ShardDataModule
 
     v1 = tmp_path / "v1"
     write_v1_copy(tiny_data, v1)

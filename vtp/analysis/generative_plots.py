@@ -12,8 +12,8 @@ import numpy as np
 from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
 
-from vtp.core.cases import UNITS
 from vtp.core.flow_colours import flow_to_rgb
+from vtp.core.modalities import UNITS
 
 CONDITION_COLORS = {"true": "tab:green", "null": "tab:blue", "shuffled": "tab:orange", "gaussian": "tab:red"}
 

@@ -29,7 +29,7 @@ from tqdm import tqdm
 
 from vtp.analysis.latent import jsonable
 from vtp.analysis.split_data import Probe, SplitData, chunks, physical, predict, residual_state, rmse, targets
-from vtp.core.cases import UNITS
+from vtp.core.modalities import UNITS
 from vtp.core.schema import ACTION_NAMES, FORCE_NAMES, N_FINGER_JOINTS, PROPRIO_NAMES
 from vtp.model.cvae import PerceptionCVAE
 

@@ -17,6 +17,7 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import NullLocator
 
 from vtp.analysis.latent import TsneResult
+from vtp.core.files import save_figure
 
 SPACE_LABELS = ("encoded", "conditioned")
 
@@ -111,11 +112,9 @@ def tsne_sweep_plot(records: Sequence[Sequence[float]], chosen: float | None = N
 
 
 def save(fig: Figure, path: str | Path, dpi: int = 150) -> Path:
-    """Write ``fig`` to ``path`` (format from the suffix), creating parent folders."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=dpi)
-    return path
+    """Write ``fig`` to ``path`` (format from the suffix), creating parent folders; whole or not at all
+    (vtp.core.files.save_figure)."""
+    return save_figure(fig, path, dpi=dpi)
 
 
 # ----------------------------------------------------------------------------------------- the report's set

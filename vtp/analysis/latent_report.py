@@ -37,7 +37,6 @@ from vtp.analysis.latent import (
     TsneResult,
     distance_force_bins,
     force_summary,
-    jsonable,
     mi_table,
     pca_spectrum,
     select_perplexity,
@@ -45,6 +44,7 @@ from vtp.analysis.latent import (
     tsne_sweep,
 )
 from vtp.analysis.latent_plots import latent_figures
+from vtp.analysis.latent_tables import results_json, table1_markdown
 from vtp.analysis.loading import (  # noqa: F401  (Latents, MissingForce, split_size: this module's API too)
     Latents,
     MissingForce,
@@ -54,8 +54,11 @@ from vtp.analysis.loading import (  # noqa: F401  (Latents, MissingForce, split_
     ordered_batches,
     split_size,
 )
+from vtp.core.args import ArgumentParser, integer, number
 from vtp.core.cases import modality_label
-from vtp.data.stats import CONTACT_THRESHOLD_N
+from vtp.core.filenames import DATASET_MANIFEST
+from vtp.core.files import atomic_file, output_folder, write_text
+from vtp.core.schema import CONTACT_THRESHOLD_N
 
 SPACES = ("encoded", "conditioned")
 FORCE_LABELS = {"total": "total force [N]", "max": "max link force [N]"}
@@ -145,57 +148,7 @@ def latent_results(latents: Latents, force_summary_how: str = "total", perplexit
     return out
 
 
-def results_json(results: dict) -> dict:
-    """The JSON part of :func:`latent_results` (t-SNE embeddings and per-sample arrays left out)."""
-    tsne = None
-    if results["tsne"] is not None:
-        tsne = {s: {k: v for k, v in r.to_dict().items() if k not in ("embedding", "indices")}
-                for s, r in results["tsne"].items()}
-    contact = np.asarray(results["contact"])
-    return jsonable({
-        "n_samples": results["n_samples"],
-        "force_summary": results["force_summary"],
-        "mi": results["mi"],
-        "mi_encoded": results["mi"]["mi_encoded"],
-        "mi_conditioned": results["mi"]["mi_conditioned"],
-        "gain_percent": results["mi"]["gain_percent"],
-        "force": {"mean": float(np.mean(results["force_values"])), "max": float(np.max(results["force_values"])),
-                  "contact_fraction": float(contact.mean()), "contact_threshold_N": CONTACT_THRESHOLD_N},
-        "tsne_settings": results["tsne_settings"],
-        "tsne": tsne,
-        "chosen_perplexity": None if tsne is None else {s: r["perplexity"] for s, r in tsne.items()},
-        "pca": results["pca"],
-        "distance_force": {s: b.to_dict() for s, b in results["distance_force"].items()},
-    })
-
-
 # ----------------------------------------------------------------------------------------- Table 1
-
-
-def format_gain(gain: float | None) -> str:
-    return "n/a" if gain is None else f"{gain:+.0f}%"
-
-
-def table1_markdown(summary: dict) -> str:
-    """This model's two cells of Table 1: encoded MI (nats) and the conditioned space as a gain in percent."""
-    hp = summary.get("hparams") or {}
-    dim = hp.get("latent_dim", "?")
-    label = modality_label(hp.get("inputs", []), hp.get("outputs", []))
-    mi = summary["mi"]
-    return "\n".join([
-        f"Mutual information (nats) between the distance from the latent centroid and the {summary['force_summary']}"
-        f" ({summary.get('split', '?')} split, {summary['n_samples']} samples); the conditioned space as the gain"
-        " over the encoded one.",
-        "",
-        f"| input modalities | latent space dimension {dim} | latent space |",
-        "| --- | --- | --- |",
-        f"| {label} | {mi['mi_encoded']:.2f} | encoded |",
-        f"|  | {format_gain(mi['gain_percent'])} | conditioned |",
-        "",
-        f"mi_conditioned = {mi['mi_conditioned']:.4f}, mi_encoded = {mi['mi_encoded']:.4f}"
-        + (f"; checkpoint: {summary['checkpoint']}" if summary.get("checkpoint") else ""),
-        "",
-    ])
 
 
 # ----------------------------------------------------------------------------------------- entry points
@@ -230,8 +183,7 @@ def analyze_latent(model, dm, split: str = "test", out_dir: str | Path | None = 
         **results_json(results),
     }
     if out_dir is not None:
-        out = Path(out_dir)
-        out.mkdir(parents=True, exist_ok=True)
+        out = output_folder(out_dir)
         title = f"{modality_label(hp.inputs, hp.outputs)}, latent {hp.latent_dim}"
         files = {}
         for name, fig in latent_figures(results, title).items():
@@ -240,11 +192,12 @@ def analyze_latent(model, dm, split: str = "test", out_dir: str | Path | None = 
                   "episode": latents.episode, "step": latents.step}
         for space, result in (results["tsne"] or {}).items():
             arrays[f"tsne_{space}"], arrays[f"tsne_{space}_indices"] = result.embedding, result.indices
-        np.savez_compressed(out / "latents.npz", **arrays)
+        with atomic_file(out / "latents.npz") as f:
+            np.savez_compressed(f, **arrays)
         files.update(latents=str(out / "latents.npz"), json=str(out / "latent.json"), table1=str(out / "table1.md"))
         summary["files"] = files
-        (out / "latent.json").write_text(json.dumps(summary, indent=1, allow_nan=False))
-        (out / "table1.md").write_text(table1_markdown(summary))
+        write_text(out / "latent.json", json.dumps(summary, indent=1, allow_nan=False))
+        write_text(out / "table1.md", table1_markdown(summary))
     return summary
 
 
@@ -256,7 +209,7 @@ def default_out_dir(ckpt_path: Path) -> Path:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = ArgumentParser(
         prog="vtp analyze latent",
         description="Mutual information, t-SNE and PCA of the encoded and conditioned latent spaces (Table 1, Fig. 4).",
     )
@@ -264,19 +217,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--data", type=Path, default=None, help="a `vtp data` folder (default: the one the model was trained on)")
     p.add_argument("--split", default="test", choices=["train", "val", "test"])
     p.add_argument("--out", type=Path, default=None, help="output folder (default: <run>/analysis/latent)")
-    p.add_argument("--max_samples", type=int, default=2000, help="the first N samples of the split (fixed order); 0: all")
+    p.add_argument("--max_samples", type=integer(min=0), default=2000, help="the first N samples of the split (fixed order); 0: all")
     p.add_argument("--force_summary", default="total", choices=sorted(FORCE_SUMMARIES), help="force per sample: sum or max over links")
     p.add_argument("--tsne_rule", default="penalized", choices=PERPLEXITY_RULES,
                    help="perplexity choice: Cao & Wang's penalised KL, or the paper's lowest KL (drifts to the largest)")
-    p.add_argument("--perplexities", type=float, nargs="+", default=list(DEFAULT_PERPLEXITIES),
+    p.add_argument("--perplexities", type=number(gt=0), nargs="+", default=list(DEFAULT_PERPLEXITIES),
                    help="t-SNE perplexities to sweep (those >= the number of points are dropped)")
-    p.add_argument("--tsne_max_points", type=int, default=2000, help="seeded subsample embedded by t-SNE")
-    p.add_argument("--tsne_iter", type=int, default=None, help="t-SNE iterations (default: sklearn's 1000)")
-    p.add_argument("--threads", type=int, default=1, help="BLAS/OpenMP threads of t-SNE, PCA, MI (0: no cap, all cores)")
+    p.add_argument("--tsne_max_points", type=integer(min=4), default=2000, help="seeded subsample embedded by t-SNE")
+    p.add_argument("--tsne_iter", type=integer(min=250), default=None,
+                   help="t-SNE iterations, >= 250 (default: sklearn's 1000)")
+    p.add_argument("--threads", type=integer(min=0), default=1, help="BLAS/OpenMP threads of t-SNE, PCA, MI (0: no cap, all cores)")
     p.add_argument("--no_tsne", action="store_true", help="skip t-SNE: MI, PCA and Fig. 4C only")
-    p.add_argument("--n_bins", type=int, default=10, help="force bins of Fig. 4C")
-    p.add_argument("--batch_size", type=int, default=256)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--n_bins", type=integer(min=1), default=10, help="force bins of Fig. 4C")
+    p.add_argument("--batch_size", type=integer(min=1), default=256)
+    p.add_argument("--seed", type=integer(min=0), default=0)
     p.add_argument("--no_progress", action="store_true", help="no progress bars")
     return p
 
@@ -290,7 +244,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if not args.ckpt_path.is_file():
         return _error(f"checkpoint {args.ckpt_path} not found (fit writes them under runs/NAME/version_N/checkpoints/)")
-    if args.data is not None and not (args.data / "dataset.json").is_file():
+    if args.data is not None and not (args.data / DATASET_MANIFEST).is_file():
         return _error(f"{args.data} is not a `vtp data` folder (no dataset.json)")
     if args.max_samples < 0 or args.tsne_max_points < 4 or args.n_bins < 1:
         return _error("--max_samples must be >= 0, --tsne_max_points >= 4 and --n_bins >= 1")

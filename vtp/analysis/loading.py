@@ -15,7 +15,8 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from vtp.data.datamodule import INPUT_KEYS, ShardDataModule, keys_for
+from vtp.core.modalities import keys_for
+from vtp.data.datamodule import ShardDataModule
 from vtp.inference.loading import load_model
 from vtp.model.checkpoint import read_checkpoint
 
@@ -44,9 +45,7 @@ class MissingForce(KeyError):
 
 def analysis_keys(model, extra: Sequence[str] = ()) -> list[str]:
     """Batch keys the latents need (the model's inputs and the action), plus the force at t (and ``extra``)."""
-    keys = {"action", "force", *extra}
-    for m in model.hparams.inputs:
-        keys.update(INPUT_KEYS[m])
+    keys = {"action", "force", *model.hparams.inputs, *extra}
     return sorted(keys)
 
 

@@ -13,9 +13,8 @@ from tqdm import tqdm
 
 from vtp.analysis.latent import jsonable
 from vtp.analysis.split_data import Probe, SplitData, predict, rmse
-from vtp.core.cases import UNITS
+from vtp.core.modalities import TARGET_KEYS, UNITS
 from vtp.data.normalization import Normalization
-from vtp.model.cvae import TARGET_KEYS
 from vtp.sim.flow import forward_warp
 
 # ----------------------------------------------------------------------------------------- E: feedback loop

@@ -18,13 +18,14 @@ from torch import Tensor
 from tqdm import tqdm
 
 from vtp.analysis.loading import ordered_batches
-from vtp.core.schema import N_FINGER_JOINTS
+from vtp.core.modalities import TARGET_KEYS
+from vtp.core.schema import ARM_JOINTS
 from vtp.data.normalization import Normalization
-from vtp.model.cvae import TARGET_KEYS, PerceptionCVAE
+from vtp.model.cvae import PerceptionCVAE
 
 # batch keys every probe may read, beyond what the model needs (persistence baselines, distances to s_t)
 ANALYSIS_KEYS = ("vision", "proprio", "force", "action", "next_proprio", "next_force")
-ARM = slice(N_FINGER_JOINTS, N_FINGER_JOINTS + 3)  # q1, q2, q3 within proprio
+ARM = ARM_JOINTS
 ARM_NAMES = ("q1", "q2", "q3")
 DEFAULT_N_SAMPLES = (1, 2, 4, 8, 16, 32)
 DEFAULT_SCALES = (0.0, 0.1, 0.5, 1.0, 2.0)

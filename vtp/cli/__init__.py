@@ -43,6 +43,15 @@ def one_line(err: BaseException) -> str:
     return text
 
 
+SUBCOMMANDS = {"data": ("preview", "verify", "merge", "floor"), "analyze": ("latent", "generative")}
+
+
+def _verb(command: str, rest: list[str]) -> str:
+    """The verb as the user typed it, for an error line: ``vtp data merge``, ``vtp fit``."""
+    sub = rest[0] if rest and rest[0] in SUBCOMMANDS.get(command, ()) else None
+    return f"vtp {command}" + (f" {sub}" if sub else "")
+
+
 def main(args: list[str] | None = None) -> int:
     from_command_line = args is None
     args = list(sys.argv[1:] if args is None else args)
@@ -50,6 +59,8 @@ def main(args: list[str] | None = None) -> int:
         print(USAGE)
         return 0
     command, rest = args[0], args[1:]
+    from vtp.core.files import OutputError, one_line_os_error
+
     if command in LIGHTNING:
         from vtp.core.config import ConfigError
         from vtp.data.datamodule import CorruptShardError
@@ -59,12 +70,28 @@ def main(args: list[str] | None = None) -> int:
 
         try:
             run_lightning(None if from_command_line else [command, *rest])  # LightningCLI reads sys.argv itself
-        except (ConfigError, CheckpointError, CorruptShardError, ManifestError, FloatingPointError) as err:  # bad input or a diverged loss
+        except (ConfigError, CheckpointError, CorruptShardError, ManifestError, FloatingPointError,  # bad input,
+                OutputError) as err:  # a diverged loss, an output refused, a full disk
             print(f"vtp {command}: error: {one_line(err)}", file=sys.stderr)
+            return 2
+        except OSError as err:  # a full disk in a writer of Lightning's or TensorBoard's own
+            if (line := one_line_os_error(err)) is None:
+                raise
+            print(f"vtp {command}: error: {line}", file=sys.stderr)
             return 2
         return 0
     if command in COMMANDS:  # imported on use: `vtp data` need not load torch, `vtp --help` nothing
-        return importlib.import_module(COMMANDS[command]).main(rest)
+        try:
+            return importlib.import_module(COMMANDS[command]).main(rest)
+        except Exception as err:  # what a verb did not report itself: a full disk, an output refused, a bad checkpoint
+            line = one_line_os_error(err)
+            checkpoint = sys.modules.get("vtp.model.checkpoint")  # loaded where a verb read a checkpoint
+            if line is None and checkpoint is not None and isinstance(err, checkpoint.CheckpointError):
+                line = str(err)
+            if line is None:
+                raise
+            print(f"{_verb(command, rest)}: error: {line}", file=sys.stderr)
+            return 2
     print(f"vtp: unknown command '{command}'\n\n{USAGE}", file=sys.stderr)
     return 2
 

@@ -12,33 +12,36 @@ import argparse
 import sys
 from pathlib import Path
 
+from vtp.core.args import ArgumentParser, integer, number
+
 DESCRIPTION = ("Closed-loop control at 10 Hz in the data scene: a CEM planner over the checkpoint's feedback "
                "rollouts, beside random actions, a reactive controller on the true force sensor and the same "
                "planner with the simulator as its model (privileged).")
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="vtp control", description=DESCRIPTION)
+    p = ArgumentParser(prog="vtp control", description=DESCRIPTION)
     p.add_argument("--ckpt_path", nargs="+",
                    help="a `vtp fit` checkpoint predicting proprio and force (needed by 'learned'); several: an "
                         "ensemble, the planner's cost averaged over them (PETS)")
     p.add_argument("--task", nargs="+", default=["touch"],
                    help="task names (configs/control/NAME.yaml: touch, avoid) or yaml paths (default: touch)")
-    p.add_argument("--episodes", type=int, help="episodes per controller (the config's: 50)")
-    p.add_argument("--privileged_episodes", type=int, help="episodes of the privileged planner (the first N)")
-    p.add_argument("--max_steps", type=int, help="steps per episode at 10 Hz")
-    p.add_argument("--seed", type=int, help="the data scene's seed to draw episodes from (not a training seed)")
+    p.add_argument("--episodes", type=integer(min=1), help="episodes per controller (the config's: 50)")
+    p.add_argument("--privileged_episodes", type=integer(min=0),
+                   help="episodes of the privileged planner (the first N; 0: none)")
+    p.add_argument("--max_steps", type=integer(min=1), help="steps per episode at 10 Hz")
+    p.add_argument("--seed", type=integer(min=0), help="the data scene's seed to draw episodes from (not a training seed)")
     p.add_argument("--controllers", help="comma-separated, of learned,random,reactive,privileged (the config's)")
     p.add_argument("--offset_correction", action="store_true", default=None,
                    help="correct the learned model by its last one-step force residual (offset-free MPC)")
-    p.add_argument("--force_uncertainty", type=float,
+    p.add_argument("--force_uncertainty", type=number(min=0),
                    help="for a checkpoint with a variance head: the factor on its predicted force spread, under "
                         "which the tasks score the expected cost (0: the mean alone; the config's: 1)")
     p.add_argument("--out", default="runs/control", help="folder; each task writes OUT/TASK/ (default: %(default)s)")
     p.add_argument("--record", metavar="DIR",
                    help="write every executed transition to DIR as training shards (vtp.control.record), for "
                         "`vtp data merge`")
-    p.add_argument("--threads", type=int, default=1, help="torch threads (default: %(default)s, as timed)")
+    p.add_argument("--threads", type=integer(min=1), default=1, help="torch threads (default: %(default)s, as timed)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     return p
 
@@ -70,14 +73,14 @@ def run(a: argparse.Namespace) -> list[Path]:
     if any("learned" in cfg.controllers for _, cfg in configs):
         if not a.ckpt_path:
             raise ControlError("the 'learned' controller needs --ckpt_path (or leave it out with --controllers)")
-        from vtp.inference.loading import load_model
+        from vtp.inference.loading import load_cvae
         from vtp.inference.predictor import Predictor
         from vtp.model.checkpoint import read_checkpoint
 
         predictor = []
         for path in a.ckpt_path:
             checkpoint = read_checkpoint(path)
-            predictor.append(Predictor(load_model(path, checkpoint)))
+            predictor.append(Predictor(load_cvae(path, checkpoint)))
             data_seeds += _data_seeds(checkpoint)
     recorder = None
     if a.record:
@@ -137,13 +140,14 @@ def _scoring(cfg, predictor) -> str:
 def main(argv: list[str]) -> int:
     from vtp.control.config import ControlError
     from vtp.core.config import ConfigError
+    from vtp.core.files import OutputError
     from vtp.model.checkpoint import CheckpointError
 
     a = _parser().parse_args(argv)
     try:
         for out in run(a):
             print(f"wrote {out}/results.json, report.md, force_over_time.png")
-    except (ConfigError, CheckpointError, ControlError) as err:
+    except (ConfigError, CheckpointError, ControlError, OutputError) as err:
         print(f"vtp control: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -9,6 +9,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from vtp.core.args import ArgumentParser, integer
 from vtp.core.config import ConfigError
 
 
@@ -25,10 +26,11 @@ def _summary(out: str, manifest: dict) -> str:
 
 
 def _generate(argv: list[str]) -> int:
+    from vtp.core.files import OutputError, one_line_os_error
     from vtp.data.config import load_data_config
     from vtp.data.writer import PARTS, IncompleteError, SimulationError, clear, finalize, generate
 
-    p = argparse.ArgumentParser(
+    p = ArgumentParser(
         prog="vtp data", description="Simulate the soft finger and write webdataset shards.",
         epilog="Over several machines: run `vtp data ... --part K/N` for K = 1..N, each with the same config and a "
                "shared --out. Each writes its own shards; the last to finish writes dataset.json, or run "
@@ -63,8 +65,13 @@ def _generate(argv: list[str]) -> int:
                                   "before the parts start")
             clear(a.out)
         manifest = generate(cfg, a.out, progress=not a.quiet, part=a.part)
-    except (ConfigError, FileNotFoundError) as err:
+    except (ConfigError, FileNotFoundError, OutputError) as err:  # OutputError: a full disk, a folder in use
         print(f"vtp data: {err}", file=sys.stderr)
+        return 2
+    except OSError as err:
+        if (line := one_line_os_error(err)) is None:
+            raise
+        print(f"vtp data: {line}", file=sys.stderr)
         return 2
     except (SimulationError, IncompleteError) as err:
         print(f"vtp data: {err}", file=sys.stderr)
@@ -85,18 +92,19 @@ def _generate(argv: list[str]) -> int:
 
 
 def _preview(argv: list[str]) -> int:
+    from vtp.core.files import OutputError
     from vtp.data.preview import write_preview
 
-    p = argparse.ArgumentParser(prog="vtp data preview", description="PNG strip of one episode: frames, flow, force.")
+    p = ArgumentParser(prog="vtp data preview", description="PNG strip of one episode: frames, flow, force.")
     p.add_argument("--data", default="data/small", help="a `vtp data` output folder")
     p.add_argument("--out", default=None, help="PNG path (default: DATA/preview.png)")
     p.add_argument("--split", default="val")
-    p.add_argument("--episode", type=int, default=None, help="episode index (default: the split's first)")
-    p.add_argument("--frames", type=int, default=10)
+    p.add_argument("--episode", type=integer(min=0), default=None, help="episode index (default: the split's first)")
+    p.add_argument("--frames", type=integer(min=1), default=10)
     a = p.parse_args(argv)
     try:
         path = write_preview(a.data, a.out, split=a.split, episode=a.episode, frames=a.frames)
-    except (OSError, ValueError) as err:  # no folder, a damaged dataset.json, an unknown episode
+    except (OSError, ValueError, OutputError) as err:  # no folder, a damaged dataset.json, an unknown episode, full
         print(f"vtp data preview: {err}", file=sys.stderr)
         return 2
     print(f"wrote {path}")
@@ -106,7 +114,7 @@ def _preview(argv: list[str]) -> int:
 def _verify(argv: list[str]) -> int:
     from vtp.data.integrity import verify
 
-    p = argparse.ArgumentParser(
+    p = ArgumentParser(
         prog="vtp data verify",
         description="Check every shard's sample count and sha256 against dataset.json. "
                     "Exit 0: all whole; 1: some shard is bad (rerun `vtp data` with the same arguments to replace it); "
@@ -135,9 +143,10 @@ def _verify(argv: list[str]) -> int:
 
 
 def _merge(argv: list[str]) -> int:
+    from vtp.core.files import OutputError
     from vtp.data.merge import merge
 
-    p = argparse.ArgumentParser(
+    p = ArgumentParser(
         prog="vtp data merge",
         description="A dataset whose training split adds the episodes of `vtp control --record` folders to a `vtp data` "
                     "folder's (validation and test stay the base's; vtp.data.merge).")
@@ -147,7 +156,7 @@ def _merge(argv: list[str]) -> int:
     a = p.parse_args(argv)
     try:
         manifest = merge(a.out, a.base, a.recordings)
-    except (ConfigError, OSError, ValueError) as err:
+    except (ConfigError, OSError, ValueError, OutputError) as err:
         print(f"vtp data merge: {err}", file=sys.stderr)
         return 2
     added = sum(s["samples"] for s in manifest["sources"][1:])

@@ -4,7 +4,7 @@ From each step t of each learned-planner episode, the model rolls out the action
 next (t .. t+k-1, open loop, predicted proprioception fed back) and its force for the task (the chosen link's
 for touch, the largest link's for avoid) is compared with the force measured after step t+k, for k = 1..H:
 the model's error at each depth of the planner's horizon, beside persistence (the force at t held). The
-k = 1 figures also score contact (> CONTACT_N) as a detector, and bin the predictions by the measured force
+k = 1 figures also score contact (above the data's CONTACT_THRESHOLD_N) as a detector, and bin the predictions by the measured force
 (is the force the task needs predicted where it happens?). Run along the reactive controller's trajectories
 too, they show what the model predicts where the force is held in the band. A model with a variance head also
 gives each bin's mean predicted standard deviation and, over all k = 1 steps, the mean squared error in
@@ -18,7 +18,9 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-CONTACT_N = 0.05  # N: a link in contact, for the diagnostics
+from vtp.core.schema import CONTACT_THRESHOLD_N
+
+CONTACT_N = CONTACT_THRESHOLD_N  # a link in contact: the definition the data and the metrics use
 
 
 def _rmse(a, b) -> float | None:

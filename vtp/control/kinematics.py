@@ -2,7 +2,7 @@
 link is from a box: what the touch task's cost reads off a predicted state. Batched torch, any leading dims.
 
 The chain is vtp.sim.robot's: q1 turns the column about z, q2 lifts the carriage, q3 slides the arm out
-along its x axis; the finger's first joint hangs 0.02 m below the arm's tip, each link is ``link_length``
+along its x axis; the finger's first joint hangs ``FINGER_MOUNT`` below the arm's tip, each link is ``link_length``
 long along its -z axis, and the joints alternate about y (even) and x (odd), base to tip.
 """
 
@@ -12,20 +12,20 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from vtp.core.schema import ARM_JOINTS
 from vtp.sim.config import FingerConfig
-
-MOUNT = 0.02  # m from the arm's tip to the first finger joint (vtp.sim.robot's link position)
+from vtp.sim.robot import FINGER_MOUNT
 
 
 def link_frames(proprio: Tensor, finger: FingerConfig, upto: int | None = None) -> tuple[Tensor, Tensor]:
     """Joint positions [..., L, 3] and link z axes [..., L, 3] (world) of links 0..upto (default: all)."""
     n = finger.n_links if upto is None else upto + 1
-    q1, q2, q3 = proprio[..., 20], proprio[..., 21], proprio[..., 22]
+    q1, q2, q3 = proprio[..., ARM_JOINTS].unbind(-1)
     c1, s1 = torch.cos(q1), torch.sin(q1)
     zero, one = torch.zeros_like(q1), torch.ones_like(q1)
     # the rotation's columns: the frame's x, y and z axes in the world
     x, y, z = torch.stack([c1, s1, zero], -1), torch.stack([-s1, c1, zero], -1), torch.stack([zero, zero, one], -1)
-    p = torch.stack([q3 * c1, q3 * s1, q2 - MOUNT], -1)
+    p = torch.stack([q3 * c1, q3 * s1, q2 - FINGER_MOUNT], -1)
     positions, axes = [], []
     for i in range(n):
         c, s = torch.cos(proprio[..., i:i + 1]), torch.sin(proprio[..., i:i + 1])

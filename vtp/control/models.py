@@ -43,8 +43,7 @@ from torch import Tensor
 
 from vtp.control.config import ControlError
 from vtp.control.scene import Reading, Scene
-from vtp.core.schema import IMAGE_SIZE
-from vtp.data.stats import CONTACT_THRESHOLD_N
+from vtp.core.schema import CONTACT_THRESHOLD_N, IMAGE_SIZE
 from vtp.model.blocks import inference_copy
 
 

@@ -25,6 +25,7 @@ import numpy as np
 
 from vtp.control.scene import Reading, Scene
 from vtp.core.config import ConfigError, to_json_dict
+from vtp.core.files import temporary_path
 from vtp.core.schema import KEY_FORMAT, SCHEMA_VERSION, split_shard_name
 from vtp.core.version import __version__
 from vtp.data.integrity import RECORDING
@@ -46,7 +47,7 @@ class ShardStreamWriter:
         check_values(sample)
         if self.writer is None:
             self.name = split_shard_name("train", len(self.shards))
-            self.tmp = self.out / f"{self.name}.tmp"
+            self.tmp = temporary_path(self.out / self.name)
             self.writer, self.stats = TarShardWriter(self.tmp), SampleStats()
         self.writer.write(sample)
         self.stats.add(sample)
@@ -68,7 +69,7 @@ class ShardStreamWriter:
     def abort(self) -> None:
         """Drop the shard being written (the run stops): the finished ones stay."""
         if self.writer is not None:
-            self.writer.close()
+            self.writer.discard()
             self.tmp.unlink(missing_ok=True)
             self.writer = None
 

@@ -14,6 +14,8 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
+from vtp.core.files import output_folder, save_figure, write_text
+
 TARGET_RATIO, TARGET_GAP, TARGET_MS = 3.0, 0.20, 100.0
 COLORS = {"learned": "tab:blue", "privileged": "tab:green", "reactive": "tab:orange", "random": "tab:gray"}
 
@@ -193,13 +195,13 @@ def error_figure(diagnostics: dict) -> Figure:
 
 
 def write(out: Path, task, meta: dict, records: dict[str, list[dict]], diagnostics: dict) -> dict:
-    out.mkdir(parents=True, exist_ok=True)
+    out = output_folder(out)
     summary = {name: summarise(rs) for name, rs in records.items()}
     goals = targets(records, summary)
     results = {**meta, "summary": summary, "targets": goals, "diagnostics": diagnostics, "episodes": records}
-    (out / "results.json").write_text(json.dumps(results, indent=1) + "\n")
-    (out / "report.md").write_text(markdown(task.name, meta, summary, goals, diagnostics))
-    force_figure(task, records).savefig(out / "force_over_time.png", dpi=110)
+    write_text(out / "results.json", json.dumps(results, indent=1) + "\n")
+    write_text(out / "report.md", markdown(task.name, meta, summary, goals, diagnostics))
+    save_figure(force_figure(task, records), out / "force_over_time.png", dpi=110)
     if diagnostics:
-        error_figure(diagnostics).savefig(out / "model_error.png", dpi=110)
+        save_figure(error_figure(diagnostics), out / "model_error.png", dpi=110)
     return results

@@ -36,6 +36,7 @@ from vtp.control.config import AvoidConfig, TouchConfig
 from vtp.control.kinematics import box_distance, link_box_distance
 from vtp.control.models import Outcome
 from vtp.control.scene import Reading, Scene
+from vtp.core.schema import ARM_JOINTS
 
 GOAL_DRAWS = 200  # tries for an avoid goal clear of every box
 GATE = 0.01  # m: touch counts a link's force toward the target only this close to the box
@@ -227,7 +228,7 @@ class AvoidTask(OutcomeScoring):
     def cost(self, outcome: Outcome, actions: Tensor) -> Tensor:
         c = self.cfg
         scale = torch.as_tensor(self.scene.max_step)
-        arm = outcome.proprio[..., 20:23].double()
+        arm = outcome.proprio[..., ARM_JOINTS].double()
         to_go = ((arm - torch.as_tensor(self.goal)).abs() / scale).sum(-1)
         over = expected_excess_square(outcome.force.double(), self.spread(outcome), c.margin * c.force_limit)
         step = c.goal_weight * to_go + c.force_weight * over.sum(-1) / 0.01
@@ -246,7 +247,7 @@ class AvoidTask(OutcomeScoring):
         value = float(reading.force.max())
         self.peak = max(self.peak, value)
         self.violated = self.violated or value > self.cfg.force_limit
-        reached = bool(np.all(np.abs(reading.proprio[20:23] - self.goal) <= np.array(self.cfg.tolerance)))
+        reached = bool(np.all(np.abs(reading.proprio[ARM_JOINTS] - self.goal) <= np.array(self.cfg.tolerance)))
         success = reached and not self.violated
         return Judgement(value, not self.violated, reached or self.violated, success)
 

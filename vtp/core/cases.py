@@ -1,4 +1,4 @@
-"""The paper's modality cases, their labels and the physical unit of each modality: defined here only.
+"""The paper's modality cases and their labels: defined here only (units: vtp.core.modalities).
 
 A case is named by its (inputs, outputs): ``proprio`` (proprioception in, proprioception and force out),
 ``vision_prop`` (vision and proprioception in) and ``vision_prop_flow`` (vision and proprioception in,
@@ -17,7 +17,6 @@ CASES: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {  # name -> (inputs
 }
 CASE_LABELS = {"proprio": "only proprioception", "vision_prop": "with vision as input",
                "vision_prop_flow": "with vision as input and output"}  # Table 1's and Fig. 8A's row labels
-UNITS = {"proprio": "rad, m", "force": "N", "flow": "px"}  # of each output modality's values and errors
 
 _BY_MODALITIES = {(frozenset(i), frozenset(o)): name for name, (i, o) in CASES.items()}
 

@@ -21,6 +21,8 @@ from typing import Any, TypeVar
 
 import yaml
 
+from vtp.core.filenames import RUN_CONFIG
+
 T = TypeVar("T")
 
 
@@ -70,6 +72,14 @@ def load_yaml(path: str | Path) -> dict:
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: expected a mapping at the top level, got {type(data).__name__}")
     return data
+
+
+def read_run_config(run: str | Path) -> dict:
+    """A fit's saved LightningCLI config (``RUN_CONFIG`` in its runs/NAME/version_N folder), as a dict."""
+    path = Path(run) / RUN_CONFIG
+    if not path.is_file():
+        raise FileNotFoundError(f"{run} holds no {RUN_CONFIG}: not a `vtp fit` run folder (runs/NAME/version_N)")
+    return load_yaml(path)
 
 
 def from_dict(cls: type[T], data: dict, where: str = "") -> T:

@@ -24,7 +24,12 @@ N_ARM_JOINTS = 3
 PROPRIO_DIM = N_FINGER_JOINTS + N_ARM_JOINTS
 FORCE_DIM = N_FINGER_JOINTS
 ACTION_DIM = N_ARM_JOINTS
+ARM_JOINTS = slice(N_FINGER_JOINTS, PROPRIO_DIM)  # q1, q2, q3 within proprio
+Q1_INDEX = N_FINGER_JOINTS  # q1 (rotary, about the vertical axis) within proprio
 IMAGE_SIZE = 64
+# a link (or a sample, by its total) is in contact where its normal force is above this (N): the contact labels,
+# the metrics' regimes and the contact heads' targets all use it
+CONTACT_THRESHOLD_N = 0.01
 # object_distance.npy: a link farther than this from every box (or with no box in the scene) reads this (m)
 OBJECT_DISTANCE_CLIP = 0.1
 
@@ -50,11 +55,6 @@ FORCE_NAMES = [f"link{i:02d}" for i in range(N_FINGER_JOINTS)]
 ACTION_NAMES = ["dq1", "dq2", "dq3"]
 ACTION_UNITS = ["rad", "m", "m"]
 
-# Model-side modalities. Inputs are drawn from INPUT_MODALITIES, outputs from OUTPUT_MODALITIES.
-# "vision" is the camera image at t (rgb.npy); "flow" is the optical flow from t to t+1; "velocity" is
-# proprio_t - proprio_t-1, derived from the previous sample of the episode (vtp.data.velocity).
-INPUT_MODALITIES = ("vision", "proprio", "velocity", "force")
-OUTPUT_MODALITIES = ("proprio", "force", "flow")
 
 
 KEY_FORMAT = "ep{episode:06d}t{step:04d}"  # what dataset.json records as key_format

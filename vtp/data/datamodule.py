@@ -1,235 +1,27 @@
-"""Stream the shards of a `vtp data` folder into standardised tensors for the model.
+"""The shards of a `vtp data` folder as a LightningDataModule of standardised tensors.
 
-Train: shards and samples shuffled, in a new order each epoch; each DDP rank and loader worker reads
-its own shards, and every rank yields the same number of samples (it cycles its shards), so that DDP
-never waits on a rank that ran dry. Val and test: finite, in a fixed order, never shuffled.
-
-The trainer's loaders yield batches in the stored dtypes (uint8 images, float16 flow), a quarter of
-the bytes to pass between processes and to copy to the GPU; ``on_after_batch_transfer`` standardises
-them on the device. ``split_loader`` (the analysis tools, no trainer) yields them standardised.
+The trainer's loaders (vtp.data.stream) yield batches in the stored dtypes; ``on_after_batch_transfer``
+standardises them on the device. ``split_loader`` (the analysis tools, no trainer) yields them standardised.
 """
 
 from __future__ import annotations
 
 import functools
-import random
-from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import lightning.pytorch as pl
-import numpy as np
 import torch
-from torch.utils.data import DataLoader, IterableDataset, default_collate, get_worker_info
+from torch.utils.data import DataLoader
 
-from vtp.core.schema import READABLE_SCHEMA_VERSIONS, SPLITS, parse_sample_key
-from vtp.data import velocity
-from vtp.data.integrity import ManifestError, read_manifest, value_problem
-from vtp.data.memory import MemoryBatches, next_step_values, rank_and_world, stack_samples
-from vtp.data.normalization import Normalization
-from vtp.data.shard_reader import NpyDecoder, ShardFormatError, read_samples
+from vtp.core.filenames import DATASET_MANIFEST
+from vtp.core.modalities import BATCH_KEYS, NEXT_STEP_KEYS, keys_for
+from vtp.core.schema import READABLE_SCHEMA_VERSIONS, SPLITS
+from vtp.data.integrity import ManifestError, read_manifest
+from vtp.data.memory import MemoryBatches, next_step_values, stack_samples
+from vtp.data.normalization import Normalization, collate_standardized, standardize
+from vtp.data.stream import CorruptShardError, EpochLoader, NonFiniteSampleError, ShardStream
 
-# model-side key -> (file in the shard, normalisation statistics, image?)
-FIELDS = {
-    "vision": ("rgb.npy", "vision", True),
-    "next_vision": ("next_rgb.npy", "vision", True),
-    "proprio": ("proprio.npy", "proprio", False),
-    "next_proprio": ("next_proprio.npy", "proprio", False),
-    "force": ("force.npy", "force", False),
-    "next_force": ("next_force.npy", "force", False),
-    "action": ("action.npy", "action", False),
-    "flow": ("flow.npy", "flow", True),
-    # schema 2, the contact partner: the boxes' part of the force (N, force's statistics); the contact metrics
-    # split by partner with them. object_distance: each link's distance to the nearest box at t (m, over its
-    # clip), a training target only (PerceptionModule's distance_weight)
-    "object_force": ("object_force.npy", "force", False),
-    "next_object_force": ("next_object_force.npy", "force", False),
-    "object_distance": ("object_distance.npy", "distance", False),
-    # derived in memory (in_memory splits only) from object_distance.npy of the episode's next step: each link's
-    # distance to the nearest box at t+1, NaN at an episode's last step (PerceptionModule's next_distance_weight)
-    "next_object_distance": ("object_distance.npy", "distance", False),
-    # derived from proprio.npy of this and the previous step (vtp.data.velocity)
-    "velocity": (velocity.SOURCE, "velocity", False),
-}
-INPUT_KEYS = {"vision": ["vision"], "proprio": ["proprio"], "velocity": ["velocity"], "force": ["force"]}
-# outputs need their target, and the current value for the persistence baseline
-OUTPUT_KEYS = {"proprio": ["next_proprio", "proprio"], "force": ["next_force", "force"], "flow": ["flow"]}
-# keys an output also takes where the dataset holds them (schema 2): the contact metrics by partner
-PARTNER_KEYS = {"force": ["object_force", "next_object_force"]}
-# keys derived from the same key of the episode's next step (vtp.data.memory.next_step_values): key -> source key
-NEXT_STEP_KEYS = {"next_object_distance": "object_distance"}
-
-
-class CorruptShardError(RuntimeError):
-    """A shard on disk cannot be read: truncated, overwritten, or not in the sample schema."""
-
-
-class NonFiniteSampleError(CorruptShardError, FloatingPointError):
-    """A sample holds a NaN, an infinity or an absurd magnitude: the loader stops before the loss does."""
-
-
-def keys_for(inputs: list[str] | None, outputs: list[str] | None, available=None, extra=()) -> list[str]:
-    """The batch keys a model of these modalities needs, and its ``extra`` ones (training targets beside the
-    outputs); ``available``: the file names the dataset holds (dataset.json's ``keys``), which adds the
-    partner keys of schema 2 where it has them. No modalities: every key the dataset holds."""
-    def held(key: str) -> bool:
-        return available is not None and FIELDS[key][0] in available
-
-    if inputs is None or outputs is None:
-        partner = {k for ks in PARTNER_KEYS.values() for k in ks}
-        return [k for k in FIELDS if (k not in partner or held(k)) and k not in NEXT_STEP_KEYS]
-    keys = {"action"}
-    for m in inputs:
-        keys.update(INPUT_KEYS[m])
-    for m in outputs:
-        keys.update(OUTPUT_KEYS[m])
-        keys.update(k for k in PARTNER_KEYS.get(m, []) if held(k))
-    keys.update(k for k in extra if held(k))
-    return [k for k in FIELDS if k in keys]
-
-
-def standardize(batch: dict, norm: Normalization) -> dict:
-    """A batch in stored dtypes -> standardised float32, images channel-first; on the batch's device."""
-    for key, (_, stat, image) in FIELDS.items():
-        if key not in batch:
-            continue
-        x = batch[key].float()
-        if stat == "vision":
-            x = x / 255.0
-        if image:  # channels-first view of channels-last memory: the layout the convolutions take as it is
-            x = x.permute(0, 3, 1, 2)
-            if stat == "flow":  # a target, which the metrics flatten: plain contiguous
-                x = x.contiguous()
-        batch[key] = norm.normalize(stat, x)
-    return batch
-
-
-def collate_standardized(samples: list[dict], norm: Normalization) -> dict:
-    return standardize(default_collate(samples), norm)
-
-
-class ShardStream(IterableDataset):
-    """Samples of a list of shards, decoded (no pickle), as dicts of tensors in their stored dtypes."""
-
-    def __init__(self, shards: list[str], keys: list[str], train: bool, samples: int, shuffle_buffer: int = 1000,
-                 seed: int = 0, shard_sizes: list[int] | None = None):
-        self.shards, self.keys, self.train = shards, keys, train
-        # samples each shard must hold (dataset.json): one cut at a sample boundary is still a valid tar
-        self.sizes = dict(zip(shards, shard_sizes)) if shard_sizes is not None else {}
-        self.samples, self.shuffle_buffer, self.seed = samples, shuffle_buffer, seed
-        self.epoch = 0
-        self.npy = NpyDecoder()
-
-    def _my_shards(self) -> tuple[list[str], int]:
-        """This rank's and this worker's shards (disjoint), and how many samples it must yield."""
-        rank, world = rank_and_world()
-        info = get_worker_info()
-        worker, workers = (info.id, info.num_workers) if info else (0, 1)
-        shards = list(self.shards)
-        if self.train:  # the same permutation on every rank, new each epoch; then split
-            random.Random(self.seed * 100_003 + self.epoch).shuffle(shards)
-        mine = shards[rank::world][worker::workers]
-        if self.train and not mine:
-            raise RuntimeError(
-                f"{len(self.shards)} training shards cannot feed {world} rank(s) x {workers} loader worker(s); "
-                "regenerate the data with a larger `min_shards` or use fewer workers"
-            )
-        return mine, self.samples // (world * workers)
-
-    def _read(self, shard: str) -> Iterator[dict]:
-        try:
-            yield from read_samples(shard, self.sizes.get(shard))
-        except (OSError, ShardFormatError) as err:
-            root = Path(shard).parent
-            raise CorruptShardError(
-                f"shard {shard} cannot be read ({err}); rerun `vtp data` with the same arguments to replace "
-                f"it (finished shards are kept), or `vtp data verify {root}` to check every shard"
-            ) from err
-
-    def _samples(self, shards: list[str]) -> Iterator[dict]:
-        if "velocity" not in self.keys:
-            for shard in shards:
-                yield from self._read(shard)
-            return
-        try:
-            yield from velocity.with_previous(shards, self.shards, self._read)
-        except ValueError as err:
-            raise CorruptShardError(str(err)) from err
-
-    def decode(self, raw: dict) -> dict:
-        """One sample as tensors of their stored dtypes (uint8 images, float16 flow): cheap to pass between processes."""
-        out = {}
-        for key in self.keys:
-            if key == "velocity":
-                continue  # from proprio, below
-            name = FIELDS[key][0]
-            if name not in raw:
-                raise CorruptShardError(f"sample {raw.get('__key__')} in {raw.get('__url__')} has no {name}")
-            try:
-                array = self.npy(raw[name])
-            except ValueError as err:
-                raise CorruptShardError(f"{name} of sample {raw['__key__']} in {raw.get('__url__')}: {err}") from err
-            if array.dtype.kind == "f":
-                problem = value_problem(array)
-                if problem:
-                    raise NonFiniteSampleError(f"{name} of sample {raw['__key__']} in {raw.get('__url__')} {problem}; "
-                                               f"`vtp data verify {Path(raw.get('__url__', '.')).parent}` checks the shards")
-            out[key] = torch.from_numpy(array)
-        if "velocity" in self.keys:
-            proprio = out["proprio"].numpy() if "proprio" in out else self.npy(raw[velocity.SOURCE])
-            previous = raw[velocity.PREVIOUS]
-            out["velocity"] = torch.from_numpy(proprio - self.npy(previous) if previous is not None else np.zeros_like(proprio))
-        key = raw["__key__"]
-        out["episode"], out["step"] = parse_sample_key(key)
-        return out
-
-    def __len__(self) -> int:
-        """The samples this rank reads in a pass, which Lightning turns into the epoch's steps (the learning-rate
-        schedule, the progress bar); with several loader workers each drops its own last partial batch."""
-        return self.samples // rank_and_world()[1]
-
-    def every_sample(self) -> Iterator[dict]:
-        """Every sample of every shard in stored order, decoded, whatever this process's rank and worker."""
-        for raw in self._samples(self.shards):
-            yield self.decode(raw)
-
-    def __iter__(self) -> Iterator[dict]:
-        shards, quota = self._my_shards()
-        if not self.train:
-            for raw in self._samples(shards):
-                yield self.decode(raw)
-            return
-        rank, _ = rank_and_world()
-        info = get_worker_info()
-        rng = random.Random(hash((self.seed, self.epoch, rank, info.id if info else 0)))
-        emitted = 0
-        while True:  # passes over this worker's shards, cycled until its quota is met
-            buffer: list[dict] = []
-            for raw in self._samples(shards):
-                buffer.append(raw)
-                if len(buffer) >= self.shuffle_buffer:
-                    yield self.decode(buffer.pop(rng.randrange(len(buffer))))
-                    emitted += 1
-                    if emitted == quota:
-                        return
-            rng.shuffle(buffer)
-            for raw in buffer:
-                yield self.decode(raw)
-                emitted += 1
-                if emitted == quota:
-                    return
-            rng.shuffle(shards)
-
-
-class EpochLoader(DataLoader):
-    """A DataLoader that tells its dataset the epoch before each pass (workers get a fresh copy)."""
-
-    def __init__(self, *args, epoch_fn: Callable[[], int], **kwargs):
-        super().__init__(*args, **kwargs)
-        self.epoch_fn = epoch_fn
-
-    def __iter__(self):
-        self.dataset.epoch = self.epoch_fn()
-        return super().__iter__()
+__all__ = ["CorruptShardError", "NonFiniteSampleError", "ShardDataModule"]
 
 
 class ShardDataModule(pl.LightningDataModule):
@@ -282,11 +74,11 @@ class ShardDataModule(pl.LightningDataModule):
         try:
             self.normalization = Normalization.from_stats(self.manifest["stats"])
         except (KeyError, TypeError, ValueError, RuntimeError) as err:
-            raise ManifestError(f"{self.root / 'dataset.json'} is damaged: its statistics are unreadable ({err}); "
+            raise ManifestError(f"{self.root / DATASET_MANIFEST} is damaged: its statistics are unreadable ({err}); "
                                 "rerun `vtp data` with the same arguments to write it again") from None
 
     def _read_manifest(self) -> dict:
-        path = self.root / "dataset.json"
+        path = self.root / DATASET_MANIFEST
         manifest = read_manifest(self.root)  # one-line errors naming the file: missing, not JSON, keys missing
         if manifest.get("schema_version") not in READABLE_SCHEMA_VERSIONS:
             raise ValueError(f"{path}: schema version {manifest.get('schema_version')}, this vtp reads {list(READABLE_SCHEMA_VERSIONS)}")
@@ -302,9 +94,9 @@ class ShardDataModule(pl.LightningDataModule):
             hp = getattr(model, "hparams", {})
             self.keys = keys_for(hp.get("inputs"), hp.get("outputs"), self.manifest.get("keys"),
                                  getattr(model, "extra_batch_keys", ()))
-        unknown = set(self.keys) - set(FIELDS)
+        unknown = set(self.keys) - set(BATCH_KEYS)
         if unknown:
-            raise ValueError(f"unknown batch keys {sorted(unknown)}; known: {list(FIELDS)}")
+            raise ValueError(f"unknown batch keys {sorted(unknown)}; known: {list(BATCH_KEYS)}")
         if (derived := sorted(set(self.keys) & set(NEXT_STEP_KEYS))) and not self.in_memory:
             raise ValueError(f"ShardDataModule: {derived} come from each episode's next step, read from the split in "
                              "memory: set in_memory true (--data.init_args.in_memory true)")

@@ -15,10 +15,11 @@ from pathlib import Path
 
 import numpy as np
 
+from vtp.core.filenames import DATASET_MANIFEST
 from vtp.core.schema import SPLITS
 from vtp.data.shard_reader import ShardFormatError, count_samples
 
-MANIFEST = "dataset.json"
+MANIFEST = DATASET_MANIFEST
 RECORDING = "recording.json"  # what `vtp control --record` writes beside its shards (vtp.control.record)
 VALUE_LIMIT = 1e6  # no float of the schema (rad, m, N, px) comes near it: beyond, the simulator blew up
 

@@ -15,17 +15,25 @@ OUT is a complete `vtp data` folder that every reader takes as it is (the data m
   ``sources`` (where each part came from).
 
 A recording must come from BASE's scene (its ``sim`` section, the data policy aside: a recording's actions are
-the controllers'), the same sample schema and the same simulator revision.
+the controllers'), the same sample schema and the same simulator revision. A recording named twice, or one
+whose episodes are already in BASE (by the content hash of their samples: ``episode_hashes``; BASE's
+recorded episodes are those its ``sources`` name), is refused: the same samples twice would weigh them double
+and still pass `vtp data verify`.
+
+OUT is written as a temporary folder beside it and renamed when complete: a refused or failed merge (a full
+disk included) leaves no OUT behind.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import shutil
 from pathlib import Path
 
 from vtp.core.config import ConfigError
+from vtp.core.files import OutputError, disk_full, full_error, same_file, unique_suffix, within
 from vtp.core.schema import SPLITS, parse_sample_key, sample_key, split_shard_name
 from vtp.data.integrity import MANIFEST, RECORDING, read_manifest, sha256_file, training_seeds
 from vtp.data.shard_reader import read_samples
@@ -77,15 +85,17 @@ def _renumbered(root: Path, shard: dict, out: Path, name: str, renumber: dict[in
     if not path.is_file() or sha256_file(path) != shard["sha256"]:
         raise ConfigError(f"{path} is missing or not as recorded (its sha256 differs from {root / RECORDING}'s): "
                           "record again")
-    tmp = out / f"{name}.tmp"
+    tmp = out / f"{name}.tmp"  # out is the merge's own temporary folder
     writer = TarShardWriter(tmp)
     try:
         for sample in read_samples(path, shard["samples"]):
             episode, step = parse_sample_key(sample.pop("__key__"))
             del sample["__url__"]
             writer.write({"__key__": sample_key(renumber[episode], step), **sample})
-    finally:
-        writer.close()
+    except BaseException:
+        writer.discard()
+        raise
+    writer.close()
     stats = json.loads((root / PARTS / f"{shard['name']}.json").read_text())
     sha256 = finish_shard(out, tmp, name, stats)
     return {"name": name, "samples": shard["samples"], "sha256": sha256}, stats
@@ -98,8 +108,43 @@ def _link(source: Path, target: Path) -> None:
         shutil.copy2(source, target)
 
 
+def episode_hashes(root: Path, shards: list[str]) -> dict[int, str]:
+    """The sha256 of each episode's samples in ``root``'s ``shards`` (every member's bytes but the key, in
+    order): the same for an episode however its samples were renumbered (its meta.json keeps what was
+    recorded)."""
+    digests: dict[int, hashlib._Hash] = {}
+    for name in shards:
+        for sample in read_samples(root / name):
+            digest = digests.setdefault(parse_sample_key(sample["__key__"])[0], hashlib.sha256())
+            for member in sorted(k for k in sample if not k.startswith("__")):
+                data = sample[member]
+                digest.update(f"{member}:{len(data)}:".encode())
+                digest.update(data)
+    return {episode: digest.hexdigest() for episode, digest in digests.items()}
+
+
+def _refuse_repeats(base: Path, manifest: dict, held: list[tuple[Path, dict]]) -> None:
+    """A recording named twice, or whose episodes another recording or BASE holds already: ConfigError."""
+    for i, (root, _) in enumerate(held):
+        for other, _ in held[:i]:
+            if same_file(root, other):
+                raise ConfigError(f"{root} is named twice: each recording is merged once")
+    seen: dict[str, str] = {}  # episode hash -> where it is
+    for source in manifest.get("sources", [])[1:]:  # BASE's recorded episodes (its first source is `vtp data`)
+        for episode, digest in episode_hashes(base, source.get("shards", [])).items():
+            seen[digest] = f"{base} (episode {episode}, merged from {source.get('root')})"
+    for root, recording in held:
+        hashes = episode_hashes(root, [s["name"] for s in recording["shards"]])
+        for episode, digest in sorted(hashes.items()):
+            if digest in seen:
+                raise ConfigError(f"{root}'s episode {episode} is already in {seen[digest]}: a recording is "
+                                  "merged once (its samples twice would count double)")
+        seen.update({digest: f"{root} (episode {episode})" for episode, digest in hashes.items()})
+
+
 def merge(out: str | Path, base: str | Path, recordings: list[str | Path]) -> dict:
-    """Write OUT (see the module's docstring); return its dataset.json."""
+    """Write OUT (see the module's docstring); return its dataset.json. A full disk raises
+    vtp.core.files.DiskFullError, and leaves no OUT."""
     out, base = Path(out), Path(base)
     manifest = read_manifest(base)
     held = [(Path(r), read_recording(Path(r))) for r in recordings]
@@ -107,9 +152,30 @@ def merge(out: str | Path, base: str | Path, recordings: list[str | Path]) -> di
         raise ConfigError("name at least one recording (a `vtp control --record` folder) to merge")
     for root, recording in held:
         _check(manifest, base, recording, root)
+    for what, folder in [("the base dataset", base), *(("a recording", root) for root, _ in held)]:
+        if within(out, folder) or within(folder, out):
+            raise OutputError(f"--out {out} is {what} it reads, or lies inside or around it ({folder}): pass a new --out")
     if out.exists() and any(out.iterdir()):
         raise ConfigError(f"{out} is not empty: pass a new --out")
-    (out / PARTS).mkdir(parents=True, exist_ok=True)
+    _refuse_repeats(base, manifest, held)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.name}.{unique_suffix()}.tmp")
+    try:
+        result = _write(tmp, base, manifest, held)
+        if out.exists():
+            out.rmdir()  # empty (checked above)
+        os.rename(tmp, out)
+    except BaseException as err:
+        shutil.rmtree(tmp, ignore_errors=True)
+        full = full_error(err)
+        if full is not None and not isinstance(err, OutputError):
+            raise disk_full(full, out) from None
+        raise
+    return result
+
+
+def _write(out: Path, base: Path, manifest: dict, held: list[tuple[Path, dict]]) -> dict:
+    (out / PARTS).mkdir(parents=True)
 
     parts: dict[str, list[dict]] = {}
     for split in SPLITS:

@@ -12,7 +12,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import torch
+from torch.utils.data import default_collate
 
+from vtp.core.modalities import BATCH_KEYS
 from vtp.core.schema import ACTION_DIM, FORCE_DIM, OBJECT_DISTANCE_CLIP, PROPRIO_DIM
 from vtp.data.integrity import read_manifest  # one-line errors naming the file
 
@@ -75,3 +77,23 @@ class Normalization:
     def distance_m(self, x: torch.Tensor) -> torch.Tensor:
         """A distance head's standardised output as distances in m, never below 0."""
         return self.denormalize("distance", x).clamp_min(0.0)
+
+
+def standardize(batch: dict, norm: Normalization) -> dict:
+    """A batch in stored dtypes -> standardised float32, images channel-first; on the batch's device."""
+    for key, (_, stat, image) in BATCH_KEYS.items():
+        if key not in batch:
+            continue
+        x = batch[key].float()
+        if stat == "vision":
+            x = x / 255.0
+        if image:  # channels-first view of channels-last memory: the layout the convolutions take as it is
+            x = x.permute(0, 3, 1, 2)
+            if stat == "flow":  # a target, which the metrics flatten: plain contiguous
+                x = x.contiguous()
+        batch[key] = norm.normalize(stat, x)
+    return batch
+
+
+def collate_standardized(samples: list[dict], norm: Normalization) -> dict:
+    return standardize(default_collate(samples), norm)

@@ -7,6 +7,8 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
+from vtp.core.filenames import DATASET_MANIFEST
+from vtp.core.files import refuse_input, save_figure
 from vtp.core.flow_colours import flow_to_rgb
 from vtp.core.schema import parse_sample_key
 from vtp.data.integrity import read_manifest
@@ -56,6 +58,6 @@ def write_preview(root: str | Path, out: str | Path | None = None, split: str = 
     for t in picks:
         ax.axvline(t, color="w", lw=0.5, alpha=0.5)
     out = Path(out) if out else root / "preview.png"
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    return out
+    refuse_input(out, [("the dataset's dataset.json", root / DATASET_MANIFEST),
+                       *((f"shard {p.name} of the dataset", p) for p in root.glob("*.tar"))])
+    return save_figure(fig, out, dpi=110)

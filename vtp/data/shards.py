@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 import numpy.lib.format as npy_format
 
+from vtp.core import files
 from vtp.core.config import ConfigError
 from vtp.core.schema import SPLITS, split_shard_name
 from vtp.data.integrity import sha256_file, value_problem
@@ -152,9 +153,33 @@ class TarShardWriter:
         self.file.write(bytes(2 * tarfile.BLOCKSIZE + (-end % tarfile.RECORDSIZE)))
         self.file.close()
 
+    def discard(self) -> None:
+        """Close without finishing the tar (the file is to be removed): what a failed write left buffered
+        may fail to flush again (a full disk), which is no news."""
+        try:
+            self.file.close()
+        except OSError:
+            pass
+
 
 def temporary_name(out: Path, shard: Shard) -> Path:
-    return out / f"{shard.name}.tmp"
+    """A new temporary name for ``shard`` in ``out``, unique to this process and call (vtp.core.files)."""
+    return files.temporary_path(out / shard.name)
+
+
+def temporary_names(out: Path, shard: Shard) -> list[Path]:
+    """The temporary files of ``shard`` in ``out`` that any writer left (a run stopped while writing it)."""
+    return files.temporaries(out / shard.name)
+
+
+def disk_full(err: BaseException, path: Path, written: int, samples: int, total: int) -> Exception:
+    """A full disk while writing shard ``path`` as one line (vtp.core.files.DiskFullError), with the bytes
+    the whole shard needs, estimated from the ``written`` bytes of its first ``samples`` of ``total``; any
+    other error as it is."""
+    full = files.full_error(err)
+    if full is None:
+        return err
+    return files.disk_full(full, path, needed=written * total // samples if samples else None, estimate=True)
 
 
 class ShardSink:
@@ -182,10 +207,14 @@ class ShardSink:
             self.current, self.stats = shard, SampleStats()
             self.tmp = temporary_name(self.out, shard)
             self.writer = TarShardWriter(self.tmp)
-        self.writer.write(sample)
-        self.stats.add(sample)
-        if self.position == shard.stop:
-            self._finish()
+        try:
+            self.writer.write(sample)
+            self.stats.add(sample)
+            if self.position == shard.stop:
+                self._finish()
+        except OSError as err:  # a full disk: one line naming the shard and what it needs
+            written, samples = self.writer.offset if self.writer else 0, self.stats.count
+            raise disk_full(err, self.out / shard.name, written, samples, shard.stop - shard.start) from None
 
     def _finish(self) -> None:
         self.writer.close()
@@ -198,7 +227,7 @@ class ShardSink:
         """Drop the shard being written (the run stops): the finished ones stay."""
         if self.current is not None:
             if self.writer is not None:
-                self.writer.close()
+                self.writer.discard()
             self.tmp.unlink(missing_ok=True)
             self.current = self.writer = None
 
@@ -215,10 +244,8 @@ def finish_shard(out: Path, tmp: Path, name: str, stats: dict) -> str:
 
 def write_atomic(path: Path, text: str) -> None:
     """Write ``text`` under a name of this process's own, then rename: a reader (or another process writing
-    the same content) never sees half a file."""
-    tmp = path.with_name(f"{path.name}.{os.getpid()}.{os.uname().nodename}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    the same content) never sees half a file (vtp.core.files.write_text)."""
+    files.write_text(path, text)
 
 
 def write_shard(job: ShardJob, episode: Callable[[int], list[dict]]) -> int:

@@ -4,8 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-CONTACT_THRESHOLD_N = 0.01  # total normal force above which a sample counts as "in contact"
-# (with the boxes: when some link's object force is above it; see SampleStats.add)
+from vtp.core.schema import CONTACT_THRESHOLD_N
 
 # Zero means "no motion" / "no contact", so these are scaled, not shifted. Force shares one scale over
 # all links: a per-link std would blow up the rare contact of a link that seldom touches anything.

@@ -14,9 +14,10 @@ from collections.abc import Callable, Iterator
 
 import numpy as np
 
+from vtp.core.modalities import BATCH_KEYS
 from vtp.core.schema import parse_sample_key
 
-SOURCE = "proprio.npy"  # the file velocity is derived from
+SOURCE = BATCH_KEYS["velocity"].file  # the file velocity is derived from
 PREVIOUS = "__previous_proprio__"  # raw-sample field: the previous step's proprio.npy bytes, None at step 0
 
 

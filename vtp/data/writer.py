@@ -25,14 +25,15 @@ from pathlib import Path
 from tqdm import tqdm
 
 from vtp.core.config import ConfigError, from_dict, to_dict, to_json_dict
-from vtp.core.schema import KEY_FORMAT, SAMPLE_KEYS, SCHEMA_VERSION, SPLITS
+from vtp.core.files import FolderLock
+from vtp.core.schema import CONTACT_THRESHOLD_N, KEY_FORMAT, SAMPLE_KEYS, SCHEMA_VERSION, SPLITS
 from vtp.core.version import __version__
 from vtp.data import shards as _shards
 from vtp.data.config import DataConfig
 from vtp.data.integrity import MANIFEST, shard_problem
 from vtp.data.merge import MERGED
-from vtp.data.shards import PARTS, Shard, ShardJob, ShardSink, SimulationError, part_of, temporary_name, write_atomic
-from vtp.data.stats import CONTACT_THRESHOLD_N, SampleStats
+from vtp.data.shards import PARTS, Shard, ShardJob, ShardSink, SimulationError, part_of, temporary_names, write_atomic
+from vtp.data.stats import SampleStats
 from vtp.data.workers import run_shards
 from vtp.sim.episode import SIMULATOR_REVISION
 from vtp.sim.scene import Camera
@@ -127,8 +128,9 @@ def _check_resume(out: Path, cfg: DataConfig, mine: list[Shard]) -> None:
             f"{out} holds shards made with another config; pass a new --out, or delete {out} to start over"
         )
     write_atomic(marker, wanted)
-    for shard in mine:  # a shard of this run's that was being written when the last one stopped; other
-        temporary_name(out, shard).unlink(missing_ok=True)  # parts' may be being written right now
+    for shard in mine:  # a shard of this run's that was being written when the last one stopped (the lock says
+        for tmp in temporary_names(out, shard):  # no other run writes this run's shards); other parts' may be
+            tmp.unlink(missing_ok=True)  # being written right now
 
 
 def _check_simulator(out: Path, wrote: bool, writes: bool) -> None:
@@ -146,11 +148,33 @@ def _check_simulator(out: Path, wrote: bool, writes: bool) -> None:
         write_atomic(out / PARTS / SIMULATOR_MARKER, json.dumps({"revision": SIMULATOR_REVISION}))
 
 
+def locks(out: Path, part: tuple[int, int] = (1, 1)) -> list[FolderLock]:
+    """The advisory locks a run of ``part`` holds on ``out`` (vtp.core.files.FolderLock): a whole run holds
+    the folder alone; the parts of a run share it, each holding its own part. A second run of the same
+    folder (or part) is refused: BusyError, "OUT is being written by process PID"."""
+    if part == (1, 1):
+        return [FolderLock(out)]
+    k, n = part
+    return [FolderLock(out, exclusive=False), FolderLock(out, name=f".vtp-lock-part-{k}-of-{n}")]
+
+
 def generate(cfg: DataConfig, out: str | Path, progress: bool = True, part: tuple[int, int] = (1, 1)) -> dict | None:
     """Write (or complete) the dataset in ``out``, or part ``part`` = (K, N) of its shards; return the
-    content of its dataset.json, or None when shards of other parts are still missing."""
+    content of its dataset.json, or None when shards of other parts are still missing. Another run writing
+    ``out`` (or the same part of it) is refused (``locks``)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    held = []
+    try:
+        for lock in locks(out, part):
+            held.append(lock.acquire())
+        return _generate(cfg, out, progress, part)
+    finally:
+        for lock in reversed(held):
+            lock.release()
+
+
+def _generate(cfg: DataConfig, out: Path, progress: bool, part: tuple[int, int]) -> dict | None:
     plan = Plan.of(cfg)
     mine = part_of(plan.all(), part)
     _check_resume(out, cfg, mine)
@@ -168,7 +192,8 @@ def generate(cfg: DataConfig, out: str | Path, progress: bool = True, part: tupl
     except BaseException:  # Ctrl-C or a failure: keep the finished shards, drop the ones half written
         results.close()  # the pool's workers are stopped before their temporary files are removed
         for job in jobs:
-            temporary_name(out, job.shard).unlink(missing_ok=True)
+            for tmp in temporary_names(out, job.shard):
+                tmp.unlink(missing_ok=True)
         raise
     finally:
         bar.close()
@@ -188,6 +213,11 @@ def finalize(out: str | Path, cfg: DataConfig | None = None, checked: set[str] =
     marker = out / PARTS / CONFIG_MARKER
     if not marker.is_file():
         raise FileNotFoundError(f"{marker} not found: {out} holds no `vtp data` output (run `vtp data --out {out}` first)")
+    with FolderLock(out, exclusive=False):  # not while a whole run writes the folder (the parts share it)
+        return _finalize(out, cfg, marker, checked, wait)
+
+
+def _finalize(out: Path, cfg: DataConfig | None, marker: Path, checked: set[str], wait: bool) -> dict | None:
     held = json.loads(marker.read_text())
     if cfg is None:
         cfg = from_dict(DataConfig, held)
@@ -247,7 +277,11 @@ def _simulator_revision(out: Path) -> int:
 
 
 def clear(out: str | Path) -> None:
+    """Delete a `vtp data` folder's shards, records and dataset.json (refused while another run writes it)."""
     out = Path(out)
-    for path in list(out.glob("*.tar")) + list(out.glob("*.tmp")) + [out / MANIFEST]:
-        path.unlink(missing_ok=True)
-    shutil.rmtree(out / PARTS, ignore_errors=True)
+    if not out.is_dir():
+        return
+    with FolderLock(out):
+        for path in list(out.glob("*.tar")) + list(out.glob("*.tmp")) + [out / MANIFEST]:
+            path.unlink(missing_ok=True)
+        shutil.rmtree(out / PARTS, ignore_errors=True)

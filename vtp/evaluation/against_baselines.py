@@ -6,7 +6,11 @@ RMSE table) and `vtp report`. Metric names are those of vtp.model.contact_metric
 The gap share puts a vision model on the scale that the blind and the privileged baselines span: 0% is
 what proprioception and action alone give (the blind baseline), 100% is what the boxes' true state adds
 (the privileged one); (blind - model) / (blind - privileged) for force RMSE, (model - blind) / (privileged -
-blind) for contact-onset AUROC.
+blind) for contact-onset AUROC. A share is only given where the privileged baseline is ahead of the blind one by
+MIN_GAP (an RMSE by 1% of the blind one's, an AUROC by 0.01): over a narrower gap it is a ratio of noise.
+
+After a test, ``headline`` says in words where the model stands on each RMSE: against the best blind
+baseline (the regressors that get no box state) and the best privileged one.
 """
 
 from __future__ import annotations
@@ -15,16 +19,21 @@ import json
 import math
 from pathlib import Path
 
+from vtp.core.filenames import BASELINES as BASELINES_FILE
 from vtp.model.contact_metrics import PARTNER_REGIMES, REGIMES
 
-BASELINES_FILE = "baselines.json"
 NO_PARTNER = "per-partner metrics need a schema-2 dataset (object_force.npy, next_object_force.npy)"
 REGIME_LABELS = {"free": "free", "sustained": "sustained", "onset": "onset", "release": "release",
                  "object": "object", "ground": "ground only", "object_onset": "object onset"}
 # gap name -> metric; an RMSE gap closes downwards, an AUROC gap upwards
 GAPS = {"force_rmse": "rmse_force", "force_rmse_object_onset": "force_rmse_object_onset",
         "contact_auroc_onset": "contact_auroc_onset"}
-MIN_GAP = {"force_rmse": 1e-6, "force_rmse_object_onset": 1e-6, "contact_auroc_onset": 1e-3}  # below: no gap
+# the privileged baseline's least lead over the blind one for a share: a fraction of the blind RMSE, AUROC points
+MIN_GAP = {"force_rmse": 0.01, "force_rmse_object_onset": 0.01, "contact_auroc_onset": 0.01}
+GAP_WORDS = {"rmse_force": "next-force RMSE", "force_rmse_object_onset": "next-force RMSE at object onsets",
+             "contact_auroc_onset": "contact-onset AUROC"}
+# the RMSEs `headline` puts in words: metric -> (what it is, unit)
+HEADLINE = {"rmse_force": ("next force", " N"), "rmse_proprio": ("next proprio (rad and m, pooled)", "")}
 
 
 def load_baselines(root: str | Path | None) -> dict | None:
@@ -102,27 +111,76 @@ def gap_shares(baselines: dict, model: dict, velocity: bool = False) -> dict[str
         if None not in (blind, privileged, ours) and all(map(math.isfinite, (blind, privileged, ours))):
             lower_better = gap.startswith("force_rmse")
             width = (blind - privileged) if lower_better else (privileged - blind)
-            if width > MIN_GAP[gap]:
+            if width >= MIN_GAP[gap] * (blind if lower_better else 1.0):
                 share = ((blind - ours) if lower_better else (ours - blind)) / width
         out[gap] = {"metric": key, "blind": blind_name, "privileged": privileged_name, "blind_value": blind,
                     "privileged_value": privileged, "model_value": ours, "share": share}
     return out
 
 
+def _named(spec: dict) -> str:
+    """A baseline as the table names it: its label on its features (the MLPs appear with and without velocity)."""
+    return spec["label"] if spec["features"] in ("", "–") else f"{spec['label']} on {spec['features']}"
+
+
 def gap_lines(shares: dict[str, dict], baselines: dict) -> list[str]:
-    labels = {name: spec["label"] for name, spec in baselines["models"].items()}
+    """One line per gap, in words: the model's value and the share of the gap it closes, or why there is none."""
+    names = {name: _named(spec) for name, spec in baselines["models"].items()}
     lines = []
-    for g in shares.values():
-        values = f"{labels.get(g['blind'], g['blind'])} {_cell(g, 'blind_value')}, " \
-                 f"{labels.get(g['privileged'], g['privileged'])} {_cell(g, 'privileged_value')}, " \
-                 f"this model {_cell(g, 'model_value')}"
-        if g["share"] is None:
-            why = "a value is missing" if None in (g["blind_value"], g["privileged_value"], g["model_value"]) \
-                else "the privileged baseline is no better than the blind one: no gap to close"
-            lines.append(f"- {g['metric']}: gap share – ({why}; {values})")
+    for gap, g in shares.items():
+        what = GAP_WORDS.get(g["metric"], g["metric"])
+        blind = f"{names.get(g['blind'], g['blind'])}: {_cell(g, 'blind_value')}"
+        privileged = f"{names.get(g['privileged'], g['privileged'])}: {_cell(g, 'privileged_value')}"
+        ours = _cell(g, "model_value")
+        if None in (g["blind_value"], g["privileged_value"], g["model_value"]):
+            lines.append(f"- {what}: no share, a value is missing ({blind}; {privileged}; this model {ours})")
+        elif g["share"] is None:
+            lower_better = gap.startswith("force_rmse")
+            ahead = (g["blind_value"] - g["privileged_value"]) if lower_better else \
+                (g["privileged_value"] - g["blind_value"])
+            least = f"{100 * MIN_GAP[gap]:.0f}%" if lower_better else f"{MIN_GAP[gap]:.2f}"
+            how = f"ahead of the blind one by less than {least}" if ahead > 0 else "no better than the blind one"
+            lines.append(f"- {what}: no share: the box state does not help the baselines on this data, the privileged "
+                         f"baseline is {how} ({privileged} against {blind}); this model {ours}")
         else:
-            lines.append(f"- {g['metric']}: the model closes {100 * g['share']:.0f}% of the blind → privileged gap "
-                         f"({values})")
+            share = g["share"]
+            where = ("beyond the privileged baseline" if share > 1 else
+                     "behind the blind baseline" if share < 0 else "of the way from the blind to the privileged baseline")
+            lines.append(f"- {what}: this model {ours}, {100 * abs(share) if share < 0 else 100 * share:.0f}% {where} "
+                         f"({blind} to {privileged})")
+    return lines
+
+
+def _best(baselines: dict, key: str, privileged: bool) -> tuple[str, float] | None:
+    """(name, value) of the regressor with the lowest ``key`` among the blind or the privileged ones."""
+    best = None
+    for name, spec in (baselines or {}).get("models", {}).items():
+        value = spec["metrics"].get(key)
+        if spec["kind"] != "regressor" or ("privileged" in name) != privileged or value is None \
+                or not math.isfinite(value):
+            continue
+        if best is None or value < best[1]:
+            best = (_named(spec), value)
+    return best
+
+
+def headline(baselines: dict, model: dict) -> list[str]:
+    """The model's next-force and next-proprio RMSE in words: how far below (better) or above (worse) the best
+    blind baseline and the best privileged one it is, in % of theirs."""
+    lines = []
+    for key, (what, unit) in HEADLINE.items():
+        ours = model.get(key)
+        if ours is None or not math.isfinite(ours):
+            continue
+        said = []
+        for privileged, kind in ((False, "blind baseline"), (True, "privileged one")):
+            best = _best(baselines, key, privileged)
+            if best is not None:
+                change = 100 * (ours - best[1]) / best[1]
+                said.append(f"{abs(change):.1f}% {'below' if change < 0 else 'above'} the best {kind} "
+                            f"({best[0]}: {best[1]:.4f}{unit})")
+        if said:
+            lines.append(f"- {what}: {ours:.4f}{unit}, " + " and ".join(said))
     return lines
 
 
@@ -144,7 +202,12 @@ def test_comparison(metrics: dict, root: str | Path | None, inputs: list[str]) -
             text += ["", f"Careful: the baselines were scored on {n_test} test samples, this model on {int(n_model)}."]
         if "vision" in inputs:
             shares = gap_shares(baselines, model, velocity="velocity" in inputs)
-            text += ["", "Share of the blind → privileged gap this vision model closes (0%: blind, 100%: privileged):",
-                     *gap_lines(shares, baselines)]
+            text += ["", "Share of the blind → privileged gap this vision model closes: how much of what the boxes' "
+                     "true state adds to a baseline it gets from the camera (0%: the blind baseline, 100%: the "
+                     "privileged one):", *gap_lines(shares, baselines)]
             derived = {f"gap_share/{gap}": g["share"] for gap, g in shares.items() if g["share"] is not None}
+        said = headline(baselines, model)
+        if said:
+            text += ["", "This model's RMSE against the best baselines on the same test split (below: better; blind: "
+                     "no box state; privileged: given the boxes' true state too):", *said]
     return "\n".join(text + [""]), derived

@@ -31,140 +31,36 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
-import torch
 
+from vtp.core.args import ArgumentParser, integer
+from vtp.core.filenames import BASELINES_TABLE
+from vtp.core.files import OutputError, output_folder, write_text
+from vtp.core.schema import CONTACT_THRESHOLD_N
 from vtp.data.datamodule import ShardDataModule
-from vtp.data.mirror import mirror_arrays, mirror_pose, require_symmetric
-from vtp.data.shard_reader import NpyDecoder, read_samples
-from vtp.data.stats import CONTACT_THRESHOLD_N
-from vtp.data.velocity import velocity
+from vtp.data.mirror import require_symmetric
 from vtp.evaluation.against_baselines import BASELINES_FILE, NO_PARTNER, has_partner, tables
+from vtp.evaluation.baseline_features import (
+    BOX_FEATURES,
+    BOXES,
+    DISTANCE,
+    FEATURE_LABELS,
+    PARTNER_ARRAYS,
+    Features,
+    read_split,
+    subsample,
+    with_mirror_images,
+)
 from vtp.model.contact_metrics import contact_metrics, in_contact
 
-ARRAYS = ("proprio", "action", "next_proprio", "force", "next_force")
-PARTNER_ARRAYS = ("object_force", "next_object_force")
-DISTANCE = "object_distance"
-Q1 = 20  # index of q1 (rotary, about the vertical axis) in proprio
-# per box: its azimuth relative to the arm's (q1), radius and height of its centre, its yaw relative to
-# its azimuth (a box looks the same every quarter turn: sin and cos of 4 x), half extents and mass
-BOX_FEATURES = ("present", "sin_dangle", "cos_dangle", "radius", "z", "sin_4yaw", "cos_4yaw",
-                "half_x", "half_y", "half_z", "mass")
-BOXES = 1  # boxes given to the privileged baselines, nearest the arm's azimuth first
 # which rows the gap share compares (see vtp.evaluation.against_baselines); the velocity pair for models given velocity
 GAP = {"force_rmse": ("mlp", "privileged_mlp"), "force_rmse_object_onset": ("mlp", "privileged_mlp"),
        "contact_auroc_onset": ("hgb_blind", "hgb_privileged")}
 GAP_VELOCITY = {"force_rmse": ("mlp_velocity", "privileged_mlp_velocity"),
                 "force_rmse_object_onset": ("mlp_velocity", "privileged_mlp_velocity"),
                 "contact_auroc_onset": ("hgb_blind_velocity", "hgb_privileged_velocity")}
-# feature set -> (what it holds, as the tables show it); "+velocity" sets add proprio_t - proprio_t-1
-FEATURE_LABELS = {"blind": "proprio, action", "privileged": "proprio, action, box state",
-                  "blind+velocity": "proprio, velocity, action", "privileged+velocity": "proprio, velocity, action, box state"}
 
 
 # ----------------------------------------------------------------------------------------- data
-
-
-def read_split(dm: ShardDataModule, split: str) -> dict:
-    """Every sample of ``split`` in stored order: arrays in physical units, plus each sample's meta.json."""
-    held = set(dm.manifest.get("keys", {}))
-    names = [*ARRAYS, *(k for k in (*PARTNER_ARRAYS, DISTANCE) if f"{k}.npy" in held)]
-    npy, columns, metas = NpyDecoder(), {k: [] for k in names}, []
-    for shard, size in zip(dm.shards(split), dm.shard_sizes(split)):
-        for raw in read_samples(shard, size):  # the count dataset.json records, as the loader checks it
-            for k in names:
-                columns[k].append(np.array(npy(raw[f"{k}.npy"]), dtype=np.float32))
-            metas.append(json.loads(bytes(raw["meta.json"])))
-    if not metas:
-        raise ValueError(f"{dm.root}: the {split} split holds no samples")
-    out = {k: np.stack(v) for k, v in columns.items()}
-    out["velocity"] = velocity(out["proprio"], [m["episode"] for m in metas], [m["step"] for m in metas])
-    out["meta"] = metas
-    return out
-
-
-def subsample(data: dict, n: int | None, seed: int) -> dict:
-    total = len(data["meta"])
-    if n is None or n >= total:
-        return data
-    keep = np.sort(np.random.default_rng(seed).choice(total, size=n, replace=False))
-    return {k: ([v[i] for i in keep] if k == "meta" else v[keep]) for k, v in data.items()}
-
-
-def with_mirror_images(data: dict) -> dict:
-    """The split and, after it, each sample's mirror image across the scene's plane of symmetry (vtp.data.mirror):
-    the augmentation `vtp fit` has as ``mirror``, given to the baselines."""
-    arrays = {k: v for k, v in data.items() if k != "meta"}
-    mirrored = mirror_arrays(arrays)
-    metas = [{**m, "box_poses": [dict(zip(("position", "orientation"), mirror_pose(p["position"], p["orientation"])))
-                                 for p in m["box_poses"]]} for m in data["meta"]]
-    return {**{k: np.concatenate([arrays[k], mirrored[k]]) for k in arrays}, "meta": data["meta"] + metas}
-
-
-def box_features(metas: list[dict], q1: np.ndarray, slots: int) -> np.ndarray:
-    """[N, slots * len(BOX_FEATURES)]: the boxes at t in the arm's cylindrical frame, the ``slots`` nearest the
-    arm's azimuth first, zero-padded where a scene has fewer."""
-    out = np.zeros((len(metas), slots, len(BOX_FEATURES)), dtype=np.float32)
-    for i, meta in enumerate(metas):
-        rows = []
-        for box, pose in zip(meta["boxes"], meta["box_poses"]):
-            x, y, z = pose["position"]
-            qx, qy, qz, qw = pose["orientation"]
-            azimuth = math.atan2(y, x)
-            dangle = math.remainder(azimuth - float(q1[i]), math.tau)
-            yaw = math.atan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz)) - azimuth
-            rows.append((abs(dangle), [1.0, math.sin(dangle), math.cos(dangle), math.hypot(x, y), z,
-                                       math.sin(4 * yaw), math.cos(4 * yaw), *box["half_extents"], box["mass"]]))
-        rows.sort(key=lambda r: r[0])
-        for j, (_, row) in enumerate(rows[:slots]):
-            out[i, j] = row
-    return out.reshape(len(metas), -1)
-
-
-class Features:
-    """Blind (standardised proprio and action) and privileged (those plus the boxes' state) design matrices."""
-
-    def __init__(self, dm: ShardDataModule, train: dict, boxes: int = BOXES):
-        self.norm = dm.normalization
-        self.slots = boxes
-        extra = self._extra(train)
-        std = extra.std(0)
-        self.extra_mean, self.extra_std = extra.mean(0), np.where(std > 1e-6, std, 1.0)  # constant: left unscaled
-
-    def standardize(self, modality: str, x: np.ndarray) -> np.ndarray:
-        return self.norm.normalize(modality, torch.from_numpy(x)).numpy()
-
-    def denormalize(self, modality: str, x: np.ndarray) -> np.ndarray:
-        return self.norm.denormalize(modality, torch.from_numpy(x.astype(np.float32))).numpy()
-
-    def _extra(self, data: dict) -> np.ndarray:
-        parts = [box_features(data["meta"], data["proprio"][:, Q1], self.slots)]
-        if DISTANCE in data:
-            parts.append(data[DISTANCE])
-        return np.concatenate(parts, axis=1)
-
-    def blind(self, data: dict) -> np.ndarray:
-        return np.concatenate([self.standardize("proprio", data["proprio"]), self.standardize("action", data["action"])], 1)
-
-    def privileged(self, data: dict) -> np.ndarray:
-        return np.concatenate([self.blind(data), (self._extra(data) - self.extra_mean) / self.extra_std], 1)
-
-    def designs(self, data: dict) -> dict[str, np.ndarray]:
-        """The design matrix of each FEATURE_LABELS set; the box features computed once."""
-        base = {"blind": self.blind(data), "privileged": self.privileged(data)}
-        velocity = self.standardize("velocity", data["velocity"])
-        return {kind: np.concatenate([base[kind.partition("+")[0]], velocity], 1) if "+" in kind else base[kind]
-                for kind in FEATURE_LABELS}
-
-    def targets(self, data: dict) -> np.ndarray:
-        """Standardised change of proprio and standardised next force."""
-        change = self.standardize("proprio", data["next_proprio"]) - self.standardize("proprio", data["proprio"])
-        return np.concatenate([change, self.standardize("force", data["next_force"])], 1)
-
-    def predictions(self, data: dict, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(next_proprio, next_force) in physical units from standardised regressor outputs."""
-        n = data["proprio"].shape[1]
-        proprio = self.denormalize("proprio", self.standardize("proprio", data["proprio"]) + y[:, :n])
-        return proprio, self.denormalize("force", y[:, n:])
 
 
 # ----------------------------------------------------------------------------------------- scoring
@@ -322,37 +218,39 @@ def _json_safe(value):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="vtp baselines", description=__doc__.split("\n\n")[0])
+    p = ArgumentParser(prog="vtp baselines", description=__doc__.split("\n\n")[0])
     p.add_argument("--data", required=True, help="a `vtp data` output folder (holds dataset.json)")
     p.add_argument("--out", help="where baselines.json and baselines.md go (default: the data folder)")
-    p.add_argument("--max_train", type=int, help="fit on at most this many training samples (random, seeded)")
-    p.add_argument("--train_shards", type=int,
+    p.add_argument("--max_train", type=integer(min=2), help="fit on at most this many training samples (random, seeded)")
+    p.add_argument("--train_shards", type=integer(min=1),
                    help="fit on the first N training shards only (whole episodes, as `vtp fit`'s data.train_shards)")
     p.add_argument("--mirror", action="store_true",
                    help="fit on the training samples and their mirror images (vtp.data.mirror), as `vtp fit`'s model.mirror")
-    p.add_argument("--seed", type=int, default=0, help="seed of the subsample and of the MLPs and classifiers")
-    p.add_argument("--boxes", type=int, default=BOXES,
+    p.add_argument("--seed", type=integer(min=0), default=0, help="seed of the subsample and of the MLPs and classifiers")
+    p.add_argument("--boxes", type=integer(min=0), default=BOXES,
                    help="boxes whose state the privileged baselines get, nearest the arm's azimuth first")
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    if (args.max_train is not None and args.max_train < 2) or args.boxes < 0:
-        print("vtp baselines: --max_train must be >= 2 and --boxes >= 0", file=sys.stderr)
-        return 2
+    out = Path(args.out) if args.out else Path(args.data)
     try:
+        if args.out:  # before the fits: a file there, or no way to create the folder, is one line now
+            output_folder(out)
         dm = ShardDataModule(args.data, num_workers=0, train_shards=args.train_shards)
         result = _json_safe(fit_baselines(dm, args.max_train, args.seed, args.boxes, log=lambda s: print(s, flush=True),
                                            mirror=args.mirror))
-    except (ValueError, FileNotFoundError, KeyError) as err:
+    except (ValueError, FileNotFoundError, KeyError, OutputError) as err:
         print(f"vtp baselines: {err}", file=sys.stderr)
         return 2
-    out = Path(args.out) if args.out else Path(args.data)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / BASELINES_FILE).write_text(json.dumps(result, indent=1))
-    (out / "baselines.md").write_text(markdown(result))
-    print(f"vtp baselines: {result['seconds']} s -> {out / BASELINES_FILE}, {out / 'baselines.md'}")
+    try:  # each file whole or not at all; a full disk is one line
+        write_text(out / BASELINES_FILE, json.dumps(result, indent=1))
+        write_text(out / BASELINES_TABLE, markdown(result))
+    except OutputError as err:
+        print(f"vtp baselines: {err}", file=sys.stderr)
+        return 2
+    print(f"vtp baselines: {result['seconds']} s -> {out / BASELINES_FILE}, {out / BASELINES_TABLE}")
     return 0
 
 

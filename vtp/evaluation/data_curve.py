@@ -13,13 +13,16 @@ log2 axis, a panel row per data folder).
 
 from __future__ import annotations
 
-import argparse
 import json
 import statistics
 import sys
 from pathlib import Path
 
+from vtp.core.args import ArgumentParser
 from vtp.core.cases import case_name
+from vtp.core.filenames import BASELINES as BASELINES_FILE
+from vtp.core.filenames import RUN_CONFIG, TEST_METRICS
+from vtp.core.files import output_folder, save_figure, write_text
 from vtp.data.integrity import ManifestError, read_manifest
 from vtp.evaluation.run_comparison import SEED, run_config, test_figures
 
@@ -69,13 +72,13 @@ def collect(paths: list[str]) -> list[dict]:
     rows = []
     for arg in paths:
         path = Path(arg)
-        baselines = path / "baselines.json"
+        baselines = path / BASELINES_FILE
         if baselines.is_file():
             rows += _baseline_rows(baselines)
-        if (path / "config.yaml").is_file():
+        if (path / RUN_CONFIG).is_file():
             runs = [path]
         elif path.is_dir():  # a folder above runs: each tested run under it
-            runs = sorted({p.parent for p in path.rglob("config.yaml") if (p.parent / "test_metrics.json").is_file()})
+            runs = sorted({p.parent for p in path.rglob(RUN_CONFIG) if (p.parent / TEST_METRICS).is_file()})
         else:
             runs = []
         if not runs and not baselines.is_file():
@@ -151,12 +154,14 @@ def plot(groups: list[dict], path: Path) -> None:
         handles = {h.get_label(): h for ax in row for h in ax.get_legend_handles_labels()[0]}
         row[-1].legend(handles.values(), handles.keys(), fontsize=7, loc="center left", bbox_to_anchor=(1.02, 0.5))
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    try:
+        save_figure(fig, path, dpi=120)
+    finally:
+        plt.close(fig)
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="vtp data-curve", description=__doc__.split("\n\n")[0])
+    p = ArgumentParser(prog="vtp data-curve", description=__doc__.split("\n\n")[0])
     p.add_argument("paths", nargs="+", help="`vtp fit` run folders (or folders above them), `vtp baselines` outputs")
     p.add_argument("--out", default="runs/data_curve", help="folder for data_curve.md/.json/.png (default: %(default)s)")
     a = p.parse_args(argv)
@@ -165,10 +170,9 @@ def main(argv: list[str] | None = None) -> int:
     except (CurveError, ManifestError, FileNotFoundError, KeyError, json.JSONDecodeError) as err:
         print(f"vtp data-curve: error: {err}", file=sys.stderr)
         return 2
-    out = Path(a.out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "data_curve.json").write_text(json.dumps(groups, indent=1))
-    (out / "data_curve.md").write_text(markdown(groups))
+    out = output_folder(a.out)
+    write_text(out / "data_curve.json", json.dumps(groups, indent=1))
+    write_text(out / "data_curve.md", markdown(groups))
     plot(groups, out / "data_curve.png")
     print(markdown(groups))
     print(f"wrote {out}/data_curve.md, data_curve.json, data_curve.png")

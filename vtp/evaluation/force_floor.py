@@ -18,7 +18,6 @@ Writes floor.json, floor.md and floor.png into --out (default: DATA/floor), with
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import sys
@@ -27,7 +26,9 @@ from pathlib import Path
 
 import numpy as np
 
-from vtp.data.stats import CONTACT_THRESHOLD_N
+from vtp.core.args import ArgumentParser, integer, number
+from vtp.core.files import output_folder, save_figure, write_text
+from vtp.core.schema import CONTACT_THRESHOLD_N
 
 JITTERS_M = (1e-4, 1e-3, 4e-3, 1.6e-2)
 REGIMES = ("all", "free", "sustained", "onset", "release", "object", "object_onset")
@@ -64,7 +65,7 @@ def measure_floor(root: str | Path, split: str = "test", jitters=JITTERS_M, bran
     from vtp.core.config import from_dict
     from vtp.data.config import DataConfig
     from vtp.data.datamodule import ShardDataModule
-    from vtp.evaluation.baselines import read_split
+    from vtp.evaluation.baseline_features import read_split
     from vtp.model.contact_metrics import regime_masks
     from vtp.sim.branching import branch_episode
     from vtp.sim.episode import SIMULATOR_REVISION, Simulation
@@ -202,15 +203,14 @@ def floor_figure(result: dict, path: Path) -> None:
     ax.set_ylabel("next-force RMSE floor (N)")
     ax.set_title(f"{result['data']} {result['split']}: force the present does not decide", fontsize=9)
     ax.legend(fontsize=7)
-    fig.savefig(path, dpi=120)
+    save_figure(fig, path, dpi=120)
 
 
 def write_floor(result: dict, out: str | Path) -> list[Path]:
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = output_folder(out)
     paths = [out / "floor.json", out / "floor.md", out / "floor.png"]
-    paths[0].write_text(json.dumps(result, indent=1) + "\n")
-    paths[1].write_text(floor_markdown(result))
+    write_text(paths[0], json.dumps(result, indent=1) + "\n")
+    write_text(paths[1], floor_markdown(result))
     floor_figure(result, paths[2])
     return paths
 
@@ -218,15 +218,15 @@ def write_floor(result: dict, out: str | Path) -> list[Path]:
 def main(argv: list[str]) -> int:
     from vtp.data.integrity import ManifestError
 
-    p = argparse.ArgumentParser(prog="vtp data floor", description=__doc__.split("\n\n")[0],
+    p = ArgumentParser(prog="vtp data floor", description=__doc__.split("\n\n")[0],
                                 epilog="Cost: (1 + branches x jitters) intervals per branched step; data/default's "
                                        "test split with the defaults: 20 min of one core on a busy machine.")
     p.add_argument("--data", default="data/small", help="a `vtp data` output folder (default: %(default)s)")
     p.add_argument("--split", default="test")
-    p.add_argument("--jitter", type=float, nargs="+", default=list(JITTERS_M), help="box offsets' std (m), each axis")
-    p.add_argument("--branches", type=int, default=4, help="branches per step and jitter (>= 2)")
-    p.add_argument("--every", type=int, default=2, help="branch every N-th step of each episode")
-    p.add_argument("--episodes", type=int, default=None, help="only the split's first N episodes")
+    p.add_argument("--jitter", type=number(gt=0), nargs="+", default=list(JITTERS_M), help="box offsets' std (m), each axis")
+    p.add_argument("--branches", type=integer(min=2), default=4, help="branches per step and jitter (>= 2)")
+    p.add_argument("--every", type=integer(min=1), default=2, help="branch every N-th step of each episode")
+    p.add_argument("--episodes", type=integer(min=1), default=None, help="only the split's first N episodes")
     p.add_argument("--out", default=None, help="where floor.json, .md, .png go (default: DATA/floor)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     a = p.parse_args(argv)

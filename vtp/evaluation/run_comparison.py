@@ -11,7 +11,6 @@ each figure's mean ± standard deviation (ddof 1).
 
 from __future__ import annotations
 
-import argparse
 import json
 import re
 import statistics
@@ -20,7 +19,11 @@ from pathlib import Path
 
 import yaml
 
+from vtp.core.args import ArgumentParser
 from vtp.core.cases import case_name
+from vtp.core.config import read_run_config
+from vtp.core.filenames import TEST_METRICS
+from vtp.core.files import output_folder, write_text
 
 VAL = ("val/loss", "val/rmse_proprio", "val/rmse_force")
 TEST = ("test/rmse_proprio", "test/rmse_force", "test/force_rmse_object_onset", "test/contact_auroc_onset",
@@ -63,15 +66,12 @@ def val_curve(run: Path) -> dict[str, list[float]]:
 
 def run_config(run: Path) -> dict[str, object]:
     """The run's config.yaml, flattened to dotted keys, less the keys that say where rather than what."""
-    config_path = run / "config.yaml"
-    if not config_path.is_file():
-        raise FileNotFoundError(f"{run} holds no config.yaml: not a `vtp fit` run folder (runs/NAME/version_N)")
-    return {k: v for k, v in flatten(yaml.safe_load(config_path.read_text()) or {}).items() if not k.startswith(IGNORED)}
+    return {k: v for k, v in flatten(read_run_config(run)).items() if not k.startswith(IGNORED)}
 
 
 def test_figures(run: Path) -> dict[str, float]:
     """The TEST figures of the run's test_metrics.json ({} when it was not tested)."""
-    test_path = run / "test_metrics.json"
+    test_path = run / TEST_METRICS
     test = json.loads(test_path.read_text()) if test_path.is_file() else {}
     return {k: test[k] for k in TEST if k in test}
 
@@ -156,7 +156,7 @@ def seed_table(groups: list[dict]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="vtp compare", description=__doc__.split("\n\n")[0])
+    p = ArgumentParser(prog="vtp compare", description=__doc__.split("\n\n")[0])
     p.add_argument("runs", nargs="+", help="run folders (runs/NAME/version_N)")
     p.add_argument("--seeds", action="store_true", help="one row per setting: mean ± std over the runs that differ "
                    "only in seed_everything")
@@ -172,10 +172,9 @@ def main(argv: list[str] | None = None) -> int:
     text = seed_table(rows) if args.seeds else table(rows)
     print(text)
     if args.out:
-        out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "compare.md").write_text(text + "\n")
-        (out / "compare.json").write_text(json.dumps(rows, indent=1, default=str))
+        out = output_folder(args.out)
+        write_text(out / "compare.md", text + "\n")
+        write_text(out / "compare.json", json.dumps(rows, indent=1, default=str))
         print(f"vtp compare: -> {out / 'compare.md'}, {out / 'compare.json'}")
     return 0
 

@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import copy
+import io
 import json
 import logging
 import sys
@@ -119,7 +120,9 @@ def export_torchscript(predictor: Predictor, path: str | Path, ckpt_path: str | 
     with _quiet(), torch.no_grad():
         traced = torch.jit.trace(module, example, strict=False, check_trace=False)
         extra = {f"{METADATA_KEY}.json": json.dumps(metadata(predictor, ckpt_path))}
-        torch.jit.save(traced, str(path), _extra_files=extra)
+        buffer = io.BytesIO()  # torch.jit.save into a file aborts the process (a C++ terminate) on a full disk
+        torch.jit.save(traced, buffer, _extra_files=extra)
+    path.write_bytes(buffer.getvalue())
     return path
 
 
@@ -127,10 +130,18 @@ EXPORTERS: dict[str, Callable[..., Path]] = {"onnx": export_onnx, "torchscript":
 
 
 def export(predictor: Predictor, path: str | Path, format: str = "onnx", ckpt_path: str | Path | None = None) -> Path:
-    """Write ``predictor`` as ``format`` (onnx or torchscript) to ``path``."""
+    """Write ``predictor`` as ``format`` (onnx or torchscript) to ``path``: under a temporary name in its
+    folder, renamed when complete (a failure, a full disk included, leaves nothing under ``path``; the
+    latter raises vtp.core.files.DiskFullError). ``path`` must not be ``ckpt_path`` (OutputError)."""
+    from vtp.core.files import atomic_path, refuse_input
+
     if format not in EXPORTERS:
         raise ValueError(f"format must be one of {', '.join(EXPORTERS)}, got {format!r}")
-    return EXPORTERS[format](predictor, path, ckpt_path)
+    path = Path(path)
+    refuse_input(path, [("the checkpoint", ckpt_path)])
+    with atomic_path(path) as tmp:
+        EXPORTERS[format](predictor, tmp, ckpt_path)
+    return path
 
 
 def onnx_session(path: str | Path, threads: int = 1):
@@ -192,11 +203,14 @@ def parity(predictor: Predictor, path: str | Path, format: str | None = None, ba
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="vtp export", description=__doc__.splitlines()[0])
+    from vtp.core.args import ArgumentParser
+
+    p = ArgumentParser(prog="vtp export", description=__doc__.splitlines()[0])
     p.add_argument("--ckpt_path", required=True, type=Path, help="a checkpoint written by `vtp fit`")
     p.add_argument("--format", default="onnx", help=f"{' or '.join(FORMATS)} (default: onnx)")
     p.add_argument("--out", type=Path, default=None,
-                   help="the file to write (default: beside the checkpoint, .onnx or .pt)")
+                   help="the file to write (default: beside the checkpoint, .onnx or .pt); never the checkpoint")
+    p.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
     return p
 
 
@@ -209,15 +223,17 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.format not in FORMATS:
         return _error(f"--format must be {' or '.join(FORMATS)}, got {args.format!r}")
+    from vtp.core.files import OutputError, refuse_existing, refuse_input
     from vtp.model.checkpoint import CheckpointError
 
-    try:
-        predictor = Predictor.from_checkpoint(args.ckpt_path)
-    except CheckpointError as err:
-        return _error(str(err))
     out = args.out or args.ckpt_path.with_suffix(FORMATS[args.format])
-    try:
+    try:  # before the checkpoint is read: an output never replaces an input, nor an existing file unasked
+        refuse_input(out, [("the checkpoint", args.ckpt_path)])
+        refuse_existing(out, args.overwrite)
+        predictor = Predictor.from_checkpoint(args.ckpt_path)
         export(predictor, out, args.format, ckpt_path=args.ckpt_path)
+    except (CheckpointError, OutputError) as err:
+        return _error(str(err))
     except OSError as err:
         return _error(f"cannot write {out}: {err.strerror or err}")
     diff = parity(predictor, out, args.format)

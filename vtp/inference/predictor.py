@@ -24,7 +24,6 @@ units, and the numpy/torch and one-sample/batch conveniences.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -32,108 +31,12 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from vtp.core.schema import ACTION_NAMES, FORCE_NAMES, PROPRIO_NAMES, SAMPLE_KEYS
-from vtp.data.datamodule import FIELDS, standardize
-from vtp.data.normalization import MIN_STD, Normalization
-from vtp.model.cvae import TARGET_KEYS, VECTOR_DIMS
+from vtp.core.modalities import CHANNEL_NAMES
+from vtp.data.normalization import MIN_STD, standardize
+from vtp.inference.graph import InputSpec, PredictorGraph, input_specs
 
-# model-side modality -> argument name where they differ (the name of its file in the shards)
-ARGUMENT_NAMES = {"vision": "rgb"}
-LATENT_NAMES = ("encoded", "conditioned")
-UNITS = {"vision": "RGB 0-255", "proprio": "rad, m", "velocity": "rad, m per 0.1 s step", "force": "N", "action": "rad, m"}
-CHANNEL_NAMES = {"proprio": PROPRIO_NAMES, "force": FORCE_NAMES, "action": ACTION_NAMES}
 # a float input this many training standard deviations from the training mean is taken for a unit mistake
 UNIT_CHECK_STD = 100.0
-
-
-def argument_name(modality: str) -> str:
-    return ARGUMENT_NAMES.get(modality, modality)
-
-
-@dataclass(frozen=True)
-class InputSpec:
-    """One argument of the predictor: its name, the batch key it fills, and one sample's dtype and shape."""
-
-    name: str
-    key: str
-    dtype: np.dtype
-    shape: tuple[int, ...]
-
-    def describe(self, batch: bool = False) -> str:
-        dims = ", ".join(["B", *map(str, self.shape)] if batch else map(str, self.shape))
-        return f"{self.dtype.name} [{dims}]"
-
-    @property
-    def unit(self) -> str:
-        return UNITS.get(self.key, "the units of the training data")
-
-
-def input_spec(key: str) -> InputSpec:
-    """The dtype and shape of one sample of batch key ``key``, as the shards store it (vtp.core.schema)."""
-    file = FIELDS[key][0] if key in FIELDS else None
-    if file in SAMPLE_KEYS:
-        dtype, shape = SAMPLE_KEYS[file]
-    else:  # a vector modality the shards do not store as such
-        dtype, shape = np.dtype(np.float32), (VECTOR_DIMS[key],)
-    return InputSpec(argument_name(key), key, np.dtype(dtype), tuple(shape))
-
-
-def input_specs(inputs: list[str]) -> list[InputSpec]:
-    """The arguments of a model with input modalities ``inputs``: one per modality, in order, then the action."""
-    return [input_spec(m) for m in [*inputs, "action"]]
-
-
-class PredictorGraph(nn.Module):
-    """The deterministic predictor as tensors in, tensors out: what ``vtp export`` traces.
-
-    ``forward(*inputs)`` takes one batch per argument of :attr:`input_names` (the model's input modalities,
-    then the action), in the dtypes the shards store, and returns one tensor per :attr:`output_names`:
-    each output modality's prediction in physical units (flow channels-last, as flow.npy), then the mean
-    encoded latent and the conditioned latent.
-    """
-
-    def __init__(self, module: nn.Module):
-        super().__init__()
-        self.cvae = module.model
-        self.keys = [*module.model.inputs, "action"]
-        self.input_names = [argument_name(k) for k in self.keys]
-        self.outputs = list(module.model.outputs)
-        heads = ["next_contact"] if module.model.contact_head is not None else []
-        heads += ["next_force_std"] if module.model.variance_head is not None else []
-        heads += ["next_object_distance"] if module.model.next_distance_head is not None else []
-        self.output_names = [TARGET_KEYS[m] for m in self.outputs] + heads + list(LATENT_NAMES)
-        norm = module.normalization()
-        self.stats = list(norm.mean)
-        for m in self.stats:
-            self.register_buffer(f"mean_{m}", norm.mean[m].detach().clone().float())
-            self.register_buffer(f"std_{m}", norm.std[m].detach().clone().float())
-
-    def normalization(self) -> Normalization:
-        return Normalization({m: getattr(self, f"mean_{m}") for m in self.stats},
-                             {m: getattr(self, f"std_{m}") for m in self.stats})
-
-    def forward(self, *inputs: Tensor) -> tuple[Tensor, ...]:
-        out = self.run(dict(zip(self.keys, inputs)))
-        return tuple(out[name] for name in self.output_names)
-
-    def run(self, inputs: dict[str, Tensor]) -> dict[str, Tensor]:
-        """{output name: value} from {batch key: physical tensor}; a droppable input may be left out (modality
-        dropout), and then an output predicted as its change is left out too."""
-        norm = self.normalization()
-        out = self.cvae(standardize(dict(inputs), norm), sample=False)
-        results = {}
-        for m, p in out.predictions.items():
-            value = norm.denormalize(m, p)
-            if value.dim() == 4:  # an image [B, C, H, W] -> channels-last, as the shards store it
-                value = value.permute(0, 2, 3, 1)
-            results[TARGET_KEYS[m]] = value
-        if out.contact is not None:
-            results["next_contact"] = torch.sigmoid(out.contact)
-        if out.force_logvar is not None:
-            results["next_force_std"] = norm.std_from_logvar("force", out.force_logvar)
-        if out.next_distance is not None:
-            results["next_object_distance"] = norm.distance_m(out.next_distance)
-        return {**results, "encoded": out.mu, "conditioned": out.c}
 
 
 class InputError(ValueError):
@@ -161,9 +64,9 @@ class Predictor:
     def from_checkpoint(cls, path: str | Path, device: str | torch.device = "cpu",
                         check_units: bool = True) -> Predictor:
         """The model of a `vtp fit` checkpoint, read weights-only (a CheckpointError names a bad file)."""
-        from vtp.inference.loading import load_model
+        from vtp.inference.loading import load_cvae
 
-        return cls(load_model(path), device=device, check_units=check_units)
+        return cls(load_cvae(path), device=device, check_units=check_units)
 
     def __repr__(self) -> str:
         args = ", ".join(f"{s.name}: {s.describe()}" for s in self.specs)
@@ -242,6 +145,9 @@ class Predictor:
             except (TypeError, ValueError) as err:
                 raise InputError(f"{spec.name} must be an array or tensor, got {type(value).__name__} "
                                  f"({err})") from None
+            if (not isinstance(value, np.ndarray) and spec.dtype.kind == "u" and x.dtype.kind in "iu" and x.size
+                    and 0 <= x.min() and x.max() <= np.iinfo(spec.dtype).max):
+                x = x.astype(spec.dtype)  # a plain list of pixel values: what rgb.npy holds
             kind, dtype_name = x.dtype.kind, x.dtype.name
         expected = (f"{spec.name} must be {spec.describe()} (one sample) or {spec.describe(batch=True)} (a batch)"
                     f"{', channels last as rgb.npy' if len(spec.shape) == 3 else ''}")
@@ -253,6 +159,8 @@ class Predictor:
             raise InputError(f"{expected}, in {spec.unit}; got {dtype_name}{hint}")
         if spec.dtype.kind == "f" and kind != "f":
             raise InputError(f"{expected}, floating point in {spec.unit}; got {dtype_name}")
+        if not isinstance(x, Tensor) and spec.dtype.kind == "f":
+            x = x.astype(np.float32, copy=False)  # float16 exactly, float64 rounded to the nearest float32
         t = x if isinstance(x, Tensor) else torch.from_numpy(np.ascontiguousarray(x))
         if len(shape) == len(spec.shape):
             t = t.unsqueeze(0)
@@ -317,7 +225,13 @@ class Predictor:
         """Predictions of s_t+1 in physical units and the latents, from the inputs named in :attr:`inputs`
         (by name, or positionally in that order): numpy in, numpy out; any torch tensor in, torch out (on
         :attr:`device`). One sample in (no batch dim), one sample out. An input the model was trained to go
-        without (modality_dropout) may be None: the outputs then lack what needs it (next_proprio without proprio)."""
+        without (modality_dropout) may be None: the outputs then lack what needs it (next_proprio without proprio).
+
+        Types and precision: an input may be a numpy array, a torch tensor or a nested list. Every floating
+        input is converted to float32, the model's precision, whatever it came in: float16 exactly, float64
+        rounded to the nearest float32 (and a list of numbers as float64 first); an integer array where a
+        float is expected is refused. ``rgb`` must be uint8 (a list of integers in 0..255 is converted to it;
+        floats are refused, as an image in [0, 1] would be read as black)."""
         tensors, single = self.tensors(*args, **kwargs)
         with torch.no_grad():
             outputs = self.graph.run({s.key: t for s, t in zip(self.specs, tensors) if t is not None})

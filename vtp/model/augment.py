@@ -18,7 +18,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from vtp.data.datamodule import FIELDS  # batch key -> its statistics
+from vtp.core.modalities import BATCH_KEYS  # batch key -> its statistics
 from vtp.data.mirror import FLIPPED, SIGNED, check_keys
 from vtp.data.normalization import Normalization
 
@@ -52,7 +52,7 @@ def mirror_batch(batch: Mapping[str, Tensor], norm: Normalization, probability: 
     for key, x in batch.items():
         if key not in SIGNED and key not in FLIPPED:
             continue
-        stats = FIELDS[key][1]
+        stats = BATCH_KEYS[key][1]
         if key in FLIPPED:
             reflected, signs = x.flip(-1), FLIPPED[key]
             shape = (-1, 1, 1)

@@ -31,6 +31,8 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"checkpoint {path} not found (fit writes them under runs/NAME/version_N/checkpoints/)")
+    if path.stat().st_size == 0:
+        raise CheckpointError(f"checkpoint {path} cannot be read: it is empty (0 bytes; a write that did not finish?)")
     try:
         checkpoint = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:  # pickle, zip and torch errors alike: one message
@@ -41,7 +43,10 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
                 "which vtp refuses to unpickle "
                 "(a checkpoint can run code when loaded: only a file written by `vtp fit` is safe)"
             ) from None
-        detail = str(err).splitlines()[0] if "Weights only" not in str(err) else "not a torch checkpoint, or damaged"
+        lines = str(err).strip().splitlines()  # an EOFError of a truncated pickle has no message at all
+        detail = lines[0].split(". This is an internal")[0] if lines else "it ends too early: truncated"
+        if "Weights only" in str(err):
+            detail = "not a torch checkpoint, or damaged"
         raise CheckpointError(f"checkpoint {path} cannot be read ({type(err).__name__}: {detail})") from None
     for key in ("state_dict", "hyper_parameters"):
         if not isinstance(checkpoint, dict) or key not in checkpoint:

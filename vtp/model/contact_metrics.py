@@ -39,7 +39,7 @@ from torchmetrics import Metric
 from torchmetrics.functional.classification import binary_auroc
 from torchmetrics.utilities import dim_zero_cat
 
-from vtp.data.stats import CONTACT_THRESHOLD_N
+from vtp.core.schema import CONTACT_THRESHOLD_N
 
 REGIMES = ("free", "sustained", "onset", "release")
 PARTNER_REGIMES = ("object", "ground", "object_onset")

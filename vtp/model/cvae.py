@@ -22,13 +22,12 @@ from typing import NamedTuple
 import torch
 from torch import Tensor, nn
 
-from vtp.core.schema import ACTION_DIM, FORCE_DIM, IMAGE_SIZE, INPUT_MODALITIES, OUTPUT_MODALITIES, PROPRIO_DIM
+from vtp.core.modalities import INPUT_MODALITIES, OUTPUT_MODALITIES
+from vtp.core.schema import ACTION_DIM, FORCE_DIM, IMAGE_SIZE, PROPRIO_DIM
 from vtp.model.blocks import ConvDecoder, ConvEncoder, mlp
 
 VECTOR_DIMS = {"proprio": PROPRIO_DIM, "velocity": PROPRIO_DIM, "force": FORCE_DIM}
 FLOW_CHANNELS = 2
-# output modality -> the batch key holding its target (the state at t+1; flow is from t to t+1)
-TARGET_KEYS = {"proprio": "next_proprio", "force": "next_force", "flow": "flow"}
 
 
 @dataclass(frozen=True)

@@ -10,50 +10,24 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from typing import Any, Literal
 
 import lightning.pytorch as L
 import torch
-import torch.nn.functional as F
 from lightning.pytorch.utilities import rank_zero_warn
-from torch import Tensor, nn
-from torchmetrics import Metric
-from torchmetrics.regression import MeanSquaredError
+from torch import Tensor
 
-from vtp.core.schema import FORCE_NAMES, PROPRIO_NAMES
-from vtp.data.datamodule import NEXT_STEP_KEYS
 from vtp.data.mirror import require_symmetric
 from vtp.data.normalization import Normalization
-from vtp.data.stats import CONTACT_THRESHOLD_N
 from vtp.model.augment import mirror_batch, random_shift
-from vtp.model.contact_metrics import ContactMetrics
-from vtp.model.cvae import DEFAULTS, TARGET_KEYS, CVAEOutput, PerceptionCVAE, take
+from vtp.model.cvae import DEFAULTS, CVAEOutput, take
 from vtp.model.dropout import FOLLOWS, modality_dropouts, with_followers
+from vtp.model.heads import Heads
+from vtp.model.losses import check_finite, elbo, with_heads
+from vtp.model.metrics import FitMetrics
 from vtp.model.statistics import Statistics, rename_old_keys
-
-STAGES = ("train", "val", "test")
-EVAL_STAGES = ("val", "test")
-CHANNEL_NAMES = {"proprio": PROPRIO_NAMES, "force": FORCE_NAMES, "flow": ["dx", "dy"]}
-
-
-class PerChannelRMSE(Metric):
-    """RMSE of each channel (dim 1), pooled over the batch and any spatial dims."""
-
-    full_state_update = False
-
-    def __init__(self, channels: int):
-        super().__init__()
-        self.add_state("sse", torch.zeros(channels), dist_reduce_fx="sum")
-        self.add_state("count", torch.tensor(0, dtype=torch.long), dist_reduce_fx="sum")
-
-    def update(self, preds: Tensor, target: Tensor) -> None:
-        err = (preds - target).transpose(0, 1).reshape(preds.shape[1], -1)
-        self.sse += err.float().square().sum(dim=1)
-        self.count += err.shape[1]
-
-    def compute(self) -> Tensor:
-        return (self.sse / self.count).sqrt()
+from vtp.model.trained import build_cvae, physical_outputs
 
 
 class PerceptionModule(L.LightningModule):
@@ -138,27 +112,14 @@ class PerceptionModule(L.LightningModule):
         if not lr > 0 or weight_decay < 0 or lr_warmup_epochs < 0 or not 0 <= lr_min_ratio <= 1:
             raise ValueError(f"need lr > 0, weight_decay >= 0, lr_warmup_epochs >= 0 and 0 <= lr_min_ratio <= 1; got "
                              f"{lr}, {weight_decay}, {lr_warmup_epochs}, {lr_min_ratio}")
-        if contact_weight < 0 or (contact_weight > 0 and "force" not in outputs):
-            raise ValueError(f"contact_weight must be >= 0, and > 0 only with force among the outputs; got {contact_weight} "
-                             f"with outputs {list(outputs)}")
-        for name, weight in (("distance_weight", distance_weight), ("next_distance_weight", next_distance_weight)):
-            if weight < 0:
-                raise ValueError(f"{name} must be >= 0, got {weight}")
-        if variance_weight < 0 or (variance_weight > 0 and "force" not in outputs):
-            raise ValueError(f"variance_weight must be >= 0, and > 0 only with force among the outputs; got "
-                             f"{variance_weight} with outputs {list(outputs)}")
+        self.heads = Heads(contact_weight, distance_weight, variance_weight, next_distance_weight).check(outputs)
         self.dropout = modality_dropouts(modality_dropout or {}, inputs)
         self.absent = with_followers(absent_inputs or [], inputs)
         if untrained := sorted(set(self.absent) - set(self.dropout)):
             raise ValueError(f"absent_inputs {untrained} need a model trained with modality_dropout for them")
-        self.model = PerceptionCVAE(
-            inputs, outputs, latent_dim, code_dim, hidden_dim, depth, tuple(cnn_channels), logvar_min, logvar_max,
-            residual, droppable=tuple(self.dropout), contact_head=contact_weight > 0, distance_head=distance_weight > 0,
-            variance_head=variance_weight > 0, next_distance_head=next_distance_weight > 0,
-        )
+        self.model = build_cvae(self.hparams)
         # batch keys beyond the inputs' and outputs' (vtp.data.datamodule reads them): the distance heads' targets
-        self.extra_batch_keys = [key for key, weight in (("object_distance", distance_weight),
-                                                         ("next_object_distance", next_distance_weight)) if weight > 0]
+        self.extra_batch_keys = self.heads.extra_batch_keys
         self.inputs, self.outputs = self.model.inputs, self.model.outputs
         weights = dict(loss_weights or {})
         if unknown := sorted(set(weights) - set(self.outputs)):
@@ -168,28 +129,7 @@ class PerceptionModule(L.LightningModule):
         self.stats = Statistics()  # identity until setup() copies the data module's statistics
         self.register_load_state_dict_pre_hook(rename_old_keys)
 
-        self.rmse = self._per_stage("rmse", STAGES, lambda m: MeanSquaredError(squared=False))
-        self.distance_rmse = nn.ModuleDict({stage: MeanSquaredError(squared=False) for stage in EVAL_STAGES})
-        self.next_distance_rmse = nn.ModuleDict({stage: MeanSquaredError(squared=False) for stage in EVAL_STAGES})
-        self.baseline_rmse = self._per_stage("baseline_rmse", EVAL_STAGES, lambda m: MeanSquaredError(squared=False))
-        self.channel_rmse = self._per_stage("channel_rmse", EVAL_STAGES, lambda m: PerChannelRMSE(len(CHANNEL_NAMES[m])))
-        self.per_channel_rmse: dict[str, dict[str, list[float]]] = {}  # stage -> modality -> RMSE per channel
-        self.contact: dict[str, ContactMetrics] = {}  # stage -> regime RMSE and contact prediction (force output)
-        if "force" in self.outputs:
-            for stage in EVAL_STAGES:
-                self.contact[stage] = ContactMetrics()
-                setattr(self, f"{stage}_contact", self.contact[stage])
-
-    def _per_stage(self, name: str, stages: tuple[str, ...], make: Callable[[str], Metric]) -> dict[str, nn.ModuleDict]:
-        """{stage: {modality: metric}}, each stage's ModuleDict registered as `{stage}_{name}`.
-
-        A plain dict on top because nn.ModuleDict cannot hold the key "train" (it clashes with Module.train).
-        """
-        per_stage = {}
-        for stage in stages:
-            per_stage[stage] = nn.ModuleDict({m: make(m) for m in self.outputs})
-            setattr(self, f"{stage}_{name}", per_stage[stage])
-        return per_stage
+        self.metrics = FitMetrics(self.outputs)
 
     # --- normalisation -------------------------------------------------------------------------------------
 
@@ -252,52 +192,14 @@ class PerceptionModule(L.LightningModule):
         return self.model(batch, sample=False)
 
     def compute_loss(self, batch: Mapping[str, Tensor], stage: str) -> tuple[Tensor, dict[str, Tensor], CVAEOutput]:
-        """ELBO in standardised space: sum_m w_m MSE_m + beta KL; training samples z, other stages use the mean."""
+        """ELBO in standardised space, then the heads' terms (vtp.model.losses); training samples z, other stages
+        use the mean."""
         out = self._run(batch, train=stage == "train")
-        terms = {f"recon_{m}": F.mse_loss(p, take(batch, TARGET_KEYS[m])) for m, p in out.predictions.items()}
-        kl_per_dim = 0.5 * (out.mu.square() + out.logvar.exp() - 1.0 - out.logvar)  # KL(N(mu, sigma) || N(0, 1))
-        terms["kl"] = kl_per_dim.sum(dim=-1).mean()
-        free_bits = self.hparams.free_bits
-        kl_loss = kl_per_dim.mean(dim=0).clamp_min(free_bits).sum() if free_bits > 0 else terms["kl"]
         beta = self.beta_at(self.global_step) if stage == "train" else self.hparams.beta
-        loss = sum(w * terms[f"recon_{m}"] for m, w in self.loss_weights.items() if m in out.predictions) + beta * kl_loss
-        if out.contact is not None:
-            terms["contact_bce"] = F.binary_cross_entropy_with_logits(out.contact, self._contact_target(batch))
-            loss = loss + self.hparams.contact_weight * terms["contact_bce"]
-        if out.distance is not None:
-            if "object_distance" not in batch:
-                raise KeyError("distance_weight > 0 needs each link's distance to the nearest box, object_distance.npy, "
-                               f"which schema-2 data hold; this batch has {sorted(batch)}")
-            terms["distance_mse"] = F.mse_loss(out.distance, batch["object_distance"])
-            loss = loss + self.hparams.distance_weight * terms["distance_mse"]
-        if out.next_distance is not None:
-            if "next_object_distance" not in batch:
-                raise KeyError("next_distance_weight > 0 needs each link's distance to the nearest box at t+1, "
-                               f"next_object_distance (in_memory schema-2 data); this batch has {sorted(batch)}")
-            target = batch["next_object_distance"]
-            known = torch.isfinite(target)  # NaN at an episode's last step, which has no next one
-            error = torch.where(known, out.next_distance - target.nan_to_num(), torch.zeros_like(target))
-            terms["next_distance_mse"] = error.square().sum() / known.sum().clamp_min(1)
-            loss = loss + self.hparams.next_distance_weight * terms["next_distance_mse"]
-        if out.force_logvar is not None and "force" in out.predictions:
-            error = out.predictions["force"].detach() - take(batch, TARGET_KEYS["force"])
-            terms["force_nll"] = 0.5 * (out.force_logvar + error.square() * torch.exp(-out.force_logvar)).mean()
-            loss = loss + self.hparams.variance_weight * terms["force_nll"]
-        self._check_finite(stage, batch, {"loss": loss, **terms})
+        loss, terms = elbo(out, batch, self.loss_weights, beta, self.hparams.free_bits)
+        loss = with_heads(loss, terms, out, batch, self.heads, self.normalization())
+        check_finite(stage, self.global_step, batch, {"loss": loss, **terms})
         return loss, terms, out
-
-    def _contact_target(self, batch: Mapping[str, Tensor]) -> Tensor:
-        """1.0 where a link's force at t+1 is above the contact threshold, else 0.0 [B, links]."""
-        return (self.normalization().denormalize("force", take(batch, "next_force")) > CONTACT_THRESHOLD_N).float()
-
-    def _check_finite(self, stage: str, batch: Mapping[str, Tensor], terms: dict[str, Tensor]) -> None:
-        if torch.isfinite(torch.stack([t.detach() for t in terms.values()])).all():
-            return
-        bad = ", ".join(f"{k}={t.item()}" for k, t in terms.items() if not torch.isfinite(t))
-        bad_keys = [k for k, v in batch.items() if torch.is_tensor(v) and v.is_floating_point() and not torch.isfinite(v).all()
-                    and k not in NEXT_STEP_KEYS]  # NaN by design at an episode's last step
-        hint = f"non-finite values in batch keys {bad_keys}" if bad_keys else "the batch is finite: diverging? lower lr"
-        raise FloatingPointError(f"non-finite loss term(s) in {stage} at global step {self.global_step}: {bad} ({hint})")
 
     # --- steps ---------------------------------------------------------------------------------------------
 
@@ -308,45 +210,7 @@ class PerceptionModule(L.LightningModule):
 
     def _update_metrics(self, stage: str, batch: Mapping[str, Tensor], out: CVAEOutput) -> dict[str, tuple[Tensor, Tensor]]:
         """Update the physical-unit metrics; returns {modality: (true, predicted)} in physical units."""
-        norm, n, physical = self.normalization(), len(take(batch, "action")), {}
-        for m in out.predictions:
-            pred = norm.denormalize(m, out.predictions[m].detach())
-            true = norm.denormalize(m, take(batch, TARGET_KEYS[m]))
-            physical[m] = (true, pred)
-            self.rmse[stage][m].update(pred, true)
-            self.log(f"{stage}/rmse_{m}", self.rmse[stage][m], on_step=False, on_epoch=True, batch_size=n)
-            if stage not in EVAL_STAGES:
-                continue
-            self.channel_rmse[stage][m].update(pred, true)
-            # persistence baseline: s_t+1 = s_t, and no motion for flow
-            baseline = torch.zeros_like(true) if m == "flow" else norm.denormalize(m, take(batch, m))
-            self.baseline_rmse[stage][m].update(baseline, true)
-            self.log(f"{stage}/baseline_rmse_{m}", self.baseline_rmse[stage][m], on_step=False, on_epoch=True, batch_size=n)
-            if m == "force" and out.force_logvar is not None:  # calibrated: 1 (the squared error in predicted variances)
-                z2 = (out.predictions[m].detach() - take(batch, TARGET_KEYS[m])).square() * torch.exp(-out.force_logvar.detach())
-                self.log(f"{stage}/force_error_z2", z2.mean(), on_step=False, on_epoch=True, batch_size=n)
-            if m == "force":  # the object's part of the force, where the data has it (schema 2)
-                partner = [norm.denormalize("force", batch[k]) if k in batch else None
-                           for k in ("object_force", "next_object_force")]
-                scored = {}
-                if out.contact is not None:  # the head's probabilities, in place of the predicted force
-                    probability = torch.sigmoid(out.contact.detach())
-                    scored = {"score": probability.amax(-1), "predicted": (probability > 0.5).any(-1)}
-                self.contact[stage].update(pred, baseline, true, *partner, **scored)
-        return physical
-
-    def _update_distance(self, stage: str, batch: Mapping[str, Tensor], out: CVAEOutput) -> None:
-        if stage not in EVAL_STAGES:
-            return
-        norm = self.normalization()
-        for key, predicted, metric in (("object_distance", out.distance, self.distance_rmse),
-                                       ("next_object_distance", out.next_distance, self.next_distance_rmse)):
-            if predicted is None:
-                continue
-            known = torch.isfinite(batch[key])
-            metric[stage].update(norm.denormalize("distance", predicted.detach())[known],
-                                 norm.denormalize("distance", batch[key])[known])
-            self.log(f"{stage}/rmse_{key}", metric[stage], on_step=False, on_epoch=True, batch_size=len(batch[key]))
+        return self.metrics.update(stage, batch, out, self.normalization(), self.log)
 
     def _logs_this_step(self, batch_idx: int) -> bool:
         """Whether this training step logs: the steps Lightning writes (every `log_every_n_steps`) and each
@@ -367,7 +231,6 @@ class PerceptionModule(L.LightningModule):
     def _eval_step(self, stage: str, batch: Mapping[str, Tensor]) -> dict[str, tuple[Tensor, Tensor]]:
         loss, terms, out = self.compute_loss(batch, stage)
         self._log_step(stage, batch, loss, terms)
-        self._update_distance(stage, batch, out)
         return self._update_metrics(stage, batch, out)
 
     def validation_step(self, batch: Mapping[str, Tensor], batch_idx: int, dataloader_idx: int = 0) -> dict:
@@ -378,50 +241,24 @@ class PerceptionModule(L.LightningModule):
         self._eval_step("test", batch)
 
     def predict_step(self, batch: Mapping[str, Tensor], batch_idx: int, dataloader_idx: int = 0) -> dict[str, Tensor]:
-        """Physical-unit predictions per output modality, plus the "encoded" (mu) and "conditioned" latents."""
-        out = self._run(batch, train=False)
-        norm = self.normalization()
-        result = {m: norm.denormalize(m, p) for m, p in out.predictions.items()}
-        result.update(encoded=out.mu, conditioned=out.c)
-        if out.contact is not None:
-            result["contact"] = torch.sigmoid(out.contact)
-        if out.force_logvar is not None:  # the variance head's standard deviation of the force error, in N
-            result["force_std"] = norm.std_from_logvar("force", out.force_logvar)
-        if out.next_distance is not None:  # the next-distance head's, in m
-            result["next_object_distance"] = norm.distance_m(out.next_distance)
+        """Physical-unit predictions named as vtp.core.modalities names them (vtp.model.trained.physical_outputs:
+        ``next_proprio``, ``next_force``, ``flow``, the heads', the latents), and the samples' episode and step."""
+        result = physical_outputs(self._run(batch, train=False), self.normalization())
         result.update({k: batch[k] for k in ("episode", "step") if k in batch})
         return result
 
     # --- epoch ends ----------------------------------------------------------------------------------------
 
-    def _log_per_channel(self, stage: str) -> None:
-        self.per_channel_rmse[stage] = {}
-        for m, metric in self.channel_rmse[stage].items():
-            if metric.update_count == 0:
-                continue
-            values = metric.compute().tolist()
-            metric.reset()
-            self.per_channel_rmse[stage][m] = values
-            self.log_dict({f"{stage}/rmse_{m}/{name}": v for name, v in zip(CHANNEL_NAMES[m], values)})
-
-    def _log_contact(self, stage: str) -> None:
-        metric = self.contact.get(stage)
-        if metric is None or metric.update_count == 0:
-            return
-        values = metric.compute()
-        metric.reset()
-        self.log_dict({f"{stage}/{k}": v for k, v in values.items()})
+    @property
+    def per_channel_rmse(self) -> dict[str, dict[str, list[float]]]:
+        """stage -> modality -> the RMSE of each channel, from the stage's last pass."""
+        return self.metrics.per_channel_rmse
 
     def on_validation_epoch_end(self) -> None:
-        self._log_per_channel("val")
-        self._log_contact("val")
-        for m, metric in self.rmse["val"].items():
-            if metric.update_count > 0:
-                self.log(f"hp/val_rmse_{m}", metric.compute())
+        self.metrics.epoch_end("val", self.log, self.log_dict)
 
     def on_test_epoch_end(self) -> None:
-        self._log_per_channel("test")
-        self._log_contact("test")
+        self.metrics.epoch_end("test", self.log, self.log_dict)
 
     def configure_optimizers(self) -> Any:
         # fused: one kernel for all parameters instead of a Python loop over ~50 tensors (3 ms a step on a CPU)

@@ -25,6 +25,7 @@ import pybullet as pb
 
 from vtp.sim.config import SimConfig
 from vtp.sim.episode import Simulation
+from vtp.sim.robot import FINGER_MOUNT
 
 RING_DOWN_BAND = 0.05  # rad
 RING_DOWN_SECONDS = 15.0  # the longest ring-down measured
@@ -100,7 +101,7 @@ def pressed_force(cfg: SimConfig, depth: float = PRESS_DEPTH) -> np.ndarray:
         gap = 0.01
         col = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=half, physicsClientId=sim.client)
         pb.createMultiBody(0, col, -1, basePosition=(q3 + f.link_radius + gap + half[0], 0, half[2]), physicsClientId=sim.client)
-        finger = f.n_links * f.link_length + 0.02
+        finger = f.n_links * f.link_length + FINGER_MOUNT
         low = 2 * half[2] + finger - 0.06  # the last 6 cm of the finger beside the box
         _hold(sim, (q1, low, q3), seconds=1.5)
         _hold(sim, (q1, low, q3 + gap + depth), seconds=1.5)

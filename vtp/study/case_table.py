@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from vtp.core.cases import CASE_LABELS
+from vtp.core.filenames import TEST_METRICS
 from vtp.study.summary import case_order
 
 # (metric in test_metrics.json, column, digits)
@@ -21,7 +22,7 @@ BASELINE_ROWS = ("persistence", "ridge", "mlp", "mlp_velocity", "privileged_mlp_
 
 
 def _metrics(row: dict) -> dict:
-    path = Path(row.get("run_dir") or ".") / "test_metrics.json"
+    path = Path(row.get("run_dir") or ".") / TEST_METRICS
     return json.loads(path.read_text()) if row.get("run_dir") and path.is_file() else {}
 
 

@@ -20,59 +20,20 @@ import sys
 from datetime import datetime
 from pathlib import Path
 
-import numpy as np
 import optuna
 from optuna.trial import TrialState
 
-from vtp.core.cases import CASE_LABELS, UNITS
+from vtp.core.args import ArgumentParser
+from vtp.core.cases import CASE_LABELS
+from vtp.core.config import read_run_config
+from vtp.core.filenames import RUN_CONFIG
+from vtp.core.files import atomic_file, output_folder, write_text
 from vtp.evaluation.against_baselines import BASELINES_FILE, load_baselines, tables
 from vtp.study.case_table import beside_markdown, case_cells
+from vtp.study.fig8a import fig8a
 from vtp.study.findings import PAPER_LATENTS, PAPER_TABLE1, findings
 from vtp.study.storage import open_storage, resolve_study
 from vtp.study.summary import METRICS, case_order, find_cell, summarize, trial_rows
-
-PANELS = (("proprio", f"proprioception RMSE [{UNITS['proprio']}]"), ("force", f"force RMSE [{UNITS['force']}]"))
-
-
-def fig8a(summary: list[dict], path: Path, spread: str = "std") -> Path:
-    """Fig. 8A: RMSE of proprioception and of force against latent size, per modality case, over seeds."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    latents = sorted({c["latent_dim"] for c in summary})
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4), constrained_layout=True)
-    for ax, (modality, label) in zip(axes, PANELS):
-        key, base_key = f"test/rmse_{modality}", f"test/baseline_rmse_{modality}"
-        for i, case in enumerate(case_order({c["case"] for c in summary})):
-            cells = [c for c in summary if c["case"] == case and c[key]["n"]]
-            if not cells:
-                continue
-            x = np.array([c["latent_dim"] for c in cells], float)
-            mean = np.array([c[key]["mean"] for c in cells])
-            if spread == "minmax":
-                low, high = np.array([c[key]["min"] for c in cells]), np.array([c[key]["max"] for c in cells])
-            else:
-                std = np.array([c[key]["std"] if c[key]["std"] is not None else 0.0 for c in cells])
-                low, high = mean - std, mean + std
-            line, = ax.plot(x, mean, "o-", color=f"C{i}", label=CASE_LABELS.get(case, case))
-            ax.fill_between(x, low, high, color=line.get_color(), alpha=0.2, linewidth=0)
-        baselines = [c[base_key]["mean"] for c in summary if c[base_key]["n"]]
-        if baselines:
-            ax.axhline(float(np.mean(baselines)), color="0.4", linestyle="--", label="persistence (s_t+1 = s_t)")
-        if latents:
-            ax.set_xscale("log", base=2)
-            ax.set_xticks(latents, [str(v) for v in latents])
-            ax.minorticks_off()
-        ax.set(xlabel="latent size", ylabel=label, title=modality)
-        ax.grid(alpha=0.3)
-    band = "min-max" if spread == "minmax" else "±1 std"
-    axes[0].legend(fontsize=8, title=f"mean over seeds, band {band}", title_fontsize=8)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
 
 
 def _fmt(value, digits: int = 3, percent: bool = False, std=None) -> str:
@@ -123,7 +84,7 @@ def rmse_records(summary: list[dict]) -> list[dict]:
 
 
 def _write_csv(path: Path, rows: list[list] | list[dict]) -> None:
-    with path.open("w", newline="") as f:
+    with atomic_file(path, "w", newline="") as f:
         if rows and isinstance(rows[0], dict):
             fields = list(dict.fromkeys(k for r in rows for k in r))
             writer = csv.DictWriter(f, fieldnames=fields)
@@ -155,12 +116,10 @@ def rmse_markdown(summary: list[dict], spread: str) -> str:
 def study_data_root(study: optuna.Study, rows: list[dict]) -> Path | None:
     """The data folder the study trained on: its fixed overrides, else a trial's saved LightningCLI config."""
     root = (study.user_attrs.get("fixed") or {}).get("data.init_args.root")
-    configs = [Path(r["run_dir"]) / "config.yaml" for r in rows if r["run_dir"]]
-    config = next((c for c in configs if c.is_file()), None)
-    if root is None and config is not None:
-        import yaml
-
-        root = ((yaml.safe_load(config.read_text()) or {}).get("data") or {}).get("init_args", {}).get("root")
+    runs = [Path(r["run_dir"]) for r in rows if r["run_dir"]]
+    run = next((r for r in runs if (r / RUN_CONFIG).is_file()), None)
+    if root is None and run is not None:
+        root = (read_run_config(run).get("data") or {}).get("init_args", {}).get("root")
     return Path(root) if root else None
 
 
@@ -190,16 +149,16 @@ def write_report(storage: str, study_name: str, out: Path, spread: str = "std") 
     if not rows:
         raise ValueError(f"study {study_name!r} has no COMPLETE trial yet ({counts or 'no trials'})")
     summary = summarize(rows)
-    out.mkdir(parents=True, exist_ok=True)
+    out = output_folder(out)
     paths = {"fig8a": fig8a(summary, out / "fig8a.png", spread)}
     md_table, csv_rows = table1(summary)
-    (paths_md := out / "table1.md").write_text(md_table + "\n")
+    write_text(paths_md := out / "table1.md", md_table + "\n")
     _write_csv(out / "table1.csv", csv_rows)
     records = rmse_records(summary)
     _write_csv(out / "rmse.csv", records)
-    (out / "rmse.json").write_text(json.dumps({"study": study_name, "spread": spread, "cells": records}, indent=1))
+    write_text(out / "rmse.json", json.dumps({"study": study_name, "spread": spread, "cells": records}, indent=1))
     _write_csv(out / "trials.csv", rows)
-    (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    write_text(out / "summary.json", json.dumps(summary, indent=1))
     paths.update(table1_md=paths_md, table1_csv=out / "table1.csv", rmse_csv=out / "rmse.csv",
                  rmse_json=out / "rmse.json", trials_csv=out / "trials.csv", summary_json=out / "summary.json")
 
@@ -263,13 +222,13 @@ def write_report(storage: str, study_name: str, out: Path, spread: str = "std") 
         "```",
         "",
     ]
-    (out / "report.md").write_text("\n".join(text))
+    write_text(out / "report.md", "\n".join(text))
     paths["report_md"] = out / "report.md"
     return {"paths": paths, "summary": summary, "rows": rows, "counts": counts}
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="vtp report", description=__doc__.split("\n\n")[0])
+    p = ArgumentParser(prog="vtp report", description=__doc__.split("\n\n")[0])
     p.add_argument("--study", help="the study's .db (or journal .log) path, or its name (with --storage)")
     p.add_argument("--storage", help="storage URL (sqlite:///..., postgresql://..., journal:PATH)")
     p.add_argument("--out", help="output folder (default: report/ beside the .db, else sweeps_out/<study>/report)")

@@ -15,6 +15,7 @@ import optuna
 import yaml
 from optuna.trial import TrialState
 
+from vtp.core.args import ArgumentParser, integer
 from vtp.study import definition
 from vtp.study.definition import Sweep, SweepError, instantiate, load_sweep
 from vtp.study.storage import fail_stale, fail_trials, open_storage
@@ -166,12 +167,12 @@ def _parse_set(items: list[str]) -> dict:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="vtp sweep", description=definition.__doc__.split("\n\n")[0],
+    p = ArgumentParser(prog="vtp sweep", description=definition.__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter,
                                 epilog="Definition format: see `python -c 'import vtp.study.definition as d; help(d)'` "
                                        "or sweeps/paper_grid.yaml.")
     p.add_argument("--config", required=True, help="the sweep definition (sweeps/*.yaml)")
-    p.add_argument("--n_trials", type=int, help="the study's total number of trials (all workers together)")
+    p.add_argument("--n_trials", type=integer(min=1), help="the study's total number of trials (all workers together)")
     p.add_argument("--storage", help="RDB URL, .db path, journal:PATH or PATH.log (default sqlite:///<out>/<name>.db)")
     p.add_argument("--out", help="the sweep's folder (default: the definition's `out`, or sweeps_out/<name>)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",

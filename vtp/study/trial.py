@@ -16,6 +16,7 @@ from lightning.pytorch.callbacks import Callback
 from optuna.trial import TrialState
 
 from vtp.core.cases import case_name
+from vtp.core.filenames import RUN_CONFIG, TEST_METRICS
 from vtp.study.definition import MODALITY, Sweep, SweepError
 
 
@@ -162,7 +163,7 @@ def collect(cli, sweep: Sweep, params: dict, val_epochs: dict | None = None) -> 
     """
     trainer, hp = cli.trainer, cli.model.hparams
     log_dir = Path(trainer.log_dir)
-    metrics = json.loads((log_dir / "test_metrics.json").read_text())
+    metrics = json.loads((log_dir / TEST_METRICS).read_text())
     ckpt = trainer.checkpoint_callback
     # test(ckpt_path="best") restored the callback's state as saved in the best checkpoint: last_model_path may lag
     last = Path(ckpt.dirpath) / f"{ckpt.CHECKPOINT_NAME_LAST}{ckpt.FILE_EXTENSION}" if ckpt and ckpt.dirpath else None
@@ -187,7 +188,7 @@ def collect(cli, sweep: Sweep, params: dict, val_epochs: dict | None = None) -> 
         modality=params.get(MODALITY) or case_name(hp.inputs, hp.outputs), case=case_name(hp.inputs, hp.outputs),
         inputs=list(hp.inputs), outputs=list(hp.outputs), latent_dim=int(hp.latent_dim),
         seed=cli.config[cli.subcommand].get("seed_everything"), checkpoint=str(best),
-        last_checkpoint=last, config=str(log_dir / "config.yaml"),
+        last_checkpoint=last, config=str(log_dir / RUN_CONFIG),
         epochs=int(trainer.current_epoch),
     )
     if sweep.mi is not None and best:

@@ -23,7 +23,7 @@ from vtp.analysis.latent import FORCE_SUMMARIES, PERPLEXITY_RULES
 from vtp.analysis.latent_plots import latent_figures
 from vtp.analysis.latent_report import latent_results
 from vtp.analysis.loading import MissingForce, analysis_keys, collect_latents, model_normalization, ordered_batches
-from vtp.data.stats import CONTACT_THRESHOLD_N
+from vtp.core.schema import CONTACT_THRESHOLD_N
 
 FIGURE_TAGS = {
     "fig4_tsne": "latent/fig4_tsne",

@@ -1,10 +1,12 @@
-"""Checkpoints during a fit: a true last one after every epoch, and a resume exactly where a run stopped.
+"""Checkpoints during a fit: a true last one after every epoch, a resume exactly where a run stopped, and
+checkpoint files written whole or not at all.
 
 (Reading a checkpoint safely is vtp.model.checkpoint's job.)
 """
 
 from __future__ import annotations
 
+import io
 import random
 import re
 from pathlib import Path
@@ -14,6 +16,9 @@ import lightning.pytorch as pl
 import numpy as np
 import torch
 from lightning.pytorch.callbacks import Callback, ModelCheckpoint
+from lightning.pytorch.plugins.io import TorchCheckpointIO
+
+from vtp.core.files import write_bytes
 
 
 class LastCheckpoint(ModelCheckpoint):
@@ -31,6 +36,23 @@ class LastCheckpoint(ModelCheckpoint):
     @property
     def state_key(self) -> str:
         return "LastCheckpoint"
+
+
+class AtomicCheckpointIO(TorchCheckpointIO):
+    """Lightning's checkpoint files (ModelCheckpoint's, LastCheckpoint's, ``trainer.save_checkpoint``),
+    written through vtp.core.files: serialised in memory, then written under a temporary name in the target
+    folder and renamed. (Lightning's own local write went through a temporary file in the system's temporary
+    folder and a copy across file systems, which on a full disk left a truncated checkpoint under its final
+    name.) A full disk raises vtp.core.files.DiskFullError, naming the file and its size; a path with a
+    protocol (s3://...) is Lightning's to write."""
+
+    def save_checkpoint(self, checkpoint: dict[str, Any], path: Any, storage_options: Any | None = None) -> None:
+        if storage_options is not None or "://" in str(path):
+            super().save_checkpoint(checkpoint, path, storage_options)
+            return
+        buffer = io.BytesIO()
+        torch.save(checkpoint, buffer)
+        write_bytes(Path(path), buffer.getvalue())
 
 
 class StepSeed(Callback):

@@ -8,14 +8,17 @@ from pathlib import Path
 
 from lightning.pytorch.callbacks import Callback, ModelCheckpoint
 from lightning.pytorch.cli import LightningArgumentParser, LightningCLI
+from lightning.pytorch.plugins.io import CheckpointIO
 from lightning.pytorch.trainer import Trainer
 
-from vtp.core.cases import UNITS
 from vtp.core.config import ConfigError
+from vtp.core.filenames import DATASET_MANIFEST, TEST_METRICS
+from vtp.core.files import write_text
+from vtp.core.modalities import UNITS
 from vtp.data.datamodule import ShardDataModule
 from vtp.model.checkpoint import current_hparams, read_checkpoint
 from vtp.model.module import PerceptionModule
-from vtp.training.checkpoints import LastCheckpoint, StepSeed, run_version_of
+from vtp.training.checkpoints import AtomicCheckpointIO, LastCheckpoint, StepSeed, run_version_of
 from vtp.training.figures import PredictionFigures
 from vtp.training.prediction_writer import PredictionWriter
 
@@ -44,6 +47,8 @@ class VtpCLI(LightningCLI):
                             help="after fit, test the best checkpoint and print its RMSE beside the persistence baseline")
         parser.add_argument("--predictions", type=str | None, default=None,
                             help="predict: the .npz file to write (default: the run folder's predictions_test.npz)")
+        parser.add_argument("--overwrite", type=bool, default=False,
+                            help="predict: replace the --predictions file if it exists (refused otherwise)")
 
     def _config(self):
         """This subcommand's config (the whole one when run=False parsed no subcommand)."""
@@ -71,8 +76,10 @@ class VtpCLI(LightningCLI):
         self.config = self.parser.parse_object({self.config.subcommand: {"model": hparams}}, self.config)
 
     def before_instantiate_classes(self) -> None:
-        """A fit resumed from runs/NAME/version_N/checkpoints/*.ckpt logs on into version_N."""
+        """Trainer settings out of range are refused before anything starts; a fit resumed from
+        runs/NAME/version_N/checkpoints/*.ckpt logs on into version_N."""
         config = self._config()
+        check_trainer_ranges(config.get("trainer") or {})
         logger = config.trainer.get("logger")
         if self.subcommand != "fit" or not config.get("ckpt_path") or not hasattr(logger, "init_args"):
             return
@@ -89,7 +96,14 @@ class VtpCLI(LightningCLI):
         if seed is not None and seed is not False:
             extra.append(StepSeed(int(seed)))
         if self.subcommand == "predict":
-            extra.append(PredictionWriter(self._config().get("predictions")))
+            chosen = self._config()
+            data_root = (chosen.get("data") or {}).get("init_args", {}).get("root")
+            extra.append(PredictionWriter(chosen.get("predictions"), overwrite=bool(chosen.get("overwrite")),
+                                          inputs=prediction_inputs(chosen.get("ckpt_path"), data_root)))
+        plugins = config.get("plugins") or []
+        plugins = list(plugins) if isinstance(plugins, (list, tuple)) else [plugins]
+        if not any(isinstance(p, CheckpointIO) for p in plugins):  # checkpoints written whole or not at all
+            config = {**config, "plugins": [*plugins, AtomicCheckpointIO()]}
         return super()._instantiate_trainer(config, [*callbacks, *extra])
 
     def instantiate_classes(self) -> None:
@@ -121,13 +135,35 @@ class VtpCLI(LightningCLI):
         comparison, derived = test_comparison(metrics, getattr(self.datamodule, "root", None), self.model.hparams.inputs)
         metrics.update(derived)
         log_dir = Path(self.trainer.log_dir or ".")
-        log_dir.mkdir(parents=True, exist_ok=True)
-        (log_dir / "test_metrics.json").write_text(json.dumps(metrics, indent=1, sort_keys=True))
+        write_text(log_dir / TEST_METRICS, json.dumps(metrics, indent=1, sort_keys=True))
         if self.trainer.is_global_zero:
             print(rmse_table(metrics, self.model.hparams.outputs))
             if comparison:
                 print(comparison)
             print(f"every metric, per link and per joint too: {log_dir / 'test_metrics.json'}\n")
+
+
+def check_trainer_ranges(trainer: dict) -> None:
+    """ConfigError for trainer settings that cannot run: ``max_epochs`` 0 or below -1 (-1: no limit, as
+    Lightning takes it), ``max_steps`` 0 or below -1, ``log_every_n_steps`` below 1."""
+    for key, least in (("max_epochs", 1), ("max_steps", 1)):
+        value = trainer.get(key)
+        if value is not None and not isinstance(value, bool) and value != -1 and value < least:
+            raise ConfigError(f"--trainer.{key} must be an integer >= {least} (or -1: no limit), got {value}")
+    value = trainer.get("log_every_n_steps")
+    if value is not None and value < 1:
+        raise ConfigError(f"--trainer.log_every_n_steps must be an integer >= 1, got {value}")
+
+
+def prediction_inputs(ckpt_path: str | None, data_root: str | None) -> list[tuple[str, Path]]:
+    """What `vtp predict` reads, which its predictions file must not replace: the checkpoint, the data's
+    dataset.json and shards."""
+    inputs = [("the checkpoint", Path(ckpt_path))] if ckpt_path else []
+    if data_root and Path(data_root).is_dir():
+        root = Path(data_root)
+        inputs += [("the data's dataset.json", root / DATASET_MANIFEST)]
+        inputs += [(f"the data's shard {p.name}", p) for p in sorted(root.glob("*.tar"))]
+    return inputs
 
 
 def constructor_error(err: BaseException) -> BaseException:

@@ -5,23 +5,30 @@ pose in the arm's frame, size, mass; privileged: what a perfect image reader wou
 distance at t+1. Scored on the test split as next_distance_on_test.py scores the model's head (step 1),
 onsets included.
 
-    python docs/results/control/next_distance/privileged_next_distance.py
+    python docs/results/control/next_distance/privileged_next_distance.py [--data data/control] [--epochs 30]
 """
+import argparse
+
 import torch
 from torch import nn
 
 from vtp.control.diagnostics import by_distance
 from vtp.core.schema import OBJECT_DISTANCE_CLIP
+from vtp.core.schema import Q1_INDEX as Q1
 from vtp.data import ShardDataModule
-from vtp.evaluation.baselines import Q1, box_features, read_split
+from vtp.evaluation.baseline_features import box_features, read_split
 
 KEYS = ["proprio", "velocity", "action", "object_distance", "next_object_distance"]
 TOUCH = 0.002  # m
 BOXES = 3
 
+p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+p.add_argument("--data", default="data/control", help="the `vtp data` folder to fit and score on (%(default)s)")
+p.add_argument("--epochs", type=int, default=30, help="training epochs of each MLP (%(default)s)")
+a = p.parse_args()
 torch.set_num_threads(1)
 torch.manual_seed(0)
-dm = ShardDataModule("data/control", in_memory=True, keys=KEYS)
+dm = ShardDataModule(a.data, in_memory=True, keys=KEYS)
 dm.setup()
 norm = dm.normalization
 
@@ -46,7 +53,7 @@ for features in (blind, (*blind, "object_distance"), (*blind, "object_distance",
     y = train["next_object_distance"]
     net = nn.Sequential(nn.Linear(x.shape[1], 512), nn.ReLU(), nn.Linear(512, 512), nn.ReLU(), nn.Linear(512, 20))
     opt = torch.optim.Adam(net.parameters(), 1e-3)
-    epochs = 30
+    epochs = a.epochs
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, epochs)
     for _ in range(epochs):
         for rows in torch.randperm(len(x)).split(256):
@@ -61,5 +68,7 @@ for features in (blind, (*blind, "object_distance"), (*blind, "object_distance",
     before = norm.denormalize("distance", test["object_distance"]).min(-1).values.numpy()
     res, onset = by_distance(pred, after), (after < TOUCH) & (before >= TOUCH)
     bins = "; ".join(f"{b['bin']} {b['n']} at {b['pred_mean'] * 100:.2f} cm" for b in res["bins"] if b["n"])
-    print(f"MLP on {', '.join(features)}: corr {res['corr']:.2f}, rmse {res['rmse_m'] * 100:.2f} cm; {bins}; "
-          f"onsets {int(onset.sum())} at {pred[onset].mean() * 100:.2f} cm (clear before: {before[onset].mean() * 100:.2f} cm)")
+    corr = "n/a" if res["corr"] is None else f"{res['corr']:.2f}"
+    onsets = ("n/a", "n/a") if not onset.any() else (f"{pred[onset].mean() * 100:.2f}", f"{before[onset].mean() * 100:.2f}")
+    print(f"MLP on {', '.join(features)}: corr {corr}, rmse {res['rmse_m'] * 100:.2f} cm; {bins}; "
+          f"onsets {int(onset.sum())} at {onsets[0]} cm (clear before: {onsets[1]} cm)")

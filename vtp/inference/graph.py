@@ -1,0 +1,93 @@
+"""The predictor as one plain module of tensors, and its arguments: what ``vtp export`` traces.
+
+:class:`PredictorGraph` takes the inputs in the units and dtypes the shards store them, standardises them with
+the checkpoint's own statistics (vtp.data.normalization.standardize, the code that standardises the training
+batches) and returns the outputs in physical units, named by vtp.core.modalities.output_names.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from torch import Tensor, nn
+
+from vtp.core.modalities import BATCH_KEYS, MODALITIES, output_names
+from vtp.core.schema import SAMPLE_KEYS
+from vtp.data.normalization import Normalization, standardize
+from vtp.model.cvae import VECTOR_DIMS
+from vtp.model.trained import heads_of, physical_outputs
+
+
+def argument_name(modality: str) -> str:
+    return MODALITIES[modality].argument_name
+
+
+@dataclass(frozen=True)
+class InputSpec:
+    """One argument of the predictor: its name, the batch key it fills, and one sample's dtype and shape."""
+
+    name: str
+    key: str
+    dtype: np.dtype
+    shape: tuple[int, ...]
+
+    def describe(self, batch: bool = False) -> str:
+        dims = ", ".join(["B", *map(str, self.shape)] if batch else map(str, self.shape))
+        return f"{self.dtype.name} [{dims}]"
+
+    @property
+    def unit(self) -> str:
+        return MODALITIES[self.key].unit if self.key in MODALITIES else "the units of the training data"
+
+
+def input_spec(key: str) -> InputSpec:
+    """The dtype and shape of one sample of batch key ``key``, as the shards store it (vtp.core.schema)."""
+    file = BATCH_KEYS[key].file if key in BATCH_KEYS else None
+    if file in SAMPLE_KEYS:
+        dtype, shape = SAMPLE_KEYS[file]
+    else:  # a vector modality the shards do not store as such
+        dtype, shape = np.dtype(np.float32), (VECTOR_DIMS[key],)
+    return InputSpec(argument_name(key), key, np.dtype(dtype), tuple(shape))
+
+
+def input_specs(inputs: list[str]) -> list[InputSpec]:
+    """The arguments of a model with input modalities ``inputs``: one per modality, in order, then the action."""
+    return [input_spec(m) for m in [*inputs, "action"]]
+
+
+class PredictorGraph(nn.Module):
+    """The deterministic predictor as tensors in, tensors out: what ``vtp export`` traces.
+
+    ``forward(*inputs)`` takes one batch per argument of :attr:`input_names` (the model's input modalities,
+    then the action), in the dtypes the shards store, and returns one tensor per :attr:`output_names`:
+    each output modality's prediction in physical units (flow channels-last, as flow.npy), then the mean
+    encoded latent and the conditioned latent.
+    """
+
+    def __init__(self, module: nn.Module):
+        super().__init__()
+        self.cvae = module.model
+        self.keys = [*module.model.inputs, "action"]
+        self.input_names = [argument_name(k) for k in self.keys]
+        self.outputs = list(module.model.outputs)
+        self.output_names = output_names(self.outputs, heads_of(module.model))
+        norm = module.normalization()
+        self.stats = list(norm.mean)
+        for m in self.stats:
+            self.register_buffer(f"mean_{m}", norm.mean[m].detach().clone().float())
+            self.register_buffer(f"std_{m}", norm.std[m].detach().clone().float())
+
+    def normalization(self) -> Normalization:
+        return Normalization({m: getattr(self, f"mean_{m}") for m in self.stats},
+                             {m: getattr(self, f"std_{m}") for m in self.stats})
+
+    def forward(self, *inputs: Tensor) -> tuple[Tensor, ...]:
+        out = self.run(dict(zip(self.keys, inputs)))
+        return tuple(out[name] for name in self.output_names)
+
+    def run(self, inputs: dict[str, Tensor]) -> dict[str, Tensor]:
+        """{output name: value} from {batch key: physical tensor}; a droppable input may be left out (modality
+        dropout), and then an output predicted as its change is left out too."""
+        norm = self.normalization()
+        return physical_outputs(self.cvae(standardize(dict(inputs), norm), sample=False), norm)

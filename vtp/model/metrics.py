@@ -1,0 +1,142 @@
+"""The errors a fit reports, in physical units: per modality and per channel, beside the persistence baseline,
+by contact regime (vtp.model.contact_metrics), and the distance heads' RMSE.
+
+:class:`FitMetrics` holds every metric of every stage as torchmetrics objects, so that DDP all-reduces them;
+the LightningModule calls :meth:`FitMetrics.update` on each batch and :meth:`FitMetrics.epoch_end` after a
+validation or test pass.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+
+import torch
+from torch import Tensor, nn
+from torchmetrics import Metric
+from torchmetrics.regression import MeanSquaredError
+
+from vtp.core.modalities import CHANNEL_NAMES, TARGET_KEYS
+from vtp.data.normalization import Normalization
+from vtp.model.contact_metrics import ContactMetrics
+from vtp.model.cvae import CVAEOutput, take
+
+STAGES = ("train", "val", "test")
+EVAL_STAGES = ("val", "test")
+DISTANCE_KEYS = ("object_distance", "next_object_distance")  # the distance heads' targets
+
+
+class PerChannelRMSE(Metric):
+    """RMSE of each channel (dim 1), pooled over the batch and any spatial dims."""
+
+    full_state_update = False
+
+    def __init__(self, channels: int):
+        super().__init__()
+        self.add_state("sse", torch.zeros(channels), dist_reduce_fx="sum")
+        self.add_state("count", torch.tensor(0, dtype=torch.long), dist_reduce_fx="sum")
+
+    def update(self, preds: Tensor, target: Tensor) -> None:
+        err = (preds - target).transpose(0, 1).reshape(preds.shape[1], -1)
+        self.sse += err.float().square().sum(dim=1)
+        self.count += err.shape[1]
+
+    def compute(self) -> Tensor:
+        return (self.sse / self.count).sqrt()
+
+
+def _rmse() -> MeanSquaredError:
+    return MeanSquaredError(squared=False)
+
+
+class FitMetrics(nn.Module):
+    """Every stage's metrics of a model with output modalities ``outputs``.
+
+    (Plain dicts on top, each stage's ModuleDict registered as ``{stage}_{family}``: nn.ModuleDict cannot hold
+    the key "train", which clashes with Module.train.)
+    """
+
+    def __init__(self, outputs: Sequence[str]):
+        super().__init__()
+        self.outputs = list(outputs)
+        self.rmse = self._per_stage("rmse", STAGES, lambda m: _rmse())
+        self.baseline_rmse = self._per_stage("baseline_rmse", EVAL_STAGES, lambda m: _rmse())
+        self.channel_rmse = self._per_stage("channel_rmse", EVAL_STAGES, lambda m: PerChannelRMSE(len(CHANNEL_NAMES[m])))
+        self.distance_rmse = nn.ModuleDict({stage: nn.ModuleDict({k: _rmse() for k in DISTANCE_KEYS})
+                                            for stage in EVAL_STAGES})
+        self.per_channel_rmse: dict[str, dict[str, list[float]]] = {}  # stage -> modality -> RMSE per channel
+        self.contact: dict[str, ContactMetrics] = {}  # stage -> regime RMSE and contact prediction (force output)
+        if "force" in self.outputs:
+            for stage in EVAL_STAGES:
+                self.contact[stage] = ContactMetrics()
+                setattr(self, f"{stage}_contact", self.contact[stage])
+
+    def _per_stage(self, name: str, stages: tuple[str, ...], make: Callable[[str], Metric]) -> dict[str, nn.ModuleDict]:
+        per_stage = {}
+        for stage in stages:
+            per_stage[stage] = nn.ModuleDict({m: make(m) for m in self.outputs})
+            setattr(self, f"{stage}_{name}", per_stage[stage])
+        return per_stage
+
+    def update(self, stage: str, batch: Mapping[str, Tensor], out: CVAEOutput, norm: Normalization,
+               log: Callable[..., None]) -> dict[str, tuple[Tensor, Tensor]]:
+        """Update the stage's metrics with a batch and log them through ``log`` (LightningModule.log);
+        returns {modality: (true, predicted)} in physical units."""
+        n, physical = len(take(batch, "action")), {}
+        for m in out.predictions:
+            pred = norm.denormalize(m, out.predictions[m].detach())
+            true = norm.denormalize(m, take(batch, TARGET_KEYS[m]))
+            physical[m] = (true, pred)
+            self.rmse[stage][m].update(pred, true)
+            log(f"{stage}/rmse_{m}", self.rmse[stage][m], on_step=False, on_epoch=True, batch_size=n)
+            if stage not in EVAL_STAGES:
+                continue
+            self.channel_rmse[stage][m].update(pred, true)
+            # persistence baseline: s_t+1 = s_t, and no motion for flow
+            baseline = torch.zeros_like(true) if m == "flow" else norm.denormalize(m, take(batch, m))
+            self.baseline_rmse[stage][m].update(baseline, true)
+            log(f"{stage}/baseline_rmse_{m}", self.baseline_rmse[stage][m], on_step=False, on_epoch=True, batch_size=n)
+            if m == "force" and out.force_logvar is not None:  # calibrated: 1 (the squared error in predicted variances)
+                z2 = (out.predictions[m].detach() - take(batch, TARGET_KEYS[m])).square() * torch.exp(-out.force_logvar.detach())
+                log(f"{stage}/force_error_z2", z2.mean(), on_step=False, on_epoch=True, batch_size=n)
+            if m == "force":  # the object's part of the force, where the data has it (schema 2)
+                partner = [norm.denormalize("force", batch[k]) if k in batch else None
+                           for k in ("object_force", "next_object_force")]
+                scored = {}
+                if out.contact is not None:  # the head's probabilities, in place of the predicted force
+                    probability = torch.sigmoid(out.contact.detach())
+                    scored = {"score": probability.amax(-1), "predicted": (probability > 0.5).any(-1)}
+                self.contact[stage].update(pred, baseline, true, *partner, **scored)
+        if stage in EVAL_STAGES:
+            self._update_distance(stage, batch, out, norm, log)
+        return physical
+
+    def _update_distance(self, stage: str, batch: Mapping[str, Tensor], out: CVAEOutput, norm: Normalization,
+                         log: Callable[..., None]) -> None:
+        for key, predicted in zip(DISTANCE_KEYS, (out.distance, out.next_distance)):
+            if predicted is None:
+                continue
+            known = torch.isfinite(batch[key])
+            metric = self.distance_rmse[stage][key]
+            metric.update(norm.denormalize("distance", predicted.detach())[known],
+                          norm.denormalize("distance", batch[key])[known])
+            log(f"{stage}/rmse_{key}", metric, on_step=False, on_epoch=True, batch_size=len(batch[key]))
+
+    def epoch_end(self, stage: str, log: Callable[..., None], log_dict: Callable[..., None]) -> None:
+        """Log the stage's per-channel RMSE and contact metrics (and the hparams tab's ``hp/val_rmse_*``)."""
+        self.per_channel_rmse[stage] = {}
+        for m, metric in self.channel_rmse[stage].items():
+            if metric.update_count == 0:
+                continue
+            values = metric.compute().tolist()
+            metric.reset()
+            self.per_channel_rmse[stage][m] = values
+            log_dict({f"{stage}/rmse_{m}/{name}": v for name, v in zip(CHANNEL_NAMES[m], values)})
+        contact = self.contact.get(stage)
+        if contact is not None and contact.update_count > 0:
+            values = contact.compute()
+            contact.reset()
+            log_dict({f"{stage}/{k}": v for k, v in values.items()})
+        if stage == "val":
+            for m, metric in self.rmse["val"].items():
+                if metric.update_count > 0:
+                    log(f"hp/val_rmse_{m}", metric.compute())

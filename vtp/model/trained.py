@@ -1,0 +1,78 @@
+"""A trained network as inference needs it: the CVAE and the dataset statistics, without the training module.
+
+:func:`build_cvae` turns a model's hyperparameters (PerceptionModule's arguments, as a checkpoint stores them)
+into its PerceptionCVAE; the training module builds its network through it too, so the two cannot disagree.
+:class:`TrainedCVAE` is that network with its statistics, whose state-dict keys (``model.*``, ``stats.*``)
+are a checkpoint's own: vtp.inference.loading.load_cvae reads one into it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import torch
+from lightning.pytorch.utilities.parsing import AttributeDict
+from torch import Tensor, nn
+
+from vtp.core.modalities import HEAD_OUTPUTS, MODALITIES
+from vtp.data.normalization import Normalization
+from vtp.model.cvae import DEFAULTS, CVAEOutput, PerceptionCVAE
+from vtp.model.dropout import modality_dropouts
+from vtp.model.heads import Heads
+from vtp.model.statistics import Statistics, rename_old_keys
+
+NETWORK_HPARAMS = ("latent_dim", "code_dim", "hidden_dim", "depth", "cnn_channels", "logvar_min", "logvar_max",
+                   "residual")
+
+
+def build_cvae(hparams: Mapping) -> PerceptionCVAE:
+    """The PerceptionCVAE of a model with these hyperparameters (missing ones take their defaults)."""
+    inputs, outputs = hparams["inputs"], hparams["outputs"]  # as given: PerceptionCVAE checks them
+    network = {k: hparams.get(k, getattr(DEFAULTS, k)) for k in NETWORK_HPARAMS}
+    network["cnn_channels"] = tuple(network["cnn_channels"])
+    droppable = modality_dropouts(hparams.get("modality_dropout") or {}, inputs)
+    heads = Heads.from_hparams(hparams).check(outputs)
+    return PerceptionCVAE(inputs, outputs, **network, droppable=tuple(droppable), **heads.cvae_flags)
+
+
+def heads_of(cvae: PerceptionCVAE) -> list[str]:
+    """The heads a network has, by their names in vtp.core.modalities.HEAD_OUTPUTS."""
+    present = {"contact": cvae.contact_head, "variance": cvae.variance_head, "next_distance": cvae.next_distance_head}
+    return [name for name in HEAD_OUTPUTS if present[name] is not None]
+
+
+def physical_outputs(out: CVAEOutput, norm: Normalization) -> dict[str, Tensor]:
+    """A forward pass's predictions in physical units, named as vtp.core.modalities names them (images
+    channels-last, as the shards store them), then the encoded (mean) and conditioned latents."""
+    results = {}
+    for m, p in out.predictions.items():
+        value = norm.denormalize(m, p)
+        if value.dim() == 4:  # an image [B, C, H, W] -> channels-last
+            value = value.permute(0, 2, 3, 1)
+        results[MODALITIES[m].output_name] = value
+    if out.contact is not None:
+        results[HEAD_OUTPUTS["contact"].name] = torch.sigmoid(out.contact)
+    if out.force_logvar is not None:  # the variance head's standard deviation of the force error, in N
+        results[HEAD_OUTPUTS["variance"].name] = norm.std_from_logvar("force", out.force_logvar)
+    if out.next_distance is not None:  # in m
+        results[HEAD_OUTPUTS["next_distance"].name] = norm.distance_m(out.next_distance)
+    return {**results, "encoded": out.mu, "conditioned": out.c}
+
+
+class TrainedCVAE(nn.Module):
+    """A checkpoint's network and statistics: ``model`` (the PerceptionCVAE), ``normalization()`` and
+    ``hparams``, as the training module offers them, for the Predictor, the export and control's rollouts."""
+
+    def __init__(self, hparams: Mapping):
+        super().__init__()
+        self.hparams = AttributeDict(hparams)
+        self.model = build_cvae(hparams)
+        self.stats = Statistics()
+        self.register_load_state_dict_pre_hook(rename_old_keys)
+
+    def normalization(self) -> Normalization:
+        return self.stats.normalization()
+
+    @property
+    def device(self):
+        return next(self.parameters()).device

@@ -46,7 +46,7 @@ trainer:
     - class_path: lightning.pytorch.callbacks.LearningRateMonitor
       init_args: {logging_interval: epoch}
     # Table 1 MI scalars, Fig. 4 figures and the projector, on the first 1000 val samples, every 5 epochs
-    # (about 3 s a time on 2 CPU cores). The full t-SNE perplexity sweep: `vtp analyze latent`.
+    # (its cost: docs/results/benchmarks). The full t-SNE perplexity sweep: `vtp analyze latent`.
     - class_path: vtp.training.callbacks.LatentSpaceMonitor
       init_args:
         every_n_epochs: 5

@@ -1,7 +1,7 @@
 # paper_grid on data/small (4000 samples: `vtp data --config configs/data/small.yaml --out data/small`), sized
 # to finish within the hour on a 2-core CPU: 3 latent sizes x 3 modality cases x 3 seeds = 27 trials of 8 epochs.
-# With the recipe of configs/ (velocity, the contact and distance heads, image shifts) it took 12.5 min with two
-# workers side by side (`make sweep-grid-small`, or the `vtp sweep` line in two shells).
+# Two workers side by side (`make sweep-grid-small`, or the `vtp sweep` line in two shells) share the study; its
+# results and timings: docs/results/paper_grid_small.
 #   vtp sweep --config sweeps/paper_grid_small.yaml
 #   vtp report --study sweeps_out/paper_grid_small/paper_grid_small.db
 # Config paths are relative to this file's folder; `fixed` values go to LightningCLI unchanged.
@@ -31,4 +31,4 @@ space:
   model.init_args.latent_dim: {type: categorical, choices: [16, 64, 128]}
   seed_everything: {type: categorical, choices: [0, 1, 2]}
 mi: {split: test, max_samples: 1000, force_summary: total, force: force, seed: 0}   # the test split: 400 samples
-torch_threads: 1                # 1 thread: on a busy 2-core CPU an epoch ran 5-12x faster than with torch's default
+torch_threads: 1                # 1 thread: on a busy 2-core CPU far faster than torch's default (docs/results/benchmarks)

@@ -1,9 +1,7 @@
-# The README's paper-scale table: the three modality cases at latent 64, three seeds, the recipe of configs/
-# as it is (velocity input, one hidden layer of 512, cosine schedule over 20 epochs, early stopping, the heads,
-# mirror images, in-memory data) on data/default (40k training samples). About 2 1/4 h of one core (per trial:
-# proprio 2-4 min, vision_prop 12-20, vision_prop_flow 24-36); two workers side by side took 72-77 min on the
-# 2-core CPU:
-# `make paper-scale` starts SWEEP_WORKERS (2) of them, or run the `vtp sweep` line in two shells (the study is
+# The paper-scale table (docs/results/paper_scale, with its timings): the three modality cases at latent 64,
+# three seeds, the recipe of configs/ as it is (velocity input, one hidden layer of 512, cosine schedule over
+# 20 epochs, early stopping, the heads, mirror images, in-memory data) on data/default (40k training samples).
+# Two workers share the study: `make paper-scale` starts SWEEP_WORKERS (2) of them, or run the `vtp sweep` line in two shells (the study is
 # shared through its SQLite file).
 #   make data && vtp baselines --data data/default
 #   vtp sweep --config sweeps/paper_scale.yaml

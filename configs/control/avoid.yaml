@@ -13,12 +13,10 @@ avoid:
   goal_height: [0.03, 0.08]
   tolerance: [0.03, 0.01, 0.01]
   clearance: 0.03
-  contact_weight: 0.0         # > 0: cost per link predicted in contact and step (a model with a contact head);
-                              # 1.0 gave 44-48% against 46-50% without, over 50 episodes
+  contact_weight: 0.0         # > 0: cost per link predicted in contact and step (a model with a contact head)
   proximity_weight: 0.0       # > 0: cost per link and step of (1 - d / proximity_margin)^2 for a link predicted d m from
-  proximity_margin: 0.01      # a box after the step (a model with a next-distance or distance head); 3 with margin
-                              # 0.03 gave 27/50 against 21/50 without, over 50 episodes (docs/results/control/foresight);
-                              # with contact_weight 3, 10 over 0.04 gave 28/50 (docs/results/control/next_distance)
+  proximity_margin: 0.01      # a box after the step (a model with a next-distance or distance head); the weights
+                              # measured: docs/results/control (foresight, next_distance); avoid_foresight.yaml uses them
 planner:                      # PlaNet: 1000 candidates, 100 elites, 10 iterations, horizon 12
   candidates: 128
   elites: 16

@@ -1,7 +1,7 @@
 # `vtp control --task avoid_foresight`: avoid (avoid.yaml) scored with what a model with contact and
 # next-distance heads foresees (vtp fit ... --model.init_args.next_distance_weight 30), on a planning budget
-# that fits the 10 Hz step. The cost was chosen on seed 4 (30/50 at 128 x 3, horizon 8); the budget keeps its
-# success on seeds 1 and 4 in less than half the rollouts (docs/results/control/planning_time).
+# that fits the 10 Hz step. The cost was chosen on episodes of another seed than the ones it is scored on, and
+# the budget keeps its success in less than half the rollouts (measured: docs/results/control/planning_time).
 # Keys and units: vtp/control/config.py (ControlConfig, AvoidConfig, PlannerConfig).
 task: avoid
 episodes: 50

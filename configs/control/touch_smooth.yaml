@@ -1,7 +1,6 @@
 # `vtp control --task touch_smooth`: touch (touch.yaml) with five times its effort weight, so that the planner holds
-# still unless the model predicts a clear gain. Chosen on seed 4 (models of rounds 1 and 4 of PlaNet's loop:
-# 2/20 and 6/20 against 0/20 and 2/20); on seeds 1 and 8 the round-4 model gives 13/50 and 10/50 (9/50 and 2/50
-# with touch.yaml). README, "PlaNet's loop".
+# still unless the model predicts a clear gain. Chosen on episodes of another seed than the ones it is scored on
+# (measured with the models of PlaNet's loop: docs/results/control, "PlaNet's loop").
 # Keys and units: vtp/control/config.py (ControlConfig, TouchConfig, PlannerConfig).
 task: touch
 episodes: 50

@@ -1,7 +1,7 @@
 # Data for the closed loop (`vtp control`, configs/control/): the paper-scale scene and walk of default.yaml,
 # with held presses. Half the waypoints, once reached, are held for 5 to 20 intervals (0.5-2 s): the arm
 # stands still pressed on a box or the ground, as the touch task must hold it, which the plain walk never does
-# for more than a few steps (a learned model then predicts a held press's force near zero: README, "Control").
+# for more than a few steps (a learned model then predicts a held press's force near zero: docs/results/control).
 # Seed 0: the boxes of data/default, episode for episode; control episodes come from seed 1.
 episodes: 500
 steps: 100

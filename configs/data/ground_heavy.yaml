@@ -1,6 +1,6 @@
-# The first scene (vtp <= schema 1 defaults), kept for comparison: 3-5 smaller boxes, waypoints uniform over
-# the workspace and a tip that presses up to 6 cm "into" the ground. On 40 episodes the ground takes about
-# two thirds of the contact force, which proprioception alone predicts. Same size as default.yaml.
+# A ground-heavy scene, kept for comparison: 3-5 smaller boxes, waypoints uniform over the workspace and a tip
+# that presses up to 6 cm "into" the ground, so that the ground takes most of the contact force, which
+# proprioception alone predicts (its shares: docs/results/datasets). Same size as default.yaml.
 episodes: 500
 steps: 100
 seed: 0

@@ -1,4 +1,4 @@
-# The README's main job: 40 episodes x 100 transitions = 4000 samples (about 2 min on 2 cores).
+# A small dataset for quick fits and the grid sweep: 40 episodes x 100 transitions = 4000 samples.
 # The same scene as default.yaml (the defaults of vtp/sim/config.py), just fewer episodes: an episode depends
 # on (seed, episode) alone, so these are default.yaml's episodes 0-39.
 episodes: 40

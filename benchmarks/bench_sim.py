@@ -34,10 +34,10 @@ import tempfile
 import time
 
 import numpy as np
-import pybullet as pb
 
 from vtp.data.config import load_data_config
 from vtp.sim import behaviour
+from vtp.sim._pybullet import pb
 from vtp.sim.episode import Simulation, episode_rng
 from vtp.sim.policy import WaypointPolicy
 

@@ -31,12 +31,14 @@ EDIT = "docs/gen_config_reference.py"
 def cell(text: str) -> str:
     """One markdown table cell: no newlines, pipes escaped, and outside `code` brackets escaped (a comment's
     "[--option VALUE] [--other]" is no markdown link)."""
-    parts = " ".join(str(text).split()).replace("|", "\\|").split("`")
-    return "`".join(p if i % 2 else p.replace("[", "\\[").replace("]", "\\]") for i, p in enumerate(parts))
+    parts = " ".join(str(text).split()).split("`")  # odd parts are code spans, where a pipe splits no cell
+    return "`".join(p if i % 2 else p.replace("|", "\\|").replace("[", "\\[").replace("]", "\\]")
+                    for i, p in enumerate(parts))
 
 
 def code(value) -> str:
-    return "`" + cell(value).replace("`", "'") + "`"
+    """Inline code in a table cell, on one line (Python-Markdown's tables split no cell at a pipe in code)."""
+    return "`" + " ".join(str(value).split()).replace("`", "'") + "`"
 
 
 def yaml_value(value) -> str:

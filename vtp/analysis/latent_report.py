@@ -110,8 +110,8 @@ def latent_results(latents: Latents, force_summary_how: str = "total", perplexit
     Values are result objects (``TsneResult``, ``DistanceForceBins``) or dicts; :func:`results_json` turns
     them into JSON. ``tsne=False`` skips t-SNE (the expensive part) and leaves ``"tsne"`` None.
     ``threads`` caps the BLAS and OpenMP threads meanwhile (None: no cap). One is the default: on a busy
-    2-core machine, spinning threads made t-SNE 5-15x and a 400 x 64 SVD 100x slower than one thread, and
-    for a few thousand points the parallel gain is small anyway.
+    2-core machine, spinning threads made t-SNE and the SVD many times slower than one thread
+    (docs/results/benchmarks), and for a few thousand points the parallel gain is small anyway.
     """
     if threads is not None:
         with threadpool_limits(limits=threads):

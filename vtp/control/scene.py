@@ -11,8 +11,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import pybullet as pb
 
+from vtp.sim._pybullet import pb
 from vtp.sim.config import SimConfig
 from vtp.sim.episode import PhysicsState, Simulation, episode_rng
 from vtp.sim.robot import finger_hang

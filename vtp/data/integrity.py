@@ -55,7 +55,7 @@ def shard_problem(path: Path, samples: int, sha256: str | None) -> str | None:
 def value_problem(array: np.ndarray) -> str | None:
     """None if every value of a float array is finite and within ±VALUE_LIMIT; else what is wrong.
 
-    Cheap enough for the loader's decode (~1 µs for a 20-float array, ~3 µs for a float16 flow field):
+    Cheap enough for the loader's decode (microseconds per array: docs/results/benchmarks):
     one dot product (float32/64: a NaN, an infinity or a large value makes it NaN, inf or large) or one
     pass over the bits (float16, whose largest finite value, 65504, is within the limit); the exact
     check runs only when that one trips.

@@ -2,12 +2,11 @@
 
 The shards are plain (uncompressed) tar archives in the webdataset layout, written by
 ``wds.TarWriter``. Reading them back through Python's ``tarfile``, as webdataset does, parses each
-of a sample's 9 member headers in pure Python (~300 µs a sample), and ``np.load`` parses every
-``.npy`` header again with ``ast.literal_eval`` (~180 µs for a vision_prop sample): more than the
-2 loader workers of a 2-core machine can afford beside a training step. Here a shard is mapped into
-memory, its 512-byte headers are walked with slicing only and checksummed all at once with numpy,
-and each array is a view into the map behind a header parsed once per key (~100 µs a sample in
-all). ``benchmarks/bench_loader.py`` measures both readers.
+of a sample's member headers in pure Python, and ``np.load`` parses every ``.npy`` header again with
+``ast.literal_eval``: more than the loader workers of a small machine can afford beside a training step.
+Here a shard is mapped into memory, its 512-byte headers are walked with slicing only and checksummed all
+at once with numpy, and each array is a view into the map behind a header parsed once per key.
+``benchmarks/bench_loader.py`` measures both readers (docs/results/benchmarks).
 
 Grouping follows webdataset: a member ``{key}.{suffix}`` belongs to sample ``key`` (``key`` ends
 at the first dot of the file name), and consecutive members with the same key form one sample.

@@ -1,8 +1,7 @@
 """Whole shards simulated and written in parallel processes.
 
 Each worker simulates the episodes a shard needs and writes the shard itself (vtp/data/shards.py): nothing but
-a shard's name and sample count passes back through the parent, which would otherwise serialise the workers
-(it used to receive every sample and write all shards).
+a shard's name and sample count passes back through the parent, which would otherwise serialise the workers.
 
 Kept free of torch and webdataset: each spawned worker imports only this module, the simulator and
 vtp/data/shards.py.

@@ -10,9 +10,9 @@ boxes nearest the arm's azimuth, in the arm's cylindrical frame) and, in schema-
 distance to the nearest box (object_distance.npy): the upper reference for what a camera could add.
 Contact at t+1 has classifiers of the same blind and privileged features (HistGradientBoosting).
 
-One box by default: on data/small (40 training episodes) the state of every box let the MLP tell the
-episodes apart and memorise them (force RMSE 0.39 N against the blind 0.30 N; the nearest box and the
-distances: 0.29 N). Early stopping holds out random samples of the same episodes, so it does not see this.
+One box by default: with few training episodes, the state of every box lets the MLP tell the episodes apart
+and memorise them, and early stopping, which holds out random samples of the same episodes, does not see
+this (docs/results/recipe, "Smaller choices").
 
 Every number comes from the model's own metric code (vtp.model.contact_metrics) in physical units.
 Writes baselines.json and baselines.md into the data folder (or --out); `vtp test` and `vtp report`
@@ -85,7 +85,7 @@ def _regressor(name: str, seed: int):
 
     if name == "ridge":
         return Ridge(alpha=1.0)
-    # alpha: L2 in standardised units; 1.0 did a little better than sklearn's 1e-4 on data/small, blind or not
+    # alpha: L2 in standardised units, stronger than sklearn's 1e-4 (docs/results/recipe, "Smaller choices")
     return MLPRegressor(hidden_layer_sizes=(256, 256), alpha=1.0, early_stopping=True, random_state=seed, max_iter=200)
 
 

@@ -33,7 +33,7 @@ from vtp.core.schema import CONTACT_THRESHOLD_N
 JITTERS_M = (1e-4, 1e-3, 4e-3, 1.6e-2)
 REGIMES = ("all", "free", "sustained", "onset", "release", "object", "object_onset")
 # how far a replayed episode may stray from its shards. pb.restoreState leaves a trace of the branches in the
-# odd step (1.2e-7 N seen on data/small, 0.0 for the same episode unbranched), which contact can grow: an
+# odd step (docs/results/force_floor), which contact can grow: an
 # episode past this is left out (floor.json's strayed_episodes), and the first one past it is an error
 REPLAY_TOLERANCE_N = 1e-3
 # the baselines.json rows shown beside the floor: the product baseline, the best blind and the privileged one

@@ -6,8 +6,7 @@ forces rather than read the finger's surroundings; shifting each image by a few 
 then cropped back) keeps what is near the finger and breaks the recall of exact pixels.
 
 The flow target is not shifted: it stays in the fixed camera's frame, where proprioception places the finger.
-Shifting it with its image (tried on data/default, vision_prop_flow) made training slower to fit the flow: val
-flow RMSE after epoch 6 0.2478 / 0.2527 px (seeds 0 / 1) against 0.2443 / 0.2422 with the target left alone.
+Shifting it with its image made training slower to fit the flow (docs/results/recipe, "Random image shifts").
 """
 
 from __future__ import annotations

@@ -94,7 +94,8 @@ class ConvDecoder(nn.Module):
 
 class PackedLinear(nn.Module):
     """An inference copy of an ``nn.Linear`` that stores its weight transposed, [in, out]: ``x @ W.T`` from W
-    stored [out, in] is up to 2.6x slower on the CPU at the planner's shapes (32-128 rows, 512 -> 64), and a
+    stored [out, in] is several times slower on the CPU at the planner's shapes (32-128 rows, 512 -> 64:
+    docs/results/control/planning_time), and a
     planner multiplies by the same weights thousands of times a second (benchmarks/bench_control.py)."""
 
     def __init__(self, linear: nn.Linear):

@@ -36,7 +36,7 @@ class Defaults:
 
     latent_dim: int = 64
     code_dim: int = 64
-    hidden_dim: int = 512  # each MLP: `depth` hidden layers of this width (README, "The recipe")
+    hidden_dim: int = 512  # each MLP: `depth` hidden layers of this width (docs/guides/recipe.md)
     depth: int = 1
     cnn_channels: tuple[int, ...] = (16, 32, 64, 128)
     logvar_min: float = -8.0

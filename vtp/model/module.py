@@ -63,10 +63,22 @@ class PerceptionModule(L.LightningModule):
     ):
         """
         Args:
+            inputs: the input modalities, of vision (the camera image), proprio, velocity (proprio's change over
+                the last step) and force; one encoder each.
+            outputs: the output modalities at t+1, of proprio, force and flow; one decoder each.
+            latent_dim: size of the encoded and of the conditioned latent space.
+            code_dim: size of each encoder's code, before fusion.
+            hidden_dim: width of every MLP's hidden layers (encoders, fusion, conditioning, decoders).
+            depth: hidden layers per MLP (>= 1, so that fusion and conditioning are non-linear).
+            cnn_channels: channels of the image encoder's convolutions, first to last (the flow decoder's,
+                reversed).
+            logvar_min: lower bound of the encoded latent's log-variance.
+            logvar_max: upper bound of the encoded latent's log-variance.
             residual: predict an output that is also an input (proprioception) as a change of its state at t,
                 s_t+1 = s_t + decoder(c); False decodes s_t+1 directly, as the paper's model does.
             beta: weight of the KL term, reached after `kl_warmup_steps` of linear ramp from 0 (training only;
                 val/test losses use `beta` itself so that they compare across epochs).
+            kl_warmup_steps: training steps of the linear ramp of the KL weight from 0 to `beta`.
             free_bits: nats per latent dimension below which the (batch-mean) KL of that dimension is not penalised.
             loss_weights: per output modality weight of its reconstruction MSE; missing ones weigh 1.
             modality_dropout: per input, the probability that a training sample lacks it ({vision: 0.3, proprio: 0.3});
@@ -96,6 +108,10 @@ class PerceptionModule(L.LightningModule):
                 nearest box at t+1 (the episode's next object_distance.npy; needs ``in_memory`` data) decoded from the
                 conditioned latent; 0: no head. A planner scores it ahead of a contact (vtp.control, the avoid
                 task's proximity term). Validation and test log its RMSE in m ({stage}/rmse_next_object_distance).
+            lr: the AdamW learning rate.
+            weight_decay: AdamW's weight decay.
+            lr_warmup_epochs: epochs of linear warm-up of the learning rate (the cosine schedule).
+            lr_min_ratio: the cosine schedule's last learning rate, as a fraction of `lr`.
             lr_schedule: "cosine": linear warm-up over `lr_warmup_epochs`, then cosine decay, epoch by epoch, to
                 `lr * lr_min_ratio` in the last of `trainer.max_epochs`; "constant": `lr` throughout. (Per epoch, not
                 per step: a step schedule needs the epoch's length before the fit starts, and asking Lightning for
@@ -214,8 +230,9 @@ class PerceptionModule(L.LightningModule):
 
     def _logs_this_step(self, batch_idx: int) -> bool:
         """Whether this training step logs: the steps Lightning writes (every `log_every_n_steps`) and each
-        epoch's first. A `self.log` call costs ~1 ms on a CPU, and the train RMSE update ~2 ms: more than a
-        proprioception model's whole step; so `train/*` are sampled on those steps (the epoch's train RMSE too)."""
+        epoch's first. A `self.log` call and the train RMSE update cost more on a CPU than a proprioception
+        model's whole step (docs/results/benchmarks); so `train/*` are sampled on those steps (the epoch's train
+        RMSE too)."""
         every = self.trainer.log_every_n_steps if self._trainer is not None else 1
         return batch_idx == 0 or (self.global_step + 1) % max(every, 1) == 0
 

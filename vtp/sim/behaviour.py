@@ -8,11 +8,11 @@
   side by the arm: the normal force on each link, mean over the last 0.1 s.
 - ``kick_decay``: the free finger's fastest (zig-zag) mode kicked, the joints' peak speed 2 s later: it must die
   out. An explicit friction law can feed that mode, whose velocity flips sign about every physics step, and
-  keep it going for ever (Dahl's law driven by each step's speed did, at 29 rad/s: one episode in 40 of the
-  default scene then blew up).
+  keep it going for ever (Dahl's law driven by each step's own speed did: docs/results/physics_step).
 
-tests/test_physics.py holds the values that vtp's first step (velocity motors as joint friction, springs sent
-from Python) gave, and the tolerance the current step must keep; benchmarks/bench_sim.py prints them for both.
+tests/test_physics.py holds the values of the reference step (:func:`reference_step`: velocity motors as joint
+friction, springs sent from Python) and the tolerance the current step must keep; benchmarks/bench_sim.py
+prints them for both.
 """
 
 from __future__ import annotations
@@ -21,8 +21,8 @@ import copy
 import math
 
 import numpy as np
-import pybullet as pb
 
+from vtp.sim._pybullet import pb
 from vtp.sim.config import SimConfig
 from vtp.sim.episode import Simulation
 from vtp.sim.robot import FINGER_MOUNT
@@ -35,7 +35,8 @@ KICK_SECONDS = 2.0
 
 
 def reference_step(cfg: SimConfig) -> SimConfig:
-    """A copy of ``cfg`` with vtp's first step: joint friction 0.005 N m left to the velocity motors."""
+    """A copy of ``cfg`` with the reference step (simulator revision 1's): joint friction 0.005 N m left to the
+    velocity motors."""
     cfg = copy.deepcopy(cfg)
     cfg.finger.friction_model, cfg.finger.joint_friction = "motor", 0.005
     return cfg

@@ -13,8 +13,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import pybullet as pb
 
+from vtp.sim._pybullet import pb
 from vtp.sim.episode import PhysicsState, Simulation
 
 

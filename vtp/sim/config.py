@@ -27,14 +27,15 @@ class FingerConfig:
     # - "dahl": with the spring torques, as Dahl's friction model (a torque that follows the joint's travel,
     #   dF = friction_stiffness (1 - F/f sign(qdot)) dq, |F| <= f): no work for the constraint solver. 0.006
     #   gives the ring-down, rest shape and pressed force of the motors' 0.005 (tests/test_physics.py);
-    # - "motor": as the limit force of PyBullet's velocity motors (vtp's first step, 0.005): 20 more rows
-    #   for the constraint solver, which then takes 3x as long per step (benchmarks/bench_sim.py).
+    # - "motor": as the limit force of PyBullet's velocity motors (with 0.005, simulator revision 1's step): 20
+    #   more rows for the constraint solver, several times the cost of a step (docs/results/physics_step).
     joint_friction: float = 0.006
     friction_model: Literal["dahl", "motor"] = "dahl"
     # N m/rad, Dahl's pre-sliding stiffness: sliding sets in after about joint_friction / friction_stiffness
     # of travel. Explicit, like the spring; its law is driven by the joint's speed averaged over two physics
     # steps, which the chain's fastest (zig-zag) mode, flipping sign about every step, averages away (driven by
-    # each step's own speed, 0.5 kept a kicked zig-zag mode going at 29 rad/s: vtp.sim.behaviour.kick_decay).
+    # each step's own speed, the law fed a kicked zig-zag mode: vtp.sim.behaviour.kick_decay,
+    # docs/results/physics_step).
     friction_stiffness: float = 0.5
     joint_limit: float = 1.2  # |q| bound of each finger joint
     lateral_friction: float = 0.8
@@ -59,8 +60,8 @@ class ArmConfig:
     The finger hangs 0.32 m below the arm (0.02 m mount + 20 x 0.015 m links), so its tip is at z = q2 - 0.32
     when straight. The default q2_range (0.30, 0.46) puts the tip between 2 cm "below" the ground (a graze:
     the finger bends over) and 14 cm above it, i.e. level with the tops of the boxes (8-16 cm): the boxes,
-    not the ground, take most of the force. configs/data/ground_heavy.yaml keeps the first scene's
-    (0.26, 0.46), whose tip reached 6 cm "below" the ground.
+    not the ground, take most of the force. configs/data/ground_heavy.yaml sets (0.26, 0.46), whose tip
+    reaches 6 cm "below" the ground.
     """
 
     q1_range: tuple[float, float] = (-math.pi / 3, math.pi / 3)
@@ -90,7 +91,7 @@ class BoxConfig:
     Each box's three half extents are drawn from ``half_extent``; its centre from the ring ``radius`` (the
     q3 range) and the q1 range, with bounding circles ``min_gap`` apart and clear of the finger's start.
     Defaults: 5-7 boxes of 8-16 cm sides, covering about a third of the swept sector, so that the finger
-    mostly meets boxes (the first scene had 3-5 boxes of 7-14 cm: configs/data/ground_heavy.yaml).
+    mostly meets boxes (configs/data/ground_heavy.yaml: 3-5 boxes of 7-14 cm).
     """
 
     count: tuple[int, int] = (5, 7)  # min, max boxes per episode
@@ -100,7 +101,7 @@ class BoxConfig:
     radius: tuple[float, float] = (0.28, 0.56)  # placement ring, inside the reach of the finger
     min_gap: float = 0.02  # between boxes
     # free space (m) between any box and the finger hanging at the arm's start pose, so that no episode starts
-    # with the finger inside a box; 0 turns the check off (the first scene had none)
+    # with the finger inside a box; 0 turns the check off (configs/data/ground_heavy.yaml does)
     finger_clearance: float = 0.02
 
     def check(self):
@@ -143,7 +144,7 @@ class PolicyConfig:
     A share ``low_bias`` of the waypoints has its height drawn in the lower half of q2, and a share
     ``object_bias`` is drawn over a box: q1 and q3 put the finger above that box's current centre (within
     ``object_jitter``), so that the finger reaches for boxes, presses on them and pushes them. Defaults:
-    0.6 and 0.7 (the first scene, configs/data/ground_heavy.yaml: 0.5 and 0, uniform over the workspace).
+    0.6 and 0.7 (configs/data/ground_heavy.yaml: 0.5 and 0, uniform over the workspace).
     A share ``press_prob`` of the box waypoints takes, instead of the drawn height, the one that commands the
     straight finger's tip ``press_depth`` (m) below the box's top: the tip pressed onto the box. A share
     ``dwell_prob`` of the waypoints, once reached, is held for a number of intervals drawn from

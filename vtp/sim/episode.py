@@ -5,9 +5,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import pybullet as pb
 
 from vtp.core.schema import OBJECT_DISTANCE_CLIP, sample_key
+from vtp.sim._pybullet import pb
 from vtp.sim.config import SimConfig
 from vtp.sim.flow import exact_flow, farneback_flow, scene_poses
 from vtp.sim.policy import WaypointPolicy

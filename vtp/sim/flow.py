@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
-import pybullet as pb
+
+from vtp.sim._pybullet import pb
 
 
 def pose_matrix(position, quaternion) -> np.ndarray:

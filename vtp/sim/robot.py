@@ -5,15 +5,15 @@ Link indices: 0 column (q1, revolute about z), 1 carriage (q2, prismatic along z
 finger joints alternate flexion/extension (about y) and adduction/abduction (about x).
 The spring law is SoMo's (Graule et al., 2021): every physics step, torque = -k q (- d qdot) is sent
 again with TORQUE_CONTROL, the default velocity motors being switched off. Joint friction joins the spring
-torque as Dahl's friction model (``friction_model: dahl``), or is left to the velocity motors (``motor``,
-vtp's first step: a constraint per joint, which triples the cost of a step).
+torque as Dahl's friction model (``friction_model: dahl``), or is left to the velocity motors (``motor``:
+a constraint per joint for the solver, several times the cost of a step: docs/results/physics_step).
 """
 
 from __future__ import annotations
 
 import numpy as np
-import pybullet as pb
 
+from vtp.sim._pybullet import pb
 from vtp.sim.config import ArmConfig, FingerConfig
 
 ARM_JOINTS = (0, 1, 2)

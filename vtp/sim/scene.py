@@ -6,8 +6,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import pybullet as pb
 
+from vtp.sim._pybullet import pb
 from vtp.sim.config import BoxConfig, CameraConfig, SimConfig
 
 GROUND_COLOR = (0.78, 0.78, 0.74, 1.0)

@@ -51,8 +51,8 @@ class LatentSpaceMonitor(pl.Callback):
         max_samples: size of the fixed validation subset.
         force_summary: per-sample force, "total" (sum over links) or "max".
         perplexities: t-SNE perplexities swept each time (those >= the points embedded are dropped). One by
-            default: each costs a t-SNE per space, and [5, 30, 100] tripled the callback's cost (about 6 s
-            instead of 3 s on 2 CPU cores for 400 x 64 latents, against a 8 s epoch); sweep in `vtp analyze latent`.
+            default: each costs a t-SNE per space (the callback's cost: docs/results/benchmarks); sweep in
+            `vtp analyze latent`.
         tsne_rule: "penalized" (Cao & Wang 2017) or "min_kl" (the paper's rule) picks the perplexity.
         tsne_max_points: seeded subsample of the subset that t-SNE embeds.
         tsne_iter: t-SNE iterations (sklearn's minimum is 250; its default, 1000, costs twice 500).

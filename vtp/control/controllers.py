@@ -12,10 +12,10 @@ import math
 
 import numpy as np
 
-from vtp.control.kinematics import MOUNT
 from vtp.control.planner import CEMPlanner
 from vtp.control.scene import Reading, Scene
 from vtp.control.tasks import AvoidTask, TouchTask
+from vtp.sim.robot import FINGER_MOUNT
 
 
 def toward(command: np.ndarray, target: np.ndarray, max_step: np.ndarray) -> np.ndarray:
@@ -83,7 +83,7 @@ class ReactiveTouch:
             self.direction = d / max(np.linalg.norm(d), 1e-9)
             self.point = centre + self.direction * (math.hypot(half[0], half[1]) + self.STANDOFF)
         # q2 that hangs the link's lower end BELOW_TOP under the box's top (the mount, then links 0..link)
-        low = top - self.BELOW_TOP + MOUNT + (task.cfg.link + 1) * scene.cfg.finger.link_length
+        low = top - self.BELOW_TOP + FINGER_MOUNT + (task.cfg.link + 1) * scene.cfg.finger.link_length
         if self.phase == "over":
             target = self._arm(self.point, min(top + self.SAFE + scene.finger_length, scene.high[1]))
             if np.all(np.abs(target[[0, 2]] - cmd[[0, 2]]) < 1e-3):

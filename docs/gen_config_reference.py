@@ -21,7 +21,6 @@ from pathlib import Path
 
 import yaml
 
-
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 PAGE = "reference/configs.md"
@@ -165,12 +164,7 @@ def model_section() -> list[str]:
            "the whole resolved config). Each file's opening comment:", "",
            "| file | what it is |", "| --- | --- |"]
     for f in files:
-        head = []
-        for line in f.read_text().splitlines():
-            if not line.startswith("#"):
-                break
-            head.append(line.lstrip("# ").rstrip())
-        out.append(f"| `configs/{f.name}` | {cell(' '.join(head))} |")
+        out.append(f"| `configs/{f.name}` | {opening_comment(f)} |")
     out += ["", "The top-level keys are LightningCLI's: `seed_everything`, `model`, `data`, `trainer` (every "
             "[`lightning.pytorch.Trainer`](https://lightning.ai/docs/pytorch/stable/common/trainer.html) argument), "
             "and vtp's own `checkpoint.*`, `test_after_fit` and `predictions` (see [`vtp fit --help`](cli.md#vtp-fit)). "
@@ -263,15 +257,24 @@ def dataclass_section(cls, title_prefix: str = "") -> list[str]:
     return out
 
 
+def opening_comment(path: Path) -> str:
+    """A yaml file's opening comment as one table cell: its indented lines (commands) as code."""
+    parts = []
+    for line in path.read_text().splitlines():
+        if not line.startswith("#"):
+            break
+        text = line[1:]
+        if text.strip().startswith(("vtp ", "make ", "python ")) or text.startswith("   ") and text.strip():  # a command
+            parts.append(code(text.strip()))
+        else:
+            parts.append(cell(text.strip()))
+    return " ".join(p for p in parts if p)
+
+
 def yaml_files_table(folder: str) -> list[str]:
     rows = ["| file | what it is |", "| --- | --- |"]
     for f in sorted((ROOT / folder).glob("*.yaml")):
-        head = []
-        for line in f.read_text().splitlines():
-            if not line.startswith("#"):
-                break
-            head.append(line.lstrip("# ").rstrip())
-        rows.append(f"| `{folder}/{f.name}` | {cell(' '.join(head))} |")
+        rows.append(f"| `{folder}/{f.name}` | {opening_comment(f)} |")
     return rows
 
 

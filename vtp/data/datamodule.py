@@ -7,6 +7,8 @@ standardises them on the device. ``split_loader`` (the analysis tools, no traine
 from __future__ import annotations
 
 import functools
+import os
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import lightning.pytorch as pl
@@ -16,12 +18,15 @@ from torch.utils.data import DataLoader
 from vtp.core.filenames import DATASET_MANIFEST
 from vtp.core.modalities import BATCH_KEYS, NEXT_STEP_KEYS, keys_for
 from vtp.core.schema import READABLE_SCHEMA_VERSIONS, SPLITS
-from vtp.data.integrity import ManifestError, read_manifest
+from vtp.data.integrity import ManifestError, read_manifest, sha256_file
 from vtp.data.memory import MemoryBatches, next_step_values, stack_samples
 from vtp.data.normalization import Normalization, collate_standardized, standardize
 from vtp.data.stream import CorruptShardError, EpochLoader, NonFiniteSampleError, ShardStream
 
 __all__ = ["CorruptShardError", "NonFiniteSampleError", "ShardDataModule"]
+
+# the splits each Lightning stage reads, whose shards are hashed before it starts
+STAGE_SPLITS = {"fit": ("train", "val"), "validate": ("val",), "test": ("test",), "predict": ("test",)}
 
 
 class ShardDataModule(pl.LightningDataModule):
@@ -44,11 +49,15 @@ class ShardDataModule(pl.LightningDataModule):
             ``held_frame_p``, its episode's frame of 1 to this many steps earlier, as a planner's rollout holds
             the frame it starts from (vtp.data.memory); 0: off.
         held_frame_p: the probability of a held frame.
+        verify: before a fit, validation, test or prediction, check the sha256 of each shard the stage reads
+            against the one dataset.json recorded when it was written (as `vtp data verify` does), and refuse a
+            damaged shard by name; false skips the check (docs/results/benchmarks.md: what it costs).
     """
 
     def __init__(self, root: str = "data/small", batch_size: int = 64, num_workers: int = 2,
                  shuffle_buffer: int = 1000, keys: list[str] | None = None, seed: int = 0, in_memory: bool = False,
-                 train_shards: int | None = None, held_frames: int = 0, held_frame_p: float = 0.5):
+                 train_shards: int | None = None, held_frames: int = 0, held_frame_p: float = 0.5,
+                 verify: bool = True):
         super().__init__()
         optional = (("train_shards", train_shards, 1),) if train_shards is not None else ()
         for name, value, least in (("batch_size", batch_size, 1), ("num_workers", num_workers, 0),
@@ -71,6 +80,7 @@ class ShardDataModule(pl.LightningDataModule):
             raise ValueError(f"ShardDataModule: train_shards {train_shards}, but {self.root} has {available} training shards")
         self.train_shards = train_shards
         self.held_frames, self.held_frame_p = held_frames, held_frame_p
+        self.verify, self._verified = verify, set()
         try:
             self.normalization = Normalization.from_stats(self.manifest["stats"])
         except (KeyError, TypeError, ValueError, RuntimeError) as err:
@@ -89,6 +99,8 @@ class ShardDataModule(pl.LightningDataModule):
         return manifest
 
     def setup(self, stage: str | None = None) -> None:
+        if self.verify and stage in STAGE_SPLITS:
+            self.check_hashes(STAGE_SPLITS[stage])
         if self.keys is None:
             model = getattr(self.trainer, "lightning_module", None) if self.trainer else None
             hp = getattr(model, "hparams", {})
@@ -103,6 +115,28 @@ class ShardDataModule(pl.LightningDataModule):
         if self.held_frames and "vision" not in self.keys:
             raise ValueError(f"ShardDataModule: held_frames holds camera frames, and this run reads none (keys "
                              f"{self.keys}): leave held_frames at 0 for a model without vision")
+
+    def check_hashes(self, splits: tuple[str, ...]) -> None:
+        """Hash each shard of ``splits`` that this module reads (once per module) and raise CorruptShardError,
+        naming the first shard whose sha256 is not the one dataset.json recorded."""
+        todo = [(split, i) for split in splits if split not in self._verified for i in range(self._used(split))]
+        if not todo:
+            return
+        jobs = []
+        for split, i in todo:
+            entry = self.manifest["splits"][split]
+            recorded = (entry.get("shard_sha256") or [None] * len(entry["shards"]))[i]
+            if recorded is not None:  # datasets written before vtp recorded hashes have none to check
+                jobs.append((self.root / entry["shards"][i], recorded))
+        with ThreadPoolExecutor(max_workers=max(1, min(4, os.cpu_count() or 1))) as pool:  # hashlib frees the GIL
+            hashes = list(pool.map(sha256_file, [path for path, _ in jobs]))
+        for (path, recorded), found in zip(jobs, hashes):
+            if found != recorded:
+                raise CorruptShardError(
+                    f"shard {path}: its sha256 differs from the one {DATASET_MANIFEST} recorded when it was written "
+                    f"(damaged); rerun `vtp data` with the same arguments to replace it, `vtp data verify {self.root}` "
+                    "checks every shard, --data.init_args.verify false skips this check")
+        self._verified.update(splits)
 
     def _used(self, split: str) -> int:
         """How many of ``split``'s shards are used: all, or the first train_shards of train."""

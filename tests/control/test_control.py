@@ -269,7 +269,11 @@ def test_a_decaying_population_rolls_out_fewer_candidates_each_iteration(checkpo
     (["--task", "touch"], "needs --ckpt_path"),
 ])
 def test_bad_input_ends_in_one_line_and_exit_2(args, message, capsys):
-    assert main(["control", *args]) == 2
+    try:
+        code = main(["control", *args])
+    except SystemExit as stop:  # a flag out of range is refused as it is parsed (vtp.core.args), in one line
+        code = stop.code
+    assert code == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and message in err, err
 

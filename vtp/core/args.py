@@ -35,7 +35,7 @@ def integer(min: int | None = None, gt: int | None = None) -> Callable[[str], in
         except ValueError:
             raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
         if (bound := _bound(value, min, gt)) is not None:
-            raise argparse.ArgumentTypeError(f"must be an integer {bound}, got {value}")
+            raise argparse.ArgumentTypeError(f"must be {bound}, got {value}")
         return value
 
     parse.__name__ = "integer"
@@ -52,7 +52,7 @@ def number(min: float | None = None, gt: float | None = None) -> Callable[[str],
         if not math.isfinite(value):
             raise argparse.ArgumentTypeError(f"must be a finite number, got {text}")
         if (bound := _bound(value, min, gt)) is not None:
-            raise argparse.ArgumentTypeError(f"must be a number {bound}, got {text}")
+            raise argparse.ArgumentTypeError(f"must be {bound}, got {text}")
         return value
 
     parse.__name__ = "number"

@@ -27,7 +27,7 @@ install: $(VENV)/.installed ## create .venv and install vtp with its test and do
 	@$(VENV)/bin/python -c 'import sys, vtp; v = sys.version_info; print(f"vtp {vtp.__version__} installed in $(VENV) (python {v.major}.{v.minor}): $(VTP)")'
 
 test: install lint docs ## lint, the docs build, then the test suite (fast tests; CI runs this)
-	$(VENV)/bin/python -m pytest
+	$(VENV)/bin/python -m pytest --durations=15
 
 # mkdocs and mkdocs-material print notices about their future on every build; the variables silence them. The
 # INFO lines are filtered, not --quiet'ed: --quiet drops the warnings that --strict counts, and the build passes

@@ -8,7 +8,11 @@ Every command a fixture runs must succeed, or the fixture fails there, naming it
 from __future__ import annotations
 
 import copy
+import os
+import subprocess
+import sys
 from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -18,9 +22,8 @@ import torch
 import yaml
 
 from vtp.cli import main
-from vtp.core.schema import ACTION_DIM, FORCE_DIM, IMAGE_SIZE, PROPRIO_DIM
+from vtp.core.schema import ACTION_DIM, CONTACT_THRESHOLD_N, FORCE_DIM, IMAGE_SIZE, PROPRIO_DIM
 from vtp.data.config import load_data_config
-from vtp.data.stats import CONTACT_THRESHOLD_N
 from vtp.data.writer import generate
 from vtp.sim.config import SimConfig
 from vtp.sim.episode import Simulation
@@ -31,10 +34,53 @@ REPO = TESTS.parent
 TINY = CONF / "data_tiny.yaml"
 
 
+# One torch thread, here and in every process a test starts: on the test machine's 2 shared cores, threads that wait
+# on each other make a tiny model's step many times slower than one thread does (`vtp control`, which some tests run
+# in this process, sets one thread anyway: without this, every later test's speed hung on whether they ran first).
+os.environ["OMP_NUM_THREADS"] = "1"
+
+
+@pytest.fixture(scope="session", autouse=True)
+def one_torch_thread():
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
 def run_vtp(argv: list[str]) -> None:
     """`vtp ARGV` in this process; fails the caller unless it exits 0."""
     code = main(argv)
     assert code == 0, f"vtp {' '.join(map(str, argv))} exited {code}"
+
+
+def vtp_stderr(argv: list[str], in_process: bool, capsys) -> tuple[int, str]:
+    """(exit status, stderr) of `vtp ARGV`: in a process of its own (what a user's shell sees: `python -m vtp.cli`),
+    or in this one (the same CLI, without the seconds a process takes to import torch and Lightning; capsys is
+    the test's)."""
+    if not in_process:
+        proc = subprocess.run([sys.executable, "-m", "vtp.cli", *map(str, argv)], capture_output=True, text=True)
+        return proc.returncode, proc.stderr
+    capsys.readouterr()
+    try:
+        code = main(argv)
+    except SystemExit as stop:  # argparse's own exit, as in the process
+        code = stop.code
+    return code, capsys.readouterr().err
+
+
+def start_scripts(commands: dict[str, list[str]], at_once: int = 2) -> dict[str, Future]:
+    """Each command of ``commands`` (a script and its arguments), run by this Python in a process of its own started
+    in the repository root, as a user runs it, ``at_once`` at a time (the tests' machine has 2 cores, which the
+    suite's one torch thread leaves half idle), one torch thread each; returns their futures, each giving its
+    subprocess.CompletedProcess (stdout and stderr as text)."""
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    pool = ThreadPoolExecutor(at_once)
+    futures = {name: pool.submit(subprocess.run, [sys.executable, *map(str, command)], cwd=REPO, env=env,
+                                 capture_output=True, text=True, timeout=280)
+               for name, command in commands.items()}
+    pool.shutdown(wait=False)
+    return futures
 
 
 # ----------------------------------------------------------------------------------------- tiny data
@@ -144,14 +190,23 @@ def head_checkpoint(fitted, tiny_data) -> Callable[..., Path]:
     return lambda *head: fitted("proprio", tiny_data, *VELOCITY[:2], *head, *VELOCITY[2:])
 
 
-DISTANCE_HEADS = ("--model.init_args.distance_weight", "30.0", "--model.init_args.contact_weight", "1.0")
-NEXT_DISTANCE_HEAD = ("--model.init_args.next_distance_weight", "30.0", "--data.init_args.in_memory", "true",
-                      "--test_after_fit", "true")
+@pytest.fixture(scope="session")
+def distance_checkpoint(head_checkpoint) -> Path:
+    """With a distance head (each link's distance to the boxes now) and a contact head."""
+    return head_checkpoint("--model.init_args.distance_weight", "30.0", "--model.init_args.contact_weight", "1.0")
+
+
+@pytest.fixture(scope="session")
+def next_distance_checkpoint(head_checkpoint) -> Path:
+    """With a next-distance head (each link's distance after the action), fitted in memory and tested: its run
+    folder holds test_metrics.json."""
+    return head_checkpoint("--model.init_args.next_distance_weight", "30.0", "--data.init_args.in_memory", "true",
+                           "--test_after_fit", "true")
 
 
 # ----------------------------------------------------------------------------------------- tiny models and batches
 
-TINY_MODEL = dict(latent_dim=8, code_dim=16, hidden_dim=32, depth=1, cnn_channels=(8, 8, 16, 16))
+TINY_MODEL = dict(latent_dim=8, code_dim=16, hidden_dim=32, depth=1, cnn_channels=[8, 8, 16, 16])
 _W = torch.randn(PROPRIO_DIM + ACTION_DIM, PROPRIO_DIM, generator=torch.Generator().manual_seed(123)) / 5
 
 

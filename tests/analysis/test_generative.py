@@ -10,7 +10,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-import yaml
 from matplotlib.figure import Figure
 
 from vtp.analysis import generative as gen
@@ -19,12 +18,8 @@ from vtp.analysis.importance import feature_importance, gradient_importance, per
 from vtp.analysis.loading import load_datamodule, model_normalization
 from vtp.cli import main
 from vtp.core.modalities import TARGET_KEYS
-from vtp.data.config import load_data_config
-from vtp.data.writer import generate
 from vtp.inference.loading import load_model
 from vtp.sim.flow import forward_warp, warp_back
-
-from conftest import CONF, fit_args
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -38,38 +33,25 @@ def one_thread():
 
 
 @pytest.fixture(scope="module")
-def action_data(tmp_path_factory) -> Path:
+def action_data(tiny_variant) -> Path:
     """Tiny shards (8 episodes x 12 steps) whose actions tell the model something: a new waypoint every step
     (patience 1, so the action is not predictable from the state as in 12 steps toward one waypoint) and
     half of the actions null (the arm holds still)."""
-    out = tmp_path_factory.mktemp("gen_action_data")
-    cfg = yaml.safe_load((CONF / "data_tiny.yaml").read_text())
-    cfg["episodes"] = 8
-    cfg.setdefault("sim", {})["policy"] = {"patience": 1, "hold_prob": 0.5}
-    (out / "config.yaml").write_text(yaml.safe_dump(cfg))
-    generate(load_data_config(out / "config.yaml"), out / "data", progress=False)
-    return out / "data"
+    return tiny_variant(episodes=8, sim={"policy": {"patience": 1, "hold_prob": 0.5}})
 
 
 @pytest.fixture(scope="module")
-def proprio_checkpoint(action_data, tmp_path_factory) -> Path:
+def proprio_checkpoint(action_data, fitted) -> Path:
     """A proprio-only model trained long enough (15 epochs of 18 steps, validated once) to have learned the
     arm's response to the action; its posterior std is capped (logvar <= -4) so that the few steps go to the
     mean path. Proprioception is residual (s_t+1 = s_t + decoder), the default: untrained, every action would
     leave the arm about where it is, so the test below needs the learned action dependence."""
-    run_dir = tmp_path_factory.mktemp("gen_proprio")
-    main(fit_args("proprio", action_data, run_dir, "--trainer.max_epochs", "15", "--trainer.check_val_every_n_epoch", "15",
+    return fitted("proprio", action_data, "--trainer.max_epochs", "15", "--trainer.check_val_every_n_epoch", "15",
                   "--data.init_args.batch_size", "4", "--model.init_args.lr", "0.01",
-                  "--model.init_args.hidden_dim", "64", "--model.init_args.logvar_max", "-4"))
-    return run_dir / "checkpoints" / "last.ckpt"
+                  "--model.init_args.hidden_dim", "64", "--model.init_args.logvar_max", "-4")
 
 
-@pytest.fixture(scope="module")
-def flow_checkpoint(tiny_data, tmp_path_factory) -> Path:
-    """vision + proprio -> proprio, force, flow (2 epochs): exercises the flow panels and the warped-frame feedback."""
-    run_dir = tmp_path_factory.mktemp("gen_flow")
-    main(fit_args("vision_prop_flow", tiny_data, run_dir))
-    return run_dir / "checkpoints" / "last.ckpt"
+# flow_checkpoint (conftest): vision + proprio -> proprio, force, flow, for the flow panels and the warped-frame feedback
 
 
 def load(ckpt: Path, data: Path, split: str):

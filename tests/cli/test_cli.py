@@ -8,7 +8,6 @@ import os
 import shutil
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,14 +18,12 @@ import yaml
 from vtp.cli import main
 from vtp.core.cases import case_name
 
-from conftest import CONF, fit_args
-
-REPO = Path(__file__).parents[2]
+from conftest import CONF, REPO, fit_args, run_vtp, vtp_stderr
 
 
 @pytest.mark.parametrize("config", ["proprio", "vision_prop", "vision_prop_flow"])
 def test_each_paper_case_fits_validates_and_tests(config, tiny_data, tmp_path, capsys):
-    main(fit_args(config, tiny_data, tmp_path, "--trainer.max_epochs", "1", "--test_after_fit", "true"))
+    run_vtp(fit_args(config, tiny_data, tmp_path, "--trainer.max_epochs", "1", "--test_after_fit", "true"))
     ckpt = tmp_path / "checkpoints" / "last.ckpt"
     assert ckpt.is_file()
     out = capsys.readouterr().out
@@ -34,18 +31,18 @@ def test_each_paper_case_fits_validates_and_tests(config, tiny_data, tmp_path, c
     metrics = json.loads(next(tmp_path.rglob("test_metrics.json")).read_text())
     for m in ("proprio", "force") + (("flow",) if config.endswith("flow") else ()):
         assert np.isfinite(metrics[f"test/rmse_{m}"]) and np.isfinite(metrics[f"test/baseline_rmse_{m}"])
-    main(["validate", "--config", str(CONF / f"{config}.yaml"), "--data.init_args.root", str(tiny_data),
-          "--trainer.logger.init_args.save_dir", str(tmp_path), "--ckpt_path", str(ckpt)])
+    run_vtp(["validate", "--config", str(CONF / f"{config}.yaml"), "--data.init_args.root", str(tiny_data),
+             "--trainer.logger.init_args.save_dir", str(tmp_path), "--ckpt_path", str(ckpt)])
     assert "val/rmse_force" in capsys.readouterr().out
 
 
 def test_latent_size_is_overridable_and_fit_resumes_from_a_checkpoint(tiny_data, tmp_path):
-    main(fit_args("proprio", tiny_data, tmp_path, "--model.init_args.latent_dim", "4", "--trainer.max_epochs", "1"))
+    run_vtp(fit_args("proprio", tiny_data, tmp_path, "--model.init_args.latent_dim", "4", "--trainer.max_epochs", "1"))
     ckpt = tmp_path / "checkpoints" / "last.ckpt"
     state = torch.load(ckpt, weights_only=False)
     assert state["hyper_parameters"]["latent_dim"] == 4 and state["epoch"] == 0
-    main(fit_args("proprio", tiny_data, tmp_path, "--model.init_args.latent_dim", "4", "--trainer.max_epochs", "2",
-                  "--ckpt_path", str(ckpt)))
+    run_vtp(fit_args("proprio", tiny_data, tmp_path, "--model.init_args.latent_dim", "4", "--trainer.max_epochs", "2",
+                     "--ckpt_path", str(ckpt)))
     assert torch.load(ckpt, weights_only=False)["epoch"] == 1
 
 
@@ -64,19 +61,22 @@ def test_missing_data_folder_message(tmp_path):
     assert "Traceback" not in proc.stderr and "Union subtypes" not in proc.stderr  # jsonargparse's wrapping is gone
 
 
-def test_unknown_modality_fails_clearly(tiny_data, tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "vtp.cli", *fit_args("proprio", tiny_data, tmp_path),
-                           "--model.init_args.inputs", "[proprio, smell]"], capture_output=True, text=True)
-    assert proc.returncode == 2 and "unknown input modality 'smell'" in proc.stderr and "Traceback" not in proc.stderr
+# The tests below run the CLI in this process (vtp_stderr): the one above shows the same exit and one line in a process
 
 
-def test_wrong_config_key_fails_clearly(tiny_data, tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "vtp.cli", *fit_args("proprio", tiny_data, tmp_path),
-                           "--model.init_args.latent_dimm", "3"], capture_output=True, text=True)
-    assert proc.returncode != 0 and "latent_dimm" in proc.stderr
+def test_unknown_modality_fails_clearly(tiny_data, tmp_path, capsys):
+    code, err = vtp_stderr([*fit_args("proprio", tiny_data, tmp_path), "--model.init_args.inputs", "[proprio, smell]"],
+                           True, capsys)
+    assert code == 2 and "unknown input modality 'smell'" in err and "Traceback" not in err
 
 
-def test_nan_loss_fails_with_a_clear_message(tiny_data, tmp_path):
+def test_wrong_config_key_fails_clearly(tiny_data, tmp_path, capsys):
+    code, err = vtp_stderr([*fit_args("proprio", tiny_data, tmp_path), "--model.init_args.latent_dimm", "3"], True,
+                           capsys)
+    assert code != 0 and "latent_dimm" in err
+
+
+def test_nan_loss_fails_with_a_clear_message(tiny_data, tmp_path, capsys):
     data = tmp_path / "nan_data"
     shutil.copytree(tiny_data, data)
     for shard in data.glob("train-*.tar"):
@@ -87,10 +87,10 @@ def test_nan_loss_fails_with_a_clear_message(tiny_data, tmp_path):
                 np.save(buf, np.full(20, np.nan, dtype=np.float32))
                 w.write({k: v for k, v in s.items() if not k.startswith("__")} | {"__key__": s["__key__"], "next_force.npy": buf.getvalue()})
     # read by two loader workers: the error comes back from a worker process, still one line naming the sample
-    proc = subprocess.run([sys.executable, "-m", "vtp.cli", *fit_args("proprio", data, tmp_path / "run"),
-                           "--data.init_args.num_workers", "2"], capture_output=True, text=True)
-    assert proc.returncode == 2 and "Traceback" not in proc.stderr
-    last = proc.stderr.strip().splitlines()[-1]
+    code, err = vtp_stderr([*fit_args("proprio", data, tmp_path / "run"), "--data.init_args.num_workers", "2"], True,
+                           capsys)
+    assert code == 2 and "Traceback" not in err
+    last = err.strip().splitlines()[-1]
     assert last.startswith("vtp fit: error: next_force.npy of sample ep") and "train-" in last and "nan" in last.lower()
 
 
@@ -108,7 +108,7 @@ def test_ddp_ranks_read_disjoint_samples(tiny_data, tmp_path):
     assert len(ranks[0]) == len(ranks[1])
 
 
-def test_a_shard_cut_at_a_sample_boundary_stops_fit_in_one_line(tiny_data, tmp_path):
+def test_a_shard_cut_at_a_sample_boundary_stops_fit_in_one_line(tiny_data, tmp_path, capsys):
     data = tmp_path / "cut_data"
     shutil.copytree(tiny_data, data)
     shard = data / "val-000000.tar"
@@ -116,10 +116,9 @@ def test_a_shard_cut_at_a_sample_boundary_stops_fit_in_one_line(tiny_data, tmp_p
     with wds.TarWriter(str(shard)) as w:  # a valid tar with its last sample gone
         for s in samples[:-1]:
             w.write({k: v for k, v in s.items() if not k.startswith("__")} | {"__key__": s["__key__"]})
-    proc = subprocess.run([sys.executable, "-m", "vtp.cli", *fit_args("proprio", data, tmp_path / "run")],
-                          capture_output=True, text=True)
-    assert proc.returncode == 2 and "Traceback" not in proc.stderr
-    last = proc.stderr.strip().splitlines()[-1]
+    code, err = vtp_stderr(fit_args("proprio", data, tmp_path / "run"), True, capsys)
+    assert code == 2 and "Traceback" not in err
+    last = err.strip().splitlines()[-1]
     assert last.startswith("vtp fit: error: shard ") and "val-000000.tar" in last and "dataset.json says" in last
 
 
@@ -130,8 +129,8 @@ def test_the_contact_and_distance_heads_fit_and_test_through_the_cli(tiny_data, 
     from vtp.data.datamodule import ShardDataModule
     from vtp.inference.loading import load_model
 
-    main(fit_args("vision_prop", tiny_data, tmp_path, "--trainer.max_epochs", "1", "--test_after_fit", "true",
-                  "--model.init_args.contact_weight", "1.0", "--model.init_args.distance_weight", "1.0"))
+    run_vtp(fit_args("vision_prop", tiny_data, tmp_path, "--trainer.max_epochs", "1", "--test_after_fit", "true",
+                     "--model.init_args.contact_weight", "1.0", "--model.init_args.distance_weight", "1.0"))
     metrics = json.loads(next(tmp_path.rglob("test_metrics.json")).read_text())
     assert np.isfinite(metrics["test/contact_bce"]) and np.isfinite(metrics["test/distance_mse"])
     module = load_model(tmp_path / "checkpoints" / "last.ckpt").eval()
@@ -150,8 +149,8 @@ def test_compare_tabulates_runs_and_their_seeds(tiny_data, tmp_path, capsys):
     runs = []
     for name, extra in (("a0", ["--seed_everything", "0"]), ("a1", ["--seed_everything", "1"]),
                         ("b0", ["--seed_everything", "0", "--model.init_args.latent_dim", "4"])):
-        main(fit_args("proprio", tiny_data, tmp_path / name, "--trainer.max_epochs", "1", "--test_after_fit", "true",
-                      *extra))
+        run_vtp(fit_args("proprio", tiny_data, tmp_path / name, "--trainer.max_epochs", "1", "--test_after_fit", "true",
+                         *extra))
         runs.append(next((tmp_path / name).rglob("config.yaml")).parent)
     capsys.readouterr()
     assert main(["compare", *map(str, runs)]) == 0

@@ -3,6 +3,8 @@ study:
   name: crash
   sampler: {class_path: optuna.samplers.GridSampler}
 config: proprio.yaml
+fixed:
+  trainer.max_epochs: 1   # one epoch is a trial: what the tests check needs no more
 space:
   model.init_args.lr: [1.0e+12, 1.0e-3]
 mi: null

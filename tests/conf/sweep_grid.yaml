@@ -6,6 +6,8 @@ study:
   sampler: {class_path: optuna.samplers.GridSampler}
 modalities:
   proprio: proprio.yaml
+fixed:
+  trainer.max_epochs: 1   # one epoch is a trial: what the tests check needs no more
 space:
   modality: [proprio]
   model.init_args.latent_dim: [4, 8]

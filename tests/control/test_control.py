@@ -11,7 +11,6 @@ import numpy as np
 import pybullet as pb
 import pytest
 import torch
-import yaml
 
 from vtp import Predictor
 from vtp.cli import main
@@ -23,18 +22,14 @@ from vtp.control.planner import executable
 from vtp.control.scene import Scene
 from vtp.core.config import ConfigError
 
-from conftest import CONF, fit_args
-
-STEPS = 3
+from conftest import CONF, fit_args, task_yaml
+from conftest import CONTROL_STEPS as STEPS
 
 
 @pytest.fixture(scope="module")
-def checkpoint(tiny_data, tmp_path_factory) -> Path:
+def checkpoint(velocity_checkpoint) -> Path:
     """A tiny proprio + velocity model (outputs proprio and force), fitted for one epoch on the tiny data."""
-    run_dir = tmp_path_factory.mktemp("control_run")
-    assert main(fit_args("proprio", tiny_data, run_dir, "--model.init_args.inputs", "[proprio, velocity]",
-                         "--trainer.max_epochs", "1")) == 0
-    return run_dir / "checkpoints" / "last.ckpt"
+    return velocity_checkpoint
 
 
 @pytest.fixture(scope="module")
@@ -42,24 +37,12 @@ def predictor(checkpoint) -> Predictor:
     return Predictor.from_checkpoint(checkpoint)
 
 
-def task_yaml(folder: Path, task: str, **extra) -> Path:
-    """A task on the tiny data's scene: one episode of STEPS steps per controller, tiny planner budgets."""
-    cfg = {"task": task, "episodes": 1, "seed": 1, "max_steps": STEPS, "scene": str(CONF / "data_tiny.yaml"),
-           "planner": {"candidates": 8, "elites": 2, "iterations": 2, "horizon": 3},
-           "privileged": {"candidates": 3, "elites": 1, "iterations": 1, "horizon": 2}, **extra}
-    path = folder / f"{task}.yaml"
-    path.write_text(yaml.safe_dump(cfg))
-    return path
-
-
 @contextmanager
-def head_rollout(tiny_data, folder: Path, *head: str):
-    """A proprio + velocity checkpoint fitted for one epoch into ``folder`` with the ``head`` arguments, rolled out
-    from a real reading of the tiny scene: (cfg, scene, actions [4, 3, 3], the rollout, Predictor's prediction for
-    the first action); the scene is closed after."""
-    assert main(fit_args("proprio", tiny_data, folder, "--model.init_args.inputs", "[proprio, velocity]", *head,
-                         "--trainer.max_epochs", "1")) == 0
-    predictor = Predictor.from_checkpoint(folder / "checkpoints" / "last.ckpt")
+def head_rollout(ckpt: Path):
+    """A proprio + velocity checkpoint with heads (conftest's head_checkpoint), rolled out from a real reading of
+    the tiny scene: (cfg, scene, actions [4, 3, 3], the rollout, Predictor's prediction for the first action);
+    the scene is closed after."""
+    predictor = Predictor.from_checkpoint(ckpt)
     cfg = load_control_config("avoid", scene=str(CONF / "data_tiny.yaml"))
     scene = Scene(scene_config(cfg))
     try:
@@ -278,13 +261,14 @@ def test_bad_input_ends_in_one_line_and_exit_2(args, message, capsys):
     assert len(err.splitlines()) == 1 and message in err, err
 
 
-def test_a_contact_head_reaches_the_planners_cost(tiny_data, tmp_path):
+def test_a_contact_head_reaches_the_planners_cost(head_checkpoint):
     """A checkpoint with a contact head: the rollout's contact is its probabilities (step 1: Predictor's
     next_contact), and each task's contact_weight adds its term to the cost; without a head nothing changes."""
     from vtp.control.models import Outcome
     from vtp.control.tasks import AvoidTask, TouchTask
 
-    with head_rollout(tiny_data, tmp_path, "--model.init_args.contact_weight", "1.0") as (cfg, scene, actions, out, one):
+    ckpt = head_checkpoint("--model.init_args.contact_weight", "1.0")
+    with head_rollout(ckpt) as (cfg, scene, actions, out, one):
         np.testing.assert_allclose(out.contact[0, 0].numpy(), one["next_contact"], atol=1e-5)
         blind = Outcome(out.proprio, out.force)
         for task, term in ((AvoidTask(cfg.avoid, scene), out.contact.double().sum(-1).sum(-1)),
@@ -364,14 +348,15 @@ def test_the_expected_costs_are_the_gaussians_expectations():
                                (mean - 0.5).clamp_min(0) ** 2)  # a spread of 0 is the mean's cost
 
 
-def test_a_variance_head_reaches_the_planners_cost_and_the_report(tiny_data, tmp_path):
+def test_a_variance_head_reaches_the_planners_cost_and_the_report(head_checkpoint, tmp_path):
     """A checkpoint with a variance head: the rollout carries the force's standard deviation (step 1: Predictor's
     next_force_std), each task's cost is the expected cost under it times its uncertainty (never below the
     mean's), uncertainty 0 scores the mean alone, and the report shows the head along the trajectories."""
     from vtp.control.models import Ensemble, Outcome
     from vtp.control.tasks import AvoidTask, TouchTask
 
-    with head_rollout(tiny_data, tmp_path, "--model.init_args.variance_weight", "1.0") as (cfg, scene, actions, out, one):
+    ckpt = head_checkpoint("--model.init_args.variance_weight", "1.0")
+    with head_rollout(ckpt) as (cfg, scene, actions, out, one):
         np.testing.assert_allclose(out.force_std[0, 0].numpy(), one["next_force_std"], rtol=1e-4)
         mean_only = Outcome(out.proprio, out.force)
         touch, avoid = TouchTask(cfg.touch, scene, uncertainty=2.0), AvoidTask(cfg.avoid, scene, uncertainty=2.0)
@@ -384,17 +369,17 @@ def test_a_variance_head_reaches_the_planners_cost_and_the_report(tiny_data, tmp
             assert (task.cost(out, actions) >= spread - 1e-9).all()
             task.uncertainty = 0.0
             assert torch.equal(task.cost(out, actions), task.cost(mean_only, actions))
-        member = LearnedModel(Predictor.from_checkpoint(tmp_path / "checkpoints" / "last.ckpt"))
+        member = LearnedModel(Predictor.from_checkpoint(ckpt))
         pair = Ensemble([member, member]).rollout(scene.step(np.zeros(3)), actions)
         torch.testing.assert_close(pair.total_std(), pair.force_std[0])  # identical members: no spread between them
     out_dir = tmp_path / "out"
-    assert main(["control", "--ckpt_path", str(tmp_path / "checkpoints" / "last.ckpt"), "--task",
+    assert main(["control", "--ckpt_path", str(ckpt), "--task",
                  str(task_yaml(tmp_path, "touch")), "--controllers", "learned", "--out", str(out_dir), "--quiet"]) == 0
     report = (out_dir / "touch" / "report.md").read_text()
     assert "predicted std" in report and "in predicted variances" in report
 
 
-def test_a_distance_head_reaches_the_avoid_cost(tiny_data, tmp_path, predictor):
+def test_a_distance_head_reaches_the_avoid_cost(distance_checkpoint, tmp_path, predictor):
     """A checkpoint with a distance head: asked for (the avoid task's proximity_weight), the rollout carries each
     link's predicted distance to the boxes after each step, and the cost gains proximity_weight (1 - d/margin)^2
     per link and step within the margin; a model computes only the optional fields its task reads."""
@@ -402,9 +387,8 @@ def test_a_distance_head_reaches_the_avoid_cost(tiny_data, tmp_path, predictor):
     from vtp.control.models import Outcome
     from vtp.control.tasks import AvoidTask
 
-    with head_rollout(tiny_data, tmp_path, "--model.init_args.distance_weight", "30.0", "--model.init_args.contact_weight",
-                      "1.0") as (cfg, scene, actions, out, _):
-        headed = Predictor.from_checkpoint(tmp_path / "checkpoints" / "last.ckpt")
+    with head_rollout(distance_checkpoint) as (cfg, scene, actions, out, _):
+        headed = Predictor.from_checkpoint(distance_checkpoint)
         reading = scene.step(np.zeros(3))
         assert out.distance is None and out.contact is not None  # the defaults: contact and spread, where the heads are
         avoid = AvoidTask(cfg.avoid, scene)
@@ -422,7 +406,7 @@ def test_a_distance_head_reaches_the_avoid_cost(tiny_data, tmp_path, predictor):
         with pytest.raises(ControlError, match="distance head"):
             LearnedModel(predictor, reads={"distance"})  # the module's checkpoint has none
     out_dir = tmp_path / "out"  # the report checks the head one step ahead against the scene's measured distances
-    assert main(["control", "--ckpt_path", str(tmp_path / "checkpoints" / "last.ckpt"), "--task",
+    assert main(["control", "--ckpt_path", str(distance_checkpoint), "--task",
                  str(task_yaml(tmp_path, "avoid", avoid={"proximity_weight": 1.0})), "--controllers", "learned,reactive",
                  "--out", str(out_dir), "--quiet"]) == 0
     results = json.loads((out_dir / "avoid" / "results.json").read_text())
@@ -432,13 +416,12 @@ def test_a_distance_head_reaches_the_avoid_cost(tiny_data, tmp_path, predictor):
     assert "The distance head one step ahead" in (out_dir / "avoid" / "report.md").read_text()
 
 
-def test_a_next_distance_head_foresees_each_steps_distance(tiny_data, tmp_path):
+def test_a_next_distance_head_foresees_each_steps_distance(next_distance_checkpoint):
     """A checkpoint with a next-distance head: the rollout's distance after each step is that head's on the step's
     conditioned latent (from the state before and the action), not a state head's, and vtp.Predictor's
     next_object_distance; val and test log its RMSE over the samples that have a next step."""
-    with head_rollout(tiny_data, tmp_path, "--model.init_args.next_distance_weight", "30.0", "--data.init_args.in_memory",
-                      "true", "--test_after_fit", "true") as (cfg, scene, actions, out, _):
-        predictor = Predictor.from_checkpoint(tmp_path / "checkpoints" / "last.ckpt")
+    with head_rollout(next_distance_checkpoint) as (cfg, scene, actions, out, _):
+        predictor = Predictor.from_checkpoint(next_distance_checkpoint)
         cvae = predictor.graph.cvae
         assert cvae.distance_head is None and cvae.next_distance_head is not None
         model = LearnedModel(predictor, reads={"distance"})
@@ -452,5 +435,5 @@ def test_a_next_distance_head_foresees_each_steps_distance(tiny_data, tmp_path):
         one = predictor.predict(proprio=reading.proprio, velocity=reading.velocity, action=actions[0, 0].float().numpy())
         np.testing.assert_allclose(one["next_object_distance"], seen.distance[0, 0].numpy(), rtol=1e-4, atol=1e-6)
         assert seen.distance.shape == (4, 3, 20) and not torch.equal(seen.distance[:, 0], seen.distance[:, 2])
-    metrics = json.loads(next(tmp_path.rglob("test_metrics.json")).read_text())
+    metrics = json.loads(next(next_distance_checkpoint.parents[1].rglob("test_metrics.json")).read_text())
     assert 0 < metrics["test/rmse_next_object_distance"] < 0.2 and np.isfinite(metrics["test/next_distance_mse"])

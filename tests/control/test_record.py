@@ -11,7 +11,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_control import STEPS, task_yaml
 
 from vtp.cli import main
 from vtp.control.config import load_control_config
@@ -23,19 +22,17 @@ from vtp.data.integrity import RECORDING, verify
 from vtp.data.shard_reader import read_samples
 from vtp.data.stats import SampleStats
 
-from conftest import fit_args
+from conftest import CONTROL_STEPS as STEPS
+from conftest import fit_args, task_yaml
 
 
 @pytest.fixture(scope="module")
-def recorded(tiny_data, tmp_path_factory):
+def recorded(velocity_checkpoint, tmp_path_factory):
     """Touch and avoid, the learned (a tiny proprio model) and the reactive controller, recorded."""
     folder = tmp_path_factory.mktemp("record")
-    run_dir = folder / "run"
-    assert main(fit_args("proprio", tiny_data, run_dir, "--model.init_args.inputs", "[proprio, velocity]",
-                         "--trainer.max_epochs", "1")) == 0
     from vtp import Predictor
 
-    predictor = Predictor.from_checkpoint(run_dir / "checkpoints" / "last.ckpt")
+    predictor = Predictor.from_checkpoint(velocity_checkpoint)
     recorder = Recorder(folder / "rec", ckpt_path="tiny", tasks=["touch", "avoid"], controllers=["learned", "reactive"])
     runs = []
     for task in ("touch", "avoid"):

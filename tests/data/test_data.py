@@ -19,7 +19,7 @@ from vtp.data.config import load_data_config
 from vtp.data.datamodule import CorruptShardError, ShardDataModule
 from vtp.data.writer import PARTS, generate
 
-CONF = Path(__file__).parents[1] / "conf"
+from conftest import CONF
 
 
 def tiny_config(**overrides):

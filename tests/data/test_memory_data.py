@@ -7,10 +7,9 @@ import json
 import pytest
 import torch
 
-from vtp.cli import main
 from vtp.data.datamodule import ShardDataModule
 
-from conftest import fit_args
+from conftest import fit_args, run_vtp
 
 KEYS = ["proprio", "next_proprio", "force", "next_force", "action", "vision"]
 
@@ -44,8 +43,8 @@ def test_memory_batches_hold_the_stream_samples(tiny_data):
 
 
 def test_fit_in_memory(tiny_data, tmp_path):
-    main(fit_args("vision_prop", tiny_data, tmp_path, "--data.init_args.in_memory", "true", "--trainer.max_epochs", "1",
-                  "--test_after_fit", "true"))
+    run_vtp(fit_args("vision_prop", tiny_data, tmp_path, "--data.init_args.in_memory", "true", "--trainer.max_epochs", "1",
+                     "--test_after_fit", "true"))
     metrics = json.loads(next(tmp_path.rglob("test_metrics.json")).read_text())
     assert metrics["test/rmse_force"] > 0
 

@@ -8,7 +8,6 @@ import pybullet as pb
 import pytest
 import torch
 
-from tests.conftest import CONF, fit_args
 from vtp.cli import main
 from vtp.core.modalities import BATCH_KEYS
 from vtp.data.config import load_data_config
@@ -20,6 +19,8 @@ from vtp.model import PerceptionModule
 from vtp.model.augment import mirror_batch
 from vtp.sim.config import SimConfig
 from vtp.sim.episode import Simulation, episode_rng
+
+from conftest import CONF, fit_args, run_vtp
 
 
 def run_scene(mirrored: bool, steps: int) -> list:
@@ -116,8 +117,8 @@ def test_mirror_batch_reflects_the_physical_readings_of_the_chosen_rows(tiny_dat
 
 def test_fit_with_mirror_trains_and_refuses_an_asymmetric_scene(tiny_data, tmp_path, capsys):
     assert not list(symmetry_problems(read_manifest(tiny_data)["config"]["sim"]))
-    main(fit_args("vision_prop", tiny_data, tmp_path / "run", "--model.init_args.mirror", "0.5",
-                  "--trainer.max_epochs", "1"))
+    run_vtp(fit_args("vision_prop", tiny_data, tmp_path / "run", "--model.init_args.mirror", "0.5",
+                     "--trainer.max_epochs", "1"))
     assert (tmp_path / "run" / "checkpoints" / "last.ckpt").is_file()
 
     cfg = load_data_config(CONF / "data_tiny.yaml")

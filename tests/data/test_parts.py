@@ -11,7 +11,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import webdataset as wds
-import yaml
 
 from vtp.cli import main
 from vtp.data.config import load_data_config
@@ -20,9 +19,7 @@ from vtp.data.integrity import read_manifest
 from vtp.data.shards import TarShardWriter, part_of, plan_split
 from vtp.data.writer import PARTS, IncompleteError, finalize, generate
 
-from conftest import CONF
-
-TINY = CONF / "data_tiny.yaml"
+from conftest import TINY
 
 
 def shard_bytes(root: Path) -> dict[str, bytes]:
@@ -30,15 +27,9 @@ def shard_bytes(root: Path) -> dict[str, bytes]:
 
 
 @pytest.fixture(scope="module")
-def crossing(tmp_path_factory) -> tuple[Path, Path]:
+def crossing(crossing_data) -> tuple[Path, Path]:
     """A config whose shards (5 samples) cut episodes (6 steps), and the folder one run writes with it."""
-    cfg = yaml.safe_load(TINY.read_text())
-    cfg.update(episodes=4, steps=6, shard_size=5, min_shards=1)
-    path = tmp_path_factory.mktemp("crossing") / "data.yaml"
-    path.write_text(yaml.safe_dump(cfg))
-    out = path.parent / "single"
-    generate(load_data_config(path), out, progress=False)
-    return path, out
+    return crossing_data.parent / "data.yaml", crossing_data
 
 
 def test_the_shard_writer_writes_webdatasets_bytes(tmp_path):
@@ -65,6 +56,7 @@ def test_parts_cover_every_shard_once():
         assert max(map(len, parts)) - min(map(len, parts)) <= 1
 
 
+@pytest.mark.slow  # two `vtp data` processes; the parts in one process: test_a_part_alone_leaves_the_manifest_to_the_last
 def test_two_parts_in_two_processes_give_one_runs_bytes_and_manifest(crossing, tmp_path):
     config, single = crossing
     out = tmp_path / "shared"

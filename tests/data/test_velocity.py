@@ -7,15 +7,12 @@ import json
 import numpy as np
 import pytest
 import torch
-import yaml
 
 from vtp.cli import main
-from vtp.data.config import load_data_config
 from vtp.data.datamodule import CorruptShardError, ShardDataModule
 from vtp.data.velocity import velocity
-from vtp.data.writer import generate
 
-from conftest import CONF, fit_args
+from conftest import fit_args, run_vtp
 
 
 def test_velocity_of_shuffled_samples():
@@ -27,18 +24,6 @@ def test_velocity_of_shuffled_samples():
     np.testing.assert_array_equal(velocity(proprio[order], episode[order], step[order]), expected[order])
     with pytest.raises(ValueError, match="episode 1 step 2 has no step 1"):
         velocity(proprio[[3, 5]], episode[[3, 5]], step[[3, 5]])
-
-
-@pytest.fixture(scope="module")
-def crossing_data(tmp_path_factory):
-    """Shards of 5 samples, episodes of 6 steps: most shards start inside an episode."""
-    cfg = yaml.safe_load((CONF / "data_tiny.yaml").read_text())
-    cfg.update(episodes=4, steps=6, shard_size=5, min_shards=1)
-    path = tmp_path_factory.mktemp("crossing") / "data.yaml"
-    path.write_text(yaml.safe_dump(cfg))
-    out = path.parent / "data"
-    generate(load_data_config(path), out, progress=False)
-    return out
 
 
 def expected_velocity(held: dict) -> np.ndarray:
@@ -77,8 +62,8 @@ def test_a_shard_out_of_step_order_is_named(crossing_data):
 
 
 def test_fit_and_analyze_with_velocity(tiny_data, tmp_path):
-    main(fit_args("vision_prop", tiny_data, tmp_path, "--model.init_args.inputs", "[vision, proprio, velocity]",
-                  "--trainer.max_epochs", "1", "--test_after_fit", "true"))
+    run_vtp(fit_args("vision_prop", tiny_data, tmp_path, "--model.init_args.inputs", "[vision, proprio, velocity]",
+                     "--trainer.max_epochs", "1", "--test_after_fit", "true"))
     metrics = json.loads(next(tmp_path.rglob("test_metrics.json")).read_text())
     assert np.isfinite(metrics["test/rmse_proprio"]) and np.isfinite(metrics["test/rmse_force"])
     ckpt = str(tmp_path / "checkpoints" / "last.ckpt")

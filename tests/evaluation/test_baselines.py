@@ -14,6 +14,7 @@ import pytest
 import webdataset as wds
 
 from vtp.cli import main
+from vtp.core.filenames import BASELINES, BASELINES_TABLE
 from vtp.core.schema import Q1_INDEX as Q1
 from vtp.data.datamodule import ShardDataModule
 from vtp.data.mirror import PROPRIO_SIGNS
@@ -102,11 +103,11 @@ def test_schema1_data_and_max_train(tiny_data, tmp_path, capsys):
     assert main(["baselines", "--data", str(data), "--train_shards", "99"]) == 2
 
 
-def test_fit_prints_the_baseline_rows_and_the_gap_share(tiny_data, tmp_path, capsys):
+def test_fit_prints_the_baseline_rows_and_the_gap_share(baselines_of_tiny, tiny_data, tmp_path, capsys):
     data = tmp_path / "data"
     shutil.copytree(tiny_data, data)
-    assert main(["baselines", "--data", str(data)]) == 0
-    capsys.readouterr()
+    for name in (BASELINES, BASELINES_TABLE):  # where `vtp baselines --data DATA` writes them (test_schema1_data_...)
+        shutil.copy(baselines_of_tiny / name, data / name)
     run_vtp(fit_args("vision_prop", data, tmp_path / "run", "--trainer.max_epochs", "1", "--test_after_fit", "true"))
     out = capsys.readouterr().out
     for label, features in LABELS:

@@ -5,46 +5,26 @@ from __future__ import annotations
 import math
 
 import lightning.pytorch as L
-import numpy as np
 import pytest
 import torch
 from lightning.pytorch.loggers import TensorBoardLogger
 from torch.utils.data import DataLoader
 
-from vtp.core.flow_colours import flow_to_rgb
 from vtp.core.modalities import MODALITIES, output_names
-from vtp.core.schema import ACTION_DIM, FORCE_DIM, IMAGE_SIZE, PROPRIO_DIM
+from vtp.core.schema import FORCE_DIM, IMAGE_SIZE, PROPRIO_DIM
 from vtp.data.normalization import STAT_SHAPES, Normalization
 from vtp.model import PerceptionCVAE, PerceptionModule
 from vtp.training.figures import PredictionFigures
+
+from conftest import TINY_MODEL as TINY
+from conftest import assert_matches, fixed_batch, make_batch, reference_metrics
 
 PAPER_CASES = [
     (["proprio"], ["proprio", "force"]),
     (["vision", "proprio"], ["proprio", "force"]),
     (["vision", "proprio"], ["proprio", "force", "flow"]),
 ]
-TINY = dict(latent_dim=8, code_dim=16, hidden_dim=32, depth=1, cnn_channels=[8, 8, 16, 16])
 OUT_SHAPES = {"proprio": (PROPRIO_DIM,), "force": (FORCE_DIM,), "flow": (2, IMAGE_SIZE, IMAGE_SIZE)}
-
-_W = torch.randn(PROPRIO_DIM + ACTION_DIM, PROPRIO_DIM, generator=torch.Generator().manual_seed(123)) / 5
-
-
-def make_batch(outputs=("proprio", "force", "flow"), n: int = 8, seed: int = 0) -> dict[str, torch.Tensor]:
-    """A standardised batch of the data module's form; next states are a smooth function of (s_t, a_t)."""
-    g = torch.Generator().manual_seed(seed)
-    proprio, action = torch.randn(n, PROPRIO_DIM, generator=g), torch.randn(n, ACTION_DIM, generator=g)
-    batch = {
-        "vision": torch.randn(n, 3, IMAGE_SIZE, IMAGE_SIZE, generator=g),
-        "proprio": proprio,
-        "force": torch.randn(n, FORCE_DIM, generator=g),
-        "action": action,
-        "next_proprio": proprio + torch.tanh(torch.cat([proprio, action], 1) @ _W),
-        "next_force": torch.relu(proprio[:, :FORCE_DIM] + action[:, :1]) - 0.4,
-        "episode": torch.arange(n), "step": torch.zeros(n, dtype=torch.long),
-    }  # fmt: skip
-    if "flow" in outputs:
-        batch["flow"] = action[:, :2, None, None].expand(n, 2, IMAGE_SIZE, IMAGE_SIZE).clone()
-    return batch
 
 
 def nontrivial_normalization() -> Normalization:
@@ -321,23 +301,8 @@ def test_tensorboard_gets_scalars_hparams_and_figures(tmp_path):
     assert expected <= tags["scalars"]
 
 
-def test_flow_to_rgb_colour_wheel():
-    flow = np.array([[0.0, 0.0], [2.0, 0.0], [10.0, 0.0], [0.0, 2.0], [-1.0, 0.0]], dtype=np.float32)
-    rgb = flow_to_rgb(flow, max_magnitude=2.0)
-    assert rgb.dtype == np.uint8 and rgb.shape == (5, 3)
-    assert rgb[0].tolist() == [255, 255, 255]  # no motion: white
-    assert rgb[1].tolist() == [255, 0, 0] and rgb[2].tolist() == [255, 0, 0]  # +x at full scale: red, clipped beyond
-    assert rgb[3].tolist() != rgb[1].tolist()  # direction changes hue
-    assert rgb[4].min() > 0  # half the scale: half saturated
-    assert flow_to_rgb(np.zeros((3, 4, 2)), 1.0).shape == (3, 4, 3)
-    with pytest.raises(ValueError):
-        flow_to_rgb(flow, 0.0)
-
-
 def contact_batches(partner: bool, sizes=(13, 9, 11), seed: int = 3) -> tuple[list[dict], Normalization]:
     """Standardised batches with sparse non-negative forces (every contact regime present), and their statistics."""
-    from test_contact_metrics import fixed_batch
-
     b = fixed_batch(sum(sizes), seed)
     norm = Normalization.identity()
     norm.std["force"] = torch.full((FORCE_DIM,), 0.7)  # zero-centred, one scale: as the data's force statistics
@@ -354,8 +319,6 @@ def contact_batches(partner: bool, sizes=(13, 9, 11), seed: int = 3) -> tuple[li
 
 @pytest.mark.parametrize("partner", [True, False])
 def test_contact_metrics_of_val_and_test_equal_the_numpy_reference(partner):
-    from test_contact_metrics import assert_matches, reference_metrics
-
     batches, norm = contact_batches(partner)
     module = PerceptionModule(["proprio"], ["proprio", "force"], **TINY)
     data = DictBatches(batches, normalization=norm)
@@ -377,8 +340,6 @@ def test_contact_metrics_of_val_and_test_equal_the_numpy_reference(partner):
 def test_contact_head_learns_each_links_contact_and_the_contact_metrics_score_its_probabilities():
     """With contact_weight the model also classifies each link's contact at t+1: its BCE falls in training, and
     val's contact metrics rank by the head's max link probability, not by the predicted force."""
-    from test_contact_metrics import assert_matches, reference_metrics
-
     torch.manual_seed(0)
     batches, norm = contact_batches(partner=True, sizes=(16, 16, 16, 16))
     for b in batches:  # contact at t+1 a function of the inputs: links 0-2 where their proprio is high

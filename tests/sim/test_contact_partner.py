@@ -14,13 +14,12 @@ import pybullet as pb
 import pytest
 import webdataset as wds
 
-from vtp.cli import main
 from vtp.core.schema import ADDED_IN_VERSION, CONTACT_THRESHOLD_N, OBJECT_DISTANCE_CLIP
 from vtp.data.stats import SampleStats
 from vtp.sim.config import SimConfig
 from vtp.sim.episode import Simulation
 
-from conftest import fit_args, one_box_scene
+from conftest import fit_args, one_box_scene, run_vtp
 
 NEW_KEYS = ADDED_IN_VERSION[2]
 SHARES = ("object_force_share", "object_contact_share", "object_onset_share")
@@ -150,5 +149,5 @@ def test_schema_1_dataset_still_loads_and_trains(tiny_data, tmp_path):
     batch = dm.on_after_batch_transfer(next(iter(dm._loader("train"))), 0)
     assert batch["force"].shape == (4, 20) and batch["vision"].shape == (4, 3, 64, 64)
     run = tmp_path / "run"
-    main(fit_args("proprio", v1, run, "--trainer.max_epochs", "1", "--trainer.max_steps", "1"))
+    run_vtp(fit_args("proprio", v1, run, "--trainer.max_epochs", "1", "--trainer.max_steps", "1"))
     assert (run / "checkpoints" / "last.ckpt").is_file()

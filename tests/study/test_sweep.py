@@ -31,8 +31,7 @@ from vtp.study.storage import open_storage
 from vtp.study.summary import summarize
 from vtp.study.trial import cli_value, fit_argv
 
-CONF = Path(__file__).parents[1] / "conf"
-ROOT = Path(__file__).parents[2]
+from conftest import CONF, REPO
 
 
 def sweep_args(name: str, data: Path, out: Path, *extra: str) -> list[str]:
@@ -50,7 +49,7 @@ def by_state(study: optuna.Study) -> dict[str, int]:
 
 def worker(args: list[str], cwd: Path, log: Path) -> subprocess.Popen:
     """`python -m vtp.cli ARGS` in its own process, output to ``log``."""
-    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     return subprocess.Popen([sys.executable, "-m", "vtp.cli", *args], cwd=cwd, env=env,
                             stdout=log.open("w"), stderr=subprocess.STDOUT)
 
@@ -79,7 +78,7 @@ def wait_for_running(out: Path, name: str, storage: str, proc: subprocess.Popen,
     ("tune", None, optuna.samplers.TPESampler),
 ])
 def test_shipped_definitions_load_and_instantiate(name, points, sampler):
-    sw = load_sweep(ROOT / "sweeps" / f"{name}.yaml")
+    sw = load_sweep(REPO / "sweeps" / f"{name}.yaml")
     assert sw.name == name and isinstance(instantiate(sw.sampler, search_space={
         k: s.get("choices") for k, s in sw.space.items()}), sampler)
     if points is not None:
@@ -88,7 +87,7 @@ def test_shipped_definitions_load_and_instantiate(name, points, sampler):
         assert sw.space["modality"]["choices"] == ["proprio", "vision_prop", "vision_prop_flow"]
         assert sorted({v for s in sw.space.values() for v in s["choices"]} & {16, 64, 128}) == [16, 64, 128]
         for case in sw.space["modality"]["choices"]:
-            assert sw.modalities[case]["configs"] == [(ROOT / "configs" / f"{case}.yaml").resolve()]
+            assert sw.modalities[case]["configs"] == [(REPO / "configs" / f"{case}.yaml").resolve()]
         assert sw.pruner is None
     else:
         assert isinstance(instantiate(sw.pruner), optuna.pruners.MedianPruner) and sw.monitor == "val/loss"
@@ -98,7 +97,7 @@ def test_shipped_definitions_load_and_instantiate(name, points, sampler):
 @pytest.mark.parametrize("name", ["paper_scale", "paper_grid_small"])
 def test_the_dry_run_lists_the_points_in_the_order_the_trials_get_them(name, capsys):
     """GridSampler shuffles its grid: trial n gets grid[n], which `vtp sweep --dry_run` prints in turn."""
-    sw = load_sweep(ROOT / "sweeps" / f"{name}.yaml")
+    sw = load_sweep(REPO / "sweeps" / f"{name}.yaml")
     space = {k: s["choices"] for k, s in sw.space.items()}
     study = optuna.create_study(sampler=instantiate(sw.sampler, search_space=space))
     order, in_file_order = sw.grid, list(itertools.product(*space.values()))
@@ -106,7 +105,7 @@ def test_the_dry_run_lists_the_points_in_the_order_the_trials_get_them(name, cap
     seen = []
     study.optimize(lambda trial: seen.append(tuple(trial.suggest_categorical(k, v) for k, v in space.items())) or 0.0)
     assert seen == order  # the sampler stops the study once its grid is done
-    assert main(["sweep", "--config", str(ROOT / "sweeps" / f"{name}.yaml"), "--dry_run"]) == 0
+    assert main(["sweep", "--config", str(REPO / "sweeps" / f"{name}.yaml"), "--dry_run"]) == 0
     lines = capsys.readouterr().out.splitlines()[:-1]
     assert [f"--seed_everything {point[-1]}" in line for line, point in zip(lines, order, strict=True)] == [True] * len(order)
 
@@ -203,7 +202,7 @@ def test_crashing_trial_is_failed_and_the_sweep_goes_on(tiny_data, tmp_path, cap
     assert "non-finite loss" in failed.user_attrs["error"] and "FAIL" in capsys.readouterr().out
     # a plain restart leaves the crashed point alone; --retry_failed runs it again (it crashes again)
     assert main(sweep_args("crash", tiny_data, out)) == 0 and len(load(out, "crash").trials) == 2
-    main(sweep_args("crash", tiny_data, out, "--retry_failed"))
+    assert main(sweep_args("crash", tiny_data, out, "--retry_failed")) == 1  # every trial it ran failed
     study = load(out, "crash")
     assert by_state(study) == {"COMPLETE": 1, "FAIL": 2}
     assert study.trials[-1].user_attrs["retry_of"] == failed.number

@@ -15,7 +15,7 @@ from vtp.cli import main
 from vtp.data.datamodule import ShardDataModule
 from vtp.training.prediction_writer import load_predictions
 
-from conftest import CONF, fit_args
+from conftest import CONF, fit_args, run_vtp, vtp_stderr
 
 TESTS = Path(__file__).parent
 
@@ -34,46 +34,48 @@ def vtp_process(args: list[str], **kw) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "vtp.cli", *args], capture_output=True, text=True, **kw)
 
 
-@pytest.mark.parametrize("analysis", ["latent", "generative"])
-def test_a_checkpoint_holding_code_is_refused_not_run(analysis, tmp_path):
+@pytest.mark.parametrize("analysis, in_process", [("latent", False), ("generative", True)])
+def test_a_checkpoint_holding_code_is_refused_not_run(analysis, in_process, tmp_path, capsys):
     marker = tmp_path / "pwned"
     evil = tmp_path / "evil.ckpt"
     torch.save({"state_dict": {}, "hyper_parameters": {"latent_dim": Payload(marker)}}, evil)
-    proc = vtp_process(["analyze", analysis, "--ckpt_path", str(evil), "--out", str(tmp_path / "out")])
-    assert proc.returncode == 2, proc.stderr
+    code, err = vtp_stderr(["analyze", analysis, "--ckpt_path", str(evil), "--out", str(tmp_path / "out")], in_process,
+                           capsys)
+    assert code == 2, err
     assert not marker.exists()
-    assert "refuses to unpickle" in proc.stderr and str(evil) in proc.stderr
-    assert "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+    assert "refuses to unpickle" in err and str(evil) in err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1
 
 
-def test_a_damaged_checkpoint_gives_one_line(tmp_path):
+def test_a_damaged_checkpoint_gives_one_line(tmp_path, capsys):
     broken = tmp_path / "broken.ckpt"
     broken.write_bytes(b"not a checkpoint")
-    proc = vtp_process(["analyze", "latent", "--ckpt_path", str(broken)])
-    assert proc.returncode == 2 and "cannot be read" in proc.stderr and "Traceback" not in proc.stderr
+    code, err = vtp_stderr(["analyze", "latent", "--ckpt_path", str(broken)], True, capsys)
+    assert code == 2 and "cannot be read" in err and "Traceback" not in err
 
 
-@pytest.mark.parametrize("key, value, message", [
-    ("latent_dim", "0", "latent_dim must be >= 1, got 0"),
-    ("latent_dim", "-3", "latent_dim must be >= 1, got -3"),
-    ("hidden_dim", "0", "hidden_dim must be >= 1, got 0"),
+@pytest.mark.parametrize("key, value, message, in_process", [
+    ("latent_dim", "0", "latent_dim must be >= 1, got 0", False),
+    ("latent_dim", "-3", "latent_dim must be >= 1, got -3", True),
+    ("hidden_dim", "0", "hidden_dim must be >= 1, got 0", True),
 ])
-def test_bad_model_sizes_fail_in_one_line(key, value, message, tiny_data, tmp_path):
-    proc = vtp_process([*fit_args("proprio", tiny_data, tmp_path), f"--model.init_args.{key}", value])
-    assert proc.returncode == 2 and "Traceback" not in proc.stderr
-    assert proc.stderr.strip().splitlines()[-1] == f"vtp fit: error: {message}"  # after Lightning's "Seed set to 0"
+def test_bad_model_sizes_fail_in_one_line(key, value, message, in_process, tiny_data, tmp_path, capsys):
+    code, err = vtp_stderr([*fit_args("proprio", tiny_data, tmp_path), f"--model.init_args.{key}", value], in_process,
+                           capsys)
+    assert code == 2 and "Traceback" not in err
+    assert err.strip().splitlines()[-1] == f"vtp fit: error: {message}"  # after Lightning's "Seed set to 0"
 
 
 def test_last_checkpoint_is_the_last_epoch_and_predict_writes_its_predictions(tiny_data, tmp_path, capsys):
-    main(fit_args("proprio", tiny_data, tmp_path, "--trainer.max_epochs", "4"))
+    run_vtp(fit_args("proprio", tiny_data, tmp_path, "--trainer.max_epochs", "4"))
     last = torch.load(tmp_path / "checkpoints" / "last.ckpt", weights_only=True)
     assert last["epoch"] == 3  # whatever epoch was best
     assert len(list((tmp_path / "checkpoints").glob("best-*.ckpt"))) == 1
 
     out = tmp_path / "predictions.npz"
-    main(["predict", "--config", str(CONF / "proprio.yaml"), "--data.init_args.root", str(tiny_data),
-          "--trainer.logger.init_args.save_dir", str(tmp_path / "predict"),
-          "--ckpt_path", str(tmp_path / "checkpoints" / "last.ckpt"), "--predictions", str(out)])
+    run_vtp(["predict", "--config", str(CONF / "proprio.yaml"), "--data.init_args.root", str(tiny_data),
+             "--trainer.logger.init_args.save_dir", str(tmp_path / "predict"),
+             "--ckpt_path", str(tmp_path / "checkpoints" / "last.ckpt"), "--predictions", str(out)])
     assert str(out) in capsys.readouterr().out
     predictions = load_predictions(out)
     dm = ShardDataModule(root=str(tiny_data))
@@ -95,6 +97,7 @@ def fit_process(data: Path, run_dir: Path, *extra: str, kill_after_epoch: int | 
     return subprocess.run([sys.executable, "-m", "vtp.cli", *args], env=env, capture_output=True, timeout=600).returncode
 
 
+@pytest.mark.slow  # three `vtp fit` processes, one SIGKILLed; resuming in-process: test_a_fit_resumed_from_its_run_folder
 def test_a_killed_fit_resumed_from_last_ckpt_ends_as_an_uninterrupted_run(tiny_data, tmp_path):
     assert fit_process(tiny_data, tmp_path / "whole") == 0
     assert fit_process(tiny_data, tmp_path / "killed", kill_after_epoch=1) == -9
@@ -113,9 +116,9 @@ def test_a_fit_resumed_from_its_run_folder_logs_into_it(tiny_data, tmp_path):
     """runs/NAME/version_N/checkpoints/last.ckpt: the resumed fit continues version_N, not a new version."""
     args = ["fit", "--config", str(CONF / "proprio.yaml"), "--data.init_args.root", str(tiny_data),
             "--trainer.logger.init_args.save_dir", str(tmp_path)]
-    main([*args, "--trainer.max_epochs", "1"])
+    run_vtp([*args, "--trainer.max_epochs", "1"])
     last = tmp_path / "proprio" / "version_0" / "checkpoints" / "last.ckpt"
-    main([*args, "--trainer.max_epochs", "2", "--ckpt_path", str(last)])
+    run_vtp([*args, "--trainer.max_epochs", "2", "--ckpt_path", str(last)])
     assert [p.name for p in (tmp_path / "proprio").iterdir()] == ["version_0"]
     assert torch.load(last, weights_only=True)["epoch"] == 1
 

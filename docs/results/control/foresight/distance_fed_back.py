@@ -3,9 +3,9 @@ t+1; the head then reads the encoded latent of (frame t, proprio t+1, its change
 measured distance at t+1 (the next sample's), as LearnedModel's rollout computes it. Proprio t+1 is the
 model's prediction, the measured one, or one of each for the finger's 20 joints and the arm's 3.
 
-    python docs/results/control/foresight/distance_fed_back.py CKPT [CKPT ...]
+    python docs/results/control/foresight/distance_fed_back.py CKPT [CKPT ...] [--data data/control]
 """
-import sys
+import argparse
 
 import numpy as np
 import torch
@@ -14,15 +14,25 @@ from vtp.control.diagnostics import by_distance
 from vtp.data import ShardDataModule
 from vtp.inference.loading import load_model
 
+
+def cm(metres) -> str:
+    """Centimetres to two places; n/a where there is nothing to average (a bin or onsets without samples)."""
+    return "n/a" if metres is None or not np.isfinite(metres) else f"{metres * 100:.2f}"
+
+
+p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+p.add_argument("ckpt", nargs="+")
+p.add_argument("--data", default="data/control", help="the `vtp data` folder whose test split to score (%(default)s)")
+a = p.parse_args()
 torch.set_num_threads(1)
-dm = ShardDataModule("data/control", batch_size=500, in_memory=True, keys=["vision", "proprio", "velocity", "action", "object_distance", "next_proprio"])
+dm = ShardDataModule(a.data, batch_size=500, in_memory=True, keys=["vision", "proprio", "velocity", "action", "object_distance", "next_proprio"])
 dm.setup()
 t = dm.held("test")
 ep, st = t["episode"], t["step"]
 nxt = torch.zeros(len(ep), dtype=torch.bool)
 nxt[:-1] = (ep[1:] == ep[:-1]) & (st[1:] == st[:-1] + 1)
 rows = torch.nonzero(nxt).squeeze(1)
-for path in sys.argv[1:]:
+for path in a.ckpt:
     module = load_model(path).eval()
     norm, cvae = module.normalization(), module.model
     for feed in ("predicted", "predicted finger, measured arm", "measured finger, predicted arm", "measured"):
@@ -45,5 +55,6 @@ for path in sys.argv[1:]:
         p, y, y0 = map(np.concatenate, (pred, true, now))
         res = by_distance(p, y)
         onset = (y < 0.002) & (y0 >= 0.002)
-        print(f"{path} {feed} proprio t+1: corr {res['corr']:.2f}, rmse {res['rmse_m']*100:.2f} cm; touching {res['bins'][0]['n']} at "
-              f"{res['bins'][0]['pred_mean']*100:.2f} cm; onsets {onset.sum()} at {p[onset].mean()*100:.2f} cm")
+        corr = "n/a" if res["corr"] is None else f"{res['corr']:.2f}"
+        print(f"{path} {feed} proprio t+1: corr {corr}, rmse {res['rmse_m']*100:.2f} cm; touching {res['bins'][0]['n']} at "
+              f"{cm(res['bins'][0]['pred_mean'])} cm; onsets {onset.sum()} at {cm(p[onset].mean() if onset.any() else None)} cm")

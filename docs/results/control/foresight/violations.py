@@ -5,7 +5,7 @@ distance, the start pose's clearance and the executed action in units of each ax
 
     python docs/results/control/foresight/violations.py CKPT configs/control/avoid.yaml SEED EPISODES
 """
-import sys
+import argparse
 
 import numpy as np
 import torch
@@ -16,7 +16,13 @@ from vtp.control.scene import Scene
 from vtp.control.tasks import make_task
 from vtp.inference.predictor import Predictor
 
-ck, task_yaml, seed, eps = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4])
+p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+p.add_argument("ckpt")
+p.add_argument("task", help="a control task config, e.g. configs/control/avoid.yaml")
+p.add_argument("seed", type=int)
+p.add_argument("episodes", type=int)
+a = p.parse_args()
+ck, task_yaml, seed, eps = a.ckpt, a.task, a.seed, a.episodes
 torch.set_num_threads(1)
 cfg = load_control_config(task_yaml, seed=seed, controllers=["learned"], force_uncertainty=0.0)
 scene = Scene(scene_config(cfg), render=True)

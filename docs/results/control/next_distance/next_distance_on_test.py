@@ -6,8 +6,9 @@ t+1 is fed back (velocity its predicted change, frame t held), and with the acti
 predicts the distance at t+2, as LearnedModel's rollout does from its second step on. Bins of the finger's
 least measured distance, and the onsets: touching (< 2 mm) after the step, 2 mm or more clear before it.
 
-    python docs/results/control/next_distance/next_distance_on_test.py CKPT [CKPT ...]
+    python docs/results/control/next_distance/next_distance_on_test.py CKPT [CKPT ...] [--data data/control]
 """
+import argparse
 import sys
 
 import numpy as np
@@ -20,8 +21,12 @@ from vtp.inference.loading import load_model
 KEYS = ["vision", "proprio", "velocity", "action", "object_distance", "next_object_distance"]
 TOUCH = 0.002  # m
 
+p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+p.add_argument("ckpt", nargs="+")
+p.add_argument("--data", default="data/control", help="the `vtp data` folder whose test split to score (%(default)s)")
+a = p.parse_args()
 torch.set_num_threads(1)
-dm = ShardDataModule("data/control", batch_size=500, in_memory=True, keys=KEYS)
+dm = ShardDataModule(a.data, batch_size=500, in_memory=True, keys=KEYS)
 dm.setup()
 t = dm.held("test")
 ep, st = t["episode"], t["step"]
@@ -32,16 +37,22 @@ rows = torch.nonzero(two).squeeze(1)
 least = t["object_distance"].float().min(-1).values
 
 
+def cm(metres) -> str:
+    """Centimetres to two places; n/a where there is nothing to average (no onsets)."""
+    return "n/a" if metres is None or not np.isfinite(metres) else f"{metres * 100:.2f}"
+
+
 def report(name: str, pred: np.ndarray, after: np.ndarray, before: np.ndarray) -> None:
     res = by_distance(pred, after)
     onset = (after < TOUCH) & (before >= TOUCH)
     bins = "; ".join(f"{b['bin']} {b['n']} at {b['pred_mean'] * 100:.2f} cm" for b in res["bins"] if b["n"])
-    print(f"  {name}: corr {res['corr']:.2f}, rmse {res['rmse_m'] * 100:.2f} cm; {bins}; "
-          f"onsets {int(onset.sum())} at {pred[onset].mean() * 100:.2f} cm "
-          f"(clear before: {before[onset].mean() * 100:.2f} cm)")
+    corr = "n/a" if res["corr"] is None else f"{res['corr']:.2f}"
+    print(f"  {name}: corr {corr}, rmse {res['rmse_m'] * 100:.2f} cm; {bins}; "
+          f"onsets {int(onset.sum())} at {cm(pred[onset].mean() if onset.any() else None)} cm "
+          f"(clear before: {cm(before[onset].mean() if onset.any() else None)} cm)")
 
 
-for path in sys.argv[1:]:
+for path in a.ckpt:
     module = load_model(path).eval()
     norm, cvae = module.normalization(), module.model
     if cvae.next_distance_head is None:

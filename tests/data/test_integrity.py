@@ -25,10 +25,7 @@ from vtp.data.integrity import ManifestError, value_problem
 from vtp.data.shard_reader import members, read_samples
 from vtp.data.writer import PARTS, ShardSink, SimulationError, plan_shards
 
-from conftest import CONF, fit_args
-
-REPO = Path(__file__).parents[2]
-TINY = CONF / "data_tiny.yaml"
+from conftest import CONF, TINY, fit_args
 
 
 def copy_of(tiny_data: Path, dst: Path) -> Path:
@@ -81,6 +78,35 @@ def test_verify_passes_a_whole_dataset_and_names_a_shard_with_flipped_bytes(tiny
     assert main(["data", "--config", str(TINY), "--out", str(root), "--quiet"]) == 0
     assert "replacing val-000001.tar: sha256 differs" in capsys.readouterr().err
     assert shard_bytes(root) == shard_bytes(tiny_data)
+
+
+def test_fit_test_and_validate_refuse_a_shard_whose_sha256_is_not_the_recorded_one(tiny_data, tmp_path, capsys):
+    """One byte flipped inside an array leaves a readable shard with plausible values: only its hash tells."""
+    root = copy_of(tiny_data, tmp_path / "d")
+    for split in ("train", "val", "test"):
+        shard = root / f"{split}-000001.tar"
+        offset, size = member(shard, 1, "proprio.npy")
+        overwrite(shard, offset + size - 2, bytes([shard.read_bytes()[offset + size - 2] ^ 0x01]))
+    before = shard_bytes(root)
+    run = tmp_path / "run"
+    assert main(fit_args("proprio", root, run)) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("vtp fit: error: shard ") and "train-000001.tar: its sha256 differs" in err, err
+    assert len(err.splitlines()) == 1 and "--data.init_args.verify false" in err
+    assert not (run / "checkpoints").exists()  # refused before any training
+    good = tmp_path / "good"
+    assert main(fit_args("proprio", tiny_data, good, "--trainer.max_epochs", "1")) == 0
+    capsys.readouterr()
+    for verb, split in (("validate", "val"), ("test", "test")):
+        assert main([verb, "--config", str(CONF / "proprio.yaml"), "--data.init_args.root", str(root),
+                     "--trainer.logger.init_args.save_dir", str(tmp_path / verb),
+                     "--ckpt_path", str(good / "checkpoints" / "last.ckpt")]) == 2
+        err = capsys.readouterr().err.strip()
+        assert f"{split}-000001.tar: its sha256 differs" in err and len(err.splitlines()) == 1, err
+    # the user who must can skip the check
+    assert main(fit_args("proprio", root, tmp_path / "skip", "--trainer.max_epochs", "1",
+                         "--data.init_args.verify", "false")) == 0
+    assert shard_bytes(root) == before  # nothing was rewritten
 
 
 def test_verify_usage_and_missing_folder_exit_2(tmp_path, capsys):

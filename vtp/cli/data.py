@@ -28,6 +28,7 @@ def _summary(out: str, manifest: dict) -> str:
 def _generate(argv: list[str]) -> int:
     from vtp.core.files import OutputError, one_line_os_error
     from vtp.data.config import load_data_config
+    from vtp.data.ray_launcher import LauncherError
     from vtp.data.writer import PARTS, IncompleteError, SimulationError, clear, finalize, generate
 
     p = ArgumentParser(
@@ -46,6 +47,13 @@ def _generate(argv: list[str]) -> int:
     p.add_argument("--finalize", action="store_true",
                    help="only write dataset.json from the shards in --out, once every part has written its own "
                         "(the config is the one they were made with unless --config is given)")
+    p.add_argument("--launcher", choices=("local", "ray"), default="local",
+                   help="local: --workers processes of this machine; ray: Ray tasks, at most --workers at a time, on "
+                        "the cluster at --ray_address or a local Ray (pip install 'vtp[ray]'); the same bytes either way "
+                        "(default: %(default)s)")
+    p.add_argument("--ray_address", default=None, metavar="ADDRESS",
+                   help="with --launcher ray: the cluster to join (host:port, ray://host:10001 or auto; default: a "
+                        "Ray this process runs already, or a new local one)")
     p.add_argument("--overwrite", action="store_true", help="delete what --out holds and start over")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     a = p.parse_args(argv)
@@ -64,8 +72,11 @@ def _generate(argv: list[str]) -> int:
                 raise ConfigError("--overwrite with --part would delete the other parts' shards: clear --out once, "
                                   "before the parts start")
             clear(a.out)
-        manifest = generate(cfg, a.out, progress=not a.quiet, part=a.part)
-    except (ConfigError, FileNotFoundError, OutputError) as err:  # OutputError: a full disk, a folder in use
+        if a.ray_address and a.launcher != "ray":
+            raise ConfigError("--ray_address is for --launcher ray")
+        manifest = generate(cfg, a.out, progress=not a.quiet, part=a.part, launcher=a.launcher,
+                            ray_address=a.ray_address)
+    except (ConfigError, FileNotFoundError, OutputError, LauncherError) as err:  # OutputError: a full disk, a folder in use
         print(f"vtp data: {err}", file=sys.stderr)
         return 2
     except OSError as err:

@@ -19,14 +19,24 @@ from vtp.sim.config import SimConfig
 from vtp.sim.episode import Simulation
 
 _sim: Simulation | None = None
+_sim_cfg: SimConfig | None = None  # the config _sim was made with
 _last: tuple[tuple[int, int, int], list[dict]] | None = None  # the last episode simulated, for the next shard
 
 
 def _init_worker(cfg: SimConfig) -> None:
-    global _sim, _last
+    global _sim, _sim_cfg, _last
     if _sim is not None:  # in-process runs, one after another: one PyBullet client at a time
         _sim.close()
-    _sim, _last = Simulation(cfg), None
+    _sim, _sim_cfg, _last = Simulation(cfg), cfg, None
+
+
+def write_with(cfg: SimConfig, job: ShardJob) -> tuple[str, int]:
+    """Write the shard of ``job`` in this process, with its simulation of ``cfg`` (made on the first call, kept
+    for the next ones): the body of a task of another launcher (vtp.data.ray_launcher), whose worker processes
+    live on between tasks as the pool's do."""
+    if _sim is None or _sim_cfg != cfg:
+        _init_worker(cfg)
+    return _write(job)
 
 
 def _init_pool_worker(cfg: SimConfig) -> None:

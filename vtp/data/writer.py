@@ -32,6 +32,7 @@ from vtp.data import shards as _shards
 from vtp.data.config import DataConfig
 from vtp.data.integrity import MANIFEST, shard_problem
 from vtp.data.merge import MERGED
+from vtp.data.ray_launcher import LAUNCHERS, run_shards_ray
 from vtp.data.shards import PARTS, Shard, ShardJob, ShardSink, SimulationError, part_of, temporary_names, write_atomic
 from vtp.data.stats import SampleStats
 from vtp.data.workers import run_shards
@@ -158,23 +159,31 @@ def locks(out: Path, part: tuple[int, int] = (1, 1)) -> list[FolderLock]:
     return [FolderLock(out, exclusive=False), FolderLock(out, name=f".vtp-lock-part-{k}-of-{n}")]
 
 
-def generate(cfg: DataConfig, out: str | Path, progress: bool = True, part: tuple[int, int] = (1, 1)) -> dict | None:
+def generate(cfg: DataConfig, out: str | Path, progress: bool = True, part: tuple[int, int] = (1, 1),
+             launcher: str = "local", ray_address: str | None = None) -> dict | None:
     """Write (or complete) the dataset in ``out``, or part ``part`` = (K, N) of its shards; return the
     content of its dataset.json, or None when shards of other parts are still missing. Another run writing
-    ``out`` (or the same part of it) is refused (``locks``)."""
+    ``out`` (or the same part of it) is refused (``locks``).
+
+    ``launcher``: "local", ``cfg.workers`` processes of this machine; "ray", Ray tasks, at most ``cfg.workers``
+    at a time, on the Ray cluster at ``ray_address`` or a local Ray (vtp.data.ray_launcher). The bytes written,
+    dataset.json's included, are the same either way."""
+    if launcher not in LAUNCHERS:
+        raise ConfigError(f"launcher must be one of {list(LAUNCHERS)}, got {launcher!r}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     held = []
     try:
         for lock in locks(out, part):
             held.append(lock.acquire())
-        return _generate(cfg, out, progress, part)
+        return _generate(cfg, out, progress, part, launcher, ray_address)
     finally:
         for lock in reversed(held):
             lock.release()
 
 
-def _generate(cfg: DataConfig, out: Path, progress: bool, part: tuple[int, int]) -> dict | None:
+def _generate(cfg: DataConfig, out: Path, progress: bool, part: tuple[int, int], launcher: str = "local",
+              ray_address: str | None = None) -> dict | None:
     plan = Plan.of(cfg)
     mine = part_of(plan.all(), part)
     _check_resume(out, cfg, mine)
@@ -185,7 +194,10 @@ def _generate(cfg: DataConfig, out: Path, progress: bool, part: tuple[int, int])
     where = f"vtp data -> {out}" + ("" if part == (1, 1) else f" (part {part[0]}/{part[1]})")
     bar = tqdm(total=sum(s.stop - s.start for s in todo), unit="sample", desc=where, disable=not progress,
                smoothing=0.05)
-    results = run_shards(cfg.sim, jobs, cfg.workers)
+    if launcher == "ray":
+        results = run_shards_ray(cfg.sim, jobs, cfg.workers, ray_address)
+    else:
+        results = run_shards(cfg.sim, jobs, cfg.workers)
     try:
         for _, count in results:
             bar.update(count)
@@ -197,6 +209,9 @@ def _generate(cfg: DataConfig, out: Path, progress: bool, part: tuple[int, int])
         raise
     finally:
         bar.close()
+    for job in jobs:  # what a writer killed mid-shard left, whose shard a retried task then wrote (launcher ray)
+        for tmp in temporary_names(out, job.shard):
+            tmp.unlink(missing_ok=True)
     if part == (1, 1):  # every shard is this run's own, and checked or just written
         return write_manifest(out, cfg, plan)
     return finalize(out, cfg, checked={s.name for s in mine}, wait=True)

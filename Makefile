@@ -8,7 +8,7 @@ EPOCHS ?= 20
 LATENT ?= 64
 
 .DEFAULT_GOAL := help
-.PHONY: help install lint test test-slow docs data data-small data-control data-x2 floor control control-loop data-curve baselines preview fit-proprio fit-vision-prop fit-vision-prop-flow \
+.PHONY: help install test-deps lint test test-slow docs data data-small data-control data-x2 floor control control-loop data-curve baselines preview fit-proprio fit-vision-prop fit-vision-prop-flow \
         demo analyze sweep-grid sweep-grid-small paper-scale sweep-tune report bench tensorboard clean
 
 help: ## list the targets
@@ -26,7 +26,16 @@ $(VENV)/.installed: pyproject.toml
 install: $(VENV)/.installed ## create .venv and install vtp with its test and docs tools
 	@$(VENV)/bin/python -c 'import sys, vtp; v = sys.version_info; print(f"vtp {vtp.__version__} installed in $(VENV) (python {v.major}.{v.minor}): $(VTP)")'
 
-test: install lint docs ## lint, the docs build, then the test suite (fast tests; CI runs this)
+# the test suite's own extras, kept out of `make install` (and so `make demo`): Ray and the PostgreSQL driver;
+# the PostgreSQL server is Debian's package (.ci/run installs it; tests/conftest.py starts one)
+$(VENV)/.test-deps: $(VENV)/.installed
+	@echo "installing the test extras (ray, postgres) into $(VENV) ..."
+	@$(PIP) install -qq -e '.[test,docs,ray,postgres]'
+	@touch $@
+
+test-deps: $(VENV)/.test-deps ## install what the test suite needs beyond `make install`: the ray and postgres extras
+
+test: install test-deps lint docs ## lint, the docs build, then the test suite (fast tests; CI runs this)
 	$(VENV)/bin/python -m pytest
 
 # mkdocs and mkdocs-material print notices about their future on every build; the variables silence them. The
@@ -39,7 +48,7 @@ docs: install ## build the documentation site into site/ (mkdocs build --strict:
 lint: install ## ruff over the code, the tests and the benchmarks
 	$(VENV)/bin/ruff check vtp tests benchmarks
 
-test-slow: install ## the slow tests too
+test-slow: install test-deps ## the slow tests too
 	$(VENV)/bin/python -m pytest -m "slow or not slow"
 
 data: install ## the paper-scale dataset (~50k samples, 40k for training) into data/default

@@ -8,7 +8,14 @@ Every command a fixture runs must succeed, or the fixture fails there, naming it
 from __future__ import annotations
 
 import copy
-from collections.abc import Callable
+import glob
+import itertools
+import os
+import shutil
+import socket
+import subprocess
+import tempfile
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
@@ -35,6 +42,86 @@ def run_vtp(argv: list[str]) -> None:
     """`vtp ARGV` in this process; fails the caller unless it exits 0."""
     code = main(argv)
     assert code == 0, f"vtp {' '.join(map(str, argv))} exited {code}"
+
+
+def missing_in_ci(what: str) -> None:
+    """Skip the test for want of ``what`` (a tool or an extra), except in CI (CI set): there it fails, since a
+    skipped test there would pass a check that never ran."""
+    if os.environ.get("CI"):
+        pytest.fail(f"{what} (CI is set: a test skipped for want of it is a failure)")
+    pytest.skip(what)
+
+
+# ----------------------------------------------------------------------------------------- a PostgreSQL server
+
+
+def postgres_bin() -> Path | None:
+    """The folder of the newest PostgreSQL server programs (initdb, pg_ctl) installed: Debian's
+    /usr/lib/postgresql/VERSION/bin, or the PATH's."""
+    found = sorted(glob.glob("/usr/lib/postgresql/*/bin/pg_ctl"), key=lambda p: int(Path(p).parts[-3]))
+    if found:
+        return Path(found[-1]).parent
+    on_path = shutil.which("pg_ctl")
+    return Path(on_path).parent if on_path and shutil.which("initdb") else None
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="session")
+def postgres_server() -> Iterator[str]:
+    """A real PostgreSQL server for the session: `initdb` and `pg_ctl` of the installed package, run as the
+    package's `postgres` user when the tests run as root (the server refuses root), on a free port of
+    127.0.0.1, its data in a temporary folder; stopped and removed after. Yields the URL of its `postgres`
+    database for the user `vtp` (no password: local trust). Skipped without PostgreSQL (`apt-get install
+    postgresql`), failed in CI."""
+    bin_dir = postgres_bin()
+    if bin_dir is None:
+        missing_in_ci("PostgreSQL is not installed (apt-get install postgresql)")
+    try:
+        import psycopg2  # noqa: F401  (the driver SQLAlchemy's postgresql+psycopg2:// URLs use)
+    except ImportError:
+        missing_in_ci("psycopg2 is not installed (pip install '.[postgres]')")
+    as_user: list[str] = []
+    folder = Path(tempfile.mkdtemp(prefix="vtp-postgres-"))  # not under pytest's tmp: root-only, 0700
+    if os.geteuid() == 0:
+        as_user = ["runuser", "-u", "postgres", "--"]
+        shutil.chown(folder, "postgres")
+    port, data, log = free_port(), folder / "data", folder / "server.log"
+
+    def run(*command: str) -> None:
+        done = subprocess.run([*as_user, *command], capture_output=True, text=True, timeout=120)
+        assert done.returncode == 0, f"{' '.join(command)}: {done.stdout[-2000:]}{done.stderr[-2000:]}"
+
+    run(str(bin_dir / "initdb"), "-D", str(data), "-U", "vtp", "--auth=trust", "-E", "UTF8", "--no-sync")
+    run(str(bin_dir / "pg_ctl"), "-D", str(data), "-l", str(log), "-w", "-t", "60", "start",
+        "-o", f"-p {port} -c listen_addresses=127.0.0.1 -k {folder} -F")
+    try:
+        yield f"postgresql+psycopg2://vtp@127.0.0.1:{port}"
+    finally:
+        run(str(bin_dir / "pg_ctl"), "-D", str(data), "-w", "-m", "immediate", "stop")
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+_databases = itertools.count()
+
+
+@pytest.fixture
+def postgres_url(postgres_server) -> str:
+    """A new, empty database on the session's PostgreSQL server (``postgres_server``), as a SQLAlchemy URL
+    (``postgresql+psycopg2://vtp@127.0.0.1:PORT/NAME``): what a cluster's workers set as their storage."""
+    import psycopg2
+
+    name = f"vtp_test_{os.getpid()}_{next(_databases)}"
+    connection = psycopg2.connect(postgres_server.replace("postgresql+psycopg2", "postgresql") + "/postgres")
+    connection.autocommit = True  # CREATE DATABASE runs outside a transaction
+    with connection.cursor() as cursor:
+        cursor.execute(f"CREATE DATABASE {name}")
+    connection.close()
+    return f"{postgres_server}/{name}"
 
 
 # ----------------------------------------------------------------------------------------- tiny data

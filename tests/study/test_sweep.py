@@ -352,3 +352,48 @@ def test_fail_running_frees_a_point_without_heartbeat(tiny_data, tmp_path):
     study = load(out, "kill", url)
     assert [t.state for t in study.trials] == [TrialState.FAIL, TrialState.COMPLETE]
     assert "fail_running" in study.trials[0].user_attrs["error"]
+
+
+# ----------------------------------------------------------------------------------------- a PostgreSQL server
+
+
+def test_a_study_on_postgresql_records_and_reports(postgres_url, tiny_data, tmp_path):
+    """The storage URL a cluster's workers set: one in-process worker fills the grid, `vtp report` reads it."""
+    out = tmp_path / "pg"
+    assert main(sweep_args("grid", tiny_data, out, "--storage", postgres_url)) == 0
+    study = load(out, "grid", postgres_url)
+    assert by_state(study) == {"COMPLETE": 2}
+    assert isinstance(open_storage(postgres_url), optuna.storages.RDBStorage)
+    assert main(["report", "--study", "grid", "--storage", postgres_url, "--out", str(tmp_path / "report")]) == 0
+    assert (tmp_path / "report" / "table1.md").is_file()
+
+
+@pytest.mark.slow  # two worker processes, one of them killed: ~90 s on 2 busy cores
+def test_two_workers_on_postgresql_one_killed_every_point_completes_once(postgres_url, tiny_data, tmp_path):
+    """Two `vtp sweep` processes share one study on a real PostgreSQL server. Worker A, whose trials are long
+    (200 epochs), is SIGKILLed mid-trial and leaves it RUNNING; worker B fails it once its heartbeat is older
+    than the grace period (2 s; it checks after each of its trials), and runs its point again from the retry
+    Optuna's RetryHeartbeatStaleTrialCallback enqueued. Every grid point completes exactly once."""
+    out = tmp_path / "shared"
+    args = sweep_args("postgres", tiny_data, out, "--storage", postgres_url)
+    a = worker([*args, "--set", "trainer.max_epochs=200"], tmp_path, tmp_path / "a.log")
+    b = None
+    try:
+        wait_for_running(out, "shared", postgres_url, a)
+        b = worker(args, tmp_path, tmp_path / "b.log")
+        a.send_signal(signal.SIGKILL)
+        assert a.wait(timeout=60) == -signal.SIGKILL
+        assert b.wait(timeout=240) == 0, (tmp_path / "b.log").read_text()[-3000:]
+    finally:
+        for proc in (a, b):
+            if proc is not None and proc.poll() is None:
+                proc.kill()
+    study = load(out, "shared", postgres_url)
+    (killed,) = [t for t in study.trials if t.state == TrialState.FAIL]
+    complete = study.get_trials(states=(TrialState.COMPLETE,))
+    points = sorted(t.params["model.init_args.latent_dim"] for t in complete)
+    assert points == [4, 6, 8] and len(study.trials) == 4, by_state(study)  # each once; none lost, none twice
+    (retry,) = [t for t in complete if t.params == killed.params]
+    assert retry.number > killed.number and killed.user_attrs.get("run_dir")
+    log = (tmp_path / "b.log").read_text()
+    assert log.count("COMPLETE") >= 3 and f"trial {retry.number:4d} COMPLETE" in log  # B ran the retry

@@ -1,0 +1,11 @@
+# Test sweep: 3 grid points of the tiny proprio model on a shared server (--storage postgresql+psycopg2://...),
+# fast heartbeats, so that a trial a killed worker left RUNNING goes stale in 2 s and is run again.
+study:
+  name: shared
+  sampler: {class_path: optuna.samplers.GridSampler}
+  heartbeat: {interval: 1, grace_period: 2, max_retry: 1}
+config: proprio.yaml
+space:
+  model.init_args.latent_dim: [4, 6, 8]
+mi: null
+torch_threads: 1   # the tiny models run fastest on one thread of a busy CPU

@@ -202,9 +202,15 @@ class PerceptionCVAE(nn.Module):
         return out
 
     def forward(self, batch: Mapping[str, Tensor], sample: bool = True, absent: Mapping[str, Tensor] | None = None,
-                ) -> CVAEOutput:
+                noise: Tensor | None = None) -> CVAEOutput:
+        """``sample``: z = mu + eps sigma, eps from ``noise`` [B, latent] if given (vtp.model.noise), else drawn
+        from torch's generator; otherwise z = mu."""
         mu, logvar = self.encode(batch, absent)
-        z = mu + torch.randn_like(mu) * torch.exp(0.5 * logvar) if sample else mu
+        if sample:
+            eps = torch.randn_like(mu) if noise is None else noise.to(mu)
+            z = mu + eps * torch.exp(0.5 * logvar)
+        else:
+            z = mu
         c = self.condition(z, take(batch, "action"))
         contact = self.contact_head(c) if self.contact_head is not None else None
         distance = self.distance_head(z) if self.distance_head is not None else None

@@ -26,6 +26,7 @@ from vtp.model.dropout import FOLLOWS, modality_dropouts, with_followers
 from vtp.model.heads import Heads
 from vtp.model.losses import check_finite, elbo, with_heads
 from vtp.model.metrics import FitMetrics
+from vtp.model.noise import keyed_normal, keyed_uniform, sample_keys
 from vtp.model.statistics import Statistics, rename_old_keys
 from vtp.model.trained import build_cvae, physical_outputs
 
@@ -60,6 +61,7 @@ class PerceptionModule(L.LightningModule):
         distance_weight: float = 0.0,
         variance_weight: float = 0.0,
         next_distance_weight: float = 0.0,
+        keyed_noise: bool = False,
     ):
         """
         Args:
@@ -112,6 +114,11 @@ class PerceptionModule(L.LightningModule):
             weight_decay: AdamW's weight decay.
             lr_warmup_epochs: epochs of linear warm-up of the learning rate (the cosine schedule).
             lr_min_ratio: the cosine schedule's last learning rate, as a fraction of `lr`.
+            keyed_noise: draw each training sample's latent noise and modality dropout from its (episode, step),
+                the global step and the run's seed (vtp.model.noise) instead of torch's generator: a DDP fit with
+                half the batch per rank then computes what one process does with the whole batch. Needs the batch's
+                ``episode`` and ``step`` (every vtp data module gives them). The augmentations (``image_shift``,
+                ``mirror``) still draw from torch's generator.
             lr_schedule: "cosine": linear warm-up over `lr_warmup_epochs`, then cosine decay, epoch by epoch, to
                 `lr * lr_min_ratio` in the last of `trainer.max_epochs`; "constant": `lr` throughout. (Per epoch, not
                 per step: a step schedule needs the epoch's length before the fit starts, and asking Lightning for
@@ -198,14 +205,31 @@ class PerceptionModule(L.LightningModule):
         the mean latent, without the absent_inputs."""
         if train:
             n = len(take(batch, "action"))
-            absent = {m: torch.rand(n, device=self.device) < p for m, p in self.dropout.items() if p > 0}
+            absent = {m: self._uniform(batch, n, 1 + i) < p for i, (m, p) in enumerate(self.dropout.items()) if p > 0}
             for m, sensor in FOLLOWS.items():
                 if sensor in absent and m in self.dropout:
                     absent[m] = absent[m] | absent[sensor] if m in absent else absent[sensor]
-            return self.model(batch, sample=True, absent=absent or None)
+            return self.model(batch, sample=True, absent=absent or None, noise=self._latent_noise(batch))
         if self.absent:
             batch = {k: v for k, v in batch.items() if k not in self.absent}
         return self.model(batch, sample=False)
+
+    def _keys(self, batch: Mapping[str, Tensor], salt: int) -> Tensor:
+        if "episode" not in batch or "step" not in batch:
+            raise KeyError(f"keyed_noise draws from each sample's episode and step, which this batch lacks: {sorted(batch)}")
+        return sample_keys(batch["episode"], batch["step"], self.global_step, torch.initial_seed(), salt)
+
+    def _uniform(self, batch: Mapping[str, Tensor], n: int, salt: int) -> Tensor:
+        """[n] uniforms in (0, 1): keyed (``keyed_noise``) or from torch's generator."""
+        if not self.hparams.keyed_noise:
+            return torch.rand(n, device=self.device)
+        return keyed_uniform(self._keys(batch, salt).cpu(), 1)[:, 0].to(self.device)
+
+    def _latent_noise(self, batch: Mapping[str, Tensor]) -> Tensor | None:
+        """The latent sample's eps, keyed (``keyed_noise``); None: the model draws it from torch's generator."""
+        if not self.hparams.keyed_noise:
+            return None
+        return keyed_normal(self._keys(batch, 0).cpu(), self.hparams.latent_dim).to(self.device)
 
     def compute_loss(self, batch: Mapping[str, Tensor], stage: str) -> tuple[Tensor, dict[str, Tensor], CVAEOutput]:
         """ELBO in standardised space, then the heads' terms (vtp.model.losses); training samples z, other stages

@@ -135,8 +135,8 @@ class VtpCLI(LightningCLI):
         comparison, derived = test_comparison(metrics, getattr(self.datamodule, "root", None), self.model.hparams.inputs)
         metrics.update(derived)
         log_dir = Path(self.trainer.log_dir or ".")
-        write_text(log_dir / TEST_METRICS, json.dumps(metrics, indent=1, sort_keys=True))
-        if self.trainer.is_global_zero:
+        if self.trainer.is_global_zero:  # the metrics are all-reduced: every rank holds the same; one writes them
+            write_text(log_dir / TEST_METRICS, json.dumps(metrics, indent=1, sort_keys=True))
             print(rmse_table(metrics, self.model.hparams.outputs))
             if comparison:
                 print(comparison)

@@ -20,6 +20,10 @@ from collections.abc import Callable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
+# Lightning imported here binds its log handler to the session's stderr; first imported by a fit inside a test, it
+# would bind it to that test's captured stderr, closed after it, and a later in-process CLI test (vtp_stderr) would
+# read "--- Logging error ---" there
+import lightning.pytorch  # noqa: F401
 import numpy as np
 import pybullet as pb
 import pytest

@@ -5,6 +5,7 @@ figures themselves are not judged: at these sizes, on a shared machine, they mea
 from __future__ import annotations
 
 import re
+from pathlib import Path
 
 import pytest
 
@@ -27,7 +28,10 @@ def smoke_runs(tiny_data):
 
 
 def test_every_benchmark_has_its_smoke_run():
-    assert sorted(p.name for p in (REPO / "benchmarks").glob("bench_*.py")) == sorted(BENCHMARKS)
+    """Here, or in a test file of its own beside this one (test_bench_scale.py: bench_scale.py, slow: DDP)."""
+    scripts = {p.name for p in (REPO / "benchmarks").glob("bench_*.py")}
+    own = {p.name.removeprefix("test_") for p in Path(__file__).parent.glob("test_bench_*.py")}
+    assert set(BENCHMARKS) <= scripts and scripts - set(BENCHMARKS) <= own, sorted(scripts - set(BENCHMARKS) - own)
 
 
 @pytest.mark.parametrize("script", BENCHMARKS)

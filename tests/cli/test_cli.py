@@ -87,8 +87,9 @@ def test_nan_loss_fails_with_a_clear_message(tiny_data, tmp_path, capsys):
                 np.save(buf, np.full(20, np.nan, dtype=np.float32))
                 w.write({k: v for k, v in s.items() if not k.startswith("__")} | {"__key__": s["__key__"], "next_force.npy": buf.getvalue()})
     # read by two loader workers: the error comes back from a worker process, still one line naming the sample
-    code, err = vtp_stderr([*fit_args("proprio", data, tmp_path / "run"), "--data.init_args.num_workers", "2"], True,
-                           capsys)
+    # past the shards' sha256 (test_integrity refuses them by it), to the reader's own check of each value
+    code, err = vtp_stderr([*fit_args("proprio", data, tmp_path / "run"), "--data.init_args.num_workers", "2",
+                            "--data.init_args.verify", "false"], True, capsys)
     assert code == 2 and "Traceback" not in err
     last = err.strip().splitlines()[-1]
     assert last.startswith("vtp fit: error: next_force.npy of sample ep") and "train-" in last and "nan" in last.lower()
@@ -116,7 +117,9 @@ def test_a_shard_cut_at_a_sample_boundary_stops_fit_in_one_line(tiny_data, tmp_p
     with wds.TarWriter(str(shard)) as w:  # a valid tar with its last sample gone
         for s in samples[:-1]:
             w.write({k: v for k, v in s.items() if not k.startswith("__")} | {"__key__": s["__key__"]})
-    code, err = vtp_stderr(fit_args("proprio", data, tmp_path / "run"), True, capsys)
+    # past the shards' sha256 (test_integrity refuses them by it), to the reader's count of each shard's samples
+    code, err = vtp_stderr([*fit_args("proprio", data, tmp_path / "run"), "--data.init_args.verify", "false"], True,
+                           capsys)
     assert code == 2 and "Traceback" not in err
     last = err.strip().splitlines()[-1]
     assert last.startswith("vtp fit: error: shard ") and "val-000000.tar" in last and "dataset.json says" in last

@@ -53,7 +53,7 @@ class ConvEncoder(nn.Module):
 
     def set_channels_last(self, on: bool) -> ConvEncoder:
         """Channels-last (NHWC) weights and activations: oneDNN's fast layout, and the layout images are
-        stored in, so the data module's HWC -> CHW permute needs no copy (~10% off a CPU training step).
+        stored in, so the data module's HWC -> CHW permute needs no copy.
         Off for forward-mode autodiff, which GroupNorm does not support in that layout."""
         self.channels_last = on
         self.convs.to(memory_format=torch.channels_last if on else torch.contiguous_format)

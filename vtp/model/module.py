@@ -302,7 +302,7 @@ class PerceptionModule(L.LightningModule):
         self.metrics.epoch_end("test", self.log, self.log_dict)
 
     def configure_optimizers(self) -> Any:
-        # fused: one kernel for all parameters instead of a Python loop over ~50 tensors (3 ms a step on a CPU)
+        # fused: one kernel for all parameters instead of a Python loop over each tensor, a large part of a small model's CPU step
         optimizer = torch.optim.AdamW(self.parameters(), lr=self.hparams.lr, weight_decay=self.hparams.weight_decay,
                                       fused=True)
         epochs = self.trainer.max_epochs

@@ -68,7 +68,7 @@ class StepSeed(Callback):
 
     def on_train_batch_start(self, trainer: pl.Trainer, pl_module: pl.LightningModule, batch: Any, batch_idx: int) -> None:
         seed = (self.seed * 1_000_003 + trainer.global_step) % 2**32
-        torch.default_generator.manual_seed(seed)  # not torch.manual_seed: it seeds every backend, ~1.5 ms
+        torch.default_generator.manual_seed(seed)  # not torch.manual_seed: it seeds every backend, dearer than a small model's step
         if pl_module.device.type == "cuda":
             torch.cuda.manual_seed(seed)
         np.random.seed(seed)

@@ -138,12 +138,15 @@ def _scoring(cfg, predictor) -> str:
 
 
 def main(argv: list[str]) -> int:
+    import torch
+
     from vtp.control.config import ControlError
     from vtp.core.config import ConfigError
     from vtp.core.files import OutputError
     from vtp.model.checkpoint import CheckpointError
 
     a = _parser().parse_args(argv)
+    threads = torch.get_num_threads()  # run() sets --threads; a caller in this process gets its own back
     try:
         for out in run(a):
             print(f"wrote {out}/results.json, report.md, force_over_time.png")
@@ -153,4 +156,6 @@ def main(argv: list[str]) -> int:
     except KeyboardInterrupt:
         print("vtp control: interrupted", file=sys.stderr)
         return 130
+    finally:
+        torch.set_num_threads(threads)
     return 0

@@ -82,15 +82,29 @@ fit-vision-prop: install ## train the vision+proprioception model on $(DATA)
 fit-vision-prop-flow: install ## train the vision in, flow out model on $(DATA)
 	$(VTP) fit --config configs/vision_prop_flow.yaml --data.init_args.root $(DATA) --model.init_args.latent_dim $(LATENT) --trainer.max_epochs $(EPOCHS) --test_after_fit true
 
+# `make demo` (docs/results/demo.md): data/small, its baselines, configs/vision_prop.yaml with the budget of
+# configs/demo.yaml tested beside them, then both analyses on part of the test split. One thread per process and
+# two processes at a time (the baselines beside the fit, the two analyses side by side): on 2 cores, a process's
+# two threads that wait on each other are several times slower as soon as anything else runs.
 DEMO := runs/demo
-demo: install ## the main job end to end: small data, train vision_prop, test, analyse (latent + generative)
-	$(VTP) data --config configs/data/small.yaml --out data/small
-	$(VTP) baselines --data data/small
-	$(VTP) fit --config configs/vision_prop.yaml --data.init_args.root data/small --trainer.max_epochs 10 \
+DEMO_DATA := data/small
+DEMO_CKPT := $(DEMO)/checkpoints/best.ckpt
+demo: install ## the claim in under 5 min on 2 cores, install included: data/small, baselines, vision_prop tested beside them, analyses
+	$(VTP) data --config configs/data/small.yaml --out $(DEMO_DATA)
+	@rm -rf $(DEMO)/checkpoints; mkdir -p $(DEMO)
+	@echo "vtp baselines --data $(DEMO_DATA), beside the fit (its output: $(DEMO)/baselines.log)"
+	export OMP_NUM_THREADS=1; \
+	$(VTP) baselines --data $(DEMO_DATA) > $(DEMO)/baselines.log 2>&1 & baselines=$$!; \
+	$(VTP) fit --config configs/vision_prop.yaml --config configs/demo.yaml --data.init_args.root $(DEMO_DATA) \
 	    --trainer.logger.init_args.save_dir $(DEMO) --checkpoint.dirpath $(DEMO)/checkpoints --checkpoint.filename best \
-	    --test_after_fit true
-	$(VTP) analyze latent --ckpt_path $(DEMO)/checkpoints/best.ckpt --out $(DEMO)/analysis/latent
-	$(VTP) analyze generative --ckpt_path $(DEMO)/checkpoints/best.ckpt --out $(DEMO)/analysis/generative
+	    --test_after_fit true; fit=$$?; \
+	wait $$baselines || { cat $(DEMO)/baselines.log; exit 1; }; exit $$fit
+	export OMP_NUM_THREADS=1; \
+	$(VTP) analyze generative --ckpt_path $(DEMO_CKPT) --out $(DEMO)/analysis/generative --max_samples 200 \
+	    --max_windows 32 --repeats 1 --no_progress > $(DEMO)/generative.log 2>&1 & generative=$$!; \
+	$(VTP) analyze latent --ckpt_path $(DEMO_CKPT) --out $(DEMO)/analysis/latent --max_samples 400 --perplexities 30 \
+	    --tsne_max_points 400 --no_progress; latent=$$?; \
+	wait $$generative; generative=$$?; cat $(DEMO)/generative.log; test $$latent = 0 -a $$generative = 0
 	@echo "done: see $(DEMO)/analysis/latent/table1.md, $(DEMO)/analysis/generative/report.md; tensorboard --logdir $(DEMO)"
 
 analyze: install ## interpret a checkpoint: make analyze CKPT=runs/.../best.ckpt

@@ -53,6 +53,21 @@ def test_print_config_shows_class_paths(capsys):
     assert "class_path: vtp.model.PerceptionModule" in printed and "latent_dim: 64" in printed
 
 
+
+def test_the_demo_config_is_the_recipe_on_a_budget(capsys):
+    """configs/demo.yaml (`make demo`) read over vision_prop.yaml changes the budget only: the image encoder's
+    channels, the epochs and the callbacks, with the recipe's inputs, heads and augmentations kept."""
+    with pytest.raises(SystemExit):
+        main(["fit", "--config", str(REPO / "configs" / "vision_prop.yaml"), "--config", str(REPO / "configs" / "demo.yaml"),
+              "--print_config"])
+    config = yaml.safe_load(capsys.readouterr().out)
+    model = config["model"]["init_args"]
+    assert model["cnn_channels"] == [8, 16, 32, 64] and config["trainer"]["max_epochs"] == 25
+    assert model["inputs"] == ["vision", "proprio", "velocity"] and model["mirror"] == 0.5
+    assert model["contact_weight"] > 0 and model["distance_weight"] > 0 and model["image_shift"] > 0
+    callbacks = [c["class_path"].rsplit(".", 1)[-1] for c in config["trainer"]["callbacks"]]
+    assert "LatentSpaceMonitor" not in callbacks and "EarlyStopping" in callbacks
+
 def test_missing_data_folder_message(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "vtp.cli", *fit_args("proprio", tmp_path / "no_such_data", tmp_path)],
                           capture_output=True, text=True)

@@ -22,8 +22,9 @@ from vtp.cli import main
 from vtp.data.config import load_data_config
 from vtp.data.datamodule import CorruptShardError, NonFiniteSampleError, ShardDataModule
 from vtp.data.integrity import ManifestError, value_problem
+from vtp.data.plan import plan_shards
 from vtp.data.shard_reader import members, read_samples
-from vtp.data.writer import PARTS, ShardSink, SimulationError, plan_shards
+from vtp.data.writer import PARTS, ShardSink, SimulationError
 
 from conftest import CONF, TINY, fit_args
 

@@ -19,19 +19,18 @@ from __future__ import annotations
 import json
 import shutil
 import sys
-from dataclasses import dataclass
 from pathlib import Path
 
 from tqdm import tqdm
 
 from vtp.core.config import ConfigError, from_dict, to_dict, to_json_dict
 from vtp.core.files import FolderLock
-from vtp.core.schema import CONTACT_THRESHOLD_N, KEY_FORMAT, SAMPLE_KEYS, SCHEMA_VERSION, SPLITS
+from vtp.core.schema import CONTACT_THRESHOLD_N, KEY_FORMAT, SAMPLE_KEYS, SCHEMA_VERSION
 from vtp.core.version import __version__
-from vtp.data import shards as _shards
 from vtp.data.config import DataConfig
 from vtp.data.integrity import MANIFEST, shard_problem
 from vtp.data.merge import MERGED
+from vtp.data.plan import Plan, plan_shards, split_episodes
 from vtp.data.ray_launcher import LAUNCHERS, run_shards_ray
 from vtp.data.shards import PARTS, Shard, ShardJob, ShardSink, SimulationError, part_of, temporary_names, write_atomic
 from vtp.data.stats import SampleStats
@@ -47,31 +46,6 @@ __all__ = ["PARTS", "IncompleteError", "Shard", "ShardSink", "SimulationError", 
 
 class IncompleteError(RuntimeError):
     """`vtp data --finalize` found shards missing or damaged: dataset.json is not written."""
-
-
-def split_episodes(cfg: DataConfig) -> dict[str, list[int]]:
-    """Assign whole episodes to splits (never samples), reproducibly from the seed."""
-    return _shards.split_episodes(cfg.seed, cfg.episodes, cfg.split_fractions)
-
-
-def plan_shards(split: str, n_samples: int, cfg: DataConfig) -> list[Shard]:
-    return _shards.plan_split(split, n_samples, cfg.shard_size, cfg.min_shards)
-
-
-@dataclass
-class Plan:
-    """Every shard of a config, split by split, and the episodes behind them."""
-
-    episodes: dict[str, list[int]]
-    shards: dict[str, list[Shard]]
-
-    @classmethod
-    def of(cls, cfg: DataConfig) -> Plan:
-        episodes = split_episodes(cfg)
-        return cls(episodes, {s: plan_shards(s, len(episodes[s]) * cfg.steps, cfg) for s in SPLITS})
-
-    def all(self) -> list[Shard]:
-        return [shard for split in SPLITS for shard in self.shards[split]]
 
 
 def _finished(out: Path, shard: Shard) -> bool:

@@ -8,13 +8,10 @@ Validation and test also score the force prediction by contact regime and as a c
 
 from __future__ import annotations
 
-import functools
-import math
 from collections.abc import Mapping
 from typing import Any, Literal
 
 import lightning.pytorch as L
-import torch
 from lightning.pytorch.utilities import rank_zero_warn
 from torch import Tensor
 
@@ -26,7 +23,8 @@ from vtp.model.dropout import FOLLOWS, modality_dropouts, with_followers
 from vtp.model.heads import Heads
 from vtp.model.losses import check_finite, elbo, with_heads
 from vtp.model.metrics import FitMetrics
-from vtp.model.noise import keyed_normal, keyed_uniform, sample_keys
+from vtp.model.noise import TrainingNoise
+from vtp.model.optim import optimizer_and_schedule
 from vtp.model.statistics import Statistics, rename_old_keys
 from vtp.model.trained import build_cvae, physical_outputs
 
@@ -153,6 +151,7 @@ class PerceptionModule(L.LightningModule):
         self.register_load_state_dict_pre_hook(rename_old_keys)
 
         self.metrics = FitMetrics(self.outputs)
+        self.noise = TrainingNoise(keyed_noise, latent_dim)
 
     # --- normalisation -------------------------------------------------------------------------------------
 
@@ -205,31 +204,16 @@ class PerceptionModule(L.LightningModule):
         the mean latent, without the absent_inputs."""
         if train:
             n = len(take(batch, "action"))
-            absent = {m: self._uniform(batch, n, 1 + i) < p for i, (m, p) in enumerate(self.dropout.items()) if p > 0}
+            absent = {m: self.noise.uniform(batch, n, 1 + i, self.global_step, self.device) < p
+                      for i, (m, p) in enumerate(self.dropout.items()) if p > 0}
             for m, sensor in FOLLOWS.items():
                 if sensor in absent and m in self.dropout:
                     absent[m] = absent[m] | absent[sensor] if m in absent else absent[sensor]
-            return self.model(batch, sample=True, absent=absent or None, noise=self._latent_noise(batch))
+            eps = self.noise.latent(batch, self.global_step, self.device)
+            return self.model(batch, sample=True, absent=absent or None, noise=eps)
         if self.absent:
             batch = {k: v for k, v in batch.items() if k not in self.absent}
         return self.model(batch, sample=False)
-
-    def _keys(self, batch: Mapping[str, Tensor], salt: int) -> Tensor:
-        if "episode" not in batch or "step" not in batch:
-            raise KeyError(f"keyed_noise draws from each sample's episode and step, which this batch lacks: {sorted(batch)}")
-        return sample_keys(batch["episode"], batch["step"], self.global_step, torch.initial_seed(), salt)
-
-    def _uniform(self, batch: Mapping[str, Tensor], n: int, salt: int) -> Tensor:
-        """[n] uniforms in (0, 1): keyed (``keyed_noise``) or from torch's generator."""
-        if not self.hparams.keyed_noise:
-            return torch.rand(n, device=self.device)
-        return keyed_uniform(self._keys(batch, salt).cpu(), 1)[:, 0].to(self.device)
-
-    def _latent_noise(self, batch: Mapping[str, Tensor]) -> Tensor | None:
-        """The latent sample's eps, keyed (``keyed_noise``); None: the model draws it from torch's generator."""
-        if not self.hparams.keyed_noise:
-            return None
-        return keyed_normal(self._keys(batch, 0).cpu(), self.hparams.latent_dim).to(self.device)
 
     def compute_loss(self, batch: Mapping[str, Tensor], stage: str) -> tuple[Tensor, dict[str, Tensor], CVAEOutput]:
         """ELBO in standardised space, then the heads' terms (vtp.model.losses); training samples z, other stages
@@ -302,25 +286,4 @@ class PerceptionModule(L.LightningModule):
         self.metrics.epoch_end("test", self.log, self.log_dict)
 
     def configure_optimizers(self) -> Any:
-        # fused: one kernel for all parameters instead of a Python loop over each tensor, a large part of a small model's CPU step
-        optimizer = torch.optim.AdamW(self.parameters(), lr=self.hparams.lr, weight_decay=self.hparams.weight_decay,
-                                      fused=True)
-        epochs = self.trainer.max_epochs
-        if self.hparams.lr_schedule == "constant":
-            return optimizer
-        if epochs is None or epochs < 1:  # a fit bounded by max_steps or time only
-            rank_zero_warn("lr_schedule 'cosine' decays over trainer.max_epochs, which is not set: constant lr")
-            return optimizer
-        factor = functools.partial(warmup_cosine, warmup=self.hparams.lr_warmup_epochs, last=epochs - 1,
-                                   floor=self.hparams.lr_min_ratio)
-        scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, factor)
-        return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "epoch"}}
-
-
-def warmup_cosine(epoch: int, warmup: int, last: int, floor: float) -> float:
-    """The learning-rate factor of ``epoch``: linear up to 1 over ``warmup`` epochs, then cosine down to ``floor``
-    in epoch ``last``."""
-    if epoch < warmup:
-        return (epoch + 1) / (warmup + 1)
-    progress = min(1.0, (epoch - warmup) / max(1, last - warmup))
-    return floor + (1 - floor) * 0.5 * (1 + math.cos(math.pi * progress))
+        return optimizer_and_schedule(self.parameters(), self.hparams, self.trainer.max_epochs)

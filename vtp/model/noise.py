@@ -14,6 +14,7 @@ product is formed from 16-bit halves), then Box-Muller for normals: the same bit
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 
 import torch
 from torch import Tensor
@@ -57,3 +58,28 @@ def keyed_normal(keys: Tensor, n: int, dtype: torch.dtype = torch.float32) -> Te
     u = keyed_uniform(keys, 2 * n)
     radius = torch.sqrt(-2.0 * torch.log(u[:, :n]))
     return (radius * torch.cos(2 * math.pi * u[:, n:])).to(dtype)
+
+
+class TrainingNoise:
+    """A training step's draws: the modality dropout's uniforms and the latent sample's eps, keyed by each sample
+    (``keyed``) or from torch's global generator."""
+
+    def __init__(self, keyed: bool, latent_dim: int):
+        self.keyed, self.latent_dim = keyed, latent_dim
+
+    def _keys(self, batch: Mapping[str, Tensor], global_step: int, salt: int) -> Tensor:
+        if "episode" not in batch or "step" not in batch:
+            raise KeyError(f"keyed_noise draws from each sample's episode and step, which this batch lacks: {sorted(batch)}")
+        return sample_keys(batch["episode"], batch["step"], global_step, torch.initial_seed(), salt)
+
+    def uniform(self, batch: Mapping[str, Tensor], n: int, salt: int, global_step: int, device) -> Tensor:
+        """[n] uniforms in (0, 1)."""
+        if not self.keyed:
+            return torch.rand(n, device=device)
+        return keyed_uniform(self._keys(batch, global_step, salt).cpu(), 1)[:, 0].to(device)
+
+    def latent(self, batch: Mapping[str, Tensor], global_step: int, device) -> Tensor | None:
+        """The latent sample's eps [B, latent_dim]; None: the model draws it from torch's generator."""
+        if not self.keyed:
+            return None
+        return keyed_normal(self._keys(batch, global_step, 0).cpu(), self.latent_dim).to(device)

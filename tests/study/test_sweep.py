@@ -367,7 +367,8 @@ def test_a_study_on_postgresql_records_and_reports(postgres_url, tiny_data, tmp_
     assert (tmp_path / "report" / "table1.md").is_file()
 
 
-@pytest.mark.slow  # two worker processes, one of them killed: ~90 s on 2 busy cores
+# in the default run although it starts two processes: it is the check that a multi-machine sweep survives a
+# lost worker, and CI must run it on a real server
 def test_two_workers_on_postgresql_one_killed_every_point_completes_once(postgres_url, tiny_data, tmp_path):
     """Two `vtp sweep` processes share one study on a real PostgreSQL server. Worker A, whose trials are long
     (200 epochs), is SIGKILLed mid-trial and leaves it RUNNING; worker B fails it once its heartbeat is older

@@ -17,35 +17,36 @@ help: ## list the targets
 # pip quiet, and its build's setuptools output (the editable-install notice) quieter still: -qq keeps errors
 PIP := $(VENV)/bin/pip --disable-pip-version-check --no-input
 $(VENV)/.installed: pyproject.toml
-	@echo "installing vtp and its test and docs tools into $(VENV) (a few minutes the first time) ..."
+	@echo "installing vtp into $(VENV) (a minute or two the first time) ..."
 	@$(PY) -m venv $(VENV)
 	@$(PIP) install -qq --upgrade pip
-	@$(PIP) install -qq -e '.[test,docs]'
+	@$(PIP) install -qq -e .
 	@touch $@
 
-install: $(VENV)/.installed ## create .venv and install vtp with its test and docs tools
+install: $(VENV)/.installed ## create .venv and install vtp (what `make demo` and every command need)
 	@$(VENV)/bin/python -c 'import sys, vtp; v = sys.version_info; print(f"vtp {vtp.__version__} installed in $(VENV) (python {v.major}.{v.minor}): $(VTP)")'
 
-# the test suite's own extras, kept out of `make install` (and so `make demo`): Ray and the PostgreSQL driver;
-# the PostgreSQL server is Debian's package (.ci/run installs it; tests/conftest.py starts one)
+# the test suite's tools and extras, kept out of `make install` (and so `make demo`): pytest, ruff, import-linter,
+# the docs tools, Ray and the PostgreSQL driver; the PostgreSQL server is Debian's package (.ci/run installs it;
+# tests/conftest.py starts one)
 $(VENV)/.test-deps: $(VENV)/.installed
-	@echo "installing the test extras (ray, postgres) into $(VENV) ..."
+	@echo "installing the test, docs, ray and postgres extras into $(VENV) ..."
 	@$(PIP) install -qq -e '.[test,docs,ray,postgres]'
 	@touch $@
 
-test-deps: $(VENV)/.test-deps ## install what the test suite needs beyond `make install`: the ray and postgres extras
+test-deps: $(VENV)/.test-deps ## install what the tests, lint and docs need beyond `make install`
 
 test: install test-deps lint docs ## lint, the docs build, then the test suite (fast tests; CI runs this)
 	$(VENV)/bin/python -m pytest --durations=15
 
 # mkdocs and mkdocs-material print notices about their future on every build; the variables silence them. The
 # INFO lines are filtered, not --quiet'ed: --quiet drops the warnings that --strict counts, and the build passes
-docs: install ## build the documentation site into site/ (mkdocs build --strict: a broken link or API name fails)
+docs: install test-deps ## build the documentation site into site/ (mkdocs build --strict: a broken link or API name fails)
 	@set -o pipefail; NO_MKDOCS_2_WARNING=1 DISABLE_MKDOCS_2_WARNING=true $(VENV)/bin/mkdocs build --strict 2>&1 \
 	  | { grep -v -e '^INFO ' -e '^  - ' || true; }
 	@echo "docs: built site/ with mkdocs build --strict (open site/index.html)"
 
-lint: install ## ruff over the code, tests, benchmarks and results scripts; the layers' import contract
+lint: install test-deps ## ruff over the code, tests, benchmarks and results scripts; the layers' import contract
 	$(VENV)/bin/ruff check vtp tests benchmarks docs
 	PYTHONPATH=. $(VENV)/bin/lint-imports
 

@@ -1,4 +1,4 @@
-"""The dataset: schema, shard writer, normalisation and the LightningDataModule.
+"""The dataset: shard writer and its workers, integrity, merge, the reader and the LightningDataModule.
 
 ``ShardDataModule`` is imported lazily: the simulation workers import ``vtp.data.config`` and must not
 pay for torch and Lightning.

@@ -31,7 +31,8 @@ import torch
 import yaml
 
 from vtp.cli import main
-from vtp.core.schema import ACTION_DIM, CONTACT_THRESHOLD_N, FORCE_DIM, IMAGE_SIZE, PROPRIO_DIM
+from vtp.core.schema import CONTACT_THRESHOLD_N
+from vtp.sim.layout import ACTION_DIM, FORCE_DIM, IMAGE_SIZE, PROPRIO_DIM
 from vtp.data.config import load_data_config
 from vtp.data.writer import generate
 from vtp.sim.config import SimConfig

@@ -16,11 +16,12 @@ from vtp.cli import main
 from vtp.control.config import load_control_config
 from vtp.control.loop import run_task
 from vtp.control.record import Recorder
-from vtp.core.schema import SAMPLE_KEYS, parse_sample_key
+from vtp.core.schema import parse_sample_key
 from vtp.data.datamodule import ShardDataModule
 from vtp.data.integrity import RECORDING, verify
 from vtp.data.shard_reader import read_samples
 from vtp.data.stats import SampleStats
+from vtp.sim.layout import SAMPLE_KEYS
 
 from conftest import CONTROL_STEPS as STEPS
 from conftest import fit_args, task_yaml

@@ -12,11 +12,12 @@ from vtp.cli import main
 from vtp.core.modalities import BATCH_KEYS
 from vtp.data.config import load_data_config
 from vtp.data.integrity import read_manifest
-from vtp.data.mirror import PROPRIO_SIGNS, check_keys, mirror_arrays, mirror_pose, symmetry_problems
+from vtp.data.mirror import check_keys, mirror_arrays, mirror_pose, signed, symmetry_problems
 from vtp.data.normalization import Normalization
 from vtp.data.writer import generate
 from vtp.model import PerceptionModule
 from vtp.model.augment import mirror_batch
+from vtp.sim.layout import FINGER
 from vtp.sim.config import SimConfig
 from vtp.sim.episode import Simulation, episode_rng
 
@@ -55,17 +56,17 @@ def test_the_mirrored_scene_gives_the_mirrored_readings():
     first = touched[0]
     for t, (a, b) in enumerate(zip(plain, mirrored)):
         if t < first:  # free motion: the same to float precision
-            np.testing.assert_allclose(a.proprio, PROPRIO_SIGNS * b.proprio, atol=1e-6)
+            np.testing.assert_allclose(a.proprio, signed(FINGER)["proprio"] * b.proprio, atol=1e-6)
             assert a.force.max() == b.force.max() == 0.0
         differs = np.abs(a.rgb.astype(int) - b.rgb[:, ::-1].astype(int)).max(-1) > 8
         assert differs.mean() < 0.1, t  # the renderer's rasterisation puts some edges a pixel apart
-        flow_error = np.abs(a.flow - mirror_arrays({"flow": b.flow})["flow"]).max(-1)
+        flow_error = np.abs(a.flow - mirror_arrays({"flow": b.flow}, FINGER)["flow"]).max(-1)
         assert np.median(flow_error) < 0.01 and (flow_error > 0.5).mean() < 0.1, t  # edges again
         np.testing.assert_allclose(a.object_distance, b.object_distance, atol=2e-3)
     # where the tip first presses on the box, the contact agrees to a few percent
     a, b = plain[first], mirrored[first]
     assert np.abs(a.force - b.force).max() < 0.05 * a.force.max()
-    np.testing.assert_allclose(a.proprio, PROPRIO_SIGNS * b.proprio, atol=2e-3)
+    np.testing.assert_allclose(a.proprio, signed(FINGER)["proprio"] * b.proprio, atol=2e-3)
 
 
 def test_mirror_arrays_is_an_involution_with_the_documented_signs():
@@ -73,7 +74,7 @@ def test_mirror_arrays_is_an_involution_with_the_documented_signs():
     sample = {"proprio": rng.normal(size=(4, 23)).astype(np.float32), "action": rng.normal(size=(4, 3)).astype(np.float32),
               "next_force": rng.random((4, 20)).astype(np.float32), "vision": rng.integers(0, 255, (4, 64, 64, 3), np.uint8),
               "flow": rng.normal(size=(4, 64, 64, 2)).astype(np.float16)}
-    once = mirror_arrays(sample)
+    once = mirror_arrays(sample, FINGER)
     np.testing.assert_array_equal(once["proprio"][:, [0, 2, 21, 22]], sample["proprio"][:, [0, 2, 21, 22]])
     np.testing.assert_array_equal(once["proprio"][:, [1, 19, 20]], -sample["proprio"][:, [1, 19, 20]])
     np.testing.assert_array_equal(once["action"][:, 0], -sample["action"][:, 0])
@@ -81,7 +82,7 @@ def test_mirror_arrays_is_an_involution_with_the_documented_signs():
     np.testing.assert_array_equal(once["vision"], sample["vision"][:, :, ::-1])
     np.testing.assert_array_equal(once["flow"][..., 0], -sample["flow"][:, :, ::-1, 0])
     assert once["vision"].dtype == np.uint8 and once["flow"].dtype == np.float16
-    for key, value in mirror_arrays(once).items():
+    for key, value in mirror_arrays(once, FINGER).items():
         np.testing.assert_array_equal(value, sample[key])
     with pytest.raises(KeyError, match="no rule for batch keys \\['depth'\\]"):
         check_keys(["proprio", "depth"])
@@ -102,15 +103,15 @@ def test_mirror_batch_reflects_the_physical_readings_of_the_chosen_rows(tiny_dat
         return {k: norm.normalize(BATCH_KEYS[k][1], torch.from_numpy(np.ascontiguousarray(v.transpose(0, 3, 1, 2) if k in images else v)))
                 for k, v in arrays.items()}
 
-    batch, reflected = standardised(physical), standardised(mirror_arrays(physical))
-    out = mirror_batch(batch, norm, 0.5, torch.Generator().manual_seed(0))
+    batch, reflected = standardised(physical), standardised(mirror_arrays(physical, FINGER))
+    out = mirror_batch(batch, norm, 0.5, FINGER, torch.Generator().manual_seed(0))
     rows = torch.isclose(out["action"][:, 0], reflected["action"][:, 0], atol=1e-5) & \
         ~torch.isclose(out["action"][:, 0], batch["action"][:, 0], atol=1e-5)
     assert 10 < rows.sum() < 54  # about half the samples, chosen per sample
     for key in physical:
         torch.testing.assert_close(out[key][rows], reflected[key][rows], atol=1e-4, rtol=1e-4)
         torch.testing.assert_close(out[key][~rows], batch[key][~rows])
-    assert all(torch.equal(mirror_batch(batch, norm, 0.0)[k], v) for k, v in batch.items())
+    assert all(torch.equal(mirror_batch(batch, norm, 0.0, FINGER)[k], v) for k, v in batch.items())
     with pytest.raises(ValueError, match="mirror is a probability"):
         PerceptionModule(["proprio"], ["force"], mirror=1.5)
 
@@ -145,7 +146,7 @@ def test_a_mirrored_training_step_scores_the_mirror_images_against_their_own_tar
     dm.setup("fit")
     batch = dm.on_after_batch_transfer(next(iter(dm.train_dataloader())), 0)
     losses = []
-    for p, given in ((1.0, batch), (0.0, mirror_batch(batch, dm.normalization, 1.0))):
+    for p, given in ((1.0, batch), (0.0, mirror_batch(batch, dm.normalization, 1.0, FINGER))):
         torch.manual_seed(0)
         model = PerceptionModule(["proprio", "velocity"], ["proprio", "force"], mirror=p, kl_warmup_steps=0)
         model.set_normalization(dm.normalization)

@@ -15,12 +15,13 @@ import webdataset as wds
 
 from vtp.cli import main
 from vtp.core.filenames import BASELINES, BASELINES_TABLE
-from vtp.core.schema import Q1_INDEX as Q1
 from vtp.data.datamodule import ShardDataModule
-from vtp.data.mirror import PROPRIO_SIGNS
+from vtp.data.mirror import signed
+from vtp.sim.layout import FINGER
 from vtp.evaluation.against_baselines import NO_PARTNER, gap_lines, gap_shares
 from vtp.evaluation.against_baselines import test_comparison as compare_with_baselines
 from vtp.evaluation.baseline_features import BOX_FEATURES, box_features, read_split, with_mirror_images
+from vtp.sim.layout import Q1_INDEX as Q1
 from vtp.study.report import baselines_section, study_data_root
 
 from conftest import assert_matches, fit_args, reference_metrics, run_vtp
@@ -182,11 +183,11 @@ def test_report_puts_each_case_beside_the_baselines(baselines_of_tiny, tmp_path)
 
 def test_mirror_fits_on_the_training_samples_and_their_mirror_images(tiny_data, tmp_path):
     train = read_split(ShardDataModule(tiny_data, num_workers=0), "train")
-    both = with_mirror_images(train)
+    both = with_mirror_images(train, FINGER)
     n = len(train["meta"])
     assert len(both["meta"]) == 2 * n and both["proprio"].shape == (2 * n, 23)
-    np.testing.assert_array_equal(both["proprio"][n:], train["proprio"] * PROPRIO_SIGNS)
-    np.testing.assert_array_equal(both["velocity"][n:], train["velocity"] * PROPRIO_SIGNS)
+    np.testing.assert_array_equal(both["proprio"][n:], train["proprio"] * signed(FINGER)["proprio"])
+    np.testing.assert_array_equal(both["velocity"][n:], train["velocity"] * signed(FINGER)["proprio"])
     np.testing.assert_array_equal(both["next_force"][n:], train["next_force"])
     # the privileged features of a mirror image: the nearest box on the other side, its yaw mirrored, all else kept
     plain = box_features(train["meta"], train["proprio"][:, Q1], 1)

@@ -10,9 +10,10 @@ import torch
 from lightning.pytorch.loggers import TensorBoardLogger
 from torch.utils.data import DataLoader
 
+from vtp.sim.layout import FINGER
 from vtp.core.modalities import MODALITIES, output_names
-from vtp.core.schema import FORCE_DIM, IMAGE_SIZE, PROPRIO_DIM
-from vtp.data.normalization import STAT_SHAPES, Normalization
+from vtp.sim.layout import FORCE_DIM, IMAGE_SIZE, PROPRIO_DIM
+from vtp.data.normalization import Normalization, stat_shapes
 from vtp.model import PerceptionCVAE, PerceptionModule
 from vtp.training.figures import PredictionFigures
 
@@ -29,8 +30,8 @@ OUT_SHAPES = {"proprio": (PROPRIO_DIM,), "force": (FORCE_DIM,), "flow": (2, IMAG
 
 def nontrivial_normalization() -> Normalization:
     g = torch.Generator().manual_seed(7)
-    mean = {m: torch.randn(n, generator=g) * 3 for m, n in STAT_SHAPES.items()}
-    std = {m: 0.5 + torch.rand(n, generator=g) * 2 for m, n in STAT_SHAPES.items()}
+    mean = {m: torch.randn(n, generator=g) * 3 for m, n in stat_shapes(FINGER).items()}
+    std = {m: 0.5 + torch.rand(n, generator=g) * 2 for m, n in stat_shapes(FINGER).items()}
     return Normalization(mean, std)
 
 
@@ -157,7 +158,7 @@ def test_statistics_mismatch_with_the_data_module_warns():
     module = PerceptionModule(["proprio"], ["force"], **TINY)
     module.set_normalization(nontrivial_normalization())  # as if trained on another dataset
     with pytest.warns(UserWarning, match="statistics differ"):
-        trainer().validate(module, datamodule=DictBatches([make_batch(n=4)], normalization=Normalization.identity()), verbose=False)
+        trainer().validate(module, datamodule=DictBatches([make_batch(n=4)], normalization=Normalization.identity(FINGER)), verbose=False)
     torch.testing.assert_close(module.stats.std_force, torch.ones(FORCE_DIM))  # the data module's win
 
 
@@ -264,7 +265,7 @@ def test_checkpoint_roundtrip_keeps_predictions_and_statistics(tmp_path):
     reloaded = PerceptionModule.load_from_checkpoint(path).eval()
     module.eval()
     assert reloaded.hparams.inputs == inputs and reloaded.outputs == outputs
-    for m in STAT_SHAPES:
+    for m in stat_shapes(FINGER):
         torch.testing.assert_close(getattr(reloaded.stats, f"mean_{m}"), norm.mean[m])
         torch.testing.assert_close(reloaded.normalization().std[m], norm.std[m])
     with torch.no_grad():
@@ -304,7 +305,7 @@ def test_tensorboard_gets_scalars_hparams_and_figures(tmp_path):
 def contact_batches(partner: bool, sizes=(13, 9, 11), seed: int = 3) -> tuple[list[dict], Normalization]:
     """Standardised batches with sparse non-negative forces (every contact regime present), and their statistics."""
     b = fixed_batch(sum(sizes), seed)
-    norm = Normalization.identity()
+    norm = Normalization.identity(FINGER)
     norm.std["force"] = torch.full((FORCE_DIM,), 0.7)  # zero-centred, one scale: as the data's force statistics
     batches, start = [], 0
     for i, n in enumerate(sizes):
@@ -397,7 +398,7 @@ def test_variance_head_learns_where_the_force_is_noisy_and_leaves_the_model_as_i
     assert any(p.grad is not None and p.grad.any() for p in module.model.variance_head.parameters())
     module.zero_grad()
 
-    data = DictBatches(batches, normalization=Normalization.identity())
+    data = DictBatches(batches, normalization=Normalization.identity(FINGER))
     trainer(max_steps=400, limit_val_batches=0).fit(module, datamodule=data)
     module.eval()
     with torch.no_grad():

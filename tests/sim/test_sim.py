@@ -106,7 +106,7 @@ def test_exact_flow_warps_frame_onto_the_next_better_than_zero_flow():
 
 
 def test_episode_samples_follow_the_schema():
-    from vtp.core.schema import SAMPLE_KEYS
+    from vtp.sim.layout import SAMPLE_KEYS
 
     sim = Simulation(SimConfig())
     samples = list(sim.episode(seed=1, episode=7, steps=3))

@@ -19,8 +19,6 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from vtp.core.schema import ACTION_NAMES, FORCE_NAMES, PROPRIO_NAMES
-
 # Inputs are drawn from INPUT_MODALITIES, outputs from OUTPUT_MODALITIES. "vision" is the camera image at t
 # (rgb.npy); "flow" the optical flow from t to t+1; "velocity" proprio_t - proprio_t-1, derived from the
 # previous sample of the episode (vtp.data.velocity).
@@ -30,11 +28,11 @@ OUTPUT_MODALITIES = ("proprio", "force", "flow")
 
 @dataclass(frozen=True)
 class Modality:
-    """One modality: its unit and channels, and its names as an input, a target and an output."""
+    """One modality: its unit, and its names as an input, a target and an output. Its channels (how many, their
+    names and units) are the robot's: vtp.core.layout.Layout.channel_names."""
 
     name: str
     unit: str
-    channels: tuple[str, ...] = ()
     target_key: str | None = None  # batch key of its target, the value at t+1 (outputs only)
     output_name: str | None = None  # the name of its prediction everywhere (outputs only)
     persistence_key: str | None = None  # batch key of its value at t, the persistence baseline's prediction
@@ -47,14 +45,13 @@ class Modality:
 
 MODALITIES: dict[str, Modality] = {m.name: m for m in (
     Modality("vision", "RGB 0-255", argument="rgb"),
-    Modality("proprio", "rad, m", tuple(PROPRIO_NAMES), "next_proprio", "next_proprio", persistence_key="proprio"),
-    Modality("velocity", "rad, m per 0.1 s step", tuple(PROPRIO_NAMES)),
-    Modality("force", "N", tuple(FORCE_NAMES), "next_force", "next_force", persistence_key="force"),
-    Modality("flow", "px", ("dx", "dy"), "flow", "flow"),
-    Modality("action", "rad, m", tuple(ACTION_NAMES)),
+    Modality("proprio", "rad, m", "next_proprio", "next_proprio", persistence_key="proprio"),
+    Modality("velocity", "rad, m per step"),
+    Modality("force", "N", "next_force", "next_force", persistence_key="force"),
+    Modality("flow", "px", "flow", "flow"),
+    Modality("action", "rad, m"),
 )}
 UNITS = {name: m.unit for name, m in MODALITIES.items()}
-CHANNEL_NAMES = {name: list(m.channels) for name, m in MODALITIES.items() if m.channels}
 # output modality -> the batch key holding its target (the state at t+1; flow is from t to t+1)
 TARGET_KEYS = {name: MODALITIES[name].target_key for name in OUTPUT_MODALITIES}
 
@@ -123,7 +120,8 @@ def keys_for(inputs: Sequence[str] | None, outputs: Sequence[str] | None, availa
              extra: Iterable[str] = ()) -> list[str]:
     """The batch keys a model of these modalities needs, and its ``extra`` ones (training targets beside the
     outputs); ``available``: the file names the dataset holds (dataset.json's ``keys``), which adds the
-    partner keys of schema 2 where it has them. No modalities: every key the dataset holds."""
+    partner keys of schema 2 where it has them. No modalities: every key the dataset holds (all but the
+    partner keys where ``available`` is None)."""
     available = None if available is None else set(available)
 
     def held(key: str) -> bool:
@@ -131,7 +129,8 @@ def keys_for(inputs: Sequence[str] | None, outputs: Sequence[str] | None, availa
 
     if inputs is None or outputs is None:
         partner = {k for ks in PARTNER_KEYS.values() for k in ks}
-        return [k for k in BATCH_KEYS if (k not in partner or held(k)) and k not in NEXT_STEP_KEYS]
+        wanted = (lambda k: k not in partner) if available is None else held  # a robot may lack any sensor
+        return [k for k in BATCH_KEYS if wanted(k) and k not in NEXT_STEP_KEYS]
     keys = {"action", *inputs}
     for m in outputs:
         keys.update(k for k in (MODALITIES[m].target_key, MODALITIES[m].persistence_key) if k)

@@ -18,6 +18,8 @@ from torch.utils.data import DataLoader
 from vtp.core.filenames import DATASET_MANIFEST
 from vtp.core.modalities import BATCH_KEYS, NEXT_STEP_KEYS, keys_for
 from vtp.core.schema import READABLE_SCHEMA_VERSIONS, SPLITS
+from vtp.core.layout import LayoutError
+from vtp.data.dataset_layout import layout_of
 from vtp.data.integrity import ManifestError, read_manifest, sha256_file
 from vtp.data.memory import MemoryBatches, next_step_values, stack_samples
 from vtp.data.normalization import Normalization, collate_standardized, standardize
@@ -75,6 +77,10 @@ class ShardDataModule(pl.LightningDataModule):
         self.shuffle_buffer, self.keys, self.seed, self.in_memory = shuffle_buffer, keys, seed, in_memory
         self._held: dict[str, dict[str, torch.Tensor]] = {}  # split -> stacked tensors (in_memory)
         self.manifest = self._read_manifest()
+        try:
+            self.layout = layout_of(self.manifest, str(self.root / DATASET_MANIFEST))  # the robot: its sizes
+        except LayoutError as err:
+            raise ManifestError(str(err)) from None
         available = len(self.manifest["splits"]["train"]["shards"])
         if train_shards is not None and train_shards > available:
             raise ValueError(f"ShardDataModule: train_shards {train_shards}, but {self.root} has {available} training shards")
@@ -109,12 +115,22 @@ class ShardDataModule(pl.LightningDataModule):
         unknown = set(self.keys) - set(BATCH_KEYS)
         if unknown:
             raise ValueError(f"unknown batch keys {sorted(unknown)}; known: {list(BATCH_KEYS)}")
+        self._check_held(self.keys)
         if (derived := sorted(set(self.keys) & set(NEXT_STEP_KEYS))) and not self.in_memory:
             raise ValueError(f"ShardDataModule: {derived} come from each episode's next step, read from the split in "
                              "memory: set in_memory true (--data.init_args.in_memory true)")
         if self.held_frames and "vision" not in self.keys:
             raise ValueError(f"ShardDataModule: held_frames holds camera frames, and this run reads none (keys "
                              f"{self.keys}): leave held_frames at 0 for a model without vision")
+
+    def _check_held(self, keys: list[str]) -> None:
+        """Refuse batch keys whose files the dataset does not hold (a sensor the robot lacks), naming them."""
+        held = set(self.manifest.get("keys") or self.layout.sample_keys())
+        if missing := [k for k in keys if BATCH_KEYS[k].file not in held]:
+            files = sorted({BATCH_KEYS[k].file for k in missing})
+            raise ValueError(f"{self.root} holds no {', '.join(files)} ({self.layout.describe()}): batch keys "
+                             f"{missing} need it; choose modalities this robot's data hold, "
+                             f"{[m for m in self.layout.modalities if m != 'action']}")
 
     def check_hashes(self, splits: tuple[str, ...]) -> None:
         """Hash each shard of ``splits`` that this module reads (once per module) and raise CorruptShardError,

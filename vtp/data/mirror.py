@@ -30,36 +30,41 @@ from collections.abc import Iterator, Mapping
 import numpy as np
 
 from vtp.core.config import ConfigError
-from vtp.core.schema import ACTION_DIM, N_FINGER_JOINTS, PROPRIO_DIM
+from vtp.core.layout import Layout
 
-PROPRIO_SIGNS = np.ones(PROPRIO_DIM, dtype=np.float32)
-PROPRIO_SIGNS[1:N_FINGER_JOINTS:2] = -1.0  # adduction/abduction, about x
-PROPRIO_SIGNS[N_FINGER_JOINTS] = -1.0  # q1
-ACTION_SIGNS = np.ones(ACTION_DIM, dtype=np.float32)
-ACTION_SIGNS[0] = -1.0  # dq1
 FLOW_SIGNS = np.array([-1.0, 1.0], dtype=np.float32)  # (dx, dy) in pixels: dx along the image's columns
 
-# batch key -> channel signs (vectors) ; images flip their columns too. Keys in UNCHANGED stay as they are.
-SIGNED = {"proprio": PROPRIO_SIGNS, "next_proprio": PROPRIO_SIGNS, "velocity": PROPRIO_SIGNS, "action": ACTION_SIGNS}
-FLIPPED = {"vision": None, "next_vision": None, "flow": FLOW_SIGNS}  # image key -> channel signs (None: all +1)
+# image key -> channel signs (None: all +1); the vector keys' signs are the robot's (``signed``). Keys in
+# UNCHANGED stay as they are.
+FLIPPED = {"vision": None, "next_vision": None, "flow": FLOW_SIGNS}
+SIGNED_KEYS = {"proprio": "proprio", "next_proprio": "proprio", "velocity": "proprio", "action": "action"}
 UNCHANGED = frozenset({"force", "next_force", "object_force", "next_object_force", "object_distance", "next_object_distance",
                        "episode", "step"})
 
 
+def signed(layout: Layout) -> dict[str, np.ndarray]:
+    """batch key -> the sign of each of its channels in the mirror image of a robot of ``layout`` (our finger's:
+    the odd finger joints, about x, and q1 change sign; vtp.sim.layout.finger_layout)."""
+    if layout.mirror is None:
+        raise ConfigError(f"{layout.describe()}: its layout declares no mirror image (``mirror`` null)")
+    signs = {"proprio": np.asarray(layout.mirror.proprio, np.float32), "action": np.asarray(layout.mirror.action, np.float32)}
+    return {key: signs[of] for key, of in SIGNED_KEYS.items()}
+
+
 def check_keys(keys) -> None:
     """Refuse a key the reflection has no rule for: a silently unmirrored reading would be a wrong sample."""
-    if unknown := sorted(set(keys) - set(SIGNED) - set(FLIPPED) - UNCHANGED):
+    if unknown := sorted(set(keys) - set(SIGNED_KEYS) - set(FLIPPED) - UNCHANGED):
         raise KeyError(f"the mirror augmentation has no rule for batch keys {unknown} (vtp/data/mirror.py)")
 
 
-def mirror_arrays(sample: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """One sample (or a batch, leading dims) in physical units and the stored layout (images [..., H, W, C]),
-    reflected."""
+def mirror_arrays(sample: Mapping[str, np.ndarray], layout: Layout) -> dict[str, np.ndarray]:
+    """One sample (or a batch, leading dims) of a robot of ``layout``, in physical units and the stored layout
+    (images [..., H, W, C]), reflected."""
     check_keys(sample)
-    out = {}
+    signs, out = signed(layout), {}
     for key, x in sample.items():
-        if key in SIGNED:
-            x = x * SIGNED[key]
+        if key in signs:
+            x = x * signs[key]
         elif key in FLIPPED:
             x = x[..., ::-1, :]
             if FLIPPED[key] is not None:
@@ -75,8 +80,13 @@ def mirror_pose(position, orientation) -> tuple[list[float], list[float]]:
 
 
 def require_symmetric(manifest: Mapping, root, what: str, hint: str = "", key: str | None = None) -> None:
-    """Refuse ``what`` (an option that needs the reflection) for a dataset whose scene breaks it: a ConfigError
-    naming the data folder and each problem its dataset.json shows."""
+    """Refuse ``what`` (an option that needs the reflection) for a dataset whose robot declares no mirror image
+    or whose scene breaks it: a ConfigError naming the data folder and each problem its dataset.json shows."""
+    from vtp.data.dataset_layout import layout_of
+
+    if layout_of(manifest).mirror is None:
+        raise ConfigError(f"{root}: {what} needs the robot's mirror image, and its dataset.json's layout declares "
+                          "none (modalities.mirror: the sign of each proprio and action channel in it)" + hint, key=key)
     if problems := list(symmetry_problems(manifest.get("config", {}).get("sim", {}))):
         raise ConfigError(f"{root}: {what} needs a scene that is mirror-symmetric across the x-z plane "
                           f"(vtp/data/mirror.py), and its dataset.json says: {'; '.join(problems)}" + hint, key=key)

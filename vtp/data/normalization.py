@@ -14,18 +14,28 @@ from pathlib import Path
 import torch
 from torch.utils.data import default_collate
 
+from vtp.core.layout import Layout
 from vtp.core.modalities import BATCH_KEYS
-from vtp.core.schema import ACTION_DIM, FORCE_DIM, OBJECT_DISTANCE_CLIP, PROPRIO_DIM
+from vtp.core.schema import OBJECT_DISTANCE_CLIP
+from vtp.core.schema import OBJECT_DISTANCE_CLIP
+from vtp.sim.layout import ACTION_DIM, FORCE_DIM, PROPRIO_DIM
 from vtp.data.integrity import read_manifest  # one-line errors naming the file
 
-# modality -> number of channels its statistics have
-STAT_SHAPES = {"proprio": PROPRIO_DIM, "force": FORCE_DIM, "action": ACTION_DIM, "vision": 3, "flow": 2}
+# the modalities with statistics, those every dataset has first: a robot may lack force, a camera or the flow
+STAT_MODALITIES = ("proprio", "action", "force", "vision", "flow")
+REQUIRED_STATS = ("proprio", "action")
 IMAGE_MODALITIES = {"vision", "flow"}
 MIN_STD = 1e-3  # links that never touch anything have zero force variance
 # modalities scaled by another's statistics, centred at zero: velocity, a change of proprio, by proprio's std
 SCALED_AS = {"velocity": "proprio"}
 # modalities with a fixed scale, no statistics: each link's distance to the nearest box, 0..1 of its clip
 FIXED_SCALES = {"distance": OBJECT_DISTANCE_CLIP}
+
+
+def stat_shapes(layout: Layout) -> dict[str, int]:
+    """modality -> the number of channels its statistics have, for the modalities of ``layout``."""
+    dims = layout.dims
+    return {k: dims[k] for k in STAT_MODALITIES if k in dims}
 
 
 @dataclass
@@ -35,11 +45,13 @@ class Normalization:
 
     @classmethod
     def from_stats(cls, stats: dict) -> Normalization:
-        missing = set(STAT_SHAPES) - set(stats)
-        if missing:
-            raise KeyError(f"dataset statistics lack {sorted(missing)}")
-        mean = {k: torch.tensor(stats[k]["mean"], dtype=torch.float32) for k in STAT_SHAPES}
-        std = {k: torch.tensor(stats[k]["std"], dtype=torch.float32).clamp_min(MIN_STD) for k in STAT_SHAPES}
+        """The statistics dataset.json records (its ``stats``): proprio's and the action's, and those of force,
+        vision and flow where the dataset holds them."""
+        if missing := [k for k in REQUIRED_STATS if k not in stats]:
+            raise KeyError(f"dataset statistics lack {missing}")
+        held = [k for k in STAT_MODALITIES if k in stats]
+        mean = {k: torch.tensor(stats[k]["mean"], dtype=torch.float32) for k in held}
+        std = {k: torch.tensor(stats[k]["std"], dtype=torch.float32).clamp_min(MIN_STD) for k in held}
         return cls(mean, std)
 
     @classmethod
@@ -47,8 +59,10 @@ class Normalization:
         return cls.from_stats(read_manifest(root)["stats"])
 
     @classmethod
-    def identity(cls) -> Normalization:
-        return cls({k: torch.zeros(n) for k, n in STAT_SHAPES.items()}, {k: torch.ones(n) for k, n in STAT_SHAPES.items()})
+    def identity(cls, layout: Layout) -> Normalization:
+        """Zero mean and unit scale for every modality of ``layout`` that has statistics."""
+        shapes = stat_shapes(layout)
+        return cls({k: torch.zeros(n) for k, n in shapes.items()}, {k: torch.ones(n) for k, n in shapes.items()})
 
     def _stats(self, modality: str, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         if modality in FIXED_SCALES:

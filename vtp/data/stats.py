@@ -34,29 +34,37 @@ class SampleStats:
         self.object_onsets = 0
         self.sums: dict[str, np.ndarray] = {}
         self.squares: dict[str, np.ndarray] = {}
+        self.rows: dict[str, int] = {}  # values summed per channel (pixels for images)
 
     def _add(self, name: str, x: np.ndarray) -> None:
         x = x.astype(np.float64).reshape(-1, x.shape[-1])
         self.sums[name] = self.sums.get(name, 0) + x.sum(0)
         self.squares[name] = self.squares.get(name, 0) + (x**2).sum(0)
+        self.rows[name] = self.rows.get(name, 0) + len(x)
 
     def add(self, sample: dict) -> None:
+        """Count one sample (a dict of the shards' files): the modalities it holds, each optional but proprio
+        and the action."""
         self.count += 1
-        self.contacts += int(sample["force.npy"].sum() > CONTACT_THRESHOLD_N)
-        self.force_total += float(sample["force.npy"].astype(np.float64).sum())
+        if "force.npy" in sample:
+            self.contacts += int(sample["force.npy"].sum() > CONTACT_THRESHOLD_N)
+            self.force_total += float(sample["force.npy"].astype(np.float64).sum())
         if "object_force.npy" in sample:
             touching = bool((sample["object_force.npy"] > CONTACT_THRESHOLD_N).any())
             self.object_force_total += float(sample["object_force.npy"].astype(np.float64).sum())
             self.object_contacts += int(touching)
             self.object_onsets += int(not touching and (sample["next_object_force.npy"] > CONTACT_THRESHOLD_N).any())
-        self._add("proprio", sample["proprio.npy"][None])
-        self._add("force", sample["force.npy"][None])
-        self._add("action", sample["action.npy"][None])
-        self._add("vision", sample["rgb.npy"] / 255.0)
-        self._add("flow", sample["flow.npy"])
+        for name, file in (("proprio", "proprio.npy"), ("force", "force.npy"), ("action", "action.npy")):
+            if file in sample:
+                self._add(name, sample[file][None])
+        if "rgb.npy" in sample:
+            self._add("vision", sample["rgb.npy"] / 255.0)
+        if "flow.npy" in sample:
+            self._add("flow", sample["flow.npy"])
 
     def pixels(self, name: str) -> int:
-        return self.count * (64 * 64 if name in ("vision", "flow") else 1)
+        """The values each channel of ``name`` summed: one per sample for vectors, one per pixel for images."""
+        return self.rows.get(name, 0)
 
     def to_dict(self) -> dict:
         return {
@@ -64,6 +72,7 @@ class SampleStats:
             **{k: getattr(self, k) for k in PARTNER_FIELDS},
             "sums": {k: v.tolist() for k, v in self.sums.items()},
             "squares": {k: v.tolist() for k, v in self.squares.items()},
+            "rows": dict(self.rows),
         }
 
     @classmethod
@@ -77,6 +86,9 @@ class SampleStats:
             for k in part["sums"]:
                 total.sums[k] = total.sums.get(k, 0) + np.array(part["sums"][k])
                 total.squares[k] = total.squares.get(k, 0) + np.array(part["squares"][k])
+                # a part written before vtp counted rows: the simulator's 64x64 images, one row per sample else
+                rows = part.get("rows", {}).get(k, part["count"] * (64 * 64 if k in ("vision", "flow") else 1))
+                total.rows[k] = total.rows.get(k, 0) + rows
         return total
 
     def shares(self) -> dict:

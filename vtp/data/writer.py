@@ -25,9 +25,11 @@ from tqdm import tqdm
 
 from vtp.core.config import ConfigError, from_dict, to_dict, to_json_dict
 from vtp.core.files import FolderLock
-from vtp.core.schema import CONTACT_THRESHOLD_N, KEY_FORMAT, SAMPLE_KEYS, SCHEMA_VERSION
+from vtp.core.layout import Layout
+from vtp.core.schema import CONTACT_THRESHOLD_N, KEY_FORMAT, SCHEMA_VERSION
 from vtp.core.version import __version__
 from vtp.data.config import DataConfig
+from vtp.data.dataset_layout import MODALITIES_KEY
 from vtp.data.integrity import MANIFEST, shard_problem
 from vtp.data.merge import MERGED
 from vtp.data.plan import Plan, plan_shards, split_episodes
@@ -228,6 +230,18 @@ def _finalize(out: Path, cfg: DataConfig | None, marker: Path, checked: set[str]
 
 
 def write_manifest(out: Path, cfg: DataConfig, plan: Plan) -> dict:
+    """dataset.json of a simulated dataset, from its shards' records in ``.parts/``."""
+    manifest = build_manifest(out, plan, cfg.sim.layout(), {
+        "simulator_revision": _simulator_revision(out), "seed": cfg.seed, "config": to_dict(cfg),
+    }, camera=Camera(cfg.sim.camera).matrices())
+    write_atomic(out / MANIFEST, json.dumps(manifest, indent=1))
+    return manifest
+
+
+def build_manifest(out: Path, plan: Plan, layout: Layout, source: dict, **more) -> dict:
+    """The content of dataset.json for the shards of ``plan`` in ``out``, whose records (statistics, counts,
+    sha256) are in ``.parts/``: ``source`` (what wrote the samples: the simulator's revision, seed and config,
+    or an import's) and the ``layout`` first, the splits and statistics after, ``more`` last."""
     splits, stats = {}, {}
     for split, shards in plan.shards.items():
         parts = [json.loads((out / PARTS / f"{s.name}.json").read_text()) for s in shards]
@@ -239,13 +253,12 @@ def write_manifest(out: Path, cfg: DataConfig, plan: Plan) -> dict:
             "shard_sha256": [part["sha256"] for part in parts],
         }
     total = SampleStats.merge([split_stats.to_dict() for split_stats in stats.values()])
-    manifest = {
+    return {
         "schema_version": SCHEMA_VERSION,
         "vtp_version": __version__,
-        "simulator_revision": _simulator_revision(out),
-        "seed": cfg.seed,
-        "config": to_dict(cfg),
-        "keys": {k: {"dtype": str(d), "shape": list(s)} for k, (d, s) in SAMPLE_KEYS.items()},
+        **source,
+        MODALITIES_KEY: layout.to_json(),
+        "keys": {k: {"dtype": str(d), "shape": list(s)} for k, (d, s) in layout.sample_keys().items()},
         "key_format": KEY_FORMAT,
         "splits": splits,
         # the samples, the share in contact and the contact partner's: share of the force from the boxes, of samples
@@ -254,10 +267,8 @@ def write_manifest(out: Path, cfg: DataConfig, plan: Plan) -> dict:
         **total.summary(),
         "contact_threshold_N": CONTACT_THRESHOLD_N,
         "stats": stats["train"].mean_std(),  # normalisation comes from the training split only
-        "camera": Camera(cfg.sim.camera).matrices(),
+        **more,
     }
-    write_atomic(out / MANIFEST, json.dumps(manifest, indent=1))
-    return manifest
 
 
 def _simulator_revision(out: Path) -> int:

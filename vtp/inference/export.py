@@ -52,6 +52,7 @@ def metadata(predictor: Predictor, ckpt_path: str | Path | None = None) -> dict:
         "outputs": list(predictor.outputs),
         "model_inputs": list(predictor.graph.keys[:-1]),
         "model_outputs": list(predictor.graph.outputs),
+        "layout": predictor.layout.to_json(),
     }
 
 

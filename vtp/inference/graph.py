@@ -12,10 +12,9 @@ from dataclasses import dataclass
 import numpy as np
 from torch import Tensor, nn
 
+from vtp.core.layout import Layout
 from vtp.core.modalities import BATCH_KEYS, MODALITIES, output_names
-from vtp.core.schema import SAMPLE_KEYS
 from vtp.data.normalization import Normalization, standardize
-from vtp.model.cvae import VECTOR_DIMS
 from vtp.model.trained import heads_of, physical_outputs
 
 
@@ -41,19 +40,21 @@ class InputSpec:
         return MODALITIES[self.key].unit if self.key in MODALITIES else "the units of the training data"
 
 
-def input_spec(key: str) -> InputSpec:
-    """The dtype and shape of one sample of batch key ``key``, as the shards store it (vtp.core.schema)."""
+def input_spec(key: str, layout: Layout) -> InputSpec:
+    """The dtype and shape of one sample of batch key ``key`` of a robot of ``layout``, as the shards store it."""
+    stored = layout.sample_keys()
     file = BATCH_KEYS[key].file if key in BATCH_KEYS else None
-    if file in SAMPLE_KEYS:
-        dtype, shape = SAMPLE_KEYS[file]
-    else:  # a vector modality the shards do not store as such
-        dtype, shape = np.dtype(np.float32), (VECTOR_DIMS[key],)
+    if key != "velocity" and file in stored:
+        dtype, shape = stored[file]
+    else:  # a vector modality the shards do not store as such (velocity, derived from proprio)
+        dtype, shape = np.dtype(np.float32), (layout.dims[key],)
     return InputSpec(argument_name(key), key, np.dtype(dtype), tuple(shape))
 
 
-def input_specs(inputs: list[str]) -> list[InputSpec]:
-    """The arguments of a model with input modalities ``inputs``: one per modality, in order, then the action."""
-    return [input_spec(m) for m in [*inputs, "action"]]
+def input_specs(inputs: list[str], layout: Layout) -> list[InputSpec]:
+    """The arguments of a model with input modalities ``inputs`` of a robot of ``layout``: one per modality, in
+    order, then the action."""
+    return [input_spec(m, layout) for m in [*inputs, "action"]]
 
 
 class PredictorGraph(nn.Module):

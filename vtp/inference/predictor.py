@@ -5,12 +5,13 @@
     out["next_proprio"], out["next_force"]                             # rad and m, N
 
 The inputs are those the model was trained on, in the units and dtypes the shards store them
-(``vtp.core.schema``): each input modality is one argument, named as its file in the shards (vision ->
-``rgb``, uint8 [64, 64, 3]; the others by their modality name, e.g. ``proprio``, float32 [23]), then
-``action`` (float32 [3]). They are standardised with the checkpoint's own statistics through
+of the robot it was trained on (its layout, vtp.core.layout, kept in the checkpoint; ``predictor.layout``):
+each input modality is one argument, named as its file in the shards (vision -> ``rgb``, uint8 [S, S, 3] for
+the camera's S pixels; the others by their modality name, e.g. ``proprio``, float32 [P] for its P channels),
+then ``action`` (float32 [A]); our simulated finger's are [64, 64, 3], [23] and [3]. They are standardised with the checkpoint's own statistics through
 ``vtp.data.datamodule.standardize``, the code that standardises the training batches, and the predictions
 come back in physical units, as ``vtp predict`` writes them: ``next_proprio`` (rad, m), ``next_force`` (N),
-``flow`` (px, [64, 64, 2], where trained), ``next_contact`` (each link's probability of contact at t+1, where
+``flow`` (px, [S, S, 2], where trained), ``next_contact`` (each link's probability of contact at t+1, where
 the model has a contact head), ``next_force_std`` (N, the standard deviation of each link's force error, where
 it has a variance head), ``next_object_distance`` (m, each link's distance to the nearest box at t+1, where it
 has a next-distance head), and the ``encoded`` and ``conditioned`` latents. The latent is
@@ -31,7 +32,6 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from vtp.core.modalities import CHANNEL_NAMES
 from vtp.data.normalization import MIN_STD, standardize
 from vtp.inference.graph import InputSpec, PredictorGraph, input_specs
 
@@ -54,7 +54,8 @@ class Predictor:
         self.module = module.eval()
         self.device = torch.device(device)
         self.graph = PredictorGraph(module).eval().to(self.device)
-        self.specs = input_specs(list(module.model.inputs))
+        self.layout = module.model.layout  # the robot it was trained on: the inputs' sizes
+        self.specs = input_specs(list(module.model.inputs), self.layout)
         self.inputs = [s.name for s in self.specs]
         self.outputs = list(self.graph.output_names)
         self.check_units = check_units
@@ -190,9 +191,8 @@ class Predictor:
                 "(Predictor(check_units=False) predicts anyway)"
             )
 
-    @staticmethod
-    def _where(spec: InputSpec, sample: int, channel: int) -> str:
-        names = CHANNEL_NAMES.get(spec.key)
+    def _where(self, spec: InputSpec, sample: int, channel: int) -> str:
+        names = self.layout.channel_names(spec.key)
         label = f"channel {channel}" + (f" ({names[channel]})" if names and channel < len(names) else "")
         return f"sample {sample}, {label}"
 

@@ -18,7 +18,8 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from vtp.core.modalities import BATCH_KEYS  # batch key -> its statistics
-from vtp.data.mirror import FLIPPED, SIGNED, check_keys
+from vtp.core.layout import Layout
+from vtp.data.mirror import FLIPPED, check_keys, signed
 from vtp.data.normalization import Normalization
 
 
@@ -39,26 +40,27 @@ def random_shift(images: Tensor, pad: int, generator: torch.Generator | None = N
                          align_corners=False)
 
 
-def mirror_batch(batch: Mapping[str, Tensor], norm: Normalization, probability: float,
+def mirror_batch(batch: Mapping[str, Tensor], norm: Normalization, probability: float, layout: Layout,
                  generator: torch.Generator | None = None) -> dict[str, Tensor]:
-    """The batch with each sample reflected across the scene's plane of symmetry with ``probability``
+    """The batch of a robot of ``layout`` with each sample reflected across its plane of symmetry with ``probability``
     (vtp.data.mirror), in the standardised space the batches hold: images [N, C, H, W] flip their columns,
     signed channels are reflected in physical units and standardised again (their means need not be 0)."""
     check_keys(batch)
+    signs = signed(layout)
     action = batch["action"]
     rows = torch.rand(len(action), device=action.device, generator=generator) < probability
     out = dict(batch)
     for key, x in batch.items():
-        if key not in SIGNED and key not in FLIPPED:
+        if key not in signs and key not in FLIPPED:
             continue
         stats = BATCH_KEYS[key][1]
         if key in FLIPPED:
-            reflected, signs = x.flip(-1), FLIPPED[key]
+            reflected, channel_signs = x.flip(-1), FLIPPED[key]
             shape = (-1, 1, 1)
         else:
-            reflected, signs, shape = x, SIGNED[key], (-1,)
-        if signs is not None:
-            signs = torch.as_tensor(signs, device=x.device, dtype=x.dtype).view(shape)
-            reflected = norm.normalize(stats, norm.denormalize(stats, reflected) * signs)
+            reflected, channel_signs, shape = x, signs[key], (-1,)
+        if channel_signs is not None:
+            channel_signs = torch.as_tensor(channel_signs, device=x.device, dtype=x.dtype).view(shape)
+            reflected = norm.normalize(stats, norm.denormalize(stats, reflected) * channel_signs)
         out[key] = torch.where(rows.view(-1, *[1] * (x.dim() - 1)), reflected, x)
     return out

@@ -22,11 +22,11 @@ from typing import NamedTuple
 import torch
 from torch import Tensor, nn
 
+from vtp.core.layout import Layout
 from vtp.core.modalities import INPUT_MODALITIES, OUTPUT_MODALITIES
-from vtp.core.schema import ACTION_DIM, FORCE_DIM, IMAGE_SIZE, PROPRIO_DIM
 from vtp.model.blocks import ConvDecoder, ConvEncoder, mlp
+from vtp.sim.layout import FINGER
 
-VECTOR_DIMS = {"proprio": PROPRIO_DIM, "velocity": PROPRIO_DIM, "force": FORCE_DIM}
 FLOW_CHANNELS = 2
 
 
@@ -59,6 +59,21 @@ def check_modalities(kind: str, names: Sequence[str], allowed: Sequence[str]) ->
     if len(set(names)) != len(names):
         raise ValueError(f"duplicate {kind} modalities in {names}")
     return names
+
+
+def check_held(layout: Layout, inputs: Sequence[str], outputs: Sequence[str], heads: bool, distance: bool) -> None:
+    """Refuse a modality, or a head, that the robot's samples do not hold: ValueError naming it."""
+    held = set(layout.modalities)
+    for kind, names in (("input", inputs), ("output", outputs)):
+        if missing := [m for m in names if m not in held]:
+            raise ValueError(f"{kind} modalities {missing} are not in this robot's data ({layout.describe()}); "
+                             f"it holds {sorted(held - {'action'})}")
+    if heads and "force" not in held:
+        raise ValueError(f"the contact, variance and distance heads are the force sensors': this robot has none "
+                         f"({layout.describe()})")
+    if distance and not layout.partner:
+        raise ValueError("the distance heads learn each sensor's distance to the nearest object "
+                         f"(object_distance.npy), which this robot's data do not hold ({layout.describe()})")
 
 
 def take(batch: Mapping[str, Tensor], key: str) -> Tensor:
@@ -98,9 +113,12 @@ class PerceptionCVAE(nn.Module):
         distance_head: bool = False,
         variance_head: bool = False,
         next_distance_head: bool = False,
+        layout: Layout | None = None,
     ):
         """
         Args:
+            layout: the robot's (vtp.core.layout): the size of each modality, the camera's included; None: our
+                simulated 20-link finger's (vtp.sim.layout.FINGER), which checkpoints of older vtp were trained on.
             droppable: inputs that may be absent (modality dropout): each has a learned code that stands in for
                 its encoder's where a sample lacks it; see :meth:`encode`.
             contact_head: also decode, from the conditioned latent, the logit of each finger link's contact at
@@ -118,6 +136,10 @@ class PerceptionCVAE(nn.Module):
         super().__init__()
         self.inputs = check_modalities("input", inputs, INPUT_MODALITIES)
         self.outputs = check_modalities("output", outputs, OUTPUT_MODALITIES)
+        self.layout = layout = layout or FINGER
+        check_held(layout, self.inputs, self.outputs, contact_head or distance_head or variance_head or next_distance_head,
+                   distance_head or next_distance_head)
+        dims = layout.dims
         for name, value in (("latent_dim", latent_dim), ("code_dim", code_dim), ("hidden_dim", hidden_dim)):
             if value < 1:
                 raise ValueError(f"{name} must be >= 1, got {value}")
@@ -133,27 +155,28 @@ class PerceptionCVAE(nn.Module):
 
         def encoder(m: str) -> nn.Module:
             if m == "vision":
-                return ConvEncoder(3, code_dim, cnn_channels, IMAGE_SIZE)
-            return mlp(VECTOR_DIMS[m], hidden_dim, code_dim, depth)
+                return ConvEncoder(3, code_dim, cnn_channels, layout.image_size)
+            return mlp(dims[m], hidden_dim, code_dim, depth)
 
         def decoder(m: str) -> nn.Module:
             if m == "flow":
-                return ConvDecoder(latent_dim, FLOW_CHANNELS, cnn_channels, IMAGE_SIZE)
-            return mlp(latent_dim, hidden_dim, VECTOR_DIMS[m], depth)
+                return ConvDecoder(latent_dim, FLOW_CHANNELS, cnn_channels, layout.image_size)
+            return mlp(latent_dim, hidden_dim, dims[m], depth)
 
         self.encoders = nn.ModuleDict({m: encoder(m) for m in self.inputs})
         if unknown := sorted(set(droppable) - set(self.inputs)):
             raise ValueError(f"droppable inputs {unknown} are not inputs; inputs: {self.inputs}")
         self.absent_codes = nn.ParameterDict({m: nn.Parameter(torch.zeros(code_dim)) for m in self.inputs if m in droppable})
         self.fusion = mlp(code_dim * len(self.inputs), hidden_dim, 2 * latent_dim, depth)
-        self.conditioning = mlp(latent_dim + ACTION_DIM, hidden_dim, latent_dim, depth)
+        self.conditioning = mlp(latent_dim + dims["action"], hidden_dim, latent_dim, depth)
         self.decoders = nn.ModuleDict({m: decoder(m) for m in self.outputs})
-        self.contact_head = mlp(latent_dim, hidden_dim, FORCE_DIM, depth) if contact_head else None
-        self.distance_head = mlp(latent_dim, hidden_dim, FORCE_DIM, depth) if distance_head else None
+        links = dims.get("force", 0)  # the heads predict one value per contact sensor
+        self.contact_head = mlp(latent_dim, hidden_dim, links, depth) if contact_head else None
+        self.distance_head = mlp(latent_dim, hidden_dim, links, depth) if distance_head else None
         if variance_head and "force" not in self.outputs:
             raise ValueError(f"the variance head is the force prediction's: force must be an output, got {self.outputs}")
-        self.variance_head = mlp(latent_dim, hidden_dim, FORCE_DIM, depth) if variance_head else None
-        self.next_distance_head = mlp(latent_dim, hidden_dim, FORCE_DIM, depth) if next_distance_head else None
+        self.variance_head = mlp(latent_dim, hidden_dim, links, depth) if variance_head else None
+        self.next_distance_head = mlp(latent_dim, hidden_dim, links, depth) if next_distance_head else None
 
     @property
     def predicts_distance(self) -> bool:

@@ -43,6 +43,11 @@ class Heads:
         return self
 
     @property
+    def any(self) -> bool:
+        """Whether the model has a head (each reads the force sensors' channels)."""
+        return any(getattr(self, f.name) > 0 for f in fields(self))
+
+    @property
     def cvae_flags(self) -> dict[str, bool]:
         """PerceptionCVAE's head switches."""
         return {"contact_head": self.contact_weight > 0, "distance_head": self.distance_weight > 0,

@@ -15,7 +15,8 @@ from torch import Tensor, nn
 from torchmetrics import Metric
 from torchmetrics.regression import MeanSquaredError
 
-from vtp.core.modalities import CHANNEL_NAMES, TARGET_KEYS
+from vtp.core.layout import Layout
+from vtp.core.modalities import TARGET_KEYS
 from vtp.data.normalization import Normalization
 from vtp.model.contact_metrics import ContactMetrics
 from vtp.model.cvae import CVAEOutput, take
@@ -49,18 +50,19 @@ def _rmse() -> MeanSquaredError:
 
 
 class FitMetrics(nn.Module):
-    """Every stage's metrics of a model with output modalities ``outputs``.
+    """Every stage's metrics of a model with output modalities ``outputs``, of a robot with ``layout``'s channels.
 
     (Plain dicts on top, each stage's ModuleDict registered as ``{stage}_{family}``: nn.ModuleDict cannot hold
     the key "train", which clashes with Module.train.)
     """
 
-    def __init__(self, outputs: Sequence[str]):
+    def __init__(self, outputs: Sequence[str], layout: Layout):
         super().__init__()
         self.outputs = list(outputs)
+        self.channel_names = {m: layout.channel_names(m) for m in self.outputs}
         self.rmse = self._per_stage("rmse", STAGES, lambda m: _rmse())
         self.baseline_rmse = self._per_stage("baseline_rmse", EVAL_STAGES, lambda m: _rmse())
-        self.channel_rmse = self._per_stage("channel_rmse", EVAL_STAGES, lambda m: PerChannelRMSE(len(CHANNEL_NAMES[m])))
+        self.channel_rmse = self._per_stage("channel_rmse", EVAL_STAGES, lambda m: PerChannelRMSE(len(self.channel_names[m])))
         self.distance_rmse = nn.ModuleDict({stage: nn.ModuleDict({k: _rmse() for k in DISTANCE_KEYS})
                                             for stage in EVAL_STAGES})
         self.per_channel_rmse: dict[str, dict[str, list[float]]] = {}  # stage -> modality -> RMSE per channel
@@ -130,7 +132,7 @@ class FitMetrics(nn.Module):
             values = metric.compute().tolist()
             metric.reset()
             self.per_channel_rmse[stage][m] = values
-            log_dict({f"{stage}/rmse_{m}/{name}": v for name, v in zip(CHANNEL_NAMES[m], values)})
+            log_dict({f"{stage}/rmse_{m}/{name}": v for name, v in zip(self.channel_names[m], values)})
         contact = self.contact.get(stage)
         if contact is not None and contact.update_count > 0:
             values = contact.compute()

@@ -15,6 +15,7 @@ import lightning.pytorch as L
 from lightning.pytorch.utilities import rank_zero_warn
 from torch import Tensor
 
+from vtp.core.layout import Layout
 from vtp.data.mirror import require_symmetric
 from vtp.data.normalization import Normalization
 from vtp.model.augment import mirror_batch, random_shift
@@ -60,6 +61,7 @@ class PerceptionModule(L.LightningModule):
         variance_weight: float = 0.0,
         next_distance_weight: float = 0.0,
         keyed_noise: bool = False,
+        layout: dict | None = None,
     ):
         """
         Args:
@@ -117,6 +119,10 @@ class PerceptionModule(L.LightningModule):
                 half the batch per rank then computes what one process does with the whole batch. Needs the batch's
                 ``episode`` and ``step`` (every vtp data module gives them). The augmentations (``image_shift``,
                 ``mirror``) still draw from torch's generator.
+            layout: the robot's layout (vtp.core.layout.Layout.to_json: each modality's channels, names and units,
+                the camera's size), which sizes the network and is kept in its checkpoints. `vtp fit` fills it in from
+                the data's dataset.json; None: our simulated 20-link finger's. Built in Python, pass the data's:
+                ``PerceptionModule(..., layout=datamodule.layout.to_json())``.
             lr_schedule: "cosine": linear warm-up over `lr_warmup_epochs`, then cosine decay, epoch by epoch, to
                 `lr * lr_min_ratio` in the last of `trainer.max_epochs`; "constant": `lr` throughout. (Per epoch, not
                 per step: a step schedule needs the epoch's length before the fit starts, and asking Lightning for
@@ -139,6 +145,7 @@ class PerceptionModule(L.LightningModule):
         if untrained := sorted(set(self.absent) - set(self.dropout)):
             raise ValueError(f"absent_inputs {untrained} need a model trained with modality_dropout for them")
         self.model = build_cvae(self.hparams)
+        self.layout = self.model.layout
         # batch keys beyond the inputs' and outputs' (vtp.data.datamodule reads them): the distance heads' targets
         self.extra_batch_keys = self.heads.extra_batch_keys
         self.inputs, self.outputs = self.model.inputs, self.model.outputs
@@ -147,10 +154,10 @@ class PerceptionModule(L.LightningModule):
             raise ValueError(f"loss_weights for {unknown}, which are not outputs; outputs: {self.outputs}")
         self.loss_weights = {m: float(weights.get(m, 1.0)) for m in self.outputs}
 
-        self.stats = Statistics()  # identity until setup() copies the data module's statistics
+        self.stats = Statistics(self.layout)  # identity until setup() copies the data module's statistics
         self.register_load_state_dict_pre_hook(rename_old_keys)
 
-        self.metrics = FitMetrics(self.outputs)
+        self.metrics = FitMetrics(self.outputs, self.layout)
         self.noise = TrainingNoise(keyed_noise, latent_dim)
 
     # --- normalisation -------------------------------------------------------------------------------------
@@ -164,6 +171,7 @@ class PerceptionModule(L.LightningModule):
 
     def setup(self, stage: str) -> None:
         datamodule = getattr(self.trainer, "datamodule", None)
+        self._check_layout(getattr(datamodule, "layout", None), getattr(datamodule, "root", "the data"))
         self._check_symmetry(getattr(datamodule, "manifest", None), getattr(datamodule, "root", "the data"))
         norm = getattr(datamodule, "normalization", None)
         if norm is None:
@@ -175,6 +183,14 @@ class PerceptionModule(L.LightningModule):
                 f"{stage}: the data module's statistics differ from those this model holds (a checkpoint trained on "
                 "another dataset?); using the data module's, as they standardise the batches."
             )
+
+    def _check_layout(self, data: Layout | None, root) -> None:
+        """Refuse data of another robot than the one this network is sized for, in one line."""
+        used = [*self.inputs, *self.outputs, *(["force"] if self.heads.any else [])]
+        if data is not None and (differences := self.layout.differences(data, used)):
+            raise ValueError(f"this model is built for {self.layout.describe()}, and {root} holds {data.describe()} "
+                             f"({'; '.join(differences)}): build it with layout=datamodule.layout.to_json() (vtp fit "
+                             "does), or give it data of its own robot")
 
     def _check_symmetry(self, manifest: Mapping | None, root) -> None:
         if self.hparams.mirror and manifest is not None:
@@ -194,7 +210,7 @@ class PerceptionModule(L.LightningModule):
         """A training batch as the loss sees it: mirror images (``mirror``, inputs and targets together), then
         shifted camera images (``image_shift``, the input only)."""
         if self.hparams.mirror:
-            batch = mirror_batch(batch, self.normalization(), self.hparams.mirror)
+            batch = mirror_batch(batch, self.normalization(), self.hparams.mirror, self.layout)
         if self.hparams.image_shift and "vision" in batch:
             batch = {**batch, "vision": random_shift(batch["vision"], self.hparams.image_shift)}
         return batch

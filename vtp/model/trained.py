@@ -14,15 +14,26 @@ import torch
 from lightning.pytorch.utilities.parsing import AttributeDict
 from torch import Tensor, nn
 
+from vtp.core.layout import Layout
 from vtp.core.modalities import HEAD_OUTPUTS, MODALITIES
 from vtp.data.normalization import Normalization
 from vtp.model.cvae import DEFAULTS, CVAEOutput, PerceptionCVAE
 from vtp.model.dropout import modality_dropouts
 from vtp.model.heads import Heads
 from vtp.model.statistics import Statistics, rename_old_keys
+from vtp.sim.layout import FINGER
 
 NETWORK_HPARAMS = ("latent_dim", "code_dim", "hidden_dim", "depth", "cnn_channels", "logvar_min", "logvar_max",
                    "residual")
+
+
+def layout_of_hparams(hparams: Mapping) -> Layout:
+    """The robot a model was built for: its ``layout`` hyperparameter (Layout.to_json), or, for a checkpoint of
+    an older vtp that kept none, our simulated 20-link finger (vtp.sim.layout.FINGER)."""
+    layout = hparams.get("layout")
+    if layout is None:
+        return FINGER
+    return layout if isinstance(layout, Layout) else Layout.from_json(layout, "the model's layout")
 
 
 def build_cvae(hparams: Mapping) -> PerceptionCVAE:
@@ -32,7 +43,8 @@ def build_cvae(hparams: Mapping) -> PerceptionCVAE:
     network["cnn_channels"] = tuple(network["cnn_channels"])
     droppable = modality_dropouts(hparams.get("modality_dropout") or {}, inputs)
     heads = Heads.from_hparams(hparams).check(outputs)
-    return PerceptionCVAE(inputs, outputs, **network, droppable=tuple(droppable), **heads.cvae_flags)
+    return PerceptionCVAE(inputs, outputs, **network, droppable=tuple(droppable), **heads.cvae_flags,
+                          layout=layout_of_hparams(hparams))
 
 
 def heads_of(cvae: PerceptionCVAE) -> list[str]:
@@ -61,13 +73,14 @@ def physical_outputs(out: CVAEOutput, norm: Normalization) -> dict[str, Tensor]:
 
 class TrainedCVAE(nn.Module):
     """A checkpoint's network and statistics: ``model`` (the PerceptionCVAE), ``normalization()`` and
-    ``hparams``, as the training module offers them, for the Predictor, the export and control's rollouts."""
+    ``hparams`` and ``layout``, as the training module offers them, for the Predictor, the export and control's rollouts."""
 
     def __init__(self, hparams: Mapping):
         super().__init__()
         self.hparams = AttributeDict(hparams)
         self.model = build_cvae(hparams)
-        self.stats = Statistics()
+        self.layout = self.model.layout
+        self.stats = Statistics(self.layout)
         self.register_load_state_dict_pre_hook(rename_old_keys)
 
     def normalization(self) -> Normalization:

@@ -80,6 +80,7 @@ class VtpCLI(LightningCLI):
         runs/NAME/version_N/checkpoints/*.ckpt logs on into version_N."""
         config = self._config()
         check_trainer_ranges(config.get("trainer") or {})
+        fill_layout(config)
         logger = config.trainer.get("logger")
         if self.subcommand != "fit" or not config.get("ckpt_path") or not hasattr(logger, "init_args"):
             return
@@ -141,6 +142,34 @@ class VtpCLI(LightningCLI):
             if comparison:
                 print(comparison)
             print(f"every metric, per link and per joint too: {log_dir / 'test_metrics.json'}\n")
+
+
+def fill_layout(config) -> None:
+    """The model's ``layout`` from its data: a fit's network is sized for the robot of ``data.init_args.root``
+    (its dataset.json), and a checkpoint's (which keeps the layout it was trained on) must fit that data:
+    ConfigError naming what differs otherwise. A data module of another kind, without a root, is left alone."""
+    data_args = (config.get("data") or {}).get("init_args") or {}
+    model_args = (config.get("model") or {}).get("init_args")
+    root = data_args.get("root")
+    if model_args is None or not root or not (Path(root) / DATASET_MANIFEST).is_file():
+        return  # the data module reports a missing dataset itself
+    from vtp.core.layout import Layout, LayoutError
+    from vtp.data.dataset_layout import layout_of
+    from vtp.data.integrity import read_manifest
+
+    try:
+        data = layout_of(read_manifest(root), str(Path(root) / DATASET_MANIFEST))
+        held = model_args.get("layout")
+        model = None if held is None else Layout.from_json(held, "the model's layout")
+    except LayoutError as err:
+        raise ConfigError(str(err)) from None
+    if model is None:
+        model_args["layout"] = data.to_json()
+        return
+    used = [*(model_args.get("inputs") or []), *(model_args.get("outputs") or [])]
+    if differences := model.differences(data, used):
+        raise ConfigError(f"the model was trained on {model.describe()}, and {root} holds {data.describe()} "
+                          f"({'; '.join(differences)}): give it data of the robot it was trained on")
 
 
 def check_trainer_ranges(trainer: dict) -> None:

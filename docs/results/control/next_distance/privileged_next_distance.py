@@ -14,7 +14,7 @@ from torch import nn
 
 from vtp.control.diagnostics import by_distance
 from vtp.core.schema import OBJECT_DISTANCE_CLIP
-from vtp.core.schema import Q1_INDEX as Q1
+from vtp.sim.layout import Q1_INDEX as Q1
 from vtp.data import ShardDataModule
 from vtp.evaluation.baseline_features import box_features, read_split
 

@@ -1,0 +1,252 @@
+"""A robot's layout: what each of its samples holds, channel by channel, and the camera's size.
+
+vtp learns from any robot whose samples hold proprioception and an action, and any of a camera image, its
+optical flow and contact forces. The :class:`Layout` says how many channels each has, their names and units,
+which proprioceptive channels the action commands, and how the readings change in the robot's mirror image
+(where it has one). ``dataset.json`` records it under ``modalities`` (:meth:`Layout.to_json`); the data module,
+the model, the baselines, the analyses, the Predictor and the export read the sizes from it, and a checkpoint
+keeps the layout it was trained on (PerceptionModule's ``layout``).
+
+Units are SI: rad and m for joints (rad/s and m/s for rates), N for forces, pixels for flow.
+:func:`to_si` converts the common others (deg, mm, mN, ...) where data are imported.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+# the units a layout's channels may have (SI), and the factor that takes each other known unit to one of them
+SI_UNITS = ("rad", "m", "N", "rad/s", "m/s", "1")
+TO_SI = {
+    "deg": ("rad", np.pi / 180), "mrad": ("rad", 1e-3),
+    "mm": ("m", 1e-3), "cm": ("m", 1e-2),
+    "mN": ("N", 1e-3), "kN": ("N", 1e3),
+    "deg/s": ("rad/s", np.pi / 180), "mm/s": ("m/s", 1e-3),
+}
+VECTOR_MODALITIES = ("proprio", "force", "action")
+
+
+class LayoutError(ValueError):
+    """A layout (or a dataset.json's ``modalities``) that cannot describe samples: one line saying what."""
+
+
+def to_si(unit: str, where: str) -> tuple[str, float]:
+    """(SI unit, factor) for ``unit``: values times the factor are in the SI unit. LayoutError naming
+    ``where`` for a unit vtp does not know."""
+    if unit in SI_UNITS:
+        return unit, 1.0
+    if unit in TO_SI:
+        return TO_SI[unit]
+    raise LayoutError(f"{where}: unknown unit {unit!r}; vtp takes {', '.join(SI_UNITS)} and converts "
+                      f"{', '.join(TO_SI)}")
+
+
+@dataclass(frozen=True)
+class Channels:
+    """One vector modality's channels: their names and units, in order."""
+
+    names: tuple[str, ...]
+    units: tuple[str, ...]
+
+    def __post_init__(self):
+        if len(self.names) != len(self.units):
+            raise LayoutError(f"{len(self.names)} channel names but {len(self.units)} units")
+        if len(set(self.names)) != len(self.names):
+            raise LayoutError(f"channel names repeat: {list(self.names)}")
+
+    def __len__(self) -> int:
+        return len(self.names)
+
+    @classmethod
+    def named(cls, prefix: str, n: int, unit: str) -> Channels:
+        """``n`` channels ``{prefix}00``, ``{prefix}01``, ... all of ``unit``."""
+        return cls(tuple(f"{prefix}{i:02d}" for i in range(n)), (unit,) * n)
+
+
+@dataclass(frozen=True)
+class Mirror:
+    """The robot's mirror image: the sign of each proprio and action channel in it (images flip left to right,
+    forces stay as they are; vtp.data.mirror)."""
+
+    proprio: tuple[float, ...]
+    action: tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class Layout:
+    """What one sample of a robot holds (see the module's docstring).
+
+    Attributes:
+        proprio: the proprioceptive channels (joint angles and positions).
+        action: the action's channels, a change of the commanded joints.
+        force: the contact sensors' channels, one normal force each (N); None: the robot has none.
+        image_size: the camera image's height and width in pixels (square, RGB); None: no camera.
+        flow: whether samples hold the optical flow from t to t+1 (pixels, the image's size).
+        commanded: the proprio channels the action commands, in the action's order (for velocity-free
+            kinematics and the baselines); () where the action is not a change of proprio channels.
+        mirror: the signs of the mirror image, or None where the robot and its scene have none.
+        partner: whether samples split the force by partner (object_force.npy, next_object_force.npy) and hold
+            each sensor's distance to the nearest object (object_distance.npy), as our simulator's do.
+        robot: a name for people ("soft finger, 20 links").
+    """
+
+    proprio: Channels
+    action: Channels
+    force: Channels | None = None
+    image_size: int | None = None
+    flow: bool = False
+    commanded: tuple[int, ...] = ()
+    mirror: Mirror | None = None
+    partner: bool = False
+    robot: str = ""
+    extra: Mapping = field(default_factory=dict, compare=False)  # what a dataset.json adds, kept as it is
+
+    def __post_init__(self):
+        if not len(self.proprio) or not len(self.action):
+            raise LayoutError("a layout needs proprioception and an action, each with one channel or more")
+        if self.image_size is not None and self.image_size < 8:
+            raise LayoutError(f"image_size {self.image_size}: a camera image needs 8 pixels or more a side")
+        if self.flow and self.image_size is None:
+            raise LayoutError("flow is the camera image's: a layout with flow needs an image_size")
+        if self.partner and self.force is None:
+            raise LayoutError("partner forces split the contact force: a layout with partner needs force")
+        if bad := [i for i in self.commanded if not 0 <= i < len(self.proprio)]:
+            raise LayoutError(f"commanded channels {bad} are not proprio channels (0..{len(self.proprio) - 1})")
+        if self.mirror is not None and (len(self.mirror.proprio), len(self.mirror.action)) != (
+                len(self.proprio), len(self.action)):
+            raise LayoutError(f"mirror signs for {len(self.mirror.proprio)} proprio and {len(self.mirror.action)} "
+                              f"action channels; the layout has {len(self.proprio)} and {len(self.action)}")
+        for name, ch in (("proprio", self.proprio), ("action", self.action), ("force", self.force)):
+            if ch is not None and (bad := sorted(set(ch.units) - set(SI_UNITS))):
+                raise LayoutError(f"{name}'s units {bad} are not SI ({', '.join(SI_UNITS)})")
+        if self.force is not None and set(self.force.units) != {"N"}:
+            raise LayoutError(f"force channels are normal forces in N, got units {sorted(set(self.force.units))}")
+
+    # --- sizes -------------------------------------------------------------------------------------------
+
+    @property
+    def dims(self) -> dict[str, int]:
+        """Channels of each modality the model may take or predict: vectors by length, images by colour."""
+        out = {"proprio": len(self.proprio), "velocity": len(self.proprio), "action": len(self.action)}
+        if self.force is not None:
+            out["force"] = len(self.force)
+        if self.image_size is not None:
+            out["vision"] = 3
+        if self.flow:
+            out["flow"] = 2
+        return out
+
+    @property
+    def modalities(self) -> tuple[str, ...]:
+        """The modalities this robot's samples hold (velocity is derived from proprio)."""
+        return tuple(self.dims)
+
+    def channel_names(self, modality: str) -> list[str]:
+        """The names of a modality's channels (velocity: proprio's; flow: dx, dy; vision: r, g, b)."""
+        by = {"proprio": self.proprio, "velocity": self.proprio, "action": self.action, "force": self.force}
+        if modality in by and by[modality] is not None:
+            return list(by[modality].names)
+        return {"flow": ["dx", "dy"], "vision": ["r", "g", "b"]}.get(modality, [])
+
+    def sample_keys(self) -> dict[str, tuple[np.dtype, tuple[int, ...]]]:
+        """The files of one sample in the shards: file key -> (dtype, shape)."""
+        f32, p, a = np.dtype(np.float32), (len(self.proprio),), (len(self.action),)
+        keys = {"proprio.npy": (f32, p), "action.npy": (f32, a), "next_proprio.npy": (f32, p)}
+        if self.force is not None:
+            keys |= {"force.npy": (f32, (len(self.force),)), "next_force.npy": (f32, (len(self.force),))}
+        if self.image_size is not None:
+            image = (self.image_size, self.image_size, 3)
+            keys |= {"rgb.npy": (np.dtype(np.uint8), image), "next_rgb.npy": (np.dtype(np.uint8), image)}
+        if self.flow:
+            keys["flow.npy"] = (np.dtype(np.float16), (self.image_size, self.image_size, 2))
+        if self.partner:
+            links = (len(self.force),)
+            keys |= {"object_force.npy": (f32, links), "next_object_force.npy": (f32, links),
+                     "object_distance.npy": (f32, links)}
+        return keys
+
+    def describe(self) -> str:
+        """One line for people: the robot and its sizes."""
+        parts = [f"proprio {len(self.proprio)}", f"action {len(self.action)}"]
+        parts += [f"force {len(self.force)}"] if self.force is not None else ["no force"]
+        parts += [f"camera {self.image_size}x{self.image_size}"] if self.image_size else ["no camera"]
+        parts += ["flow"] if self.flow else []
+        return (f"{self.robot}: " if self.robot else "") + ", ".join(parts)
+
+    def differences(self, other: Layout, modalities: Sequence[str] | None = None) -> list[str]:
+        """What differs between the two layouts' sizes, one phrase each, for ``modalities`` (None: all of
+        either's); empty where a model of these modalities fits both robots."""
+        mine, theirs = self.dims, other.dims
+        wanted = set(mine) | set(theirs) if modalities is None else {*modalities, "action"}
+        if "velocity" in wanted:
+            wanted.add("proprio")
+        out = []
+        for m in ("proprio", "action", "force", "vision", "flow"):
+            if m in wanted and mine.get(m) != theirs.get(m):
+                out.append(f"{m}: {mine.get(m, 'none')} against {theirs.get(m, 'none')} channels")
+        if wanted & {"vision", "flow"} and self.image_size != other.image_size:
+            out.append(f"camera: {self.image_size} against {other.image_size} pixels")
+        return out
+
+    # --- dataset.json ------------------------------------------------------------------------------------
+
+    def to_json(self) -> dict:
+        """The layout as dataset.json's ``modalities`` and a checkpoint's ``layout`` hold it."""
+        def vector(ch: Channels) -> dict:
+            return {"shape": [len(ch)], "names": list(ch.names), "units": list(ch.units)}
+
+        out = {"robot": self.robot, "proprio": vector(self.proprio), "action": vector(self.action)}
+        if self.force is not None:
+            out["force"] = vector(self.force)
+        if self.image_size is not None:
+            out["rgb"] = {"shape": [self.image_size, self.image_size, 3], "units": "RGB 0-255"}
+        if self.flow:
+            out["flow"] = {"shape": [self.image_size, self.image_size, 2], "units": "px"}
+        out["commanded"] = list(self.commanded)
+        out["mirror"] = None if self.mirror is None else {"proprio": list(self.mirror.proprio),
+                                                          "action": list(self.mirror.action)}
+        out["partner"] = self.partner
+        return {**self.extra, **out}
+
+    @classmethod
+    def from_json(cls, data: Mapping, where: str = "layout") -> Layout:
+        """The layout :meth:`to_json` wrote; LayoutError naming ``where`` for one that is not."""
+        try:
+            def vector(name: str) -> Channels | None:
+                entry = data.get(name)
+                if entry is None:
+                    return None
+                return Channels(tuple(entry["names"]), tuple(entry["units"]))
+
+            mirror = data.get("mirror")
+            known = {"robot", "proprio", "action", "force", "rgb", "flow", "commanded", "mirror", "partner"}
+            return cls(
+                proprio=vector("proprio"), action=vector("action"), force=vector("force"),
+                image_size=int(data["rgb"]["shape"][0]) if data.get("rgb") else None,
+                flow=bool(data.get("flow")), commanded=tuple(int(i) for i in data.get("commanded", ())),
+                mirror=None if not mirror else Mirror(tuple(map(float, mirror["proprio"])),
+                                                      tuple(map(float, mirror["action"]))),
+                partner=bool(data.get("partner", False)), robot=str(data.get("robot", "")),
+                extra={k: v for k, v in data.items() if k not in known},
+            )
+        except LayoutError as err:
+            raise LayoutError(f"{where}: {err}") from None
+        except (KeyError, TypeError, ValueError, IndexError, AttributeError) as err:
+            raise LayoutError(f"{where}: not a layout ({type(err).__name__}: {err})") from None
+
+
+def generic_layout(proprio: int, action: int, force: int | None, image_size: int | None, flow: bool,
+                   units: Mapping[str, Sequence[str] | str] | None = None) -> Layout:
+    """A layout of these sizes with channels named by their modality (proprio00, ...), of ``units`` per modality
+    (one unit for all channels, or one each; default rad, rad and N)."""
+    units = dict(units or {})
+
+    def channels(prefix: str, n: int, default: str) -> Channels:
+        u = units.get(prefix, default)
+        return Channels(tuple(f"{prefix}{i:02d}" for i in range(n)), (u,) * n if isinstance(u, str) else tuple(u))
+
+    return Layout(channels("proprio", proprio, "rad"), channels("action", action, "rad"),
+                  channels("force", force, "N") if force else None, image_size, flow)

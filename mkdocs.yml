@@ -80,6 +80,7 @@ nav:
       - The baselines: concepts/baselines.md
   - Guides:
       - Changing the scene, generating data: guides/data.md
+      - Your own robot's data: guides/own-robot.md
       - The training recipe: guides/recipe.md
       - Sweeps and the paper's figures: guides/sweeps.md
       - Predictor and export: guides/predictor.md

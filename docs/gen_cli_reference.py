@@ -28,6 +28,8 @@ VERBS = [
     ("data merge", "add recorded control episodes to a dataset's training split"),
     ("data floor", "the next-force error the scene leaves to chance"),
     ("data preview", "a PNG strip of one episode"),
+    ("data import", "another robot's episodes (HDF5, npz) into a vtp dataset, by a mapping"),
+    ("data export", "a vtp dataset out as HDF5 or npz episodes"),
     ("baselines", "fit and score the baselines of a dataset"),
     ("fit", "train a model (LightningCLI)"),
     ("validate", "score a checkpoint on the validation split (LightningCLI)"),

@@ -2,7 +2,7 @@
 
 from vtp.core.version import __version__
 
-__all__ = ["Predictor", "__version__"]
+__all__ = ["DatasetWriter", "Predictor", "__version__"]
 
 
 def __getattr__(name: str):
@@ -11,4 +11,8 @@ def __getattr__(name: str):
         from vtp.inference.predictor import Predictor
 
         return Predictor
+    if name == "DatasetWriter":
+        from vtp.data.dataset_writer import DatasetWriter
+
+        return DatasetWriter
     raise AttributeError(f"module 'vtp' has no attribute {name!r}")

@@ -1,7 +1,8 @@
 """`vtp data` (generate shards), `vtp data preview` (a PNG strip of one episode), `vtp data verify`
 (every shard checked against dataset.json), `vtp data merge` (recorded control episodes added to a dataset's
-training split, vtp.data.merge) and `vtp data floor` (the next-force error the scene leaves to chance,
-vtp.evaluation.force_floor)."""
+training split, vtp.data.merge), `vtp data floor` (the next-force error the scene leaves to chance,
+vtp.evaluation.force_floor), `vtp data import` and `vtp data export` (another robot's episodes in, a dataset's
+out as HDF5 or npz episodes: vtp.cli.data_import)."""
 
 from __future__ import annotations
 
@@ -182,6 +183,10 @@ def main(argv: list[str]) -> int:
         return _preview(argv[1:])
     if argv and argv[0] == "verify":
         return _verify(argv[1:])
+    if argv and argv[0] in ("import", "export"):
+        from vtp.cli.data_import import export_main, import_main
+
+        return (import_main if argv[0] == "import" else export_main)(argv[1:])
     if argv and argv[0] == "floor":
         from vtp.evaluation.force_floor import main as floor
 

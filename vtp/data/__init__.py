@@ -10,7 +10,11 @@ def __getattr__(name: str):
         from vtp.data.datamodule import ShardDataModule
 
         return ShardDataModule
+    if name == "DatasetWriter":
+        from vtp.data.dataset_writer import DatasetWriter
+
+        return DatasetWriter
     raise AttributeError(name)
 
 
-__all__ = ["ShardDataModule"]
+__all__ = ["DatasetWriter", "ShardDataModule"]

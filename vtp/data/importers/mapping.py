@@ -1,0 +1,247 @@
+"""The yaml mapping of `vtp data import`: which arrays of a file are which modality, in which units.
+
+Every key is explained in docs/guides/own-robot.md; configs/import/ holds examples. A modality the mapping
+does not declare is absent from the dataset (its layout has no force, no camera or no flow), as vtp treats a
+missing sensor. Errors are one line naming the mapping file and the key (:class:`MappingError`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from vtp.core.config import ConfigError
+from vtp.core.layout import Channels, Layout, LayoutError, Mirror, to_si
+
+TOP_KEYS = {"robot", "control_hz", "proprio", "action", "force", "image", "flow", "partner", "meta", "commanded",
+            "mirror", "split", "split_fractions", "seed", "missing", "shard_size", "min_shards"}
+VECTOR_KEYS = {"key", "keys", "units", "names"}
+DEFAULT_UNITS = {"force": "N"}  # proprio's and the action's units are the mapping's to say
+
+
+class MappingError(ConfigError):
+    """A mapping that cannot say what the data are: one line naming the file and the key."""
+
+
+@dataclass
+class Vector:
+    """A vector modality: its source keys (concatenated in order), their units and channel names as given."""
+
+    keys: list[str]
+    units: str | list[str] | dict[str, str]
+    names: list[str] | None = None
+
+    def channels(self, widths: dict[str, int], where: str) -> tuple[Channels, np.ndarray]:
+        """The SI channels of the concatenated keys of these ``widths``, and the factor of each to SI."""
+        total = sum(widths[k] for k in self.keys)
+        if isinstance(self.units, str):
+            units = [self.units] * total
+        elif isinstance(self.units, dict):
+            if missing := [k for k in self.keys if k not in self.units]:
+                raise MappingError(f"{where}.units: no unit for key {missing[0]!r}")
+            units = [self.units[k] for k in self.keys for _ in range(widths[k])]
+        else:
+            units = list(self.units)
+        if len(units) != total:
+            raise MappingError(f"{where}.units: {len(units)} units for {total} channels ({_widths(self.keys, widths)})")
+        converted = [to_si(str(u), f"{where}.units") for u in units]
+        names = self.names or [k if widths[k] == 1 else f"{k}_{i}" for k in self.keys for i in range(widths[k])]
+        if len(names) != total:
+            raise MappingError(f"{where}.names: {len(names)} names for {total} channels ({_widths(self.keys, widths)})")
+        try:
+            ch = Channels(tuple(map(str, names)), tuple(u for u, _ in converted))
+        except LayoutError as err:
+            raise MappingError(f"{where}: {err}") from None
+        return ch, np.array([f for _, f in converted])
+
+
+def _widths(keys: list[str], widths: dict[str, int]) -> str:
+    return ", ".join(f"{k}: {widths[k]}" for k in keys)
+
+
+@dataclass
+class ImportMapping:
+    """A parsed mapping (docs/guides/own-robot.md)."""
+
+    path: Path
+    content: dict
+    proprio: Vector
+    action: Vector
+    force: Vector | None = None
+    image: str | None = None
+    image_size: int | None = None
+    flow: str | None = None  # "farneback", or the source key of a given flow; None: no flow
+    partner: dict[str, str] = field(default_factory=dict)  # object_force, object_distance -> source key
+    meta: str | None = None
+    robot: str = ""
+    control_hz: float | None = None
+    commanded: list = field(default_factory=list)
+    mirror: dict | None = None
+    split: str = "file"
+    split_fractions: dict = field(default_factory=lambda: {"train": 0.8, "val": 0.1, "test": 0.1})
+    seed: int = 0
+    missing: str = "refuse"
+    shard_size: int = 1000
+    min_shards: int = 4
+
+    @property
+    def flow_mode(self) -> str:
+        return "none" if self.flow is None else "farneback" if self.flow == "farneback" else "given"
+
+    def observations(self) -> dict[str, list[str]]:
+        """modality -> its source keys, for the states (read at t, and at t+1 where the file has them)."""
+        out = {"proprio": self.proprio.keys}
+        if self.force is not None:
+            out["force"] = self.force.keys
+        if self.image is not None:
+            out["rgb"] = [self.image]
+        out.update({name: [key] for name, key in self.partner.items()})
+        return out
+
+    def transitions(self) -> dict[str, str]:
+        """modality -> its source key, for what each transition holds: the action, a given flow, the meta."""
+        out = {"action": self.action.keys[0]}
+        if self.flow_mode == "given":
+            out["flow"] = self.flow
+        if self.meta is not None:
+            out["meta"] = self.meta
+        return out
+
+    def layout(self, widths: dict[str, int]) -> tuple[Layout, dict[str, np.ndarray]]:
+        """The dataset's layout for source keys of these ``widths`` (channels per key), and each vector
+        modality's factors to SI."""
+        where = str(self.path)
+        proprio, p_factor = self.proprio.channels(widths, f"{where}: proprio")
+        action, a_factor = self.action.channels(widths, f"{where}: action")
+        factors = {"proprio": p_factor, "action": a_factor}
+        force = None
+        if self.force is not None:
+            force, factors["force"] = self.force.channels(widths, f"{where}: force")
+            factors["object_force"] = factors["force"]
+        commanded = []
+        for c in self.commanded:
+            if isinstance(c, str) and c not in proprio.names:
+                raise MappingError(f"{where}: commanded: {c!r} is no proprio channel ({', '.join(proprio.names)})")
+            commanded.append(proprio.names.index(c) if isinstance(c, str) else c)
+        mirror = None
+        if self.mirror is not None:
+            mirror = Mirror(tuple(map(float, self.mirror["proprio"])), tuple(map(float, self.mirror["action"])))
+        try:
+            layout = Layout(proprio, action, force, self.image_size, self.flow is not None, tuple(commanded),
+                            mirror, bool(self.partner), self.robot)
+        except LayoutError as err:
+            raise MappingError(f"{where}: {err}") from None
+        return layout, factors
+
+
+def _vector(value, name: str, where: str) -> Vector:
+    if isinstance(value, str):
+        value = {"key": value}
+    if not isinstance(value, Mapping):
+        raise MappingError(f"{where}: {name}: a source key, or a mapping of key (or keys), units, names")
+    if unknown := sorted(set(value) - VECTOR_KEYS):
+        raise MappingError(f"{where}: {name}.{unknown[0]}: unknown key; {name} takes {', '.join(sorted(VECTOR_KEYS))}")
+    if ("key" in value) == ("keys" in value):
+        raise MappingError(f"{where}: {name}: give key (one array) or keys (arrays concatenated), one of them")
+    keys = [value["key"]] if "key" in value else value["keys"]
+    if not (isinstance(keys, list) and keys and all(isinstance(k, str) and k for k in keys)):
+        raise MappingError(f"{where}: {name}.keys: a list of array names")
+    if name == "action" and len(keys) > 1:
+        raise MappingError(f"{where}: action: one key (the action array)")
+    units = value.get("units", DEFAULT_UNITS.get(name))
+    if units is None:
+        raise MappingError(f"{where}: {name}.units: missing; the unit of every channel (e.g. rad, m, deg, mm), one "
+                           "for all, a list of one per channel, or one per key")
+    if not isinstance(units, (str, list, dict)):
+        raise MappingError(f"{where}: {name}.units: a unit, a list of one per channel, or a mapping key -> unit")
+    for unit in units if isinstance(units, list) else units.values() if isinstance(units, dict) else [units]:
+        to_si(str(unit), f"{where}: {name}.units")
+    names = value.get("names")
+    if names is not None and not isinstance(names, list):
+        raise MappingError(f"{where}: {name}.names: a list of one name per channel")
+    return Vector(list(keys), units, names)
+
+
+def _choice(content: dict, key: str, choices: tuple[str, ...], where: str) -> str:
+    value = content.get(key, choices[0])
+    if value not in choices:
+        raise MappingError(f"{where}: {key}: {value!r}, one of {', '.join(choices)}")
+    return value
+
+
+def _integer(content: dict, key: str, default: int, least: int, where: str) -> int:
+    value = content.get(key, default)
+    if isinstance(value, bool) or not isinstance(value, int) or value < least:
+        raise MappingError(f"{where}: {key}: an integer >= {least}, got {value!r}")
+    return value
+
+
+def load_mapping(path: str | Path) -> ImportMapping:
+    """The mapping in the yaml file ``path``; MappingError (one line naming the file and key) for a bad one."""
+    path = Path(path)
+    where = str(path)
+    try:
+        content = yaml.safe_load(path.read_text())
+    except FileNotFoundError:
+        raise FileNotFoundError(f"mapping {path} not found") from None
+    except (yaml.YAMLError, UnicodeDecodeError) as err:
+        raise MappingError(f"{where}: not yaml ({' '.join(str(err).split())})") from None
+    if not isinstance(content, dict):
+        raise MappingError(f"{where}: a mapping of keys (proprio, action, ...), got {type(content).__name__}")
+    if unknown := sorted(set(content) - TOP_KEYS):
+        raise MappingError(f"{where}: {unknown[0]}: unknown key; a mapping takes {', '.join(sorted(TOP_KEYS))}")
+    for required in ("proprio", "action"):
+        if required not in content:
+            raise MappingError(f"{where}: {required}: missing; every robot has proprioception and an action")
+    m = ImportMapping(path, content, _vector(content["proprio"], "proprio", where),
+                      _vector(content["action"], "action", where))
+    if content.get("force") is not None:
+        m.force = _vector(content["force"], "force", where)
+    if (image := content.get("image")) is not None:
+        image = {"key": image} if isinstance(image, str) else image
+        if not isinstance(image, dict) or not isinstance(image.get("key"), str) or set(image) - {"key", "size"}:
+            raise MappingError(f"{where}: image: the image's array name, or a mapping of key and size")
+        m.image = image["key"]
+        m.image_size = image.get("size")
+        if m.image_size is not None:
+            m.image_size = _integer(image, "size", 0, 8, f"{where}: image")
+    if (flow := content.get("flow")) is not None:
+        flow = flow.get("key") if isinstance(flow, dict) and set(flow) == {"key"} else flow
+        if not isinstance(flow, str) or not flow:
+            raise MappingError(f"{where}: flow: farneback (computed from the images), or the flow's array name")
+        if m.image is None:
+            raise MappingError(f"{where}: flow: the flow is the camera image's, and the mapping declares no image")
+        m.flow = flow
+    if (partner := content.get("partner")) is not None:
+        if not isinstance(partner, dict) or set(partner) != {"object_force", "object_distance"}:
+            raise MappingError(f"{where}: partner: a mapping of object_force and object_distance to array names")
+        if m.force is None:
+            raise MappingError(f"{where}: partner: the partner's force is part of the contact force: declare force")
+        m.partner = {k: str(v) for k, v in partner.items()}
+    m.meta = content.get("meta")
+    m.robot = str(content.get("robot", ""))
+    m.control_hz = content.get("control_hz")
+    if m.control_hz is not None and (isinstance(m.control_hz, bool) or not isinstance(m.control_hz, (int, float))
+                                     or m.control_hz <= 0):
+        raise MappingError(f"{where}: control_hz: the rate of the actions, a positive number (Hz)")
+    m.commanded = list(content.get("commanded") or [])
+    if (mirror := content.get("mirror")) is not None:
+        if not isinstance(mirror, dict) or set(mirror) != {"proprio", "action"}:
+            raise MappingError(f"{where}: mirror: a mapping of proprio and action to one sign (1 or -1) per channel")
+        m.mirror = mirror
+    m.split = _choice(content, "split", ("file", "random"), where)
+    m.missing = _choice(content, "missing", ("refuse", "skip"), where)
+    m.split_fractions = content.get("split_fractions", m.split_fractions)
+    fractions = m.split_fractions
+    if not isinstance(fractions, dict) or set(fractions) != {"train", "val", "test"} or any(
+            isinstance(v, bool) or not isinstance(v, (int, float)) or v < 0 for v in fractions.values()) or abs(
+            sum(fractions.values()) - 1) > 1e-6:
+        raise MappingError(f"{where}: split_fractions: train, val and test, non-negative, summing to 1")
+    m.seed = _integer(content, "seed", 0, 0, where)
+    m.shard_size = _integer(content, "shard_size", 1000, 1, where)
+    m.min_shards = _integer(content, "min_shards", 4, 1, where)
+    return m

@@ -8,7 +8,7 @@ EPOCHS ?= 20
 LATENT ?= 64
 
 .DEFAULT_GOAL := help
-.PHONY: help install test-deps lint test test-slow docs data data-small data-control data-x2 floor control control-loop data-curve baselines preview fit-proprio fit-vision-prop fit-vision-prop-flow \
+.PHONY: help install test-deps lint test test-slow docs data data-small data-control data-x2 data-x4 data-x8 data-finger12 floor control control-loop data-curve baselines preview fit-proprio fit-vision-prop fit-vision-prop-flow \
         demo analyze sweep-grid sweep-grid-small paper-scale sweep-tune report bench tensorboard clean
 
 help: ## list the targets
@@ -64,6 +64,15 @@ data-control: install ## data for the closed loop: data/default's scene with hel
 
 data-x2: install ## twice data/default: its scene, 1000 episodes (80k training samples), into data/x2 (~19 min)
 	$(VTP) data --config configs/data/default.yaml --episodes 1000 --out data/x2
+
+data-finger12: install ## a second robot: data/default's scene with a 12-link finger and a 96x96 camera, into data/finger12
+	$(VTP) data --config configs/data/finger12.yaml --out data/finger12
+
+data-x4: install ## 4x data/default's training data (160k samples), its test split's size, into data/x4 (resumable)
+	$(VTP) data --config configs/data/x4.yaml --out data/x4
+
+data-x8: install ## 8x data/default's training data (320k samples), its test split's size, into data/x8 (resumable)
+	$(VTP) data --config configs/data/x8.yaml --out data/x8
 
 floor: install ## the next-force RMSE the scene leaves to chance, by branching the simulator: $(DATA)/floor
 	$(VTP) data floor --data $(DATA)

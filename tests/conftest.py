@@ -32,11 +32,11 @@ import yaml
 
 from vtp.cli import main
 from vtp.core.schema import CONTACT_THRESHOLD_N
-from vtp.sim.layout import ACTION_DIM, FORCE_DIM, IMAGE_SIZE, PROPRIO_DIM
 from vtp.data.config import load_data_config
 from vtp.data.writer import generate
 from vtp.sim.config import SimConfig
 from vtp.sim.episode import Simulation
+from vtp.sim.layout import ACTION_DIM, FORCE_DIM, IMAGE_SIZE, PROPRIO_DIM
 
 TESTS = Path(__file__).parent
 CONF = TESTS / "conf"

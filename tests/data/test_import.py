@@ -14,7 +14,7 @@ import yaml
 from vtp.core.schema import parse_sample_key
 from vtp.data.shard_reader import NpyDecoder, read_samples
 
-from conftest import REPO, fit_args, missing_in_ci, run_vtp, vtp_stderr
+from conftest import REPO, TINY, fit_args, missing_in_ci, run_vtp, vtp_stderr
 
 MAPPINGS = REPO / "configs" / "import"
 TINY_SHARDS = ["--shard_size", "12", "--min_shards", "2"]  # tests/conf/data_tiny.yaml's
@@ -247,3 +247,15 @@ def test_an_hdf5_without_robomimic_layout_and_outputs_over_inputs_are_refused(h5
                             "--quiet"], True, capsys)
     assert code == 2 and "flat.hdf5 exists: pass --overwrite" in err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["flat.hdf5", "map.yaml"]
+
+
+def test_an_imported_dataset_is_neither_resumed_nor_merged_into(tiny_data, tmp_path, capsys):
+    """`vtp data` and `vtp data merge` are the simulator's: an imported folder is refused by each, in one line."""
+    imported = export_import(tiny_data, tmp_path, "npz")
+    before = manifest(imported)
+    code, err = vtp_stderr(["data", "--config", str(TINY), "--out", str(imported), "--quiet"], True, capsys)
+    assert code == 2 and "written by vtp.data.DatasetWriter" in err and len(err.strip().splitlines()) == 1
+    code, err = vtp_stderr(["data", "merge", str(imported), str(tmp_path / "rec"), "--out", str(tmp_path / "m")],
+                           True, capsys)
+    assert code == 2 and "was not simulated by `vtp data`" in err and len(err.strip().splitlines()) == 1
+    assert manifest(imported) == before and not (tmp_path / "m").exists()

@@ -17,9 +17,9 @@ from vtp.data.normalization import Normalization
 from vtp.data.writer import generate
 from vtp.model import PerceptionModule
 from vtp.model.augment import mirror_batch
-from vtp.sim.layout import FINGER
 from vtp.sim.config import SimConfig
 from vtp.sim.episode import Simulation, episode_rng
+from vtp.sim.layout import FINGER
 
 from conftest import CONF, fit_args, run_vtp
 

@@ -10,11 +10,10 @@ import torch
 from lightning.pytorch.loggers import TensorBoardLogger
 from torch.utils.data import DataLoader
 
-from vtp.sim.layout import FINGER
 from vtp.core.modalities import MODALITIES, output_names
-from vtp.sim.layout import FORCE_DIM, IMAGE_SIZE, PROPRIO_DIM
 from vtp.data.normalization import Normalization, stat_shapes
 from vtp.model import PerceptionCVAE, PerceptionModule
+from vtp.sim.layout import FINGER, FORCE_DIM, IMAGE_SIZE, PROPRIO_DIM
 from vtp.training.figures import PredictionFigures
 
 from conftest import TINY_MODEL as TINY

@@ -13,6 +13,8 @@ commands:
   data verify    check every shard's sample count and sha256 against dataset.json  (vtp data verify data/small)
   data merge     a dataset's training split plus recorded control episodes  (vtp data merge BASE REC --out DIR)
   data floor     the next-force RMSE no model of these sensors can beat, by branching the simulator
+  data import    your own robot's recorded episodes (HDF5, npz) as a dataset  (vtp data import --format hdf5 FILE --mapping MAP --out DIR)
+  data export    a dataset's episodes as HDF5 (robomimic's layout) or npz files
   baselines  fit persistence, Ridge, MLP and privileged baselines on a dataset  (vtp baselines --data data/small)
   fit        train a model                     (vtp fit --config configs/vision_prop.yaml)
   validate | test | predict   evaluate a checkpoint (--ckpt_path ...)
@@ -43,7 +45,7 @@ def one_line(err: BaseException) -> str:
     return text
 
 
-SUBCOMMANDS = {"data": ("preview", "verify", "merge", "floor"), "analyze": ("latent", "generative")}
+SUBCOMMANDS = {"data": ("preview", "verify", "merge", "floor", "import", "export"), "analyze": ("latent", "generative")}
 
 
 def _verb(command: str, rest: list[str]) -> str:

@@ -16,9 +16,9 @@ import torch
 from torch.utils.data import DataLoader
 
 from vtp.core.filenames import DATASET_MANIFEST
+from vtp.core.layout import LayoutError
 from vtp.core.modalities import BATCH_KEYS, NEXT_STEP_KEYS, keys_for
 from vtp.core.schema import READABLE_SCHEMA_VERSIONS, SPLITS
-from vtp.core.layout import LayoutError
 from vtp.data.dataset_layout import layout_of
 from vtp.data.integrity import ManifestError, read_manifest, sha256_file
 from vtp.data.memory import MemoryBatches, next_step_values, stack_samples
@@ -203,6 +203,13 @@ class ShardDataModule(pl.LightningDataModule):
                 held[key] = next_step_values(held[source], held["episode"], held["step"])
             self._held[split] = {k: held[k] for k in [*self.keys, "episode", "step"]}
         return self._held[split]
+
+    def transfer_batch_to_device(self, batch: dict, device: torch.device, dataloader_idx: int) -> dict:
+        """The batch on ``device``: a dict of tensors, moved key by key (Lightning's generic walk over any
+        collection costs a small model's CPU step a good part of its time; on the CPU nothing moves)."""
+        if device.type == "cpu" and all(v.device.type == "cpu" for v in batch.values() if isinstance(v, torch.Tensor)):
+            return batch
+        return {k: v.to(device, non_blocking=True) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
 
     def on_after_batch_transfer(self, batch: dict, dataloader_idx: int) -> dict:
         return standardize(batch, self.normalization)

@@ -41,11 +41,10 @@ from vtp.data.episode_arrays import FLOW_MODES, EpisodeError, episode_files, sam
 from vtp.data.integrity import MANIFEST
 from vtp.data.plan import Plan
 from vtp.data.shards import PARTS, ShardSink, plan_split, split_episodes, write_atomic
-from vtp.data.writer import build_manifest
+from vtp.data.writer import WRITTEN, build_manifest
 
 __all__ = ["DatasetWriter", "EpisodeError", "refuse_out"]
 BUFFER = ".episodes"  # in the temporary folder: one .npz per episode added, removed before the rename
-WRITTEN = "written.json"  # in OUT/.parts: what wrote the folder (not `vtp data`, which does not resume it)
 SPLIT_NAMES = {"train": "train", "val": "val", "valid": "val", "validation": "val", "test": "test"}
 
 

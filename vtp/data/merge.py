@@ -147,6 +147,9 @@ def merge(out: str | Path, base: str | Path, recordings: list[str | Path]) -> di
     vtp.core.files.DiskFullError, and leaves no OUT."""
     out, base = Path(out), Path(base)
     manifest = read_manifest(base)
+    if "config" not in manifest:
+        raise ConfigError(f"{base} was not simulated by `vtp data` (it was imported, or written by vtp.data.DatasetWriter): "
+                          "`vtp data merge` adds `vtp control` recordings of the simulated scene to the dataset of that scene")
     held = [(Path(r), read_recording(Path(r))) for r in recordings]
     if not held:
         raise ConfigError("name at least one recording (a `vtp control --record` folder) to merge")

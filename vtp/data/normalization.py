@@ -17,8 +17,6 @@ from torch.utils.data import default_collate
 from vtp.core.layout import Layout
 from vtp.core.modalities import BATCH_KEYS
 from vtp.core.schema import OBJECT_DISTANCE_CLIP
-from vtp.core.schema import OBJECT_DISTANCE_CLIP
-from vtp.sim.layout import ACTION_DIM, FORCE_DIM, PROPRIO_DIM
 from vtp.data.integrity import read_manifest  # one-line errors naming the file
 
 # the modalities with statistics, those every dataset has first: a robot may lack force, a camera or the flow

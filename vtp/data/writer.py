@@ -41,6 +41,7 @@ from vtp.sim.episode import SIMULATOR_REVISION
 from vtp.sim.scene import Camera
 
 CONFIG_MARKER = "config.json"
+WRITTEN = "written.json"  # in OUT/.parts of a DatasetWriter's output (vtp data import): not for `vtp data` to resume
 SIMULATOR_MARKER = "simulator.json"  # the simulator revision the folder's shards were written with
 __all__ = ["PARTS", "IncompleteError", "Shard", "ShardSink", "SimulationError", "clear", "finalize", "generate",
            "plan_shards", "split_episodes"]
@@ -97,6 +98,8 @@ def _check_resume(out: Path, cfg: DataConfig, mine: list[Shard]) -> None:
     parts = out / PARTS
     if (parts / MERGED).is_file():
         raise ConfigError(f"{out} was written by `vtp data merge`, not simulated: pass a new --out")
+    if (parts / WRITTEN).is_file():
+        raise ConfigError(f"{out} was written by vtp.data.DatasetWriter (`vtp data import`), not simulated: pass a new --out")
     parts.mkdir(parents=True, exist_ok=True)
     marker = parts / CONFIG_MARKER
     wanted = json.dumps(to_dict(cfg))  # in field order: `vtp data --finalize` rebuilds the config from it

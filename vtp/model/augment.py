@@ -17,8 +17,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from vtp.core.modalities import BATCH_KEYS  # batch key -> its statistics
 from vtp.core.layout import Layout
+from vtp.core.modalities import BATCH_KEYS  # batch key -> its statistics
 from vtp.data.mirror import FLIPPED, check_keys, signed
 from vtp.data.normalization import Normalization
 

@@ -25,7 +25,7 @@ import numpy as np
 from vtp.sim._pybullet import pb
 from vtp.sim.config import SimConfig
 from vtp.sim.episode import Simulation
-from vtp.sim.robot import FINGER_MOUNT
+from vtp.sim.robot import finger_hang
 
 RING_DOWN_BAND = 0.05  # rad
 RING_DOWN_SECONDS = 15.0  # the longest ring-down measured
@@ -78,7 +78,7 @@ def ring_down(cfg: SimConfig, band: float = RING_DOWN_BAND, seconds: float = RIN
 
 
 def rest_shape(cfg: SimConfig, tilt: float = REST_TILT) -> np.ndarray:
-    """The 20 finger joint angles (rad) at rest under gravity tilted by ``tilt`` toward +x."""
+    """The finger joint angles (rad, base to tip) at rest under gravity tilted by ``tilt`` toward +x."""
     sim = _scene(cfg)
     try:
         ramp = round(2 * cfg.log_hz)
@@ -93,7 +93,7 @@ def rest_shape(cfg: SimConfig, tilt: float = REST_TILT) -> np.ndarray:
 
 
 def pressed_force(cfg: SimConfig, depth: float = PRESS_DEPTH) -> np.ndarray:
-    """The normal force (N) on each of the 20 links of the finger pushed ``depth`` into a fixed box's side."""
+    """The normal force (N) on each link of the finger pushed ``depth`` into a fixed box's side."""
     sim = _scene(cfg)
     try:
         f = cfg.finger
@@ -102,7 +102,7 @@ def pressed_force(cfg: SimConfig, depth: float = PRESS_DEPTH) -> np.ndarray:
         gap = 0.01
         col = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=half, physicsClientId=sim.client)
         pb.createMultiBody(0, col, -1, basePosition=(q3 + f.link_radius + gap + half[0], 0, half[2]), physicsClientId=sim.client)
-        finger = f.n_links * f.link_length + FINGER_MOUNT
+        finger = finger_hang(f)
         low = 2 * half[2] + finger - 0.06  # the last 6 cm of the finger beside the box
         _hold(sim, (q1, low, q3), seconds=1.5)
         _hold(sim, (q1, low, q3 + gap + depth), seconds=1.5)

@@ -22,8 +22,8 @@ from vtp.sim.episode import PhysicsState, Simulation
 class EpisodeBranches:
     episode: int
     steps: np.ndarray  # [n] the steps branched
-    forces: dict[float, np.ndarray]  # jitter (m) -> [n, branches, 20] next force (N) of each branch
-    next_force: np.ndarray  # [steps, 20] the episode's own next force at every step, as `vtp data` wrote it
+    forces: dict[float, np.ndarray]  # jitter (m) -> [n, branches, links] next force (N) of each branch
+    next_force: np.ndarray  # [steps, links] the episode's own next force at every step, as `vtp data` wrote it
     unperturbed_error: float  # max |force| difference (N) of the offset-free branch from the episode's own
     kept: int  # box moves given up for want of room (jitter_boxes), over all branches
 

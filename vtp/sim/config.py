@@ -9,11 +9,14 @@ import math
 from dataclasses import dataclass, field
 from typing import Literal
 
+from vtp.core.layout import Layout
+from vtp.sim.layout import IMAGE_SIZE, N_FINGER_JOINTS, finger_layout
+
 
 @dataclass
 class FingerConfig:
-    n_links: int = 20
-    link_length: float = 0.015  # 20 links -> a 0.30 m finger
+    n_links: int = N_FINGER_JOINTS
+    link_length: float = 0.015  # the default 20 links -> a 0.30 m finger (configs/data/finger12.yaml: 12 x 0.025)
     link_radius: float = 0.008
     link_mass: float = 0.02  # every link the same mass
     stiffness: float = 0.5  # every joint the same spring: torque = -k q (SoMo's law)
@@ -27,8 +30,8 @@ class FingerConfig:
     # - "dahl": with the spring torques, as Dahl's friction model (a torque that follows the joint's travel,
     #   dF = friction_stiffness (1 - F/f sign(qdot)) dq, |F| <= f): no work for the constraint solver. 0.006
     #   gives the ring-down, rest shape and pressed force of the motors' 0.005 (tests/test_physics.py);
-    # - "motor": as the limit force of PyBullet's velocity motors (with 0.005, simulator revision 1's step): 20
-    #   more rows for the constraint solver, several times the cost of a step (docs/results/physics_step).
+    # - "motor": as the limit force of PyBullet's velocity motors (with 0.005, simulator revision 1's step): a
+    #   row per joint more for the constraint solver, several times the cost of a step (docs/results/physics_step).
     joint_friction: float = 0.006
     friction_model: Literal["dahl", "motor"] = "dahl"
     # N m/rad, Dahl's pre-sliding stiffness: sliding sets in after about joint_friction / friction_stiffness
@@ -41,8 +44,8 @@ class FingerConfig:
     lateral_friction: float = 0.8
 
     def check(self):
-        if self.n_links != 20:
-            yield "n_links", "the schema fixes 20 finger links"
+        if self.n_links < 2:
+            yield "n_links", "a finger needs 2 links or more"
         for name in ("link_length", "link_radius", "link_mass", "stiffness"):
             if getattr(self, name) <= 0:
                 yield name, "must be positive"
@@ -57,11 +60,13 @@ class FingerConfig:
 class ArmConfig:
     """The cylindrical workspace: q1 about the vertical axis, q2 height of the arm, q3 radial reach.
 
-    The finger hangs 0.32 m below the arm (0.02 m mount + 20 x 0.015 m links), so its tip is at z = q2 - 0.32
-    when straight. The default q2_range (0.30, 0.46) puts the tip between 2 cm "below" the ground (a graze:
-    the finger bends over) and 14 cm above it, i.e. level with the tops of the boxes (8-16 cm): the boxes,
-    not the ground, take most of the force. configs/data/ground_heavy.yaml sets (0.26, 0.46), whose tip
-    reaches 6 cm "below" the ground.
+    The straight finger's tip hangs vtp.sim.robot.finger_hang below the arm: the 0.02 m mount and every link,
+    0.32 m for the default finger (20 x 0.015 m links) and for configs/data/finger12.yaml's (12 x 0.025 m), so
+    its tip is at z = q2 - 0.32 when straight. With that finger the default q2_range (0.30, 0.46) puts the tip
+    between 2 cm "below" the ground (a graze: the finger bends over) and 14 cm above it, i.e. level with the
+    tops of the boxes (8-16 cm): the boxes, not the ground, take most of the force.
+    configs/data/ground_heavy.yaml sets (0.26, 0.46), whose tip reaches 6 cm "below" the ground. A finger of
+    another length needs a q2_range shifted by the difference.
     """
 
     q1_range: tuple[float, float] = (-math.pi / 3, math.pi / 3)
@@ -123,11 +128,11 @@ class CameraConfig:
     fov: float = 62.0  # degrees, vertical
     near: float = 0.05
     far: float = 4.0
-    size: int = 64
+    size: int = IMAGE_SIZE
 
     def check(self):
-        if self.size != 64:
-            yield "size", "the schema fixes 64x64 images"
+        if self.size < 16 or self.size % 16:
+            yield "size", "must be a multiple of 16 pixels, 16 or more (the image encoder halves it four times)"
         if not 0 < self.near < self.far:
             yield "near", "needs 0 < near < far"
         if not 0 < self.fov < 180:
@@ -203,6 +208,10 @@ class SimConfig:
     @property
     def substeps(self) -> int:
         return self.physics_hz // self.log_hz
+
+    def layout(self) -> Layout:
+        """What this scene's samples hold (vtp.core.layout): the finger's links, the camera's size."""
+        return finger_layout(self.finger.n_links, self.camera.size)
 
     def check(self):
         if self.physics_hz <= 0 or self.log_hz <= 0 or self.physics_hz % self.log_hz:

@@ -22,11 +22,11 @@ SIMULATOR_REVISION = 2
 
 @dataclass
 class Observation:
-    proprio: np.ndarray  # [23] float32
-    force: np.ndarray  # [20] float32, mean over the interval before this observation
-    object_force: np.ndarray  # [20] float32, the part of ``force`` that the boxes exert (ground = force - object)
-    object_distance: np.ndarray  # [20] float32, each link's distance to the nearest box, clipped
-    rgb: np.ndarray  # [64, 64, 3] uint8
+    proprio: np.ndarray  # [n_links + 3] float32: the finger's joints, then q1, q2, q3 (23 by default)
+    force: np.ndarray  # [n_links] float32, mean over the interval before this observation
+    object_force: np.ndarray  # [n_links] float32, the part of ``force`` that the boxes exert (ground = force - object)
+    object_distance: np.ndarray  # [n_links] float32, each link's distance to the nearest box, clipped
+    rgb: np.ndarray  # [size, size, 3] uint8, the camera's size (64 by default)
     depth: np.ndarray
     seg: np.ndarray
     poses: dict

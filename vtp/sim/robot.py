@@ -1,9 +1,10 @@
-"""The cylindrical arm and its passive 20-link finger, built directly as one PyBullet multibody.
+"""The cylindrical arm and its passive finger of ``FingerConfig.n_links`` links, built directly as one PyBullet
+multibody.
 
 Link indices: 0 column (q1, revolute about z), 1 carriage (q2, prismatic along z), 2 radial arm
-(q3, prismatic along the arm), 3..22 finger links from base to tip. Each link frame sits on its joint;
-finger joints alternate flexion/extension (about y) and adduction/abduction (about x).
-The spring law is SoMo's (Graule et al., 2021): every physics step, torque = -k q (- d qdot) is sent
+(q3, prismatic along the arm), 3..2 + n_links the finger links from base to tip (3..22 for the default 20).
+Each link frame sits on its joint; finger joints alternate flexion/extension (about y) and adduction/abduction
+(about x). The spring law is SoMo's (Graule et al., 2021): every physics step, torque = -k q (- d qdot) is sent
 again with TORQUE_CONTROL, the default velocity motors being switched off. Joint friction joins the spring
 torque as Dahl's friction model (``friction_model: dahl``), or is left to the velocity motors (``motor``:
 a constraint per joint for the solver, several times the cost of a step: docs/results/physics_step).
@@ -125,7 +126,8 @@ class Robot:
     def apply_springs(self) -> None:
         """Send this step's joint torques: spring -k q, damping -d qdot and (``dahl``) the friction.
 
-        One state read and one command per step, in plain Python: for 20 joints that is faster than numpy.
+        One state read and one command per step, in plain Python: for a finger's tens of joints that is faster
+        than numpy.
         Dahl's model (1968): the friction torque F of a joint follows its travel, dF = sigma (1 - F/f
         sign(qdot)) qdot dt, within the Coulomb limit f: a joint that slides feels f against its motion, one
         that reverses or sticks a stiff spring (sigma) that holds it short of f. Explicit, like the springs, with
@@ -156,7 +158,7 @@ class Robot:
         return np.array([s[0] for s in pb.getJointStates(self.uid, ARM_JOINTS, physicsClientId=self.client)])
 
     def proprio(self) -> np.ndarray:
-        """20 finger joint angles (base to tip), then q1, q2, q3."""
+        """The n_links finger joint angles (base to tip), then q1, q2, q3 (vtp.sim.layout.finger_layout)."""
         states = pb.getJointStates(self.uid, self.finger_joints + list(ARM_JOINTS), physicsClientId=self.client)
         return np.array([s[0] for s in states], dtype=np.float32)
 

@@ -17,10 +17,10 @@ from vtp.cli import main
 from vtp.core.filenames import BASELINES, BASELINES_TABLE
 from vtp.data.datamodule import ShardDataModule
 from vtp.data.mirror import signed
-from vtp.sim.layout import FINGER
 from vtp.evaluation.against_baselines import NO_PARTNER, gap_lines, gap_shares
 from vtp.evaluation.against_baselines import test_comparison as compare_with_baselines
 from vtp.evaluation.baseline_features import BOX_FEATURES, box_features, read_split, with_mirror_images
+from vtp.sim.layout import FINGER
 from vtp.sim.layout import Q1_INDEX as Q1
 from vtp.study.report import baselines_section, study_data_root
 
@@ -102,6 +102,31 @@ def test_schema1_data_and_max_train(tiny_data, tmp_path, capsys):
     assert "(the first 1 shards)" in (tmp_path / "first" / "baselines.md").read_text()
     assert main(["baselines", "--data", str(tmp_path / "nowhere")]) == 2
     assert main(["baselines", "--data", str(data), "--train_shards", "99"]) == 2
+
+
+def test_data_without_the_box_state_get_no_privileged_baselines(tiny_data, tmp_path, capsys):
+    """A robot other than our simulator's: no boxes in meta.json. The blind baselines are fitted, the privileged
+    ones skipped with the reason printed, and a vision model's comparison gives no gap share."""
+    data = tmp_path / "boxless"
+    shutil.copytree(tiny_data, data)
+    for shard in data.glob("*.tar"):
+        samples = list(wds.tarfile_samples([{"url": str(shard)}]))
+        with wds.TarWriter(str(shard)) as w:
+            for s in samples:
+                meta = {k: v for k, v in json.loads(s["meta.json"]).items() if k not in ("boxes", "box_poses")}
+                w.write({k: v for k, v in s.items() if not k.startswith("__") and k != "meta.json"}
+                        | {"__key__": s["__key__"], "meta.json": json.dumps(meta).encode()})
+    assert main(["baselines", "--data", str(data)]) == 0
+    out = capsys.readouterr().out
+    assert "vtp baselines: no privileged baselines: the samples' meta.json lists no boxes" in out
+    result = json.loads((data / "baselines.json").read_text())
+    assert [(m["label"], m["features"]) for m in result["models"].values()] == [
+        row for row in LABELS if "box state" not in row[1]]
+    assert result["privileged_skipped"] and result["features"]["privileged"] == [] and "gap" not in result
+    assert "No privileged baselines: the samples' meta.json lists no boxes" in (data / "baselines.md").read_text()
+    model = {f"test/{k}": v for k, v in result["models"]["mlp"]["metrics"].items()}
+    text, derived = compare_with_baselines(model, data, ["vision", "proprio"])
+    assert "| MLP (256, 256) | proprio, action |" in text and "gap" not in text and derived == {}
 
 
 def test_fit_prints_the_baseline_rows_and_the_gap_share(baselines_of_tiny, tiny_data, tmp_path, capsys):

@@ -30,12 +30,11 @@ from vtp.analysis.latent import jsonable
 from vtp.analysis.rollouts import find_windows, rollout_predictions, rollouts  # noqa: F401 (probe E)
 from vtp.analysis.split_data import (  # noqa: F401 (the probes' shared parts, importable from here too)
     ANALYSIS_KEYS,
-    ARM,
-    ARM_NAMES,
     DEFAULT_N_SAMPLES,
     DEFAULT_SCALES,
     Probe,
     SplitData,
+    arm_joints,
     chunks,
     decode,
     default_examples,
@@ -159,9 +158,10 @@ def action_probes(module, data: SplitData, seed: int = 0, chunk: int = 256, prog
 
     ``rmse`` is against the truth at t+1; ``distance_to_input`` is the RMSE between the prediction and the
     input state s_t (for flow: the RMS of the predicted flow, i.e. its distance to no motion), with the
-    arm joints q1..q3 also on their own (``arm_distance_to_input``, rad and m; ``..._in_std``: pooled over
-    the three, each in units of its data std, so that rad and m weigh alike). ``reference`` holds the
-    distance of the true s_t+1 to s_t: how much the world really moved.
+    joints the action commands (the layout's ``commanded``: q1, q2, q3 for our finger) also on their own
+    (``arm_distance_to_input``, in their units; ``..._in_std``: pooled over them, each in units of its data std,
+    so that rad and m weigh alike). ``reference`` holds the distance of the true s_t+1 to s_t: how much the
+    world really moved.
     """
     from vtp.analysis.generative_plots import action_probes_figure
 
@@ -173,17 +173,20 @@ def action_probes(module, data: SplitData, seed: int = 0, chunk: int = 256, prog
     mu, _ = encode(cvae, b, chunk)
     numbers: dict = {"conditions": list(conditions), "n_inputs": len(data), "seed": seed, "units": UNITS, "rmse": {},
                      "distance_to_input": {}, "rmse_change": {}, "rmse_change_percent": {}}
-    if "proprio" in outputs:
+    arm, arm_names, arm_units = arm_joints(module.layout)
+    per_joint = "proprio" in outputs and bool(arm)  # the commanded joints on their own, where the action has some
+    if per_joint:
+        numbers["arm_joints"], numbers["arm_units"] = arm_names, arm_units
         numbers["arm_distance_to_input"], numbers["arm_distance_to_input_in_std"] = {}, {}
-        arm_std = norm.std["proprio"][ARM].double()
+        arm_std = norm.std["proprio"][arm].double()
     for name, action in tqdm(conditions.items(), desc="B actions", disable=not progress, leave=False):
         pred = physical(norm, decode(cvae, mu, action, b, chunk))
         numbers["rmse"][name] = {m: rmse(pred[m], true[m]) for m in outputs}
         numbers["distance_to_input"][name] = {m: rmse(pred[m], state[m]) for m in outputs}
-        if "proprio" in outputs:
-            arm = (pred["proprio"][:, ARM] - state["proprio"][:, ARM]).double()
-            numbers["arm_distance_to_input"][name] = dict(zip(ARM_NAMES, arm.square().mean(0).sqrt().tolist()))
-            numbers["arm_distance_to_input_in_std"][name] = rmse(arm / arm_std)
+        if per_joint:
+            moved = (pred["proprio"][:, arm] - state["proprio"][:, arm]).double()
+            numbers["arm_distance_to_input"][name] = dict(zip(arm_names, moved.square().mean(0).sqrt().tolist()))
+            numbers["arm_distance_to_input_in_std"][name] = rmse(moved / arm_std)
     for name in conditions:
         numbers["rmse_change"][name] = {m: numbers["rmse"][name][m] - numbers["rmse"]["true"][m] for m in outputs}
         numbers["rmse_change_percent"][name] = {
@@ -191,9 +194,9 @@ def action_probes(module, data: SplitData, seed: int = 0, chunk: int = 256, prog
             for m in outputs
         }
     numbers["reference"] = {"truth_distance_to_input": {m: rmse(true[m], state[m]) for m in outputs}}
-    if "proprio" in outputs:
-        arm = (true["proprio"][:, ARM] - state["proprio"][:, ARM]).double()
-        numbers["reference"]["truth_arm_distance_to_input"] = dict(zip(ARM_NAMES, arm.square().mean(0).sqrt().tolist()))
-        numbers["reference"]["truth_arm_distance_to_input_in_std"] = rmse(arm / arm_std)
+    if per_joint:
+        moved = (true["proprio"][:, arm] - state["proprio"][:, arm]).double()
+        numbers["reference"]["truth_arm_distance_to_input"] = dict(zip(arm_names, moved.square().mean(0).sqrt().tolist()))
+        numbers["reference"]["truth_arm_distance_to_input_in_std"] = rmse(moved / arm_std)
     numbers = jsonable(numbers)
     return Probe("action_probes", numbers, action_probes_figure(numbers))

@@ -57,7 +57,8 @@ def _section_actions(r: dict) -> list[str]:
                  *([", ".join(_f(v, 3) for v in ref["truth_arm_distance_to_input"].values()),
                     _f(ref["truth_arm_distance_to_input_in_std"], 3)] if "arm_distance_to_input" in r else [])])
     head = ["action", *[f"RMSE {m} (change)" for m in mods], *[f"dist. to s(t) {m}" for m in mods],
-            *(["dist. q1, q2, q3 (rad, m, m)", "dist. arm (data std)"] if "arm_distance_to_input" in r else [])]
+            *([f"dist. {', '.join(r['arm_joints'])} ({', '.join(r['arm_units'])})", "dist. arm (data std)"]
+              if "arm_distance_to_input" in r else [])]
     return ["Null action = zero physical change (normalised); shuffled = the split's actions permuted; gaussian = "
             "the data's mean and std. Distance to s(t): RMSE of the prediction to the input state (flow: to no motion).", "",
             *_table(head, rows), ""]
@@ -138,11 +139,12 @@ def report_markdown(summary: dict) -> str:
         "# Generative properties (paper, Fig. 5) and feature importance", "",
         f"- checkpoint: `{s['checkpoints'][0]}`" + (f" (sampling stability also: {', '.join(f'`{c}`' for c in s['checkpoints'][1:])})"
                                                   if len(s["checkpoints"]) > 1 else ""),
-        f"- model: {', '.join(model['inputs'])} -> {', '.join(model['outputs'])}, latent {model['latent_dim']}",
+        f"- model: {', '.join(model['inputs'])} -> {', '.join(model['outputs'])}, latent {model['latent_dim']}; "
+        f"trained on {model['robot']}",
         f"- data: `{s['data']}`, split `{s['split']}`, {s['n_samples']} samples; seed {s['seed']}; horizon {s['horizon']}",
         f"- runtime: {sec['total']:.1f} s in all on {s['machine']['cpus']} CPU(s) ({s['machine']['torch_threads']} torch threads): "
         + ", ".join(f"{k} {v:.1f} s" for k, v in sec.items() if k != "total"),
-        "- units: proprioception rad and m (RMSE pooled over its 23 channels), force N, flow px; "
+        f"- units: proprioception rad and m (RMSE pooled over its {model['proprio_channels']} channels), force N, flow px; "
         "every prediction from the mean latent unless sampled.", "",
     ]
     for name in s["probes"]:

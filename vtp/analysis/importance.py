@@ -1,15 +1,16 @@
 """Feature importance: how much each input feature group matters for each output (paper: input-to-output dependencies).
 
-Groups: each finger joint, each arm joint (q1, q2, q3), the image as one group, the force input as one
-group, each action component. Columns: each link's predicted force, the force of all links, proprioception
-and flow (those the model outputs). Two measures, both on the mean-latent path:
+Groups (named by the model's layout, vtp.core.layout): each proprioceptive channel (for our finger each finger
+joint, then q1, q2, q3), the image as one group, the force input as one group, each action component. Columns:
+each force sensor's prediction (a link's, for our finger), the force of all of them, proprioception and flow
+(those the model outputs). Two measures, both on the mean-latent path:
 
 - permutation importance: the increase in RMSE (physical units) when the group is shuffled across the
   samples of the split (seeded, averaged over repeats);
 - gradient x input: the mean over samples of |sum_{i in group} dy/dx_i * x_i|, with x standardised
   (so x = 0 is the data mean, and the sum is the group's first-order contribution to y relative to it),
   computed exactly as a forward-mode directional derivative; y in physical units: a link's force (N);
-  for proprioception the mean over its 23 channels; for flow the mean predicted flow magnitude (px).
+  for proprioception the mean over its channels; for flow the mean predicted flow magnitude (px).
   "force (all)" is the mean over links.
 
 A group of a modality the model does not take as input gets exactly zero under both (its values are
@@ -29,8 +30,8 @@ from tqdm import tqdm
 
 from vtp.analysis.latent import jsonable
 from vtp.analysis.split_data import Probe, SplitData, chunks, physical, predict, residual_state, rmse, targets
+from vtp.core.layout import Layout
 from vtp.core.modalities import UNITS
-from vtp.core.schema import ACTION_NAMES, FORCE_NAMES, N_FINGER_JOINTS, PROPRIO_NAMES
 from vtp.model.cvae import PerceptionCVAE
 
 FLOW_EPS = 1e-12
@@ -48,18 +49,19 @@ class Column(NamedTuple):
     channels: tuple[int, ...] | None
 
 
-def feature_groups() -> list[Group]:
-    """The same groups for every model (a modality it does not see scores zero)."""
-    groups = [Group(PROPRIO_NAMES[i], "proprio", (i,)) for i in range(N_FINGER_JOINTS + 3)]
-    groups += [Group("vision", "vision", None), Group("force", "force", None)]
-    groups += [Group(name, "action", (i,)) for i, name in enumerate(ACTION_NAMES)]
+def feature_groups(layout: Layout) -> list[Group]:
+    """The same groups for every model of a robot (a modality the model does not see scores zero); no image or
+    force group where the robot has no camera or no force sensor."""
+    groups = [Group(name, "proprio", (i,)) for i, name in enumerate(layout.channel_names("proprio"))]
+    groups += [Group(m, m, None) for m in ("vision", "force") if m in layout.dims]
+    groups += [Group(name, "action", (i,)) for i, name in enumerate(layout.channel_names("action"))]
     return groups
 
 
-def output_columns(outputs: Sequence[str]) -> list[Column]:
+def output_columns(outputs: Sequence[str], layout: Layout) -> list[Column]:
     cols: list[Column] = []
     if "force" in outputs:
-        cols += [Column(name, "force", (i,)) for i, name in enumerate(FORCE_NAMES)]
+        cols += [Column(name, "force", (i,)) for i, name in enumerate(layout.channel_names("force"))]
         cols.append(Column("force (all)", "force", None))
     if "proprio" in outputs:
         cols.append(Column("proprio", "proprio", None))
@@ -124,7 +126,7 @@ def permutation_importance(module, data: SplitData, seed: int = 0, n_repeats: in
     False runs the whole model on every permuted batch (slower, the same numbers up to float rounding).
     """
     cvae, norm = module.model, module.normalization()
-    groups, columns = feature_groups(), output_columns(cvae.outputs)
+    groups, columns = feature_groups(module.layout), output_columns(cvae.outputs, module.layout)
     b, n = data.batch, len(data)
     true = targets(norm, b, cvae.outputs)
     codes = encoder_codes(cvae, b, chunk) if cache_codes else None
@@ -163,16 +165,17 @@ def permutation_importance(module, data: SplitData, seed: int = 0, n_repeats: in
 # ----------------------------------------------------------------------------------------- gradient x input
 
 
-def _scalar_index(outputs: Sequence[str]) -> dict[str, list[int]]:
+def _scalar_index(outputs: Sequence[str], layout: Layout) -> dict[str, list[int]]:
     """Per column name, which of the output scalars of `_scalars` it averages."""
     where, offset = {}, 0
     if "force" in outputs:
-        where.update({name: [offset + i] for i, name in enumerate(FORCE_NAMES)})
-        where["force (all)"] = list(range(offset, offset + len(FORCE_NAMES)))
-        offset += len(FORCE_NAMES)
+        names = layout.channel_names("force")
+        where.update({name: [offset + i] for i, name in enumerate(names)})
+        where["force (all)"] = list(range(offset, offset + len(names)))
+        offset += len(names)
     if "proprio" in outputs:
-        where["proprio"] = list(range(offset, offset + len(PROPRIO_NAMES)))
-        offset += len(PROPRIO_NAMES)
+        where["proprio"] = list(range(offset, offset + len(layout.proprio)))
+        offset += len(layout.proprio)
     if "flow" in outputs:
         where["flow"] = [offset]
     return where
@@ -206,13 +209,13 @@ def gradient_importance(module, data: SplitData, max_samples: int | None = None,
     dy/d(code) . (d code/dx . x), the encoder's Jacobian-vector product along the image itself (forward
     mode, once per batch), so the CNN is never run backwards once per output. For a one-feature group the
     value is |grad x input|; for the image, its first-order contribution as a whole. Columns average the
-    |.| of their scalars (a link; the 23 proprioceptive channels; the mean flow magnitude).
+    |.| of their scalars (a link; the proprioceptive channels; the mean flow magnitude).
     """
     cvae, norm = module.model, module.normalization()
-    groups = feature_groups()
+    groups = feature_groups(module.layout)
     visible = [g for g in groups if g.modality == "action" or g.modality in cvae.inputs]
     n = len(data) if max_samples is None else min(max_samples, len(data))
-    where = _scalar_index(cvae.outputs)
+    where = _scalar_index(cvae.outputs, module.layout)
     n_scalars = max(max(idx) for idx in where.values()) + 1
     total = {g.name: torch.zeros(n_scalars, dtype=torch.float64) for g in groups}  # unseen groups stay exactly 0
     slices = chunks(n, chunk)
@@ -261,7 +264,7 @@ def feature_importance(module, data: SplitData, seed: int = 0, n_repeats: int = 
     from vtp.analysis.generative_plots import importance_figure
 
     cvae = module.model
-    groups, columns = feature_groups(), output_columns(cvae.outputs)
+    groups, columns = feature_groups(module.layout), output_columns(cvae.outputs, module.layout)
     perm = permutation_importance(module, data, seed, n_repeats, chunk, progress=progress)
     grad = gradient_importance(module, data, grad_samples, min(chunk, 200), progress=progress)
     numbers = {

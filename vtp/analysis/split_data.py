@@ -18,15 +18,13 @@ from torch import Tensor
 from tqdm import tqdm
 
 from vtp.analysis.loading import ordered_batches
+from vtp.core.layout import Layout
 from vtp.core.modalities import TARGET_KEYS
-from vtp.core.schema import ARM_JOINTS
 from vtp.data.normalization import Normalization
 from vtp.model.cvae import PerceptionCVAE
 
 # batch keys every probe may read, beyond what the model needs (persistence baselines, distances to s_t)
 ANALYSIS_KEYS = ("vision", "proprio", "force", "action", "next_proprio", "next_force")
-ARM = ARM_JOINTS
-ARM_NAMES = ("q1", "q2", "q3")
 DEFAULT_N_SAMPLES = (1, 2, 4, 8, 16, 32)
 DEFAULT_SCALES = (0.0, 0.1, 0.5, 1.0, 2.0)
 
@@ -35,6 +33,13 @@ class Probe(NamedTuple):
     name: str
     numbers: dict  # JSON-serialisable
     figure: Figure
+
+
+def arm_joints(layout: Layout) -> tuple[list[int], list[str], list[str]]:
+    """The proprio channels the action commands (``layout.commanded``, in the action's order: q1, q2, q3 for our
+    finger), their names and their units; empty where the robot's action commands no proprio channel."""
+    index = list(layout.commanded)
+    return index, [layout.proprio.names[i] for i in index], [layout.proprio.units[i] for i in index]
 
 
 # ----------------------------------------------------------------------------------------- the split

@@ -11,10 +11,10 @@ from tqdm import tqdm
 
 from vtp.analysis.latent import jsonable
 from vtp.analysis.split_data import (
-    ARM,
     DEFAULT_SCALES,
     Probe,
     SplitData,
+    arm_joints,
     decode,
     default_examples,
     encode,
@@ -25,7 +25,6 @@ from vtp.analysis.split_data import (
 )
 from vtp.core.flow_colours import flow_scale
 from vtp.core.modalities import UNITS
-from vtp.core.schema import ACTION_NAMES
 
 
 @torch.no_grad()
@@ -74,21 +73,24 @@ def synthetic_observations(module, data: SplitData, scales: Sequence[float] = DE
 
 
 @torch.no_grad()
-def synthetic_actions(module, data: SplitData, index: int | None = None, grid: int = 5, axes: tuple[int, int] = (0, 2),
-                      progress: bool = True) -> Probe:
+def synthetic_actions(module, data: SplitData, index: int | None = None, grid: int = 5,
+                      axes: tuple[int, int] | None = None, progress: bool = True) -> Probe:
     """Fig. 5D: the observation ``index`` held, the action swept ("what would happen if").
 
-    A ``grid`` x ``grid`` grid over the action components ``axes`` (default dq1 x dq3), each from the
-    split's min to max, the other component at the split's median; and each component swept alone (the
-    others at their medians). Per action: predicted force per link, the predicted change of the arm
-    joints (predicted q(t+1) - q(t)) and the RMS of the predicted flow. ``sweeps[c]["gain"]`` is the slope
-    of the predicted change of joint c against the commanded change, beside the same slope in the data.
+    A ``grid`` x ``grid`` grid over the action components ``axes`` (default the first and the last: dq1 x dq3
+    for our finger), each from the split's min to max, the other component at the split's median; and each
+    component swept alone (the others at their medians). Per action: predicted force per link, the predicted
+    change of the joints the action commands (the layout's ``commanded``: predicted q(t+1) - q(t)) and the RMS
+    of the predicted flow. ``sweeps[c]["gain"]`` is the slope of the predicted change of joint c against the
+    commanded change, beside the same slope in the data (where the action commands one joint per component).
     """
     from vtp.analysis.generative_plots import synthetic_actions_figure
 
     if grid < 2:
         raise ValueError(f"grid must be >= 2, got {grid}")
     cvae, norm, outputs = module.model, module.normalization(), module.model.outputs
+    names = module.layout.channel_names("action")
+    axes = (0, len(names) - 1) if axes is None else axes
     index = default_examples(data, norm, 1)[0] if index is None else int(index)
     a_phys = norm.denormalize("action", data.batch["action"])
     lo, hi, med = a_phys.min(0).values, a_phys.max(0).values, a_phys.median(0).values
@@ -112,9 +114,9 @@ def synthetic_actions(module, data: SplitData, index: int | None = None, grid: i
     n_grid = grid * grid
     numbers: dict = {
         "index": index, "episode": int(data.episode[index]), "step": int(data.step[index]), "grid": grid,
-        "axes": [ACTION_NAMES[ax_c], ACTION_NAMES[ax_r]], "rows": ACTION_NAMES[ax_r], "columns": ACTION_NAMES[ax_c],
-        "values": {ACTION_NAMES[c]: values[c] for c in range(len(values))}, "median": dict(zip(ACTION_NAMES, med.tolist())),
-        "true_action": dict(zip(ACTION_NAMES, a_phys[index].tolist())), "units": UNITS,
+        "axes": [names[ax_c], names[ax_r]], "rows": names[ax_r], "columns": names[ax_c],
+        "values": {names[c]: values[c] for c in range(len(values))}, "median": dict(zip(names, med.tolist())),
+        "true_action": dict(zip(names, a_phys[index].tolist())), "units": UNITS,
     }
     panels: dict = {"grid": grid}
     if "force" in outputs:
@@ -122,13 +124,14 @@ def synthetic_actions(module, data: SplitData, index: int | None = None, grid: i
         numbers.update(total_force=force.sum(-1), max_force=force.max(-1).values, force=force,
                        true_next_force=norm.denormalize("force", held["next_force"])[0])
         panels["force"] = force
-    if "proprio" in outputs:
-        q_t = norm.denormalize("proprio", held["proprio"])[0, ARM]
-        delta = pred["proprio"][:, ARM] - q_t
-        numbers["delta_q"] = delta[:n_grid].reshape(grid, grid, 3)
-        true_delta = (norm.denormalize("proprio", data.batch["next_proprio"]) - norm.denormalize("proprio", data.batch["proprio"]))[:, ARM]
+    arm = arm_joints(module.layout)[0]
+    if "proprio" in outputs and len(arm) == len(names):  # each action component commands one joint
+        q_t = norm.denormalize("proprio", held["proprio"])[0, arm]
+        delta = pred["proprio"][:, arm] - q_t
+        numbers["delta_q"] = delta[:n_grid].reshape(grid, grid, len(arm))
+        true_delta = (norm.denormalize("proprio", data.batch["next_proprio"]) - norm.denormalize("proprio", data.batch["proprio"]))[:, arm]
         numbers["sweeps"] = {}
-        for c, name in enumerate(ACTION_NAMES):
+        for c, name in enumerate(names):
             d = delta[n_grid + c * grid: n_grid + (c + 1) * grid, c]
             numbers["sweeps"][name] = {"values": values[c], "delta": d, "gain": _slope(values[c], d),
                                        "data_gain": _slope(a_phys[:, c], true_delta[:, c])}

@@ -200,8 +200,8 @@ def test_comparison(metrics: dict, root: str | Path | None, inputs: list[str]) -
         n_test, n_model = baselines.get("n_test"), sum(model.get(f"n_{r}", 0) for r in REGIMES)
         if n_test is not None and n_model and int(n_model) != int(n_test):
             text += ["", f"Careful: the baselines were scored on {n_test} test samples, this model on {int(n_model)}."]
-        if "vision" in inputs:
-            shares = gap_shares(baselines, model, velocity="velocity" in inputs)
+        shares = gap_shares(baselines, model, velocity="velocity" in inputs) if "vision" in inputs else {}
+        if shares:  # none where the data give no privileged baselines (baselines.json's privileged_skipped)
             text += ["", "Share of the blind → privileged gap this vision model closes: how much of what the boxes' "
                      "true state adds to a baseline it gets from the camera (0%: the blind baseline, 100%: the "
                      "privileged one):", *gap_lines(shares, baselines)]

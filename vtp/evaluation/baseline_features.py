@@ -1,5 +1,8 @@
 """What the baselines see: a split's arrays in physical units, its mirror images, and the feature sets
-(blind: proprioception and action; privileged: also the box state; each optionally with velocity)."""
+(blind: proprioception and action; privileged: also the box state; each optionally with velocity).
+
+The sizes are the dataset's (its layout, vtp.data.dataset_layout). The box state is our simulator's (meta.json's
+boxes and box poses, the arm's azimuth q1): data without it get no privileged features (:func:`no_box_state`)."""
 
 from __future__ import annotations
 
@@ -9,7 +12,7 @@ import math
 import numpy as np
 import torch
 
-from vtp.core.schema import Q1_INDEX
+from vtp.core.layout import Layout
 from vtp.data.datamodule import ShardDataModule
 from vtp.data.mirror import mirror_arrays, mirror_pose
 from vtp.data.shard_reader import NpyDecoder, read_samples
@@ -55,6 +58,18 @@ def read_split(dm: ShardDataModule, split: str) -> dict:
     return out
 
 
+def no_box_state(layout: Layout, *splits: dict) -> str | None:
+    """Why ``splits`` (read_split's) give the privileged baselines no box state, or None where they do: the box
+    state is our simulator's, every sample's meta.json listing the boxes and their poses, about the arm's
+    azimuth (the first joint the action commands, q1)."""
+    if not layout.commanded:
+        return f"the action of {layout.robot or 'this robot'} commands no joint to place the boxes about"
+    for data in splits:
+        if any("boxes" not in m or "box_poses" not in m for m in data["meta"]):
+            return "the samples' meta.json lists no boxes (the box state is our simulator's)"
+    return None
+
+
 def subsample(data: dict, n: int | None, seed: int) -> dict:
     total = len(data["meta"])
     if n is None or n >= total:
@@ -63,13 +78,13 @@ def subsample(data: dict, n: int | None, seed: int) -> dict:
     return {k: ([v[i] for i in keep] if k == "meta" else v[keep]) for k, v in data.items()}
 
 
-def with_mirror_images(data: dict) -> dict:
+def with_mirror_images(data: dict, layout: Layout) -> dict:
     """The split and, after it, each sample's mirror image across the scene's plane of symmetry (vtp.data.mirror):
     the augmentation `vtp fit` has as ``mirror``, given to the baselines."""
     arrays = {k: v for k, v in data.items() if k != "meta"}
-    mirrored = mirror_arrays(arrays)
+    mirrored = mirror_arrays(arrays, layout)
     metas = [{**m, "box_poses": [dict(zip(("position", "orientation"), mirror_pose(p["position"], p["orientation"])))
-                                 for p in m["box_poses"]]} for m in data["meta"]]
+                                 for p in m["box_poses"]]} if "box_poses" in m else m for m in data["meta"]]
     return {**{k: np.concatenate([arrays[k], mirrored[k]]) for k in arrays}, "meta": data["meta"] + metas}
 
 
@@ -94,14 +109,18 @@ def box_features(metas: list[dict], q1: np.ndarray, slots: int) -> np.ndarray:
 
 
 class Features:
-    """Blind (standardised proprio and action) and privileged (those plus the boxes' state) design matrices."""
+    """Blind (standardised proprio and action) and privileged (those plus the boxes' state) design matrices.
 
-    def __init__(self, dm: ShardDataModule, train: dict, boxes: int = BOXES):
+    ``q1``: the proprio channel of the arm's azimuth, which the box state is measured about; None: no box state
+    (:func:`no_box_state`), and so no privileged designs."""
+
+    def __init__(self, dm: ShardDataModule, train: dict, boxes: int = BOXES, q1: int | None = None):
         self.norm = dm.normalization
-        self.slots = boxes
-        extra = self._extra(train)
-        std = extra.std(0)
-        self.extra_mean, self.extra_std = extra.mean(0), np.where(std > 1e-6, std, 1.0)  # constant: left unscaled
+        self.slots, self.q1 = boxes, q1
+        if q1 is not None:
+            extra = self._extra(train)
+            std = extra.std(0)
+            self.extra_mean, self.extra_std = extra.mean(0), np.where(std > 1e-6, std, 1.0)  # constant: unscaled
 
     def standardize(self, modality: str, x: np.ndarray) -> np.ndarray:
         return self.norm.normalize(modality, torch.from_numpy(x)).numpy()
@@ -110,7 +129,7 @@ class Features:
         return self.norm.denormalize(modality, torch.from_numpy(x.astype(np.float32))).numpy()
 
     def _extra(self, data: dict) -> np.ndarray:
-        parts = [box_features(data["meta"], data["proprio"][:, Q1_INDEX], self.slots)]
+        parts = [box_features(data["meta"], data["proprio"][:, self.q1], self.slots)]
         if DISTANCE in data:
             parts.append(data[DISTANCE])
         return np.concatenate(parts, axis=1)
@@ -122,11 +141,12 @@ class Features:
         return np.concatenate([self.blind(data), (self._extra(data) - self.extra_mean) / self.extra_std], 1)
 
     def designs(self, data: dict) -> dict[str, np.ndarray]:
-        """The design matrix of each FEATURE_LABELS set; the box features computed once."""
-        base = {"blind": self.blind(data), "privileged": self.privileged(data)}
+        """The design matrix of each FEATURE_LABELS set (the privileged ones where there is a box state); the box
+        features computed once."""
+        base = {"blind": self.blind(data)} | ({"privileged": self.privileged(data)} if self.q1 is not None else {})
         velocity = self.standardize("velocity", data["velocity"])
         return {kind: np.concatenate([base[kind.partition("+")[0]], velocity], 1) if "+" in kind else base[kind]
-                for kind in FEATURE_LABELS}
+                for kind in FEATURE_LABELS if kind.partition("+")[0] in base}
 
     def targets(self, data: dict) -> np.ndarray:
         """Standardised change of proprio and standardised next force."""

@@ -46,6 +46,7 @@ from vtp.evaluation.baseline_features import (
     FEATURE_LABELS,
     PARTNER_ARRAYS,
     Features,
+    no_box_state,
     read_split,
     subsample,
     with_mirror_images,
@@ -105,20 +106,25 @@ def fit_baselines(dm: ShardDataModule, max_train: int | None = None, seed: int =
     the content of baselines.json."""
     from sklearn.exceptions import ConvergenceWarning
 
-    start = time.monotonic()
+    start, layout = time.monotonic(), dm.layout
+    if layout.force is None:
+        raise ValueError(f"{dm.root} holds no force ({layout.describe()}): the baselines predict the next force")
     full_train, test = read_split(dm, "train"), read_split(dm, "test")
     train = subsample(full_train, max_train, seed)
     if mirror:
         require_symmetric(dm.manifest, dm.root, "--mirror")
-        train = with_mirror_images(train)
-    features = Features(dm, train, boxes)
+        train = with_mirror_images(train, layout)
+    unprivileged = no_box_state(layout, full_train, test)  # why there are no privileged baselines, if there are none
+    features = Features(dm, train, boxes, q1=None if unprivileged else layout.commanded[0])
     partner = all(k in test for k in PARTNER_ARRAYS)
     log(f"vtp baselines: {len(train['meta'])} {'(with their mirror images) ' if mirror else ''}of "
         f"{len(full_train['meta'])} training samples, {len(test['meta'])} test "
         f"samples, {'with' if partner else 'without'} the contact partner, distance to the boxes "
         f"{'given' if DISTANCE in test else 'absent'} (read in {time.monotonic() - start:.1f} s)")
+    if unprivileged:
+        log(f"vtp baselines: no privileged baselines: {unprivileged}")
     x_train, x_test = features.designs(train), features.designs(test)
-    x = {kind: (x_train[kind], x_test[kind]) for kind in FEATURE_LABELS}
+    x = {kind: (x_train[kind], x_test[kind]) for kind in x_train}
     y_train = features.targets(train)
     label_train = in_contact(train["next_force"]).astype(np.int64)
     mean_force = np.broadcast_to(train["next_force"].mean(0), test["next_force"].shape)
@@ -132,13 +138,13 @@ def fit_baselines(dm: ShardDataModule, max_train: int | None = None, seed: int =
                   ("privileged_mlp", "privileged MLP (256, 256)", "privileged"),
                   ("mlp_velocity", "MLP (256, 256)", "blind+velocity"),
                   ("privileged_mlp_velocity", "privileged MLP (256, 256)", "privileged+velocity")]
-    for name, label, kind in regressors:
+    for name, label, kind in (r for r in regressors if r[2] in x):
         def fit(name=name, kind=kind):
             xs, xt = x[kind]
             model = _regressor("ridge" if name == "ridge" else "mlp", seed).fit(xs, y_train)
             return score(test, *features.predictions(test, model.predict(xt)))
         specs.append((name, label, FEATURE_LABELS[kind], "regressor", fit))
-    for kind in FEATURE_LABELS:
+    for kind in x:
         def classify(kind=kind):
             proba = _classifier(x[kind][0], label_train, seed)(x[kind][1])
             return score(test, contact_score=proba, contact=proba > 0.5)
@@ -158,6 +164,8 @@ def fit_baselines(dm: ShardDataModule, max_train: int | None = None, seed: int =
                    f"contact F1 {metrics.get('contact_f1', float('nan')):.3f}")
         log(f"  [{i}/{len(specs)}] {label + ' [' + used + ']':<66} {seconds:6.1f} s   {summary}")
     box_names = [f"box{b}_{f}" for b in range(features.slots) for f in BOX_FEATURES]
+    p, a, f = (len(ch) for ch in (layout.proprio, layout.action, layout.force))
+    gaps = {} if unprivileged else {"gap": GAP, "gap_velocity": GAP_VELOCITY}
     # how concentrated the force error is: the share of the mean predictor's squared error in its worst 5% of samples
     sse = np.sort(((test["next_force"] - mean_force) ** 2).sum(1))[::-1]
     top5 = float(sse[: max(1, len(sse) // 20)].sum() / max(sse.sum(), 1e-12))
@@ -166,12 +174,13 @@ def fit_baselines(dm: ShardDataModule, max_train: int | None = None, seed: int =
         "n_train": len(train["meta"]), "n_train_total": len(full_train["meta"]),
         "train_shards": dm.train_shards, "mirror": mirror, "n_test": len(test["meta"]),
         "contact_threshold_N": CONTACT_THRESHOLD_N, "partner": partner,
-        "features": {"blind": "standardised proprio [23] and action [3]",
-                     "privileged": ["blind", *box_names, *([f"{DISTANCE}[20]"] if DISTANCE in test else [])],
-                     "+velocity": "proprio_t - proprio_t-1 [23], scaled by proprio's std"},
-        "targets": "standardised next_proprio - proprio [23] and next_force [20]",
-        "gap": {gap: list(pair) for gap, pair in GAP.items()},
-        "gap_velocity": {gap: list(pair) for gap, pair in GAP_VELOCITY.items()},
+        "robot": layout.describe(), "privileged_skipped": unprivileged,
+        "features": {"blind": f"standardised proprio [{p}] and action [{a}]",
+                     "privileged": [] if unprivileged else
+                     ["blind", *box_names, *([f"{DISTANCE}[{f}]"] if DISTANCE in test else [])],
+                     "+velocity": f"proprio_t - proprio_t-1 [{p}], scaled by proprio's std"},
+        "targets": f"standardised next_proprio - proprio [{p}] and next_force [{f}]",
+        **{key: {gap: list(pair) for gap, pair in pairs.items()} for key, pairs in gaps.items()},
         "force_sse_top5_share": top5, "models": models, "seconds": round(time.monotonic() - start, 1),
     }
 
@@ -196,9 +205,13 @@ def markdown(result: dict) -> str:
     ]
     if not partner:
         lines += [f"Per-partner metrics are absent: {NO_PARTNER}.", ""]
+    if result.get("privileged_skipped"):
+        lines += [f"No privileged baselines: {result['privileged_skipped']}.", ""]
     if result.get("force_sse_top5_share") is not None:
         lines += [f"The force error is concentrated: 5% of the test samples hold {100 * result['force_sse_top5_share']:.0f}% "
                   "of the mean force's squared error: a few large forces dominate every force RMSE.", ""]
+    if "gap" not in result:
+        return "\n".join(lines + ["`vtp test` and `vtp fit --test_after_fit true` print a model's row beside these.", ""])
     lines += ["`vtp test` and `vtp fit --test_after_fit true` print a model's row beside these, and for a vision "
               "model the share of the blind → privileged gap it closes: on force RMSE and object-onset force RMSE "
               f"({' vs '.join(result['gap']['force_rmse'])}) and on contact-onset AUROC "

@@ -9,8 +9,8 @@ shows where it is, and an offset that would push a box into the finger or anothe
 jitter cannot tell the branches apart, so the spread of the next force over them is error it cannot avoid:
 sqrt(mean over samples of the per-link variance) is a floor under its next-force RMSE on those samples, per
 regime as the models are scored (vtp.model.contact_metrics). The jitters are given beside the camera's pixel
-footprint at the scene (the 64-px image's vertical field over the eye-to-target distance): a model that sees
-resolves the boxes to a fraction of a pixel at best; one that does not see resolves nothing of them.
+footprint at the scene (the image's vertical field over the eye-to-target distance, over its pixels): a model
+that sees resolves the boxes to a fraction of a pixel at best; one that does not see resolves nothing of them.
 
 Writes floor.json, floor.md and floor.png into --out (default: DATA/floor), with the data folder's baselines
 (baselines.json, where `vtp baselines` wrote it) beside the floor.

@@ -16,7 +16,6 @@ from lightning.pytorch.loggers import TensorBoardLogger
 from matplotlib.figure import Figure
 
 from vtp.core.flow_colours import flow_scale, flow_to_rgb
-from vtp.core.schema import FORCE_NAMES
 
 
 def flow_figure(true: np.ndarray, pred: np.ndarray, max_magnitude: float) -> Figure:
@@ -34,7 +33,8 @@ def flow_figure(true: np.ndarray, pred: np.ndarray, max_magnitude: float) -> Fig
 
 
 def force_figure(true: np.ndarray, pred: np.ndarray, names: Sequence[str]) -> Figure:
-    """True vs predicted next force per link, [N, links] in N, one panel per sample."""
+    """True vs predicted next force per sensor (a link, for our finger), [N, sensors] in N, one panel per sample;
+    ``names``: the sensors' (the layout's force channels)."""
     n, links = true.shape
     x = np.arange(links)
     fig = Figure(figsize=(8, 1.8 * n), layout="constrained")
@@ -92,4 +92,5 @@ class PredictionFigures(Callback):
             scale = self.flow_max if self.flow_max is not None else flow_scale(pl_module.normalization())
             tb.experiment.add_figure("val/figure_flow", flow_figure(*batch["flow"], scale), step, close=True)
         if "force" in batch:
-            tb.experiment.add_figure("val/figure_force", force_figure(*batch["force"], FORCE_NAMES), step, close=True)
+            names = pl_module.layout.channel_names("force")  # the sensors of the robot the model is fitted to
+            tb.experiment.add_figure("val/figure_force", force_figure(*batch["force"], names), step, close=True)

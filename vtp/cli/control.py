@@ -73,6 +73,7 @@ def run(a: argparse.Namespace) -> list[Path]:
     if any("learned" in cfg.controllers for _, cfg in configs):
         if not a.ckpt_path:
             raise ControlError("the 'learned' controller needs --ckpt_path (or leave it out with --controllers)")
+        from vtp.control.config import require_default_finger
         from vtp.inference.loading import load_cvae
         from vtp.inference.predictor import Predictor
         from vtp.model.checkpoint import read_checkpoint
@@ -80,7 +81,9 @@ def run(a: argparse.Namespace) -> list[Path]:
         predictor = []
         for path in a.ckpt_path:
             checkpoint = read_checkpoint(path)
-            predictor.append(Predictor(load_cvae(path, checkpoint)))
+            cvae = load_cvae(path, checkpoint)
+            require_default_finger(cvae.layout, f"{path} was trained on")
+            predictor.append(Predictor(cvae))
             data_seeds += _data_seeds(checkpoint)
     recorder = None
     if a.record:

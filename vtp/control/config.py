@@ -11,10 +11,21 @@ from pathlib import Path
 from typing import Literal
 
 from vtp.core.config import ConfigError, load_config, ranged
+from vtp.core.layout import Layout
+from vtp.sim.layout import FINGER
 
 
 class ControlError(ValueError):
     """A run that cannot go ahead as asked (a model the planner cannot use, a missing checkpoint)."""
+
+
+def require_default_finger(layout: Layout, what: str) -> None:
+    """ControlError unless ``layout`` has the sizes of the default scene's finger (vtp.sim.layout.FINGER), which
+    the tasks, their kinematics and the controllers are written for; ``what`` starts the line ("CKPT was
+    trained on")."""
+    if differences := layout.differences(FINGER):
+        raise ControlError(f"{what} {layout.describe()}; vtp control's tasks are written for the simulated "
+                           f"{len(FINGER.force)}-link finger of the default scene ({'; '.join(differences)})")
 
 
 CONTROLLERS = ("learned", "random", "reactive", "privileged")

@@ -12,8 +12,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from vtp.core.schema import ARM_JOINTS
 from vtp.sim.config import FingerConfig
+from vtp.sim.layout import ARM_JOINTS
 from vtp.sim.robot import FINGER_MOUNT
 
 

@@ -111,11 +111,13 @@ def build_controllers(cfg: ControlConfig, scene: Scene, task, predictor) -> dict
 
 def scene_config(cfg: ControlConfig, data_seeds=()):
     """The data scene (``cfg.scene``'s sim section); refuses a seed a training set used (the scene file's, or
-    one of ``data_seeds``, the checkpoint's data's)."""
-    from vtp.control.config import resolve
+    one of ``data_seeds``, the checkpoint's data's), and a scene of another finger than the default's (the
+    tasks are written for it)."""
+    from vtp.control.config import require_default_finger, resolve
     from vtp.data.config import load_data_config
 
     data = load_data_config(str(resolve(cfg.scene)))
+    require_default_finger(data.sim.layout(), f"the scene {cfg.scene} holds")
     if cfg.seed in {data.seed, *data_seeds}:
         raise ConfigError(f"seed {cfg.seed} made training data ({cfg.scene} or the checkpoint's data): "
                           "control episodes must come from a seed no training set used (--seed)")

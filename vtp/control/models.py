@@ -43,7 +43,7 @@ from torch import Tensor
 
 from vtp.control.config import ControlError
 from vtp.control.scene import Reading, Scene
-from vtp.core.schema import CONTACT_THRESHOLD_N, IMAGE_SIZE
+from vtp.core.schema import CONTACT_THRESHOLD_N
 from vtp.model.blocks import inference_copy
 
 
@@ -51,22 +51,23 @@ from vtp.model.blocks import inference_copy
 class Outcome:
     """What H steps of N candidates lead to; an ensemble's outcome has its M members first: [M, N, H, ...]."""
 
-    proprio: Tensor  # [N, H, 23] rad and m
-    force: Tensor  # [N, H, 20] N, >= 0
-    contact: Tensor | None = None  # [N, H, 20] each link's probability of contact; None: the model has no head
-    force_std: Tensor | None = None  # [N, H, 20] N, the force's predicted standard deviation; None: no variance head
-    distance: Tensor | None = None  # [N, H, 20] m, each link's predicted distance to the nearest box; None: not asked
+    # P proprio channels and L links: the default finger's 23 and 20 (vtp.sim.layout.FINGER)
+    proprio: Tensor  # [N, H, P] rad and m
+    force: Tensor  # [N, H, L] N, >= 0
+    contact: Tensor | None = None  # [N, H, L] each link's probability of contact; None: the model has no head
+    force_std: Tensor | None = None  # [N, H, L] N, the force's predicted standard deviation; None: no variance head
+    distance: Tensor | None = None  # [N, H, L] m, each link's predicted distance to the nearest box; None: not asked
 
     def mean_force(self) -> Tensor:
-        """[N, H, 20]: the force, averaged over an ensemble's members."""
+        """[N, H, L]: the force, averaged over an ensemble's members."""
         return _members_mean(self.force)
 
     def mean_distance(self) -> Tensor | None:
-        """[N, H, 20]: the predicted distance, averaged over an ensemble's members; None where not asked."""
+        """[N, H, L]: the predicted distance, averaged over an ensemble's members; None where not asked."""
         return None if self.distance is None else _members_mean(self.distance)
 
     def total_std(self) -> Tensor | None:
-        """[N, H, 20]: the force's standard deviation, over an ensemble's members by the law of total variance
+        """[N, H, L]: the force's standard deviation, over an ensemble's members by the law of total variance
         (their mean variance plus the variance of their means); None without a variance head."""
         if self.force_std is None:
             return None
@@ -76,7 +77,7 @@ class Outcome:
 
 
 def _members_mean(field: Tensor) -> Tensor:
-    """An outcome field [N, H, 20], or an ensemble's [M, N, H, 20] averaged over its members."""
+    """An outcome field [N, H, L], or an ensemble's [M, N, H, L] averaged over its members."""
     return field.mean(0) if field.dim() == 4 else field
 
 
@@ -182,7 +183,7 @@ class LearnedModel:
                        torch.stack(distance, 1) if distance else None)
 
     def _distance(self, mu: Tensor) -> Tensor:
-        """[N, 20] m: the distance head on encoded latents."""
+        """[N, L] m: the distance head on encoded latents."""
         return self.norm.distance_m(self.cvae.distance_head(mu))
 
     def _feedback(self, state: dict[str, Tensor], pred: dict[str, Tensor]) -> dict[str, Tensor]:
@@ -263,7 +264,7 @@ def warp_frames(norm, vision: Tensor, flow: Tensor) -> Tensor:
     img = norm.denormalize("vision", vision).permute(0, 2, 3, 1).numpy()
     px = norm.denormalize("flow", flow).permute(0, 2, 3, 1).numpy()
     warped = np.stack([np.clip(forward_warp(i, f), 0.0, 1.0) for i, f in zip(img, px)])
-    return norm.normalize("vision", torch.from_numpy(warped).reshape(-1, IMAGE_SIZE, IMAGE_SIZE, 3).permute(0, 3, 1, 2))
+    return norm.normalize("vision", torch.from_numpy(warped).reshape(img.shape).permute(0, 3, 1, 2))
 
 
 class SimulatorModel:
@@ -278,7 +279,8 @@ class SimulatorModel:
         scene = self.scene
         acts = actions.double().numpy()
         n, horizon = acts.shape[:2]
-        proprio, force = np.zeros((n, horizon, 23), np.float32), np.zeros((n, horizon, 20), np.float32)
+        dims = scene.layout.dims
+        proprio, force = np.zeros((n, horizon, dims["proprio"]), np.float32), np.zeros((n, horizon, dims["force"]), np.float32)
         snap = scene.save()
         try:
             for i in range(n):

@@ -22,13 +22,14 @@ from vtp.sim.robot import finger_hang
 class Reading:
     """What the robot senses after an interval (and the command it holds)."""
 
-    proprio: np.ndarray  # [23] float32: 20 finger joints (rad), q1 (rad), q2, q3 (m)
-    velocity: np.ndarray  # [23] float32: proprio minus the previous reading (0 at the episode's start)
-    force: np.ndarray  # [20] float32, N: each link's normal force, mean over the interval
-    object_force: np.ndarray  # [20] float32, N: the boxes' part of it
+    # sizes of the scene's layout (SimConfig.layout), vtp control's the default finger's: vtp.sim.layout.FINGER
+    proprio: np.ndarray  # [links + 3] float32: the finger's joints (rad), q1 (rad), q2, q3 (m)
+    velocity: np.ndarray  # [links + 3] float32: proprio minus the previous reading (0 at the episode's start)
+    force: np.ndarray  # [links] float32, N: each link's normal force, mean over the interval
+    object_force: np.ndarray  # [links] float32, N: the boxes' part of it
     command: np.ndarray  # [3] float64: the commanded (q1, q2, q3)
-    rgb: np.ndarray | None = None  # [64, 64, 3] uint8 when the scene renders
-    object_distance: np.ndarray | None = None  # [20] float32, m: each link's distance to the nearest box, clipped
+    rgb: np.ndarray | None = None  # [size, size, 3] uint8 when the scene renders
+    object_distance: np.ndarray | None = None  # [links] float32, m: each link's distance to the nearest box, clipped
     # as in the data (Simulation.object_distance), where the scene measures it (Scene(distances=True))
 
 
@@ -55,7 +56,8 @@ class Scene:
         self.max_step = np.array(cfg.policy.max_step, dtype=np.float64)
         self.finger_length = finger_hang(cfg.finger)
         self.command = np.array(arm.initial, dtype=np.float64)
-        self._proprio = np.zeros(23, np.float32)
+        self.layout = cfg.layout()  # the samples' sizes, as `vtp data` writes them for this scene
+        self._proprio = np.zeros(len(self.layout.proprio), np.float32)
 
     def close(self) -> None:
         self.sim.close()

@@ -36,7 +36,7 @@ from vtp.control.config import AvoidConfig, TouchConfig
 from vtp.control.kinematics import box_distance, link_box_distance
 from vtp.control.models import Outcome
 from vtp.control.scene import Reading, Scene
-from vtp.core.schema import ARM_JOINTS
+from vtp.sim.layout import ARM_JOINTS
 
 GOAL_DRAWS = 200  # tries for an avoid goal clear of every box
 GATE = 0.01  # m: touch counts a link's force toward the target only this close to the box
@@ -151,7 +151,7 @@ class TouchTask(OutcomeScoring):
         return step.sum(-1) + c.action_weight * effort(actions, self.scene.max_step)
 
     def value_of(self, force):
-        """The force the task is about, from per-link forces [..., 20]: the chosen link's."""
+        """The force the task is about, from per-link forces [..., links]: the chosen link's."""
         return force[..., self.cfg.link]
 
     def judge(self, reading: Reading, step: int) -> Judgement:
@@ -240,7 +240,7 @@ class AvoidTask(OutcomeScoring):
         return step.sum(-1) + c.action_weight * effort(actions, self.scene.max_step)
 
     def value_of(self, force):
-        """The force the task is about, from per-link forces [..., 20]: the largest link's."""
+        """The force the task is about, from per-link forces [..., links]: the largest link's."""
         return force.max(-1) if isinstance(force, np.ndarray) else force.max(-1).values
 
     def judge(self, reading: Reading, step: int) -> Judgement:

@@ -21,7 +21,7 @@ from vtp.data.datamodule import ShardDataModule
 from vtp.data.integrity import RECORDING, verify
 from vtp.data.shard_reader import read_samples
 from vtp.data.stats import SampleStats
-from vtp.sim.layout import SAMPLE_KEYS
+from vtp.sim.layout import FINGER
 
 from conftest import CONTROL_STEPS as STEPS
 from conftest import fit_args, task_yaml
@@ -70,8 +70,8 @@ def test_the_recording_holds_the_transitions_executed(recorded):
         for t, action in enumerate(run.actions):
             s = samples[i]
             assert parse_sample_key(s["__key__"]) == (index, t)
-            assert {f"{k}" for k in s if not k.startswith("_")} >= set(SAMPLE_KEYS) | {"meta.json"}
-            for key, (dtype, shape) in SAMPLE_KEYS.items():
+            assert {f"{k}" for k in s if not k.startswith("_")} >= set(FINGER.sample_keys()) | {"meta.json"}
+            for key, (dtype, shape) in FINGER.sample_keys().items():
                 assert s[key].dtype == dtype and s[key].shape == shape, key
             before, after = run.readings[t], run.readings[t + 1]
             np.testing.assert_array_equal(s["proprio.npy"], before.proprio)

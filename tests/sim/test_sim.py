@@ -106,14 +106,14 @@ def test_exact_flow_warps_frame_onto_the_next_better_than_zero_flow():
 
 
 def test_episode_samples_follow_the_schema():
-    from vtp.sim.layout import SAMPLE_KEYS
+    from vtp.sim.layout import FINGER
 
     sim = Simulation(SimConfig())
     samples = list(sim.episode(seed=1, episode=7, steps=3))
     sim.close()
     assert [s["__key__"] for s in samples] == ["ep000007t0000", "ep000007t0001", "ep000007t0002"]
     for s in samples:
-        for key, (dtype, shape) in SAMPLE_KEYS.items():
+        for key, (dtype, shape) in FINGER.sample_keys().items():
             assert s[key].dtype == dtype and s[key].shape == shape, key
     # consecutive transitions chain: s_t+1 of one is s_t of the next
     assert np.array_equal(samples[0]["next_proprio.npy"], samples[1]["proprio.npy"])

@@ -40,10 +40,7 @@ def arm_channels(n_links: int) -> tuple[int, ...]:
 
 FINGER = finger_layout()  # the default scene's
 
-# the default scene's channels, for the simulator's own tools (control's tasks and kinematics, the force floor)
-ARM_JOINTS = slice(N_FINGER_JOINTS, PROPRIO_DIM)  # q1, q2, q3 within proprio
-Q1_INDEX = N_FINGER_JOINTS  # q1 within proprio
-SAMPLE_KEYS = FINGER.sample_keys()
-PROPRIO_NAMES, PROPRIO_UNITS = list(FINGER.proprio.names), list(FINGER.proprio.units)
-FORCE_NAMES = list(FINGER.force.names)
-ACTION_NAMES, ACTION_UNITS = list(FINGER.action.names), list(FINGER.action.units)
+# the default scene's arm within proprio, for the simulator's own tools (vtp control's tasks and kinematics, which
+# refuse other robots) and the privileged baseline's box features
+ARM_JOINTS = slice(N_FINGER_JOINTS, PROPRIO_DIM)  # q1, q2, q3
+Q1_INDEX = N_FINGER_JOINTS  # q1

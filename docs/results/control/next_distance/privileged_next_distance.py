@@ -14,9 +14,9 @@ from torch import nn
 
 from vtp.control.diagnostics import by_distance
 from vtp.core.schema import OBJECT_DISTANCE_CLIP
-from vtp.sim.layout import Q1_INDEX as Q1
 from vtp.data import ShardDataModule
 from vtp.evaluation.baseline_features import box_features, read_split
+from vtp.sim.layout import Q1_INDEX as Q1
 
 KEYS = ["proprio", "velocity", "action", "object_distance", "next_object_distance"]
 TOUCH = 0.002  # m

@@ -174,18 +174,40 @@ control-loop: install ## PlaNet's loop: record with the latest model on each of 
 	done; \
 	$(VTP) control --ckpt_path $$ckpt --task touch avoid --controllers learned,random,reactive --out $(LOOP)/control
 
-# test RMSE against training samples: vtp fits and the baselines on the first N training shards of CURVE_DATA
-CURVE_DATA ?= data/default
-CURVE_SHARDS ?= 10 20 40
+# test RMSE against training samples: vtp fits and the baselines on the first N training shards (1000 samples
+# each) of CURVE_DATA, one target per run: `make -j2 data-curve` runs two at a time (one torch thread each), and a
+# run stopped midway resumes from its last.ckpt the next time (a finished one, with its test_metrics.json, is
+# kept). Budget: the recipe's 20 epochs at 40 shards, scaled to the same number of optimiser steps at N shards
+# (ceil(800 / N) epochs). CURVE_SEEDS at CURVE_SEEDED (seed 0 elsewhere); vision_prop_flow at CURVE_FLOW_AT.
+CURVE_DATA ?= data/x8
+CURVE_SHARDS ?= 10 20 40 80 160 320
 CURVE_CASES ?= proprio vision_prop
+CURVE_SEEDS ?= 0 1 2
+CURVE_SEEDED ?= 40 160
+CURVE_FLOW_AT ?= 40 160
 CURVE_RUNS = runs/data_curve/$(notdir $(CURVE_DATA))
-data-curve: install ## the learning curve in data: fits and baselines on the first CURVE_SHARDS (10 20 40) training shards of CURVE_DATA (data/default; ~1.2 h)
-	set -e; for n in $(CURVE_SHARDS); do \
-	  $(VTP) baselines --data $(CURVE_DATA) --train_shards $$n --out $(CURVE_RUNS)/baselines_$$n; \
-	  for c in $(CURVE_CASES); do \
-	    $(VTP) fit --config configs/$$c.yaml --data.init_args.root $(CURVE_DATA) --data.init_args.train_shards $$n \
-	      --test_after_fit true --trainer.logger.init_args.save_dir $(CURVE_RUNS) --trainer.logger.init_args.name $${c}_$$n; \
-	  done; done
+curve_seeds = $(if $(filter $(1),$(CURVE_SEEDED)),$(CURVE_SEEDS),0)
+CURVE_FITS = $(foreach n,$(CURVE_SHARDS),$(foreach c,$(CURVE_CASES),$(foreach s,$(call curve_seeds,$(n)),$(CURVE_RUNS)/$(c)-$(n)-s$(s)/version_0/test_metrics.json))) \
+             $(foreach n,$(filter $(CURVE_FLOW_AT),$(CURVE_SHARDS)),$(CURVE_RUNS)/vision_prop_flow-$(n)-s0/version_0/test_metrics.json)
+# the baselines on the same samples, and at CURVE_SEEDED with the mirror images too (the augmentation the fits have)
+CURVE_BASELINES = $(foreach n,$(CURVE_SHARDS),$(CURVE_RUNS)/baselines-$(n)/baselines.json) \
+                  $(foreach n,$(filter $(CURVE_SEEDED),$(CURVE_SHARDS)),$(CURVE_RUNS)/baselines_mirror-$(n)/baselines.json)
+
+$(CURVE_RUNS)/%/version_0/test_metrics.json: | install
+	@name=$*; case=$${name%%-*}; rest=$${name#*-}; shards=$${rest%%-*}; seed=$${rest#*-s}; \
+	last=$(CURVE_RUNS)/$$name/version_0/checkpoints/last.ckpt; resume=$$(test -f $$last && echo "--ckpt_path $$last"); \
+	set -x; OMP_NUM_THREADS=1 $(VTP) fit --config configs/$$case.yaml --data.init_args.root $(CURVE_DATA) \
+	  --data.init_args.train_shards $$shards --trainer.max_epochs $$(( (800 + shards - 1) / shards )) \
+	  --seed_everything $$seed --test_after_fit true --trainer.enable_progress_bar false \
+	  --trainer.logger.init_args.save_dir $(CURVE_RUNS) --trainer.logger.init_args.name $$name $$resume
+
+$(CURVE_RUNS)/baselines-%/baselines.json: | install
+	OMP_NUM_THREADS=1 $(VTP) baselines --data $(CURVE_DATA) --train_shards $* --out $(CURVE_RUNS)/baselines-$*
+
+$(CURVE_RUNS)/baselines_mirror-%/baselines.json: | install
+	OMP_NUM_THREADS=1 $(VTP) baselines --data $(CURVE_DATA) --train_shards $* --mirror --out $(CURVE_RUNS)/baselines_mirror-$*
+
+data-curve: $(CURVE_FITS) $(CURVE_BASELINES) ## the learning curve: fits and baselines on the first CURVE_SHARDS training shards of CURVE_DATA (data/x8; long, resumable: make -j2)
 	$(VTP) data-curve $(CURVE_RUNS) --out docs/results/data_curve/$(notdir $(CURVE_DATA))
 
 bench: install ## the benchmarks, each printing its ratio against its reference

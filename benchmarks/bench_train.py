@@ -52,22 +52,25 @@ class PlainLoop:
     """The same network and loss as a `vtp fit` model, trained by a plain loop over standardised tensors held in
     memory; :meth:`run_pass` trains ``batches`` batches and returns its samples/s."""
 
-    def __init__(self, model, data: str, batch_size: int, batches: int, variant: str):
+    def __init__(self, model, data: str, batch_size: int, batches: int, variant: str, device: torch.device):
         self.model = type(model)(**{k: v for k, v in model.hparams.items() if not k.startswith("_")}).train()
         dm = ShardDataModule(root=data, batch_size=batch_size, in_memory=True, verify=False,
                              keys=keys_for(self.model.inputs, self.model.outputs, read_manifest(data)["keys"],
                                            self.model.extra_batch_keys))
         held = dm.held("train")
         self.n = min(len(held["action"]), batch_size * batches)
-        self.tensors = standardize({k: v[: self.n] for k, v in held.items() if k not in ("episode", "step")},
+        self.tensors = standardize({k: v[: self.n].to(device) for k, v in held.items() if k not in ("episode", "step")},
                                    dm.normalization)
         self.model.set_normalization(dm.normalization)
+        self.model.to(device)
+        self.sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
         self.context = prepare(self.model, variant)
         self.optimizer = torch.optim.AdamW(self.model.parameters(), lr=1e-3)
         self.batch_size = batch_size
 
     def run_pass(self) -> float:
-        order, start, b = torch.randperm(self.n), time.perf_counter(), self.batch_size
+        self.sync()
+        order, start, b = torch.randperm(self.n, device=self.model.device), time.perf_counter(), self.batch_size
         for i in range(0, self.n - b + 1, b):
             rows = order[i : i + b]
             with self.context():
@@ -76,6 +79,7 @@ class PlainLoop:
             self.optimizer.zero_grad(set_to_none=True)
             loss.backward()
             self.optimizer.step()
+        self.sync()
         return (self.n - self.n % b) / (time.perf_counter() - start)
 
 
@@ -89,7 +93,8 @@ class Interleaved(Callback):
         self.loop_rates: list[float] = []
 
     def on_fit_start(self, trainer, pl_module):
-        self.loop = PlainLoop(pl_module, self.data, trainer.datamodule.batch_size, self.batches, self.variant)
+        self.loop = PlainLoop(pl_module, self.data, trainer.datamodule.batch_size, self.batches, self.variant,
+                              pl_module.device)
         if self.variant != "bf16":  # the fit's bf16 is the trainer's precision (measure)
             prepare(pl_module, self.variant)
 
@@ -104,6 +109,8 @@ class Interleaved(Callback):
         self.samples += len(batch["action"])
 
     def on_train_epoch_end(self, trainer, pl_module):
+        if pl_module.device.type == "cuda":
+            torch.cuda.synchronize()
         self.fit_rates.append(self.samples / (time.perf_counter() - self.start))
         self.loop_rates.append(self.loop.run_pass())
 
@@ -113,9 +120,11 @@ class Interleaved(Callback):
         return max(f for f, _ in pairs), max(r for _, r in pairs), statistics.median(f / r for f, r in pairs)
 
 
-def measure(config: str, data: str, batches: int, epochs: int, variant: str, overrides: list[str] = ()):
+def measure(config: str, data: str, batches: int, epochs: int, variant: str, overrides: list[str] = (),
+            accelerator: str = "cpu"):
     clock = Interleaved(data, batches, variant)
     extra = [arg for item in overrides for arg in ("--" + item.split("=", 1)[0], item.split("=", 1)[1])]
+    extra += ["--trainer.accelerator", accelerator, "--trainer.devices", "1"]
     if variant == "bf16":
         extra += ["--trainer.precision", "bf16-mixed"]
     with tempfile.TemporaryDirectory() as out:
@@ -137,7 +146,10 @@ def main() -> None:
     p.add_argument("--batches", type=int, default=150, help="training batches per epoch")
     p.add_argument("--epochs", type=int, default=4, help="training epochs (each followed by a pass of the loop)")
     p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--accelerator", choices=("cpu", "gpu"), default="cpu",
+                   help="where both train (gpu: the first CUDA device; benchmarks/gpu_check.sh)")
     p.add_argument("--variant", nargs="+", choices=VARIANTS, default=["plain"])
+    p.add_argument("--epoch_samples", type=int, default=None, help="also print the time of an epoch of this many samples")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="a LightningCLI override of every config, e.g. model.init_args.depth=2 (repeatable)")
     p.add_argument("--smoke", action="store_true",
@@ -151,11 +163,14 @@ def main() -> None:
           + (f", with {' '.join(a.set)}" if a.set else ""))
     for variant in a.variant:
         for config in a.configs:
-            clock, batch_size = measure(config, a.data, a.batches, a.epochs, variant, a.set)
+            clock, batch_size = measure(config, a.data, a.batches, a.epochs, variant, a.set, a.accelerator)
             ours, reference, ratio = clock.summary()
             print(f"{config:17s} {variant:13s} vtp fit {ours:8.0f} samples/s | plain torch loop {reference:8.0f} "
                   f"samples/s | ratio {ratio:.2f} (batch {batch_size}; median of {max(len(clock.fit_rates) - 1, 1)} "
                   "interleaved epochs)")
+            if a.epoch_samples:
+                print(f"{config:17s} {variant:13s} an epoch of {a.epoch_samples} samples: "
+                      f"{a.epoch_samples / ours / 60:.1f} min at vtp fit's rate")
 
 
 if __name__ == "__main__":

@@ -28,6 +28,20 @@ def test_a_curve_of_fits_and_baselines(tiny_data, tmp_path, capsys):
     assert (out / "data_curve.png").stat().st_size > 0
 
 
+def test_the_baselines_under_a_runs_folder_and_their_mirror_images(tiny_data, tmp_path, capsys):
+    """`make data-curve`'s layout: the baselines in baselines-N and baselines_mirror-N beside the runs; fitted on
+    the mirror images too, a row is its own model, at the samples' count (not their images')."""
+    sizes = json.loads((tiny_data / "dataset.json").read_text())["splits"]["train"]["shard_sizes"]
+    runs = tmp_path / "runs"
+    for name, extra in (("baselines-1", []), ("baselines_mirror-1", ["--mirror"])):
+        assert main(["baselines", "--data", str(tiny_data), "--train_shards", "1", "--out", str(runs / name), *extra]) == 0
+    capsys.readouterr()
+    assert main(["data-curve", str(runs), "--out", str(tmp_path / "curve")]) == 0
+    groups = {g["model"]: g for g in json.loads((tmp_path / "curve" / "data_curve.json").read_text())}
+    assert {"MLP (proprio, action)", "MLP (proprio, action) + mirror"} <= set(groups)
+    assert groups["MLP (proprio, action) + mirror"]["n_train"] == groups["MLP (proprio, action)"]["n_train"] == sizes[0]
+
+
 def test_a_folder_with_neither_runs_nor_baselines_is_refused(tmp_path, capsys):
     assert main(["data-curve", str(tmp_path), "--out", str(tmp_path / "out")]) == 2
     assert "neither a tested `vtp fit` run" in capsys.readouterr().err

@@ -59,11 +59,12 @@ def _fit_run(run: Path) -> dict:
 
 def _baseline_rows(path: Path) -> list[dict]:
     result = json.loads(path.read_text())
-    rows = []
+    rows, augmented = [], " + mirror" if result.get("mirror") else ""  # fitted with the mirror images too
     for name, label in BASELINES.items():
         metrics = result["models"].get(name, {}).get("metrics")
         if metrics:
-            rows.append({"data": result["data"], "model": label, "n_train": result["n_train"], "seed": result["seed"],
+            n_train = result["n_train"] // (2 if augmented else 1)  # the samples, not their images
+            rows.append({"data": result["data"], "model": label + augmented, "n_train": n_train, "seed": result["seed"],
                          "run": str(path), "test": {f"test/{k}": metrics[k] for _, k, _ in FIGURES if k in metrics}})
     return rows
 
@@ -81,6 +82,10 @@ def collect(paths: list[str]) -> list[dict]:
             runs = sorted({p.parent for p in path.rglob(RUN_CONFIG) if (p.parent / TEST_METRICS).is_file()})
         else:
             runs = []
+        if path.is_dir() and not baselines.is_file():  # and the baselines under it (`make data-curve`'s baselines-N)
+            for found in sorted(path.glob(f"*/{BASELINES_FILE}")):
+                rows += _baseline_rows(found)
+                baselines = found
         if not runs and not baselines.is_file():
             raise CurveError(f"{arg}: neither a tested `vtp fit` run (config.yaml, test_metrics.json) nor a folder "
                              "holding baselines.json")

@@ -84,7 +84,8 @@ class PlainLoop:
 
 
 class Interleaved(Callback):
-    """Samples/s of each training epoch of the fit, from its first batch's start to its last batch's end, and
+    """Samples/s of each training epoch of the fit, from its first batch's start to its last batch's end (the
+    validation that Lightning runs before the epoch's end left out), and
     after each, one pass of the plain loop (built at the fit's start from the fit's own model)."""
 
     def __init__(self, data: str, batches: int, variant: str):
@@ -107,11 +108,13 @@ class Interleaved(Callback):
 
     def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx):
         self.samples += len(batch["action"])
+        if pl_module.device.type == "cuda" and batch_idx == trainer.num_training_batches - 1:
+            torch.cuda.synchronize()  # the epoch's last batch done on the device
+        self.end = time.perf_counter()
 
     def on_train_epoch_end(self, trainer, pl_module):
-        if pl_module.device.type == "cuda":
-            torch.cuda.synchronize()
-        self.fit_rates.append(self.samples / (time.perf_counter() - self.start))
+        # the epoch's training batches only: Lightning runs the validation loop before this hook
+        self.fit_rates.append(self.samples / (self.end - self.start))
         self.loop_rates.append(self.loop.run_pass())
 
     def summary(self) -> tuple[float, float, float]:
@@ -163,7 +166,11 @@ def main() -> None:
           + (f", with {' '.join(a.set)}" if a.set else ""))
     for variant in a.variant:
         for config in a.configs:
-            clock, batch_size = measure(config, a.data, a.batches, a.epochs, variant, a.set, a.accelerator)
+            try:
+                clock, batch_size = measure(config, a.data, a.batches, a.epochs, variant, a.set, a.accelerator)
+            except Exception as err:  # a variant this machine or this torch cannot run: say so, go on
+                print(f"{config:17s} {variant:13s} failed: {type(err).__name__}: {str(err).splitlines()[0][:160]}")
+                continue
             ours, reference, ratio = clock.summary()
             print(f"{config:17s} {variant:13s} vtp fit {ours:8.0f} samples/s | plain torch loop {reference:8.0f} "
                   f"samples/s | ratio {ratio:.2f} (batch {batch_size}; median of {max(len(clock.fit_rates) - 1, 1)} "

@@ -204,13 +204,6 @@ class ShardDataModule(pl.LightningDataModule):
             self._held[split] = {k: held[k] for k in [*self.keys, "episode", "step"]}
         return self._held[split]
 
-    def transfer_batch_to_device(self, batch: dict, device: torch.device, dataloader_idx: int) -> dict:
-        """The batch on ``device``: a dict of tensors, moved key by key (Lightning's generic walk over any
-        collection costs a small model's CPU step a good part of its time; on the CPU nothing moves)."""
-        if device.type == "cpu" and all(v.device.type == "cpu" for v in batch.values() if isinstance(v, torch.Tensor)):
-            return batch
-        return {k: v.to(device, non_blocking=True) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
-
     def on_after_batch_transfer(self, batch: dict, dataloader_idx: int) -> dict:
         return standardize(batch, self.normalization)
 

@@ -85,7 +85,7 @@ class FitMetrics(nn.Module):
         returns {modality: (true, predicted)} in physical units."""
         n, physical = len(take(batch, "action")), {}
         for m in out.predictions:
-            pred = norm.denormalize(m, out.predictions[m].detach())
+            pred = norm.denormalize(m, out.predictions[m].detach()).contiguous()  # a channels-last network's too
             true = norm.denormalize(m, take(batch, TARGET_KEYS[m]))
             physical[m] = (true, pred)
             self.rmse[stage][m].update(pred, true)

@@ -119,10 +119,8 @@ class PerceptionModule(L.LightningModule):
                 half the batch per rank then computes what one process does with the whole batch. Needs the batch's
                 ``episode`` and ``step`` (every vtp data module gives them). The augmentations (``image_shift``,
                 ``mirror``) still draw from torch's generator.
-            layout: the robot's layout (vtp.core.layout.Layout.to_json: each modality's channels, names and units,
-                the camera's size), which sizes the network and is kept in its checkpoints. `vtp fit` fills it in from
-                the data's dataset.json; None: our simulated 20-link finger's. Built in Python, pass the data's:
-                ``PerceptionModule(..., layout=datamodule.layout.to_json())``.
+            layout: the robot's (vtp.core.layout.Layout.to_json), which sizes the network and stays in its checkpoints;
+                `vtp fit` fills it from the data (in Python: ``layout=datamodule.layout.to_json()``). None: our finger's.
             lr_schedule: "cosine": linear warm-up over `lr_warmup_epochs`, then cosine decay, epoch by epoch, to
                 `lr * lr_min_ratio` in the last of `trainer.max_epochs`; "constant": `lr` throughout. (Per epoch, not
                 per step: a step schedule needs the epoch's length before the fit starts, and asking Lightning for
@@ -179,18 +177,15 @@ class PerceptionModule(L.LightningModule):
         if not isinstance(norm, Normalization):
             raise TypeError(f"datamodule.normalization must be a vtp.data.normalization.Normalization, got {type(norm)}")
         if self.stats.load(norm):
-            rank_zero_warn(
-                f"{stage}: the data module's statistics differ from those this model holds (a checkpoint trained on "
-                "another dataset?); using the data module's, as they standardise the batches."
-            )
+            rank_zero_warn(f"{stage}: the data module's statistics differ from those this model holds (a checkpoint "
+                           "trained on another dataset?); using the data module's, as they standardise the batches.")
 
     def _check_layout(self, data: Layout | None, root) -> None:
         """Refuse data of another robot than the one this network is sized for, in one line."""
         used = [*self.inputs, *self.outputs, *(["force"] if self.heads.any else [])]
         if data is not None and (differences := self.layout.differences(data, used)):
             raise ValueError(f"this model is built for {self.layout.describe()}, and {root} holds {data.describe()} "
-                             f"({'; '.join(differences)}): build it with layout=datamodule.layout.to_json() (vtp fit "
-                             "does), or give it data of its own robot")
+                             f"({'; '.join(differences)}): build it with layout=datamodule.layout.to_json()")
 
     def _check_symmetry(self, manifest: Mapping | None, root) -> None:
         if self.hparams.mirror and manifest is not None:

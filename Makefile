@@ -177,8 +177,10 @@ control-loop: install ## PlaNet's loop: record with the latest model on each of 
 # test RMSE against training samples: vtp fits and the baselines on the first N training shards (1000 samples
 # each) of CURVE_DATA, one target per run: `make -j2 data-curve` runs two at a time (one torch thread each), and a
 # run stopped midway resumes from its last.ckpt the next time (a finished one, with its test_metrics.json, is
-# kept). Budget: the recipe's 20 epochs at 40 shards, scaled to the same number of optimiser steps at N shards
-# (ceil(800 / N) epochs). CURVE_SEEDS at CURVE_SEEDED (seed 0 elsewhere); vision_prop_flow at CURVE_FLOW_AT.
+# kept). Budget: the recipe's 20 epochs at 40 shards, and ceil(20 sqrt(40 / N)) at N shards: the optimiser's steps
+# grow as the square root of the data (10 epochs at 160, 8 at 320), as the same steps at 4x the data leave the
+# model short of fitting it (docs/results/data_curve). CURVE_SEEDS at CURVE_SEEDED (seed 0 elsewhere);
+# vision_prop_flow at CURVE_FLOW_AT.
 CURVE_DATA ?= data/x8
 CURVE_SHARDS ?= 10 20 40 80 160 320
 CURVE_CASES ?= proprio vision_prop
@@ -197,7 +199,7 @@ $(CURVE_RUNS)/%/version_0/test_metrics.json: | install
 	@name=$*; case=$${name%%-*}; rest=$${name#*-}; shards=$${rest%%-*}; seed=$${rest#*-s}; \
 	last=$(CURVE_RUNS)/$$name/version_0/checkpoints/last.ckpt; resume=$$(test -f $$last && echo "--ckpt_path $$last"); \
 	set -x; OMP_NUM_THREADS=1 $(VTP) fit --config configs/$$case.yaml --data.init_args.root $(CURVE_DATA) \
-	  --data.init_args.train_shards $$shards --trainer.max_epochs $$(( (800 + shards - 1) / shards )) \
+	  --data.init_args.train_shards $$shards --trainer.max_epochs $$(awk -v n=$$shards 'BEGIN { e = 20 * sqrt(40 / n); print (e == int(e)) ? e : int(e) + 1 }') \
 	  --seed_everything $$seed --test_after_fit true --trainer.enable_progress_bar false \
 	  --trainer.logger.init_args.save_dir $(CURVE_RUNS) --trainer.logger.init_args.name $$name $$resume
 

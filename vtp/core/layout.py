@@ -26,7 +26,6 @@ TO_SI = {
     "mN": ("N", 1e-3), "kN": ("N", 1e3),
     "deg/s": ("rad/s", np.pi / 180), "mm/s": ("m/s", 1e-3),
 }
-VECTOR_MODALITIES = ("proprio", "force", "action")
 
 
 class LayoutError(ValueError):
@@ -246,7 +245,8 @@ def generic_layout(proprio: int, action: int, force: int | None, image_size: int
 
     def channels(prefix: str, n: int, default: str) -> Channels:
         u = units.get(prefix, default)
-        return Channels(tuple(f"{prefix}{i:02d}" for i in range(n)), (u,) * n if isinstance(u, str) else tuple(u))
+        named = Channels.named(prefix, n, u if isinstance(u, str) else default)
+        return named if isinstance(u, str) else Channels(named.names, tuple(u))
 
     return Layout(channels("proprio", proprio, "rad"), channels("action", action, "rad"),
                   channels("force", force, "N") if force else None, image_size, flow)

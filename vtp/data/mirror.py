@@ -24,6 +24,7 @@ to 1e-6 rad, a contact's force drifts by a few percent over a few steps, as two 
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Iterator, Mapping
 
@@ -42,6 +43,7 @@ UNCHANGED = frozenset({"force", "next_force", "object_force", "next_object_force
                        "episode", "step"})
 
 
+@functools.cache  # read on every training step of a mirror-augmented fit; a layout is frozen and hashable
 def signed(layout: Layout) -> dict[str, np.ndarray]:
     """batch key -> the sign of each of its channels in the mirror image of a robot of ``layout`` (our finger's:
     the odd finger joints, about x, and q1 change sign; vtp.sim.layout.finger_layout)."""

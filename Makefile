@@ -8,7 +8,7 @@ EPOCHS ?= 20
 LATENT ?= 64
 
 .DEFAULT_GOAL := help
-.PHONY: help install test-deps lint test test-slow docs data data-small data-control data-x2 data-x4 data-x8 data-finger12 floor control control-loop data-curve baselines preview fit-proprio fit-vision-prop fit-vision-prop-flow \
+.PHONY: help install test-deps lint test test-slow docs data data-small data-control data-x2 data-x4 data-x8 data-control-x4 data-finger12 floor control control-x4 control-loop data-curve baselines preview fit-proprio fit-vision-prop fit-vision-prop-flow \
         demo analyze sweep-grid sweep-grid-small paper-scale sweep-tune report bench tensorboard clean
 
 help: ## list the targets
@@ -61,6 +61,9 @@ data-small: install ## the small dataset (4000 samples) into data/small
 
 data-control: install ## data for the closed loop: data/default's scene with held presses, into data/control
 	$(VTP) data --config configs/data/control.yaml --out data/control
+
+data-control-x4: install ## 4x data/control's training data (160k samples), its test split's size, into data/control_x4 (resumable)
+	$(VTP) data --config configs/data/control_x4.yaml --out data/control_x4
 
 data-x2: install ## twice data/default: its scene, 1000 episodes (80k training samples), into data/x2 (~19 min)
 	$(VTP) data --config configs/data/default.yaml --episodes 1000 --out data/x2
@@ -154,6 +157,18 @@ control: data-control ## vision_prop fitted on data/control, then `vtp control` 
 	  --checkpoint.dirpath $(CONTROL_RUN)/checkpoints
 	$(VTP) control --ckpt_path $$(ls -t $(CONTROL_RUN)/checkpoints/best-*.ckpt | head -1) --task touch avoid \
 	  --controllers learned,random,reactive --out docs/results/control
+
+# the closed loop with the model of the most data: vision_prop on data/control_x4 for the learning curve's 10 epochs
+# at 160k (resumable from its last.ckpt), then the same table as `make control`
+CONTROL_X4_RUN := runs/control_x4_model/version_0
+control-x4: data-control-x4 ## vision_prop fitted on data/control_x4 (160k), then `vtp control` touch and avoid with it (long)
+	last=$(CONTROL_X4_RUN)/checkpoints/last.ckpt; \
+	test -f $(CONTROL_X4_RUN)/test_metrics.json || $(VTP) fit --config configs/vision_prop.yaml \
+	  --data.init_args.root data/control_x4 --trainer.max_epochs 10 --test_after_fit true \
+	  --trainer.logger.init_args.save_dir runs --trainer.logger.init_args.name control_x4_model \
+	  $$(test -f $$last && echo "--ckpt_path $$last") || exit 1
+	$(VTP) control --ckpt_path $$(ls -t $(CONTROL_X4_RUN)/checkpoints/best-*.ckpt | head -1) --task touch avoid \
+	  --controllers learned,random,reactive --out docs/results/control/x4
 
 # PlaNet's loop on the `make control` model: each round records touch and avoid on the next seed with the
 # latest model, merges every recording so far into data/control's training split, and fits again

@@ -34,6 +34,7 @@ FIGURES = (("test/rmse_force", "rmse_force", "next-force RMSE (N)"),
            ("test/rmse_proprio", "rmse_proprio", "next-proprio RMSE (rad, m)"),
            ("test/force_rmse_object_onset", "force_rmse_object_onset", "force RMSE at object onsets (N)"),
            ("test/contact_auroc_onset", "contact_auroc_onset", "contact-onset AUROC"))
+MIRROR = " + mirror"  # the label's suffix of a baseline fitted with the mirror images too
 
 
 class CurveError(ValueError):
@@ -59,7 +60,7 @@ def _fit_run(run: Path) -> dict:
 
 def _baseline_rows(path: Path) -> list[dict]:
     result = json.loads(path.read_text())
-    rows, augmented = [], " + mirror" if result.get("mirror") else ""  # fitted with the mirror images too
+    rows, augmented = [], MIRROR if result.get("mirror") else ""  # fitted with the mirror images too
     for name, label in BASELINES.items():
         metrics = result["models"].get(name, {}).get("metrics")
         if metrics:
@@ -131,6 +132,10 @@ def markdown(groups: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def _thousands(n: int) -> str:
+    return f"{n / 1000:g}k" if n >= 1000 else str(n)
+
+
 def plot(groups: list[dict], path: Path) -> None:
     import matplotlib
 
@@ -138,20 +143,27 @@ def plot(groups: list[dict], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     datas = list(dict.fromkeys(g["data"] for g in groups))
-    colour = {m: plt.cm.tab10(i % 10) for i, m in enumerate(dict.fromkeys(g["model"] for g in groups))}  # in every panel
+    plain = dict.fromkeys(g["model"].removesuffix(MIRROR) for g in groups)  # a baseline + mirror in its plain colour
+    colour = {m: plt.cm.tab10(i % 10) for i, m in enumerate(plain)}  # the same in every panel
+    models_in_order = list(dict.fromkeys(g["model"] for g in groups))
     fig, axes = plt.subplots(len(datas), len(FIGURES), figsize=(5 * len(FIGURES), 3.8 * len(datas)), squeeze=False)
     for row, data in zip(axes, datas):
         mine = [g for g in groups if g["data"] == data]
-        models = [m for m in colour if any(g["model"] == m for g in mine)]
+        models = [m for m in models_in_order if any(g["model"] == m for g in mine)]
         for ax, (tag, _, label) in zip(row, FIGURES):
             for model in models:
                 pts = [g for g in mine if g["model"] == model and tag in g["mean"]]
                 if not pts:
                     continue
-                style = "--" if model in BASELINES.values() else "-"
+                baseline = not model.startswith("vtp ")
+                marker = "s" if model.endswith(MIRROR) else "o"  # the same baseline fitted with the mirror images
                 ax.errorbar([g["n_train"] for g in pts], [g["mean"][tag] for g in pts],
-                            yerr=[g["std"][tag] or 0.0 for g in pts], fmt="o" + style, capsize=3, label=model, color=colour[model])
+                            yerr=[g["std"][tag] or 0.0 for g in pts], fmt=marker + ("--" if baseline else "-"),
+                            capsize=3, label=model, color=colour[model.removesuffix(MIRROR)])
             ax.set_xscale("log", base=2)
+            ticks = sorted({g["n_train"] for g in mine})  # the curve's own sizes, as 10k, 20k, ... rather than 2^n
+            ax.set_xticks(ticks, [_thousands(n) for n in ticks])
+            ax.minorticks_off()
             ax.set_xlabel("training samples")
             ax.set_ylabel(label)
             ax.set_title(data, fontsize=9)

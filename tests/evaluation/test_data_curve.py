@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import json
+import math
+
+import pytest
 
 from vtp.cli import main
 
@@ -19,13 +22,22 @@ def test_a_curve_of_fits_and_baselines(tiny_data, tmp_path, capsys):
     capsys.readouterr()
     out = tmp_path / "curve"
     assert main(["data-curve", str(runs), str(tmp_path / "b1"), "--out", str(out)]) == 0
-    groups = json.loads((out / "data_curve.json").read_text())
+    written = json.loads((out / "data_curve.json").read_text())
+    groups = written["curves"]
     vtp = sorted((g["n_train"], len(g["runs"])) for g in groups if g["model"].startswith("vtp "))
     assert vtp == [(sizes[0], 1), (sum(sizes), 1)]
     assert {g["model"] for g in groups if not g["model"].startswith("vtp ")} >= {"MLP (proprio, action)"}
     assert all(g["n_train"] == sizes[0] for g in groups if not g["model"].startswith("vtp "))
     assert f"| MLP (proprio, action) | {sizes[0]} | 1 |" in (out / "data_curve.md").read_text()
     assert (out / "data_curve.png").stat().st_size > 0
+    # the change a doubling buys: proprio measured at two sizes has a slope, the baselines at one size none
+    slopes = {s["model"]: s for s in written["per_doubling"]}
+    assert set(slopes) == {g["model"] for g in groups if g["model"].startswith("vtp ")}
+    (proprio,) = slopes.values()
+    means = {g["n_train"]: g["mean"]["test/rmse_force"] for g in groups if g["model"].startswith("vtp ")}
+    expected = (means[sum(sizes)] - means[sizes[0]]) / math.log2(sum(sizes) / sizes[0])  # two points: their chord
+    assert proprio["per_doubling"]["test/rmse_force"]["slope"] == pytest.approx(expected)
+    assert "What one doubling of the training samples buys" in (out / "data_curve.md").read_text()
 
 
 def test_the_baselines_under_a_runs_folder_and_their_mirror_images(tiny_data, tmp_path, capsys):
@@ -37,7 +49,7 @@ def test_the_baselines_under_a_runs_folder_and_their_mirror_images(tiny_data, tm
         assert main(["baselines", "--data", str(tiny_data), "--train_shards", "1", "--out", str(runs / name), *extra]) == 0
     capsys.readouterr()
     assert main(["data-curve", str(runs), "--out", str(tmp_path / "curve")]) == 0
-    groups = {g["model"]: g for g in json.loads((tmp_path / "curve" / "data_curve.json").read_text())}
+    groups = {g["model"]: g for g in json.loads((tmp_path / "curve" / "data_curve.json").read_text())["curves"]}
     assert {"MLP (proprio, action)", "MLP (proprio, action) + mirror"} <= set(groups)
     assert groups["MLP (proprio, action) + mirror"]["n_train"] == groups["MLP (proprio, action)"]["n_train"] == sizes[0]
 

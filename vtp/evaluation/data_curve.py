@@ -6,14 +6,17 @@ Each argument is a `vtp fit` run folder (runs/NAME/version_N, or a folder above 
 output folder (baselines.json) or a data folder whose baselines.json covers its whole training split. A run
 fitted with ``data.train_shards N`` used the first N training shards; the samples they hold come from its
 data's dataset.json. Rows are grouped by data folder (each has its own test split), then by case; runs that
-differ only in the seed give a mean and a spread. Writes data_curve.md, data_curve.json and data_curve.png
-(force and proprioception RMSE, the force at object onsets and the onset AUROC against training samples,
-log2 axis, a panel row per data folder).
+differ only in the seed give a mean and a spread, and each model measured at two sizes or more the change a
+doubling of the data buys (each figure's least-squares slope against log2 of the samples). Writes
+data_curve.md, data_curve.json ({"curves", "per_doubling"}) and data_curve.png (force and proprioception
+RMSE, the force at object onsets and the onset AUROC against training samples, log2 axis, a panel row per
+data folder).
 """
 
 from __future__ import annotations
 
 import json
+import math
 import statistics
 import sys
 from pathlib import Path
@@ -112,6 +115,26 @@ def curves(rows: list[dict]) -> list[dict]:
     return sorted(out, key=lambda g: (g["data"], g["model"], g["n_train"]))
 
 
+def per_doubling(groups: list[dict]) -> list[dict]:
+    """Per (data, model) measured at two sizes or more: each figure's least-squares slope against log2 of the
+    training samples, the change one doubling of the data buys, absolute and relative to the largest size's."""
+    out = []
+    for key in dict.fromkeys((g["data"], g["model"]) for g in groups):
+        mine = [g for g in groups if (g["data"], g["model"]) == key]
+        slopes = {}
+        for tag, _, _ in FIGURES:
+            pts = [(math.log2(g["n_train"]), g["mean"][tag]) for g in mine if tag in g["mean"]]
+            if len(pts) < 2:
+                continue
+            x0, y0 = statistics.mean(p[0] for p in pts), statistics.mean(p[1] for p in pts)
+            slope = sum((x - x0) * (y - y0) for x, y in pts) / sum((x - x0) ** 2 for x, _ in pts)
+            slopes[tag] = {"slope": slope, "relative": slope / max(pts)[1]}
+        if slopes:
+            out.append({"data": key[0], "model": key[1], "n_train": sorted(g["n_train"] for g in mine),
+                        "per_doubling": slopes})
+    return out
+
+
 def _cell(g: dict, tag: str) -> str:
     if tag not in g["mean"]:
         return "–"
@@ -119,7 +142,13 @@ def _cell(g: dict, tag: str) -> str:
     return f"{g['mean'][tag]:.4f}" + (f" ± {std:.4f}" if std is not None else "")
 
 
-def markdown(groups: list[dict]) -> str:
+def _slope_cell(slopes: dict, tag: str) -> str:
+    if tag not in slopes:
+        return "–"
+    return f"{slopes[tag]['slope']:+.4f} ({100 * slopes[tag]['relative']:+.1f}%)"
+
+
+def markdown(groups: list[dict], slopes: list[dict]) -> str:
     lines = ["# Test RMSE against training samples", "",
              "Each data folder's own test split; a vtp row's seeds give mean ± std (ddof 1). `vtp data-curve`.", ""]
     for data in dict.fromkeys(g["data"] for g in groups):
@@ -129,6 +158,17 @@ def markdown(groups: list[dict]) -> str:
             cells = [g["model"], str(g["n_train"]), str(len(g["runs"])), *(_cell(g, tag) for tag, _, _ in FIGURES)]
             lines.append("| " + " | ".join(cells) + " |")
         lines.append("")
+        mine = [s for s in slopes if s["data"] == data]
+        if mine:
+            lines += ["What one doubling of the training samples buys: each figure's least-squares slope against "
+                      "log2 of the samples, and in brackets relative to its value at the largest size.", "",
+                      "| model | training samples | " + " | ".join(f[2] for f in FIGURES) + " |",
+                      "| --- | --- |" + " --- |" * len(FIGURES)]
+            for s in mine:
+                sizes = f"{_thousands(s['n_train'][0])}–{_thousands(s['n_train'][-1])}"
+                lines.append("| " + " | ".join([s["model"], sizes, *(_slope_cell(s["per_doubling"], t) for t, _, _ in FIGURES)])
+                             + " |")
+            lines.append("")
     return "\n".join(lines)
 
 
@@ -187,10 +227,11 @@ def main(argv: list[str] | None = None) -> int:
     except (CurveError, ManifestError, FileNotFoundError, KeyError, json.JSONDecodeError) as err:
         print(f"vtp data-curve: error: {err}", file=sys.stderr)
         return 2
+    slopes = per_doubling(groups)
     out = output_folder(a.out)
-    write_text(out / "data_curve.json", json.dumps(groups, indent=1))
-    write_text(out / "data_curve.md", markdown(groups))
+    write_text(out / "data_curve.json", json.dumps({"curves": groups, "per_doubling": slopes}, indent=1))
+    write_text(out / "data_curve.md", markdown(groups, slopes))
     plot(groups, out / "data_curve.png")
-    print(markdown(groups))
+    print(markdown(groups, slopes))
     print(f"wrote {out}/data_curve.md, data_curve.json, data_curve.png")
     return 0

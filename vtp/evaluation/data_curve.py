@@ -126,8 +126,7 @@ def per_doubling(groups: list[dict]) -> list[dict]:
             pts = [(math.log2(g["n_train"]), g["mean"][tag]) for g in mine if tag in g["mean"]]
             if len(pts) < 2:
                 continue
-            x0, y0 = statistics.mean(p[0] for p in pts), statistics.mean(p[1] for p in pts)
-            slope = sum((x - x0) * (y - y0) for x, y in pts) / sum((x - x0) ** 2 for x, _ in pts)
+            slope = statistics.linear_regression(*zip(*pts)).slope
             slopes[tag] = {"slope": slope, "relative": slope / max(pts)[1]}
         if slopes:
             out.append({"data": key[0], "model": key[1], "n_train": sorted(g["n_train"] for g in mine),
@@ -230,8 +229,9 @@ def main(argv: list[str] | None = None) -> int:
     slopes = per_doubling(groups)
     out = output_folder(a.out)
     write_text(out / "data_curve.json", json.dumps({"curves": groups, "per_doubling": slopes}, indent=1))
-    write_text(out / "data_curve.md", markdown(groups, slopes))
+    table = markdown(groups, slopes)
+    write_text(out / "data_curve.md", table)
     plot(groups, out / "data_curve.png")
-    print(markdown(groups, slopes))
+    print(table)
     print(f"wrote {out}/data_curve.md, data_curve.json, data_curve.png")
     return 0

@@ -210,6 +210,12 @@ CURVE_FITS = $(foreach n,$(CURVE_SHARDS),$(foreach c,$(CURVE_CASES),$(foreach s,
 CURVE_BASELINES = $(foreach n,$(CURVE_SHARDS),$(CURVE_RUNS)/baselines-$(n)/baselines.json) \
                   $(foreach n,$(filter $(CURVE_SEEDED),$(CURVE_SHARDS)),$(CURVE_RUNS)/baselines_mirror-$(n)/baselines.json)
 
+# the curve's data is written first where it is missing or unfinished: `vtp data` writes dataset.json last
+$(CURVE_FITS) $(CURVE_BASELINES): | $(CURVE_DATA)/dataset.json
+data/default/dataset.json: ; $(MAKE) data
+data/x4/dataset.json: ; $(MAKE) data-x4
+data/x8/dataset.json: ; $(MAKE) data-x8
+
 $(CURVE_RUNS)/%/version_0/test_metrics.json: | install
 	@name=$*; case=$${name%%-*}; rest=$${name#*-}; shards=$${rest%%-*}; seed=$${rest#*-s}; \
 	last=$(CURVE_RUNS)/$$name/version_0/checkpoints/last.ckpt; resume=$$(test -f $$last && echo "--ckpt_path $$last"); \

@@ -23,6 +23,7 @@ import pytest
 
 from vtp import Predictor
 from vtp.cli import main
+from vtp.core.files import FolderLock
 from vtp.data.shards import PARTS
 from vtp.model.checkpoint import CheckpointError
 
@@ -210,6 +211,24 @@ def test_a_second_vtp_data_on_a_busy_folder_is_refused_and_the_first_finishes(tm
     shards = {k: v for k, v in folder_sha(out).items() if k != ".vtp-lock"}  # the lock names its last holder
     assert vtp(args, capsys)[0] == 0  # once it is done, the folder is free again: all shards kept
     assert {k: v for k, v in folder_sha(out).items() if k != ".vtp-lock"} == shards
+
+
+def test_a_second_vtp_fit_resuming_a_busy_run_is_refused_and_writes_nothing(fitted, tiny_data, tmp_path, capsys):
+    run = tmp_path / "runs" / "proprio" / "version_0"  # the layout of `vtp fit` without --checkpoint.dirpath
+    (run / "checkpoints").mkdir(parents=True)
+    shutil.copyfile(fitted("proprio", tiny_data), run / "checkpoints" / "last.ckpt")
+    args = ["fit", "--config", CONF / "proprio.yaml", "--data.init_args.root", tiny_data, "--trainer.max_epochs", "3",
+            "--trainer.logger.init_args.save_dir", tmp_path / "runs", "--ckpt_path", run / "checkpoints" / "last.ckpt"]
+    with FolderLock(run):  # as a first fit holds it while it trains (a lock's second holder in one process is refused too)
+        before = folder_sha(run)
+        code, err = vtp(args, capsys)
+        assert code == 2 and error_line(err, "vtp fit:") == (
+            f"vtp fit: error: {run} is being written by process {os.getpid()}: wait for it to finish, or write "
+            "into another folder")
+        assert folder_sha(run) == before and not (tmp_path / "runs" / "proprio" / "version_1").exists()
+    code, err = vtp(args, capsys)  # the run is free again: the fit resumes into the same folder
+    assert code == 0, err
+    assert (run / "config.yaml").is_file() and not (tmp_path / "runs" / "proprio" / "version_1").exists()
 
 
 # --------------------------------------------------------------------------------------------- 3. a full disk

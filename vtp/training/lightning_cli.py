@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import warnings
 from pathlib import Path
@@ -10,10 +11,11 @@ from lightning.pytorch.callbacks import Callback, ModelCheckpoint
 from lightning.pytorch.cli import LightningArgumentParser, LightningCLI
 from lightning.pytorch.plugins.io import CheckpointIO
 from lightning.pytorch.trainer import Trainer
+from lightning.pytorch.utilities.rank_zero import rank_zero_only
 
 from vtp.core.config import ConfigError
 from vtp.core.filenames import DATASET_MANIFEST, TEST_METRICS
-from vtp.core.files import write_text
+from vtp.core.files import FolderLock, write_text
 from vtp.core.modalities import UNITS
 from vtp.data.datamodule import ShardDataModule
 from vtp.model.checkpoint import current_hparams, read_checkpoint
@@ -106,6 +108,16 @@ class VtpCLI(LightningCLI):
         if not any(isinstance(p, CheckpointIO) for p in plugins):  # checkpoints written whole or not at all
             config = {**config, "plugins": [*plugins, AtomicCheckpointIO()]}
         return super()._instantiate_trainer(config, [*callbacks, *extra])
+
+    def _run_subcommand(self, subcommand: str) -> None:
+        """A fit holds its run folder's lock (the logger's version folder, vtp.core.files.FolderLock) until it
+        ends: a second `vtp fit` resuming the same run, as two `make` processes over one runs folder would
+        start, is refused in one line before it writes anything."""
+        with contextlib.ExitStack() as held:
+            # the other ranks of a multi-device run write into rank 0's folder; without a logger there is no run folder
+            if subcommand == "fit" and rank_zero_only.rank == 0 and self.trainer.loggers:
+                held.enter_context(FolderLock(self.trainer.log_dir))
+            super()._run_subcommand(subcommand)
 
     def instantiate_classes(self) -> None:
         try:

@@ -113,10 +113,9 @@ class VtpCLI(LightningCLI):
         """A fit holds its run folder's lock (the logger's version folder, vtp.core.files.FolderLock) until it
         ends: a second `vtp fit` resuming the same run, as two `make` processes over one runs folder would
         start, is refused in one line before it writes anything."""
-        with contextlib.ExitStack() as held:
-            # the other ranks of a multi-device run write into rank 0's folder; without a logger there is no run folder
-            if subcommand == "fit" and rank_zero_only.rank == 0 and self.trainer.loggers:
-                held.enter_context(FolderLock(self.trainer.log_dir))
+        # the other ranks of a multi-device run write into rank 0's folder; without a logger there is no run folder
+        locked = subcommand == "fit" and rank_zero_only.rank == 0 and self.trainer.loggers
+        with FolderLock(self.trainer.log_dir) if locked else contextlib.nullcontext():
             super()._run_subcommand(subcommand)
 
     def instantiate_classes(self) -> None:

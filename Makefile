@@ -151,17 +151,21 @@ report: install ## Fig. 8A and Table 1 from a study: make report STUDY=paper_gri
 	$(VTP) report --study $(STUDY) --out reports/$(STUDY)
 
 CONTROL_RUN := runs/control_model
-control: data-control ## vision_prop fitted on data/control, then `vtp control` touch and avoid with it (~1 h)
+control: install | data/control/dataset.json ## vision_prop fitted on data/control, then `vtp control` touch and avoid with it (~1 h)
 	$(VTP) fit --config configs/vision_prop.yaml --data.init_args.root data/control --test_after_fit true \
 	  --trainer.logger.init_args.save_dir runs --trainer.logger.init_args.name control_model \
 	  --checkpoint.dirpath $(CONTROL_RUN)/checkpoints
 	$(VTP) control --ckpt_path $$(ls -t $(CONTROL_RUN)/checkpoints/best-*.ckpt | head -1) --task touch avoid \
 	  --controllers learned,random,reactive --out docs/results/control
 
+# the closed loops' data, written first where it is missing or unfinished (`vtp data` writes dataset.json last)
+data/control/dataset.json: ; $(MAKE) data-control
+data/control_x4/dataset.json: ; $(MAKE) data-control-x4
+
 # the closed loop with the model of the most data: vision_prop on data/control_x4 for the learning curve's 10 epochs
 # at 160k (resumable from its last.ckpt), then the same table as `make control`
 CONTROL_X4_RUN := runs/control_x4_model/version_0
-control-x4: data-control-x4 ## vision_prop fitted on data/control_x4 (160k), then `vtp control` touch and avoid with it (long)
+control-x4: install | data/control_x4/dataset.json ## vision_prop fitted on data/control_x4 (160k), then `vtp control` touch and avoid with it (long)
 	last=$(CONTROL_X4_RUN)/checkpoints/last.ckpt; \
 	test -f $(CONTROL_X4_RUN)/test_metrics.json || $(VTP) fit --config configs/vision_prop.yaml \
 	  --data.init_args.root data/control_x4 --trainer.max_epochs 10 --test_after_fit true \
@@ -210,8 +214,19 @@ CURVE_FITS = $(foreach n,$(CURVE_SHARDS),$(foreach c,$(CURVE_CASES),$(foreach s,
 CURVE_BASELINES = $(foreach n,$(CURVE_SHARDS),$(CURVE_RUNS)/baselines-$(n)/baselines.json) \
                   $(foreach n,$(filter $(CURVE_SEEDED),$(CURVE_SHARDS)),$(CURVE_RUNS)/baselines_mirror-$(n)/baselines.json)
 
+# the sizes this curve does not fit itself, from another folder of the scene (CURVE_CROSS_FROM, data/x4's curve for
+# data/x8): its fits at CURVE_CROSS, every seed, `vtp test`ed on CURVE_DATA's test split (seconds each), beside
+# CURVE_DATA's own baselines at those sizes. They put that folder's curve on this test split, and against their
+# own test figures they show how far two test splits of one size differ.
+CURVE_CROSS_FROM ?= $(if $(filter data/x8,$(CURVE_DATA)),runs/data_curve/x4)
+CURVE_CROSS ?= $(if $(CURVE_CROSS_FROM),$(filter-out $(CURVE_SHARDS),10 20 40 80 160))
+CROSS_TAG = from_$(notdir $(CURVE_CROSS_FROM))
+CURVE_CROSS_TESTS = $(foreach n,$(CURVE_CROSS),$(foreach c,$(CURVE_CASES),$(foreach s,$(call curve_seeds,$(n)),$(CURVE_RUNS)/$(c)-$(n)-s$(s)-$(CROSS_TAG)/version_0/test_metrics.json))) \
+                    $(foreach n,$(filter $(CURVE_FLOW_AT),$(CURVE_CROSS)),$(CURVE_RUNS)/vision_prop_flow-$(n)-s0-$(CROSS_TAG)/version_0/test_metrics.json)
+CURVE_BASELINES += $(foreach n,$(CURVE_CROSS),$(CURVE_RUNS)/baselines-$(n)/baselines.json)
+
 # the curve's data is written first where it is missing or unfinished: `vtp data` writes dataset.json last
-$(CURVE_FITS) $(CURVE_BASELINES): | $(CURVE_DATA)/dataset.json
+$(CURVE_FITS) $(CURVE_BASELINES) $(CURVE_CROSS_TESTS): | $(CURVE_DATA)/dataset.json
 data/default/dataset.json: ; $(MAKE) data
 data/x4/dataset.json: ; $(MAKE) data-x4
 data/x8/dataset.json: ; $(MAKE) data-x8
@@ -224,13 +239,20 @@ $(CURVE_RUNS)/%/version_0/test_metrics.json: | install
 	  --seed_everything $$seed --test_after_fit true --trainer.enable_progress_bar false \
 	  --trainer.logger.init_args.save_dir $(CURVE_RUNS) --trainer.logger.init_args.name $$name $$resume
 
+$(CURVE_RUNS)/%-$(CROSS_TAG)/version_0/test_metrics.json: | install
+	@name=$*; case=$${name%%-*}; ckpt=$$(ls $(CURVE_CROSS_FROM)/$$name/version_0/checkpoints/best-*.ckpt 2>/dev/null | head -1); \
+	test -n "$$ckpt" || { echo "no best-*.ckpt in $(CURVE_CROSS_FROM)/$$name/version_0/checkpoints: fit that curve first"; exit 1; }; \
+	set -x; OMP_NUM_THREADS=1 $(VTP) test --config configs/$$case.yaml --ckpt_path $$ckpt --data.init_args.root $(CURVE_DATA) \
+	  --trainer.enable_progress_bar false --trainer.logger.init_args.save_dir $(CURVE_RUNS) \
+	  --trainer.logger.init_args.name $$name-$(CROSS_TAG)
+
 $(CURVE_RUNS)/baselines-%/baselines.json: | install
 	OMP_NUM_THREADS=1 $(VTP) baselines --data $(CURVE_DATA) --train_shards $* --out $(CURVE_RUNS)/baselines-$*
 
 $(CURVE_RUNS)/baselines_mirror-%/baselines.json: | install
 	OMP_NUM_THREADS=1 $(VTP) baselines --data $(CURVE_DATA) --train_shards $* --mirror --out $(CURVE_RUNS)/baselines_mirror-$*
 
-data-curve: $(CURVE_FITS) $(CURVE_BASELINES) ## the learning curve: fits and baselines on the first CURVE_SHARDS training shards of CURVE_DATA (data/x8; long, resumable: make -j2)
+data-curve: $(CURVE_FITS) $(CURVE_CROSS_TESTS) $(CURVE_BASELINES) ## the learning curve: fits and baselines on the first CURVE_SHARDS training shards of CURVE_DATA (data/x8; long, resumable: make -j2)
 	$(VTP) data-curve $(CURVE_RUNS) --out docs/results/data_curve/$(notdir $(CURVE_DATA))
 
 bench: install ## the benchmarks, each printing its ratio against its reference

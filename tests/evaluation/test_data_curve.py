@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 
 import pytest
 
 from vtp.cli import main
 
-from conftest import fit_args
+from conftest import CONF, fit_args
 
 
 def test_a_curve_of_fits_and_baselines(tiny_data, tmp_path, capsys):
@@ -57,3 +58,26 @@ def test_the_baselines_under_a_runs_folder_and_their_mirror_images(tiny_data, tm
 def test_a_folder_with_neither_runs_nor_baselines_is_refused(tmp_path, capsys):
     assert main(["data-curve", str(tmp_path), "--out", str(tmp_path / "out")]) == 2
     assert "neither a tested `vtp fit` run" in capsys.readouterr().err
+
+
+def test_a_checkpoint_tested_on_another_folder_counts_the_samples_it_was_fitted_on(tiny_data, tmp_path, capsys):
+    """`make data-curve`'s cross tests: a fit of one data folder (on its first shard), `vtp test`ed on a second
+    folder's test split, is a row of the second folder at the first's samples, saying where it was fitted."""
+    sizes = json.loads((tiny_data / "dataset.json").read_text())["splits"]["train"]["shard_sizes"]
+    other = tmp_path / "other"
+    shutil.copytree(tiny_data, other)
+    runs = tmp_path / "runs"
+    assert main(fit_args("proprio", tiny_data, runs / "fit", "--trainer.max_epochs", "1",
+                         "--data.init_args.train_shards", "1")) == 0
+    (ckpt,) = (runs / "fit" / "checkpoints").glob("last*.ckpt")
+    assert main(["test", "--config", str(CONF / "proprio.yaml"), "--ckpt_path", str(ckpt),
+                 "--data.init_args.root", str(other), "--trainer.logger.init_args.save_dir", str(runs / "cross"),
+                 "--trainer.logger.init_args.name", "proprio-from-tiny"]) == 0
+    capsys.readouterr()
+    out = tmp_path / "curve"
+    assert main(["data-curve", str(runs / "cross"), "--out", str(out)]) == 0
+    (group,) = json.loads((out / "data_curve.json").read_text())["curves"]
+    assert (group["data"], group["trained_on"], group["n_train"]) == (str(other), str(tiny_data), sizes[0])
+    table = (out / "data_curve.md").read_text()
+    assert "| model | training samples | trained on | runs |" in table
+    assert f"| vtp proprio | {sizes[0]} | {tiny_data} | 1 |" in table

@@ -5,8 +5,10 @@
 Each argument is a `vtp fit` run folder (runs/NAME/version_N, or a folder above such runs), a `vtp baselines`
 output folder (baselines.json) or a data folder whose baselines.json covers its whole training split. A run
 fitted with ``data.train_shards N`` used the first N training shards; the samples they hold come from its
-data's dataset.json. Rows are grouped by data folder (each has its own test split), then by case; runs that
-differ only in the seed give a mean and a spread, and each model measured at two sizes or more the change a
+data's dataset.json. A `vtp test` run of a checkpoint fitted on another data folder (of the same scene) counts
+the samples it was fitted on, and its row says where ("trained on"): it puts that folder's fits on this folder's
+test split. Rows are grouped by data folder (each has its own test split), then by case; runs that differ only
+in the seed give a mean and a spread, and each model measured at two sizes or more the change a
 doubling of the data buys (each figure's least-squares slope against log2 of the samples). Writes
 data_curve.md, data_curve.json ({"curves", "per_doubling"}) and data_curve.png (force and proprioception
 RMSE, the force at object onsets and the onset AUROC against training samples, log2 axis, a panel row per
@@ -23,11 +25,13 @@ from pathlib import Path
 
 from vtp.core.args import ArgumentParser
 from vtp.core.cases import case_name
+from vtp.core.config import read_run_config
 from vtp.core.filenames import BASELINES as BASELINES_FILE
 from vtp.core.filenames import RUN_CONFIG, TEST_METRICS
 from vtp.core.files import output_folder, save_figure, write_text
 from vtp.data.integrity import ManifestError, read_manifest
 from vtp.evaluation.run_comparison import SEED, run_config, test_figures
+from vtp.model.checkpoint import CheckpointError, read_checkpoint
 
 BASELINES = {"mlp": "MLP (proprio, action)", "mlp_velocity": "MLP (proprio, velocity, action)",
              "privileged_mlp_velocity": "privileged MLP (+ velocity, box state)",
@@ -50,15 +54,37 @@ def train_samples(root: Path, shards: int | None) -> int:
     return sum(sizes if shards is None else sizes[:shards])
 
 
+def _data_of(config: dict) -> tuple[Path, int | None]:
+    return Path(config.get("data.init_args.root", "data/small")), config.get("data.init_args.train_shards")
+
+
+def _fitted_on(run: Path, root: Path) -> tuple[Path, int | None] | None:
+    """Where the checkpoint that ``run`` tested was fitted (its data root and training shards, as the checkpoint
+    keeps them), if on another folder than ``root``. A run with checkpoints of its own is a fit (perhaps resumed,
+    or started from another's weights), and one whose checkpoint is gone cannot say: None."""
+    ckpt = None if (run / "checkpoints").is_dir() else read_run_config(run).get("ckpt_path")
+    if not ckpt:
+        return None
+    try:
+        saved = read_checkpoint(ckpt).get("datamodule_hyper_parameters") or {}
+    except CheckpointError:
+        return None
+    trained = Path(saved["root"]) if saved.get("root") else None
+    if trained is None or trained.resolve() == root.resolve():
+        return None
+    return trained, saved.get("train_shards")
+
+
 def _fit_run(run: Path) -> dict:
     config, test = run_config(run), test_figures(run)
     if not test:
         raise CurveError(f"{run} has no test_metrics.json: fit it with --test_after_fit true (or `vtp test`)")
-    root = Path(config.get("data.init_args.root", "data/small"))
-    shards = config.get("data.init_args.train_shards")
+    root, shards = _data_of(config)
+    fitted = _fitted_on(run, root)
+    trained, shards = fitted or (root, shards)  # a checkpoint of another folder tested here: the samples it saw
     inputs, outputs = (json.loads(config[k]) for k in ("model.init_args.inputs", "model.init_args.outputs"))
-    return {"data": str(root), "model": f"vtp {case_name(inputs, outputs)}", "n_train": train_samples(root, shards),
-            "seed": config.get(SEED), "run": str(run), "test": test}
+    return {"data": str(root), "model": f"vtp {case_name(inputs, outputs)}", "n_train": train_samples(trained, shards),
+            "trained_on": str(trained) if fitted else None, "seed": config.get(SEED), "run": str(run), "test": test}
 
 
 def _baseline_rows(path: Path) -> list[dict]:
@@ -68,7 +94,8 @@ def _baseline_rows(path: Path) -> list[dict]:
         metrics = result["models"].get(name, {}).get("metrics")
         if metrics:
             n_train = result["n_train"] // (2 if augmented else 1)  # the samples, not their images
-            rows.append({"data": result["data"], "model": label + augmented, "n_train": n_train, "seed": result["seed"],
+            rows.append({"data": result["data"], "model": label + augmented, "n_train": n_train, "trained_on": None,
+                         "seed": result["seed"],
                          "run": str(path), "test": {f"test/{k}": metrics[k] for _, k, _ in FIGURES if k in metrics}})
     return rows
 
@@ -98,11 +125,12 @@ def collect(paths: list[str]) -> list[dict]:
 
 
 def curves(rows: list[dict]) -> list[dict]:
-    """Per (data, model, training samples): the seeds' mean and std of each figure, sorted."""
+    """Per (data, model, training samples, the data it was fitted on): the seeds' mean and std of each figure."""
     groups: dict[tuple, dict] = {}
     for r in rows:
-        g = groups.setdefault((r["data"], r["model"], r["n_train"]),
-                              {"data": r["data"], "model": r["model"], "n_train": r["n_train"], "runs": [], "values": {}})
+        g = groups.setdefault((r["data"], r["model"], r["n_train"], r["trained_on"] or ""),
+                              {"data": r["data"], "model": r["model"], "n_train": r["n_train"],
+                               "trained_on": r["trained_on"], "runs": [], "values": {}})
         g["runs"].append(r["run"])
         for tag, _, _ in FIGURES:
             if tag in r["test"]:
@@ -112,7 +140,7 @@ def curves(rows: list[dict]) -> list[dict]:
         g["mean"] = {t: statistics.mean(v) for t, v in g["values"].items()}
         g["std"] = {t: statistics.stdev(v) if len(v) > 1 else None for t, v in g["values"].items()}
         out.append(g)
-    return sorted(out, key=lambda g: (g["data"], g["model"], g["n_train"]))
+    return sorted(out, key=lambda g: (g["data"], g["model"], g["n_train"], g["trained_on"] or ""))
 
 
 def per_doubling(groups: list[dict]) -> list[dict]:
@@ -151,10 +179,13 @@ def markdown(groups: list[dict], slopes: list[dict]) -> str:
     lines = ["# Test RMSE against training samples", "",
              "Each data folder's own test split; a vtp row's seeds give mean ± std (ddof 1). `vtp data-curve`.", ""]
     for data in dict.fromkeys(g["data"] for g in groups):
-        lines += [f"## {data}", "", "| model | training samples | runs | " + " | ".join(f[2] for f in FIGURES) + " |",
-                  "| --- | --- | --- |" + " --- |" * len(FIGURES)]
-        for g in (g for g in groups if g["data"] == data):
-            cells = [g["model"], str(g["n_train"]), str(len(g["runs"])), *(_cell(g, tag) for tag, _, _ in FIGURES)]
+        mine = [g for g in groups if g["data"] == data]
+        elsewhere = any(g["trained_on"] for g in mine)  # a column saying where, only where some were fitted elsewhere
+        head = ["model", "training samples", *(["trained on"] if elsewhere else []), "runs", *(f[2] for f in FIGURES)]
+        lines += [f"## {data}", "", "| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
+        for g in mine:
+            where = [g["trained_on"] or data] if elsewhere else []
+            cells = [g["model"], str(g["n_train"]), *where, str(len(g["runs"])), *(_cell(g, tag) for tag, _, _ in FIGURES)]
             lines.append("| " + " | ".join(cells) + " |")
         lines.append("")
         mine = [s for s in slopes if s["data"] == data]
@@ -199,13 +230,17 @@ def plot(groups: list[dict], path: Path) -> None:
                 ax.errorbar([g["n_train"] for g in pts], [g["mean"][tag] for g in pts],
                             yerr=[g["std"][tag] or 0.0 for g in pts], fmt=marker + ("--" if baseline else "-"),
                             capsize=3, label=model, color=colour[model.removesuffix(MIRROR)])
+                elsewhere = [g for g in pts if g["trained_on"]]  # hollow: fitted on another folder, tested here
+                ax.plot([g["n_train"] for g in elsewhere], [g["mean"][tag] for g in elsewhere], marker, color="white",
+                        markersize=3.5, linestyle="none")
             ax.set_xscale("log", base=2)
             ticks = sorted({g["n_train"] for g in mine})  # the curve's own sizes, as 10k, 20k, ... rather than 2^n
             ax.set_xticks(ticks, [_thousands(n) for n in ticks])
             ax.minorticks_off()
             ax.set_xlabel("training samples")
             ax.set_ylabel(label)
-            ax.set_title(data, fontsize=9)
+            trained = sorted({g["trained_on"] for g in mine if g["trained_on"]})
+            ax.set_title(data + (f" (hollow: fitted on {', '.join(trained)})" if trained else ""), fontsize=9)
             ax.grid(alpha=0.3)
         handles = {h.get_label(): h for ax in row for h in ax.get_legend_handles_labels()[0]}
         row[-1].legend(handles.values(), handles.keys(), fontsize=7, loc="center left", bbox_to_anchor=(1.02, 0.5))

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vtp.core.files import OutputError, atomic_path, refuse_existing, unique_suffix, within
+from vtp.core.files import OutputError, atomic_path, disk_full, full_error, refuse_existing, unique_suffix, within
 from vtp.core.schema import SPLITS, parse_sample_key
 from vtp.data.dataset_layout import layout_of
 from vtp.data.integrity import read_manifest
@@ -128,16 +128,19 @@ def _write_npz(out: Path, items, layout: str, overwrite: bool) -> None:
             raise OutputError(f"{out} exists: pass --overwrite to replace it, or name another --out")
         if any(p.suffix not in (".npz", ".json") for p in out.iterdir()):
             raise OutputError(f"{out} holds other files than episodes: it is not replaced; name another --out")
-    out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(f".{out.name}.{unique_suffix()}.tmp")
-    tmp.mkdir()
+    writing = out  # the file being written, under the name it is to have: a full disk's error names it
     try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp.mkdir()
         for split, episode, files in items:
             obs, nxt, steps = _arrays(files)
             arrays = {**obs, **{f"next_{k}": v for k, v in nxt.items()}, **steps, "split": np.array(split)}
-            with open(tmp / f"episode_{episode:06d}.npz", "wb") as fh:
+            writing = out / f"episode_{episode:06d}.npz"
+            with open(tmp / writing.name, "wb") as fh:
                 np.savez(fh, **arrays)
-        (tmp / "layout.json").write_text(layout)
+        writing = out / "layout.json"
+        (tmp / writing.name).write_text(layout)
         old = None
         if out.exists():
             old = out.with_name(f".{out.name}.{unique_suffix()}.old")
@@ -145,6 +148,9 @@ def _write_npz(out: Path, items, layout: str, overwrite: bool) -> None:
         os.rename(tmp, out)
         if old is not None:
             shutil.rmtree(old, ignore_errors=True)
-    except BaseException:
+    except BaseException as err:
         shutil.rmtree(tmp, ignore_errors=True)
+        full = full_error(err)
+        if full is not None and not isinstance(err, OutputError):
+            raise disk_full(full, writing) from None
         raise

@@ -9,10 +9,20 @@
     mask/train, mask/valid, mask/test   optional: the demo names of each split (robomimic writes train and valid)
 
 The episode index is N of ``demo_N``. Needs h5py (``pip install 'vtp[hdf5]'``).
+
+Only what the file itself stores is read. HDF5 can keep a dataset's values elsewhere: an external link
+(an object of another file under a name of this one), external raw storage (the values in a file of raw
+bytes) and a virtual dataset (a view of other files' datasets). Each names a file the user never gave
+(/etc/passwd as readily as a sibling .h5), so each is refused, naming the dataset and the file it points at,
+and no switch allows them: robomimic writes none, and a file that has them is made self-contained by copying
+the data in, once, where its owner sees what is copied. A soft link stays inside the file and is followed;
+one that leads nowhere, or round a loop, is refused. The file's links are all checked before any dataset is
+read.
 """
 
 from __future__ import annotations
 
+import os
 import re
 from pathlib import Path
 
@@ -33,6 +43,61 @@ def _h5py():
     return h5py
 
 
+def _no_external_files(h5py):
+    """A link access under which HDF5 opens no other file: an external link's file is to be opened by the split
+    driver, whose member names (``FILE/``) name a folder, never a file, so the traversal fails before a byte
+    of it is read."""
+    files = h5py.h5p.create(h5py.h5p.FILE_ACCESS)
+    files.set_fapl_split(b"/", h5py.h5p.DEFAULT, b"/", h5py.h5p.DEFAULT)
+    links = h5py.h5p.create(h5py.h5p.LINK_ACCESS)
+    links.set_elink_fapl(files)
+    return links
+
+
+def refuse_outside(file, path: Path) -> None:
+    """Raise ImportDataError, one line, where ``file`` (open, at ``path``) links or stores data outside itself or
+    holds a soft link that leads nowhere (see the module's docstring). Reads no dataset's values: first every
+    link by its own record (H5Lvisit descends along hard links alone), then, none pointing outside, where the
+    soft links lead and how each dataset is stored; no call of the walk can open another file."""
+    h5py = _h5py()
+    sealed = _no_external_files(h5py)
+    links: dict[int, list[bytes]] = {}
+    file.id.links.visit(lambda name, info: links.setdefault(info.type, []).append(name), info=True)
+
+    def refused(name: bytes, what: str,
+                fix: str = f"an import reads only what {path.name} holds itself: copy the data into it"):
+        return ImportDataError(f"{path}: {name.decode(errors='replace')} {what}; {fix}")
+
+    for kind, names in links.items():
+        if kind == h5py.h5l.TYPE_EXTERNAL:
+            target, obj = file.id.links.get_val(names[0], lapl=sealed)
+            raise refused(names[0], f"is an external link to {obj.decode(errors='replace')} in {os.fsdecode(target)}")
+        if kind not in (h5py.h5l.TYPE_HARD, h5py.h5l.TYPE_SOFT):
+            raise refused(names[0], f"is a user-defined link (HDF5 link class {kind}), which an import does not "
+                                    "follow")
+    for name in links.get(h5py.h5l.TYPE_SOFT, []):
+        target = file.id.links.get_val(name, lapl=sealed).decode(errors="replace")
+        fix = "point it at an object of the file, or delete it"
+        try:
+            h5py.h5o.open(file.id, name, lapl=sealed)
+        except KeyError:
+            raise refused(name, f"is a soft link to {target}, which the file does not hold", fix) from None
+        except RuntimeError:  # HDF5's "too many links": the soft links lead round and round
+            raise refused(name, f"is a soft link to {target}, which leads back to itself (a loop of soft links)",
+                          fix) from None
+    for name in links.get(h5py.h5l.TYPE_HARD, []):
+        node = h5py.h5o.open(file.id, name, lapl=sealed)
+        if not isinstance(node, h5py.h5d.DatasetID):
+            continue
+        dataset = h5py.Dataset(node)
+        if dataset.external:
+            raise refused(name, f"keeps its values in {dataset.external[0][0]} (HDF5 external storage)")
+        if dataset.is_virtual:
+            source = dataset.virtual_sources()[0]
+            where = path if source.file_name == "." else source.file_name
+            raise refused(name, f"is a virtual dataset of {source.dset_name} in {where}")
+
+
 class Hdf5Episodes:
     """The demos of ``path`` (see the module's docstring), opened read-only until ``close()``."""
 
@@ -45,6 +110,11 @@ class Hdf5Episodes:
             self.file = h5py.File(self.path, "r")
         except OSError as err:
             raise ImportDataError(f"{self.path}: not a readable HDF5 file ({err})") from None
+        try:
+            refuse_outside(self.file, self.path)
+        except BaseException:
+            self.close()
+            raise
         data = self.file.get("data")
         if not isinstance(data, h5py.Group):
             self.close()

@@ -56,13 +56,26 @@ class NpzEpisodes:
         except (OSError, ValueError, zipfile.BadZipFile) as err:
             raise ImportDataError(f"{self.folder / name}: not a readable .npz file ({err})") from None
 
+    def _array(self, held, name: str, key: str) -> np.ndarray:
+        """Array ``key`` of the open episode file ``name``; an object array is refused, since only unpickling
+        loads one, and that runs code the file holds."""
+        try:
+            return held[key]
+        except (OSError, ValueError, zipfile.BadZipFile) as err:
+            if "allow_pickle" in str(err):  # numpy's refusal of an object array
+                raise ImportDataError(f"{self.folder / name}: {key} is an object array, which is not loaded since "
+                                      "unpickling it would run code from the file: save it as numbers or strings "
+                                      "(np.asarray(value, dtype=str), not dtype=object)") from None
+            raise ImportDataError(f"{self.folder / name}: {key}: unreadable ({err})") from None
+
     def splits(self) -> dict[str, str] | None:
         """file name -> its split by its ``split`` array; None where no file has one."""
         out: dict[str, str] = {}
         for _, name in self.names:
             with self._open(name) as held:
                 if "split" in held.files:
-                    value = str(np.asarray(held["split"]).reshape(-1)[0])
+                    values = np.asarray(self._array(held, name, "split")).reshape(-1)
+                    value = str(values[0]) if values.size else ""
                     if value not in SPLITS:
                         raise ImportDataError(f"{self.folder / name}: split {value!r}, one of train, val, test")
                     out[name] = SPLITS[value]
@@ -80,21 +93,15 @@ class NpzEpisodes:
         """The arrays the mapping declares of episode file ``name`` (those it has)."""
         raw = Raw(name, index, locate=lambda key, kind: self.locate(name, key, kind))
         with self._open(name) as held:
-            def get(key: str) -> np.ndarray:
-                try:
-                    return held[key]
-                except (OSError, ValueError, zipfile.BadZipFile) as err:
-                    raise ImportDataError(f"{self.folder / name}: {key}: unreadable ({err})") from None
-
             for keys in mapping.observations().values():
                 for key in keys:
                     if key in held.files:
-                        raw.now[key] = get(key)
+                        raw.now[key] = self._array(held, name, key)
                     if f"next_{key}" in held.files:
-                        raw.next[key] = get(f"next_{key}")
+                        raw.next[key] = self._array(held, name, f"next_{key}")
             for key in mapping.transitions().values():
                 if key in held.files:
-                    raw.per_step[key] = get(key)
+                    raw.per_step[key] = self._array(held, name, key)
         return raw
 
     def close(self) -> None:

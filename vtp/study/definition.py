@@ -29,7 +29,9 @@ The definition (see sweeps/paper_grid.yaml; every key but `study.name`, `space` 
 
 Paths: config files (`config`, `modalities`) are relative to the definition's folder (or absolute).
 Values under `fixed` and `--set` go to LightningCLI unchanged, so a relative data root is relative to the
-working directory, as for `vtp fit`. `out` and a relative storage path are relative to the working directory.
+working directory, as for `vtp fit`; before any trial (and with `--dry_run`) `vtp fit`'s own parser reads each
+modality's arguments, and a key it does not take is refused (vtp.study.fit_check). `out` and a relative storage
+path are relative to the working directory.
 
 Each trial runs `vtp fit` through `vtp.training.lightning_cli.run_lightning` (the same code path) with
 `--test_after_fit true`, its TensorBoard run, config.yaml and checkpoints in `<out>/trial_NNNN/`, and records
@@ -58,7 +60,8 @@ from typing import Any
 
 import numpy as np
 import optuna
-import yaml
+
+from vtp.core.config import ConfigError, load_yaml
 
 MODALITY = "modality"  # the space key whose choices are the names under `modalities`
 TOP_KEYS = {"study", "out", "n_trials", "config", "modalities", "fixed", "space", "pruning", "mi", "torch_threads"}
@@ -179,17 +182,48 @@ def _check_class(spec, what: str) -> dict | None:
 
 def load_sweep(path: str | Path | dict, sets: dict | None = None, storage: str | None = None,
                out: str | Path | None = None, n_trials: int | None = None) -> Sweep:
-    """Read and check a sweep definition; ``sets`` (dotted key -> value) join `fixed`, the rest override."""
+    """Read and check a sweep definition; ``sets`` (dotted key -> value) join `fixed`, the rest override.
+
+    The file is read as plain YAML (a python tag is refused, never run); a SweepError names the file."""
     if isinstance(path, dict):
-        raw, folder, source = path, Path.cwd(), None
-    else:
-        source = Path(path)
-        if not source.is_file():
-            raise SweepError(f"sweep definition {source} not found")
-        raw, folder = yaml.safe_load(source.read_text()) or {}, source.resolve().parent
+        return _build(path, Path.cwd(), None, sets, storage, out, n_trials)
+    source = Path(path)
+    if not source.is_file():
+        raise SweepError(f"sweep definition {source} not found")
+    try:
+        raw = load_yaml(source)
+    except ConfigError as err:
+        raise SweepError(f"{err}: write the definition as plain YAML (no python tags)") from None
+    try:
+        return _build(raw, source.resolve().parent, source, sets, storage, out, n_trials)
+    except SweepError as err:
+        raise SweepError(f"{source}: {err}") from None
+
+
+def _mapping(section: dict, key: str) -> dict:
+    """``section[key]`` as a dict (empty where absent or null); SweepError where it is something else."""
+    value = section.get(key)
+    if value is None:
+        return {}
+    if not isinstance(value, dict):
+        raise SweepError(f"`{key}` must be a mapping, got {value!r}")
+    return dict(value)
+
+
+def _count(value, what: str) -> int | None:
+    """An optional whole number of the definition (null: none); SweepError where it is not one."""
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise SweepError(f"`{what}` must be a whole number or null, got {value!r}")
+    return value
+
+
+def _build(raw: dict, folder: Path, source: Path | None, sets: dict | None, storage: str | None,
+           out: str | Path | None, n_trials: int | None) -> Sweep:
     if unknown := set(raw) - TOP_KEYS:
         raise SweepError(f"unknown keys {sorted(unknown)} in the sweep definition; known: {sorted(TOP_KEYS)}")
-    study = dict(raw.get("study") or {})
+    study = _mapping(raw, "study")
     if unknown := set(study) - STUDY_KEYS:
         raise SweepError(f"unknown keys {sorted(unknown)} under `study`; known: {sorted(STUDY_KEYS)}")
     if not study.get("name"):
@@ -204,7 +238,7 @@ def load_sweep(path: str | Path | dict, sets: dict | None = None, storage: str |
     space = _check_space(raw.get("space"))
 
     modalities = {}
-    for mname, spec in (raw.get("modalities") or {}).items():
+    for mname, spec in _mapping(raw, "modalities").items():
         spec = spec if isinstance(spec, dict) else {"config": spec}
         if unknown := set(spec) - {"config", "inputs", "outputs"}:
             raise SweepError(f"modalities.{mname}: unknown keys {sorted(unknown)} (config, inputs, outputs)")
@@ -220,7 +254,7 @@ def load_sweep(path: str | Path | dict, sets: dict | None = None, storage: str |
     if not configs and not (MODALITY in space and all(modalities[c]["configs"] for c in space[MODALITY]["choices"])):
         raise SweepError("no base config: give `config` or a `modality` in `space` whose `modalities` name config files")
 
-    fixed = {str(k): v for k, v in (raw.get("fixed") or {}).items()}
+    fixed = {str(k): v for k, v in _mapping(raw, "fixed").items()}
     fixed.update(sets or {})
     if both := sorted(set(fixed) & set(space)):
         raise SweepError(f"keys both fixed and searched: {both}")
@@ -228,18 +262,17 @@ def load_sweep(path: str | Path | dict, sets: dict | None = None, storage: str |
     sampler, pruner = _check_class(study.get("sampler"), "sampler"), _check_class(study.get("pruner"), "pruner")
     if pruner is not None and len(directions) > 1:
         raise SweepError("pruning is for single-objective studies only: drop `study.pruner` or use one objective")
-    heartbeat = study.get("heartbeat", HEARTBEAT_DEFAULTS)
-    heartbeat = None if heartbeat is None else {**HEARTBEAT_DEFAULTS, **heartbeat}
-    mi = raw.get("mi", {})
-    mi = None if mi is None else {**MI_DEFAULTS, **mi}
+    heartbeat = None if "heartbeat" in study and study["heartbeat"] is None else {
+        **HEARTBEAT_DEFAULTS, **_mapping(study, "heartbeat")}
+    mi = None if "mi" in raw and raw["mi"] is None else {**MI_DEFAULTS, **_mapping(raw, "mi")}
     out_dir = Path(out or raw.get("out") or Path("sweeps_out") / name).resolve()
-    n = n_trials if n_trials is not None else raw.get("n_trials")
+    n = n_trials if n_trials is not None else _count(raw.get("n_trials"), "n_trials")
     sweep = Sweep(
         name=name, storage=storage or study.get("storage") or f"sqlite:///{out_dir / (name + '.db')}",
         directions=directions, objectives=objectives, sampler=sampler, pruner=pruner, heartbeat=heartbeat,
-        out=out_dir, n_trials=None if n is None else int(n), configs=configs, modalities=modalities, fixed=fixed,
-        space=space, monitor=str((raw.get("pruning") or {}).get("monitor", "val/loss")), mi=mi,
-        torch_threads=None if raw.get("torch_threads") is None else int(raw["torch_threads"]), source=source, raw=raw,
+        out=out_dir, n_trials=n, configs=configs, modalities=modalities, fixed=fixed,
+        space=space, monitor=str(_mapping(raw, "pruning").get("monitor", "val/loss")), mi=mi,
+        torch_threads=_count(raw.get("torch_threads"), "torch_threads"), source=source, raw=raw,
     )
     if sweep.is_grid and any(s["type"] != "categorical" for s in space.values()):
         raise SweepError("a GridSampler needs a categorical (list) space for every key")

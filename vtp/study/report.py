@@ -32,7 +32,7 @@ from vtp.evaluation.against_baselines import BASELINES_FILE, load_baselines, tab
 from vtp.study.case_table import beside_markdown, case_cells
 from vtp.study.fig8a import fig8a
 from vtp.study.findings import PAPER_LATENTS, PAPER_TABLE1, findings
-from vtp.study.storage import open_storage, resolve_study
+from vtp.study.storage import open_storage, resolve_study, shown
 from vtp.study.summary import METRICS, case_order, find_cell, summarize, trial_rows
 
 
@@ -142,7 +142,7 @@ def baselines_section(root: Path | None, rows: list[dict] | None = None) -> list
 
 def write_report(storage: str, study_name: str, out: Path, spread: str = "std") -> dict:
     """All report files for one study; returns their paths and the summary."""
-    study = optuna.load_study(study_name=study_name, storage=open_storage(storage))
+    study = optuna.load_study(study_name=study_name, storage=open_storage(storage, create=False))
     trials = study.get_trials(deepcopy=False)
     counts = {s.name: n for s in TrialState if (n := sum(t.state == s for t in trials))}
     rows = trial_rows(study)
@@ -166,13 +166,12 @@ def write_report(storage: str, study_name: str, out: Path, spread: str = "std") 
     mi_meta = next((t.user_attrs for t in trials if t.state == TrialState.COMPLETE and "mi_n_samples" in t.user_attrs), {})
     fixed = study.user_attrs.get("fixed") or {}
     run_root = Path(rows[0]["run_dir"]).parent if rows[0]["run_dir"] else out.parent
-    storage_arg = storage.removeprefix("sqlite:///") if storage.startswith("sqlite:///") else storage
-    dashboard_url = storage if "://" in storage else storage_arg
+    dashboard_url = shown(storage)  # report.md shows no password
     md_paper, _ = table1(summary, with_paper=True)
     text = [
         f"# vtp report: study `{study_name}`",
         "",
-        f"Generated {datetime.now():%Y-%m-%d %H:%M} from `{storage}`. Trials: "
+        f"Generated {datetime.now():%Y-%m-%d %H:%M} from `{shown(storage)}`. Trials: "
         + ", ".join(f"{n} {s}" for s, n in counts.items()) + f"; this report uses the {len(rows)} COMPLETE ones"
         f" ({len(summary)} cells of modality case x latent size, trials (seeds) per cell: "
         f"{sorted({c['n_trials'] for c in summary})}).",
@@ -248,7 +247,7 @@ def main(argv: list[str] | None = None) -> int:
             out = Path("sweeps_out") / name / "report"
         result = write_report(storage, name, out, args.spread)
     except (ValueError, FileNotFoundError, KeyError) as err:
-        print(f"vtp report: {err}", file=sys.stderr)
+        print(f"vtp report: error: {err}", file=sys.stderr)
         return 2
     print(f"vtp report: {len(result['rows'])} COMPLETE trial(s) of {name!r} -> {result['paths']['report_md']}")
     return 0

@@ -18,7 +18,8 @@ from optuna.trial import TrialState
 from vtp.core.args import ArgumentParser, integer
 from vtp.study import definition
 from vtp.study.definition import Sweep, SweepError, instantiate, load_sweep
-from vtp.study.storage import fail_stale, fail_trials, open_storage
+from vtp.study.fit_check import check_fit_keys
+from vtp.study.storage import StorageError, check_storage, fail_stale, fail_trials, open_storage, shown
 from vtp.study.trial import fit_argv, make_objective
 
 LIVE = (TrialState.COMPLETE, TrialState.PRUNED, TrialState.RUNNING, TrialState.FAIL)
@@ -98,11 +99,11 @@ def run_sweep(sweep: Sweep, retry_failed: bool = False, fail_running: bool = Fal
 
 
 def _run_sweep(sweep: Sweep, retry_failed: bool, fail_running: bool) -> dict:
-    sweep.out.mkdir(parents=True, exist_ok=True)
     # our own progress line per trial instead of Optuna's warnings, whose tracebacks (a Ctrl-C's too) run to
     # a hundred lines; a crashed trial keeps its traceback in the user attribute `traceback`
     optuna.logging.set_verbosity(optuna.logging.ERROR)
-    storage = open_storage(sweep.storage, sweep.heartbeat)
+    storage = open_storage(sweep.storage, sweep.heartbeat)  # first: a storage refused leaves no folder behind
+    sweep.out.mkdir(parents=True, exist_ok=True)
     sampler = instantiate(sweep.sampler, search_space={k: s["choices"] for k, s in sweep.space.items()}
                           if sweep.is_grid else None)
     study = optuna.create_study(study_name=sweep.name, storage=storage, sampler=sampler,
@@ -111,7 +112,7 @@ def _run_sweep(sweep: Sweep, retry_failed: bool, fail_running: bool) -> dict:
     study.set_user_attr("fixed", {k: v if isinstance(v, (str, int, float, bool, type(None))) else str(v)
                                   for k, v in sweep.fixed.items()})
     study.set_user_attr("definition", str(sweep.source.resolve()) if sweep.source else None)
-    print(f"[{sweep.name}] storage {sweep.storage}, folder {sweep.out}", flush=True)
+    print(f"[{sweep.name}] storage {shown(sweep.storage)}, folder {sweep.out}", flush=True)
 
     stuck: list[int] = []
     if fail_running:
@@ -162,7 +163,10 @@ def _parse_set(items: list[str]) -> dict:
         key, sep, value = item.partition("=")
         if not sep or not key:
             raise SweepError(f"--set takes KEY=VALUE (a dotted LightningCLI key), got {item!r}")
-        out[key.removeprefix("--")] = yaml.safe_load(value) if value else value
+        try:
+            out[key.removeprefix("--")] = yaml.safe_load(value) if value else value
+        except yaml.YAMLError as err:  # a python tag too: plain YAML values only, never run
+            raise SweepError(f"--set {item!r}: the value is not plain YAML ({getattr(err, 'problem', None) or err})") from None
     return out
 
 
@@ -188,19 +192,24 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         sweep = load_sweep(args.config, _parse_set(args.set), args.storage, args.out, args.n_trials)
-    except SweepError as err:
-        print(f"vtp sweep: {err}", file=sys.stderr)
+        check_storage(sweep.storage)
+        check_fit_keys(sweep)  # a key `vtp fit` refuses would fail every trial
+    except (SweepError, StorageError) as err:
+        print(f"vtp sweep: error: {err}", file=sys.stderr)
         return 2
     if args.dry_run:
         points = sweep.grid or []
         for point in points:
             print("vtp " + shlex.join(fit_argv(sweep, dict(zip(sweep.space, point)), sweep.out / "trial_NNNN")))
         print(f"# {len(points)} grid point(s), run in the sampler's order (NNNN: the trial number); storage "
-              f"{sweep.storage}" if points else "# not a grid: nothing to list")
+              f"{shown(sweep.storage)}" if points else "# not a grid: nothing to list")
         return 0
     previous = signal.signal(signal.SIGTERM, _raise_interrupt), signal.getsignal(signal.SIGINT)
     try:
         result = run_sweep(sweep, retry_failed=args.retry_failed, fail_running=args.fail_running)
+    except StorageError as err:  # checked and connected once, before any trial
+        print(f"vtp sweep: error: {err}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print(f"\n[{sweep.name}] interrupted: the trial in progress is FAILED (interrupted) and runs again when "
               "you rerun the same command", file=sys.stderr)

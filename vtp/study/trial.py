@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import shlex
 import sys
 import time
 import traceback
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -34,14 +36,31 @@ def cli_value(value) -> str:
     return json.dumps(value)
 
 
-def fit_argv(sweep: Sweep, params: dict, trial_dir: Path) -> list[str]:
-    """The `vtp fit` arguments of one trial: configs, fixed overrides, the trial's params, its folders."""
+def fit_configs(sweep: Sweep, params: dict) -> list[Path]:
+    """The config files of one trial's fit: the sweep's, then its modality's."""
     modality = sweep.modalities.get(params.get(MODALITY)) if MODALITY in params else None
-    argv = ["fit"]
-    for config in sweep.configs + (modality["configs"] if modality else []):
-        argv += ["--config", str(config)]
+    return sweep.configs + (modality["configs"] if modality else [])
+
+
+def fit_overrides(sweep: Sweep, params: dict) -> dict[str, Any]:
+    """The dotted LightningCLI overrides of one trial's fit, later ones over earlier ones: `fixed` (and
+    `--set`), its modality's inputs and outputs, the trial's params."""
+    modality = sweep.modalities.get(params.get(MODALITY)) if MODALITY in params else None
     overrides = {**sweep.fixed, **(modality["overrides"] if modality else {})}
     overrides.update({k: v for k, v in params.items() if k != MODALITY})
+    return overrides
+
+
+def fit_argv(sweep: Sweep, params: dict, trial_dir: Path) -> list[str]:
+    """The `vtp fit` arguments of one trial: configs, fixed overrides, the trial's params, its folders."""
+    return fit_command(fit_configs(sweep, params), fit_overrides(sweep, params), trial_dir)
+
+
+def fit_command(configs: list[Path], overrides: dict[str, Any], trial_dir: Path) -> list[str]:
+    """`vtp fit` arguments: ``configs``, then ``overrides``, then the trial folder's logger and checkpoints."""
+    argv = ["fit"]
+    for config in configs:
+        argv += ["--config", str(config)]
     for key, value in overrides.items():
         argv += [f"--{key}", cli_value(value)]
     return argv + [
@@ -51,6 +70,18 @@ def fit_argv(sweep: Sweep, params: dict, trial_dir: Path) -> list[str]:
         "--checkpoint.dirpath", str(trial_dir / "checkpoints"),
         "--test_after_fit", "true",
     ]
+
+
+@contextlib.contextmanager
+def lone_argv() -> Iterator[None]:
+    """sys.argv without this process's own arguments while LightningCLI parses a trial's: it warns when it
+    sees both."""
+    argv = sys.argv
+    sys.argv = argv[:1]
+    try:
+        yield
+    finally:
+        sys.argv = argv
 
 
 def suggest(trial: optuna.Trial, key: str, spec: dict):
@@ -124,10 +155,10 @@ def make_objective(sweep: Sweep):
             from optuna_integration import PyTorchLightningPruningCallback
 
             callbacks.append(PyTorchLightningPruningCallback(trial, monitor=sweep.monitor))
-        start, argv0 = time.monotonic(), sys.argv
+        start = time.monotonic()
         try:
-            sys.argv = argv0[:1]  # LightningCLI warns when it sees both args and a command line
-            cli = run_lightning(argv, callbacks=callbacks)
+            with lone_argv():
+                cli = run_lightning(argv, callbacks=callbacks)
             attrs, values = collect(cli, sweep, params, history.epochs)
         except optuna.TrialPruned as err:
             trial.set_user_attr("pruned", str(err))
@@ -146,7 +177,6 @@ def make_objective(sweep: Sweep):
             trial.set_user_attr("traceback", "".join(traceback.format_exc())[-4000:])
             raise
         finally:
-            sys.argv = argv0
             trial.set_user_attr("duration_s", round(time.monotonic() - start, 2))
         for key, value in attrs.items():
             trial.set_user_attr(key, value)

@@ -228,11 +228,12 @@ def rmse_table(metrics: dict, outputs: list[str]) -> str:
     return "\n".join(["", "test RMSE against the persistence baseline (s_t+1 = s_t, zero flow):", *rows, ""])
 
 
-def run_lightning(args: list[str] | None, run: bool = True, callbacks: list | None = None) -> VtpCLI:
+def run_lightning(args: list[str] | None, run: bool = True, callbacks: list | None = None,
+                  cli: type[VtpCLI] = VtpCLI) -> VtpCLI:
     """Parse ``args`` (None: ``sys.argv[1:]``) like the command line and run; ``callbacks`` (objects) join
-    those of the config."""
+    those of the config; ``cli``: VtpCLI or a subclass of it (one that only parses, say)."""
     defaults = dict(TRAINER_DEFAULTS, callbacks=list(callbacks or []))
-    return VtpCLI(
+    return cli(
         PerceptionModule,
         ShardDataModule,
         subclass_mode_model=True,

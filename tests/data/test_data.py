@@ -129,9 +129,11 @@ def test_bad_config_fails_before_simulating_and_names_the_key(tmp_path, capsys, 
 
 
 def test_bad_command_line_value_names_the_option(tmp_path, capsys):
-    assert main(["data", "--config", str(CONF / "data_tiny.yaml"), "--out", str(tmp_path / "o"), "--workers", "0"]) == 2
+    with pytest.raises(SystemExit) as stop:  # refused as it is parsed (vtp.core.args)
+        main(["data", "--config", str(CONF / "data_tiny.yaml"), "--out", str(tmp_path / "o"), "--workers", "0"])
+    assert stop.value.code == 2
     err = capsys.readouterr().err
-    assert err.startswith("vtp data: --workers 0: config key 'workers': must be at least 1") and len(err.splitlines()) == 1
+    assert err.startswith("vtp data: error: argument --workers: must be at least 1, got 0") and len(err.splitlines()) == 1
 
 
 def test_broken_yaml_is_one_line_naming_the_file(tmp_path, capsys):

@@ -12,7 +12,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from vtp.core.args import ArgumentParser, integer, number
+from vtp.core.args import ArgumentParser, cpu_limit, integer, number, per_cpu_reason
 
 DESCRIPTION = ("Closed-loop control at 10 Hz in the data scene: a CEM planner over the checkpoint's feedback "
                "rollouts, beside random actions, a reactive controller on the true force sensor and the same "
@@ -20,28 +20,38 @@ DESCRIPTION = ("Closed-loop control at 10 Hz in the data scene: a CEM planner ov
 
 
 def _parser() -> argparse.ArgumentParser:
+    from vtp.control.config import MAX_EPISODES, MAX_FORCE_UNCERTAINTY, MAX_STEPS
+    from vtp.data.config import MAX_SEED
+
     p = ArgumentParser(prog="vtp control", description=DESCRIPTION)
     p.add_argument("--ckpt_path", nargs="+",
                    help="a `vtp fit` checkpoint predicting proprio and force (needed by 'learned'); several: an "
                         "ensemble, the planner's cost averaged over them (PETS)")
     p.add_argument("--task", nargs="+", default=["touch"],
                    help="task names (configs/control/NAME.yaml: touch, avoid) or yaml paths (default: touch)")
-    p.add_argument("--episodes", type=integer(min=1), help="episodes per controller (the config's: 50)")
-    p.add_argument("--privileged_episodes", type=integer(min=0),
-                   help="episodes of the privileged planner (the first N; 0: none)")
-    p.add_argument("--max_steps", type=integer(min=1), help="steps per episode at 10 Hz")
-    p.add_argument("--seed", type=integer(min=0), help="the data scene's seed to draw episodes from (not a training seed)")
+    episodes = integer(min=1, max=MAX_EPISODES, why="each episode is played by every controller")
+    p.add_argument("--episodes", type=episodes, help=f"episodes per controller (the config's: 50), at most {MAX_EPISODES}")
+    p.add_argument("--privileged_episodes", type=integer(min=0, max=MAX_EPISODES, why="the most --episodes takes"),
+                   help="episodes of the privileged planner (the first N; 0: none, the privileged controller left "
+                        f"out), at most {MAX_EPISODES}")
+    p.add_argument("--max_steps", type=integer(min=1, max=MAX_STEPS, why="1000 s at 10 Hz"),
+                   help=f"steps per episode at 10 Hz, at most {MAX_STEPS}")
+    p.add_argument("--seed", type=integer(min=0, max=MAX_SEED, why="seeds are 32-bit"),
+                   help=f"the data scene's seed to draw episodes from (not a training seed), at most {MAX_SEED}")
     p.add_argument("--controllers", help="comma-separated, of learned,random,reactive,privileged (the config's)")
     p.add_argument("--offset_correction", action="store_true", default=None,
                    help="correct the learned model by its last one-step force residual (offset-free MPC)")
-    p.add_argument("--force_uncertainty", type=number(min=0),
+    p.add_argument("--force_uncertainty",
+                   type=number(min=0, max=MAX_FORCE_UNCERTAINTY, why="where the spread alone ranks the plans"),
                    help="for a checkpoint with a variance head: the factor on its predicted force spread, under "
-                        "which the tasks score the expected cost (0: the mean alone; the config's: 1)")
+                        f"which the tasks score the expected cost (0: the mean alone; the config's: 1), at most "
+                        f"{MAX_FORCE_UNCERTAINTY:g}")
     p.add_argument("--out", default="runs/control", help="folder; each task writes OUT/TASK/ (default: %(default)s)")
     p.add_argument("--record", metavar="DIR",
                    help="write every executed transition to DIR as training shards (vtp.control.record), for "
                         "`vtp data merge`")
-    p.add_argument("--threads", type=integer(min=1), default=1, help="torch threads (default: %(default)s, as timed)")
+    p.add_argument("--threads", type=integer(min=1, max=cpu_limit(), why=per_cpu_reason()), default=1,
+                   help=f"torch threads, at most {cpu_limit()} here (default: %(default)s, as timed)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     return p
 

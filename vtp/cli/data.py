@@ -10,8 +10,9 @@ import argparse
 import sys
 from pathlib import Path
 
-from vtp.core.args import ArgumentParser, integer
+from vtp.core.args import ArgumentParser, cpu_limit, integer, per_cpu_reason
 from vtp.core.config import ConfigError
+from vtp.data.config import MAX_EPISODES, MAX_SAMPLES, MAX_SEED, MAX_STEPS, MAX_WORKERS
 
 
 def _part(text: str) -> tuple[int, int]:
@@ -26,10 +27,26 @@ def _summary(out: str, manifest: dict) -> str:
     return f"wrote {out}: {counts}; contact share {manifest['contact_share']:.0%}"
 
 
+def _check_launcher(a: argparse.Namespace, workers: int) -> None:
+    """Refuse, before anything is written, what the launcher cannot run: --ray_address without --launcher ray,
+    more local processes than this machine runs (``workers``: the config's), Ray missing, or no cluster that
+    answers at --ray_address."""
+    from vtp.data.ray_launcher import require_ray
+
+    if a.ray_address and a.launcher != "ray":
+        raise ConfigError("--ray_address is for --launcher ray")
+    if a.launcher == "local" and workers > cpu_limit():
+        origin = f"--workers {workers}" if a.workers else f"{a.config}: config key 'workers': {workers}"
+        raise ConfigError(f"{origin} is above the maximum {cpu_limit()} for --launcher local ({per_cpu_reason()}); "
+                          "--launcher ray runs more, over a cluster")
+    if a.launcher == "ray":
+        require_ray(a.ray_address)
+
+
 def _generate(argv: list[str]) -> int:
     from vtp.core.files import OutputError, one_line_os_error
     from vtp.data.config import load_data_config
-    from vtp.data.ray_launcher import LauncherError
+    from vtp.data.ray_launcher import CONNECT_TIMEOUT_S, LauncherError
     from vtp.data.writer import PARTS, IncompleteError, SimulationError, clear, finalize, generate
 
     p = ArgumentParser(
@@ -39,10 +56,14 @@ def _generate(argv: list[str]) -> int:
                "`vtp data --finalize --out DIR` once they all have.")
     p.add_argument("--config", help="data config yaml (configs/data/*.yaml); defaults if omitted")
     p.add_argument("--out", default="data/default", help="output folder (default: %(default)s)")
-    p.add_argument("--episodes", type=int)
-    p.add_argument("--steps", type=int, help="transitions per episode")
-    p.add_argument("--workers", type=int, help="parallel simulation processes")
-    p.add_argument("--seed", type=int)
+    p.add_argument("--episodes", type=integer(min=1, max=MAX_EPISODES, why="the episodes' order is drawn in memory"),
+                   help=f"episodes of the run, at most {MAX_EPISODES} (and episodes x steps at most {MAX_SAMPLES})")
+    p.add_argument("--steps", type=integer(min=2, max=MAX_STEPS, why="an episode is held whole in memory"),
+                   help=f"transitions per episode, at most {MAX_STEPS}")
+    p.add_argument("--workers", type=integer(min=1, max=MAX_WORKERS, why="processes or Ray tasks at once"),
+                   help=f"parallel simulation processes, at most {cpu_limit()} here ({per_cpu_reason()}); with "
+                        f"--launcher ray, Ray tasks at once, at most {MAX_WORKERS}")
+    p.add_argument("--seed", type=integer(min=0, max=MAX_SEED, why="seeds are 32-bit"), help=f"at most {MAX_SEED}")
     p.add_argument("--part", type=_part, default=(1, 1), metavar="K/N",
                    help="write only part K of N of the shards (the same bytes a single run writes for them)")
     p.add_argument("--finalize", action="store_true",
@@ -54,7 +75,8 @@ def _generate(argv: list[str]) -> int:
                         "(default: %(default)s)")
     p.add_argument("--ray_address", default=None, metavar="ADDRESS",
                    help="with --launcher ray: the cluster to join (host:port, ray://host:10001 or auto; default: a "
-                        "Ray this process runs already, or a new local one)")
+                        "Ray this process runs already, or a new local one); its host must answer at the port within "
+                        f"{CONNECT_TIMEOUT_S} s")
     p.add_argument("--overwrite", action="store_true", help="delete what --out holds and start over")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     a = p.parse_args(argv)
@@ -68,13 +90,12 @@ def _generate(argv: list[str]) -> int:
             print(_summary(a.out, finalize(a.out, cfg)))
             return 0
         cfg = load_data_config(a.config, episodes=a.episodes, steps=a.steps, workers=a.workers, seed=a.seed)
+        _check_launcher(a, cfg.workers)
         if a.overwrite:
             if a.part != (1, 1):
                 raise ConfigError("--overwrite with --part would delete the other parts' shards: clear --out once, "
                                   "before the parts start")
             clear(a.out)
-        if a.ray_address and a.launcher != "ray":
-            raise ConfigError("--ray_address is for --launcher ray")
         manifest = generate(cfg, a.out, progress=not a.quiet, part=a.part, launcher=a.launcher,
                             ray_address=a.ray_address)
     except (ConfigError, FileNotFoundError, OutputError, LauncherError) as err:  # OutputError: a full disk, a folder in use

@@ -12,7 +12,17 @@ from typing import Literal
 
 from vtp.core.config import ConfigError, load_config, ranged
 from vtp.core.layout import Layout
+from vtp.data.config import MAX_SEED
 from vtp.sim.layout import FINGER
+
+# The most a config (or the command line) may ask for, far beyond configs/control's: episodes, their steps and
+# the planner's rollouts each cost time in proportion.
+MAX_EPISODES = 10_000  # per controller
+MAX_STEPS = 10_000  # per episode: 1000 s at 10 Hz
+MAX_CANDIDATES = 100_000  # rolled out together in one batch per iteration
+MAX_ITERATIONS = 100
+MAX_HORIZON = 1000  # steps ahead: 100 s
+MAX_FORCE_UNCERTAINTY = 100.0  # on the predicted spread: far above 1 (the default), where the spread alone ranks plans
 
 
 class ControlError(ValueError):
@@ -41,10 +51,10 @@ class PlannerConfig:
     ``population_decay`` (iCEM's gamma, Pinneri et al. 2020): iteration i draws candidates / decay**i of them,
     never fewer than twice the elites; 1 draws the same number each iteration."""
 
-    candidates: int = ranged(128, min=2)
+    candidates: int = ranged(128, min=2, max=MAX_CANDIDATES)
     elites: int = ranged(16, min=1)
-    iterations: int = ranged(3, min=1)
-    horizon: int = ranged(8, min=1)
+    iterations: int = ranged(3, min=1, max=MAX_ITERATIONS)
+    horizon: int = ranged(8, min=1, max=MAX_HORIZON)
     init_std: float = ranged(0.5, gt=0)
     min_std: float = ranged(0.05, min=0)
     population_decay: float = ranged(1.0, min=1)
@@ -79,7 +89,7 @@ class TouchConfig:
     link: int = ranged(19, min=0, max=19)
     target_force: float = ranged(0.5, gt=0)
     tolerance: float = ranged(0.2, gt=0)
-    hold_steps: int = ranged(10, min=1)
+    hold_steps: int = ranged(10, min=1, max=MAX_STEPS)
     other_limit: float = ranged(0.5, gt=0)  # other links' force above this is penalised in the cost
     max_box_top: float = ranged(0.13, gt=0)
     contact_distance: float = ranged(0.002, min=0)  # the link counts as on the box within this distance
@@ -130,14 +140,15 @@ def _privileged_budget() -> PlannerConfig:
 @dataclass
 class ControlConfig:
     task: Literal["touch", "avoid"] = "touch"
-    episodes: int = ranged(50, min=1)
+    episodes: int = ranged(50, min=1, max=MAX_EPISODES)
     # the data scene's seed for these episodes: one that no training set used (data/default has seed 0)
-    seed: int = ranged(1, min=0)
-    max_steps: int = ranged(50, min=1)
+    seed: int = ranged(1, min=0, max=MAX_SEED)
+    max_steps: int = ranged(50, min=1, max=MAX_STEPS)
     scene: str = "configs/data/default.yaml"  # the data config whose `sim` section is the scene
     controllers: list[str] = field(default_factory=lambda: list(CONTROLLERS))
-    # the privileged planner is slow (the simulator as its model): it runs the first N episodes (None: all)
-    privileged_episodes: int | None = ranged(None, min=1)
+    # the privileged planner is slow (the simulator as its model): it runs the first N episodes (None: all; 0:
+    # none, the privileged controller left out)
+    privileged_episodes: int | None = ranged(None, min=0, max=MAX_EPISODES)
     vision_feedback: Literal["hold", "warp"] = "hold"  # a vision model's frame in its rollouts (warp: by its flow)
     # the learned planner's model corrected by its last one-step force residual (offset-free MPC,
     # vtp.control.models.OffsetCorrected); offset_gain filters the residual (1: the last one alone)
@@ -146,18 +157,25 @@ class ControlConfig:
     # for a model with a variance head (vtp fit ... --model.init_args.variance_weight 1): the factor on its predicted
     # standard deviation of each link's force, under which the tasks score the expected cost (vtp.control.tasks;
     # 0: the cost of the mean alone)
-    force_uncertainty: float = ranged(1.0, min=0)
+    force_uncertainty: float = ranged(1.0, min=0, max=MAX_FORCE_UNCERTAINTY)
     touch: TouchConfig = field(default_factory=TouchConfig)
     avoid: AvoidConfig = field(default_factory=AvoidConfig)
     planner: PlannerConfig = field(default_factory=PlannerConfig)
     privileged: PlannerConfig = field(default_factory=_privileged_budget)
 
+    def __post_init__(self):
+        if self.privileged_episodes == 0:  # none: the privileged planner is left out, as if not named
+            self.controllers = [name for name in self.controllers if name != "privileged"]
+
     def check(self):
         for name in self.controllers:
             if name not in CONTROLLERS:
                 yield "controllers", f"unknown controller {name!r}; known: {', '.join(CONTROLLERS)}"
+        if not self.controllers and self.privileged_episodes == 0:  # __post_init__ left privileged out
+            yield "privileged_episodes", "0 leaves out the privileged planner, and no other controller is named"
         if not self.controllers:
             yield "controllers", "name at least one controller"
+
 
     def episodes_for(self, controller: str) -> int:
         if controller == "privileged" and self.privileged_episodes is not None:

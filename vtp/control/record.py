@@ -28,7 +28,7 @@ from vtp.core.config import ConfigError, to_json_dict
 from vtp.core.files import temporary_path
 from vtp.core.schema import KEY_FORMAT, SCHEMA_VERSION, split_shard_name
 from vtp.core.version import __version__
-from vtp.data.integrity import RECORDING
+from vtp.data.integrity import MANIFEST, RECORDING
 from vtp.data.shards import PARTS, TarShardWriter, check_values, finish_shard, write_atomic
 from vtp.data.stats import SampleStats
 from vtp.sim.episode import SIMULATOR_REVISION
@@ -74,13 +74,26 @@ class ShardStreamWriter:
             self.writer = None
 
 
+def _held(out: Path) -> str | None:
+    """What ``out`` holds that a recording may not be written over, as "OUT <this>"; None: nothing."""
+    if out.exists() and not out.is_dir():
+        return "is a file, not a folder"
+    if (out / RECORDING).exists():
+        return f"already holds a recording ({RECORDING})"
+    if (out / MANIFEST).exists():
+        return f"holds a dataset ({MANIFEST} of `vtp data`, `vtp data import` or `vtp data merge`)"
+    if any(out.glob("*.tar")):
+        return "holds shards (*.tar) of an unfinished recording or dataset"
+    return None
+
+
 class Recorder:
     """Record the episodes played in ``scene`` into ``out`` (see the module's docstring)."""
 
     def __init__(self, out: str | Path, shard_size: int = 1000, **about):
         self.out = Path(out)
-        if (self.out / RECORDING).exists() or any(self.out.glob("train-*.tar")):
-            raise ConfigError(f"{self.out} already holds a recording: pass a new --record folder")
+        if (held := _held(self.out)) is not None:
+            raise ConfigError(f"{self.out} {held}: pass a new --record folder")
         self.out.mkdir(parents=True, exist_ok=True)
         self.about, self.sim, self.seed = about, None, None
         self.sink = ShardStreamWriter(self.out, shard_size)

@@ -1,17 +1,21 @@
 """Command-line parsing for vtp's argparse verbs: a bad option is one line and exit 2, before any work.
 
 ``ArgumentParser`` is argparse's, except that an error prints ``PROG: error: MESSAGE`` alone (no usage
-block; ``--help`` still shows it). ``integer(min=...)`` and ``number(min=..., gt=...)`` are ``type=``
-functions that check a value's range as it is parsed::
+block; ``--help`` still shows it). ``integer(min=..., max=...)`` and ``number(min=..., gt=..., max=...)`` are
+``type=`` functions that check a value's range as it is parsed; a maximum comes with the reason for it, which
+its error line gives::
 
-    p.add_argument("--threads", type=integer(min=1), default=1)
+    p.add_argument("--threads", type=integer(min=1, max=cpu_limit(), why="..."), default=1)
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import os
 from collections.abc import Callable
+
+PER_CPU = 4  # threads, or worker processes, a verb starts per CPU at most: more only take turns on the CPUs
 
 
 class ArgumentParser(argparse.ArgumentParser):
@@ -19,31 +23,56 @@ class ArgumentParser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (`{self.prog} --help` lists the options)\n")
 
 
-def _bound(value: float, min: float | None, gt: float | None) -> str | None:
+def cpus() -> int:
+    """The CPUs this process may run on (its affinity, where the system keeps one)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
+
+
+def cpu_limit() -> int:
+    """The most threads (or worker processes) a verb starts on this machine: PER_CPU per CPU."""
+    return PER_CPU * cpus()
+
+
+def per_cpu_reason() -> str:
+    """Why ``cpu_limit()`` is the maximum, for a ``why=``."""
+    return f"{PER_CPU} per CPU, of the {cpus()} this process may use"
+
+
+def _problem(value: float, text: str, min: float | None, gt: float | None, max: float | None,
+             why: str | None) -> str | None:
     if min is not None and value < min:
-        return f"at least {min}"
+        return f"must be at least {min}, got {text}"
     if gt is not None and not value > gt:
-        return f"greater than {gt}"
+        return f"must be greater than {gt}, got {text}"
+    if max is not None and value > max:
+        return f"{text} is above the maximum {max}" + (f" ({why})" if why else "")
     return None
 
 
-def integer(min: int | None = None, gt: int | None = None) -> Callable[[str], int]:
-    """An argparse type: an integer of at least ``min`` (greater than ``gt``)."""
+def integer(min: int | None = None, gt: int | None = None, max: int | None = None,
+            why: str | None = None) -> Callable[[str], int]:
+    """An argparse type: an integer of at least ``min`` (greater than ``gt``) and at most ``max``, which ``why``
+    explains."""
     def parse(text: str) -> int:
         try:
             value = int(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-        if (bound := _bound(value, min, gt)) is not None:
-            raise argparse.ArgumentTypeError(f"must be {bound}, got {value}")
+        if (problem := _problem(value, str(value), min, gt, max, why)) is not None:
+            raise argparse.ArgumentTypeError(problem)
         return value
 
     parse.__name__ = "integer"
     return parse
 
 
-def number(min: float | None = None, gt: float | None = None) -> Callable[[str], float]:
-    """An argparse type: a finite number of at least ``min`` (greater than ``gt``)."""
+def number(min: float | None = None, gt: float | None = None, max: float | None = None,
+           why: str | None = None) -> Callable[[str], float]:
+    """An argparse type: a finite number of at least ``min`` (greater than ``gt``) and at most ``max``, which
+    ``why`` explains."""
     def parse(text: str) -> float:
         try:
             value = float(text)
@@ -51,8 +80,8 @@ def number(min: float | None = None, gt: float | None = None) -> Callable[[str],
             raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
         if not math.isfinite(value):
             raise argparse.ArgumentTypeError(f"must be a finite number, got {text}")
-        if (bound := _bound(value, min, gt)) is not None:
-            raise argparse.ArgumentTypeError(f"must be {bound}, got {text}")
+        if (problem := _problem(value, text, min, gt, max, why)) is not None:
+            raise argparse.ArgumentTypeError(problem)
         return value
 
     parse.__name__ = "number"

@@ -7,16 +7,24 @@ from dataclasses import dataclass, field
 from vtp.core.config import load_config, ranged
 from vtp.sim.config import SimConfig
 
+# The most a config (or the command line) may ask for: far beyond any config of configs/data, and within what
+# one machine holds.
+MAX_EPISODES = 1_000_000  # the episodes' order is drawn whole in memory
+MAX_STEPS = 10_000  # an episode is held whole in its worker's memory: 10,000 default samples are about 0.4 GB
+MAX_SAMPLES = 10_000_000  # episodes x steps, all written to disk: 10 million default samples are about 420 GB
+MAX_WORKERS = 1024  # Ray tasks at once; a local run's processes, fewer: by the CPUs (vtp.core.args.cpu_limit)
+MAX_SEED = 2**32 - 1  # 32 bits: numpy and torch take it, and the seeds derived from it (vtp.control.controllers)
+
 
 @dataclass
 class DataConfig:
-    episodes: int = ranged(500, min=1)
-    steps: int = ranged(100, min=2)  # transitions per episode (10 s at 10 Hz)
-    seed: int = ranged(0, min=0)
+    episodes: int = ranged(500, min=1, max=MAX_EPISODES)
+    steps: int = ranged(100, min=2, max=MAX_STEPS)  # transitions per episode (10 s at 10 Hz)
+    seed: int = ranged(0, min=0, max=MAX_SEED)
     split_fractions: dict = field(default_factory=lambda: {"train": 0.8, "val": 0.1, "test": 0.1})
     shard_size: int = ranged(1000, min=1)  # samples per shard, approximately: shards of a split differ by at most one
     min_shards: int = ranged(4, min=1)  # per split, so that several loader workers (or DDP ranks) each get their own
-    workers: int = ranged(2, min=1)
+    workers: int = ranged(2, min=1, max=MAX_WORKERS)
     sim: SimConfig = field(default_factory=SimConfig)
 
     def check(self):
@@ -28,6 +36,9 @@ class DataConfig:
             yield "split_fractions", f"must sum to 1, got {sum(self.split_fractions.values())}"
         elif self.episodes < 3:
             yield "episodes", "needs at least 3 episodes: one for each split"
+        if self.episodes * self.steps > MAX_SAMPLES:
+            yield "episodes", (f"{self.episodes} episodes of {self.steps} steps are {self.episodes * self.steps} samples, "
+                               f"above the maximum {MAX_SAMPLES} (a run's shards are written to disk)")
 
 
 def load_data_config(path: str | None, **overrides) -> DataConfig:

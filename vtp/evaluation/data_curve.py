@@ -25,7 +25,7 @@ from pathlib import Path
 
 from vtp.core.args import ArgumentParser
 from vtp.core.cases import case_name
-from vtp.core.config import read_run_config
+from vtp.core.config import ConfigError, read_run_config
 from vtp.core.filenames import BASELINES as BASELINES_FILE
 from vtp.core.filenames import RUN_CONFIG, TEST_METRICS
 from vtp.core.files import output_folder, save_figure, write_text
@@ -42,6 +42,8 @@ FIGURES = (("test/rmse_force", "rmse_force", "next-force RMSE (N)"),
            ("test/force_rmse_object_onset", "force_rmse_object_onset", "force RMSE at object onsets (N)"),
            ("test/contact_auroc_onset", "contact_auroc_onset", "contact-onset AUROC"))
 MIRROR = " + mirror"  # the label's suffix of a baseline fitted with the mirror images too
+ROOT, SHARDS = "data.init_args.root", "data.init_args.train_shards"
+INPUTS, OUTPUTS = "model.init_args.inputs", "model.init_args.outputs"
 
 
 class CurveError(ValueError):
@@ -54,8 +56,24 @@ def train_samples(root: Path, shards: int | None) -> int:
     return sum(sizes if shards is None else sizes[:shards])
 
 
+def _run_config(run: Path) -> dict:
+    """The run's config.yaml as run_comparison flattens it; CurveError where it is not whole: unreadable, or
+    without the data folder and the model's inputs and outputs that every `vtp fit` config names (a file cut
+    short)."""
+    path = run / RUN_CONFIG
+    try:
+        config = run_config(run)
+    except ConfigError as err:
+        raise CurveError(f"{err}: restore {path}, or leave {run} out") from None
+    missing = [key for key in (ROOT, INPUTS, OUTPUTS) if key not in config]
+    if missing:
+        raise CurveError(f"{path} names no {', '.join(missing)}: it is cut short or not a `vtp fit` config; "
+                         f"restore it, or leave {run} out")
+    return config
+
+
 def _data_of(config: dict) -> tuple[Path, int | None]:
-    return Path(config.get("data.init_args.root", "data/small")), config.get("data.init_args.train_shards")
+    return Path(config[ROOT]), config.get(SHARDS)
 
 
 def _fitted_on(run: Path, root: Path) -> tuple[Path, int | None] | None:
@@ -76,19 +94,27 @@ def _fitted_on(run: Path, root: Path) -> tuple[Path, int | None] | None:
 
 
 def _fit_run(run: Path) -> dict:
-    config, test = run_config(run), test_figures(run)
+    config = _run_config(run)
+    try:
+        test = test_figures(run)
+    except json.JSONDecodeError as err:
+        raise CurveError(f"{run / TEST_METRICS} is not valid JSON ({err}): test the run again (`vtp test`), or "
+                         f"leave {run} out") from None
     if not test:
         raise CurveError(f"{run} has no test_metrics.json: fit it with --test_after_fit true (or `vtp test`)")
     root, shards = _data_of(config)
     fitted = _fitted_on(run, root)
     trained, shards = fitted or (root, shards)  # a checkpoint of another folder tested here: the samples it saw
-    inputs, outputs = (json.loads(config[k]) for k in ("model.init_args.inputs", "model.init_args.outputs"))
+    inputs, outputs = (json.loads(config[k]) for k in (INPUTS, OUTPUTS))
     return {"data": str(root), "model": f"vtp {case_name(inputs, outputs)}", "n_train": train_samples(trained, shards),
             "trained_on": str(trained) if fitted else None, "seed": config.get(SEED), "run": str(run), "test": test}
 
 
 def _baseline_rows(path: Path) -> list[dict]:
-    result = json.loads(path.read_text())
+    try:
+        result = json.loads(path.read_text())
+    except json.JSONDecodeError as err:
+        raise CurveError(f"{path} is not valid JSON ({err}): run `vtp baselines` again, or leave it out") from None
     rows, augmented = [], MIRROR if result.get("mirror") else ""  # fitted with the mirror images too
     for name, label in BASELINES.items():
         metrics = result["models"].get(name, {}).get("metrics")

@@ -29,6 +29,8 @@ import numpy as np
 from vtp.core.args import ArgumentParser, integer, number
 from vtp.core.files import output_folder, save_figure, write_text
 from vtp.core.schema import CONTACT_THRESHOLD_N
+from vtp.data.config import MAX_EPISODES, MAX_STEPS
+from vtp.sim.config import BoxConfig
 
 JITTERS_M = (1e-4, 1e-3, 4e-3, 1.6e-2)
 REGIMES = ("all", "free", "sustained", "onset", "release", "object", "object_onset")
@@ -38,6 +40,14 @@ REGIMES = ("all", "free", "sustained", "onset", "release", "object", "object_ons
 REPLAY_TOLERANCE_N = 1e-3
 # the baselines.json rows shown beside the floor: the product baseline, the best blind and the privileged one
 BASELINE_ROWS = ("mlp", "mlp_velocity", "privileged_mlp_velocity")
+MAX_BRANCHES = 1000  # per step and jitter: each is an interval simulated again, far above what a variance needs
+
+
+def max_jitter(boxes: BoxConfig) -> float:
+    """The largest jitter (m) that keeps the floor a question about the scene: the width of the ring the boxes
+    are placed in (``boxes.radius``). A box moved further mostly leaves the finger's reach, and a floor of
+    branches whose boxes are all gone is no floor."""
+    return boxes.radius[1] - boxes.radius[0]
 
 
 class ReplayError(RuntimeError):
@@ -82,6 +92,9 @@ def measure_floor(root: str | Path, split: str = "test", jitters=JITTERS_M, bran
         raise ReplayError(f"{root} was written by simulator revision {revision}, this vtp simulates revision "
                           f"{SIMULATOR_REVISION}: regenerate it (`vtp data`) to measure its floor")
     cfg = from_dict(DataConfig, dm.manifest["config"], where=f"{root}/dataset.json")
+    if (largest := max(jitters)) > (bound := max_jitter(cfg.sim.boxes)):
+        raise ValueError(f"--jitter {largest:g} is above the maximum {bound:g} m for the scene of {root} (the width "
+                         "of its boxes' placement ring, sim.boxes.radius: a box moved further leaves the finger's reach)")
     data = read_split(dm, split)
     episodes = _episodes(data)
     if max_episodes is not None:
@@ -223,10 +236,15 @@ def main(argv: list[str]) -> int:
                                        "test split with the defaults: 20 min of one core on a busy machine.")
     p.add_argument("--data", default="data/small", help="a `vtp data` output folder (default: %(default)s)")
     p.add_argument("--split", default="test")
-    p.add_argument("--jitter", type=number(gt=0), nargs="+", default=list(JITTERS_M), help="box offsets' std (m), each axis")
-    p.add_argument("--branches", type=integer(min=2), default=4, help="branches per step and jitter (>= 2)")
-    p.add_argument("--every", type=integer(min=1), default=2, help="branch every N-th step of each episode")
-    p.add_argument("--episodes", type=integer(min=1), default=None, help="only the split's first N episodes")
+    p.add_argument("--jitter", type=number(gt=0), nargs="+", default=list(JITTERS_M),
+                   help="box offsets' std (m), each axis; at most the width of the scene's box placement ring "
+                        f"(sim.boxes.radius: {max_jitter(BoxConfig()):g} m in the default scene)")
+    p.add_argument("--branches", type=integer(min=2, max=MAX_BRANCHES, why="each branch is an interval simulated again"),
+                   default=4, help=f"branches per step and jitter (2 to {MAX_BRANCHES})")
+    p.add_argument("--every", type=integer(min=1, max=MAX_STEPS, why="the most steps an episode of `vtp data` has"),
+                   default=2, help=f"branch every N-th step of each episode (at most {MAX_STEPS})")
+    p.add_argument("--episodes", type=integer(min=1, max=MAX_EPISODES, why="the most a `vtp data` run has"), default=None,
+                   help=f"only the split's first N episodes (at most {MAX_EPISODES})")
     p.add_argument("--out", default=None, help="where floor.json, .md, .png go (default: DATA/floor)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     a = p.parse_args(argv)

@@ -12,6 +12,15 @@ from typing import Literal
 from vtp.core.layout import Layout
 from vtp.sim.layout import IMAGE_SIZE, N_FINGER_JOINTS, finger_layout
 
+# The most a scene may ask for, far beyond the configs of configs/data: each costs simulation time (or, the
+# camera, memory) in proportion, without end where a value had no bound.
+MAX_LINKS = 100  # finger links, each a body of the chain PyBullet solves every physics step
+MAX_BOXES = 50  # boxes per episode, each placed in up to 100 tries
+MAX_CAMERA_SIZE = 256  # pixels a side: a sample holds two frames and the flow (0.7 MB at 256)
+MAX_PHYSICS_HZ = 100_000  # physics steps per second of robot time
+MAX_SETTLE_STEPS = 100_000  # physics steps before an episode's first sample
+MAX_SOLVER_ITERATIONS = 1000  # the constraint solver's iterations per physics step
+
 
 @dataclass
 class FingerConfig:
@@ -44,8 +53,8 @@ class FingerConfig:
     lateral_friction: float = 0.8
 
     def check(self):
-        if self.n_links < 2:
-            yield "n_links", "a finger needs 2 links or more"
+        if not 2 <= self.n_links <= MAX_LINKS:
+            yield "n_links", f"a finger needs 2 links or more, at most {MAX_LINKS}; got {self.n_links}"
         for name in ("link_length", "link_radius", "link_mass", "stiffness"):
             if getattr(self, name) <= 0:
                 yield name, "must be positive"
@@ -114,6 +123,8 @@ class BoxConfig:
             lo, hi = getattr(self, name)
             if not 0 <= lo <= hi:
                 yield name, f"needs 0 <= low <= high, got {lo, hi}"
+        if self.count[1] > MAX_BOXES:
+            yield "count", f"at most {MAX_BOXES} boxes, got {self.count[1]}"
         if self.half_extent[0] <= 0:
             yield "half_extent", "must be positive"
         if self.finger_clearance < 0:
@@ -133,6 +144,8 @@ class CameraConfig:
     def check(self):
         if self.size < 16 or self.size % 16:
             yield "size", "must be a multiple of 16 pixels, 16 or more (the image encoder halves it four times)"
+        elif self.size > MAX_CAMERA_SIZE:
+            yield "size", f"at most {MAX_CAMERA_SIZE} pixels, got {self.size}"
         if not 0 < self.near < self.far:
             yield "near", "needs 0 < near < far"
         if not 0 < self.fov < 180:
@@ -216,5 +229,10 @@ class SimConfig:
     def check(self):
         if self.physics_hz <= 0 or self.log_hz <= 0 or self.physics_hz % self.log_hz:
             yield "physics_hz", f"must be a positive multiple of log_hz ({self.log_hz})"
-        if self.settle_steps < self.substeps:
-            yield "settle_steps", f"must cover one logging interval ({self.substeps} steps)"
+        elif self.physics_hz > MAX_PHYSICS_HZ:
+            yield "physics_hz", f"at most {MAX_PHYSICS_HZ}, got {self.physics_hz}"
+        elif not self.substeps <= self.settle_steps <= MAX_SETTLE_STEPS:
+            yield "settle_steps", (f"must cover one logging interval ({self.substeps} steps), at most {MAX_SETTLE_STEPS}; "
+                                   f"got {self.settle_steps}")
+        if not 1 <= self.solver_iterations <= MAX_SOLVER_ITERATIONS:
+            yield "solver_iterations", f"must lie in 1..{MAX_SOLVER_ITERATIONS}, got {self.solver_iterations}"

@@ -40,6 +40,12 @@ def code(value) -> str:
     return "`" + " ".join(str(value).split()).replace("`", "'") + "`"
 
 
+def key_cell(key: str) -> str:
+    """A config key as its table cell: code that the browser never breaks, so a key reads whole in its column
+    (attr_list puts the style on the code element)."""
+    return f'`{key}`{{: style="white-space: nowrap" }}'
+
+
 def yaml_value(value) -> str:
     if dataclasses.is_dataclass(value):
         return "(section)"
@@ -151,7 +157,8 @@ def signature_table(cls, prefix: str) -> list[str]:
         annotation = "" if param.annotation is param.empty else param.annotation
         annotation = annotation if isinstance(annotation, str) else inspect.formatannotation(annotation)
         default = "required" if param.default is param.empty else code(yaml_value(param.default))
-        rows.append(f"| `{prefix}{name}` | {code(annotation) if annotation else ''} | {default} | {cell(docs.get(name, ''))} |")
+        rows.append(f"| {key_cell(prefix + name)} | {code(annotation) if annotation else ''} | {default} | "
+                    f"{cell(docs.get(name, ''))} |")
     return rows
 
 
@@ -229,13 +236,13 @@ def dataclass_rows(cls, prefix: str, rows: list[str], sections: list[tuple[str, 
         if dataclasses.is_dataclass(default):
             sections.append((key, type(default)))
             first = class_doc(type(default)).split("\n\n")[0]
-            rows.append(f"| `{key}` | section | | {cell(first)} [below](#{anchor(key)}) |")
+            rows.append(f"| {key_cell(key)} | section | | {cell(first)} [below](#{anchor(key)}) |")
             continue
         doc = comments.get(f.name, "")
         bound = limits(f)
         if bound:
             doc = f"{doc} ({bound})" if doc else f"({bound})"
-        rows.append(f"| `{key}` | {code(hints[f.name])} | {code(yaml_value(default))} | {cell(doc)} |")
+        rows.append(f"| {key_cell(key)} | {code(hints[f.name])} | {code(yaml_value(default))} | {cell(doc)} |")
 
 
 def anchor(key: str) -> str:

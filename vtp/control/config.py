@@ -51,12 +51,19 @@ class PlannerConfig:
     ``population_decay`` (iCEM's gamma, Pinneri et al. 2020): iteration i draws candidates / decay**i of them,
     never fewer than twice the elites; 1 draws the same number each iteration."""
 
+    # action sequences drawn per iteration (the first; see population_decay)
     candidates: int = ranged(128, min=2, max=MAX_CANDIDATES)
+    # the lowest-cost sequences the Gaussian is refitted to
     elites: int = ranged(16, min=1)
+    # refits per step
     iterations: int = ranged(3, min=1, max=MAX_ITERATIONS)
+    # steps each sequence looks ahead (0.1 s each)
     horizon: int = ranged(8, min=1, max=MAX_HORIZON)
+    # the Gaussian's first standard deviation, a fraction of each axis' largest step
     init_std: float = ranged(0.5, gt=0)
+    # the floor of the refitted standard deviation, a fraction of each axis' largest step
     min_std: float = ranged(0.05, min=0)
+    # iCEM's gamma: iteration i draws candidates / decay**i (at least twice the elites)
     population_decay: float = ranged(1.0, min=1)
 
     def check(self):
@@ -86,16 +93,23 @@ class TouchConfig:
     ``target_force`` ± ``tolerance`` for ``hold_steps`` consecutive steps. The chosen box is the heaviest whose
     top lies at most ``max_box_top`` above the ground (the tip reaches 0.14 m at the arm's top height)."""
 
+    # the finger link to bring onto the box: 0 at the base .. 19 the tip
     link: int = ranged(19, min=0, max=19)
+    # N, the force the link is to hold on the box
     target_force: float = ranged(0.5, gt=0)
+    # N, how far from target_force the held force may be
     tolerance: float = ranged(0.2, gt=0)
+    # consecutive steps the force must stay in the band for a success (10: 1 s)
     hold_steps: int = ranged(10, min=1, max=MAX_STEPS)
     other_limit: float = ranged(0.5, gt=0)  # other links' force above this is penalised in the cost
+    # m, the highest box top the chosen box may have (the heaviest such box is chosen)
     max_box_top: float = ranged(0.13, gt=0)
     contact_distance: float = ranged(0.002, min=0)  # the link counts as on the box within this distance
-    # cost weights: per cm of the link's distance to the box, per squared tolerance of force error
+    # cost weight per cm of the link's distance to the box
     distance_weight: float = ranged(1.0, min=0)
+    # per squared tolerance of the link's force error against target_force
     force_weight: float = ranged(1.0, min=0)
+    # per squared tolerance of the other links' force above other_limit
     other_weight: float = ranged(1.0, min=0)
     action_weight: float = ranged(0.2, min=0)  # per squared action, each axis in units of its largest step
     # per step of the link predicted out of contact (1 - its contact probability), where the model has a contact head
@@ -109,16 +123,21 @@ class AvoidConfig:
     link's force exceeding ``force_limit``. The arm is placed at the first and settles; the second is reached
     when each of q1, q2, q3 is within ``tolerance`` of it."""
 
+    # N, the force no finger link may exceed on the way
     force_limit: float = ranged(0.5, gt=0)
+    # m, the range the tip's height above the ground is drawn from, at either pose (low, high)
     goal_height: tuple[float, float] = ranged((0.03, 0.08), min=0)
+    # rad, m, m: how close to the goal pose each of q1, q2, q3 must come
     tolerance: tuple[float, float, float] = ranged((0.03, 0.01, 0.01), gt=0)
+    # m, the least distance between the finger and every box at either pose
     clearance: float = ranged(0.03, min=0)
     min_steps: float = ranged(5.0, min=0)  # the poses' distance, each axis in units of its largest step
-    # cost weights: per step of distance to the goal (each axis in units of its largest step), and per
-    # squared 0.1 N of force above ``margin`` x force_limit
+    # cost weight per step of distance to the goal (each axis in units of its largest step)
     goal_weight: float = ranged(1.0, min=0)
+    # per squared 0.1 N of each link's force above margin x force_limit
     force_weight: float = ranged(1.0, min=0)
     action_weight: float = ranged(0.0, min=0)  # per squared action, each axis in units of its largest step
+    # the fraction of force_limit above which the cost counts a link's force
     margin: float = ranged(0.5, min=0, max=1)
     # per link predicted in contact (the sum of the links' contact probabilities) and step, where the model has
     # a contact head
@@ -126,6 +145,7 @@ class AvoidConfig:
     # per link and step of predicted proximity to a box, (1 - d / proximity_margin)^2 for a predicted distance d
     # below the margin (m), where the model has a distance head (vtp.control.models.Outcome.distance)
     proximity_weight: float = ranged(0.0, min=0)
+    # m, the predicted distance below which proximity_weight counts
     proximity_margin: float = ranged(0.01, gt=0)
 
     def check(self):
@@ -139,12 +159,19 @@ def _privileged_budget() -> PlannerConfig:
 
 @dataclass
 class ControlConfig:
+    """A `vtp control` run: the task and its episodes, the controllers compared and the planners' budgets."""
+
+    # the task run: touch or avoid (their sections below)
     task: Literal["touch", "avoid"] = "touch"
+    # episodes each controller runs, the same ones for each
     episodes: int = ranged(50, min=1, max=MAX_EPISODES)
     # the data scene's seed for these episodes: one that no training set used (data/default has seed 0)
     seed: int = ranged(1, min=0, max=MAX_SEED)
+    # steps (0.1 s each) after which an episode that has not succeeded fails
     max_steps: int = ranged(50, min=1, max=MAX_STEPS)
     scene: str = "configs/data/default.yaml"  # the data config whose `sim` section is the scene
+    # the controllers compared: learned (the planner with the checkpoint's model), random,
+    # reactive (hand-written rules on the true force) and privileged (the planner with the simulator as its model)
     controllers: list[str] = field(default_factory=lambda: list(CONTROLLERS))
     # the privileged planner is slow (the simulator as its model): it runs the first N episodes (None: all; 0:
     # none, the privileged controller left out)
@@ -153,6 +180,7 @@ class ControlConfig:
     # the learned planner's model corrected by its last one-step force residual (offset-free MPC,
     # vtp.control.models.OffsetCorrected); offset_gain filters the residual (1: the last one alone)
     offset_correction: bool = False
+    # with offset_correction, the filter on the residual: 1 uses the last residual alone
     offset_gain: float = ranged(1.0, gt=0, max=1)
     # for a model with a variance head (vtp fit ... --model.init_args.variance_weight 1): the factor on its predicted
     # standard deviation of each link's force, under which the tasks score the expected cost (vtp.control.tasks;

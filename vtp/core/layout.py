@@ -1,14 +1,14 @@
 """A robot's layout: what each of its samples holds, channel by channel, and the camera's size.
 
 vtp learns from any robot whose samples hold proprioception and an action, and any of a camera image, its
-optical flow and contact forces. The :class:`Layout` says how many channels each has, their names and units,
+optical flow and contact forces. The [`Layout`][vtp.core.layout.Layout] says how many channels each has, their names and units,
 which proprioceptive channels the action commands, and how the readings change in the robot's mirror image
-(where it has one). ``dataset.json`` records it under ``modalities`` (:meth:`Layout.to_json`); the data module,
+(where it has one). ``dataset.json`` records it under ``modalities`` ([`Layout.to_json`][vtp.core.layout.Layout.to_json]); the data module,
 the model, the baselines, the analyses, the Predictor and the export read the sizes from it, and a checkpoint
 keeps the layout it was trained on (PerceptionModule's ``layout``).
 
 Units are SI: rad and m for joints (rad/s and m/s for rates), N for forces, pixels for flow.
-:func:`to_si` converts the common others (deg, mm, mN, ...) where data are imported.
+[`to_si`][vtp.core.layout.to_si] converts the common others (deg, mm, mN, ...) where data are imported.
 """
 
 from __future__ import annotations
@@ -33,8 +33,18 @@ class LayoutError(ValueError):
 
 
 def to_si(unit: str, where: str) -> tuple[str, float]:
-    """(SI unit, factor) for ``unit``: values times the factor are in the SI unit. LayoutError naming
-    ``where`` for a unit vtp does not know."""
+    """The SI unit of ``unit`` and the factor that converts to it.
+
+    Args:
+        unit: an SI unit (rad, m, N, rad/s, m/s, 1) or one vtp converts (deg, mrad, mm, cm, mN, kN, deg/s, mm/s).
+        where: what the error line names (the mapping file and key).
+
+    Returns:
+        (SI unit, factor): values times the factor are in the SI unit.
+
+    Raises:
+        LayoutError: a unit vtp does not know, naming ``where``.
+    """
     if unit in SI_UNITS:
         return unit, 1.0
     if unit in TO_SI:
@@ -45,7 +55,12 @@ def to_si(unit: str, where: str) -> tuple[str, float]:
 
 @dataclass(frozen=True)
 class Channels:
-    """One vector modality's channels: their names and units, in order."""
+    """One vector modality's channels: their names and units, in order.
+
+    Attributes:
+        names: each channel's name, none repeated.
+        units: each channel's unit, as many as the names.
+    """
 
     names: tuple[str, ...]
     units: tuple[str, ...]
@@ -61,7 +76,16 @@ class Channels:
 
     @classmethod
     def named(cls, prefix: str, n: int, unit: str) -> Channels:
-        """``n`` channels ``{prefix}00``, ``{prefix}01``, ... all of ``unit``."""
+        """Channels named by number.
+
+        Args:
+            prefix: the names' start (``q``: ``q00``, ``q01``, ...).
+            n: how many.
+            unit: the unit of every one.
+
+        Returns:
+            ``n`` channels ``{prefix}00``, ``{prefix}01``, ... all of ``unit``.
+        """
         return cls(tuple(f"{prefix}{i:02d}" for i in range(n)), (unit,) * n)
 
 
@@ -90,6 +114,11 @@ class Layout:
         partner: whether samples split the force by partner (object_force.npy, next_object_force.npy) and hold
             each sensor's distance to the nearest object (object_distance.npy), as our simulator's do.
         robot: a name for people ("soft finger, 20 links").
+        extra: what a dataset.json's ``modalities`` holds beyond these, kept as it is (ignored by comparisons).
+
+    Raises:
+        LayoutError: a layout that cannot describe samples (no proprio or action channel, units not SI, flow
+            without a camera, ...), saying what.
     """
 
     proprio: Channels
@@ -144,14 +173,26 @@ class Layout:
         return tuple(self.dims)
 
     def channel_names(self, modality: str) -> list[str]:
-        """The names of a modality's channels (velocity: proprio's; flow: dx, dy; vision: r, g, b)."""
+        """The names of a modality's channels.
+
+        Args:
+            modality: proprio, velocity, action, force, vision or flow.
+
+        Returns:
+            The names in order (velocity: proprio's; flow: dx, dy; vision: r, g, b); [] for a modality the
+                layout lacks.
+        """
         by = {"proprio": self.proprio, "velocity": self.proprio, "action": self.action, "force": self.force}
         if modality in by and by[modality] is not None:
             return list(by[modality].names)
         return {"flow": ["dx", "dy"], "vision": ["r", "g", "b"]}.get(modality, [])
 
     def sample_keys(self) -> dict[str, tuple[np.dtype, tuple[int, ...]]]:
-        """The files of one sample in the shards: file key -> (dtype, shape)."""
+        """The files of one sample in the shards.
+
+        Returns:
+            File key (``proprio.npy``, ...) -> (dtype, shape).
+        """
         f32, p, a = np.dtype(np.float32), (len(self.proprio),), (len(self.action),)
         keys = {"proprio.npy": (f32, p), "action.npy": (f32, a), "next_proprio.npy": (f32, p)}
         if self.force is not None:
@@ -168,7 +209,11 @@ class Layout:
         return keys
 
     def describe(self) -> str:
-        """One line for people: the robot and its sizes."""
+        """One line for people: the robot and its sizes.
+
+        Returns:
+            E.g. "simulated soft finger, 20 links: proprio 23, action 3, force 20, camera 64x64, flow".
+        """
         parts = [f"proprio {len(self.proprio)}", f"action {len(self.action)}"]
         parts += [f"force {len(self.force)}"] if self.force is not None else ["no force"]
         parts += [f"camera {self.image_size}x{self.image_size}"] if self.image_size else ["no camera"]
@@ -176,8 +221,15 @@ class Layout:
         return (f"{self.robot}: " if self.robot else "") + ", ".join(parts)
 
     def differences(self, other: Layout, modalities: Sequence[str] | None = None) -> list[str]:
-        """What differs between the two layouts' sizes, one phrase each, for ``modalities`` (None: all of
-        either's); empty where a model of these modalities fits both robots."""
+        """What differs between the two layouts' sizes.
+
+        Args:
+            other: the layout to compare with.
+            modalities: the modalities a model uses; None: all of either's.
+
+        Returns:
+            One phrase per difference; empty where a model of these modalities fits both robots.
+        """
         mine, theirs = self.dims, other.dims
         wanted = set(mine) | set(theirs) if modalities is None else {*modalities, "action"}
         if "velocity" in wanted:
@@ -193,7 +245,11 @@ class Layout:
     # --- dataset.json ------------------------------------------------------------------------------------
 
     def to_json(self) -> dict:
-        """The layout as dataset.json's ``modalities`` and a checkpoint's ``layout`` hold it."""
+        """The layout as dataset.json's ``modalities`` and a checkpoint's ``layout`` hold it.
+
+        Returns:
+            A JSON-ready dict, which [`from_json`][vtp.core.layout.Layout.from_json] reads back.
+        """
         def vector(ch: Channels) -> dict:
             return {"shape": [len(ch)], "names": list(ch.names), "units": list(ch.units)}
 
@@ -212,7 +268,18 @@ class Layout:
 
     @classmethod
     def from_json(cls, data: Mapping, where: str = "layout") -> Layout:
-        """The layout :meth:`to_json` wrote; LayoutError naming ``where`` for one that is not."""
+        """Read the layout [`to_json`][vtp.core.layout.Layout.to_json] wrote.
+
+        Args:
+            data: dataset.json's ``modalities``, or a checkpoint's ``layout``.
+            where: what the error line names (the file).
+
+        Returns:
+            The layout.
+
+        Raises:
+            LayoutError: data that are not a layout, naming ``where``.
+        """
         try:
             def vector(name: str) -> Channels | None:
                 entry = data.get(name)

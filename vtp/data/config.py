@@ -18,13 +18,16 @@ MAX_SEED = 2**32 - 1  # 32 bits: numpy and torch take it, and the seeds derived 
 
 @dataclass
 class DataConfig:
-    episodes: int = ranged(500, min=1, max=MAX_EPISODES)
+    """A `vtp data` run: how many episodes of how many steps, how they split and shard, and the scene."""
+
+    episodes: int = ranged(500, min=1, max=MAX_EPISODES)  # episodes simulated, each a fresh scene of its own
     steps: int = ranged(100, min=2, max=MAX_STEPS)  # transitions per episode (10 s at 10 Hz)
-    seed: int = ranged(0, min=0, max=MAX_SEED)
+    seed: int = ranged(0, min=0, max=MAX_SEED)  # seeds every episode's scene and motion, and the split
+    # the shares of the episodes in train, val and test (whole episodes, never samples), summing to 1
     split_fractions: dict = field(default_factory=lambda: {"train": 0.8, "val": 0.1, "test": 0.1})
     shard_size: int = ranged(1000, min=1)  # samples per shard, approximately: shards of a split differ by at most one
     min_shards: int = ranged(4, min=1)  # per split, so that several loader workers (or DDP ranks) each get their own
-    workers: int = ranged(2, min=1, max=MAX_WORKERS)
+    workers: int = ranged(2, min=1, max=MAX_WORKERS)  # simulation processes at once; the bytes do not depend on it
     sim: SimConfig = field(default_factory=SimConfig)
 
     def check(self):

@@ -54,6 +54,12 @@ class ShardDataModule(pl.LightningDataModule):
         verify: before a fit, validation, test or prediction, check the sha256 of each shard the stage reads
             against the one dataset.json recorded when it was written (as `vtp data verify` does), and refuse a
             damaged shard by name; false skips the check (docs/results/benchmarks.md: what it costs).
+
+    Raises:
+        ManifestError: a dataset.json missing, unreadable or damaged (vtp.data.integrity).
+        FileNotFoundError: a shard dataset.json lists that is not there.
+        ValueError: an argument out of its range, a schema version this vtp cannot read, or more training
+            shards asked for than the dataset has.
     """
 
     def __init__(self, root: str = "data/small", batch_size: int = 64, num_workers: int = 2,
@@ -105,6 +111,16 @@ class ShardDataModule(pl.LightningDataModule):
         return manifest
 
     def setup(self, stage: str | None = None) -> None:
+        """Lightning's hook before a stage: check the shards the stage reads (``verify``) and choose the batch keys
+        the model needs, refusing keys the dataset does not hold.
+
+        Args:
+            stage: Lightning's stage (fit, validate, test, predict); None: no shards are hashed.
+
+        Raises:
+            CorruptShardError: a shard whose sha256 is not the one dataset.json recorded.
+            ValueError: batch keys unknown or not in the dataset, or options that need ``in_memory``.
+        """
         if self.verify and stage in STAGE_SPLITS:
             self.check_hashes(STAGE_SPLITS[stage])
         if self.keys is None:
@@ -133,8 +149,14 @@ class ShardDataModule(pl.LightningDataModule):
                              f"{[m for m in self.layout.modalities if m != 'action']}")
 
     def check_hashes(self, splits: tuple[str, ...]) -> None:
-        """Hash each shard of ``splits`` that this module reads (once per module) and raise CorruptShardError,
-        naming the first shard whose sha256 is not the one dataset.json recorded."""
+        """Hash each shard of ``splits`` that this module reads (once per module).
+
+        Args:
+            splits: the splits to check (train, val, test).
+
+        Raises:
+            CorruptShardError: naming the first shard whose sha256 is not the one dataset.json recorded.
+        """
         todo = [(split, i) for split in splits if split not in self._verified for i in range(self._used(split))]
         if not todo:
             return
@@ -161,16 +183,49 @@ class ShardDataModule(pl.LightningDataModule):
         return len(self.manifest["splits"][split]["shards"])
 
     def shards(self, split: str) -> list[str]:
+        """The paths of the shards of ``split`` this module reads.
+
+        Args:
+            split: train, val or test.
+
+        Returns:
+            The shard files, in stored order (the first ``train_shards`` of train).
+        """
         return [str(self.root / s) for s in self.manifest["splits"][split]["shards"][: self._used(split)]]
 
     def shard_sizes(self, split: str) -> list[int]:
+        """The number of samples of each shard of ``split`` this module reads.
+
+        Args:
+            split: train, val or test.
+
+        Returns:
+            One count per shard, as dataset.json records them.
+        """
         return self.manifest["splits"][split]["shard_sizes"][: self._used(split)]
 
     def samples(self, split: str) -> int:
+        """The number of samples of ``split`` this module reads.
+
+        Args:
+            split: train, val or test.
+
+        Returns:
+            The sum of its shards' sizes.
+        """
         return sum(self.shard_sizes(split))
 
     def dataset(self, split: str, keys: list[str] | None = None, ordered: bool = False) -> ShardStream:
-        """The stream of ``split``: shuffled if it is train, unless ``ordered`` (stored order, finite)."""
+        """The samples of ``split`` as a stream of the stored dtypes.
+
+        Args:
+            split: train, val or test.
+            keys: the batch keys to decode; None: the module's.
+            ordered: stored order, once through; False: train is shuffled.
+
+        Returns:
+            The split's stream.
+        """
         if self.keys is None and keys is None:
             self.setup()
         return ShardStream(self.shards(split), keys or self.keys, train=split == "train" and not ordered,
@@ -192,7 +247,14 @@ class ShardDataModule(pl.LightningDataModule):
                            persistent_workers=False, pin_memory=on_gpu, epoch_fn=epoch_fn)
 
     def held(self, split: str) -> dict[str, torch.Tensor]:
-        """``split`` read once, through the checked reader, into stacked tensors of the stored dtypes."""
+        """``split`` read once, through the checked reader, into stacked tensors of the stored dtypes.
+
+        Args:
+            split: train, val or test.
+
+        Returns:
+            Batch key -> the split's stacked samples, with each sample's episode and step.
+        """
         if split not in self._held:
             if self.keys is None:
                 self.setup()
@@ -205,27 +267,65 @@ class ShardDataModule(pl.LightningDataModule):
         return self._held[split]
 
     def on_after_batch_transfer(self, batch: dict, dataloader_idx: int) -> dict:
+        """Lightning's hook once a batch is on the device: standardise it there.
+
+        Args:
+            batch: the loader's batch, in the stored dtypes.
+            dataloader_idx: the loader's index.
+
+        Returns:
+            The batch in standardised float tensors.
+        """
         return standardize(batch, self.normalization)
 
     def split_loader(self, split: str, keys: list[str] | None = None, normalization: Normalization | None = None,
                      batch_size: int | None = None, num_workers: int = 0) -> DataLoader:
         """Every sample of ``split`` in stored order (episode, then step), for the analysis tools.
 
-        Never shuffled, even for train; the last partial batch is kept. ``keys`` and ``normalization``
-        override the module's (a checkpoint decodes with the statistics it was trained with).
+        Never shuffled, even for train; the last partial batch is kept.
+
+        Args:
+            split: train, val or test.
+            keys: the batch keys to decode; None: the module's.
+            normalization: the statistics to standardise with (a checkpoint's own); None: the dataset's.
+            batch_size: samples per batch; None: the module's.
+            num_workers: loader worker processes.
+
+        Returns:
+            A loader of standardised batches.
         """
         stream = self.dataset(split, keys, ordered=True)
         collate = functools.partial(collate_standardized, norm=normalization or self.normalization)
         return DataLoader(stream, batch_size=batch_size or self.batch_size, num_workers=num_workers, collate_fn=collate)
 
     def train_dataloader(self) -> DataLoader:
+        """The training loader: shuffled shards and samples (or batches from memory), reseeded each epoch.
+
+        Returns:
+            A loader of batches in the stored dtypes (standardised on the device).
+        """
         return self._loader("train")
 
     def val_dataloader(self) -> DataLoader:
+        """The validation loader, in stored order.
+
+        Returns:
+            A loader of batches in the stored dtypes (standardised on the device).
+        """
         return self._loader("val")
 
     def test_dataloader(self) -> DataLoader:
+        """The test loader, in stored order.
+
+        Returns:
+            A loader of batches in the stored dtypes (standardised on the device).
+        """
         return self._loader("test")
 
     def predict_dataloader(self) -> DataLoader:
+        """The loader `vtp predict` reads: the test split, in stored order.
+
+        Returns:
+            A loader of batches in the stored dtypes (standardised on the device).
+        """
         return self._loader("test")

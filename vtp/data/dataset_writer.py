@@ -11,7 +11,7 @@ An episode is given as arrays, one row per step, in SI units (vtp.core.layout.to
 - ``object_distance`` [T, F] (or [T+1, F], the last row unused): a state at t only.
 
 Each array is checked against the layout (shape, dtype, every value finite and within ±1e6) and refused with
-an :class:`EpisodeError`, one line naming the episode, the array and the step. Images of another size are
+an [`EpisodeError`][vtp.data.episode_arrays.EpisodeError], one line naming the episode, the array and the step. Images of another size are
 centre-cropped to a square and resized to the layout's ``image_size`` (a given flow with them, its vectors
 scaled); ``flow="farneback"`` computes the flow from the stored images (OpenCV's Farneback).
 
@@ -65,6 +65,12 @@ class DatasetWriter:
         source: what dataset.json records as the data's origin (e.g. ``{"import": {...}, "control_hz": 10}``).
         overwrite: replace an existing ``out``.
         progress: a progress bar while the shards are written.
+
+    Raises:
+        ConfigError: split fractions that are not train, val and test summing to 1, or a shard size or count
+            below 1.
+        LayoutError: a flow mode unknown, or one that does not go with the layout.
+        OutputError: an ``out`` that may not be written (see [`refuse_out`][vtp.data.dataset_writer.refuse_out]).
     """
 
     def __init__(self, out: str | Path, layout: Layout, split_fractions: Mapping[str, float] | None = None,
@@ -101,11 +107,23 @@ class DatasetWriter:
 
     def add_episode(self, arrays: Mapping[str, np.ndarray], episode: int | None = None, split: str | None = None,
                     meta: Mapping | Sequence[Mapping] | None = None) -> int:
-        """Check, convert and buffer one episode; return its index (``episode``, or one past the largest so far).
+        """Check, convert and buffer one episode.
 
-        ``split``: "train", "val" (or "valid") or "test", else drawn at ``close()``. ``meta``: what each
-        sample's meta.json holds after its episode and step, one dict for every step or a list of one per
-        transition."""
+        Args:
+            arrays: the episode's arrays by name, one row per step, in SI units (see the module's docstring).
+            episode: its index; None: one past the largest so far.
+            split: "train", "val" (or "valid") or "test"; None: drawn at ``close()``.
+            meta: what each sample's meta.json holds after its episode and step: one dict for every step, or a
+                list of one per transition.
+
+        Returns:
+            The episode's index.
+
+        Raises:
+            EpisodeError: an array that does not fit the layout, an index given twice or negative, or a split
+                unknown, in one line naming the episode, the array and the step.
+            RuntimeError: the writer was closed or aborted.
+        """
         if self.manifest is not None or not self.tmp.is_dir():
             raise RuntimeError("DatasetWriter: add_episode after close() or abort()")
         if episode is None:
@@ -136,7 +154,14 @@ class DatasetWriter:
     # --- the dataset -------------------------------------------------------------------------------------
 
     def splits(self) -> dict[str, list[int]]:
-        """The episodes of each split, ascending: the given splits, the others drawn from the seed."""
+        """The episodes of each split, ascending: the given splits, the others drawn from the seed.
+
+        Returns:
+            Split (train, val, test) -> its episode indices.
+
+        Raises:
+            ConfigError: a split that would hold no episode.
+        """
         given = {s: sorted(e for e, (_, split) in self.episodes.items() if split == s) for s in SPLITS}
         rest = sorted(e for e, (_, split) in self.episodes.items() if split is None)
         if rest:
@@ -153,7 +178,15 @@ class DatasetWriter:
         return given
 
     def close(self) -> dict:
-        """Write the shards and dataset.json, put the folder in place as ``out``; return dataset.json's content."""
+        """Write the shards and dataset.json and put the folder in place as ``out``; a failure leaves no ``out``.
+
+        Returns:
+            dataset.json's content (the same again on a second call).
+
+        Raises:
+            ConfigError: no episode added, or a split left without one.
+            OutputError: the disk full, in one line naming ``out``.
+        """
         if self.manifest is not None:
             return self.manifest
         try:
@@ -226,7 +259,16 @@ class DatasetWriter:
 
 
 def refuse_out(out: Path, overwrite: bool) -> None:
-    """OutputError unless ``out`` may be written: absent, an empty folder, or (with ``overwrite``) a vtp dataset."""
+    """Refuse an output folder that may not be written: it may be absent, an empty folder, or (with
+    ``overwrite``) a vtp dataset.
+
+    Args:
+        out: the dataset folder to write.
+        overwrite: whether an existing vtp dataset there may be replaced.
+
+    Raises:
+        OutputError: ``out`` is a file, holds files and ``overwrite`` is off, or holds files but no dataset.json.
+    """
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise OutputError(f"{out} is a file, not a folder: name a new folder for the dataset")

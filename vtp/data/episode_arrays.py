@@ -1,6 +1,6 @@
 """One episode's arrays checked against a layout and turned into the shards' files, step by step.
 
-What :class:`vtp.data.dataset_writer.DatasetWriter` takes (its module's docstring): observations of T+1 steps
+What [`DatasetWriter`][vtp.data.dataset_writer.DatasetWriter] takes (its module's docstring): observations of T+1 steps
 (or T steps with their ``next_`` arrays), the action and the flow of T transitions. The result holds, for
 each file of a sample (``proprio.npy``, ``next_proprio.npy``, ...), its T rows in the stored dtype; images
 centre-cropped and resized to the layout's size, the flow with them or computed from them.
@@ -22,7 +22,11 @@ AT_T = ("object_distance",)  # a state at t only
 
 class EpisodeError(ValueError):
     """An episode's arrays do not fit the layout: one line naming the episode, the array and, where one, the step.
-    ``array`` is the array's name (proprio, next_force, action, ...)."""
+
+    Args:
+        message: the line.
+        array: the array's name (proprio, next_force, action, ...), kept as ``array``; None: no one array.
+    """
 
     def __init__(self, message: str, array: str | None = None):
         super().__init__(message)

@@ -11,11 +11,32 @@ from vtp.data.shards import Shard
 
 
 def split_episodes(cfg: DataConfig) -> dict[str, list[int]]:
-    """Assign whole episodes to splits (never samples), reproducibly from the seed."""
+    """Assign whole episodes to splits (never samples), reproducibly from the seed.
+
+    Args:
+        cfg: the data config: its seed, episodes and split_fractions.
+
+    Returns:
+        Split (train, val, test) -> its episode indices, ascending.
+
+    Raises:
+        ConfigError: too few episodes to leave one for training.
+    """
     return _shards.split_episodes(cfg.seed, cfg.episodes, cfg.split_fractions)
 
 
 def plan_shards(split: str, n_samples: int, cfg: DataConfig) -> list[Shard]:
+    """Cut a split's samples into shards of about ``cfg.shard_size``, at least ``cfg.min_shards`` of them (fewer
+    where the split has fewer samples), near equal in size.
+
+    Args:
+        split: train, val or test.
+        n_samples: the split's samples.
+        cfg: the data config: its shard_size and min_shards.
+
+    Returns:
+        The split's shards, in order.
+    """
     return _shards.plan_split(split, n_samples, cfg.shard_size, cfg.min_shards)
 
 

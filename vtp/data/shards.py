@@ -31,6 +31,7 @@ from vtp.data.integrity import sha256_file, value_problem
 from vtp.data.stats import SampleStats
 
 PARTS = ".parts"
+"""The folder inside a dataset where each finished shard's record (statistics, count, sha256) is kept."""
 
 
 class SimulationError(RuntimeError):
@@ -39,6 +40,15 @@ class SimulationError(RuntimeError):
 
 @dataclass(frozen=True)
 class Shard:
+    """A run of consecutive samples of one split, written as one tar file.
+
+    Args:
+        split: train, val or test.
+        index: its number within the split (its file's NNNNNN).
+        start: the split's first sample in it.
+        stop: one past the split's last sample in it.
+    """
+
     split: str
     index: int
     start: int  # first sample of the split in this shard
@@ -46,6 +56,7 @@ class Shard:
 
     @property
     def name(self) -> str:
+        """The shard's file name, ``{split}-NNNNNN.tar``."""
         return split_shard_name(self.split, self.index)
 
 
@@ -183,10 +194,16 @@ def disk_full(err: BaseException, path: Path, written: int, samples: int, total:
 
 
 class ShardSink:
-    """One split's sample stream cut into its planned shards; ``done`` shards (indices) are skipped.
+    """One split's sample stream cut into its planned shards.
 
     A shard is written under a temporary name and renamed when complete, its record (statistics, count and
-    sha256) written first into ``.parts/``."""
+    sha256) written first into ``.parts/``.
+
+    Args:
+        out: the dataset folder.
+        shards: the split's planned shards, in order.
+        done: indices of shards already written, whose samples are skipped.
+    """
 
     def __init__(self, out: Path, shards: list[Shard], done: Iterable[int] = ()):
         self.out, self.shards = Path(out), shards
@@ -198,6 +215,15 @@ class ShardSink:
         return next(s for s in self.shards if s.start <= position < s.stop)
 
     def write(self, sample: dict) -> None:
+        """Add the split's next sample to its shard, finishing the shard at its last.
+
+        Args:
+            sample: webdataset's sample: ``__key__`` and each file's content.
+
+        Raises:
+            SimulationError: a value that cannot be right (NaN, infinity, absurd magnitude).
+            OutputError: the disk full, in one line naming the shard and what it needs.
+        """
         shard = self._shard_of(self.position)
         self.position += 1
         if shard.index in self.done:

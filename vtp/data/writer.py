@@ -140,13 +140,27 @@ def locks(out: Path, part: tuple[int, int] = (1, 1)) -> list[FolderLock]:
 
 def generate(cfg: DataConfig, out: str | Path, progress: bool = True, part: tuple[int, int] = (1, 1),
              launcher: str = "local", ray_address: str | None = None) -> dict | None:
-    """Write (or complete) the dataset in ``out``, or part ``part`` = (K, N) of its shards; return the
-    content of its dataset.json, or None when shards of other parts are still missing. Another run writing
-    ``out`` (or the same part of it) is refused (``locks``).
+    """Write (or complete) the dataset in ``out``, or part ``part`` = (K, N) of its shards. Another run writing
+    ``out`` (or the same part of it) is refused (``locks``). The bytes written, dataset.json's included, are the
+    same whichever launcher runs the workers.
 
-    ``launcher``: "local", ``cfg.workers`` processes of this machine; "ray", Ray tasks, at most ``cfg.workers``
-    at a time, on the Ray cluster at ``ray_address`` or a local Ray (vtp.data.ray_launcher). The bytes written,
-    dataset.json's included, are the same either way."""
+    Args:
+        cfg: what to simulate and how to split and shard it (vtp.data.config.DataConfig).
+        out: the dataset folder; finished shards of the same config that are still whole are kept.
+        progress: a progress bar over the shards.
+        part: (K, N): write only the K-th of N near-equal runs of consecutive shards (1-based).
+        launcher: "local", ``cfg.workers`` processes of this machine; "ray", Ray tasks, at most ``cfg.workers``
+            at a time (vtp.data.ray_launcher).
+        ray_address: the Ray cluster to join; None: a local Ray.
+
+    Returns:
+        The content of dataset.json, or None when shards of other parts are still missing.
+
+    Raises:
+        ConfigError: an unknown launcher, or a folder that holds shards of another config.
+        BusyError: another run writes ``out`` (or the same part of it).
+        SimulationError: the simulator produced a sample that cannot be right.
+    """
     if launcher not in LAUNCHERS:
         raise ConfigError(f"launcher must be one of {list(LAUNCHERS)}, got {launcher!r}")
     out = Path(out)
@@ -200,9 +214,20 @@ def finalize(out: str | Path, cfg: DataConfig | None = None, checked: set[str] =
              wait: bool = False) -> dict | None:
     """Write ``out``'s dataset.json from its shards' records once every shard is written and whole.
 
-    ``cfg`` None: the config the shards were made with (``.parts/config.json``). Shards not in ``checked``
-    are checked (count and sha256) first. A shard missing or bad raises IncompleteError naming them, or, with
-    ``wait`` and nothing bad but shards missing, returns None (other parts are still writing them)."""
+    Args:
+        out: a `vtp data` folder, written by one run or by several parts.
+        cfg: the config the shards were made with; None: the one recorded in ``.parts/config.json``.
+        checked: shard names already checked (count and sha256); the others are checked first.
+        wait: with nothing bad but shards missing, return None (other parts are still writing them).
+
+    Returns:
+        The content of dataset.json; None when waiting for missing shards.
+
+    Raises:
+        FileNotFoundError: ``out`` holds no `vtp data` output.
+        ConfigError: ``cfg`` is not the config the shards were made with.
+        IncompleteError: a shard missing or damaged, naming them.
+    """
     out = Path(out)
     marker = out / PARTS / CONFIG_MARKER
     if not marker.is_file():
@@ -280,7 +305,14 @@ def _simulator_revision(out: Path) -> int:
 
 
 def clear(out: str | Path) -> None:
-    """Delete a `vtp data` folder's shards, records and dataset.json (refused while another run writes it)."""
+    """Delete a `vtp data` folder's shards, records and dataset.json; a missing folder is left alone.
+
+    Args:
+        out: the `vtp data` folder.
+
+    Raises:
+        BusyError: another run writes the folder.
+    """
     out = Path(out)
     if not out.is_dir():
         return

@@ -1,8 +1,8 @@
 """`vtp export`: a checkpoint's deterministic predictor as one ONNX or TorchScript file.
 
-The file computes what :class:`vtp.Predictor` does, the statistics folded in: the inputs in the dtypes and
+The file computes what [`Predictor`][vtp.inference.predictor.Predictor] does, the statistics folded in: the inputs in the dtypes and
 physical units the shards store (``rgb`` uint8 [B, 64, 64, 3], ``proprio`` float32 [B, 23], ... ``action``
-float32 [B, 3]: only the modalities the model takes, in :attr:`Predictor.inputs` order), the outputs in
+float32 [B, 3]: only the modalities the model takes, in ``Predictor.inputs`` order), the outputs in
 physical units under the names the Predictor returns (``next_proprio``, ``next_force``, ``flow`` where
 trained, then the ``encoded`` and ``conditioned`` latents); the latent is its mean, the batch size free.
 
@@ -86,6 +86,18 @@ def _quiet() -> Iterator[None]:
 
 
 def export_onnx(predictor: Predictor, path: str | Path, ckpt_path: str | Path | None = None) -> Path:
+    """Write the predictor as one ONNX file: ``torch.onnx.export(dynamo=True)`` with a dynamic batch dimension,
+    the weights inside, the ``vtp`` entry in its metadata_props. Written in place: use
+    [`export`][vtp.inference.export.export] for a file that appears only when complete.
+
+    Args:
+        predictor: the model to export (vtp.inference.predictor.Predictor).
+        path: the file to write.
+        ckpt_path: the checkpoint it came from, recorded in the file's ``vtp`` entry; None: not recorded.
+
+    Returns:
+        ``path``.
+    """
     from torch.export import Dim
 
     path = Path(path)
@@ -115,6 +127,18 @@ class NamedOutputs(nn.Module):
 
 
 def export_torchscript(predictor: Predictor, path: str | Path, ckpt_path: str | Path | None = None) -> Path:
+    """Write the predictor as one TorchScript file: ``torch.jit.trace`` of the same graph, returning a dict by
+    output name, the ``vtp`` entry as an extra file. Written in place: use
+    [`export`][vtp.inference.export.export] for a file that appears only when complete.
+
+    Args:
+        predictor: the model to export (vtp.inference.predictor.Predictor).
+        path: the file to write.
+        ckpt_path: the checkpoint it came from, recorded in the file's ``vtp`` entry; None: not recorded.
+
+    Returns:
+        ``path``.
+    """
     path = Path(path)
     module, example = NamedOutputs(_cpu_graph(predictor)).eval(), _example(predictor)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -131,9 +155,23 @@ EXPORTERS: dict[str, Callable[..., Path]] = {"onnx": export_onnx, "torchscript":
 
 
 def export(predictor: Predictor, path: str | Path, format: str = "onnx", ckpt_path: str | Path | None = None) -> Path:
-    """Write ``predictor`` as ``format`` (onnx or torchscript) to ``path``: under a temporary name in its
-    folder, renamed when complete (a failure, a full disk included, leaves nothing under ``path``; the
-    latter raises vtp.core.files.DiskFullError). ``path`` must not be ``ckpt_path`` (OutputError)."""
+    """Write ``predictor`` as one ONNX or TorchScript file, as `vtp export` does: under a temporary name in its
+    folder, renamed when complete, so a failure leaves nothing under ``path``.
+
+    Args:
+        predictor: the model to export (vtp.inference.predictor.Predictor).
+        path: the file to write; not ``ckpt_path``.
+        ckpt_path: the checkpoint it came from, recorded in the file's ``vtp`` entry; None: not recorded.
+        format: "onnx" or "torchscript".
+
+    Returns:
+        ``path``.
+
+    Raises:
+        ValueError: an unknown format.
+        OutputError: ``path`` is the checkpoint.
+        DiskFullError: the disk full (vtp.core.files), in one line naming ``path``.
+    """
     from vtp.core.files import atomic_path, refuse_input
 
     if format not in EXPORTERS:
@@ -158,7 +196,17 @@ def onnx_session(path: str | Path, threads: int = 1):
 
 def load_exported(path: str | Path, format: str | None = None,
                   threads: int = 1) -> Callable[..., dict[str, np.ndarray]]:
-    """A function of the exported file: batch arrays by input name in, arrays by output name out."""
+    """Load an exported file as a function: ONNX through ONNX Runtime on the CPU, TorchScript through
+    ``torch.jit.load``.
+
+    Args:
+        path: the exported file.
+        format: "onnx" or "torchscript"; None: by the suffix (.onnx, else TorchScript).
+        threads: ONNX Runtime's intra-op threads.
+
+    Returns:
+        A function of batch arrays by input name, returning arrays by output name.
+    """
     path = Path(path)
     format = format or ("onnx" if path.suffix == ".onnx" else "torchscript")
     if format == "onnx":
@@ -179,7 +227,15 @@ def load_exported(path: str | Path, format: str | None = None,
 
 
 def read_metadata(path: str | Path, format: str | None = None) -> dict:
-    """The ``vtp`` entry of an exported file: its inputs, outputs and checkpoint."""
+    """The ``vtp`` entry of an exported file.
+
+    Args:
+        path: the exported file.
+        format: "onnx" or "torchscript"; None: by the suffix.
+
+    Returns:
+        vtp's version, the checkpoint, the inputs (name, dtype, shape, unit), the outputs and the layout.
+    """
     path = Path(path)
     format = format or ("onnx" if path.suffix == ".onnx" else "torchscript")
     if format == "onnx":
@@ -196,7 +252,19 @@ def read_metadata(path: str | Path, format: str | None = None) -> dict:
 
 def parity(predictor: Predictor, path: str | Path, format: str | None = None, batch_size: int = CHECK_BATCH,
            seed: int = 1) -> dict[str, float]:
-    """Largest absolute difference of each output between the exported file and the Predictor."""
+    """Compare an exported file with the predictor it came from, on random inputs of another batch size than
+    the one it was traced at.
+
+    Args:
+        predictor: the model the file was exported from.
+        path: the exported file.
+        format: "onnx" or "torchscript"; None: by the suffix.
+        batch_size: the inputs' batch size.
+        seed: the inputs' seed ([`Predictor.example_inputs`][vtp.inference.predictor.Predictor.example_inputs]).
+
+    Returns:
+        Output name -> the largest absolute difference between the file's and the predictor's.
+    """
     inputs = predictor.example_inputs(batch_size, seed=seed)
     expected = predictor.predict(**inputs)
     got = load_exported(path, format)(**inputs)

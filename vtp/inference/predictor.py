@@ -17,9 +17,9 @@ it has a variance head), ``next_object_distance`` (m, each link's distance to th
 has a next-distance head), and the ``encoded`` and ``conditioned`` latents. The latent is
 its mean (no sampling), so a prediction is deterministic.
 
-:class:`PredictorGraph` is that computation as one plain module of tensors (no Python-side checks), which
-``vtp export`` traces into ONNX and TorchScript; :class:`Predictor` adds the checks of shapes, dtypes and
-units, and the numpy/torch and one-sample/batch conveniences.
+``PredictorGraph`` (vtp.inference.graph) is that computation as one plain module of tensors (no Python-side
+checks), which ``vtp export`` traces into ONNX and TorchScript; [`Predictor`][vtp.inference.predictor.Predictor]
+adds the checks of shapes, dtypes and units, and the numpy/torch and one-sample/batch conveniences.
 """
 
 from __future__ import annotations
@@ -44,10 +44,22 @@ class InputError(ValueError):
 
 
 class Predictor:
-    """Predictions of a trained model from physical inputs; see the module's docstring.
+    """Predictions of a trained model from physical inputs; see the module's docstring. Calling the predictor
+    is [`predict`][vtp.inference.predictor.Predictor.predict].
 
-    ``check_units``: refuse a float input more than ``UNIT_CHECK_STD`` training standard deviations from the
-    training mean (degrees for radians, cm for m); False predicts from any finite input.
+    Args:
+        module: a trained [`PerceptionModule`][vtp.model.module.PerceptionModule] (what
+            [`from_checkpoint`][vtp.inference.predictor.Predictor.from_checkpoint] reads).
+        device: where the model runs ("cpu", "cuda", ...).
+        check_units: refuse a float input more than ``UNIT_CHECK_STD`` training standard deviations from the
+            training mean (degrees for radians, cm for m); False predicts from any finite input.
+
+    Attributes:
+        layout: the robot the model was trained on (vtp.core.layout.Layout): the inputs' sizes.
+        inputs: the inputs' names, in the order positional arguments take them (``rgb``, ``proprio``, ...,
+            ``action``).
+        outputs: the names of the predictions [`predict`][vtp.inference.predictor.Predictor.predict] returns.
+        device: the device the model runs on.
     """
 
     def __init__(self, module: nn.Module, device: str | torch.device = "cpu", check_units: bool = True):
@@ -64,7 +76,19 @@ class Predictor:
     @classmethod
     def from_checkpoint(cls, path: str | Path, device: str | torch.device = "cpu",
                         check_units: bool = True) -> Predictor:
-        """The model of a `vtp fit` checkpoint, read weights-only (a CheckpointError names a bad file)."""
+        """The model of a `vtp fit` checkpoint, read weights-only: loading it runs no code from the file.
+
+        Args:
+            path: the checkpoint (``runs/NAME/version_N/checkpoints/*.ckpt``).
+            device: where the model runs.
+            check_units: as for the class.
+
+        Returns:
+            The predictor.
+
+        Raises:
+            CheckpointError: a file that is missing, not a checkpoint or not a `vtp fit` model's, in one line.
+        """
         from vtp.inference.loading import load_cvae
 
         return cls(load_cvae(path), device=device, check_units=check_units)
@@ -93,8 +117,16 @@ class Predictor:
         return affine
 
     def example_inputs(self, batch_size: int | None = None, seed: int = 0) -> dict[str, np.ndarray]:
-        """Random inputs in physical units (float inputs drawn around the training mean, within its std;
-        images uniform): one sample, or a batch of ``batch_size``."""
+        """Random inputs in physical units: float inputs drawn around the training mean, within its std; images
+        uniform.
+
+        Args:
+            batch_size: the batch's size; None: one sample, without a batch dim.
+            seed: the draw's seed.
+
+        Returns:
+            Input name -> array, in the dtypes [`predict`][vtp.inference.predictor.Predictor.predict] takes.
+        """
         rng = np.random.default_rng(seed)
         n = 1 if batch_size is None else batch_size
         out = {}
@@ -199,7 +231,19 @@ class Predictor:
     # --- prediction ----------------------------------------------------------------------------------------
 
     def tensors(self, *args: Any, **kwargs: Any) -> tuple[list[Tensor], bool]:
-        """The checked inputs as batch tensors in :attr:`inputs` order, and whether they were one sample."""
+        """Check the inputs and turn them into the model's batch tensors.
+
+        Args:
+            *args: inputs in ``inputs`` order.
+            **kwargs: inputs by name.
+
+        Returns:
+            (the batch tensors in ``inputs`` order, None for a droppable input left out; whether they were one
+                sample).
+
+        Raises:
+            InputError: an input of the wrong name, shape, dtype or units, missing, or of another batch size.
+        """
         bound = self._bind(args, kwargs)
         tensors, single = [], {}
         for spec in self.specs:
@@ -222,16 +266,26 @@ class Predictor:
         return tensors, next(iter(single.values()))
 
     def predict(self, *args: Any, **kwargs: Any) -> dict[str, Any]:
-        """Predictions of s_t+1 in physical units and the latents, from the inputs named in :attr:`inputs`
-        (by name, or positionally in that order): numpy in, numpy out; any torch tensor in, torch out (on
-        :attr:`device`). One sample in (no batch dim), one sample out. An input the model was trained to go
-        without (modality_dropout) may be None: the outputs then lack what needs it (next_proprio without proprio).
+        """Predictions of s_t+1 in physical units and the latents: numpy in, numpy out; any torch tensor in, torch
+        out (on ``device``). One sample in (no batch dim), one sample out.
 
         Types and precision: an input may be a numpy array, a torch tensor or a nested list. Every floating
         input is converted to float32, the model's precision, whatever it came in: float16 exactly, float64
         rounded to the nearest float32 (and a list of numbers as float64 first); an integer array where a
         float is expected is refused. ``rgb`` must be uint8 (a list of integers in 0..255 is converted to it;
-        floats are refused, as an image in [0, 1] would be read as black)."""
+        floats are refused, as an image in [0, 1] would be read as black).
+
+        Args:
+            *args: the inputs in ``inputs`` order.
+            **kwargs: the inputs by name. An input the model was trained to go without (modality_dropout) may
+                be None: the outputs then lack what needs it (next_proprio without proprio).
+
+        Returns:
+            Output name (``next_proprio``, ``next_force``, ... as in ``outputs``) -> its prediction.
+
+        Raises:
+            InputError: an input of the wrong name, shape, dtype or units, missing, or of another batch size.
+        """
         tensors, single = self.tensors(*args, **kwargs)
         with torch.no_grad():
             outputs = self.graph.run({s.key: t for s, t in zip(self.specs, tensors) if t is not None})

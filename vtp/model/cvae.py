@@ -84,6 +84,10 @@ def take(batch: Mapping[str, Tensor], key: str) -> Tensor:
 
 
 class CVAEOutput(NamedTuple):
+    """What [`PerceptionCVAE.forward`][vtp.model.cvae.PerceptionCVAE.forward] returns: the predictions of s_t+1,
+    the latents they came from and each optional head's output (None where the model has no such head).
+    Everything is in standardised units."""
+
     predictions: dict[str, Tensor]  # output modality -> standardised prediction of s_t+1
     mu: Tensor  # encoded latent mean [B, latent_dim]
     logvar: Tensor  # encoded latent log-variance, within [logvar_min, logvar_max]
@@ -96,6 +100,17 @@ class CVAEOutput(NamedTuple):
 
 
 class PerceptionCVAE(nn.Module):
+    """The action-conditioned VAE as a plain ``nn.Module``: one encoder per input modality, their codes fused into
+    the encoded latent N(mu, sigma), the sample z conditioned on the action a_t, and one decoder per output
+    modality from the conditioned latent, plus the optional heads (see the module's diagram).
+    [`PerceptionModule`][vtp.model.module.PerceptionModule] trains it; the
+    [`Predictor`][vtp.inference.predictor.Predictor] runs it on physical units.
+
+    Raises:
+        ValueError: a modality unknown, repeated or not in the robot's samples, a head the samples cannot
+            train, or a size that is not positive.
+    """
+
     def __init__(
         self,
         inputs: Sequence[str],
@@ -117,10 +132,20 @@ class PerceptionCVAE(nn.Module):
     ):
         """
         Args:
+            inputs: the input modalities (vtp.core.modalities.INPUT_MODALITIES: proprio, force, vision, ...).
+            outputs: the modalities predicted at t+1 (vtp.core.modalities.OUTPUT_MODALITIES).
+            latent_dim: the size of the encoded and the conditioned latent.
+            code_dim: the size of each input modality's code, before fusion.
+            hidden_dim: the width of every MLP's hidden layers.
+            depth: the number of hidden layers of every MLP (fusion, conditioning, decoders, heads).
+            cnn_channels: the image encoder's channels per stage (and the flow decoder's, reversed).
+            logvar_min: the lower bound of every predicted log-variance.
+            logvar_max: the upper bound of every predicted log-variance.
+            residual: predict an output that is also an input as a change of its state at t.
             layout: the robot's (vtp.core.layout): the size of each modality, the camera's included; None: our
                 simulated 20-link finger's (vtp.sim.layout.FINGER), which checkpoints of older vtp were trained on.
             droppable: inputs that may be absent (modality dropout): each has a learned code that stands in for
-                its encoder's where a sample lacks it; see :meth:`encode`.
+                its encoder's where a sample lacks it; see [`encode`][vtp.model.cvae.PerceptionCVAE.encode].
             contact_head: also decode, from the conditioned latent, the logit of each finger link's contact at
                 t+1 (a classifier beside the force regression, as Lee et al. 2019 predict contact).
             distance_head: also decode, from the encoded latent, each link's distance to the nearest box at t: a
@@ -184,18 +209,42 @@ class PerceptionCVAE(nn.Module):
         return self.distance_head is not None or self.next_distance_head is not None
 
     def bound_logvar(self, raw: Tensor) -> Tensor:
-        """Smoothly squash into [logvar_min, logvar_max]; slope 1 at the midpoint, so near-identity there."""
+        """Smoothly squash into [logvar_min, logvar_max]; slope 1 at the midpoint, so near-identity there.
+
+        Args:
+            raw: unbounded log-variances, of any shape.
+
+        Returns:
+            The bounded log-variances, of the same shape.
+        """
         mid, half = (self.logvar_max + self.logvar_min) / 2, (self.logvar_max - self.logvar_min) / 2
         return mid + half * torch.tanh((raw - mid) / half)
 
     def force_logvar(self, c: Tensor) -> Tensor | None:
-        """[B, links]: the variance head's log-variance of the force error, from conditioned latents; None without
-        the head."""
+        """The variance head's log-variance of each link's next-force error.
+
+        Args:
+            c: conditioned latents [B, latent_dim]; the head reads them detached.
+
+        Returns:
+            [B, links] bounded log-variances in standardised units; None for a model without the head.
+        """
         return None if self.variance_head is None else self.bound_logvar(self.variance_head(c.detach()))
 
     def encode(self, batch: Mapping[str, Tensor], absent: Mapping[str, Tensor] | None = None) -> tuple[Tensor, Tensor]:
-        """(mu, logvar) of the encoded latent. A droppable input missing from ``batch`` is absent for every
-        sample; ``absent`` marks it absent for some ({input: bool [B]}, training's modality dropout)."""
+        """The encoded latent's distribution.
+
+        Args:
+            batch: the state at t, standardised, by modality; a droppable input missing from it is absent for
+                every sample.
+            absent: {input: bool [B]}: the samples that lack a droppable input (training's modality dropout).
+
+        Returns:
+            (mu, logvar), each [B, latent_dim].
+
+        Raises:
+            KeyError: an input the batch lacks that is not droppable.
+        """
         codes = [self._code(m, batch, (absent or {}).get(m)) for m in self.inputs]
         mu, raw_logvar = self.fusion(torch.cat(codes, dim=-1)).chunk(2, dim=-1)
         return mu, self.bound_logvar(raw_logvar)
@@ -209,11 +258,31 @@ class PerceptionCVAE(nn.Module):
         return code
 
     def condition(self, z: Tensor, action: Tensor) -> Tensor:
+        """The conditioned latent: the latent and the action through the conditioning MLP.
+
+        Args:
+            z: encoded latents [B, latent_dim].
+            action: standardised actions a_t [B, action channels].
+
+        Returns:
+            The conditioned latents c [B, latent_dim].
+        """
         return self.conditioning(torch.cat([z, action], dim=-1))
 
     def decode(self, c: Tensor, batch: Mapping[str, Tensor] | None = None) -> dict[str, Tensor]:
-        """Predictions of s_t+1 from the conditioned latent; residual outputs need the state at t in ``batch``
-        (where a droppable input is absent from it, the output that is its change is not predicted)."""
+        """Predictions of s_t+1 from the conditioned latent.
+
+        Args:
+            c: conditioned latents [B, latent_dim].
+            batch: the state at t, which residual outputs are added to; where a droppable input is absent from
+                it, the output that is its change is not predicted.
+
+        Returns:
+            Output modality -> standardised prediction of s_t+1.
+
+        Raises:
+            ValueError: a residual output and no ``batch``.
+        """
         out = {m: self.decoders[m](c) for m in self.outputs}
         for m in self.residual:
             if batch is None:
@@ -226,8 +295,18 @@ class PerceptionCVAE(nn.Module):
 
     def forward(self, batch: Mapping[str, Tensor], sample: bool = True, absent: Mapping[str, Tensor] | None = None,
                 noise: Tensor | None = None) -> CVAEOutput:
-        """``sample``: z = mu + eps sigma, eps from ``noise`` [B, latent] if given (vtp.model.noise), else drawn
-        from torch's generator; otherwise z = mu."""
+        """Encode, sample, condition on the action and decode: one step of the model.
+
+        Args:
+            batch: the state at t and the action, standardised, by modality.
+            sample: z = mu + eps sigma (training); False: z = mu.
+            absent: {input: bool [B]}: the samples that lack a droppable input, as in
+                [`encode`][vtp.model.cvae.PerceptionCVAE.encode].
+            noise: eps [B, latent_dim] to sample with (vtp.model.noise); None: drawn from torch's generator.
+
+        Returns:
+            The predictions, latents and head outputs.
+        """
         mu, logvar = self.encode(batch, absent)
         if sample:
             eps = torch.randn_like(mu) if noise is None else noise.to(mu)
@@ -241,9 +320,15 @@ class PerceptionCVAE(nn.Module):
         return CVAEOutput(self.decode(c, batch), mu, logvar, z, c, contact, distance, self.force_logvar(c), next_distance)
 
     def latents(self, batch: Mapping[str, Tensor]) -> tuple[Tensor, Tensor]:
-        """(encoded, conditioned) latents from the mean, no sampling: for the analysis tools.
+        """The encoded and the conditioned latent from the mean, no sampling: for the analysis tools.
 
         Gradients flow (for gradient-based probes); wrap calls in torch.no_grad() otherwise.
+
+        Args:
+            batch: the state at t and the action, standardised, by modality.
+
+        Returns:
+            (mu, c), each [B, latent_dim].
         """
         mu, _ = self.encode(batch)
         return mu, self.condition(mu, take(batch, "action"))

@@ -31,6 +31,15 @@ from vtp.model.trained import build_cvae, physical_outputs
 
 
 class PerceptionModule(L.LightningModule):
+    """The LightningModule `vtp fit` trains: [`PerceptionCVAE`][vtp.model.cvae.PerceptionCVAE] on the ELBO (the
+    reconstruction of s_t+1 and the KL of the encoded latent), plus the optional heads' losses, with the data's
+    statistics held as buffers so that a checkpoint predicts in physical units on its own.
+
+    Raises:
+        ValueError: a weight, rate or probability out of its range, loss weights or absent inputs that name no
+            output or input, and whatever [`PerceptionCVAE`][vtp.model.cvae.PerceptionCVAE] refuses.
+    """
+
     def __init__(
         self,
         inputs: list[str] = ["vision", "proprio"],  # noqa: B006 (LightningCLI shows list defaults; copied below)
@@ -161,13 +170,33 @@ class PerceptionModule(L.LightningModule):
     # --- normalisation -------------------------------------------------------------------------------------
 
     def normalization(self) -> Normalization:
-        """The statistics held in the buffers, to de-normalise predictions into physical units."""
+        """The statistics held in the buffers, to de-normalise predictions into physical units.
+
+        Returns:
+            The dataset's normalisation (the identity before the first [`setup`][vtp.model.module.PerceptionModule.setup]).
+        """
         return self.stats.normalization()
 
     def set_normalization(self, norm: Normalization) -> None:
+        """Hold a dataset's statistics in the buffers (what `setup` does with the data module's).
+
+        Args:
+            norm: the statistics to standardise and de-normalise with.
+        """
         self.stats.load(norm)
 
     def setup(self, stage: str) -> None:
+        """Lightning's hook before a stage: check that the data module's robot and scene suit this model, and hold
+        its statistics.
+
+        Args:
+            stage: Lightning's stage (fit, validate, test, predict).
+
+        Raises:
+            ValueError: data of another robot than the network is sized for, or mirror images asked of data
+                whose scene is not mirror-symmetric.
+            TypeError: a data module whose ``normalization`` is not a vtp Normalization.
+        """
         datamodule = getattr(self.trainer, "datamodule", None)
         self._check_layout(getattr(datamodule, "layout", None), getattr(datamodule, "root", "the data"))
         self._check_symmetry(getattr(datamodule, "manifest", None), getattr(datamodule, "root", "the data"))
@@ -195,15 +224,39 @@ class PerceptionModule(L.LightningModule):
     # --- loss ----------------------------------------------------------------------------------------------
 
     def forward(self, batch: Mapping[str, Tensor], sample: bool = False) -> CVAEOutput:
+        """The model on a batch, in standardised units.
+
+        Args:
+            batch: standardised tensors by modality, with the action (and the heads' targets, where it has them).
+            sample: draw the latent (as training does); False: its mean.
+
+        Returns:
+            The model's predictions, latents and head outputs.
+        """
         return self.model(batch, sample=sample)
 
     def beta_at(self, step: int) -> float:
+        """The KL term's weight at a training step: ``beta`` after a linear ramp over ``kl_warmup_steps``.
+
+        Args:
+            step: the global training step.
+
+        Returns:
+            The weight.
+        """
         warmup = self.hparams.kl_warmup_steps
         return self.hparams.beta * (min(1.0, step / warmup) if warmup > 0 else 1.0)
 
     def augment(self, batch: Mapping[str, Tensor]) -> Mapping[str, Tensor]:
         """A training batch as the loss sees it: mirror images (``mirror``, inputs and targets together), then
-        shifted camera images (``image_shift``, the input only)."""
+        shifted camera images (``image_shift``, the input only).
+
+        Args:
+            batch: standardised tensors by modality, with the action (and the heads' targets, where it has them).
+
+        Returns:
+            The augmented batch (the same batch where both are off).
+        """
         if self.hparams.mirror:
             batch = mirror_batch(batch, self.normalization(), self.hparams.mirror, self.layout)
         if self.hparams.image_shift and "vision" in batch:
@@ -228,7 +281,18 @@ class PerceptionModule(L.LightningModule):
 
     def compute_loss(self, batch: Mapping[str, Tensor], stage: str) -> tuple[Tensor, dict[str, Tensor], CVAEOutput]:
         """ELBO in standardised space, then the heads' terms (vtp.model.losses); training samples z, other stages
-        use the mean."""
+        use the mean.
+
+        Args:
+            batch: standardised tensors by modality, with the action (and the heads' targets, where it has them).
+            stage: train, val, test or predict.
+
+        Returns:
+            (loss, its terms by name, the model's output).
+
+        Raises:
+            FloatingPointError: a loss or term that is not finite (a diverged fit), naming the step.
+        """
         out = self._run(batch, train=stage == "train")
         beta = self.beta_at(self.global_step) if stage == "train" else self.hparams.beta
         loss, terms = elbo(out, batch, self.loss_weights, beta, self.hparams.free_bits)
@@ -256,6 +320,15 @@ class PerceptionModule(L.LightningModule):
         return batch_idx == 0 or (self.global_step + 1) % max(every, 1) == 0
 
     def training_step(self, batch: Mapping[str, Tensor], batch_idx: int) -> Tensor:
+        """One training step: augment, the loss, and on logging steps the losses and the RMSE in physical units.
+
+        Args:
+            batch: standardised tensors by modality, with the action (and the heads' targets, where it has them).
+            batch_idx: the batch's index in the epoch.
+
+        Returns:
+            The loss to minimise.
+        """
         batch = self.augment(batch)
         loss, terms, out = self.compute_loss(batch, "train")
         if self._logs_this_step(batch_idx):
@@ -270,15 +343,41 @@ class PerceptionModule(L.LightningModule):
         return self._update_metrics(stage, batch, out)
 
     def validation_step(self, batch: Mapping[str, Tensor], batch_idx: int, dataloader_idx: int = 0) -> dict:
-        """{modality: (true, predicted)} in physical units, for callbacks (vtp.training.figures.PredictionFigures)."""
+        """One validation step: log the losses and update the physical-unit metrics.
+
+        Args:
+            batch: standardised tensors by modality, with the action (and the heads' targets, where it has them).
+            batch_idx: the batch's index in the epoch.
+            dataloader_idx: the loader's index (one loader: 0).
+
+        Returns:
+            {modality: (true, predicted)} in physical units, for callbacks (vtp.training.figures.PredictionFigures).
+        """
         return self._eval_step("val", batch)
 
     def test_step(self, batch: Mapping[str, Tensor], batch_idx: int, dataloader_idx: int = 0) -> None:
+        """One test step: log the losses and update the physical-unit metrics.
+
+        Args:
+            batch: standardised tensors by modality, with the action (and the heads' targets, where it has them).
+            batch_idx: the batch's index in the epoch.
+            dataloader_idx: the loader's index (one loader: 0).
+        """
         self._eval_step("test", batch)
 
     def predict_step(self, batch: Mapping[str, Tensor], batch_idx: int, dataloader_idx: int = 0) -> dict[str, Tensor]:
-        """Physical-unit predictions named as vtp.core.modalities names them (vtp.model.trained.physical_outputs:
-        ``next_proprio``, ``next_force``, ``flow``, the heads', the latents), and the samples' episode and step."""
+        """The predictions of one batch, from the mean latent and without the absent inputs.
+
+        Args:
+            batch: standardised tensors by modality, with the action (and the heads' targets, where it has them).
+            batch_idx: the batch's index.
+            dataloader_idx: the loader's index (one loader: 0).
+
+        Returns:
+            Physical-unit predictions named as vtp.core.modalities names them (vtp.model.trained.physical_outputs:
+                ``next_proprio``, ``next_force``, ``flow``, the heads', the latents), and the samples' episode and
+                step.
+        """
         result = physical_outputs(self._run(batch, train=False), self.normalization())
         result.update({k: batch[k] for k in ("episode", "step") if k in batch})
         return result
@@ -291,10 +390,17 @@ class PerceptionModule(L.LightningModule):
         return self.metrics.per_channel_rmse
 
     def on_validation_epoch_end(self) -> None:
+        """Log the validation pass's metrics (RMSE per modality and channel, the contact regimes)."""
         self.metrics.epoch_end("val", self.log, self.log_dict)
 
     def on_test_epoch_end(self) -> None:
+        """Log the test pass's metrics (RMSE per modality and channel, the contact regimes)."""
         self.metrics.epoch_end("test", self.log, self.log_dict)
 
     def configure_optimizers(self) -> Any:
+        """AdamW with the ``lr_schedule`` (vtp.model.optim), over ``trainer.max_epochs``.
+
+        Returns:
+            Lightning's optimizer and learning-rate scheduler configuration.
+        """
         return optimizer_and_schedule(self.parameters(), self.hparams, self.trainer.max_epochs)

@@ -24,8 +24,12 @@ MAX_SOLVER_ITERATIONS = 1000  # the constraint solver's iterations per physics s
 
 @dataclass
 class FingerConfig:
+    """The passive soft finger: a chain of rigid capsule links joined by spring joints, hanging from the arm."""
+
+    # links of the finger, base to tip: one joint and one contact sensor each
     n_links: int = N_FINGER_JOINTS
     link_length: float = 0.015  # the default 20 links -> a 0.30 m finger (configs/data/finger12.yaml: 12 x 0.025)
+    # radius of each link's capsule
     link_radius: float = 0.008
     link_mass: float = 0.02  # every link the same mass
     stiffness: float = 0.5  # every joint the same spring: torque = -k q (SoMo's law)
@@ -42,6 +46,7 @@ class FingerConfig:
     # - "motor": as the limit force of PyBullet's velocity motors (with 0.005, simulator revision 1's step): a
     #   row per joint more for the constraint solver, several times the cost of a step (docs/results/physics_step).
     joint_friction: float = 0.006
+    # how joint_friction is applied: "dahl" or "motor" (see joint_friction)
     friction_model: Literal["dahl", "motor"] = "dahl"
     # N m/rad, Dahl's pre-sliding stiffness: sliding sets in after about joint_friction / friction_stiffness
     # of travel. Explicit, like the spring; its law is driven by the joint's speed averaged over two physics
@@ -50,6 +55,7 @@ class FingerConfig:
     # docs/results/physics_step).
     friction_stiffness: float = 0.5
     joint_limit: float = 1.2  # |q| bound of each finger joint
+    # the links' Coulomb friction coefficient against the boxes and the ground
     lateral_friction: float = 0.8
 
     def check(self):
@@ -78,11 +84,15 @@ class ArmConfig:
     another length needs a q2_range shifted by the difference.
     """
 
+    # rad, the arm's rotation about the vertical axis: the workspace's angle (low, high)
     q1_range: tuple[float, float] = (-math.pi / 3, math.pi / 3)
+    # m, the arm's height: where the finger hangs from (low, high)
     q2_range: tuple[float, float] = (0.30, 0.46)
+    # m, the arm's radial reach from the column (low, high)
     q3_range: tuple[float, float] = (0.28, 0.56)
     initial: tuple[float, float, float] = (0.0, 0.46, 0.42)  # the predetermined start configuration
     max_force: tuple[float, float, float] = (200.0, 500.0, 500.0)  # position-control motor limits
+    # each of the arm's three links (column, carriage, bar)
     link_mass: float = 1.0
 
     def check(self):
@@ -109,8 +119,11 @@ class BoxConfig:
     """
 
     count: tuple[int, int] = (5, 7)  # min, max boxes per episode
+    # m, the range each of a box's three half sides is drawn from (low, high)
     half_extent: tuple[float, float] = (0.04, 0.08)
+    # kg, the range each box's mass is drawn from (low, high)
     mass: tuple[float, float] = (0.05, 0.3)
+    # the boxes' Coulomb friction coefficient, against the ground and the finger
     lateral_friction: float = 0.6
     radius: tuple[float, float] = (0.28, 0.56)  # placement ring, inside the reach of the finger
     min_gap: float = 0.02  # between boxes
@@ -133,12 +146,20 @@ class BoxConfig:
 
 @dataclass
 class CameraConfig:
+    """The fixed RGB camera that watches the finger and the boxes (a pinhole camera, square image)."""
+
+    # m, where the camera is (x, y, z)
     eye: tuple[float, float, float] = (1.05, 0.0, 0.62)
+    # m, the point the camera looks at
     target: tuple[float, float, float] = (0.38, 0.0, 0.12)
+    # the direction that is up in the image
     up: tuple[float, float, float] = (0.0, 0.0, 1.0)
     fov: float = 62.0  # degrees, vertical
+    # m, the near clipping plane: nothing closer to the camera is drawn
     near: float = 0.05
+    # m, the far clipping plane: nothing farther from the camera is drawn
     far: float = 4.0
+    # pixels a side of the square RGB image (and of the flow)
     size: int = IMAGE_SIZE
 
     def check(self):
@@ -172,8 +193,11 @@ class PolicyConfig:
     """
 
     max_step: tuple[float, float, float] = (0.12, 0.03, 0.03)  # rad, m, m per 0.1 s
+    # rad, m, m: the standard deviation of the Gaussian noise on each step
     noise: tuple[float, float, float] = (0.02, 0.005, 0.005)
+    # intervals after which a waypoint not yet reached is replaced by a new one
     patience: int = 25
+    # probability that an interval is a null action (the arm holds still)
     hold_prob: float = 0.05
     low_bias: float = 0.6  # share of waypoints drawn in the lower half of q2: more contact
     object_bias: float = 0.7  # share of waypoints drawn over a box (its current centre, q1 and q3)
@@ -206,11 +230,19 @@ class PolicyConfig:
 
 @dataclass
 class SimConfig:
+    """The simulated scene: the physics' rates, the finger, the arm, the boxes, the camera and the motion."""
+
+    # physics steps per second of robot time (PyBullet's fixed time step is 1 / physics_hz)
     physics_hz: int = 1000
+    # samples (and actions) per second: the control rate; physics_hz is a multiple of it
     log_hz: int = 10
     settle_steps: int = 300  # physics steps before the first logged sample
+    # m/s², along z
     gravity: float = -9.81
+    # PyBullet's constraint-solver iterations per physics step
     solver_iterations: int = 50
+    # the optical flow stored with each sample: "exact", the simulator's ground truth from depth and
+    # the link poses (vtp.sim.flow); "farneback", OpenCV's estimate from the two frames, as a real camera gives
     flow: Literal["exact", "farneback"] = "exact"
     finger: FingerConfig = field(default_factory=FingerConfig)
     arm: ArmConfig = field(default_factory=ArmConfig)

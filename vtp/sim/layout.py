@@ -22,7 +22,15 @@ def finger_layout(n_links: int = N_FINGER_JOINTS, image_size: int = IMAGE_SIZE) 
 
     Proprio is the finger's joints base to tip (even ones flex about the link's y axis, odd ones about its x
     axis), then q1, q2, q3; the action is (dq1, dq2, dq3). In the mirror image across the x-z plane the odd
-    finger joints and q1 change sign (vtp.data.mirror)."""
+    finger joints and q1 change sign (vtp.data.mirror).
+
+    Args:
+        n_links: the finger's links (one joint and one contact sensor each).
+        image_size: the camera image's side in pixels.
+
+    Returns:
+        The layout `vtp data` records for that scene.
+    """
     finger = tuple(f"finger_q{i:02d}" for i in range(n_links))
     proprio = Channels(finger + ("q1", "q2", "q3"), ("rad",) * n_links + ("rad", "m", "m"))
     action = Channels(("dq1", "dq2", "dq3"), ("rad", "m", "m"))

@@ -2,7 +2,7 @@
 
 The mapping (vtp.data.importers.mapping, docs/guides/own-robot.md) says which arrays are which modality and
 in which units; the readers (``hdf5``, ``npz``) give each episode's arrays; ``convert`` turns them into what
-:class:`vtp.data.dataset_writer.DatasetWriter` takes, which checks them and writes the shards and
+[`DatasetWriter`][vtp.data.dataset_writer.DatasetWriter] takes, which checks them and writes the shards and
 dataset.json. ``export`` writes a vtp dataset back out in both formats.
 """
 
@@ -22,12 +22,19 @@ from vtp.data.importers.mapping import ImportMapping, MappingError, load_mapping
 
 __all__ = ["FORMATS", "ImportDataError", "Imported", "MappingError", "import_dataset", "load_mapping"]
 FORMATS = ("hdf5", "npz")
+"""The formats `vtp data import --format` reads: robomimic's HDF5 file, or a folder of .npz files."""
 
 
 @dataclass
 class Imported:
-    """What an import wrote: dataset.json's content, the episodes skipped (``missing: skip``) and how the
-    splits were made."""
+    """What an import wrote.
+
+    Args:
+        manifest: the content of the dataset.json written.
+        skipped: the episodes skipped for what they lack (``missing: skip``): episode, name and the key missing.
+        split: how the splits were made: "random", "file", or the file's with the rest drawn from its training
+            episodes.
+    """
 
     manifest: dict
     skipped: list[dict] = field(default_factory=list)
@@ -76,9 +83,27 @@ def assign_splits(file_splits: dict[str, str] | None, names: list[tuple[int, str
 def import_dataset(format: str, source: str | Path, mapping: str | Path | ImportMapping, out: str | Path,
                    overwrite: bool = False, progress: bool = True, shard_size: int | None = None,
                    min_shards: int | None = None) -> Imported:
-    """Import the episodes of ``source`` (an HDF5 file, or a folder of .npz) by ``mapping`` (a yaml file) into
-    the vtp dataset ``out``; a failure leaves no ``out``. ``shard_size`` and ``min_shards`` override the
-    mapping's."""
+    """Import another robot's episodes into a vtp dataset, as `vtp data import` does; a failure leaves no ``out``.
+
+    Args:
+        format: "hdf5" (robomimic's layout) or "npz" (a folder of one file per episode).
+        source: the HDF5 file, or the folder of .npz files.
+        mapping: the mapping's yaml file, or one read with [`load_mapping`][vtp.data.importers.mapping.load_mapping].
+        out: the dataset folder to write; neither the data nor the mapping, nor inside or around them.
+        overwrite: replace an existing vtp dataset at ``out``.
+        progress: a progress bar over the episodes.
+        shard_size: samples per shard; None: the mapping's.
+        min_shards: shards per split at least; None: the mapping's.
+
+    Returns:
+        What was written: dataset.json's content, the episodes skipped and how the splits were made.
+
+    Raises:
+        MappingError: an unknown format, or a mapping that cannot say what the data are.
+        ImportDataError: an episode that lacks what the mapping declares, or whose arrays do not fit, in one line
+            naming the file, the episode and the array.
+        OutputError: an ``out`` that may not be written.
+    """
     from tqdm import tqdm
 
     mapping = mapping if isinstance(mapping, ImportMapping) else load_mapping(mapping)

@@ -1,4 +1,4 @@
-"""One episode as a file holds it (:class:`Raw`) into the arrays DatasetWriter takes, by a mapping.
+"""One episode as a file holds it (``Raw``) into the arrays DatasetWriter takes, by a mapping.
 
 The source keys of a modality are concatenated in the mapping's order and converted to SI; each observation
 becomes its states before and after each transition (``proprio``, ``next_proprio``: T rows each), from T+1

@@ -2,7 +2,8 @@
 
 Every key is explained in docs/guides/own-robot.md; configs/import/ holds examples. A modality the mapping
 does not declare is absent from the dataset (its layout has no force, no camera or no flow), as vtp treats a
-missing sensor. Errors are one line naming the mapping file and the key (:class:`MappingError`).
+missing sensor. Errors are one line naming the mapping file and the key
+([`MappingError`][vtp.data.importers.mapping.MappingError]).
 """
 
 from __future__ import annotations
@@ -65,7 +66,9 @@ def _widths(keys: list[str], widths: dict[str, int]) -> str:
 
 @dataclass
 class ImportMapping:
-    """A parsed mapping (docs/guides/own-robot.md)."""
+    """A parsed mapping (docs/guides/own-robot.md), as [`load_mapping`][vtp.data.importers.mapping.load_mapping]
+    reads it: each field is the mapping's key of that name, with its default where the file leaves it out;
+    ``path`` is the file and ``content`` its yaml as read."""
 
     path: Path
     content: dict
@@ -90,10 +93,15 @@ class ImportMapping:
 
     @property
     def flow_mode(self) -> str:
+        """Where the dataset's flow comes from: "none", "farneback" (computed from the images) or "given"."""
         return "none" if self.flow is None else "farneback" if self.flow == "farneback" else "given"
 
     def observations(self) -> dict[str, list[str]]:
-        """modality -> its source keys, for the states (read at t, and at t+1 where the file has them)."""
+        """The source keys of each state, read at t (and at t+1 where the file has them).
+
+        Returns:
+            Modality (proprio, force, rgb, object_force, object_distance) -> its source keys.
+        """
         out = {"proprio": self.proprio.keys}
         if self.force is not None:
             out["force"] = self.force.keys
@@ -103,7 +111,11 @@ class ImportMapping:
         return out
 
     def transitions(self) -> dict[str, str]:
-        """modality -> its source key, for what each transition holds: the action, a given flow, the meta."""
+        """The source key of what each transition holds: the action, a given flow, the meta.
+
+        Returns:
+            Modality -> its source key.
+        """
         out = {"action": self.action.keys[0]}
         if self.flow_mode == "given":
             out["flow"] = self.flow
@@ -112,8 +124,17 @@ class ImportMapping:
         return out
 
     def layout(self, widths: dict[str, int]) -> tuple[Layout, dict[str, np.ndarray]]:
-        """The dataset's layout for source keys of these ``widths`` (channels per key), and each vector
-        modality's factors to SI."""
+        """The dataset's layout for source keys of these widths.
+
+        Args:
+            widths: source key -> its channels, as the first episode holds them.
+
+        Returns:
+            (the layout, each vector modality's factors to SI).
+
+        Raises:
+            MappingError: a channel count, unit or name that does not fit, naming the file and key.
+        """
         where = str(self.path)
         proprio, p_factor = self.proprio.channels(widths, f"{where}: proprio")
         action, a_factor = self.action.channels(widths, f"{where}: action")
@@ -181,7 +202,19 @@ def _integer(content: dict, key: str, default: int, least: int, where: str) -> i
 
 
 def load_mapping(path: str | Path) -> ImportMapping:
-    """The mapping in the yaml file ``path``; MappingError (one line naming the file and key) for a bad one."""
+    """Read and check a mapping file (docs/guides/own-robot.md); reading it runs nothing (yaml.safe_load).
+
+    Args:
+        path: the mapping's yaml file.
+
+    Returns:
+        The parsed mapping.
+
+    Raises:
+        FileNotFoundError: no such file.
+        MappingError: a file that is not yaml or a key that is unknown, missing or wrong, in one line naming
+            the file and the key.
+    """
     path = Path(path)
     where = str(path)
     try:

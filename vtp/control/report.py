@@ -86,9 +86,12 @@ def markdown(task: str, meta: dict, summary: dict, goals: dict, diagnostics: dic
               "over the successes (touch includes the hold). Planning: the controller's wall time per step, one "
               "thread, on a CPU that may be shared (the privileged planner steps the simulator for each candidate).",
               "", "Targets:", ""]
+    if goals:  # one row per target: what it asks, whether it was met, and the figures it was judged on
+        lines += ["| target | wanted | verdict | measured |", "| --- | --- | --- | --- |"]
     for name, t in goals.items():
-        shown = {k: (round(v, 3) if isinstance(v, float) else v) for k, v in t.items() if k not in ("met", "target")}
-        lines.append(f"- {name}: {'met' if t['met'] else '**missed**'} ({t['target']}; {shown})")
+        shown = ", ".join(f"{k.replace('_', ' ')} {round(v, 3) if isinstance(v, float) else '–' if v is None else v}"
+                          for k, v in t.items() if k not in ("met", "target"))
+        lines.append(f"| {name} | {t['target']} | {'met' if t['met'] else '**missed**'} | {shown} |")
     if diagnostics:
         lines += diagnostics_markdown(diagnostics)
     lines += ["", "Figures: force_over_time.png" + (", model_error.png" if diagnostics else "") + "."]

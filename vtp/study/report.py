@@ -140,6 +140,13 @@ def baselines_section(root: Path | None, rows: list[dict] | None = None) -> list
             "test_metrics.json.", "", tables(baselines), ""]
 
 
+def from_here(text: str) -> str:
+    """``text`` with the working directory's absolute path left out of the paths it shows (the study's database,
+    the run folders): they read relative to where `vtp report` ran, as the commands that made them were typed,
+    and a report names no machine's folders."""
+    return text.replace(f"{Path.cwd()}/", "")
+
+
 def write_report(storage: str, study_name: str, out: Path, spread: str = "std") -> dict:
     """All report files for one study; returns their paths and the summary."""
     study = optuna.load_study(study_name=study_name, storage=open_storage(storage, create=False))
@@ -221,7 +228,7 @@ def write_report(storage: str, study_name: str, out: Path, spread: str = "std") 
         "```",
         "",
     ]
-    write_text(out / "report.md", "\n".join(text))
+    write_text(out / "report.md", from_here("\n".join(text)))
     paths["report_md"] = out / "report.md"
     return {"paths": paths, "summary": summary, "rows": rows, "counts": counts}
 

@@ -11,10 +11,10 @@ Writes to ``--out`` (default ``<run>/analysis/latent``, ``<run>`` being the fold
 - ``table1.md``: this model's cells of Table 1 (encoded MI, conditioned as a gain in percent);
 - ``latents.npz``: the latents, forces, episode/step ids and t-SNE embeddings, for re-plotting.
 
-The pieces are shared with :class:`vtp.training.callbacks.LatentSpaceMonitor` and the sweep's MI:
-:func:`~vtp.analysis.loading.ordered_batches` (a split in its fixed shard order) and
-:func:`~vtp.analysis.loading.collect_latents` (mean latents under no_grad), both in vtp.analysis.loading,
-and :func:`latent_results` here (the numbers from arrays; their figures: `latent_plots.latent_figures`).
+The pieces are shared with ``vtp.training.callbacks.LatentSpaceMonitor`` and the sweep's MI:
+``ordered_batches`` (a split in its fixed shard order) and
+``collect_latents`` (mean latents under no_grad), both in vtp.analysis.loading,
+and ``latent_results`` here (the numbers from arrays; their figures: `latent_plots.latent_figures`).
 """
 
 from __future__ import annotations
@@ -77,7 +77,7 @@ FIGURE_FILES = {
 
 def _tsne_sweep_steps(latents: np.ndarray, perplexities: Sequence[float], rule: str, max_points: int, seed: int,
                       n_iter: int | None, bar: tqdm | None) -> TsneResult:
-    """:func:`vtp.analysis.latent.tsne_sweep`, one perplexity at a time so that a progress bar can follow."""
+    """``vtp.analysis.latent.tsne_sweep``, one perplexity at a time so that a progress bar can follow."""
     n = min(len(latents), max_points)
     requested = sorted({float(p) for p in perplexities})
     valid = [p for p in requested if p < n]
@@ -107,7 +107,7 @@ def latent_results(latents: Latents, force_summary_how: str = "total", perplexit
                    n_bins: int = 10, tsne: bool = True, progress: bool = False, threads: int | None = 1) -> dict:
     """Every number of Table 1 and Fig. 4 from collected latents: MI, t-SNE sweeps, PCA, distance/force bins.
 
-    Values are result objects (``TsneResult``, ``DistanceForceBins``) or dicts; :func:`results_json` turns
+    Values are result objects (``TsneResult``, ``DistanceForceBins``) or dicts; ``results_json`` turns
     them into JSON. ``tsne=False`` skips t-SNE (the expensive part) and leaves ``"tsne"`` None.
     ``threads`` caps the BLAS and OpenMP threads meanwhile (None: no cap). One is the default: on a busy
     2-core machine, spinning threads made t-SNE and the SVD many times slower than one thread

@@ -10,7 +10,7 @@ from vtp.core.schema import CONTACT_THRESHOLD_N
 
 
 def results_json(results: dict) -> dict:
-    """The JSON part of :func:`latent_results` (t-SNE embeddings and per-sample arrays left out)."""
+    """The JSON part of ``latent_results`` (t-SNE embeddings and per-sample arrays left out)."""
     tsne = None
     if results["tsne"] is not None:
         tsne = {s: {k: v for k, v in r.to_dict().items() if k not in ("embedding", "indices")}

@@ -1,7 +1,7 @@
 """Load a trained checkpoint with its data, and run it over a split: the one data pass of every analysis.
 
-:func:`ordered_batches` gives a split in its fixed shard order, :func:`collect_latents` runs the model over
-it (mean latents under no_grad, force in N clamped at zero), and :func:`checkpoint_mi` is Table 1's cell
+``ordered_batches`` gives a split in its fixed shard order, ``collect_latents`` runs the model over
+it (mean latents under no_grad, force in N clamped at zero), and ``checkpoint_mi`` is Table 1's cell
 pair for a checkpoint (the sweep's MI); `vtp analyze latent` and the LatentSpaceMonitor use the same two.
 """
 
@@ -69,7 +69,7 @@ def ordered_batches(dm, split: str, keys: Sequence[str] | None, norm=None, batch
                     max_samples: int | None = None) -> Iterator[dict]:
     """The first ``max_samples`` samples of ``split``, in batches, always in the same order.
 
-    With a :class:`~vtp.data.datamodule.ShardDataModule`: its ``split_loader`` (stored order, in this
+    With a ``ShardDataModule``: its ``split_loader`` (stored order, in this
     process, whatever the rank or the split's shuffling), decoding only ``keys``, standardised with
     ``norm`` (default: the data module's); ``keys`` None: the data module's. Any other data module: its ``{split}_dataloader()``, truncated.
     """
@@ -110,7 +110,7 @@ def collect_latents(model, batches, progress: tqdm | None = None) -> Latents:
     batches carry ``next_force``) in Newtons.
 
     The model runs in eval mode under no_grad; its previous mode is restored. Raises
-    :class:`MissingForce` when a batch has no ``"force"``.
+    ``MissingForce`` when a batch has no ``"force"``.
     """
     was_training = model.training
     model.eval()

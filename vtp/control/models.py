@@ -5,11 +5,11 @@ after each of the H steps, each link's probability of contact where the model te
 deviation of each link's force where it has a variance head), the actions already as executed (within the
 arm's limits, ``Scene.clip``).
 
-- :class:`LearnedModel`: a checkpoint's feedback rollouts (vtp.analysis.rollouts, Fig. 5E), all N candidates
+- ``LearnedModel``: a checkpoint's feedback rollouts (vtp.analysis.rollouts, Fig. 5E), all N candidates
   as one batch per step, in standardised units: predicted proprioception is fed back, velocity is its
   predicted change, vision is held (its code computed once per reading) or, for a model with a flow output and
   ``vision_feedback="warp"``, warped by the predicted flow. Force is the predicted mean over the next 0.1 s.
-  Of the optional fields, it computes those named in ``reads`` (the task's :attr:`reads`; each costs a head's
+  Of the optional fields, it computes those named in ``reads`` (the task's ``reads``; each costs a head's
   pass per candidate and step): ``contact``, a contact head's probabilities; ``force_std``, what a variance
   head expects the force prediction to be off by at that step (the tasks then score the expected cost under
   it: vtp.control.tasks); ``distance``, each link's distance to the nearest box after each step: a
@@ -18,17 +18,17 @@ arm's limits, ``Scene.clip``).
   reads a contact off the finger's bend, and a predicted finger has not bent: docs/results/control/foresight).
   A field whose head the checkpoint lacks stays None, except ``distance``, which the tasks read only when asked
   to.
-- :class:`OffsetCorrected`: a model with offset-free correction (a constant output disturbance, as offset-free
+- ``OffsetCorrected``: a model with offset-free correction (a constant output disturbance, as offset-free
   MPC estimates it: Muske & Badgwell 2002, Pannocchia & Rawlings 2003): each step, the per-link force the
   wrapped model predicted for the step just executed is compared with the force measured, and that residual
   is added to every force it predicts next. The model then predicts the change from a force the loop has
   measured, not the force from scratch, so the planner cannot steer into a contact the model under-predicts
   for long.
-- :class:`Ensemble`: several learned models as one (PETS, Chua et al. 2018): every candidate is rolled out
+- ``Ensemble``: several learned models as one (PETS, Chua et al. 2018): every candidate is rolled out
   by each member, the outcome holds the members as a leading dimension, the task's cost is computed for each
   and the planner averages it. An action is then good only where the members agree that it is: where the
   data left them apart, the planner's search for low predicted cost cannot exploit one model's error.
-- :class:`SimulatorModel`: the privileged model, the simulator itself: each candidate is played in the same
+- ``SimulatorModel``: the privileged model, the simulator itself: each candidate is played in the same
   PyBullet world from a saved state, which is restored after each, as the scene steps (the same physics);
   its contact is 1 where a link's force is above the contact threshold, else 0.
 """

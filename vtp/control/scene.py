@@ -95,7 +95,7 @@ class Scene:
         return np.clip(command + action, self.low, self.high) - command
 
     def step(self, action: np.ndarray, render: bool | None = None) -> Reading:
-        """Command (q1, q2, q3) + action (clipped as :meth:`clip`), reached over one interval; the reading."""
+        """Command (q1, q2, q3) + action (clipped as ``clip``), reached over one interval; the reading."""
         self.command = self.command + self.clip(self.command, action)
         self.sim.robot.command(self.command, duration=1.0 / self.cfg.log_hz)
         return self._reading(self.sim.step_forces(self.cfg.substeps), render=render)

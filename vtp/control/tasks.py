@@ -18,7 +18,7 @@ Every controller is given the same goal: the chosen box's pose now (touch) or th
 
 Where the model predicts each link's force as a Gaussian (a variance head: ``Outcome.force_std``), both tasks
 score the expected cost under it, its spread times ``uncertainty`` (ControlConfig.force_uncertainty; closed
-forms, :func:`expected_square` and :func:`expected_excess_square`), in place of the cost of the mean: an
+forms, ``expected_square`` and ``expected_excess_square``), in place of the cost of the mean: an
 action whose outcome the model is unsure of costs its spread too, so the planner prefers the contacts the
 model can predict to those it merely predicts in its favour.
 """
@@ -80,8 +80,8 @@ def effort(actions: Tensor, max_step: np.ndarray) -> Tensor:
 
 
 class OutcomeScoring:
-    """What a task's cost reads of a predicted Outcome: :attr:`reads`, its optional fields that the cost scores
-    (a learned model computes those alone), and :meth:`spread`, ``uncertainty`` times the force's standard
+    """What a task's cost reads of a predicted Outcome: ``reads``, its optional fields that the cost scores
+    (a learned model computes those alone), and ``spread``, ``uncertainty`` times the force's standard
     deviation, or None (the mean's cost) where the model has no variance head or ``uncertainty`` is 0."""
 
     uncertainty: float = 1.0

@@ -1,16 +1,16 @@
 """The one table of modalities and outputs: what each is called where, its unit, its channels, its statistics.
 
-The CVAE, the data module, ``predict_step``, the prediction writer, :class:`vtp.Predictor` and the export read
+The CVAE, the data module, ``predict_step``, the prediction writer, ``vtp.Predictor`` and the export read
 it, so that `vtp predict`'s npz keys, ``Predictor.predict``'s keys and the ONNX graph's output names are one
-set (:func:`output_names`).
+set (``output_names``).
 
-- A *modality* (:data:`MODALITIES`) is what the model takes or predicts: ``vision``, ``proprio``, ``velocity``,
+- A *modality* (``MODALITIES``) is what the model takes or predicts: ``vision``, ``proprio``, ``velocity``,
   ``force``, ``flow``, and the ``action`` that conditions it.
-- A *batch key* (:data:`BATCH_KEYS`) is one tensor of a batch: the modality at t (``proprio``), its target at
+- A *batch key* (``BATCH_KEYS``) is one tensor of a batch: the modality at t (``proprio``), its target at
   t+1 (``next_proprio``), and the training targets and partner keys beside them. Each names its file in a
   shard and the statistics that standardise it.
 - An *output* is one prediction in physical units: a modality's (``next_proprio``), a head's
-  (:data:`HEAD_OUTPUTS`) or a latent (:data:`LATENT_OUTPUTS`).
+  (``HEAD_OUTPUTS``) or a latent (``LATENT_OUTPUTS``).
 """
 
 from __future__ import annotations

@@ -27,12 +27,12 @@ KEY_FORMAT = "ep{episode:06d}t{step:04d}"  # what dataset.json records as key_fo
 
 
 def sample_key(episode: int, step: int) -> str:
-    """The key of a sample in the shards (KEY_FORMAT); :func:`parse_sample_key` reads it back."""
+    """The key of a sample in the shards (KEY_FORMAT); ``parse_sample_key`` reads it back."""
     return KEY_FORMAT.format(episode=episode, step=step)
 
 
 def parse_sample_key(key: str) -> tuple[int, int]:
-    """(episode, step) of a key made by :func:`sample_key`; ValueError for any other string."""
+    """(episode, step) of a key made by ``sample_key``; ValueError for any other string."""
     episode, sep, step = key[2:].partition("t")
     if not (key.startswith("ep") and sep and episode.isdigit() and step.isdigit()):
         raise ValueError(f"{key!r} is not a sample key {KEY_FORMAT}")

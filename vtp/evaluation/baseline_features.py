@@ -2,7 +2,7 @@
 (blind: proprioception and action; privileged: also the box state; each optionally with velocity).
 
 The sizes are the dataset's (its layout, vtp.data.dataset_layout). The box state is our simulator's (meta.json's
-boxes and box poses, the arm's azimuth q1): data without it get no privileged features (:func:`no_box_state`)."""
+boxes and box poses, the arm's azimuth q1): data without it get no privileged features (``no_box_state``)."""
 
 from __future__ import annotations
 
@@ -112,7 +112,7 @@ class Features:
     """Blind (standardised proprio and action) and privileged (those plus the boxes' state) design matrices.
 
     ``q1``: the proprio channel of the arm's azimuth, which the box state is measured about; None: no box state
-    (:func:`no_box_state`), and so no privileged designs."""
+    (``no_box_state``), and so no privileged designs."""
 
     def __init__(self, dm: ShardDataModule, train: dict, boxes: int = BOXES, q1: int | None = None):
         self.norm = dm.normalization

@@ -1,6 +1,6 @@
 """The predictor as one plain module of tensors, and its arguments: what ``vtp export`` traces.
 
-:class:`PredictorGraph` takes the inputs in the units and dtypes the shards store them, standardises them with
+``PredictorGraph`` takes the inputs in the units and dtypes the shards store them, standardises them with
 the checkpoint's own statistics (vtp.data.normalization.standardize, the code that standardises the training
 batches) and returns the outputs in physical units, named by vtp.core.modalities.output_names.
 """
@@ -60,8 +60,8 @@ def input_specs(inputs: list[str], layout: Layout) -> list[InputSpec]:
 class PredictorGraph(nn.Module):
     """The deterministic predictor as tensors in, tensors out: what ``vtp export`` traces.
 
-    ``forward(*inputs)`` takes one batch per argument of :attr:`input_names` (the model's input modalities,
-    then the action), in the dtypes the shards store, and returns one tensor per :attr:`output_names`:
+    ``forward(*inputs)`` takes one batch per argument of ``input_names`` (the model's input modalities,
+    then the action), in the dtypes the shards store, and returns one tensor per ``output_names``:
     each output modality's prediction in physical units (flow channels-last, as flow.npy), then the mean
     encoded latent and the conditioned latent.
     """

@@ -1,7 +1,7 @@
 """A trained model from a `vtp fit` checkpoint, read without unpickling anything but data.
 
-:func:`load_cvae` gives the network and its statistics alone (vtp.model.trained.TrainedCVAE): what the
-Predictor, the export and control's rollouts run. :func:`load_model` gives the whole training module,
+``load_cvae`` gives the network and its statistics alone (vtp.model.trained.TrainedCVAE): what the
+Predictor, the export and control's rollouts run. ``load_model`` gives the whole training module,
 metrics included, for the tools that evaluate or probe it as it was trained (vtp analyze).
 """
 

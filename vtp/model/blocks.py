@@ -111,7 +111,7 @@ class PackedLinear(nn.Module):
 
 
 def inference_copy(module: nn.Module) -> nn.Module:
-    """A copy of ``module`` in eval mode, with every ``nn.Linear`` a :class:`PackedLinear`: the same function
+    """A copy of ``module`` in eval mode, with every ``nn.Linear`` a ``PackedLinear``: the same function
     (to float rounding), for inference only (it has no parameters to train)."""
     copy = deepcopy(module).eval()
     for parent in list(copy.modules()):

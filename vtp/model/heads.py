@@ -1,7 +1,7 @@
 """The optional heads beside the ELBO, and their loss weights: one place, as ``cvae.Defaults`` is for the network.
 
 A weight of 0 means no head. PerceptionModule takes the weights as flat arguments (LightningCLI's
-``--model.init_args.contact_weight``); :meth:`Heads.from_hparams` reads them back from a checkpoint.
+``--model.init_args.contact_weight``); ``Heads.from_hparams`` reads them back from a checkpoint.
 """
 
 from __future__ import annotations

@@ -1,8 +1,8 @@
 """The errors a fit reports, in physical units: per modality and per channel, beside the persistence baseline,
 by contact regime (vtp.model.contact_metrics), and the distance heads' RMSE.
 
-:class:`FitMetrics` holds every metric of every stage as torchmetrics objects, so that DDP all-reduces them;
-the LightningModule calls :meth:`FitMetrics.update` on each batch and :meth:`FitMetrics.epoch_end` after a
+``FitMetrics`` holds every metric of every stage as torchmetrics objects, so that DDP all-reduces them;
+the LightningModule calls ``FitMetrics.update`` on each batch and ``FitMetrics.epoch_end`` after a
 validation or test pass.
 """
 

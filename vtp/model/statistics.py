@@ -1,7 +1,7 @@
 """The dataset statistics a model holds as buffers: a checkpoint de-normalises its predictions on its own.
 
 State-dict keys are ``stats.mean_{modality}`` and ``stats.std_{modality}``; checkpoints written before this
-module existed held them as ``norm_mean_{modality}`` on the model itself, which :func:`rename_old_keys` maps.
+module existed held them as ``norm_mean_{modality}`` on the model itself, which ``rename_old_keys`` maps.
 """
 
 from __future__ import annotations

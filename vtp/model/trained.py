@@ -1,8 +1,8 @@
 """A trained network as inference needs it: the CVAE and the dataset statistics, without the training module.
 
-:func:`build_cvae` turns a model's hyperparameters (PerceptionModule's arguments, as a checkpoint stores them)
+``build_cvae`` turns a model's hyperparameters (PerceptionModule's arguments, as a checkpoint stores them)
 into its PerceptionCVAE; the training module builds its network through it too, so the two cannot disagree.
-:class:`TrainedCVAE` is that network with its statistics, whose state-dict keys (``model.*``, ``stats.*``)
+``TrainedCVAE`` is that network with its statistics, whose state-dict keys (``model.*``, ``stats.*``)
 are a checkpoint's own: vtp.inference.loading.load_cvae reads one into it.
 """
 

@@ -10,7 +10,7 @@
   out. An explicit friction law can feed that mode, whose velocity flips sign about every physics step, and
   keep it going for ever (Dahl's law driven by each step's own speed did: docs/results/physics_step).
 
-tests/test_physics.py holds the values of the reference step (:func:`reference_step`: velocity motors as joint
+tests/test_physics.py holds the values of the reference step (``reference_step``: velocity motors as joint
 friction, springs sent from Python) and the tolerance the current step must keep; benchmarks/bench_sim.py
 prints them for both.
 """

@@ -76,7 +76,7 @@ def forward_warp(image: np.ndarray, flow: np.ndarray) -> np.ndarray:
     Exact forward warping would splat each pixel p of frame t to p + flow(p). This samples frame t at
     q - flow(q) instead (cv2.remap with the negated flow, looked up at the target pixel q): the usual
     backward approximation, exact where the flow is locally constant, smeared at motion boundaries.
-    (:func:`warp_back` is the opposite direction: frame t from frame t+1.)
+    (``warp_back`` is the opposite direction: frame t from frame t+1.)
     """
     v, u = np.mgrid[0: flow.shape[0], 0: flow.shape[1]].astype(np.float32)
     map_x, map_y = u - flow[..., 0].astype(np.float32), v - flow[..., 1].astype(np.float32)

@@ -1,6 +1,6 @@
 """`vtp sweep`: create or continue a study and run its trials until the grid or n_trials is done.
 
-The definition's format: :mod:`vtp.study.definition` (or sweeps/paper_grid.yaml).
+The definition's format: ``vtp.study.definition`` (or sweeps/paper_grid.yaml).
 """
 
 from __future__ import annotations

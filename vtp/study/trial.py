@@ -96,7 +96,7 @@ def suggest(trial: optuna.Trial, key: str, spec: dict):
 
 def latent_mi(ckpt_path: str | Path, split: str = "test", max_samples: int = 1000, force_summary: str = "total",
               force: str = "force", seed: int = 0) -> dict:
-    """Table 1's cell pair for one checkpoint: :func:`vtp.analysis.loading.checkpoint_mi`, as `vtp analyze latent`."""
+    """Table 1's cell pair for one checkpoint: ``vtp.analysis.loading.checkpoint_mi``, as `vtp analyze latent`."""
     from vtp.analysis.loading import checkpoint_mi
 
     if force not in ("force", "next_force"):

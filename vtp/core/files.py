@@ -69,29 +69,35 @@ def _free_bytes(path: Path) -> int | None:
 
 
 def disk_full(err: OSError, path: str | Path | None = None, needed: int | None = None,
-              estimate: bool = False) -> DiskFullError:
+              estimate: bool = False, folder: str | Path | None = None) -> DiskFullError:
     """The one-line error of a full disk while writing ``path`` (``needed`` bytes, where known; ``estimate``:
-    about that many)."""
-    path = Path(path if path is not None else (err.filename or "?"))
+    about that many). Where neither ``path`` nor the error names the file (a library's buffered write fails
+    on close, without a name), the line names ``folder``, the folder it was writing in, and that folder's
+    free space."""
+    named = path if path is not None else err.filename
     reason = (err.strerror or os.strerror(err.errno)).lower()
     if err.errno == errno.EFBIG:
         reason += " (the file-size limit, ulimit -f)"
     details = []
     if needed is not None:
         details.append(f"{'about ' if estimate else ''}{needed} bytes needed")
-    free = _free_bytes(path.parent)
+    where = Path(named).parent if named is not None else Path(folder) if folder is not None else None
+    free = _free_bytes(where) if where is not None else None
     if err.errno == errno.ENOSPC and free is not None:
         details.append(f"{free} free")
     detail = f" ({', '.join(details)})" if details else ""
-    return DiskFullError(f"cannot write {path}: {reason}{detail}; nothing was left under that name")
+    if named is not None:
+        return DiskFullError(f"cannot write {Path(named)}: {reason}{detail}; nothing was left under that name")
+    return DiskFullError(f"cannot write {f'in {folder}' if folder is not None else 'a file'}: {reason}{detail}")
 
 
-def one_line_os_error(err: BaseException) -> OutputError | None:
-    """``err`` as one line if it is (or was raised from) a full disk, else None."""
+def one_line_os_error(err: BaseException, folder: str | Path | None = None) -> OutputError | None:
+    """``err`` as one line if it is (or was raised from) a full disk, else None; ``folder``: the folder being
+    written, named where the error names no file."""
     if isinstance(err, OutputError):
         return err
     full = full_error(err)
-    return disk_full(full) if full is not None else None
+    return disk_full(full, folder=folder) if full is not None else None
 
 
 def unique_suffix() -> str:
@@ -235,6 +241,24 @@ class FolderLock:
             pid = ""
         return f"process {pid}" if pid.isdigit() else "another process"
 
+    def _busy_error(self) -> BusyError:
+        return BusyError(f"{self.folder} is being written by {self.holder()}: wait for it to finish, or write "
+                         "into another folder")
+
+    def check_free(self) -> None:
+        """Raise BusyError if another writer holds the lock now; creates and writes nothing (a folder about to
+        be refused for another reason is left as it was)."""
+        try:
+            fd = os.open(self.path, os.O_RDONLY)
+        except OSError:
+            return  # no lock file: nobody holds it
+        try:
+            fcntl.flock(fd, (fcntl.LOCK_EX if self.exclusive else fcntl.LOCK_SH) | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise self._busy_error() from None
+        finally:
+            os.close(fd)  # and with it the probe's own lock
+
     def acquire(self) -> FolderLock:
         self.folder.mkdir(parents=True, exist_ok=True)
         fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
@@ -242,8 +266,7 @@ class FolderLock:
             fcntl.flock(fd, (fcntl.LOCK_EX if self.exclusive else fcntl.LOCK_SH) | fcntl.LOCK_NB)
         except BlockingIOError:
             os.close(fd)
-            raise BusyError(f"{self.folder} is being written by {self.holder()}: wait for it to finish, or "
-                            "write into another folder") from None
+            raise self._busy_error() from None
         with contextlib.suppress(OSError):  # the pid, for the message of a writer refused (best effort: a full disk)
             os.ftruncate(fd, 0)
             os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)

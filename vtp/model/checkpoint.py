@@ -1,5 +1,9 @@
 """Reading a checkpoint safely: every checkpoint vtp reads goes through ``read_checkpoint``
-(``torch.load(weights_only=True)``), so one holding a pickled callable is refused instead of executed.
+(``torch.load(weights_only=True)``), so one holding a pickled callable is refused instead of executed. Lightning's
+own loads (a resume, ``ckpt_path="last"``) come here too, through vtp.training.checkpoints.AtomicCheckpointIO.
+
+``weights_only`` is passed explicitly: torch's ``TORCH_FORCE_NO_WEIGHTS_ONLY_LOAD`` environment variable turns
+off the restricted unpickler only for a call that leaves it unset, so that variable cannot make a load run code.
 """
 
 from __future__ import annotations
@@ -29,6 +33,9 @@ class CheckpointError(ValueError):
 def read_checkpoint(path: str | Path) -> dict[str, Any]:
     """The checkpoint's dict, loaded without running any code it may hold."""
     path = Path(path)
+    if path.is_dir():
+        raise CheckpointError(f"checkpoint {path} is a folder: name a .ckpt file (a fit's checkpoint folder holds "
+                              "last.ckpt and best-*.ckpt)")
     if not path.is_file():
         raise CheckpointError(f"checkpoint {path} not found (fit writes them under runs/NAME/version_N/checkpoints/)")
     if path.stat().st_size == 0:

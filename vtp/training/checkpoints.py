@@ -1,5 +1,5 @@
-"""Checkpoints during a fit: a true last one after every epoch, a resume exactly where a run stopped, and
-checkpoint files written whole or not at all.
+"""Checkpoints during a fit: a true last one after every epoch, a resume exactly where a run stopped,
+checkpoint files written whole or not at all, and every checkpoint Lightning loads read weights-only.
 
 (Reading a checkpoint safely is vtp.model.checkpoint's job.)
 """
@@ -19,6 +19,9 @@ from lightning.pytorch.callbacks import Callback, ModelCheckpoint
 from lightning.pytorch.plugins.io import TorchCheckpointIO
 
 from vtp.core.files import write_bytes
+from vtp.model.checkpoint import CheckpointError, read_checkpoint
+
+NAMED = ("last", "best")  # the --ckpt_path values that name a checkpoint of a checkpoint folder
 
 
 class LastCheckpoint(ModelCheckpoint):
@@ -54,6 +57,15 @@ class AtomicCheckpointIO(TorchCheckpointIO):
         torch.save(checkpoint, buffer)
         write_bytes(Path(path), buffer.getvalue())
 
+    def load_checkpoint(self, path: Any, map_location: Any | None = None, weights_only: bool | None = None) -> dict[str, Any]:
+        """Every checkpoint Lightning loads (a resume; ``ckpt_path="last"`` or ``"best"`` resolved by Lightning,
+        as a test after a fit does) read by vtp.model.checkpoint.read_checkpoint, weights-only whatever
+        ``weights_only`` Lightning passes: one holding code is refused (CheckpointError, one line), never run.
+        A path with a protocol is Lightning's to read, weights-only too."""
+        if "://" in str(path):
+            return super().load_checkpoint(path, map_location, weights_only=True)
+        return read_checkpoint(path)
+
 
 class StepSeed(Callback):
     """Seed torch, numpy and random before each training step from (seed, global step).
@@ -83,3 +95,38 @@ def run_version_of(ckpt_path: str | Path, save_dir: str | Path, name: str) -> st
             run.parent == (Path(save_dir) / name).resolve():
         return run.name
     return None
+
+
+def checkpoint_folder(dirpath: str | Path | None, save_dir: str | Path | None, name: str | None,
+                      version: int | str | None) -> Path | None:
+    """The folder a fit's checkpoints go to: ``dirpath`` where given, else the run's ``checkpoints`` folder
+    (``save_dir/name/version_N/checkpoints``, as ModelCheckpoint puts them), where the run is named (an
+    explicit ``version``); None otherwise (a new version, which holds nothing yet)."""
+    if dirpath:
+        return Path(dirpath)
+    if save_dir is None or version is None:
+        return None
+    return Path(save_dir) / (name or "") / (version if isinstance(version, str) else f"version_{version}") / "checkpoints"
+
+
+def named_checkpoint(named: str, folder: Path | None) -> Path:
+    """The file ``--ckpt_path last`` or ``--ckpt_path best`` names in the checkpoint folder ``folder``: the
+    newest ``last*.ckpt`` (as Lightning picks it), or the one checkpoint beside it. CheckpointError, one line,
+    where there is no folder to look in, or no such file, or more than one that could be ``best``."""
+    if folder is None:
+        raise CheckpointError(f"--ckpt_path {named} names a checkpoint of a fit's checkpoint folder: give that folder "
+                              "(--checkpoint.dirpath DIR, or --trainer.logger.init_args.version N of its run), or "
+                              "name the checkpoint file")
+    held = sorted(folder.glob("*.ckpt")) if folder.is_dir() else []
+    last = [p for p in held if p.name.startswith("last")]
+    if named == "last":
+        if not last:
+            raise CheckpointError(f"--ckpt_path last: {folder} holds no last.ckpt (a fit writes one after each epoch); "
+                                  "name the checkpoint file, or leave out --ckpt_path to start a new fit")
+        return max(last, key=lambda p: p.stat().st_mtime)
+    best = [p for p in held if p not in last]
+    if len(best) != 1:
+        found = f"{len(best)} checkpoints besides last.ckpt ({', '.join(p.name for p in best[:3])})" if best else \
+            "no checkpoint besides last.ckpt"
+        raise CheckpointError(f"--ckpt_path best: {folder} holds {found}; name the checkpoint file to load")
+    return best[0]

@@ -11,18 +11,32 @@ from lightning.pytorch.callbacks import Callback, ModelCheckpoint
 from lightning.pytorch.cli import LightningArgumentParser, LightningCLI
 from lightning.pytorch.plugins.io import CheckpointIO
 from lightning.pytorch.trainer import Trainer
-from lightning.pytorch.utilities.rank_zero import rank_zero_only
 
 from vtp.core.config import ConfigError
 from vtp.core.filenames import DATASET_MANIFEST, TEST_METRICS
-from vtp.core.files import FolderLock, write_text
+from vtp.core.files import one_line_os_error, write_text
 from vtp.core.modalities import UNITS
 from vtp.data.datamodule import ShardDataModule
 from vtp.model.checkpoint import current_hparams, read_checkpoint
 from vtp.model.module import PerceptionModule
-from vtp.training.checkpoints import AtomicCheckpointIO, LastCheckpoint, StepSeed, run_version_of
+from vtp.training.checkpoints import (
+    NAMED,
+    AtomicCheckpointIO,
+    LastCheckpoint,
+    StepSeed,
+    checkpoint_folder,
+    named_checkpoint,
+    run_version_of,
+)
 from vtp.training.figures import PredictionFigures
 from vtp.training.prediction_writer import PredictionWriter
+from vtp.training.run_folder import (
+    RunConfig,
+    fit_folders_held,
+    quiet_full_disk_in_threads,
+    run_folder,
+    write_hparams_whole,
+)
 
 # Each loader worker of ShardStream reads its own shards, so the length it reports holds (to a batch per worker)
 warnings.filterwarnings("ignore", message="Your `IterableDataset` has `__len__` defined", category=UserWarning)
@@ -57,15 +71,23 @@ class VtpCLI(LightningCLI):
         return self.config.get(str(self.subcommand), self.config)
 
     def _parse_ckpt_path(self) -> None:
-        """With --ckpt_path, Lightning puts the checkpoint's hyperparameters over the config. Read it weights-only
-        (a bad file: one line), drop what this vtp no longer takes, and keep the config's evaluation-only
-        settings (``absent_inputs``): those are the command line's choice, not the trained model's."""
+        """With --ckpt_path, Lightning puts the checkpoint's hyperparameters over the config. The checkpoint is
+        checked here, before anything is written: ``last`` and ``best`` become the file they name in the
+        checkpoint folder (vtp.training.checkpoints.named_checkpoint), and the file is read weights-only (one
+        missing, a folder, damaged or holding code: one line). Then drop what this vtp no longer takes, and
+        keep the config's evaluation-only settings (``absent_inputs``): those are the command line's choice,
+        not the trained model's."""
         if not self.config.get("subcommand"):
             return
-        ckpt_path = self.config[self.config.subcommand].get("ckpt_path")
-        if not ckpt_path or not Path(ckpt_path).is_file():
+        config = self.config[self.config.subcommand]
+        if not config.get("ckpt_path"):
             return
-        hparams = dict(read_checkpoint(ckpt_path).get("hyper_parameters", {}))
+        if config.ckpt_path in NAMED:
+            logger = logger_args(config)
+            folder = checkpoint_folder((config.get("checkpoint") or {}).get("dirpath"), logger.get("save_dir"),
+                                       logger.get("name"), logger.get("version"))
+            config.ckpt_path = str(named_checkpoint(config.ckpt_path, folder))
+        hparams = dict(read_checkpoint(config.ckpt_path).get("hyper_parameters", {}))
         hparams.pop("_instantiator", None)
         if not hparams:
             return
@@ -83,12 +105,11 @@ class VtpCLI(LightningCLI):
         config = self._config()
         check_trainer_ranges(config.get("trainer") or {})
         fill_layout(config)
-        logger = config.trainer.get("logger")
-        if self.subcommand != "fit" or not config.get("ckpt_path") or not hasattr(logger, "init_args"):
+        args = logger_args(config)
+        if self.subcommand != "fit" or not config.get("ckpt_path") or not args:
             return
-        args = logger.init_args
         if args.get("version") is None and args.get("save_dir") is not None:
-            args.version = run_version_of(config.ckpt_path, args.save_dir, args.get("name") or "lightning_logs")
+            args.version = run_version_of(config.ckpt_path, args.save_dir, args.get("name") or "")
 
     def _instantiate_trainer(self, config: dict, callbacks: list[Callback]) -> Trainer:
         best = next((c for c in callbacks if isinstance(c, ModelCheckpoint)), None)
@@ -105,18 +126,31 @@ class VtpCLI(LightningCLI):
                                           inputs=prediction_inputs(chosen.get("ckpt_path"), data_root)))
         plugins = config.get("plugins") or []
         plugins = list(plugins) if isinstance(plugins, (list, tuple)) else [plugins]
-        if not any(isinstance(p, CheckpointIO) for p in plugins):  # checkpoints written whole or not at all
+        if not any(isinstance(p, CheckpointIO) for p in plugins):  # checkpoints written whole, and read weights-only
             config = {**config, "plugins": [*plugins, AtomicCheckpointIO()]}
+        write_hparams_whole(config.get("logger"))
         return super()._instantiate_trainer(config, [*callbacks, *extra])
 
     def _run_subcommand(self, subcommand: str) -> None:
-        """A fit holds its run folder's lock (the logger's version folder, vtp.core.files.FolderLock) until it
-        ends: a second `vtp fit` resuming the same run, as two `make` processes over one runs folder would
-        start, is refused in one line before it writes anything."""
-        # the other ranks of a multi-device run write into rank 0's folder; without a logger there is no run folder
-        locked = subcommand == "fit" and rank_zero_only.rank == 0 and self.trainer.loggers
-        with FolderLock(self.trainer.log_dir) if locked else contextlib.nullcontext():
-            super()._run_subcommand(subcommand)
+        """Before a fit writes anything, it is refused in one line if it would train on nothing (a batch larger
+        than the training split) or write into an earlier run's folders; then it holds the locks of its run
+        folder and checkpoint folder until it ends (vtp.training.run_folder.fit_folders_held): a second fit of
+        the same run or the same checkpoint folder, as two `make` processes would start, is refused.
+
+        A full disk in a writer of Lightning's or TensorBoard's own, whose error names no file, is one line
+        naming the run folder and its free space."""
+        if subcommand == "fit":
+            check_training_batches(self.datamodule)
+            held = fit_folders_held(self.trainer, self._config().get("ckpt_path"))
+        else:
+            held = contextlib.nullcontext(run_folder(self.trainer))
+        with held as run, quiet_full_disk_in_threads():
+            try:
+                super()._run_subcommand(subcommand)
+            except OSError as err:
+                if (line := one_line_os_error(err, folder=run)) is None:
+                    raise
+                raise line from None
 
     def instantiate_classes(self) -> None:
         try:
@@ -131,7 +165,9 @@ class VtpCLI(LightningCLI):
         if self.config[self.subcommand].get("test_after_fit"):
             # our table below replaces Lightning's, which lists every per-link and per-joint RMSE
             best = self.trainer.checkpoint_callback.best_model_path  # the `checkpoint` callback's, not last.ckpt's
-            self.trainer.test(self.model, datamodule=self.datamodule, ckpt_path=best or "last", verbose=False)
+            # fast_dev_run saves no checkpoint: the model as it stands is tested, not one found in the folder
+            ckpt_path = None if self.trainer.fast_dev_run else best or "last"
+            self.trainer.test(self.model, datamodule=self.datamodule, ckpt_path=ckpt_path, verbose=False)
             self.after_test()
 
     def after_predict(self) -> None:
@@ -146,13 +182,21 @@ class VtpCLI(LightningCLI):
         # the contact metrics beside the baselines of the data folder (`vtp baselines`), and a vision model's gap share
         comparison, derived = test_comparison(metrics, getattr(self.datamodule, "root", None), self.model.hparams.inputs)
         metrics.update(derived)
-        log_dir = Path(self.trainer.log_dir or ".")
+        log_dir = self.trainer.log_dir  # None under fast_dev_run, which writes nothing
         if self.trainer.is_global_zero:  # the metrics are all-reduced: every rank holds the same; one writes them
-            write_text(log_dir / TEST_METRICS, json.dumps(metrics, indent=1, sort_keys=True))
+            written = None if log_dir is None else \
+                write_text(Path(log_dir) / TEST_METRICS, json.dumps(metrics, indent=1, sort_keys=True))
             print(rmse_table(metrics, self.model.hparams.outputs))
             if comparison:
                 print(comparison)
-            print(f"every metric, per link and per joint too: {log_dir / 'test_metrics.json'}\n")
+            if written is not None:
+                print(f"every metric, per link and per joint too: {written}\n")
+
+
+def logger_args(config):
+    """The init_args of the config's logger (a logger named by class_path), which may be set; {} otherwise."""
+    logger = (config.get("trainer") or {}).get("logger")
+    return (logger.get("init_args") or {}) if hasattr(logger, "init_args") else {}
 
 
 def fill_layout(config) -> None:
@@ -193,6 +237,19 @@ def check_trainer_ranges(trainer: dict) -> None:
     value = trainer.get("log_every_n_steps")
     if value is not None and value < 1:
         raise ConfigError(f"--trainer.log_every_n_steps must be an integer >= 1, got {value}")
+
+
+def check_training_batches(datamodule) -> None:
+    """ConfigError for a fit that would train on nothing: the training loader drops an epoch's last partial
+    batch, so a batch larger than the training split leaves no batch at all."""
+    if not isinstance(datamodule, ShardDataModule):
+        return
+    samples, size = datamodule.samples("train"), datamodule.batch_size
+    if size > samples:
+        shards = f" (--data.init_args.train_shards {datamodule.train_shards})" if datamodule.train_shards else ""
+        raise ConfigError(f"--data.init_args.batch_size {size} is larger than the {samples} training samples of "
+                          f"{datamodule.root}{shards}: an epoch drops its last partial batch, so the fit would train "
+                          f"on nothing; give a batch size of at most {samples}")
 
 
 def prediction_inputs(ckpt_path: str | None, data_root: str | None) -> list[tuple[str, Path]]:
@@ -239,6 +296,7 @@ def run_lightning(args: list[str] | None, run: bool = True, callbacks: list | No
         subclass_mode_model=True,
         subclass_mode_data=True,
         trainer_defaults=defaults,
+        save_config_callback=RunConfig,
         save_config_kwargs={"overwrite": True},
         args=args,
         run=run,

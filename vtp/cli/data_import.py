@@ -26,11 +26,13 @@ def import_main(argv: list[str]) -> int:
         prog="vtp data import",
         description="Import a robot's episodes into a vtp dataset: webdataset shards and dataset.json as `vtp data` "
                     "writes them, its layout (channels, units, camera size) from the mapping. SOURCE is one HDF5 file in "
-                    "robomimic's layout (data/demo_N/obs/KEY, data/demo_N/actions, mask/train ...) or a folder of .npz "
-                    "files, one per episode. Bad input: one line on stderr, exit 2, nothing left at --out.",
+                    "robomimic's layout (data/demo_N/obs/KEY, data/demo_N/actions, mask/train ...), a folder of .npz "
+                    "files, one per episode, or a LeRobot dataset's folder (meta/info.json, data/chunk-*/*.parquet, "
+                    "videos/). Bad input: one line on stderr, exit 2, nothing left at --out.",
         epilog="The mapping's keys and both layouts: docs/guides/own-robot.md; examples: configs/import/. Then "
                "`vtp data verify DIR` and `vtp fit --config configs/vision_prop.yaml --data.init_args.root DIR`.")
-    p.add_argument("source", help="the HDF5 file (--format hdf5) or the folder of .npz files (--format npz)")
+    p.add_argument("source", help="the HDF5 file (--format hdf5), the folder of .npz files (--format npz) or the "
+                                  "LeRobot dataset's folder (--format lerobot)")
     p.add_argument("--format", required=True, choices=FORMATS, help="how SOURCE holds the episodes")
     p.add_argument("--mapping", required=True, help="the yaml mapping: which arrays are which modality, their units")
     p.add_argument("--out", required=True, help="a new folder for the dataset")
@@ -49,6 +51,8 @@ def import_main(argv: list[str]) -> int:
     except KeyboardInterrupt:
         print(f"vtp data import: interrupted; nothing was written to {a.out}", file=sys.stderr)
         return 130
+    for note in done.notes:
+        print(note)
     m = done.manifest
     counts = ", ".join(f"{s} {v['samples']} ({_count(len(v['episodes']), 'episode')}, "
                        f"{_count(len(v['shards']), 'shard')})" for s, v in m["splits"].items())

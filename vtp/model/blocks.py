@@ -11,6 +11,8 @@ from copy import deepcopy
 import torch
 from torch import Tensor, nn
 
+from vtp.core.image_size import image_size_problem
+
 
 def mlp(in_dim: int, hidden_dim: int, out_dim: int, depth: int = 2) -> nn.Sequential:
     """`depth` hidden layers of Linear + LayerNorm + SiLU, then a linear output layer (depth=0: one Linear).
@@ -32,10 +34,9 @@ def _norm(channels: int) -> nn.GroupNorm:
 
 
 def _final_size(image_size: int, n_layers: int) -> int:
-    size = image_size // 2**n_layers
-    if size < 1 or size * 2**n_layers != image_size:
-        raise ValueError(f"image size {image_size} is not divisible by 2**{n_layers} ({n_layers} strided layers)")
-    return size
+    if (problem := image_size_problem(image_size, n_layers)) is not None:
+        raise ValueError(problem)
+    return image_size // 2**n_layers
 
 
 class ConvEncoder(nn.Module):

@@ -1,9 +1,10 @@
-"""`vtp data import`: another robot's episodes (robomimic HDF5, a folder of npz) into a vtp dataset, by a mapping.
+"""`vtp data import`: another robot's episodes (robomimic HDF5, a folder of npz, a LeRobot dataset) into a vtp
+dataset, by a mapping.
 
 The mapping (vtp.data.importers.mapping, docs/guides/own-robot.md) says which arrays are which modality and
-in which units; the readers (``hdf5``, ``npz``) give each episode's arrays; ``convert`` turns them into what
-[`DatasetWriter`][vtp.data.dataset_writer.DatasetWriter] takes, which checks them and writes the shards and
-dataset.json. ``export`` writes a vtp dataset back out in both formats.
+in which units; the readers (``hdf5``, ``npz``, ``lerobot``) give each episode's arrays; ``convert`` turns
+them into what [`DatasetWriter`][vtp.data.dataset_writer.DatasetWriter] takes, which checks them and writes
+the shards and dataset.json. ``export`` writes a vtp dataset back out as HDF5 or npz episodes.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from vtp.core.files import OutputError, within
+from vtp.core.image_size import ENCODER_LAYERS, nearest_image_size
 from vtp.core.schema import SPLITS
 from vtp.data.dataset_writer import DatasetWriter, EpisodeError, refuse_out
 from vtp.data.importers import convert
@@ -21,8 +23,9 @@ from vtp.data.importers.convert import ImportDataError
 from vtp.data.importers.mapping import ImportMapping, MappingError, load_mapping
 
 __all__ = ["FORMATS", "ImportDataError", "Imported", "MappingError", "import_dataset", "load_mapping"]
-FORMATS = ("hdf5", "npz")
-"""The formats `vtp data import --format` reads: robomimic's HDF5 file, or a folder of .npz files."""
+FORMATS = ("hdf5", "npz", "lerobot")
+"""The formats `vtp data import --format` reads: robomimic's HDF5 file, a folder of .npz files, or a LeRobot
+dataset's folder."""
 
 
 @dataclass
@@ -34,11 +37,14 @@ class Imported:
         skipped: the episodes skipped for what they lack (``missing: skip``): episode, name and the key missing.
         split: how the splits were made: "random", "file", or the file's with the rest drawn from its training
             episodes.
+        notes: what the import chose for the user to know, a line each (the camera's size where the mapping
+            gives none).
     """
 
     manifest: dict
     skipped: list[dict] = field(default_factory=list)
     split: str = "random"
+    notes: list[str] = field(default_factory=list)
 
 
 def _reader(format: str, source: Path):
@@ -50,6 +56,10 @@ def _reader(format: str, source: Path):
         from vtp.data.importers.npz import NpzEpisodes
 
         return NpzEpisodes(source)
+    if format == "lerobot":
+        from vtp.data.importers.lerobot import LeRobotEpisodes
+
+        return LeRobotEpisodes(source)
     raise MappingError(f"--format {format!r}: one of {', '.join(FORMATS)}")
 
 
@@ -86,8 +96,9 @@ def import_dataset(format: str, source: str | Path, mapping: str | Path | Import
     """Import another robot's episodes into a vtp dataset, as `vtp data import` does; a failure leaves no ``out``.
 
     Args:
-        format: "hdf5" (robomimic's layout) or "npz" (a folder of one file per episode).
-        source: the HDF5 file, or the folder of .npz files.
+        format: "hdf5" (robomimic's layout), "npz" (a folder of one file per episode) or "lerobot" (a LeRobot
+            dataset's folder: meta/info.json, data/, videos/).
+        source: the HDF5 file, the folder of .npz files, or the LeRobot dataset's folder.
         mapping: the mapping's yaml file, or one read with [`load_mapping`][vtp.data.importers.mapping.load_mapping].
         out: the dataset folder to write; neither the data nor the mapping, nor inside or around them.
         overwrite: replace an existing vtp dataset at ``out``.
@@ -120,20 +131,24 @@ def import_dataset(format: str, source: str | Path, mapping: str | Path | Import
         splits, how = assign_splits(reader.splits() if mapping.split == "file" else None, names, mapping)
         record = {"format": format, "file": str(source.resolve()), "mapping_file": str(mapping.path.resolve()),
                   "mapping": mapping.content, "split": how}
-        origin = {"import": record, **({"control_hz": mapping.control_hz} if mapping.control_hz else {})}
+        control_hz = mapping.control_hz or reader.control_hz
+        origin = {"import": record, **({"control_hz": control_hz} if control_hz else {})}
         skipped: list[dict] = []
+        notes: list[str] = []
         bar = tqdm(names, unit="episode", desc=f"vtp data import {source}", disable=not progress)
         for index, name in bar:
             raw = reader.read(index, name, mapping)
             if lacking := convert.missing(raw, mapping):
+                key, kind = lacking[0]
                 if mapping.missing == "skip":
-                    skipped.append({"episode": index, "name": name, "missing": lacking[0]})
+                    skipped.append({"episode": index, "name": name, "missing": raw.locate(key, kind)})
                     continue
-                raise ImportDataError(f"{lacking[0]} not found: episode {index} lacks what the mapping declares "
-                                      "(`missing: skip` in the mapping skips such episodes)")
+                raise ImportDataError(f"{raw.locate(key, kind)} not found: episode {index} lacks what the mapping "
+                                      f"declares; {convert.nearest_held(raw, key, kind)}: correct the mapping's key, "
+                                      "or set `missing: skip` to skip the episodes that lack it")
             if writer is None:
                 first = convert.widths(raw, mapping)
-                layout, factors = _layout(raw, mapping, first)
+                layout, factors = _layout(raw, mapping, first, notes)
                 writer = DatasetWriter(out, layout, mapping.split_fractions, mapping.seed,
                                        shard_size or mapping.shard_size, min_shards or mapping.min_shards,
                                        mapping.flow_mode, origin, overwrite=overwrite, progress=progress)
@@ -161,14 +176,19 @@ def import_dataset(format: str, source: str | Path, mapping: str | Path | Import
         if bar is not None:
             bar.close()
         reader.close()
-    return Imported(manifest, skipped, how)
+    return Imported(manifest, skipped, how, notes)
 
 
-def _layout(raw: convert.Raw, mapping: ImportMapping, widths: dict[str, int]):
-    """The layout of the first episode imported: its widths, and its image's size where the mapping gives none."""
+def _layout(raw: convert.Raw, mapping: ImportMapping, widths: dict[str, int], notes: list[str]):
+    """The layout of the first episode imported: its widths, and where the mapping gives no image size, the size
+    the image encoder takes nearest to the source's smaller side (said in ``notes`` where it differs)."""
     if mapping.image is not None and mapping.image_size is None:
         image = raw.now[mapping.image]
         if image.ndim != 4:
             raise ImportDataError(f"{raw.locate(mapping.image, 'obs')} has shape {image.shape}: images are (T, H, W, 3)")
-        mapping.image_size = int(min(image.shape[1:3]))
-    return mapping.layout(widths)
+        height, width = map(int, image.shape[1:3])
+        mapping.image_size = nearest_image_size(min(height, width))
+        if (height, width) != (mapping.image_size, mapping.image_size):
+            notes.append(f"camera images {height}x{width} resized to {mapping.image_size}x{mapping.image_size} (the "
+                         f"encoder takes multiples of {2**ENCODER_LAYERS}; set image.size in the mapping to choose)")
+    return mapping.layout(widths, raw.names)

@@ -8,6 +8,7 @@ the file holds it.
 
 from __future__ import annotations
 
+import difflib
 import json
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -27,7 +28,9 @@ class ImportDataError(ValueError):
 class Raw:
     """One episode of a file: its observations at t (T or T+1 rows), their next states where the file holds
     them, and what each transition holds (action, flow, meta), by source key. ``locate(key, kind)`` names an
-    array where the file holds it (kind: "obs", "next" or "step")."""
+    array where the file holds it (kind: "obs", "next" or "step"); ``held`` lists every key the episode holds
+    of each kind ("obs", "step"), read or not, for the line that names a key it lacks; ``names`` the name of each
+    channel of a key where the file gives them (LeRobot's features)."""
 
     name: str
     index: int
@@ -35,13 +38,25 @@ class Raw:
     next: dict[str, np.ndarray] = field(default_factory=dict)
     per_step: dict[str, np.ndarray] = field(default_factory=dict)
     locate: Callable[[str, str], str] = lambda key, kind: key
+    held: dict[str, list[str]] = field(default_factory=dict)
+    names: dict[str, list[str]] = field(default_factory=dict)
     action_key: str = ""  # the action's source key, set by ``arrays``
 
 
-def missing(raw: Raw, mapping: ImportMapping) -> list[str]:
-    """The declared arrays the episode lacks, as the file would hold them."""
-    out = [raw.locate(k, "obs") for keys in mapping.observations().values() for k in keys if k not in raw.now]
-    return out + [raw.locate(k, "step") for k in mapping.transitions().values() if k not in raw.per_step]
+def missing(raw: Raw, mapping: ImportMapping) -> list[tuple[str, str]]:
+    """The declared arrays the episode lacks: (source key, kind) of each."""
+    out = [(k, "obs") for keys in mapping.observations().values() for k in keys if k not in raw.now]
+    return out + [(k, "step") for k in mapping.transitions().values() if k not in raw.per_step]
+
+
+def nearest_held(raw: Raw, key: str, kind: str, shown: int = 6) -> str:
+    """The keys of ``kind`` the episode holds, the nearest to ``key`` first: what a mistyped key was meant to be."""
+    held = raw.held.get(kind, [])
+    if not held:
+        return f"it holds no {'observation' if kind == 'obs' else 'per-transition array'}"
+    order = difflib.get_close_matches(key, held, n=len(held), cutoff=0)
+    more = f", ... ({len(held)} in all)" if len(order) > shown else ""
+    return f"it holds {', '.join(order[:shown])}{more} (nearest first)"
 
 
 def _vector(x: np.ndarray) -> np.ndarray:

@@ -7,6 +7,13 @@ the states (proprio, force, rgb, object_force; object_distance at t only), ``act
 ``mask/train``, ``mask/valid``, ``mask/test``; npz: each file's ``split``). configs/import/vtp_sim.yaml is the
 mapping that imports it back into the same samples. The dataset's layout goes along as JSON (HDF5: the
 ``data`` group's ``vtp_layout`` attribute; npz: ``layout.json`` in the folder) for people to read.
+
+The HDF5 file also holds what robomimic's own readers (``SequenceDataset``, ``get_env_metadata_from_dataset``)
+need beyond that: ``data.attrs["env_args"]`` and ``["total"]``, each demo's ``num_samples``, its ``rewards``
+(none recorded: 0) and ``dones`` (1 at its last transition), and a ``next_obs`` twin of every ``obs`` key:
+``next_obs/object_distance`` is the next step's distance, NaN after the last transition (vtp records none
+there), as vtp's own next_object_distance is. vtp's data come from no environment robomimic can create, so
+``env_args`` names the robot under robomimic's generic gym type: train there with rollouts off.
 """
 
 from __future__ import annotations
@@ -29,6 +36,7 @@ FORMATS = ("hdf5", "npz")
 STATES = ("proprio", "force", "rgb", "object_force")  # obs and next_obs
 AT_T = ("object_distance",)
 MASK_OF = {"train": "train", "val": "valid", "test": "test"}  # vtp's split -> robomimic's mask
+GYM_TYPE = 2  # robomimic.envs.env_base.EnvType.GYM_TYPE
 
 
 def episodes(root: str | Path) -> Iterator[tuple[str, int, dict[str, np.ndarray]]]:
@@ -89,13 +97,19 @@ def export_episodes(data_dir: str | Path, out: str | Path, format: str = "hdf5",
                  disable=not progress)
     if format == "hdf5":
         refuse_existing(out, overwrite)
-        _write_hdf5(out, items, json.dumps(layout.to_json()))
+        env = {"env_name": f"vtp: {layout.robot or data_dir.name}", "type": GYM_TYPE, "env_kwargs": {}}
+        _write_hdf5(out, items, json.dumps(layout.to_json()), json.dumps(env))
     else:
         _write_npz(out, items, json.dumps(layout.to_json(), indent=1), overwrite)
     return {"episodes": counts, "out": str(out)}
 
 
-def _write_hdf5(out: Path, items, layout: str) -> None:
+def _next_at_t(now: np.ndarray) -> np.ndarray:
+    """The state after each transition of a state recorded at t only: the next row, NaN after the last."""
+    return np.concatenate([now[1:], np.full_like(now[:1], np.nan)])
+
+
+def _write_hdf5(out: Path, items, layout: str, env_args: str) -> None:
     from vtp.data.importers.hdf5 import _h5py
 
     h5py = _h5py()
@@ -105,16 +119,20 @@ def _write_hdf5(out: Path, items, layout: str) -> None:
         total = 0
         for split, episode, files in items:
             obs, nxt, steps = _arrays(files)
+            nxt |= {k: _next_at_t(obs[k]) for k in AT_T if k in obs}
+            n = len(steps["actions"])
+            steps |= {"rewards": np.zeros(n), "dones": (np.arange(n) == n - 1).astype(np.int64)}
             demo = data.create_group(f"demo_{episode}")
             for group, arrays in (("obs", obs), ("next_obs", nxt)):
                 for key, value in arrays.items():
                     demo.create_dataset(f"{group}/{key}", data=value)
             for key, value in steps.items():
                 demo.create_dataset(key, data=value.astype(h5py.string_dtype()) if key == "meta" else value)
-            demo.attrs["num_samples"] = len(steps["actions"])
-            total += len(steps["actions"])
+            demo.attrs["num_samples"] = n
+            total += n
             masks[split].append(f"demo_{episode}")
         data.attrs["total"] = total
+        data.attrs["env_args"] = env_args
         data.attrs["vtp_layout"] = layout
         for split, names in masks.items():
             f.create_dataset(f"mask/{MASK_OF[split]}", data=np.array(names, dtype="S"))

@@ -101,6 +101,8 @@ def refuse_outside(file, path: Path) -> None:
 class Hdf5Episodes:
     """The demos of ``path`` (see the module's docstring), opened read-only until ``close()``."""
 
+    control_hz = None  # the files record no rate of their actions: the mapping's control_hz alone gives it
+
     def __init__(self, path: str | Path):
         h5py = _h5py()
         self.path = Path(path)
@@ -166,8 +168,10 @@ class Hdf5Episodes:
     def read(self, index: int, name: str, mapping: ImportMapping) -> Raw:
         """The arrays the mapping declares of demo ``name`` (those the demo has)."""
         group = self.file["data"][name]
-        raw = Raw(name, index, locate=lambda key, kind: self.locate(name, key, kind))
         obs, nxt = group.get("obs"), group.get("next_obs")
+        held = {"obs": sorted(obs) if isinstance(obs, _h5py().Group) else [],
+                "step": sorted(k for k in group if k not in ("obs", "next_obs"))}
+        raw = Raw(name, index, locate=lambda key, kind: self.locate(name, key, kind), held=held)
         for keys in mapping.observations().values():
             for key in keys:
                 if obs is not None and key in obs:

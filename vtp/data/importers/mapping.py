@@ -16,6 +16,7 @@ import numpy as np
 import yaml
 
 from vtp.core.config import ConfigError
+from vtp.core.image_size import image_size_problem
 from vtp.core.layout import Channels, Layout, LayoutError, Mirror, to_si
 
 TOP_KEYS = {"robot", "control_hz", "proprio", "action", "force", "image", "flow", "partner", "meta", "commanded",
@@ -36,8 +37,11 @@ class Vector:
     units: str | list[str] | dict[str, str]
     names: list[str] | None = None
 
-    def channels(self, widths: dict[str, int], where: str) -> tuple[Channels, np.ndarray]:
-        """The SI channels of the concatenated keys of these ``widths``, and the factor of each to SI."""
+    def channels(self, widths: dict[str, int], where: str,
+                 given: dict[str, list[str]] | None = None) -> tuple[Channels, np.ndarray]:
+        """The SI channels of the concatenated keys of these ``widths``, and the factor of each to SI. Without
+        the mapping's names, a key's channels are named as the file names them (``given``: key -> a name per
+        channel, as LeRobot's info.json does), else KEY_0, KEY_1, ..."""
         total = sum(widths[k] for k in self.keys)
         if isinstance(self.units, str):
             units = [self.units] * total
@@ -50,7 +54,7 @@ class Vector:
         if len(units) != total:
             raise MappingError(f"{where}.units: {len(units)} units for {total} channels ({_widths(self.keys, widths)})")
         converted = [to_si(str(u), f"{where}.units") for u in units]
-        names = self.names or [k if widths[k] == 1 else f"{k}_{i}" for k in self.keys for i in range(widths[k])]
+        names = self.names or [name for k in self.keys for name in _default_names(k, widths[k], given or {})]
         if len(names) != total:
             raise MappingError(f"{where}.names: {len(names)} names for {total} channels ({_widths(self.keys, widths)})")
         try:
@@ -58,6 +62,13 @@ class Vector:
         except LayoutError as err:
             raise MappingError(f"{where}: {err}") from None
         return ch, np.array([f for _, f in converted])
+
+
+def _default_names(key: str, width: int, given: dict[str, list[str]]) -> list[str]:
+    """The names of a key's channels where the mapping gives none: the file's, else KEY (one), KEY_0, KEY_1, ..."""
+    if len(given.get(key, ())) == width:
+        return list(given[key])
+    return [key] if width == 1 else [f"{key}_{i}" for i in range(width)]
 
 
 def _widths(keys: list[str], widths: dict[str, int]) -> str:
@@ -76,12 +87,15 @@ class ImportMapping:
     action: Vector
     force: Vector | None = None
     image: str | None = None
-    image_size: int | None = None
+    image_size: int | None = None  # None: the size the image encoder takes nearest to the source's
     flow: str | None = None  # "farneback", or the source key of a given flow; None: no flow
     partner: dict[str, str] = field(default_factory=dict)  # object_force, object_distance -> source key
     meta: str | None = None
     robot: str = ""
     control_hz: float | None = None
+    # the proprio channel (name or index) each action channel drives, in the action's order, whether the action
+    # sets its position (or a change of it), its velocity or its torque; [] (optional) where the action's channels
+    # are not one joint each (an end effector's command)
     commanded: list = field(default_factory=list)
     mirror: dict | None = None
     split: str = "file"
@@ -123,11 +137,14 @@ class ImportMapping:
             out["meta"] = self.meta
         return out
 
-    def layout(self, widths: dict[str, int]) -> tuple[Layout, dict[str, np.ndarray]]:
+    def layout(self, widths: dict[str, int],
+               names: dict[str, list[str]] | None = None) -> tuple[Layout, dict[str, np.ndarray]]:
         """The dataset's layout for source keys of these widths.
 
         Args:
             widths: source key -> its channels, as the first episode holds them.
+            names: source key -> the name of each of its channels, where the file gives them: the channels'
+                names where the mapping gives none.
 
         Returns:
             (the layout, each vector modality's factors to SI).
@@ -136,12 +153,12 @@ class ImportMapping:
             MappingError: a channel count, unit or name that does not fit, naming the file and key.
         """
         where = str(self.path)
-        proprio, p_factor = self.proprio.channels(widths, f"{where}: proprio")
-        action, a_factor = self.action.channels(widths, f"{where}: action")
+        proprio, p_factor = self.proprio.channels(widths, f"{where}: proprio", names)
+        action, a_factor = self.action.channels(widths, f"{where}: action", names)
         factors = {"proprio": p_factor, "action": a_factor}
         force = None
         if self.force is not None:
-            force, factors["force"] = self.force.channels(widths, f"{where}: force")
+            force, factors["force"] = self.force.channels(widths, f"{where}: force", names)
             factors["object_force"] = factors["force"]
         commanded = []
         for c in self.commanded:
@@ -239,9 +256,10 @@ def load_mapping(path: str | Path) -> ImportMapping:
         if not isinstance(image, dict) or not isinstance(image.get("key"), str) or set(image) - {"key", "size"}:
             raise MappingError(f"{where}: image: the image's array name, or a mapping of key and size")
         m.image = image["key"]
-        m.image_size = image.get("size")
-        if m.image_size is not None:
+        if image.get("size") is not None:
             m.image_size = _integer(image, "size", 0, 8, f"{where}: image")
+            if (problem := image_size_problem(m.image_size)) is not None:
+                raise MappingError(f"{where}: image.size: {problem}")
     if (flow := content.get("flow")) is not None:
         flow = flow.get("key") if isinstance(flow, dict) and set(flow) == {"key"} else flow
         if not isinstance(flow, str) or not flow:

@@ -29,6 +29,8 @@ SPLITS = {"train": "train", "val": "val", "valid": "val", "validation": "val", "
 class NpzEpisodes:
     """The episode files of ``folder`` (see the module's docstring)."""
 
+    control_hz = None  # the files record no rate of their actions: the mapping's control_hz alone gives it
+
     def __init__(self, folder: str | Path):
         self.folder = Path(folder)
         if not self.folder.is_dir():
@@ -91,8 +93,10 @@ class NpzEpisodes:
 
     def read(self, index: int, name: str, mapping: ImportMapping) -> Raw:
         """The arrays the mapping declares of episode file ``name`` (those it has)."""
-        raw = Raw(name, index, locate=lambda key, kind: self.locate(name, key, kind))
         with self._open(name) as held:
+            keys = sorted(k for k in held.files if not k.startswith("next_") and k != "split")
+            raw = Raw(name, index, locate=lambda key, kind: self.locate(name, key, kind),
+                      held={"obs": keys, "step": keys})
             for keys in mapping.observations().values():
                 for key in keys:
                     if key in held.files:

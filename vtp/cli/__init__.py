@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import importlib
 import sys
 
@@ -61,41 +62,70 @@ def main(args: list[str] | None = None) -> int:
         print(USAGE)
         return 0
     command, rest = args[0], args[1:]
-    from vtp.core.files import OutputError, one_line_os_error
-
-    if command in LIGHTNING:
-        from vtp.core.config import ConfigError
-        from vtp.data.datamodule import CorruptShardError
-        from vtp.data.integrity import ManifestError
-        from vtp.model.checkpoint import CheckpointError
-        from vtp.training.lightning_cli import run_lightning
-
-        try:
-            run_lightning(None if from_command_line else [command, *rest])  # LightningCLI reads sys.argv itself
-        except (ConfigError, CheckpointError, CorruptShardError, ManifestError, FloatingPointError,  # bad input,
-                OutputError) as err:  # a diverged loss, an output refused, a full disk
-            print(f"vtp {command}: error: {one_line(err)}", file=sys.stderr)
-            return 2
-        except OSError as err:  # a full disk in a writer of Lightning's or TensorBoard's own
-            if (line := one_line_os_error(err)) is None:
-                raise
-            print(f"vtp {command}: error: {line}", file=sys.stderr)
-            return 2
-        return 0
-    if command in COMMANDS:  # imported on use: `vtp data` need not load torch, `vtp --help` nothing
-        try:
-            return importlib.import_module(COMMANDS[command]).main(rest)
-        except Exception as err:  # what a verb did not report itself: a full disk, an output refused, a bad checkpoint
-            line = one_line_os_error(err)
-            checkpoint = sys.modules.get("vtp.model.checkpoint")  # loaded where a verb read a checkpoint
-            if line is None and checkpoint is not None and isinstance(err, checkpoint.CheckpointError):
-                line = str(err)
-            if line is None:
-                raise
-            print(f"{_verb(command, rest)}: error: {line}", file=sys.stderr)
-            return 2
+    try:
+        if command in LIGHTNING:
+            return _lightning(command, rest, from_command_line)
+        if command in COMMANDS:  # imported on use: `vtp data` need not load torch, `vtp --help` nothing
+            return _other(command, rest)
+    except KeyboardInterrupt as err:  # Ctrl-C that the verb did not report itself (`vtp data` says what it kept)
+        # on a line of its own: the terminal's "^C" and a progress bar the verb drew leave the cursor after them
+        print(f"\n{_verb(command, rest)}: interrupted; {_kept(command, err)}", file=sys.stderr)
+        return 130
     print(f"vtp: unknown command '{command}'\n\n{USAGE}", file=sys.stderr)
     return 2
+
+
+def _lightning(command: str, rest: list[str], from_command_line: bool) -> int:
+    from vtp.core.config import ConfigError
+    from vtp.core.files import OutputError, one_line_os_error
+    from vtp.data.datamodule import CorruptShardError
+    from vtp.data.integrity import ManifestError
+    from vtp.model.checkpoint import CheckpointError
+    from vtp.training.argument_errors import argument_error_line
+    from vtp.training.lightning_cli import run_lightning
+
+    try:
+        run_lightning(None if from_command_line else [command, *rest])  # LightningCLI reads sys.argv itself
+    except argparse.ArgumentError as err:  # a bad option or config value, as jsonargparse raised it
+        print(f"vtp {command}: error: {argument_error_line(err)}; see vtp {command} --help", file=sys.stderr)
+        return 2
+    except (ConfigError, CheckpointError, CorruptShardError, ManifestError, FloatingPointError,  # bad input,
+            OutputError) as err:  # a diverged loss, an output refused, a full disk
+        print(f"vtp {command}: error: {one_line(err)}", file=sys.stderr)
+        return 2
+    except OSError as err:  # a full disk in a writer of Lightning's or TensorBoard's own
+        if (line := one_line_os_error(err)) is None:
+            raise
+        print(f"vtp {command}: error: {line}", file=sys.stderr)
+        return 2
+    return 0
+
+
+def _other(command: str, rest: list[str]) -> int:
+    from vtp.core.files import one_line_os_error
+
+    try:
+        return importlib.import_module(COMMANDS[command]).main(rest)
+    except Exception as err:  # what a verb did not report itself: a full disk, an output refused, a bad checkpoint
+        line = one_line_os_error(err)
+        checkpoint = sys.modules.get("vtp.model.checkpoint")  # loaded where a verb read a checkpoint
+        if line is None and checkpoint is not None and isinstance(err, checkpoint.CheckpointError):
+            line = str(err)
+        if line is None:
+            raise
+        print(f"{_verb(command, rest)}: error: {line}", file=sys.stderr)
+        return 2
+
+
+def _kept(command: str, err: KeyboardInterrupt) -> str:
+    """What an interrupted verb kept and how to go on: a fit names its last checkpoint (the Interrupted of
+    vtp.training.lightning_cli, loaded wherever a Lightning verb ran)."""
+    lightning = sys.modules.get("vtp.training.lightning_cli")
+    if lightning is not None and isinstance(err, lightning.Interrupted) and err.last is not None:
+        of_epoch = "" if err.epoch is None else f" of epoch {err.epoch}"
+        return (f"{err.last.name}{of_epoch} kept in {err.last.parent}, rerun the same command with "
+                f"--ckpt_path {err.last} to resume")
+    return "nothing kept, rerun the same command" if command in LIGHTNING else "rerun the same command"
 
 
 if __name__ == "__main__":

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
+import signal
 import warnings
 from pathlib import Path
 
@@ -17,7 +19,7 @@ from vtp.core.filenames import DATASET_MANIFEST, TEST_METRICS
 from vtp.core.files import one_line_os_error, write_text
 from vtp.core.modalities import UNITS
 from vtp.data.datamodule import ShardDataModule
-from vtp.model.checkpoint import current_hparams, read_checkpoint
+from vtp.model.checkpoint import CheckpointError, current_hparams, read_checkpoint
 from vtp.model.module import PerceptionModule
 from vtp.training.checkpoints import (
     NAMED,
@@ -40,6 +42,9 @@ from vtp.training.run_folder import (
 
 # Each loader worker of ShardStream reads its own shards, so the length it reports holds (to a batch per worker)
 warnings.filterwarnings("ignore", message="Your `IterableDataset` has `__len__` defined", category=UserWarning)
+# Ctrl-C: run_lightning's Interrupted says what the run kept, in place of Lightning's "attempting graceful shutdown"
+logging.getLogger("lightning.pytorch.utilities.rank_zero").addFilter(
+    lambda record: not record.getMessage().lstrip().startswith("Detected KeyboardInterrupt"))
 
 EVALUATION_HPARAMS = ("absent_inputs",)  # model settings a test or predict run chooses, whatever the checkpoint says
 TRAINER_DEFAULTS = {
@@ -285,20 +290,71 @@ def rmse_table(metrics: dict, outputs: list[str]) -> str:
     return "\n".join(["", "test RMSE against the persistence baseline (s_t+1 = s_t, zero flow):", *rows, ""])
 
 
+class Interrupted(KeyboardInterrupt):
+    """Ctrl-C stopped a run, which Lightning has shut down. ``last``: the last.ckpt it keeps to resume from, and
+    ``epoch`` that checkpoint's (None: none kept, or not readable)."""
+
+    def __init__(self, last: Path | None = None, epoch: int | None = None):
+        super().__init__(f"{last} kept" if last else "nothing kept")
+        self.last, self.epoch = last, epoch
+
+
+class InterruptNote(Callback):
+    """Where a run that Ctrl-C stops keeps its last.ckpt. Lightning calls ``on_exception`` before it shuts the
+    run down and exits with ``sys.exit(1)`` (lightning.pytorch.trainer.call), which run_lightning turns into
+    the Interrupted this makes."""
+
+    def __init__(self):
+        self.fitted = False  # a test, validation or prediction keeps nothing, whatever checkpoint it read
+        self.last: Path | None = None
+
+    def setup(self, trainer: Trainer, pl_module, stage: str) -> None:
+        self.fitted = self.fitted or stage == "fit"
+
+    def on_exception(self, trainer: Trainer, pl_module, exception: BaseException) -> None:
+        last = next((c for c in trainer.callbacks if isinstance(c, LastCheckpoint)), None)
+        if isinstance(exception, KeyboardInterrupt) and self.fitted and last is not None and last.best_model_path:
+            self.last = Path(last.best_model_path)  # saved by this run, or by the one it resumes
+
+    def interrupted(self) -> Interrupted:
+        if self.last is None or not self.last.is_file():
+            return Interrupted()
+        try:
+            epoch = read_checkpoint(self.last).get("epoch")
+        except CheckpointError:
+            epoch = None
+        return Interrupted(self.last, epoch)
+
+
 def run_lightning(args: list[str] | None, run: bool = True, callbacks: list | None = None,
                   cli: type[VtpCLI] = VtpCLI) -> VtpCLI:
     """Parse ``args`` (None: ``sys.argv[1:]``) like the command line and run; ``callbacks`` (objects) join
-    those of the config; ``cli``: VtpCLI or a subclass of it (one that only parses, say)."""
-    defaults = dict(TRAINER_DEFAULTS, callbacks=list(callbacks or []))
-    return cli(
-        PerceptionModule,
-        ShardDataModule,
-        subclass_mode_model=True,
-        subclass_mode_data=True,
-        trainer_defaults=defaults,
-        save_config_callback=RunConfig,
-        save_config_kwargs={"overwrite": True},
-        args=args,
-        run=run,
-        auto_configure_optimizers=False,
-    )
+    those of the config; ``cli``: VtpCLI or a subclass of it (one that only parses, say).
+
+    A bad argument raises jsonargparse's ArgumentError (vtp.training.argument_errors words it in one line)
+    instead of printing the whole usage and exiting; Ctrl-C raises Interrupted, with SIGINT's handler given
+    back (Lightning ignores SIGINT after a Ctrl-C)."""
+    note = InterruptNote()
+    defaults = dict(TRAINER_DEFAULTS, callbacks=[*(callbacks or []), note])
+    handler = signal.getsignal(signal.SIGINT)
+    try:
+        return cli(
+            PerceptionModule,
+            ShardDataModule,
+            subclass_mode_model=True,
+            subclass_mode_data=True,
+            trainer_defaults=defaults,
+            save_config_callback=RunConfig,
+            save_config_kwargs={"overwrite": True},
+            parser_kwargs={"exit_on_error": False},
+            args=args,
+            run=run,
+            auto_configure_optimizers=False,
+        )
+    except SystemExit as stop:
+        if not isinstance(stop.__context__, KeyboardInterrupt):
+            raise
+        interrupted = note.interrupted()
+        if handler is not None:  # None: a handler not set from Python, which Python cannot set back
+            signal.signal(signal.SIGINT, handler)
+        raise interrupted from None

@@ -14,11 +14,8 @@ from lightning.pytorch.cli import LightningArgumentParser
 
 from vtp.study.definition import MODALITY, Sweep, SweepError
 from vtp.study.trial import fit_command, fit_configs, fit_overrides, lone_argv
+from vtp.training.argument_errors import argument_error_line
 from vtp.training.lightning_cli import VtpCLI, run_lightning
-
-# lines of jsonargparse's message for a class argument that say where the problem sits, not what it is
-FRAME_LINES = ("Parser key", "Does not validate", "Subtypes:", "Errors:", "Given value",
-               "- Expected a <class 'NoneType'>", "- Problem with given class_path")
 
 
 class _Parsed(Exception):
@@ -27,11 +24,7 @@ class _Parsed(Exception):
 
 class ParseOnly(VtpCLI):
     """`vtp fit`'s LightningCLI that parses its arguments and stops there: no model, data or trainer is built and
-    nothing runs; an argument it refuses raises argparse.ArgumentError instead of printing the usage and exiting."""
-
-    def init_parser(self, **kwargs: Any) -> LightningArgumentParser:
-        kwargs.setdefault("exit_on_error", False)
-        return super().init_parser(**kwargs)
+    nothing runs (an argument it refuses raises argparse.ArgumentError, as run_lightning's parser does)."""
 
     def parse_arguments(self, parser: LightningArgumentParser, args) -> None:
         super().parse_arguments(parser, args)
@@ -46,9 +39,7 @@ def refusal(argv: list[str]) -> str | None:
     except _Parsed:
         return None
     except argparse.ArgumentError as err:
-        lines = [line.strip() for line in str(err).splitlines() if line.strip()]
-        return "; ".join([line.removeprefix("- ") for line in lines if not line.startswith(FRAME_LINES)]
-                         or lines[:1])
+        return argument_error_line(err)
     raise AssertionError("ParseOnly always ends in _Parsed or an ArgumentError")
 
 

@@ -163,15 +163,9 @@ def make_objective(sweep: Sweep):
         except optuna.TrialPruned as err:
             trial.set_user_attr("pruned", str(err))
             raise
-        except KeyboardInterrupt:
+        except KeyboardInterrupt:  # Ctrl-C, in a fit too (run_lightning raises Interrupted, a KeyboardInterrupt)
             trial.set_user_attr("interrupted", True)  # run again on restart
             raise
-        except SystemExit as err:
-            if isinstance(err.__context__, KeyboardInterrupt):  # Lightning turns Ctrl-C in fit into sys.exit(1)
-                trial.set_user_attr("interrupted", True)
-                raise KeyboardInterrupt("interrupted during fit") from err
-            trial.set_user_attr("error", f"SystemExit({err.code}): LightningCLI rejected the arguments (see its message)")
-            raise RuntimeError(f"LightningCLI exited with {err.code}: bad arguments? {shlex.join(argv)}") from err
         except Exception as err:
             trial.set_user_attr("error", f"{type(err).__name__}: {err}"[:4000])
             trial.set_user_attr("traceback", "".join(traceback.format_exc())[-4000:])

@@ -1,12 +1,16 @@
-# The documentation site: `make docs` builds it with `mkdocs build --strict` into site/.
+# The documentation site: `make docs` builds it with `mkdocs build --strict` into site/. The site works from disk
+# and offline: site/index.html opened as a file navigates and searches, and no page requests anything from
+# another host (no web fonts, no CDN scripts; tests/docs/test_site_browser.py checks it in a browser).
 site_name: vtp
 site_description: Visuo-tactile predictive models for soft robots — simulate, train, interpret.
 docs_dir: docs
 site_dir: site
 strict: true
+use_directory_urls: false  # links name .../index.html, which a browser opens from disk (the offline plugin sets it too)
 
 theme:
   name: material
+  font: false  # the system's fonts: no request to Google Fonts
   features:
     - navigation.sections
     - navigation.top
@@ -17,9 +21,18 @@ theme:
     - scheme: default
       primary: indigo
 
-# the generator scripts build pages; they are not pages themselves
+extra_css:
+  - stylesheets/extra.css
+
+extra:
+  # the offline plugin's Web Worker shim for search from file://, served from the site instead of a CDN
+  polyfills:
+    - javascripts/iframe-worker.js
+
+# the generator scripts build pages and the checker reads them; they are not pages themselves
 exclude_docs: |
   /gen_*.py
+  /check_markdown.py
 
 validation:
   omitted_files: info
@@ -41,6 +54,8 @@ markdown_extensions:
 
 plugins:
   - search
+  - offline  # search/search_index.js beside the index: search from file://
+  - glightbox  # a click on a figure opens it at full size
   - gen-files:
       scripts:
         - docs/gen_cli_reference.py
@@ -88,7 +103,15 @@ nav:
       - Closed-loop control: guides/control.md
       - Running on many machines: guides/many-machines.md
   - Reference:
-      - Commands: reference/cli.md
+      - Commands:
+          - Overview: reference/cli.md
+          - Data: reference/commands/data.md
+          - Training and checkpoints: reference/commands/training.md
+          - Baselines and comparisons: reference/commands/evaluation.md
+          - Interpreting a checkpoint: reference/commands/analyze.md
+          - Sweeps and reports: reference/commands/sweeps.md
+          - Export: reference/commands/export.md
+          - Closed-loop control: reference/commands/control.md
       - Config files: reference/configs.md
       - Python API: reference/api.md
   - Results:

@@ -1,56 +1,49 @@
-"""Build the command reference (reference/cli.md) from each verb's own `--help`, when the site is built.
+"""Build the command reference from each verb's own `--help`, when the site is built.
 
-Run by mkdocs-gen-files (mkdocs.yml). One child Python process calls `vtp.cli.main()` for every verb with
-`sys.argv = ["vtp", VERB..., "--help"]`, exactly as the console script does, and captures what it prints; the
-help text is never copied by hand. The build fails if a verb's help fails, or if `vtp` has a command that
-VERBS below does not cover.
+Run by mkdocs-gen-files (mkdocs.yml). The verbs are vtp's own: the commands of `vtp.cli` (COMMANDS, LIGHTNING)
+and their subcommands (SUBCOMMANDS). Each page of reference/commands/ names the verbs it documents in its front
+matter (``commands: [fit, validate]``, with a ``description`` of what they are for) and holds what is written
+about them by hand; this script appends to it a section per verb with the help that verb prints. The overview,
+reference/cli.md, gets a table of those pages, in the order of the site's nav, and `vtp --help`.
+
+The help comes from one child Python process that calls `vtp.cli.main()` for every verb with
+`sys.argv = ["vtp", VERB..., "--help"]`, exactly as the console script does, at the width of the page's code
+column; it is never copied by hand. The help of Lightning's verbs, hundreds of lines, is folded away (the page
+says what people set). The build fails if a verb's help fails, or if a verb is on no page or on two.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 import tempfile
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-PAGE = "reference/cli.md"
-EDIT = "docs/gen_cli_reference.py"
-WIDTH = "100"  # argparse wraps its help to $COLUMNS
+from mkdocs.utils.meta import get_data
 
-# (verb, what it is for); the order of the page
-VERBS = [
-    ("", "the list of commands"),
-    ("data", "simulate the soft finger and write webdataset shards"),
-    ("data verify", "check a dataset's shards against dataset.json"),
-    ("data merge", "add recorded control episodes to a dataset's training split"),
-    ("data floor", "the next-force error the scene leaves to chance"),
-    ("data preview", "a PNG strip of one episode"),
-    ("data import", "another robot's episodes (HDF5, npz) into a vtp dataset, by a mapping"),
-    ("data export", "a vtp dataset out as HDF5 or npz episodes"),
-    ("baselines", "fit and score the baselines of a dataset"),
-    ("fit", "train a model (LightningCLI)"),
-    ("validate", "score a checkpoint on the validation split (LightningCLI)"),
-    ("test", "score a checkpoint on the test split, beside the baselines (LightningCLI)"),
-    ("predict", "write a checkpoint's predictions (LightningCLI)"),
-    ("export", "a checkpoint as one ONNX or TorchScript file"),
-    ("compare", "finished runs side by side"),
-    ("data-curve", "test RMSE against training samples"),
-    ("analyze latent", "the latent-space analysis of a checkpoint (Fig. 4, Table 1)"),
-    ("analyze generative", "the generative probes of a checkpoint (Fig. 5)"),
-    ("sweep", "run an Optuna study of fits"),
-    ("report", "the paper's RMSE figure and MI table from a study"),
-    ("control", "model-predictive control in the data scene"),
-]
+from vtp.cli import COMMANDS, LIGHTNING, SUBCOMMANDS
+
+ROOT = Path(__file__).resolve().parents[1]
+DOCS = ROOT / "docs"
+OVERVIEW = "reference/cli.md"
+PAGES = "reference/commands/"  # the pages of verbs, under docs/
+EDIT = "docs/gen_cli_reference.py"
+# argparse wraps its help to $COLUMNS - 2 characters: 80, what a code block of the page's column shows whole
+COLUMNS = "82"
+# Sphinx roles in Lightning's docstrings (:class:`~a.b.C`, :paramref:`...`) and reST literals (``True``): the
+# help is shown as code, where a role would read as written
+ROLE = re.compile(r":[a-z]+:`(~?)([^`]+)`")
+LITERAL = re.compile(r"``([^`]+)``")
 
 CHILD = r"""
-import contextlib, io, json, os, sys
-from vtp.cli import COMMANDS, LIGHTNING, main
+import contextlib, io, json, sys
+from vtp.cli import main
 
 result, verbs = sys.argv[1], json.loads(sys.argv[2])
-out = {"_commands": sorted(set(COMMANDS) | set(LIGHTNING))}
+out = {}
 for verb in verbs:
     sys.argv = ["vtp", *verb.split(), "--help"]
     buf = io.StringIO()
@@ -65,50 +58,128 @@ with open(result, "w") as fh:
 """
 
 
-def anchor(verb: str) -> str:
-    return "vtp" if not verb else "vtp-" + verb.replace(" ", "-")
+class Page:
+    """A page of verbs: its path under docs/, its title, and from its front matter the verbs it documents
+    (``commands``) and what they are for (``description``, which is also the page's HTML description)."""
+
+    def __init__(self, path: str):
+        self.path = path
+        body, meta = get_data((DOCS / path).read_text(encoding="utf-8"))
+        self.verbs = [str(v) for v in meta.get("commands") or []]
+        self.description = str(meta.get("description") or "")
+        if not self.verbs or not self.description:
+            raise RuntimeError(f"docs/{path} needs front matter `commands: [VERB, ...]` and `description: ...` "
+                               f"({EDIT})")
+        self.title = next((line[2:].strip() for line in body.splitlines() if line.startswith("# ")), path)
 
 
-def collect() -> dict:
-    env = {**os.environ, "COLUMNS": WIDTH, "NO_COLOR": "1", "PYTHONWARNINGS": "ignore"}
+def nav_files(nav: list) -> list[str]:
+    """The page files of a mkdocs nav, in its order."""
+    files = []
+    for item in nav:
+        value = next(iter(item.values())) if isinstance(item, dict) else item
+        files += nav_files(value) if isinstance(value, list) else [value]
+    return files
+
+
+def verb_pages(nav: list) -> list[Page]:
+    """The nav's pages of verbs, checked against vtp's verbs: each verb on exactly one page, every command
+    documented (itself or by its subcommands), and no page naming a verb vtp lacks."""
+    pages = [Page(path) for path in nav_files(nav) if path.startswith(PAGES)]
+    on_disk = {p.relative_to(DOCS).as_posix() for p in (DOCS / PAGES).glob("*.md")}
+    if unlisted := sorted(on_disk - {p.path for p in pages}):
+        raise RuntimeError(f"pages of verbs missing from mkdocs.yml's nav: {unlisted}")
+    commands = [*COMMANDS, *LIGHTNING]
+    known = {*commands, *(f"{c} {s}" for c, subs in SUBCOMMANDS.items() for s in subs)}
+    where: dict[str, str] = {}
+    for page in pages:
+        for verb in page.verbs:
+            if verb not in known:
+                raise RuntimeError(f"docs/{page.path} names `vtp {verb}`, which vtp does not have")
+            if verb in where:
+                raise RuntimeError(f"`vtp {verb}` is on two pages: docs/{where[verb]} and docs/{page.path}")
+            where[verb] = page.path
+    missing = [c for c in commands if not any(v.split()[0] == c for v in where)]
+    missing += sorted(v for v in known - set(commands) - set(where))
+    if missing:
+        raise RuntimeError(f"vtp has verbs no page of docs/{PAGES} documents: {missing} (name each in one "
+                           "page's front matter `commands:`)")
+    return pages
+
+
+def collect(verbs: list[str]) -> dict[str, str]:
+    """Each verb's `--help`, as `vtp VERB --help` prints it at COLUMNS."""
+    env = {**os.environ, "COLUMNS": COLUMNS, "NO_COLOR": "1", "PYTHONWARNINGS": "ignore"}
     with tempfile.TemporaryDirectory() as tmp:
         result = Path(tmp) / "help.json"
-        proc = subprocess.run([sys.executable, "-c", CHILD, str(result), json.dumps([v for v, _ in VERBS])],
+        proc = subprocess.run([sys.executable, "-c", CHILD, str(result), json.dumps(verbs)],
                               cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
         if proc.returncode or not result.is_file():
             raise RuntimeError(f"collecting `vtp VERB --help` failed (exit {proc.returncode}):\n{proc.stderr[-3000:]}")
         helps = json.loads(result.read_text())
-    failed = [v for v, _ in VERBS if helps[v]["code"] != 0]
+    failed = [v for v in verbs if helps[v]["code"] != 0]
     if failed:
-        raise RuntimeError(f"`vtp VERB --help` failed for {failed}: " + " | ".join(helps[v]["text"][-500:] for v in failed))
-    missing = sorted(set(helps["_commands"]) - {v.split()[0] for v, _ in VERBS if v})
-    if missing:
-        raise RuntimeError(f"vtp has commands the CLI reference does not cover: {missing} (add them to VERBS in {EDIT})")
-    return helps
+        details = " | ".join(helps[v]["text"][-500:] for v in failed)
+        raise RuntimeError(f"`vtp VERB --help` failed for {failed}: {details}")
+    return {verb: plain(helps[verb]["text"]) for verb in verbs}
 
 
-def page() -> str:
-    helps = collect()
-    out = ["# Commands", "",
-           "Every verb of `vtp`, with the help it prints itself: this page is generated from `vtp VERB --help` "
-           f"when the site is built (`{EDIT}`), so it matches the installed code.", "",
-           "| command | what it does |", "| --- | --- |"]
-    out += [f"| [`vtp {verb}`](#{anchor(verb)}) | {what} |" if verb else f"| [`vtp`](#vtp) | {what} |"
-            for verb, what in VERBS]
-    out.append("")
-    for verb, what in VERBS:
-        title = f"vtp {verb}" if verb else "vtp"
-        text = "\n".join(line.rstrip() for line in helps[verb]["text"].strip("\n").splitlines())
-        out += [f"## `{title}` {{#{anchor(verb)}}}", "", what[0].upper() + what[1:] + ".", "",
-                "```text", f"$ {title} --help", text, "```", ""]
+def plain(text: str) -> str:
+    """Help text as code shows it: Sphinx roles as the name they stand for (``~`` keeps the last part, as
+    Sphinx does), reST literals without their backticks, no trailing blanks."""
+    text = ROLE.sub(lambda m: m[2].rsplit(".", 1)[-1] if m[1] else m[2], text)
+    text = LITERAL.sub(r"\1", text)
+    return "\n".join(line.rstrip() for line in text.strip("\n").splitlines())
+
+
+def anchor(verb: str) -> str:
+    return "vtp-" + verb.replace(" ", "-")
+
+
+def code_block(command: str, text: str, indent: str = "") -> list[str]:
+    lines = ["```text", f"$ {command} --help", *text.splitlines(), "```"]
+    return [indent + line if line else "" for line in lines]
+
+
+def verb_sections(page: Page, helps: dict[str, str]) -> str:
+    """A page's generated part: a section per verb with its help, folded for Lightning's verbs."""
+    out = [""]
+    for verb in page.verbs:
+        command = f"vtp {verb}"
+        out += [f"## `{command}` {{#{anchor(verb)}}}", ""]
+        if verb in LIGHTNING:
+            out += [f'??? note "Full `{command} --help`"', "", *code_block(command, helps[verb], "    "), ""]
+        else:
+            out += [*code_block(command, helps[verb]), ""]
     return "\n".join(out)
+
+
+def overview(pages: list[Page], helps: dict[str, str]) -> str:
+    """The overview's generated part: the pages of verbs, and `vtp --help`, which lists the commands."""
+    out = ["", "## The pages", "", "| page | what for | verbs |", "| --- | --- | --- |"]
+    for page in pages:
+        link = Path(page.path).relative_to(Path(OVERVIEW).parent).as_posix()
+        verbs = ", ".join(f"[`vtp {verb}`]({link}#{anchor(verb)})" for verb in page.verbs)
+        out.append(f"| [{page.title}]({link}) | {page.description} | {verbs} |")
+    out += ["", "## `vtp --help` {#vtp}", "", *code_block("vtp", helps[""]), ""]
+    return "\n".join(out)
+
+
+def generated(nav: list) -> dict[str, str]:
+    """What is appended to each page: page path -> markdown."""
+    pages = verb_pages(nav)
+    helps = collect(["", *(verb for page in pages for verb in page.verbs)])
+    return {OVERVIEW: overview(pages, helps), **{page.path: verb_sections(page, helps) for page in pages}}
 
 
 if __name__ == "<run_path>":  # mkdocs-gen-files runs the script with runpy.run_path
     import mkdocs_gen_files
 
-    with mkdocs_gen_files.open(PAGE, "w") as fh:
-        fh.write(page())
-    mkdocs_gen_files.set_edit_path(PAGE, EDIT)
-elif __name__ == "__main__":  # by hand: python docs/gen_cli_reference.py > /tmp/cli.md
-    sys.stdout.write(page())
+    for path, text in generated(mkdocs_gen_files.config.nav).items():
+        with mkdocs_gen_files.open(path, "a") as fh:  # after the page's own text
+            fh.write(text)
+elif __name__ == "__main__":  # by hand: python docs/gen_cli_reference.py > /tmp/cli.md (each page's part)
+    from mkdocs.config import load_config
+
+    for path, text in generated(load_config(str(ROOT / "mkdocs.yml")).nav).items():
+        sys.stdout.write(f"<!-- docs/{path} -->\n{text}\n")

@@ -27,8 +27,8 @@ install: $(VENV)/.installed ## create .venv and install vtp (what `make demo` an
 	@$(VENV)/bin/python -c 'import sys, vtp; v = sys.version_info; print(f"vtp {vtp.__version__} installed in $(VENV) (python {v.major}.{v.minor}): $(VTP)")'
 
 # the test suite's tools and extras, kept out of `make install` (and so `make demo`): pytest, ruff, import-linter,
-# the docs tools, Ray and the PostgreSQL driver; the PostgreSQL server is Debian's package (.ci/run installs it;
-# tests/conftest.py starts one)
+# Playwright, the docs tools, Ray and the PostgreSQL driver. The browser of the site's test and the PostgreSQL
+# server are Debian's packages, chromium and postgresql (.ci/run installs both; tests/conftest.py starts the server)
 $(VENV)/.test-deps: $(VENV)/.installed
 	@echo "installing the test, docs, ray and postgres extras into $(VENV) ..."
 	@$(PIP) install -qq -e '.[test,docs,ray,postgres]'
@@ -39,12 +39,14 @@ test-deps: $(VENV)/.test-deps ## install what the tests, lint and docs need beyo
 test: install test-deps lint docs ## lint, the docs build, then the test suite (fast tests; CI runs this)
 	$(VENV)/bin/python -m pytest --durations=15
 
-# mkdocs and mkdocs-material print notices about their future on every build; the variables silence them. The
-# INFO lines are filtered, not --quiet'ed: --quiet drops the warnings that --strict counts, and the build passes
+# First the pages' lists that Python-Markdown would render otherwise than written (docs/check_markdown.py). mkdocs
+# and mkdocs-material print notices about their future on every build; the variables silence them. The INFO
+# lines are filtered, not --quiet'ed: --quiet drops the warnings that --strict counts, and the build passes
 docs: install test-deps ## build the documentation site into site/ (mkdocs build --strict: a broken link or API name fails)
+	@$(VENV)/bin/python docs/check_markdown.py
 	@set -o pipefail; NO_MKDOCS_2_WARNING=1 DISABLE_MKDOCS_2_WARNING=true $(VENV)/bin/mkdocs build --strict 2>&1 \
 	  | { grep -v -e '^INFO ' -e '^  - ' || true; }
-	@echo "docs: built site/ with mkdocs build --strict (open site/index.html)"
+	@echo "docs: built site/ with mkdocs build --strict (open site/index.html: it works from disk, offline)"
 
 lint: install test-deps ## ruff over the code, tests, benchmarks and results scripts; the layers' import contract
 	$(VENV)/bin/ruff check vtp tests benchmarks docs

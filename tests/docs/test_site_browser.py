@@ -98,7 +98,7 @@ class Watched:
     def __init__(self, browser, javascript: bool = True):
         self.context = browser.new_context(viewport=WINDOW, java_script_enabled=javascript)
         self.page = self.context.new_page()
-        self.page.set_default_timeout(10_000)  # a local page that has not done so in 10 s will not
+        self.page.set_default_timeout(10_000)  # a local page not there in 10 s is stuck, not slow
         self.problems: list[str] = []
         self.page.on("console", lambda m: m.type == "error" and self.problems.append(f"console: {m.text}"))
         self.page.on("pageerror", lambda e: self.problems.append(f"uncaught: {e}"))
@@ -170,8 +170,8 @@ def test_the_nav_leads_to_install_and_the_commands_and_search_finds(watched, roo
 
 
 def test_no_code_block_overflows_its_column_on_the_nav_pages(browser, site):
-    """Every page of the nav, laid out by its CSS alone (its scripts change no block's width, and running them
-    on each page would take most of the test's time)."""
+    """Every page of the nav, none with a broken image or a request to another host either. Laid out by its CSS
+    alone: its scripts change no block's width, and running them on each page would take most of the test's time."""
     watched = Watched(browser, javascript=False)
     watched.open(site.as_uri() + "/index.html")
     links = watched.page.eval_on_selector_all("nav.md-nav--primary a.md-nav__link[href]", "as => as.map(a => a.href)")

@@ -9,23 +9,32 @@ import sys
 USAGE = """usage: vtp COMMAND [options]
 
 commands:
-  data       simulate the soft finger and write webdataset shards  (vtp data --config configs/data/small.yaml)
-  data preview   a PNG strip of one episode: frames, flow, force
-  data verify    check every shard's sample count and sha256 against dataset.json  (vtp data verify data/small)
-  data merge     a dataset's training split plus recorded control episodes  (vtp data merge BASE REC --out DIR)
-  data floor     the next-force RMSE no model of these sensors can beat, by branching the simulator
-  data import    your own robot's recorded episodes (HDF5, npz) as a dataset  (vtp data import --format hdf5 FILE --mapping MAP --out DIR)
-  data export    a dataset's episodes as HDF5 (robomimic's layout) or npz files
-  baselines  fit persistence, Ridge, MLP and privileged baselines on a dataset  (vtp baselines --data data/small)
-  fit        train a model                     (vtp fit --config configs/vision_prop.yaml)
-  validate | test | predict   evaluate a checkpoint (--ckpt_path ...)
-  analyze    interpret a checkpoint: `vtp analyze latent` or `vtp analyze generative`
-  export     a checkpoint's predictor as one ONNX or TorchScript file  (vtp export --ckpt_path CKPT --format onnx)
-  sweep      run an Optuna study               (vtp sweep --config sweeps/paper_grid.yaml)
-  report     the paper's RMSE figure and MI table from a study
-  compare    finished runs side by side: what differed, val and test figures  (vtp compare runs/*/version_0)
-  data-curve test RMSE against training samples, runs beside baselines  (vtp data-curve RUNS BASELINES)
-  control    model-predictive control with a checkpoint, beside baselines  (vtp control --ckpt_path CKPT --task touch avoid)
+  data               simulate the soft finger and write webdataset shards
+  data preview       a PNG strip of one episode: frames, flow, force
+  data verify        check each shard's samples and sha256 against dataset.json
+  data merge         a dataset's training split plus recorded control episodes
+  data floor         the next-force RMSE no model of these sensors can beat
+  data import        your own robot's episodes (HDF5, npz, LeRobot) as a dataset
+  data export        a dataset's episodes as HDF5 (robomimic's layout) or npz
+  baselines          fit persistence, Ridge, MLP and privileged baselines
+  fit                train a model
+  validate | test | predict
+                     evaluate a checkpoint (--ckpt_path ...)
+  analyze            interpret a checkpoint: its latent spaces, its generation
+  export             a checkpoint's predictor as one ONNX or TorchScript file
+  sweep              run an Optuna study
+  report             the paper's RMSE figure and MI table from a study
+  compare            finished runs side by side: what differed, their figures
+  data-curve         test RMSE against training samples, runs beside baselines
+  control            model-predictive control with a checkpoint and baselines
+
+examples:
+  vtp data --config configs/data/small.yaml --out data/small
+  vtp fit --config configs/vision_prop.yaml --data.init_args.root data/small
+  vtp data import --format hdf5 FILE --mapping MAP --out DIR
+  vtp export --ckpt_path CKPT --format onnx
+  vtp sweep --config sweeps/paper_grid.yaml
+  vtp control --ckpt_path CKPT --task touch avoid
 
 `vtp COMMAND --help` tells more.
 """

@@ -17,14 +17,18 @@ model:
     lr_schedule: cosine      # to lr * lr_min_ratio at trainer.max_epochs
     lr_min_ratio: 0.01
     # training targets beside the outputs, as in the vision configs (docs/guides/recipe.md): each link's contact
-    # at t+1, and each link's distance to the nearest box at t (which proprioception alone tells badly). The
-    # paper's model: --model.init_args.contact_weight 0 --model.init_args.distance_weight 0
-    contact_weight: 1.0
-    # 10, not the vision configs' 30: without a camera the heavier head costs force (measured: docs/results/recipe)
-    distance_weight: 10.0
+    # at t+1, and each link's distance to the nearest box at t (which proprioception alone tells badly). auto: on
+    # where the data hold the target and off elsewhere, which the fit says in one line at its start; a number is
+    # that weight, and refused for data without its target. The paper's model: --model.init_args.contact_weight 0
+    # --model.init_args.distance_weight 0
+    contact_weight: auto     # 1.0 where the data hold force
+    # auto: 10 where the data hold object_distance.npy (vtp's simulator records it), not the vision configs' 30:
+    # without a camera the heavier head costs force (measured: docs/results/recipe)
+    distance_weight: auto
     # each training sample replaced by its mirror image across the scene's plane of symmetry half the time
-    # (vtp/data/mirror.py; docs/guides/recipe.md): every box layout and motion seen both ways. Off: --model.init_args.mirror 0
-    mirror: 0.5
+    # (vtp/data/mirror.py; docs/guides/recipe.md): every box layout and motion seen both ways. auto: 0.5 where the
+    # data's layout declares a mirror image and its scene keeps it, off elsewhere. Off: --model.init_args.mirror 0
+    mirror: auto
 data:
   class_path: vtp.data.ShardDataModule
   init_args:

@@ -21,15 +21,19 @@ model:
     lr_min_ratio: 0.01
     # training targets beside the outputs (docs/guides/recipe.md): each link's contact at t+1 (a classifier the
     # contact metrics score), and each link's distance to the nearest box at t from the encoded latent, which
-    # makes the image encoder find the boxes; plus random image shifts of up to 4 px. The paper's model:
-    # --model.init_args.contact_weight 0 --model.init_args.distance_weight 0 --model.init_args.image_shift 0
-    contact_weight: 1.0
-    # 30, not proprio's 10: the camera is what the heavier head asks more of (measured: docs/results/recipe)
-    distance_weight: 30.0
+    # makes the image encoder find the boxes; plus random image shifts of up to 4 px. auto: on where the data hold
+    # the target and off elsewhere, which the fit says in one line at its start; a number is that weight, and
+    # refused for data without its target. The paper's model: --model.init_args.contact_weight 0
+    # --model.init_args.distance_weight 0 --model.init_args.image_shift 0
+    contact_weight: auto     # 1.0 where the data hold force
+    # auto: 30 where the data hold object_distance.npy (vtp's simulator records it), not proprio's 10: the camera
+    # is what the heavier head asks more of (measured: docs/results/recipe)
+    distance_weight: auto
     image_shift: 4
     # each training sample replaced by its mirror image across the scene's plane of symmetry half the time
-    # (vtp/data/mirror.py; docs/guides/recipe.md): every box layout and motion seen both ways. Off: --model.init_args.mirror 0
-    mirror: 0.5
+    # (vtp/data/mirror.py; docs/guides/recipe.md): every box layout and motion seen both ways. auto: 0.5 where the
+    # data's layout declares a mirror image and its scene keeps it, off elsewhere. Off: --model.init_args.mirror 0
+    mirror: auto
 data:
   class_path: vtp.data.ShardDataModule
   init_args:

@@ -63,8 +63,8 @@ def test_the_demo_config_is_the_recipe_on_a_budget(capsys):
     config = yaml.safe_load(capsys.readouterr().out)
     model = config["model"]["init_args"]
     assert model["cnn_channels"] == [8, 16, 32, 64] and config["trainer"]["max_epochs"] == 25
-    assert model["inputs"] == ["vision", "proprio", "velocity"] and model["mirror"] == 0.5
-    assert model["contact_weight"] > 0 and model["distance_weight"] > 0 and model["image_shift"] > 0
+    assert model["inputs"] == ["vision", "proprio", "velocity"] and model["mirror"] == "auto"
+    assert model["contact_weight"] == model["distance_weight"] == "auto" and model["image_shift"] > 0
     callbacks = [c["class_path"].rsplit(".", 1)[-1] for c in config["trainer"]["callbacks"]]
     assert "LatentSpaceMonitor" not in callbacks and "EarlyStopping" in callbacks
 

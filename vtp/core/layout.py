@@ -3,9 +3,11 @@
 vtp learns from any robot whose samples hold proprioception and an action, and any of a camera image, its
 optical flow and contact forces. The [`Layout`][vtp.core.layout.Layout] says how many channels each has, their names and units,
 which proprioceptive channels the action commands, and how the readings change in the robot's mirror image
-(where it has one). ``dataset.json`` records it under ``modalities`` ([`Layout.to_json`][vtp.core.layout.Layout.to_json]); the data module,
-the model, the baselines, the analyses, the Predictor and the export read the sizes from it, and a checkpoint
-keeps the layout it was trained on (PerceptionModule's ``layout``).
+(where it has one); and where the robot declares one, the range a channel's values keep to (a touch sensor's
+force >= 0), which the model's predictions are kept in. ``dataset.json`` records it under ``modalities``
+([`Layout.to_json`][vtp.core.layout.Layout.to_json]); the data module, the model, the baselines, the analyses,
+the Predictor and the export read the sizes from it, and a checkpoint keeps the layout it was trained on
+(PerceptionModule's ``layout``).
 
 Units are SI: rad and m for joints (rad/s and m/s for rates), N for forces, pixels for flow.
 [`to_si`][vtp.core.layout.to_si] converts the common others (deg, mm, mN, ...) where data are imported.
@@ -15,6 +17,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -53,40 +56,81 @@ def to_si(unit: str, where: str) -> tuple[str, float]:
                       f"{', '.join(TO_SI)}")
 
 
+class Bounds(NamedTuple):
+    """A modality's range, channel by channel, in each channel's unit (float32 [channels] each)."""
+
+    low: np.ndarray  # each channel's least value, -inf where unbounded below
+    high: np.ndarray  # each channel's greatest value, inf where unbounded above
+
+
 @dataclass(frozen=True)
 class Channels:
-    """One vector modality's channels: their names and units, in order.
+    """One vector modality's channels: their names and units, in order, and the range of values each may take
+    where the robot declares one (a touch sensor's force >= 0).
 
     Attributes:
         names: each channel's name, none repeated.
         units: each channel's unit, as many as the names.
+        low: each channel's least value (None: unbounded below), in its unit; None: no channel has one.
+        high: each channel's greatest value (None: unbounded above), in its unit; None: no channel has one.
     """
 
     names: tuple[str, ...]
     units: tuple[str, ...]
+    low: tuple[float | None, ...] | None = None
+    high: tuple[float | None, ...] | None = None
 
     def __post_init__(self):
         if len(self.names) != len(self.units):
             raise LayoutError(f"{len(self.names)} channel names but {len(self.units)} units")
         if len(set(self.names)) != len(self.names):
             raise LayoutError(f"channel names repeat: {list(self.names)}")
+        for name in ("low", "high"):
+            bound = getattr(self, name)
+            if bound is None:
+                continue
+            if len(bound) != len(self.names):
+                raise LayoutError(f"{len(bound)} {name} bounds for {len(self.names)} channels {list(self.names)}")
+            if bad := [b for b in bound if b is not None and (
+                    isinstance(b, bool) or not isinstance(b, (int, float)) or not np.isfinite(b))]:
+                raise LayoutError(f"{name} bound {bad[0]!r} is not a finite number (null: no bound)")
+            declared = tuple(None if b is None else float(b) for b in bound)
+            object.__setattr__(self, name, declared if any(b is not None for b in declared) else None)
+        if self.low is not None and self.high is not None and (
+                crossed := [n for n, lo, hi in zip(self.names, self.low, self.high)
+                            if lo is not None and hi is not None and lo > hi]):
+            raise LayoutError(f"channel {crossed[0]}'s low bound is above its high bound")
+
+    def bounds(self) -> Bounds | None:
+        """The range of each channel.
+
+        Returns:
+            Each channel's least and greatest value; None where no channel has a range.
+        """
+        if self.low is None and self.high is None:
+            return None
+        low = [-np.inf if b is None else b for b in (self.low or (None,) * len(self))]
+        high = [np.inf if b is None else b for b in (self.high or (None,) * len(self))]
+        return Bounds(np.array(low, np.float32), np.array(high, np.float32))
 
     def __len__(self) -> int:
         return len(self.names)
 
     @classmethod
-    def named(cls, prefix: str, n: int, unit: str) -> Channels:
+    def named(cls, prefix: str, n: int, unit: str, low: float | None = None, high: float | None = None) -> Channels:
         """Channels named by number.
 
         Args:
             prefix: the names' start (``q``: ``q00``, ``q01``, ...).
             n: how many.
             unit: the unit of every one.
+            low: every one's least value (a touch sensor's 0); None: unbounded below.
+            high: every one's greatest value; None: unbounded above.
 
         Returns:
-            ``n`` channels ``{prefix}00``, ``{prefix}01``, ... all of ``unit``.
+            ``n`` channels ``{prefix}00``, ``{prefix}01``, ... all of ``unit`` and of the range [low, high].
         """
-        return cls(tuple(f"{prefix}{i:02d}" for i in range(n)), (unit,) * n)
+        return cls(tuple(f"{prefix}{i:02d}" for i in range(n)), (unit,) * n, (low,) * n, (high,) * n)
 
 
 @dataclass(frozen=True)
@@ -187,6 +231,18 @@ class Layout:
             return list(by[modality].names)
         return {"flow": ["dx", "dy"], "vision": ["r", "g", "b"]}.get(modality, [])
 
+    def bounds(self, modality: str) -> Bounds | None:
+        """The range the layout declares for a modality's channels.
+
+        Args:
+            modality: proprio, action or force (a predicted modality's range is what its outputs are kept in).
+
+        Returns:
+            Each channel's least and greatest value; None where the layout declares no range for the modality.
+        """
+        channels = {"proprio": self.proprio, "action": self.action, "force": self.force}.get(modality)
+        return None if channels is None else channels.bounds()
+
     def sample_keys(self) -> dict[str, tuple[np.dtype, tuple[int, ...]]]:
         """The files of one sample in the shards.
 
@@ -251,7 +307,8 @@ class Layout:
             A JSON-ready dict, which [`from_json`][vtp.core.layout.Layout.from_json] reads back.
         """
         def vector(ch: Channels) -> dict:
-            return {"shape": [len(ch)], "names": list(ch.names), "units": list(ch.units)}
+            bounds = {name: list(b) for name, b in (("low", ch.low), ("high", ch.high)) if b is not None}
+            return {"shape": [len(ch)], "names": list(ch.names), "units": list(ch.units), **bounds}
 
         out = {"robot": self.robot, "proprio": vector(self.proprio), "action": vector(self.action)}
         if self.force is not None:
@@ -285,7 +342,8 @@ class Layout:
                 entry = data.get(name)
                 if entry is None:
                     return None
-                return Channels(tuple(entry["names"]), tuple(entry["units"]))
+                low, high = (None if entry.get(b) is None else tuple(entry[b]) for b in ("low", "high"))
+                return Channels(tuple(entry["names"]), tuple(entry["units"]), low, high)
 
             mirror = data.get("mirror")
             known = {"robot", "proprio", "action", "force", "rgb", "flow", "commanded", "mirror", "partner"}

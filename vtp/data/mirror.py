@@ -86,12 +86,20 @@ def require_symmetric(manifest: Mapping, root, what: str, hint: str = "", key: s
     or whose scene breaks it: a ConfigError naming the data folder and each problem its dataset.json shows."""
     from vtp.data.dataset_layout import layout_of
 
-    if layout_of(manifest).mirror is None:
-        raise ConfigError(f"{root}: {what} needs the robot's mirror image, and its dataset.json's layout declares "
-                          "none (modalities.mirror: the sign of each proprio and action channel in it)" + hint, key=key)
-    if problems := list(symmetry_problems(manifest.get("config", {}).get("sim", {}))):
-        raise ConfigError(f"{root}: {what} needs a scene that is mirror-symmetric across the x-z plane "
-                          f"(vtp/data/mirror.py), and its dataset.json says: {'; '.join(problems)}" + hint, key=key)
+    if (reason := why_not_mirrored(layout_of(manifest), manifest.get("config", {}).get("sim", {}), root)) is not None:
+        raise ConfigError(f"{what} needs the robot's mirror image, and {reason}" + hint, key=key)
+
+
+def why_not_mirrored(layout: Layout, sim: Mapping | None, where) -> str | None:
+    """Why the data of a robot of ``layout`` recorded in the scene ``sim`` (dataset.json's config.sim; None: not
+    known) have no mirror image, as a clause naming ``where`` (the data folder); None where they have one."""
+    if layout.mirror is None:
+        return (f"the layout of {where} declares no mirror image (dataset.json's modalities.mirror: the sign of "
+                "each proprio and action channel in it)")
+    if problems := list(symmetry_problems(sim or {})):
+        return (f"the scene of {where} is not mirror-symmetric across the x-z plane (vtp/data/mirror.py): its "
+                f"dataset.json says {'; '.join(problems)}")
+    return None
 
 
 def symmetry_problems(sim: Mapping) -> Iterator[str]:

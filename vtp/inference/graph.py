@@ -2,7 +2,8 @@
 
 ``PredictorGraph`` takes the inputs in the units and dtypes the shards store them, standardises them with
 the checkpoint's own statistics (vtp.data.normalization.standardize, the code that standardises the training
-batches) and returns the outputs in physical units, named by vtp.core.modalities.output_names.
+batches) and returns the outputs in physical units, named by vtp.core.modalities.output_names, each kept in
+the range the robot's layout declares for its channels (vtp.model.cvae.physical_in_range).
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from torch import Tensor, nn
 from vtp.core.layout import Layout
 from vtp.core.modalities import BATCH_KEYS, MODALITIES, output_names
 from vtp.data.normalization import Normalization, standardize
+from vtp.model.cvae import physical_in_range
 from vtp.model.trained import heads_of, physical_outputs
 
 
@@ -62,8 +64,8 @@ class PredictorGraph(nn.Module):
 
     ``forward(*inputs)`` takes one batch per argument of ``input_names`` (the model's input modalities,
     then the action), in the dtypes the shards store, and returns one tensor per ``output_names``:
-    each output modality's prediction in physical units (flow channels-last, as flow.npy), then the mean
-    encoded latent and the conditioned latent.
+    each output modality's prediction in physical units (flow channels-last, as flow.npy), within the ranges the
+    layout declares, then the mean encoded latent and the conditioned latent.
     """
 
     def __init__(self, module: nn.Module):
@@ -91,4 +93,5 @@ class PredictorGraph(nn.Module):
         """{output name: value} from {batch key: physical tensor}; a droppable input may be left out (modality
         dropout), and then an output predicted as its change is left out too."""
         norm = self.normalization()
-        return physical_outputs(self.cvae(standardize(dict(inputs), norm), sample=False), norm)
+        physical = physical_outputs(self.cvae(standardize(dict(inputs), norm), sample=False), norm)
+        return physical_in_range(physical, self.cvae.layout)

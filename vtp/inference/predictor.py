@@ -15,7 +15,8 @@ come back in physical units, as ``vtp predict`` writes them: ``next_proprio`` (r
 the model has a contact head), ``next_force_std`` (N, the standard deviation of each link's force error, where
 it has a variance head), ``next_object_distance`` (m, each link's distance to the nearest box at t+1, where it
 has a next-distance head), and the ``encoded`` and ``conditioned`` latents. The latent is
-its mean (no sampling), so a prediction is deterministic.
+its mean (no sampling), so a prediction is deterministic. A channel whose range the layout declares (a touch
+sensor's force >= 0) is predicted within it.
 
 ``PredictorGraph`` (vtp.inference.graph) is that computation as one plain module of tensors (no Python-side
 checks), which ``vtp export`` traces into ONNX and TorchScript; [`Predictor`][vtp.inference.predictor.Predictor]
@@ -41,6 +42,15 @@ UNIT_CHECK_STD = 100.0
 
 class InputError(ValueError):
     """An input of the wrong name, shape, dtype or units."""
+
+
+def _derived_input(spec: InputSpec) -> str:
+    """What an input that no sensor reads is, and how to make it, for the message that asks for it ("" for a
+    sensor's own reading)."""
+    if spec.key != "velocity":
+        return ""
+    return (f", proprio_t - proprio_t-1: each proprio channel's change over the last step, in {spec.unit} (0 at "
+            "an episode's first step), as the training data's velocity; give velocity=proprio - previous_proprio")
 
 
 class Predictor:
@@ -160,7 +170,8 @@ class Predictor:
         for spec in self.specs:
             if bound.get(spec.name) is None and spec.key not in droppable:
                 raise InputError(f"missing input {spec.name!r}: {spec.describe()} (one sample) or "
-                                 f"{spec.describe(batch=True)} (a batch); this model takes {self._signature()}"
+                                 f"{spec.describe(batch=True)} (a batch){_derived_input(spec)}; this model takes "
+                                 f"{self._signature()}"
                                  + (f", and may go without {sorted(droppable)} (modality dropout)" if droppable else ""))
         if all(bound.get(spec.name) is None for spec in self.specs if spec.key != "action"):
             raise InputError(f"no sensor input given; this model takes {self._signature()}")

@@ -10,7 +10,9 @@
                                                                distance to the nearest box at t+1
     z -> distance head (optional, training only) -> each link's distance to the nearest box at t
 
-Everything in and out is in standardised units (see vtp.data.normalization).
+Everything in and out is in standardised units (see vtp.data.normalization). Where the robot's layout declares
+a channel's range (a touch sensor's force >= 0), ``in_range`` and ``clamp_to_range`` keep the predictions in it,
+in physical units; the training loss reads the decoders' own outputs, whose gradient a clamp would cut off.
 """
 
 from __future__ import annotations
@@ -23,7 +25,8 @@ import torch
 from torch import Tensor, nn
 
 from vtp.core.layout import Layout
-from vtp.core.modalities import INPUT_MODALITIES, OUTPUT_MODALITIES
+from vtp.core.modalities import INPUT_MODALITIES, MODALITIES, OUTPUT_MODALITIES
+from vtp.data.normalization import Normalization
 from vtp.model.blocks import ConvDecoder, ConvEncoder, mlp
 from vtp.sim.layout import FINGER
 
@@ -97,6 +100,39 @@ class CVAEOutput(NamedTuple):
     distance: Tensor | None = None  # each link's distance to the nearest box at t [B, links] (the distance head)
     force_logvar: Tensor | None = None  # [B, links] log-variance of the force prediction's error (the variance head)
     next_distance: Tensor | None = None  # each link's distance to the nearest box at t+1 [B, links] (next-distance head)
+
+
+def clamp_to_range(x: Tensor, modality: str, layout: Layout) -> Tensor:
+    """Values of a modality in physical units [..., channels], each clamped into the range ``layout`` declares for
+    its channel; ``x`` itself where the layout declares none."""
+    bounds = layout.bounds(modality)
+    if bounds is None:
+        return x
+    low, high = (torch.as_tensor(b, dtype=x.dtype, device=x.device) for b in bounds)
+    return torch.minimum(torch.maximum(x, low), high)  # Max and Min in ONNX, which take a bound per channel
+
+
+def physical_in_range(outputs: Mapping[str, Tensor], layout: Layout) -> dict[str, Tensor]:
+    """Predictions in physical units, named as vtp.model.trained.physical_outputs names them, each clamped into
+    the range ``layout`` declares for its channels (``next_force`` of a touch sensor >= 0)."""
+    out = dict(outputs)
+    for m in OUTPUT_MODALITIES:
+        if (name := MODALITIES[m].output_name) in out:
+            out[name] = clamp_to_range(out[name], m, layout)
+    return out
+
+
+def in_range(out: CVAEOutput, norm: Normalization, layout: Layout) -> CVAEOutput:
+    """A forward pass whose standardised predictions are clamped, in physical units, into the range ``layout``
+    declares for their channels: what the metrics score, as the Predictor returns it. ``out`` itself where the
+    layout declares no range for any of them."""
+    ranged = [m for m in out.predictions if layout.bounds(m) is not None]
+    if not ranged:
+        return out
+    predictions = dict(out.predictions)
+    for m in ranged:
+        predictions[m] = norm.normalize(m, clamp_to_range(norm.denormalize(m, predictions[m]), m, layout))
+    return out._replace(predictions=predictions)
 
 
 class PerceptionCVAE(nn.Module):

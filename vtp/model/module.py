@@ -4,30 +4,89 @@ Batches hold standardised tensors (see vtp.data.normalization); the module keeps
 as buffers, so a checkpoint can de-normalise on its own. Validation, test and predict use the mean latent.
 Validation and test also score the force prediction by contact regime and as a contact detector
 (vtp.model.contact_metrics: {stage}/force_rmse_onset, {stage}/contact_auroc_onset, ...).
+
+The recipe's training targets and augmentation (``contact_weight``, ``distance_weight``, ``mirror``) may be
+``auto``: the recipe's value (``recipe_value``) where the robot's data allow it, off where they do not
+(``settle_auto``, which `vtp fit` applies to the data it is given and says what it turned off).
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any, Literal
 
 import lightning.pytorch as L
-from lightning.pytorch.utilities import rank_zero_warn
+from lightning.pytorch.utilities import rank_zero_info, rank_zero_warn
 from torch import Tensor
 
 from vtp.core.layout import Layout
-from vtp.data.mirror import require_symmetric
+from vtp.data.mirror import require_symmetric, why_not_mirrored
 from vtp.data.normalization import Normalization
 from vtp.model.augment import mirror_batch, random_shift
-from vtp.model.cvae import DEFAULTS, CVAEOutput, take
+from vtp.model.cvae import DEFAULTS, CVAEOutput, in_range, physical_in_range, take
 from vtp.model.dropout import FOLLOWS, modality_dropouts, with_followers
-from vtp.model.heads import Heads
+from vtp.model.heads import AUTO_HEADS, HEAD_NAMES, Heads, unserved
 from vtp.model.losses import check_finite, elbo, with_heads
 from vtp.model.metrics import FitMetrics
 from vtp.model.noise import TrainingNoise
 from vtp.model.optim import optimizer_and_schedule
 from vtp.model.statistics import Statistics, rename_old_keys
-from vtp.model.trained import build_cvae, physical_outputs
+from vtp.model.trained import build_cvae, layout_of_hparams, physical_outputs
+
+MIRROR_FIX = ": train with --model.init_args.mirror 0 (or auto: mirror images where the data have them)"
+AUTO = "auto"  # a setting of AUTO_SETTINGS that is the recipe's where the robot's data allow it, off where not
+# the settings that may be AUTO, and what their 0 leaves out
+AUTO_SETTINGS = {**{name: f"the {HEAD_NAMES[name]} head is off" for name in AUTO_HEADS},
+                 "mirror": "the mirror images are off"}
+
+
+def recipe_value(name: str, inputs: Sequence[str]) -> float:
+    """What ``auto`` stands for where the data allow it (docs/guides/recipe.md): the contact head's weight 1; the
+    distance head's 30 beside a camera, which the head asks to find the objects, and 10 without one, where a
+    heavier head costs force (docs/results/recipe); each sample mirrored half the time.
+
+    Args:
+        name: a setting of AUTO_SETTINGS.
+        inputs: the model's input modalities.
+
+    Returns:
+        The setting's value.
+    """
+    return {"contact_weight": 1.0, "distance_weight": 30.0 if "vision" in inputs else 10.0, "mirror": 0.5}[name]
+
+
+def refuse_unserved(hparams: Mapping, layout: Layout, manifest: Mapping, where) -> None:
+    """Refuse a head or the mirror images that PerceptionModule's arguments ``hparams`` ask of data that cannot
+    serve them (those of a robot of ``layout``, whose dataset.json is ``manifest``): ValueError naming the data
+    folder ``where`` and the fix."""
+    Heads.from_hparams(hparams).check(hparams["outputs"], layout, str(where))
+    if hparams.get("mirror"):
+        require_symmetric(manifest, where, f"mirror {hparams['mirror']}", hint=MIRROR_FIX, key="model.init_args.mirror")
+
+
+def settle_auto(hparams: Mapping, layout: Layout, sim: Mapping | None = None,
+                where: str = "this dataset") -> dict[str, tuple[float, str | None]]:
+    """The number each ``auto`` setting of PerceptionModule's arguments stands for on the data of a robot of
+    ``layout``: the recipe's value where the data allow it, 0 where they do not.
+
+    Args:
+        hparams: PerceptionModule's arguments (inputs and outputs among them).
+        layout: the robot's.
+        sim: the scene the data were recorded in (dataset.json's config.sim), whose symmetry the mirror images
+            need; None: not known (the layout's mirror image alone decides).
+        where: the data, as a reason names them (their folder).
+
+    Returns:
+        Setting -> (its number, why it is 0, or None where it is the recipe's), for each setting that is auto.
+    """
+    settled = {}
+    for name in AUTO_SETTINGS:
+        if hparams.get(name) != AUTO:
+            continue
+        reason = (why_not_mirrored(layout, sim, where) if name == "mirror"
+                  else unserved(name, layout, hparams["outputs"], where))
+        settled[name] = (0.0 if reason else recipe_value(name, hparams["inputs"]), reason)
+    return settled
 
 
 class PerceptionModule(L.LightningModule):
@@ -64,9 +123,9 @@ class PerceptionModule(L.LightningModule):
         modality_dropout: dict[str, float] | None = None,
         absent_inputs: list[str] | None = None,
         image_shift: int = 0,
-        mirror: float = 0.0,
-        contact_weight: float = 0.0,
-        distance_weight: float = 0.0,
+        mirror: float | Literal["auto"] = 0.0,
+        contact_weight: float | Literal["auto"] = 0.0,
+        distance_weight: float | Literal["auto"] = 0.0,
         variance_weight: float = 0.0,
         next_distance_weight: float = 0.0,
         keyed_noise: bool = False,
@@ -102,14 +161,18 @@ class PerceptionModule(L.LightningModule):
                 (vtp.model.augment, DrQ's augmentation); 0: off.
             mirror: training only, the probability that a sample is replaced by its mirror image across the scene's
                 plane of symmetry (vtp.data.mirror: the same physics, a box layout and a motion the data may not
-                hold); 0: off. Refused for data whose scene is not mirror-symmetric.
+                hold); 0: off. Refused for data whose layout declares no mirror image or whose scene is not
+                mirror-symmetric; auto: 0.5 for data that have a mirror image, 0 for the others.
             contact_weight: weight of the contact head's loss, the binary cross-entropy of each link's contact at t+1
                 (force above the contact threshold, vtp.data.stats); 0: no head. With the head, the contact metrics
-                (onset AUROC, ...) score its probabilities, not the predicted force.
+                (onset AUROC, ...) score its probabilities, not the predicted force. auto: 1 where the data hold
+                force and force is an output, 0 elsewhere.
             distance_weight: weight of the distance head's loss, the MSE of each link's distance to the nearest box at
                 t (object_distance.npy, schema-2 data, over its 0.1 m clip) decoded from the encoded latent; 0: no
-                head. A training target only, never an input: it asks the encoded state to hold where the boxes
-                are. Validation and test log its RMSE in m ({stage}/rmse_object_distance).
+                head. auto: where the data hold object_distance.npy, 30 with vision among the inputs and 10
+                without (``recipe_value``); 0 elsewhere. A training target only, never an input: it asks the
+                encoded state to hold where the boxes are. Validation and test log its RMSE in m
+                ({stage}/rmse_object_distance).
             variance_weight: weight of the variance head's loss, the Gaussian negative log-likelihood of each link's
                 next-force error (the force prediction's, held fixed) under the head's variance; 0: no head. The head
                 reads the conditioned latent detached, so the model and its force predictions are what they would be
@@ -130,6 +193,8 @@ class PerceptionModule(L.LightningModule):
                 ``mirror``) still draw from torch's generator.
             layout: the robot's (vtp.core.layout.Layout.to_json), which sizes the network and stays in its checkpoints;
                 `vtp fit` fills it from the data (in Python: ``layout=datamodule.layout.to_json()``). None: our finger's.
+                The ranges it declares for a channel (a touch sensor's force >= 0) keep the predictions in them
+                (vtp.model.cvae.in_range); the loss reads the decoders' own outputs.
             lr_schedule: "cosine": linear warm-up over `lr_warmup_epochs`, then cosine decay, epoch by epoch, to
                 `lr * lr_min_ratio` in the last of `trainer.max_epochs`; "constant": `lr` throughout. (Per epoch, not
                 per step: a step schedule needs the epoch's length before the fit starts, and asking Lightning for
@@ -137,6 +202,12 @@ class PerceptionModule(L.LightningModule):
         """
         super().__init__()
         self.save_hyperparameters()
+        robot = layout_of_hparams(self.hparams)
+        for name, (value, reason) in settle_auto(self.hparams, robot).items():
+            self.hparams[name] = value  # what the checkpoint keeps: the number
+            if reason is not None:
+                rank_zero_info(f"{AUTO_SETTINGS[name]}: {reason}")
+        contact_weight, distance_weight, mirror = (self.hparams[k] for k in AUTO_SETTINGS)  # numbers now
         if beta < 0 or free_bits < 0 or kl_warmup_steps < 0:
             raise ValueError(f"beta, free_bits and kl_warmup_steps must be >= 0, got {beta}, {free_bits}, {kl_warmup_steps}")
         if image_shift < 0:
@@ -146,7 +217,7 @@ class PerceptionModule(L.LightningModule):
         if not lr > 0 or weight_decay < 0 or lr_warmup_epochs < 0 or not 0 <= lr_min_ratio <= 1:
             raise ValueError(f"need lr > 0, weight_decay >= 0, lr_warmup_epochs >= 0 and 0 <= lr_min_ratio <= 1; got "
                              f"{lr}, {weight_decay}, {lr_warmup_epochs}, {lr_min_ratio}")
-        self.heads = Heads(contact_weight, distance_weight, variance_weight, next_distance_weight).check(outputs)
+        self.heads = Heads(contact_weight, distance_weight, variance_weight, next_distance_weight).check(outputs, robot)
         self.dropout = modality_dropouts(modality_dropout or {}, inputs)
         self.absent = with_followers(absent_inputs or [], inputs)
         if untrained := sorted(set(self.absent) - set(self.dropout)):
@@ -218,8 +289,8 @@ class PerceptionModule(L.LightningModule):
 
     def _check_symmetry(self, manifest: Mapping | None, root) -> None:
         if self.hparams.mirror and manifest is not None:
-            require_symmetric(manifest, root, f"mirror {self.hparams.mirror}",
-                              hint=". Train with --model.init_args.mirror 0", key="model.init_args.mirror")
+            require_symmetric(manifest, root, f"mirror {self.hparams.mirror}", hint=MIRROR_FIX,
+                              key="model.init_args.mirror")
 
     # --- loss ----------------------------------------------------------------------------------------------
 
@@ -309,7 +380,8 @@ class PerceptionModule(L.LightningModule):
 
     def _update_metrics(self, stage: str, batch: Mapping[str, Tensor], out: CVAEOutput) -> dict[str, tuple[Tensor, Tensor]]:
         """Update the physical-unit metrics; returns {modality: (true, predicted)} in physical units."""
-        return self.metrics.update(stage, batch, out, self.normalization(), self.log)
+        norm = self.normalization()  # the predictions the metrics score are kept in the layout's ranges
+        return self.metrics.update(stage, batch, in_range(out, norm, self.layout), norm, self.log)
 
     def _logs_this_step(self, batch_idx: int) -> bool:
         """Whether this training step logs: the steps Lightning writes (every `log_every_n_steps`) and each
@@ -378,7 +450,7 @@ class PerceptionModule(L.LightningModule):
                 ``next_proprio``, ``next_force``, ``flow``, the heads', the latents), and the samples' episode and
                 step.
         """
-        result = physical_outputs(self._run(batch, train=False), self.normalization())
+        result = physical_in_range(physical_outputs(self._run(batch, train=False), self.normalization()), self.layout)
         result.update({k: batch[k] for k in ("episode", "step") if k in batch})
         return result
 

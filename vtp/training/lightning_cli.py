@@ -13,6 +13,7 @@ from lightning.pytorch.callbacks import Callback, ModelCheckpoint
 from lightning.pytorch.cli import LightningArgumentParser, LightningCLI
 from lightning.pytorch.plugins.io import CheckpointIO
 from lightning.pytorch.trainer import Trainer
+from lightning.pytorch.utilities import rank_zero_only
 
 from vtp.core.config import ConfigError
 from vtp.core.filenames import DATASET_MANIFEST, TEST_METRICS
@@ -20,7 +21,7 @@ from vtp.core.files import one_line_os_error, write_text
 from vtp.core.modalities import UNITS
 from vtp.data.datamodule import ShardDataModule
 from vtp.model.checkpoint import CheckpointError, current_hparams, read_checkpoint
-from vtp.model.module import PerceptionModule
+from vtp.model.module import AUTO_SETTINGS, PerceptionModule, refuse_unserved, settle_auto
 from vtp.training.checkpoints import (
     NAMED,
     AtomicCheckpointIO,
@@ -105,11 +106,12 @@ class VtpCLI(LightningCLI):
         self.config = self.parser.parse_object({self.config.subcommand: {"model": hparams}}, self.config)
 
     def before_instantiate_classes(self) -> None:
-        """Trainer settings out of range are refused before anything starts; a fit resumed from
-        runs/NAME/version_N/checkpoints/*.ckpt logs on into version_N."""
+        """Trainer settings out of range are refused before anything starts; the model is sized for its data, and
+        its ``auto`` settings are what the data allow; a fit resumed from runs/NAME/version_N/checkpoints/*.ckpt
+        logs on into version_N."""
         config = self._config()
         check_trainer_ranges(config.get("trainer") or {})
-        fill_layout(config)
+        fill_layout(config, f"vtp {self.subcommand or 'fit'}")
         args = logger_args(config)
         if self.subcommand != "fit" or not config.get("ckpt_path") or not args:
             return
@@ -204,10 +206,14 @@ def logger_args(config):
     return (logger.get("init_args") or {}) if hasattr(logger, "init_args") else {}
 
 
-def fill_layout(config) -> None:
+def fill_layout(config, verb: str = "vtp fit") -> None:
     """The model's ``layout`` from its data: a fit's network is sized for the robot of ``data.init_args.root``
     (its dataset.json), and a checkpoint's (which keeps the layout it was trained on) must fit that data:
-    ConfigError naming what differs otherwise. A data module of another kind, without a root, is left alone."""
+    ConfigError naming what differs otherwise. Each ``auto`` setting of the model (vtp.model.module.settle_auto:
+    the recipe's heads and mirror images) becomes the number the data allow, and what that turns off is said in
+    one line each, beginning with ``verb``; a number the data cannot serve is refused, naming the fix, before
+    anything is written. A data module of another kind, without a root, is left alone (the model then settles
+    ``auto`` by the layout alone)."""
     data_args = (config.get("data") or {}).get("init_args") or {}
     model_args = (config.get("model") or {}).get("init_args")
     root = data_args.get("root")
@@ -218,18 +224,33 @@ def fill_layout(config) -> None:
     from vtp.data.integrity import read_manifest
 
     try:
-        data = layout_of(read_manifest(root), str(Path(root) / DATASET_MANIFEST))
+        manifest = read_manifest(root)
+        data = layout_of(manifest, str(Path(root) / DATASET_MANIFEST))
         held = model_args.get("layout")
         model = None if held is None else Layout.from_json(held, "the model's layout")
     except LayoutError as err:
         raise ConfigError(str(err)) from None
+    used = [*(model_args.get("inputs") or []), *(model_args.get("outputs") or [])]
     if model is None:
         model_args["layout"] = data.to_json()
-        return
-    used = [*(model_args.get("inputs") or []), *(model_args.get("outputs") or [])]
-    if differences := model.differences(data, used):
+    elif differences := model.differences(data, used):
         raise ConfigError(f"the model was trained on {model.describe()}, and {root} holds {data.describe()} "
                           f"({'; '.join(differences)}): give it data of the robot it was trained on")
+    sim = (manifest.get("config") or {}).get("sim")
+    for name, (value, reason) in settle_auto(model_args, data, sim, str(root)).items():
+        model_args[name] = value  # a number in the run's config.yaml and the checkpoint, as if given
+        if reason is not None:
+            say(f"{verb}: {AUTO_SETTINGS[name]}: {reason}; set --model.init_args.{name} 0 to silence this")
+    try:
+        refuse_unserved(model_args, data, manifest, root)
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
+
+
+@rank_zero_only
+def say(line: str) -> None:
+    """Print a line once, on the first process of a fit of several (DDP starts one per device)."""
+    print(line)
 
 
 def check_trainer_ranges(trainer: dict) -> None:

@@ -21,7 +21,7 @@ from vtp.core.layout import Channels, Layout, LayoutError, Mirror, to_si
 
 TOP_KEYS = {"robot", "control_hz", "proprio", "action", "force", "image", "flow", "partner", "meta", "commanded",
             "mirror", "split", "split_fractions", "seed", "missing", "shard_size", "min_shards"}
-VECTOR_KEYS = {"key", "keys", "units", "names"}
+VECTOR_KEYS = {"key", "keys", "units", "names", "low", "high"}
 DEFAULT_UNITS = {"force": "N"}  # proprio's and the action's units are the mapping's to say
 
 
@@ -31,11 +31,14 @@ class MappingError(ConfigError):
 
 @dataclass
 class Vector:
-    """A vector modality: its source keys (concatenated in order), their units and channel names as given."""
+    """A vector modality: its source keys (concatenated in order), their units, channel names and range (``low``,
+    ``high``: one bound for every channel or one each, null for none, in the mapping's units) as given."""
 
     keys: list[str]
     units: str | list[str] | dict[str, str]
     names: list[str] | None = None
+    low: float | list[float | None] | None = None
+    high: float | list[float | None] | None = None
 
     def channels(self, widths: dict[str, int], where: str,
                  given: dict[str, list[str]] | None = None) -> tuple[Channels, np.ndarray]:
@@ -57,8 +60,15 @@ class Vector:
         names = self.names or [name for k in self.keys for name in _default_names(k, widths[k], given or {})]
         if len(names) != total:
             raise MappingError(f"{where}.names: {len(names)} names for {total} channels ({_widths(self.keys, widths)})")
+        bounds = []
+        for name, bound in (("low", self.low), ("high", self.high)):
+            bound = bound if isinstance(bound, list) else [bound] * total
+            if len(bound) != total:
+                raise MappingError(f"{where}.{name}: {len(bound)} bounds for {total} channels "
+                                   f"({_widths(self.keys, widths)}); one for all, or one per channel (null: none)")
+            bounds.append(tuple(None if b is None else b * f for b, (_, f) in zip(bound, converted)))
         try:
-            ch = Channels(tuple(map(str, names)), tuple(u for u, _ in converted))
+            ch = Channels(tuple(map(str, names)), tuple(u for u, _ in converted), *bounds)
         except LayoutError as err:
             raise MappingError(f"{where}: {err}") from None
         return ch, np.array([f for _, f in converted])
@@ -201,7 +211,13 @@ def _vector(value, name: str, where: str) -> Vector:
     names = value.get("names")
     if names is not None and not isinstance(names, list):
         raise MappingError(f"{where}: {name}.names: a list of one name per channel")
-    return Vector(list(keys), units, names)
+    for bound in ("low", "high"):
+        given = value.get(bound)
+        if given is not None and not all(b is None or (isinstance(b, (int, float)) and not isinstance(b, bool))
+                                         for b in (given if isinstance(given, list) else [given])):
+            raise MappingError(f"{where}: {name}.{bound}: a number (every channel's bound, in the mapping's units) "
+                               "or a list of one per channel (null: none)")
+    return Vector(list(keys), units, names, value.get("low"), value.get("high"))
 
 
 def _choice(content: dict, key: str, choices: tuple[str, ...], where: str) -> str:

@@ -133,7 +133,8 @@ def test_fit_with_mirror_trains_and_refuses_an_asymmetric_scene(tiny_data, tmp_p
     assert main(fit_args("proprio", lopsided, tmp_path / "lopsided_run", "--model.init_args.mirror", "0.5")) == 2
     err = capsys.readouterr().err
     assert "vtp fit: error:" in err and "arm.q1_range [-0.5, 1.0] is not symmetric" in err and "mirror 0" in err
-    assert main(fit_args("proprio", lopsided, tmp_path / "lopsided_run", "--trainer.max_epochs", "1")) == 0
+    assert main(fit_args("proprio", lopsided, tmp_path / "lopsided_run", "--trainer.max_epochs", "1",
+                         "--data.init_args.batch_size", "4")) == 0  # its 4 training samples fill one batch
 
 
 def test_a_mirrored_training_step_scores_the_mirror_images_against_their_own_targets(tiny_data):

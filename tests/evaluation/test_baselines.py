@@ -17,7 +17,7 @@ from vtp.cli import main
 from vtp.core.filenames import BASELINES, BASELINES_TABLE
 from vtp.data.datamodule import ShardDataModule
 from vtp.data.mirror import signed
-from vtp.evaluation.against_baselines import NO_PARTNER, gap_lines, gap_shares
+from vtp.evaluation.against_baselines import gap_lines, gap_shares, no_partner
 from vtp.evaluation.against_baselines import test_comparison as compare_with_baselines
 from vtp.evaluation.baseline_features import BOX_FEATURES, box_features, read_split, with_mirror_images
 from vtp.sim.layout import FINGER
@@ -74,7 +74,7 @@ def test_baselines_write_json_and_markdown_with_every_row(baselines_of_tiny, tin
         if spec["kind"] == "regressor":
             assert math.isfinite(m["rmse_force"]) and ("force_rmse_object" in m) == (partner and m["n_object"] > 0)
     assert all(f"| {label} | {features} |" in md for label, features in LABELS)
-    assert ("per-partner metrics need a schema-2 dataset" in md) != partner
+    assert ("Per-partner metrics are absent" in md) != partner
     # the numbers are the model's metric code on the shards: persistence against a numpy reference
     test = read_split(dm, "test")
     persistence = result["models"]["persistence"]["metrics"]
@@ -94,7 +94,7 @@ def test_schema1_data_and_max_train(tiny_data, tmp_path, capsys):
     assert result["n_train"] == 30 and not result["partner"]
     assert not any(k.endswith(("_object", "_ground")) for m in result["models"].values() for k in m["metrics"])
     assert "object_distance" not in " ".join(result["features"]["privileged"])
-    assert NO_PARTNER in (data / "baselines.md").read_text()
+    assert no_partner(result) in (data / "baselines.md").read_text() and "are of schema 1, written before" in no_partner(result)
     first = json.loads((data / "dataset.json").read_text())["splits"]["train"]["shard_sizes"][0]
     assert main(["baselines", "--data", str(data), "--train_shards", "1", "--out", str(tmp_path / "first")]) == 0
     result = json.loads((tmp_path / "first" / "baselines.json").read_text())
@@ -156,13 +156,14 @@ def test_the_comparison_says_in_words_where_the_model_stands(baselines_of_tiny):
         return min(((m["metrics"][key], n) for n, m in models.items() if m["kind"] == "regressor"
                     and ("privileged" in n) == privileged and m["metrics"].get(key) is not None))
 
-    (force, force_name), (proprio, _) = best("rmse_force", False), best("rmse_proprio", False)
-    model = dict(models["persistence"]["metrics"], rmse_force=0.9 * force, rmse_proprio=1.05 * proprio)
+    (force, force_name), (proprio, _) = best("rmse_force", False), best("rmse_proprio_m", False)
+    model = dict(models["persistence"]["metrics"], rmse_force=0.9 * force, rmse_proprio_m=1.05 * proprio)
     text, _ = compare_with_baselines({f"test/{k}": v for k, v in model.items()}, baselines_of_tiny, ["vision", "proprio"])
     spec = models[force_name]
     named = spec["label"] if spec["features"] == "–" else f"{spec['label']} on {spec['features']}"
     assert f"- next force: {0.9 * force:.4f} N, 10.0% below the best blind baseline ({named}: {force:.4f} N)" in text
-    assert "- next proprio (rad and m, pooled): " in text and "5.0% above the best blind baseline (" in text
+    assert "- next proprio angle: " in text and f"- next proprio position: {1.05 * proprio:.4f} m, 5.0% above the best " \
+        "blind baseline (" in text
     assert "below the best privileged one (" in text or "above the best privileged one (" in text
 
     blind, privileged = baselines["gap"]["force_rmse"]

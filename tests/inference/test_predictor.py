@@ -115,7 +115,7 @@ def test_units_check_names_the_channel_and_can_be_turned_off(tiny_checkpoint):
     inputs = good_inputs(strict, None)
     inputs["proprio"] = inputs["proprio"].copy()
     inputs["proprio"][21] *= 100  # q2 in cm
-    with pytest.raises(InputError, match=r"proprio at sample 0, channel 21 \(q2\) is .* is in rad, m"):
+    with pytest.raises(InputError, match=r"proprio at sample 0, channel 21 \(q2\) is .*: q2 is in m "):
         strict.predict(**inputs)
     assert np.isfinite(lax.predict(**inputs)["next_force"]).all()
 

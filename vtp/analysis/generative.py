@@ -49,7 +49,7 @@ from vtp.analysis.split_data import (  # noqa: F401 (the probes' shared parts, i
     targets,
 )
 from vtp.analysis.synthetic_probes import synthetic_actions, synthetic_observations  # noqa: F401 (probes C, D)
-from vtp.core.modalities import UNITS
+from vtp.core.modalities import units
 from vtp.data.normalization import Normalization
 
 # ----------------------------------------------------------------------------------------- A: sampling
@@ -112,7 +112,7 @@ def sampling_stability_numbers(module, data: SplitData, n_samples: Sequence[int]
     for m in outputs:
         draws = np.sqrt(sse_draw[m] / count[m])
         result["modalities"][m] = {
-            "unit": UNITS[m],
+            "unit": units(module.layout)[m],
             "rmse_mean_latent": math.sqrt(sse_mean[m] / count[m]),
             "rmse_avg_of_n": np.sqrt(sse_avg[m] / count[m]).tolist(),
             "rmse_single_draw": float(draws.mean()),
@@ -171,7 +171,7 @@ def action_probes(module, data: SplitData, seed: int = 0, chunk: int = 256, prog
     true = targets(norm, b, outputs)
     state = {m: input_state(norm, b, m) for m in outputs}
     mu, _ = encode(cvae, b, chunk)
-    numbers: dict = {"conditions": list(conditions), "n_inputs": len(data), "seed": seed, "units": UNITS, "rmse": {},
+    numbers: dict = {"conditions": list(conditions), "n_inputs": len(data), "seed": seed, "units": units(module.layout), "rmse": {},
                      "distance_to_input": {}, "rmse_change": {}, "rmse_change_percent": {}}
     arm, arm_names, arm_units = arm_joints(module.layout)
     per_joint = "proprio" in outputs and bool(arm)  # the commanded joints on their own, where the action has some

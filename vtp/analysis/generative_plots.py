@@ -13,7 +13,6 @@ from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
 
 from vtp.core.flow_colours import flow_to_rgb
-from vtp.core.modalities import UNITS
 
 CONDITION_COLORS = {"true": "tab:green", "null": "tab:blue", "shuffled": "tab:orange", "gaussian": "tab:red"}
 
@@ -45,6 +44,7 @@ def sampling_stability_figure(per_model: Mapping[str, dict]) -> Figure:
     labels = list(per_model)
     for j, m in enumerate(modalities):
         ax, ax_spread = axes[0, j], axes[1, j]
+        unit = next(res["modalities"][m]["unit"] for res in per_model.values() if m in res["modalities"])
         for i, (label, res) in enumerate(per_model.items()):
             if m not in res["modalities"]:
                 continue
@@ -55,9 +55,9 @@ def sampling_stability_figure(per_model: Mapping[str, dict]) -> Figure:
                         capsize=3, fmt="none")
             ax_spread.bar(i, r["spread_std"], color=color)
         ax.set_xscale("log", base=2)
-        ax.set(title=m, xlabel="latent samples n", ylabel=f"RMSE [{UNITS[m]}]")
+        ax.set(title=m, xlabel="latent samples n", ylabel=f"RMSE [{unit}]")
         ax_spread.set_xticks(range(len(labels)), labels, fontsize=8)
-        ax_spread.set_ylabel(f"std across samples [{UNITS[m]}]", fontsize=8)
+        ax_spread.set_ylabel(f"std across samples [{unit}]", fontsize=8)
     axes[0, 0].legend(fontsize=7)
     fig.suptitle("sampling stability: predictions from latent samples of the same encoded distribution")
     return fig
@@ -77,11 +77,11 @@ def action_probes_figure(numbers: dict) -> Figure:
         err = [numbers["rmse"][c][m] for c in conditions]
         dist = [numbers["distance_to_input"][c][m] for c in conditions]
         axes[0, j].bar(x, err, color=colors)
-        axes[0, j].set(title=m, ylabel=f"RMSE to s(t+1) [{UNITS[m]}]")
+        axes[0, j].set(title=m, ylabel=f"RMSE to s(t+1) [{numbers['units'][m]}]")
         axes[1, j].bar(x, dist, color=colors)
         axes[1, j].axhline(numbers["reference"]["truth_distance_to_input"][m], color="k", ls="--", lw=1,
                            label="true s(t+1)")
-        axes[1, j].set(ylabel=f"distance to s(t) [{UNITS[m]}]")
+        axes[1, j].set(ylabel=f"distance to s(t) [{numbers['units'][m]}]")
         for ax in axes[:, j]:
             ax.set_xticks(x, conditions, fontsize=8)
     axes[1, 0].legend(fontsize=7)
@@ -104,7 +104,7 @@ def synthetic_observations_figure(numbers: dict, panels: dict, flow_max: float =
     for ax, m in zip(axes, modalities):
         ax.plot(scales, numbers["divergence"][m], "o-", label="divergence from clean")
         ax.plot(scales, numbers["rmse"][m], "s--", label="error to s(t+1)")
-        ax.set(title=m, xlabel="noise scale [x latent std]", ylabel=f"RMSE [{UNITS[m]}]")
+        ax.set(title=m, xlabel="noise scale [x latent std]", ylabel=f"RMSE [{numbers['units'][m]}]")
     axes[0].legend(fontsize=7)
     top.suptitle("synthetic observations: white noise on the encoded latent, action held")
     if rows_per_example == 0:
@@ -221,7 +221,7 @@ def rollouts_figure(numbers: dict, panels: dict) -> Figure:
     for ax, m in zip(axes, modalities):
         for kind, (fmt, color, label) in styles.items():
             ax.plot(k, numbers["rmse"][kind][m], fmt, color=color, label=label)
-        ax.set(title=m, xlabel="horizon k", ylabel=f"RMSE [{UNITS[m]}]", xticks=k)
+        ax.set(title=m, xlabel="horizon k", ylabel=f"RMSE [{numbers['units'][m]}]", xticks=k)
     axes[0].legend(fontsize=7)
     if "force_window" in panels:
         w, ax = panels["force_window"], axes[-1]

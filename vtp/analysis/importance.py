@@ -31,7 +31,7 @@ from tqdm import tqdm
 from vtp.analysis.latent import jsonable
 from vtp.analysis.split_data import Probe, SplitData, chunks, physical, predict, residual_state, rmse, targets
 from vtp.core.layout import Layout
-from vtp.core.modalities import UNITS
+from vtp.core.modalities import units
 from vtp.model.cvae import PerceptionCVAE
 
 FLOW_EPS = 1e-12
@@ -271,7 +271,7 @@ def feature_importance(module, data: SplitData, seed: int = 0, n_repeats: int = 
         "groups": [g.name for g in groups], "group_modality": {g.name: g.modality for g in groups},
         "visible": {g.name: g.modality == "action" or g.modality in cvae.inputs for g in groups},
         "columns": [c.name for c in columns], "inputs": list(cvae.inputs), "outputs": list(cvae.outputs),
-        "units": {m: UNITS[m] for m in ("force", "proprio", "flow")},
+        "units": {m: units(module.layout)[m] for m in ("force", "proprio", "flow")},
         "permutation": perm["importance"], "baseline_rmse": perm["baseline_rmse"], "n_repeats": n_repeats,
         "gradient": grad["importance"], "gradient_samples": grad["n_inputs"], "n_inputs": len(data), "seed": seed,
     }

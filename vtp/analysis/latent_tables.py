@@ -33,8 +33,12 @@ def results_json(results: dict) -> dict:
     })
 
 
-def format_gain(gain: float | None) -> str:
-    return "n/a" if gain is None else f"{gain:+.0f}%"
+def format_gain(mi: dict) -> str:
+    """The conditioned space's cell of Table 1: its gain over the encoded MI, or, where the encoded MI is 0 (the
+    estimator clips it there) and a gain relative to it is undefined, the conditioned MI itself and why."""
+    if mi["gain_percent"] is None:
+        return f"undefined: encoded MI 0, conditioned MI {mi['mi_conditioned']:.2f}"
+    return f"{mi['gain_percent']:+.0f}%"
 
 
 def table1_markdown(summary: dict) -> str:
@@ -51,7 +55,7 @@ def table1_markdown(summary: dict) -> str:
         f"| input modalities | latent space dimension {dim} | latent space |",
         "| --- | --- | --- |",
         f"| {label} | {mi['mi_encoded']:.2f} | encoded |",
-        f"|  | {format_gain(mi['gain_percent'])} | conditioned |",
+        f"|  | {format_gain(mi)} | conditioned |",
         "",
         f"mi_conditioned = {mi['mi_conditioned']:.4f}, mi_encoded = {mi['mi_encoded']:.4f}"
         + (f"; checkpoint: {summary['checkpoint']}" if summary.get("checkpoint") else ""),

@@ -13,7 +13,7 @@ from tqdm import tqdm
 
 from vtp.analysis.latent import jsonable
 from vtp.analysis.split_data import Probe, SplitData, predict, rmse
-from vtp.core.modalities import TARGET_KEYS, UNITS
+from vtp.core.modalities import TARGET_KEYS, units
 from vtp.data.normalization import Normalization
 from vtp.sim.flow import forward_warp
 
@@ -120,7 +120,7 @@ def rollouts(module, data: SplitData, horizon: int = 5, vision_feedback: str = "
     numbers: dict = {"horizon": horizon, "n_windows": len(windows), "n_inputs": len(data), "vision_feedback": vision_feedback,
                      "fed_back": [m for m in cvae.inputs if m in outputs or (m == "vision" and "flow" in outputs)
                                   or (m == "velocity" and "proprio" in outputs and "proprio" in cvae.inputs)],
-                     "units": UNITS, "rmse": {"rollout": {}, "onestep": {}, "persistence": {}}}
+                     "units": units(module.layout), "rmse": {"rollout": {}, "onestep": {}, "persistence": {}}}
     true_k = {m: torch.stack([norm.denormalize(m, b[TARGET_KEYS[m]][w[:, k]]) for k in range(horizon)]) for m in outputs}
     for m in outputs:
         roll, one = norm.denormalize(m, res["rollout"][m]), norm.denormalize(m, res["onestep"][m])

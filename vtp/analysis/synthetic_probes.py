@@ -24,7 +24,7 @@ from vtp.analysis.split_data import (
     targets,
 )
 from vtp.core.flow_colours import flow_scale
-from vtp.core.modalities import UNITS
+from vtp.core.modalities import units
 
 
 @torch.no_grad()
@@ -48,7 +48,7 @@ def synthetic_observations(module, data: SplitData, scales: Sequence[float] = DE
     true = targets(norm, b, outputs)
     clean = physical(norm, decode(cvae, mu, b["action"], b, chunk))
     numbers: dict = {"scales": [float(s) for s in scales], "latent_std_mean": float(latent_std.mean()), "seed": seed,
-                     "n_inputs": len(data), "units": UNITS, "divergence": {m: [] for m in outputs},
+                     "n_inputs": len(data), "units": units(module.layout), "divergence": {m: [] for m in outputs},
                      "rmse": {m: [] for m in outputs}}
     panels: dict = {"scales": numbers["scales"], "pred": [], "true": {m: true[m][examples] for m in outputs}}
     if "flow" in outputs:
@@ -116,7 +116,7 @@ def synthetic_actions(module, data: SplitData, index: int | None = None, grid: i
         "index": index, "episode": int(data.episode[index]), "step": int(data.step[index]), "grid": grid,
         "axes": [names[ax_c], names[ax_r]], "rows": names[ax_r], "columns": names[ax_c],
         "values": {names[c]: values[c] for c in range(len(values))}, "median": dict(zip(names, med.tolist())),
-        "true_action": dict(zip(names, a_phys[index].tolist())), "units": UNITS,
+        "true_action": dict(zip(names, a_phys[index].tolist())), "units": units(module.layout),
     }
     panels: dict = {"grid": grid}
     if "force" in outputs:

@@ -31,6 +31,54 @@ TO_SI = {
 }
 
 
+# what a channel of each unit measures: the word in the name of a modality's unit group ("proprio angle (rad)")
+UNIT_WORDS = {"rad": "angle", "m": "position", "rad/s": "rate", "m/s": "speed", "N": "force"}
+
+
+def unit_suffix(unit: str) -> str:
+    """The unit as the last part of a metric's name: ``rad`` -> ``rad``, ``rad/s`` -> ``rad_s``, ``1`` -> ``unitless``."""
+    return "unitless" if unit == "1" else unit.replace("/", "_")
+
+
+def unit_of_suffix(suffix: str) -> str | None:
+    """The SI unit that a metric name's last part names ([`unit_suffix`][vtp.core.layout.unit_suffix] read back);
+    None where it names none."""
+    return next((unit for unit in SI_UNITS if unit_suffix(unit) == suffix), None)
+
+
+def unit_group_label(modality: str, unit: str) -> str:
+    """A unit group as people read it: ``proprio angle (rad)``, ``proprio rate (rad/s)``, ``proprio (unitless)``."""
+    if unit == "1":
+        return f"{modality} (unitless)"
+    word = UNIT_WORDS.get(unit)
+    return f"{modality} {word} ({unit})" if word else f"{modality} ({unit})"
+
+
+@dataclass(frozen=True)
+class UnitGroup:
+    """The channels of one modality that share a unit: what one RMSE may pool.
+
+    Attributes:
+        modality: the modality (proprio, ...).
+        unit: the channels' unit.
+        channels: their indices in the modality's order.
+    """
+
+    modality: str
+    unit: str
+    channels: tuple[int, ...]
+
+    @property
+    def suffix(self) -> str:
+        """The unit as the last part of a metric's name (``rmse_proprio_rad_s``)."""
+        return unit_suffix(self.unit)
+
+    @property
+    def label(self) -> str:
+        """The group as people read it (``proprio rate (rad/s)``)."""
+        return unit_group_label(self.modality, self.unit)
+
+
 class LayoutError(ValueError):
     """A layout (or a dataset.json's ``modalities``) that cannot describe samples: one line saying what."""
 
@@ -230,6 +278,34 @@ class Layout:
         if modality in by and by[modality] is not None:
             return list(by[modality].names)
         return {"flow": ["dx", "dy"], "vision": ["r", "g", "b"]}.get(modality, [])
+
+    def units(self, modality: str) -> list[str]:
+        """The unit of each of a modality's channels.
+
+        Args:
+            modality: proprio, velocity, action or force.
+
+        Returns:
+            The units in channel order (velocity: proprio's, the change over one step); [] for an image modality
+                or one the layout lacks.
+        """
+        by = {"proprio": self.proprio, "velocity": self.proprio, "action": self.action, "force": self.force}
+        channels = by.get(modality)
+        return [] if channels is None else list(channels.units)
+
+    def unit_groups(self, modality: str) -> tuple[UnitGroup, ...]:
+        """A modality's channels grouped by unit, in the order each unit first appears.
+
+        Args:
+            modality: proprio, velocity, action or force.
+
+        Returns:
+            One [`UnitGroup`][vtp.core.layout.UnitGroup] per unit; () where [`units`][vtp.core.layout.Layout.units]
+                gives none.
+        """
+        units = self.units(modality)
+        return tuple(UnitGroup(modality, unit, tuple(i for i, u in enumerate(units) if u == unit))
+                     for unit in dict.fromkeys(units))
 
     def bounds(self, modality: str) -> Bounds | None:
         """The range the layout declares for a modality's channels.

@@ -19,6 +19,8 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
 
+from vtp.core.layout import Layout, UnitGroup
+
 # Inputs are drawn from INPUT_MODALITIES, outputs from OUTPUT_MODALITIES. "vision" is the camera image at t
 # (rgb.npy); "flow" the optical flow from t to t+1; "velocity" proprio_t - proprio_t-1, derived from the
 # previous sample of the episode (vtp.data.velocity).
@@ -29,10 +31,10 @@ OUTPUT_MODALITIES = ("proprio", "force", "flow")
 @dataclass(frozen=True)
 class Modality:
     """One modality: its unit, and its names as an input, a target and an output. Its channels (how many, their
-    names and units) are the robot's: vtp.core.layout.Layout.channel_names."""
+    names and units) are the robot's: vtp.core.layout.Layout.channel_names and Layout.units."""
 
     name: str
-    unit: str
+    unit: str | None  # one unit of every robot's; None: each channel's own, as the robot's layout gives it
     target_key: str | None = None  # batch key of its target, the value at t+1 (outputs only)
     output_name: str | None = None  # the name of its prediction everywhere (outputs only)
     persistence_key: str | None = None  # batch key of its value at t, the persistence baseline's prediction
@@ -45,13 +47,12 @@ class Modality:
 
 MODALITIES: dict[str, Modality] = {m.name: m for m in (
     Modality("vision", "RGB 0-255", argument="rgb"),
-    Modality("proprio", "rad, m", "next_proprio", "next_proprio", persistence_key="proprio"),
-    Modality("velocity", "rad, m per step"),
+    Modality("proprio", None, "next_proprio", "next_proprio", persistence_key="proprio"),
+    Modality("velocity", None),
     Modality("force", "N", "next_force", "next_force", persistence_key="force"),
     Modality("flow", "px", "flow", "flow"),
-    Modality("action", "rad, m"),
+    Modality("action", None),
 )}
-UNITS = {name: m.unit for name, m in MODALITIES.items()}
 # output modality -> the batch key holding its target (the state at t+1; flow is from t to t+1)
 TARGET_KEYS = {name: MODALITIES[name].target_key for name in OUTPUT_MODALITIES}
 
@@ -137,3 +138,34 @@ def keys_for(inputs: Sequence[str] | None, outputs: Sequence[str] | None, availa
         keys.update(k for k in PARTNER_KEYS.get(m, []) if held(k))
     keys.update(k for k in extra if held(k))
     return [k for k in BATCH_KEYS if k in keys]
+
+
+def unit_text(modality: str, layout: Layout | None, channel: int | None = None) -> str:
+    """A modality's unit as a printout says it: the modality's own (force: N), or its channels' distinct units in
+    the robot's layout (proprio: "rad, rad/s"); velocity, proprio's change over one step, "per step".
+
+    Args:
+        modality: a name of MODALITIES.
+        layout: the robot's; None: the units are said to be the robot's, unnamed.
+        channel: one channel's unit only.
+    """
+    fixed = MODALITIES[modality].unit
+    if fixed is not None:
+        return fixed
+    units = [] if layout is None else layout.units(modality)
+    if channel is not None and channel < len(units):
+        units = [units[channel]]
+    text = ", ".join(dict.fromkeys("unitless" if u == "1" else u for u in units)) or "the robot's units"
+    return f"{text} per step" if modality == "velocity" else text
+
+
+def units(layout: Layout | None) -> dict[str, str]:
+    """Every modality's unit as [`unit_text`][vtp.core.modalities.unit_text] says it, for the robot of ``layout``."""
+    return {name: unit_text(name, layout) for name in MODALITIES}
+
+
+def unit_groups(modality: str, layout: Layout) -> tuple[UnitGroup, ...]:
+    """The unit groups a modality's RMSE is reported by: its channels of each unit in the robot's layout, for a
+    modality whose units are the robot's (proprio); () for one of a single unit on every robot (force in N, flow
+    in px), whose RMSE pools one unit already."""
+    return () if MODALITIES[modality].unit is not None else layout.unit_groups(modality)

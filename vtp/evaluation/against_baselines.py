@@ -20,9 +20,11 @@ import math
 from pathlib import Path
 
 from vtp.core.filenames import BASELINES as BASELINES_FILE
+from vtp.core.layout import unit_group_label
 from vtp.model.contact_metrics import PARTNER_REGIMES, REGIMES
+from vtp.model.metrics import unit_rmse_keys
 
-NO_PARTNER = "per-partner metrics need a schema-2 dataset (object_force.npy, next_object_force.npy)"
+PARTNER_FILES = "object_force.npy, next_object_force.npy"  # the force's part from the boxes, and at t+1
 REGIME_LABELS = {"free": "free", "sustained": "sustained", "onset": "onset", "release": "release",
                  "object": "object", "ground": "ground only", "object_onset": "object onset"}
 # gap name -> metric; an RMSE gap closes downwards, an AUROC gap upwards
@@ -32,8 +34,24 @@ GAPS = {"force_rmse": "rmse_force", "force_rmse_object_onset": "force_rmse_objec
 MIN_GAP = {"force_rmse": 0.01, "force_rmse_object_onset": 0.01, "contact_auroc_onset": 0.01}
 GAP_WORDS = {"rmse_force": "next-force RMSE", "force_rmse_object_onset": "next-force RMSE at object onsets",
              "contact_auroc_onset": "contact-onset AUROC"}
-# the RMSEs `headline` puts in words: metric -> (what it is, unit)
-HEADLINE = {"rmse_force": ("next force", " N"), "rmse_proprio": ("next proprio (rad and m, pooled)", "")}
+
+
+def no_partner(baselines: dict | None = None) -> str:
+    """Why the metrics are not split by contact partner, for the data of ``baselines`` (baselines.json's): a
+    schema-1 dataset of our simulator predates the split; other data do not record it."""
+    if (baselines or {}).get("schema_version") == 1:
+        return f"the data are of schema 1, written before vtp split the force by contact partner ({PARTNER_FILES})"
+    return f"the data do not split the force by contact partner ({PARTNER_FILES}, as our simulator records them)"
+
+
+def proprio_columns(*metric_sets: dict) -> list[tuple[str, str, str]]:
+    """(metric, its label, its unit) of each proprio RMSE the tables show: one per unit group
+    (vtp.model.metrics), in the order the metrics hold them; the pooled one only where no set has groups (a
+    baselines.json written before vtp reported them)."""
+    groups = unit_rmse_keys(dict.fromkeys(k for m in metric_sets for k in m))
+    if groups:
+        return [(key, unit_group_label("proprio", unit).removesuffix(f" ({unit})"), unit) for key, unit in groups]
+    return [("rmse_proprio", "proprio", "pooled over its units")]
 
 
 def load_baselines(root: str | Path | None) -> dict | None:
@@ -64,18 +82,20 @@ def has_partner(*metric_sets: dict) -> bool:
 
 
 def tables(baselines: dict | None, model: tuple[str, dict] | None = None) -> str:
-    """Markdown: force RMSE by regime (regressors and the model), then contact prediction at t+1 (all rows);
-    ``model``: (its inputs, its metrics) for a last row."""
+    """Markdown: proprio RMSE per unit and force RMSE by regime (regressors and the model), then contact
+    prediction at t+1 (all rows); ``model``: (its inputs, its metrics) for a last row."""
     rows = _rows(baselines, model)
     partner = has_partner(*(m for _, _, m, _ in rows))
     regimes = REGIMES + (PARTNER_REGIMES if partner else ())
-    head = ["model", "features", "proprio RMSE", "force RMSE", *[f"force, {REGIME_LABELS[r]}" for r in regimes]]
-    lines = ["Force RMSE at t+1 by contact regime (N; proprio in rad and m, pooled):", "",
+    proprio = proprio_columns(*(m for _, _, m, kind in rows if kind != "classifier"))
+    head = ["model", "features", *[f"{label} RMSE ({unit})" for _, label, unit in proprio], "force RMSE (N)",
+            *[f"force, {REGIME_LABELS[r]}" for r in regimes]]
+    lines = ["RMSE at t+1: proprio per unit, force by contact regime (N):", "",
              "| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
     for label, features, m, kind in rows:
         if kind == "classifier":
             continue
-        cells = [label, features, _cell(m, "rmse_proprio"), _cell(m, "rmse_force"),
+        cells = [label, features, *[_cell(m, key) for key, _, _ in proprio], _cell(m, "rmse_force"),
                  *[_cell(m, f"force_rmse_{r}") for r in regimes]]
         lines.append("| " + " | ".join(cells) + " |")
     counts = next((m for _, _, m, _ in rows if "n_free" in m), None)
@@ -83,10 +103,10 @@ def tables(baselines: dict | None, model: tuple[str, dict] | None = None) -> str
         lines += ["", "Test samples per regime: " + ", ".join(
             f"{REGIME_LABELS[r]} {int(counts[f'n_{r}'])}" for r in regimes if f"n_{r}" in counts) + "."]
     if not partner:
-        lines += ["", f"No object / ground split: {NO_PARTNER}."]
+        lines += ["", f"No object / ground split: {no_partner(baselines)}."]
     head = ["model", "features", "precision", "recall", "F1", "AUROC",
             "onset precision", "onset recall", "onset F1", "onset AUROC"]
-    lines += ["", "Contact at t+1 (any link above the contact threshold); onset: on the samples free of contact at t:",
+    lines += ["", "Contact at t+1 (any sensor above the contact threshold); onset: on the samples free of contact at t:",
               "", "| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
     for label, features, m, _ in rows:
         cells = [label, features, *[_cell(m, f"contact_{s}", 3) for s in ("precision", "recall", "f1", "auroc")],
@@ -165,10 +185,13 @@ def _best(baselines: dict, key: str, privileged: bool) -> tuple[str, float] | No
 
 
 def headline(baselines: dict, model: dict) -> list[str]:
-    """The model's next-force and next-proprio RMSE in words: how far below (better) or above (worse) the best
-    blind baseline and the best privileged one it is, in % of theirs."""
+    """The model's next-force RMSE and next-proprio RMSE of each unit group in words: how far below (better) or
+    above (worse) the best blind baseline and the best privileged one it is, in % of theirs."""
     lines = []
-    for key, (what, unit) in HEADLINE.items():
+    said_of = [("rmse_force", "next force", " N")]
+    said_of += [(key, f"next {unit_group_label('proprio', unit).removesuffix(f' ({unit})')}", f" {unit}")
+                for key, unit in unit_rmse_keys(model)]
+    for key, what, unit in said_of:
         ours = model.get(key)
         if ours is None or not math.isfinite(ours):
             continue
@@ -208,6 +231,8 @@ def test_comparison(metrics: dict, root: str | Path | None, inputs: list[str]) -
             derived = {f"gap_share/{gap}": g["share"] for gap, g in shares.items() if g["share"] is not None}
         said = headline(baselines, model)
         if said:
-            text += ["", "This model's RMSE against the best baselines on the same test split (below: better; blind: "
-                     "no box state; privileged: given the boxes' true state too):", *said]
+            kinds = "" if baselines.get("privileged_skipped") else \
+                "; blind: no box state; privileged: given the boxes' true state too"
+            text += ["", f"This model's RMSE against the best baselines on the same test split (below: better{kinds}):",
+                     *said]
     return "\n".join(text + [""]), derived

@@ -60,13 +60,16 @@ def read_split(dm: ShardDataModule, split: str) -> dict:
 
 def no_box_state(layout: Layout, *splits: dict) -> str | None:
     """Why ``splits`` (read_split's) give the privileged baselines no box state, or None where they do: the box
-    state is our simulator's, every sample's meta.json listing the boxes and their poses, about the arm's
-    azimuth (the first joint the action commands, q1)."""
-    if not layout.commanded:
-        return f"the action of {layout.robot or 'this robot'} commands no joint to place the boxes about"
+    state is our simulator's, every sample's meta.json listing the boxes and their poses, measured about the
+    arm's azimuth (the first joint the action commands, q1). What the data lack is said first: a scene without
+    boxes, then an action that commands no joint."""
     for data in splits:
         if any("boxes" not in m or "box_poses" not in m for m in data["meta"]):
-            return "the samples' meta.json lists no boxes (the box state is our simulator's)"
+            return ("the samples' meta.json lists no boxes (boxes, box_poses: the scene's true state, which our "
+                    "simulator records)")
+    if not layout.commanded:
+        return (f"the action of {layout.robot or 'this robot'} commands no proprio channel, about whose azimuth "
+                "the boxes' state is measured (the layout's commanded)")
     return None
 
 

@@ -4,11 +4,13 @@
 
 Regressors of (proprio, action) -> (next_proprio, next_force), standardised with the dataset's own
 statistics (dataset.json, vtp.data.normalization) and, like the model, predicting proprioception as a
-change: persistence (s_t+1 = s_t), the training split's mean force, Ridge and an MLP (256, 256). A
-*privileged* MLP also gets the boxes' true state at t (meta.json: size, mass and pose of the ``--boxes``
-boxes nearest the arm's azimuth, in the arm's cylindrical frame) and, in schema-2 data, each link's
-distance to the nearest box (object_distance.npy): the upper reference for what a camera could add.
-Contact at t+1 has classifiers of the same blind and privileged features (HistGradientBoosting).
+change: persistence (s_t+1 = s_t), the training split's mean force, Ridge and an MLP (256, 256). Where the
+samples record the scene's boxes (our simulator's meta.json), a *privileged* MLP also gets their true state
+at t (size, mass and pose of the ``--boxes`` boxes nearest the arm's azimuth, in the arm's cylindrical frame)
+and, where the data hold it, each sensor's distance to the nearest box (object_distance.npy): the upper
+reference for what a camera could add. Contact at t+1 has classifiers of the same blind and privileged
+features (HistGradientBoosting). Proprio's RMSE is given per unit group of the robot's layout
+(vtp.model.metrics), beside the pooled one.
 
 One box by default: with few training episodes, the state of every box lets the MLP tell the episodes apart
 and memorise them, and early stopping, which holds out random samples of the same episodes, does not see
@@ -35,10 +37,11 @@ import numpy as np
 from vtp.core.args import ArgumentParser, integer
 from vtp.core.filenames import BASELINES_TABLE
 from vtp.core.files import OutputError, output_folder, write_text
+from vtp.core.layout import Layout
 from vtp.core.schema import CONTACT_THRESHOLD_N
 from vtp.data.datamodule import ShardDataModule
 from vtp.data.mirror import require_symmetric
-from vtp.evaluation.against_baselines import BASELINES_FILE, NO_PARTNER, has_partner, tables
+from vtp.evaluation.against_baselines import BASELINES_FILE, has_partner, no_partner, tables
 from vtp.evaluation.baseline_features import (
     BOX_FEATURES,
     BOXES,
@@ -52,6 +55,7 @@ from vtp.evaluation.baseline_features import (
     with_mirror_images,
 )
 from vtp.model.contact_metrics import contact_metrics, in_contact
+from vtp.model.metrics import rmse_by_unit
 
 # which rows the gap share compares (see vtp.evaluation.against_baselines); the velocity pair for models given velocity
 GAP = {"force_rmse": ("mlp", "privileged_mlp"), "force_rmse_object_onset": ("mlp", "privileged_mlp"),
@@ -67,12 +71,14 @@ GAP_VELOCITY = {"force_rmse": ("mlp_velocity", "privileged_mlp_velocity"),
 # ----------------------------------------------------------------------------------------- scoring
 
 
-def score(test: dict, next_proprio: np.ndarray | None = None, next_force: np.ndarray | None = None,
+def score(test: dict, layout: Layout, next_proprio: np.ndarray | None = None, next_force: np.ndarray | None = None,
           contact_score: np.ndarray | None = None, contact: np.ndarray | None = None) -> dict[str, float]:
-    """The model's metrics of one baseline's test predictions (physical units)."""
+    """The model's metrics of one baseline's test predictions (physical units), proprio's per unit group of the
+    robot's ``layout`` too."""
     metrics = {}
     if next_proprio is not None:
         metrics["rmse_proprio"] = float(np.sqrt(np.mean((next_proprio.astype(np.float64) - test["next_proprio"]) ** 2)))
+        metrics.update(rmse_by_unit(next_proprio, test["next_proprio"], "proprio", layout))
     if next_force is not None:
         metrics["rmse_force"] = float(np.sqrt(np.mean((next_force.astype(np.float64) - test["next_force"]) ** 2)))
     metrics.update(contact_metrics(test["force"], test["next_force"], next_force, test.get("object_force"),
@@ -119,8 +125,9 @@ def fit_baselines(dm: ShardDataModule, max_train: int | None = None, seed: int =
     partner = all(k in test for k in PARTNER_ARRAYS)
     log(f"vtp baselines: {len(train['meta'])} {'(with their mirror images) ' if mirror else ''}of "
         f"{len(full_train['meta'])} training samples, {len(test['meta'])} test "
-        f"samples, {'with' if partner else 'without'} the contact partner, distance to the boxes "
-        f"{'given' if DISTANCE in test else 'absent'} (read in {time.monotonic() - start:.1f} s)")
+        f"samples of {layout.describe()}, {'with' if partner else 'without'} the contact partner, "
+        f"{'with' if DISTANCE in test else 'without'} each sensor's distance to the nearest object "
+        f"(read in {time.monotonic() - start:.1f} s)")
     if unprivileged:
         log(f"vtp baselines: no privileged baselines: {unprivileged}")
     x_train, x_test = features.designs(train), features.designs(test)
@@ -131,8 +138,8 @@ def fit_baselines(dm: ShardDataModule, max_train: int | None = None, seed: int =
 
     specs = [
         ("persistence", "persistence (s_t+1 = s_t)", "–", "regressor",
-         lambda: score(test, test["proprio"], test["force"])),
-        ("mean_force", "mean training force", "–", "regressor", lambda: score(test, None, mean_force)),
+         lambda: score(test, layout, test["proprio"], test["force"])),
+        ("mean_force", "mean training force", "–", "regressor", lambda: score(test, layout, None, mean_force)),
     ]
     regressors = [("ridge", "Ridge", "blind"), ("mlp", "MLP (256, 256)", "blind"),
                   ("privileged_mlp", "privileged MLP (256, 256)", "privileged"),
@@ -142,12 +149,12 @@ def fit_baselines(dm: ShardDataModule, max_train: int | None = None, seed: int =
         def fit(name=name, kind=kind):
             xs, xt = x[kind]
             model = _regressor("ridge" if name == "ridge" else "mlp", seed).fit(xs, y_train)
-            return score(test, *features.predictions(test, model.predict(xt)))
+            return score(test, layout, *features.predictions(test, model.predict(xt)))
         specs.append((name, label, FEATURE_LABELS[kind], "regressor", fit))
     for kind in x:
         def classify(kind=kind):
             proba = _classifier(x[kind][0], label_train, seed)(x[kind][1])
-            return score(test, contact_score=proba, contact=proba > 0.5)
+            return score(test, layout, contact_score=proba, contact=proba > 0.5)
         base, _, extra = kind.partition("+")
         specs.append((f"hgb_{base}" + (f"_{extra}" if extra else ""), f"HistGradientBoosting contact ({base})",
                       FEATURE_LABELS[kind], "classifier", classify))
@@ -195,16 +202,15 @@ def markdown(result: dict) -> str:
          "training samples")
         + (f" (the first {result['train_shards']} shards)" if result.get("train_shards") else "") + ", scored on the "
         f"{result['n_test']} test samples (schema {result['schema_version']}, seed {result['seed']}, "
-        f"{result['seconds']} s). Contact: some link's force above {result['contact_threshold_N']} N. "
-        "Regressors predict the standardised change of proprioception and the next force; the privileged "
-        f"ones also get the state at t of the {result['boxes']} box(es) nearest the arm's azimuth" + (" and each link's distance to the nearest box" if any(
-            "object_distance" in f for f in result["features"]["privileged"]) else "") + ".",
+        f"{result['seconds']} s; {result['robot']}). Contact: some sensor's force above "
+        f"{result['contact_threshold_N']} N. Regressors predict the standardised change of proprioception and the "
+        f"next force{_privileged_inputs(result)}.",
         "",
         tables(result),
         "",
     ]
     if not partner:
-        lines += [f"Per-partner metrics are absent: {NO_PARTNER}.", ""]
+        lines += [f"Per-partner metrics are absent: {no_partner(result)}.", ""]
     if result.get("privileged_skipped"):
         lines += [f"No privileged baselines: {result['privileged_skipped']}.", ""]
     if result.get("force_sse_top5_share") is not None:
@@ -218,6 +224,16 @@ def markdown(result: dict) -> str:
               f"({' vs '.join(result['gap']['contact_auroc_onset'])}); a model given velocity, between the rows "
               "given it too.", ""]
     return "\n".join(lines)
+
+
+def _privileged_inputs(result: dict) -> str:
+    """What the privileged baselines get beyond the blind ones, as a clause of the page's first paragraph; ""
+    where none were fitted (the data record no boxes)."""
+    privileged = result["features"]["privileged"]
+    if not privileged:
+        return ""
+    distance = " and each sensor's distance to the nearest box" if any("object_distance" in f for f in privileged) else ""
+    return f"; the privileged ones also get the state at t of the {result['boxes']} box(es) nearest the arm's azimuth{distance}"
 
 
 def _json_safe(value):

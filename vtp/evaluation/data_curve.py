@@ -12,7 +12,8 @@ in the seed give a mean and a spread, and each model measured at two sizes or mo
 doubling of the data buys (each figure's least-squares slope against log2 of the samples). Writes
 data_curve.md, data_curve.json ({"curves", "per_doubling"}) and data_curve.png (force and proprioception
 RMSE, the force at object onsets and the onset AUROC against training samples, log2 axis, a panel row per
-data folder).
+data folder). Proprioception's RMSE is one figure per unit group of the robot's channels (``rmse_proprio_rad``,
+..., vtp.model.metrics), the pooled one only for runs and baselines written before vtp reported the groups.
 """
 
 from __future__ import annotations
@@ -29,18 +30,22 @@ from vtp.core.config import ConfigError, read_run_config
 from vtp.core.filenames import BASELINES as BASELINES_FILE
 from vtp.core.filenames import RUN_CONFIG, TEST_METRICS
 from vtp.core.files import output_folder, save_figure, write_text
+from vtp.core.layout import unit_group_label
 from vtp.data.integrity import ManifestError, read_manifest
 from vtp.evaluation.run_comparison import SEED, run_config, test_figures
 from vtp.model.checkpoint import CheckpointError, read_checkpoint
+from vtp.model.metrics import unit_rmse_keys
 
 BASELINES = {"mlp": "MLP (proprio, action)", "mlp_velocity": "MLP (proprio, velocity, action)",
              "privileged_mlp_velocity": "privileged MLP (+ velocity, box state)",
              "hgb_blind_velocity": "HGB contact (proprio, velocity, action)",
              "hgb_privileged_velocity": "HGB contact (+ box state)"}
+# (tag in test_metrics.json, metric in baselines.json, label); proprio's pooled figure gives way to its unit groups'
 FIGURES = (("test/rmse_force", "rmse_force", "next-force RMSE (N)"),
-           ("test/rmse_proprio", "rmse_proprio", "next-proprio RMSE (rad, m)"),
+           ("test/rmse_proprio", "rmse_proprio", "next-proprio RMSE (pooled over its units)"),
            ("test/force_rmse_object_onset", "force_rmse_object_onset", "force RMSE at object onsets (N)"),
            ("test/contact_auroc_onset", "contact_auroc_onset", "contact-onset AUROC"))
+POOLED = "test/rmse_proprio"
 MIRROR = " + mirror"  # the label's suffix of a baseline fitted with the mirror images too
 ROOT, SHARDS = "data.init_args.root", "data.init_args.train_shards"
 INPUTS, OUTPUTS = "model.init_args.inputs", "model.init_args.outputs"
@@ -48,6 +53,24 @@ INPUTS, OUTPUTS = "model.init_args.inputs", "model.init_args.outputs"
 
 class CurveError(ValueError):
     pass
+
+
+def figures(tests: list[dict]) -> list[tuple[str, str, str]]:
+    """The FIGURES of the curve of ``tests`` (each a row's test figures by tag): proprio's pooled RMSE replaced by
+    one figure per unit group the rows hold, in the order of their names, and kept only where some row holds
+    the pooled one alone."""
+    groups = sorted(dict(unit_rmse_keys({tag for t in tests for tag in t}, prefix="test/")).items())
+    proprio = [(tag, tag.removeprefix("test/"),
+                f"next-{unit_group_label('proprio', unit).removesuffix(f' ({unit})')} RMSE ({unit})")
+               for tag, unit in groups]
+    alone = any(POOLED in t and not any(tag in t for tag, _ in groups) for t in tests)
+    out = []
+    for figure in FIGURES:
+        if figure[0] == POOLED:
+            out += proprio + ([figure] if alone or not proprio else [])
+        else:
+            out.append(figure)
+    return out
 
 
 def train_samples(root: Path, shards: int | None) -> int:
@@ -120,9 +143,10 @@ def _baseline_rows(path: Path) -> list[dict]:
         metrics = result["models"].get(name, {}).get("metrics")
         if metrics:
             n_train = result["n_train"] // (2 if augmented else 1)  # the samples, not their images
+            wanted = {k for _, k, _ in FIGURES} | {k for k, _ in unit_rmse_keys(metrics)}
             rows.append({"data": result["data"], "model": label + augmented, "n_train": n_train, "trained_on": None,
                          "seed": result["seed"],
-                         "run": str(path), "test": {f"test/{k}": metrics[k] for _, k, _ in FIGURES if k in metrics}})
+                         "run": str(path), "test": {f"test/{k}": v for k, v in metrics.items() if k in wanted}})
     return rows
 
 
@@ -153,12 +177,13 @@ def collect(paths: list[str]) -> list[dict]:
 def curves(rows: list[dict]) -> list[dict]:
     """Per (data, model, training samples, the data it was fitted on): the seeds' mean and std of each figure."""
     groups: dict[tuple, dict] = {}
+    shown = figures([r["test"] for r in rows])
     for r in rows:
         g = groups.setdefault((r["data"], r["model"], r["n_train"], r["trained_on"] or ""),
                               {"data": r["data"], "model": r["model"], "n_train": r["n_train"],
                                "trained_on": r["trained_on"], "runs": [], "values": {}})
         g["runs"].append(r["run"])
-        for tag, _, _ in FIGURES:
+        for tag, _, _ in shown:
             if tag in r["test"]:
                 g["values"].setdefault(tag, []).append(r["test"][tag])
     out = []
@@ -172,11 +197,11 @@ def curves(rows: list[dict]) -> list[dict]:
 def per_doubling(groups: list[dict]) -> list[dict]:
     """Per (data, model) measured at two sizes or more: each figure's least-squares slope against log2 of the
     training samples, the change one doubling of the data buys, absolute and relative to the largest size's."""
-    out = []
+    out, shown = [], figures([g["mean"] for g in groups])
     for key in dict.fromkeys((g["data"], g["model"]) for g in groups):
         mine = [g for g in groups if (g["data"], g["model"]) == key]
         slopes = {}
-        for tag, _, _ in FIGURES:
+        for tag, _, _ in shown:
             pts = [(math.log2(g["n_train"]), g["mean"][tag]) for g in mine if tag in g["mean"]]
             if len(pts) < 2:
                 continue
@@ -202,27 +227,28 @@ def _slope_cell(slopes: dict, tag: str) -> str:
 
 
 def markdown(groups: list[dict], slopes: list[dict]) -> str:
+    shown = figures([g["mean"] for g in groups])
     lines = ["# Test RMSE against training samples", "",
              "Each data folder's own test split; a vtp row's seeds give mean ± std (ddof 1). `vtp data-curve`.", ""]
     for data in dict.fromkeys(g["data"] for g in groups):
         mine = [g for g in groups if g["data"] == data]
         elsewhere = any(g["trained_on"] for g in mine)  # a column saying where, only where some were fitted elsewhere
-        head = ["model", "training samples", *(["trained on"] if elsewhere else []), "runs", *(f[2] for f in FIGURES)]
+        head = ["model", "training samples", *(["trained on"] if elsewhere else []), "runs", *(f[2] for f in shown)]
         lines += [f"## {data}", "", "| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
         for g in mine:
             where = [g["trained_on"] or data] if elsewhere else []
-            cells = [g["model"], str(g["n_train"]), *where, str(len(g["runs"])), *(_cell(g, tag) for tag, _, _ in FIGURES)]
+            cells = [g["model"], str(g["n_train"]), *where, str(len(g["runs"])), *(_cell(g, tag) for tag, _, _ in shown)]
             lines.append("| " + " | ".join(cells) + " |")
         lines.append("")
         mine = [s for s in slopes if s["data"] == data]
         if mine:
             lines += ["What one doubling of the training samples buys: each figure's least-squares slope against "
                       "log2 of the samples, and in brackets relative to its value at the largest size.", "",
-                      "| model | training samples | " + " | ".join(f[2] for f in FIGURES) + " |",
-                      "| --- | --- |" + " --- |" * len(FIGURES)]
+                      "| model | training samples | " + " | ".join(f[2] for f in shown) + " |",
+                      "| --- | --- |" + " --- |" * len(shown)]
             for s in mine:
                 sizes = f"{_thousands(s['n_train'][0])}–{_thousands(s['n_train'][-1])}"
-                lines.append("| " + " | ".join([s["model"], sizes, *(_slope_cell(s["per_doubling"], t) for t, _, _ in FIGURES)])
+                lines.append("| " + " | ".join([s["model"], sizes, *(_slope_cell(s["per_doubling"], t) for t, _, _ in shown)])
                              + " |")
             lines.append("")
     return "\n".join(lines)
@@ -242,11 +268,12 @@ def plot(groups: list[dict], path: Path) -> None:
     plain = dict.fromkeys(g["model"].removesuffix(MIRROR) for g in groups)  # a baseline + mirror in its plain colour
     colour = {m: plt.cm.tab10(i % 10) for i, m in enumerate(plain)}  # the same in every panel
     models_in_order = list(dict.fromkeys(g["model"] for g in groups))
-    fig, axes = plt.subplots(len(datas), len(FIGURES), figsize=(5 * len(FIGURES), 3.8 * len(datas)), squeeze=False)
+    shown = figures([g["mean"] for g in groups])
+    fig, axes = plt.subplots(len(datas), len(shown), figsize=(5 * len(shown), 3.8 * len(datas)), squeeze=False)
     for row, data in zip(axes, datas):
         mine = [g for g in groups if g["data"] == data]
         models = [m for m in models_in_order if any(g["model"] == m for g in mine)]
-        for ax, (tag, _, label) in zip(row, FIGURES):
+        for ax, (tag, _, label) in zip(row, shown):
             for model in models:
                 pts = [g for g in mine if g["model"] == model and tag in g["mean"]]
                 if not pts:

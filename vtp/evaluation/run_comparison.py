@@ -4,7 +4,8 @@
 
 Each run is a `vtp fit` log folder (``version_N``: config.yaml, the TensorBoard events, test_metrics.json
 when it was tested). The table shows the settings that differ between the runs, the epochs run, the epoch
-of lowest val/loss and the val RMSEs there (read from the TensorBoard events), and the test RMSEs.
+of lowest val/loss and the val RMSEs there (read from the TensorBoard events), and the test RMSEs; proprio's
+also per unit group (``rmse_proprio_rad``, ...: vtp.model.metrics) where the runs logged them.
 ``--seeds``: one row per setting, over the runs that differ only in ``seed_everything``: their count and
 each figure's mean ± standard deviation (ddof 1).
 """
@@ -24,6 +25,7 @@ from vtp.core.cases import case_name
 from vtp.core.config import read_run_config
 from vtp.core.filenames import TEST_METRICS
 from vtp.core.files import output_folder, write_text
+from vtp.model.metrics import unit_rmse_keys
 
 VAL = ("val/loss", "val/rmse_proprio", "val/rmse_force")
 TEST = ("test/rmse_proprio", "test/rmse_force", "test/force_rmse_object_onset", "test/contact_auroc_onset",
@@ -47,8 +49,19 @@ def _short(key: str) -> str:
     return key.replace("model.init_args.", "").replace("data.init_args.", "data.").replace("trainer.", "")
 
 
+def with_unit_groups(figures: tuple[str, ...], keys, stage: str) -> list[str]:
+    """``figures`` with proprio's unit-group RMSEs among ``keys`` (of ``stage``: val, test) after its pooled one,
+    in the order of their names (test_metrics.json's)."""
+    groups = sorted(key for key, _ in unit_rmse_keys(keys, prefix=f"{stage}/"))
+    pooled = f"{stage}/rmse_proprio"
+    if pooled not in figures:
+        return [*figures, *groups]
+    at = figures.index(pooled) + 1
+    return [*figures[:at], *groups, *figures[at:]]
+
+
 def val_curve(run: Path) -> dict[str, list[float]]:
-    """Per VAL tag, its value at each epoch (TensorBoard events of the run)."""
+    """Per VAL tag and unit-group RMSE, its value at each epoch (TensorBoard events of the run)."""
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     events = sorted(run.glob("events.out.tfevents.*"))
@@ -58,7 +71,7 @@ def val_curve(run: Path) -> dict[str, list[float]]:
     for path in events:  # a resumed run writes a second file
         acc = EventAccumulator(str(path), size_guidance={"scalars": 0})
         acc.Reload()
-        for tag in VAL:
+        for tag in with_unit_groups(VAL, acc.Tags()["scalars"], "val"):
             if tag in acc.Tags()["scalars"]:
                 curves.setdefault(tag, []).extend(e.value for e in acc.Scalars(tag))
     return curves
@@ -70,10 +83,10 @@ def run_config(run: Path) -> dict[str, object]:
 
 
 def test_figures(run: Path) -> dict[str, float]:
-    """The TEST figures of the run's test_metrics.json ({} when it was not tested)."""
+    """The TEST figures and unit-group RMSEs of the run's test_metrics.json ({} when it was not tested)."""
     test_path = run / TEST_METRICS
     test = json.loads(test_path.read_text()) if test_path.is_file() else {}
-    return {k: test[k] for k in TEST if k in test}
+    return {k: test[k] for k in with_unit_groups(TEST, test, "test") if k in test}
 
 
 def describe(run: Path) -> dict:
@@ -82,7 +95,7 @@ def describe(run: Path) -> dict:
     losses = curves.get("val/loss", [])
     best = min(range(len(losses)), key=losses.__getitem__) if losses else None
     return {"run": str(run), "config": config, "epochs": len(losses), "best_epoch": best,
-            "val": {tag: curves[tag][best] for tag in VAL if best is not None and len(curves.get(tag, [])) > best},
+            "val": {tag: values[best] for tag, values in curves.items() if best is not None and len(values) > best},
             "test": test_figures(run)}
 
 
@@ -92,16 +105,23 @@ def _differing(rows: list[dict]) -> list[str]:
     return [k for k in keys if len({json.dumps(r["config"].get(k), default=str) for r in rows}) > 1]
 
 
+def _figures(rows: list[dict]) -> tuple[list[str], list[str]]:
+    """The val columns (every VAL figure, and the unit groups some row has) and the test ones some row has."""
+    vals = with_unit_groups(VAL, {k for r in rows for k in r["val"]}, "val")
+    tests = with_unit_groups(TEST, {k for r in rows for k in r["test"]}, "test")
+    return vals, [k for k in tests if any(k in r["test"] for r in rows)]
+
+
 def table(rows: list[dict]) -> str:
     differing = _differing(rows)
-    tests = [k for k in TEST if any(k in r["test"] for r in rows)]
-    head = ["run", *map(_short, differing), "epochs", "best epoch", *VAL, *tests]
+    vals, tests = _figures(rows)
+    head = ["run", *map(_short, differing), "epochs", "best epoch", *vals, *tests]
     lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
     for r in rows:
         cells = [Path(r["run"]).parent.name if Path(r["run"]).name.startswith("version_") else Path(r["run"]).name,
                  *[str(r["config"].get(k, "–")) for k in differing], str(r["epochs"]),
                  "–" if r["best_epoch"] is None else str(r["best_epoch"] + 1),
-                 *[f"{r['val'][t]:.4f}" if t in r["val"] else "–" for t in VAL],
+                 *[f"{r['val'][t]:.4f}" if t in r["val"] else "–" for t in vals],
                  *[f"{r['test'][t]:.4f}" if t in r["test"] else "–" for t in tests]]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
@@ -144,13 +164,13 @@ def _setting_name(run: Path, seed, config: dict) -> str:
 
 def seed_table(groups: list[dict]) -> str:
     differing = _differing(groups)
-    tests = [k for k in TEST if any(k in g["test"] for g in groups)]
-    head = ["run", *map(_short, differing), "seeds", *VAL, *tests]
+    vals, tests = _figures(groups)
+    head = ["run", *map(_short, differing), "seeds", *vals, *tests]
     lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
     for g in groups:
         cells = [_setting_name(Path(g["runs"][0]), g["seeds"][0], g["config"]),
                  *[str(g["config"].get(k, "–")) for k in differing], str(len(g["runs"])),
-                 *[_mean_std(g["val"].get(t)) for t in VAL], *[_mean_std(g["test"].get(t)) for t in tests]]
+                 *[_mean_std(g["val"].get(t)) for t in vals], *[_mean_std(g["test"].get(t)) for t in tests]]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 

@@ -14,7 +14,7 @@ import numpy as np
 from torch import Tensor, nn
 
 from vtp.core.layout import Layout
-from vtp.core.modalities import BATCH_KEYS, MODALITIES, output_names
+from vtp.core.modalities import BATCH_KEYS, MODALITIES, output_names, unit_text
 from vtp.data.normalization import Normalization, standardize
 from vtp.model.cvae import physical_in_range
 from vtp.model.trained import heads_of, physical_outputs
@@ -26,20 +26,18 @@ def argument_name(modality: str) -> str:
 
 @dataclass(frozen=True)
 class InputSpec:
-    """One argument of the predictor: its name, the batch key it fills, and one sample's dtype and shape."""
+    """One argument of the predictor: its name, the batch key it fills, one sample's dtype and shape, and its
+    unit in the robot's layout."""
 
     name: str
     key: str
     dtype: np.dtype
     shape: tuple[int, ...]
+    unit: str
 
     def describe(self, batch: bool = False) -> str:
         dims = ", ".join(["B", *map(str, self.shape)] if batch else map(str, self.shape))
         return f"{self.dtype.name} [{dims}]"
-
-    @property
-    def unit(self) -> str:
-        return MODALITIES[self.key].unit if self.key in MODALITIES else "the units of the training data"
 
 
 def input_spec(key: str, layout: Layout) -> InputSpec:
@@ -50,7 +48,7 @@ def input_spec(key: str, layout: Layout) -> InputSpec:
         dtype, shape = stored[file]
     else:  # a vector modality the shards do not store as such (velocity, derived from proprio)
         dtype, shape = np.dtype(np.float32), (layout.dims[key],)
-    return InputSpec(argument_name(key), key, np.dtype(dtype), tuple(shape))
+    return InputSpec(argument_name(key), key, np.dtype(dtype), tuple(shape), unit_text(key, layout))
 
 
 def input_specs(inputs: list[str], layout: Layout) -> list[InputSpec]:

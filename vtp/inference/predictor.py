@@ -2,7 +2,7 @@
 
     predictor = Predictor.from_checkpoint("runs/vision_prop/version_0/checkpoints/last.ckpt")
     out = predictor.predict(rgb=rgb, proprio=proprio, action=action)   # numpy or torch, one sample or a batch
-    out["next_proprio"], out["next_force"]                             # rad and m, N
+    out["next_proprio"], out["next_force"]                             # proprio's units, N
 
 The inputs are those the model was trained on, in the units and dtypes the shards store them
 of the robot it was trained on (its layout, vtp.core.layout, kept in the checkpoint; ``predictor.layout``):
@@ -10,7 +10,8 @@ each input modality is one argument, named as its file in the shards (vision -> 
 the camera's S pixels; the others by their modality name, e.g. ``proprio``, float32 [P] for its P channels),
 then ``action`` (float32 [A]); our simulated finger's are [64, 64, 3], [23] and [3]. They are standardised with the checkpoint's own statistics through
 ``vtp.data.datamodule.standardize``, the code that standardises the training batches, and the predictions
-come back in physical units, as ``vtp predict`` writes them: ``next_proprio`` (rad, m), ``next_force`` (N),
+come back in physical units, as ``vtp predict`` writes them: ``next_proprio`` (each channel in its unit of the
+layout: rad and m for our finger), ``next_force`` (N),
 ``flow`` (px, [S, S, 2], where trained), ``next_contact`` (each link's probability of contact at t+1, where
 the model has a contact head), ``next_force_std`` (N, the standard deviation of each link's force error, where
 it has a variance head), ``next_object_distance`` (m, each link's distance to the nearest box at t+1, where it
@@ -33,6 +34,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from vtp.core.modalities import unit_text
 from vtp.data.normalization import MIN_STD, standardize
 from vtp.inference.graph import InputSpec, PredictorGraph, input_specs
 
@@ -230,9 +232,17 @@ class Predictor:
             raise InputError(
                 f"{spec.name} at {self._where(spec, sample, channel)} is {x[sample, channel].item():.4g}, "
                 f"{z[sample, channel].item():.0f} std from the training mean ({mean[channel].item():.4g} ± "
-                f"{std[channel].item():.3g}): {spec.name} is in {spec.unit} "
+                f"{std[channel].item():.3g}): {self._channel_unit(spec, channel)} "
                 "(Predictor(check_units=False) predicts anyway)"
             )
+
+    def _channel_unit(self, spec: InputSpec, channel: int) -> str:
+        """One channel's unit in the robot's layout, in words: "q2 is in m", "velocity's j1_rate is in rad/s per
+        step"."""
+        names = self.layout.channel_names(spec.key)
+        name = names[channel] if channel < len(names) else f"channel {channel}"
+        owner = "" if spec.key in ("proprio", "action", "force") else f"{spec.name}'s "
+        return f"{owner}{name} is in {unit_text(spec.key, self.layout, channel)}"
 
     def _where(self, spec: InputSpec, sample: int, channel: int) -> str:
         names = self.layout.channel_names(spec.key)

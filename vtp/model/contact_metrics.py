@@ -1,8 +1,9 @@
 """Contact-aware metrics of a next-force prediction, in N: the same code for the model and the baselines.
 
-Contact: a sample is "in contact" at t when any link's normal force exceeds CONTACT_THRESHOLD_N
-(vtp.data.stats, 0.01 N; dataset.json's contact_share compares the links' sum with it instead, which
-counts nearly the same samples); a predicted contact at t+1 is any link's *predicted* force above it.
+Contact: a sample is "in contact" at t when any sensor's normal force (a link's, for our finger) exceeds
+CONTACT_THRESHOLD_N (vtp.data.stats, 0.01 N; dataset.json's contact_share compares the sensors' sum with it
+instead, which counts nearly the same samples); a predicted contact at t+1 is any sensor's *predicted* force
+above it.
 The transition (t -> t+1) puts every sample in one regime:
 
     free        no contact at t, none at t+1
@@ -10,14 +11,14 @@ The transition (t -> t+1) puts every sample in one regime:
     onset       none at t, contact at t+1      (the hard case: a touch to foresee)
     release     contact at t, none at t+1
 
-With the contact partner (schema-2 data, ``object_force``/``next_object_force``; the ground's part is the
-rest) the samples in contact at t+1 also split by partner: ``object`` (some link's object force above the
-threshold at t+1) and ``ground`` (in contact at t+1, with the ground only); ``object_onset`` is no object
-contact at t and some at t+1.
+Where the data split the force by contact partner (``object_force``/``next_object_force``, as our simulator
+records them; the ground's part is the rest) the samples in contact at t+1 also split by partner: ``object``
+(some sensor's object force above the threshold at t+1) and ``ground`` (in contact at t+1, with the ground
+only); ``object_onset`` is no object contact at t and some at t+1.
 
 Metric names (each stage prefixes its own, e.g. ``test/force_rmse_onset``):
 
-    force_rmse_{regime}          RMSE of next_force over all links of the regime's samples (N)
+    force_rmse_{regime}          RMSE of next_force over all sensors of the regime's samples (N)
     n_{regime}                   how many samples the regime holds
     contact_{precision,recall,f1,auroc}          contact at t+1, all samples
     contact_{precision,recall,f1,auroc}_onset    the same on the samples free of contact at t

@@ -1,5 +1,9 @@
-"""The errors a fit reports, in physical units: per modality and per channel, beside the persistence baseline,
-by contact regime (vtp.model.contact_metrics), and the distance heads' RMSE.
+"""The errors a fit reports, in physical units: per modality, per unit group and per channel, beside the
+persistence baseline, by contact regime (vtp.model.contact_metrics), and the distance heads' RMSE.
+
+An RMSE pools only channels of one unit. A modality whose units are the robot's (proprio: rad and m for our
+finger, rad and rad/s for another) has one RMSE per unit group, ``rmse_proprio_rad``, ``rmse_proprio_rad_s``
+(vtp.core.layout.UnitGroup); ``rmse_proprio`` beside them pools every channel, as it always has.
 
 ``FitMetrics`` holds every metric of every stage as torchmetrics objects, so that DDP all-reduces them;
 the LightningModule calls ``FitMetrics.update`` on each batch and ``FitMetrics.epoch_end`` after a
@@ -8,15 +12,16 @@ validation or test pass.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 
+import numpy as np
 import torch
 from torch import Tensor, nn
 from torchmetrics import Metric
 from torchmetrics.regression import MeanSquaredError
 
-from vtp.core.layout import Layout
-from vtp.core.modalities import TARGET_KEYS
+from vtp.core.layout import Layout, UnitGroup, unit_of_suffix
+from vtp.core.modalities import TARGET_KEYS, unit_groups
 from vtp.data.normalization import Normalization
 from vtp.model.contact_metrics import ContactMetrics
 from vtp.model.cvae import CVAEOutput, take
@@ -49,6 +54,38 @@ def _rmse() -> MeanSquaredError:
     return MeanSquaredError(squared=False)
 
 
+def unit_rmse_name(group: UnitGroup) -> str:
+    """The name of a unit group's RMSE, without the stage: ``rmse_proprio_rad_s``."""
+    return f"rmse_{group.modality}_{group.suffix}"
+
+
+def unit_rmse_keys(keys: Iterable[str], modality: str = "proprio", prefix: str = "") -> list[tuple[str, str]]:
+    """The unit-group RMSEs of ``modality`` among metric names ``keys``, in the order met: (key, unit) each.
+
+    Args:
+        keys: metric names (test_metrics.json's, baselines.json's).
+        modality: the modality whose groups are wanted.
+        prefix: the names' stage prefix (``test/``), or "" for none.
+    """
+    start, found = f"{prefix}rmse_{modality}_", {}
+    for key in keys:
+        unit = unit_of_suffix(key.removeprefix(start)) if key.startswith(start) else None
+        if unit is not None:
+            found.setdefault(key, unit)
+    return list(found.items())
+
+
+def rmse_by_unit(pred: np.ndarray, target: np.ndarray, modality: str, layout: Layout) -> dict[str, float]:
+    """Each unit group's RMSE of whole arrays [N, channels] (physical units), named as FitMetrics names them:
+    what the baselines report."""
+    out = {}
+    for group in unit_groups(modality, layout):
+        channels = list(group.channels)
+        err = np.asarray(pred, np.float64)[:, channels] - np.asarray(target, np.float64)[:, channels]
+        out[unit_rmse_name(group)] = float(np.sqrt(np.mean(err ** 2)))
+    return out
+
+
 class FitMetrics(nn.Module):
     """Every stage's metrics of a model with output modalities ``outputs``, of a robot with ``layout``'s channels.
 
@@ -60,8 +97,11 @@ class FitMetrics(nn.Module):
         super().__init__()
         self.outputs = list(outputs)
         self.channel_names = {m: layout.channel_names(m) for m in self.outputs}
+        self.groups = {m: unit_groups(m, layout) for m in self.outputs}  # the RMSEs of one unit each
         self.rmse = self._per_stage("rmse", STAGES, lambda m: _rmse())
         self.baseline_rmse = self._per_stage("baseline_rmse", EVAL_STAGES, lambda m: _rmse())
+        self.group_rmse = self._per_group("group_rmse", STAGES)
+        self.group_baseline_rmse = self._per_group("group_baseline_rmse", EVAL_STAGES)
         self.channel_rmse = self._per_stage("channel_rmse", EVAL_STAGES, lambda m: PerChannelRMSE(len(self.channel_names[m])))
         self.distance_rmse = nn.ModuleDict({stage: nn.ModuleDict({k: _rmse() for k in DISTANCE_KEYS})
                                             for stage in EVAL_STAGES})
@@ -79,6 +119,31 @@ class FitMetrics(nn.Module):
             setattr(self, f"{stage}_{name}", per_stage[stage])
         return per_stage
 
+    def _per_group(self, name: str, stages: tuple[str, ...]) -> dict[str, nn.ModuleDict]:
+        """Per stage, one RMSE per unit group of each output, keyed by its name less ``rmse_``."""
+        per_stage = {}
+        for stage in stages:
+            per_stage[stage] = nn.ModuleDict({unit_rmse_name(g).removeprefix("rmse_"): _rmse()
+                                              for m in self.outputs for g in self.groups[m]})
+            setattr(self, f"{stage}_{name}", per_stage[stage])
+        return per_stage
+
+    def rmse_names(self) -> list[str]:
+        """The names of every output's RMSE, without the stage: each modality's, then its unit groups'."""
+        return [name for m in self.outputs for name in (f"rmse_{m}", *map(unit_rmse_name, self.groups[m]))]
+
+    def _update_groups(self, stage: str, m: str, pred: Tensor, true: Tensor, baseline: Tensor | None,
+                       log: Callable[..., None], n: int) -> None:
+        for group in self.groups[m]:
+            name, channels = unit_rmse_name(group), list(group.channels)
+            metric = self.group_rmse[stage][name.removeprefix("rmse_")]
+            metric.update(pred[:, channels], true[:, channels])
+            log(f"{stage}/{name}", metric, on_step=False, on_epoch=True, batch_size=n)
+            if baseline is not None:
+                metric = self.group_baseline_rmse[stage][name.removeprefix("rmse_")]
+                metric.update(baseline[:, channels], true[:, channels])
+                log(f"{stage}/baseline_{name}", metric, on_step=False, on_epoch=True, batch_size=n)
+
     def update(self, stage: str, batch: Mapping[str, Tensor], out: CVAEOutput, norm: Normalization,
                log: Callable[..., None]) -> dict[str, tuple[Tensor, Tensor]]:
         """Update the stage's metrics with a batch and log them through ``log`` (LightningModule.log);
@@ -91,16 +156,18 @@ class FitMetrics(nn.Module):
             self.rmse[stage][m].update(pred, true)
             log(f"{stage}/rmse_{m}", self.rmse[stage][m], on_step=False, on_epoch=True, batch_size=n)
             if stage not in EVAL_STAGES:
+                self._update_groups(stage, m, pred, true, None, log, n)
                 continue
             self.channel_rmse[stage][m].update(pred, true)
             # persistence baseline: s_t+1 = s_t, and no motion for flow
             baseline = torch.zeros_like(true) if m == "flow" else norm.denormalize(m, take(batch, m))
             self.baseline_rmse[stage][m].update(baseline, true)
+            self._update_groups(stage, m, pred, true, baseline, log, n)
             log(f"{stage}/baseline_rmse_{m}", self.baseline_rmse[stage][m], on_step=False, on_epoch=True, batch_size=n)
             if m == "force" and out.force_logvar is not None:  # calibrated: 1 (the squared error in predicted variances)
                 z2 = (out.predictions[m].detach() - take(batch, TARGET_KEYS[m])).square() * torch.exp(-out.force_logvar.detach())
                 log(f"{stage}/force_error_z2", z2.mean(), on_step=False, on_epoch=True, batch_size=n)
-            if m == "force":  # the object's part of the force, where the data has it (schema 2)
+            if m == "force":  # the object's part of the force, where the data split it by contact partner
                 partner = [norm.denormalize("force", batch[k]) if k in batch else None
                            for k in ("object_force", "next_object_force")]
                 scored = {}
@@ -139,6 +206,6 @@ class FitMetrics(nn.Module):
             contact.reset()
             log_dict({f"{stage}/{k}": v for k, v in values.items()})
         if stage == "val":
-            for m, metric in self.rmse["val"].items():
+            for name, metric in [*self.rmse["val"].items(), *self.group_rmse["val"].items()]:
                 if metric.update_count > 0:
-                    log(f"hp/val_rmse_{m}", metric.compute())
+                    log(f"hp/val_rmse_{name}", metric.compute())

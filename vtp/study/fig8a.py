@@ -8,14 +8,16 @@ import numpy as np
 
 from vtp.core.cases import CASE_LABELS
 from vtp.core.files import save_figure
-from vtp.core.modalities import UNITS
+from vtp.core.layout import Layout
+from vtp.core.modalities import units
 from vtp.study.summary import case_order
 
-PANELS = (("proprio", f"proprioception RMSE [{UNITS['proprio']}]"), ("force", f"force RMSE [{UNITS['force']}]"))
+PANELS = (("proprio", "proprioception RMSE [{}, pooled]"), ("force", "force RMSE [{}]"))
 
 
-def fig8a(summary: list[dict], path: Path, spread: str = "std") -> Path:
-    """Fig. 8A: RMSE of proprioception and of force against latent size, per modality case, over seeds."""
+def fig8a(summary: list[dict], path: Path, spread: str = "std", layout: Layout | None = None) -> Path:
+    """Fig. 8A: RMSE of proprioception and of force against latent size, per modality case, over seeds; the axes
+    in the units of ``layout``, the robot of the study's data."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -24,6 +26,7 @@ def fig8a(summary: list[dict], path: Path, spread: str = "std") -> Path:
     latents = sorted({c["latent_dim"] for c in summary})
     fig, axes = plt.subplots(1, 2, figsize=(10, 4), constrained_layout=True)
     for ax, (modality, label) in zip(axes, PANELS):
+        label = label.format(units(layout)[modality])
         key, base_key = f"test/rmse_{modality}", f"test/baseline_rmse_{modality}"
         for i, case in enumerate(case_order({c["case"] for c in summary})):
             cells = [c for c in summary if c["case"] == case and c[key]["n"]]

@@ -26,14 +26,17 @@ from optuna.trial import TrialState
 from vtp.core.args import ArgumentParser
 from vtp.core.cases import CASE_LABELS
 from vtp.core.config import read_run_config
-from vtp.core.filenames import RUN_CONFIG
+from vtp.core.filenames import DATASET_MANIFEST, RUN_CONFIG
 from vtp.core.files import atomic_file, output_folder, write_text
+from vtp.core.layout import Layout, LayoutError
+from vtp.data.dataset_layout import layout_of
+from vtp.data.integrity import ManifestError, read_manifest
 from vtp.evaluation.against_baselines import BASELINES_FILE, load_baselines, tables
 from vtp.study.case_table import beside_markdown, case_cells
 from vtp.study.fig8a import fig8a
 from vtp.study.findings import PAPER_LATENTS, PAPER_TABLE1, findings
 from vtp.study.storage import open_storage, resolve_study, shown
-from vtp.study.summary import METRICS, case_order, find_cell, summarize, trial_rows
+from vtp.study.summary import METRICS, MI_EPS, case_order, find_cell, summarize, trial_rows
 
 
 def _fmt(value, digits: int = 3, percent: bool = False, std=None) -> str:
@@ -61,6 +64,8 @@ def table1(summary: list[dict], with_paper: bool = False) -> tuple[str, list[lis
                 value = None if cell is None else cell[key] if key == "gain_of_means_percent" else cell[key]["mean"]
                 std = None if cell is None or key == "gain_of_means_percent" else cell[key]["std"]
                 text = _fmt(value, percent=key != "mi_encoded", std=std)
+                if value is None and cell is not None and key == "gain_of_means_percent":
+                    text = _no_gain(cell)
                 if with_paper and paper and latent in PAPER_LATENTS:
                     ref = paper["encoded" if key == "mi_encoded" else "gain"][PAPER_LATENTS.index(latent)]
                     text += f" ({ref:.2f})" if key == "mi_encoded" else f" ({ref:+d}%)"
@@ -69,6 +74,17 @@ def table1(summary: list[dict], with_paper: bool = False) -> tuple[str, list[lis
             md.append(f"| {CASE_LABELS.get(case, case)} | {space} | " + " | ".join(cells) + " |")
             rows.append([case, "encoded_mi" if key == "mi_encoded" else "conditioned_gain_percent", *values])
     return "\n".join(md), rows
+
+
+def _no_gain(cell: dict) -> str:
+    """A Table 1 cell whose conditioned gain is undefined, saying why: a gain is relative to the encoded MI, which
+    is 0 (the estimator clips it there), or an MI was not measured."""
+    encoded, conditioned = cell["mi_encoded"]["mean"], cell["mi_conditioned"]["mean"]
+    if encoded is None or conditioned is None:
+        return "– (no MI measured)"
+    if encoded <= MI_EPS:
+        return f"undefined: encoded MI 0, conditioned {conditioned:.3f}"
+    return "–"
 
 
 def rmse_records(summary: list[dict]) -> list[dict]:
@@ -123,6 +139,17 @@ def study_data_root(study: optuna.Study, rows: list[dict]) -> Path | None:
     return Path(root) if root else None
 
 
+def study_layout(root: Path | None) -> Layout | None:
+    """The robot of the study's data folder (its dataset.json's layout), whose units the figures name; None where
+    the folder or its layout cannot be read."""
+    if root is None:
+        return None
+    try:
+        return layout_of(read_manifest(root), str(root / DATASET_MANIFEST))
+    except (ManifestError, LayoutError, OSError):
+        return None
+
+
 def baselines_section(root: Path | None, rows: list[dict] | None = None) -> list[str]:
     """report.md's baseline rows (`vtp baselines` of the study's data folder), or nothing where there are none;
     with the trials' ``rows``, first each case's contact metrics beside the main baselines."""
@@ -157,7 +184,7 @@ def write_report(storage: str, study_name: str, out: Path, spread: str = "std") 
         raise ValueError(f"study {study_name!r} has no COMPLETE trial yet ({counts or 'no trials'})")
     summary = summarize(rows)
     out = output_folder(out)
-    paths = {"fig8a": fig8a(summary, out / "fig8a.png", spread)}
+    paths = {"fig8a": fig8a(summary, out / "fig8a.png", spread, study_layout(study_data_root(study, rows)))}
     md_table, csv_rows = table1(summary)
     write_text(paths_md := out / "table1.md", md_table + "\n")
     _write_csv(out / "table1.csv", csv_rows)
@@ -208,7 +235,8 @@ def write_report(storage: str, study_name: str, out: Path, spread: str = "std") 
         f"Our MI is scikit-learn's k-NN estimate (k = 3, nats) on {mi_meta.get('mi_n_samples', '?')} "
         f"{mi_meta.get('mi_split', 'test')} samples per trial, force = {mi_meta.get('mi_force_summary', '?')} "
         f"({mi_meta.get('mi_force', 'force')}); the paper does not name its estimator, so compare the patterns "
-        "more than the values. `–`: no trial, or no finite gain (encoded MI ~ 0).",
+        "more than the values. `–`: no trial; a gain over an encoded MI of 0 is undefined, and the cell says so "
+        "with the conditioned MI.",
         "",
         md_paper,
         "",

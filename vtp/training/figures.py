@@ -1,5 +1,5 @@
 """Validation panels in TensorBoard (the PredictionFigures callback): optical flow in the HSV colour
-wheel, and force per link.
+wheel, and force per sensor, named as the robot's layout names them.
 
 Figures are built with matplotlib.figure.Figure (no pyplot state), so they work headless and are
 freed once the last reference goes.
@@ -35,8 +35,8 @@ def flow_figure(true: np.ndarray, pred: np.ndarray, max_magnitude: float) -> Fig
 def force_figure(true: np.ndarray, pred: np.ndarray, names: Sequence[str]) -> Figure:
     """True vs predicted next force per sensor (a link, for our finger), [N, sensors] in N, one panel per sample;
     ``names``: the sensors' (the layout's force channels)."""
-    n, links = true.shape
-    x = np.arange(links)
+    n, sensors = true.shape
+    x = np.arange(sensors)
     fig = Figure(figsize=(8, 1.8 * n), layout="constrained")
     axes = fig.subplots(n, 1, squeeze=False, sharex=True)[:, 0]
     for i, ax in enumerate(axes):
@@ -51,8 +51,9 @@ def force_figure(true: np.ndarray, pred: np.ndarray, names: Sequence[str]) -> Fi
 
 class PredictionFigures(Callback):
     """TensorBoard panels of the first validation batch, true vs predicted, at each validation epoch's end
-    (not in the sanity check): force per link, and flow where it is an output. It also registers the
-    ``hp/val_rmse_*`` metrics of TensorBoard's hparams tab at the start of a fit. `vtp fit` adds it.
+    (not in the sanity check): force per sensor, and flow where it is an output. It also registers the
+    ``hp/val_rmse_*`` metrics of TensorBoard's hparams tab at the start of a fit: each output's, and each of its
+    unit groups' (``hp/val_rmse_proprio_rad``, vtp.model.metrics). `vtp fit` adds it.
 
     Args:
         n_samples: samples of the first validation batch drawn.
@@ -71,7 +72,8 @@ class PredictionFigures(Callback):
 
     def on_fit_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         if (tb := self._tensorboard(trainer)) is not None:
-            tb.log_hyperparams(pl_module.hparams, {f"hp/val_rmse_{m}": float("nan") for m in pl_module.outputs})
+            names = pl_module.metrics.rmse_names()  # every RMSE FitMetrics logs as hp/val_*
+            tb.log_hyperparams(pl_module.hparams, {f"hp/val_{name}": float("nan") for name in names})
 
     def on_validation_epoch_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         self._batch = None

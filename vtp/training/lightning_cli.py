@@ -18,9 +18,11 @@ from lightning.pytorch.utilities import rank_zero_only
 from vtp.core.config import ConfigError
 from vtp.core.filenames import DATASET_MANIFEST, TEST_METRICS
 from vtp.core.files import one_line_os_error, write_text
-from vtp.core.modalities import UNITS
+from vtp.core.layout import Layout
+from vtp.core.modalities import unit_groups, unit_text
 from vtp.data.datamodule import ShardDataModule
 from vtp.model.checkpoint import CheckpointError, current_hparams, read_checkpoint
+from vtp.model.metrics import unit_rmse_name
 from vtp.model.module import AUTO_SETTINGS, PerceptionModule, refuse_unserved, settle_auto
 from vtp.training.checkpoints import (
     NAMED,
@@ -193,11 +195,11 @@ class VtpCLI(LightningCLI):
         if self.trainer.is_global_zero:  # the metrics are all-reduced: every rank holds the same; one writes them
             written = None if log_dir is None else \
                 write_text(Path(log_dir) / TEST_METRICS, json.dumps(metrics, indent=1, sort_keys=True))
-            print(rmse_table(metrics, self.model.hparams.outputs))
+            print(rmse_table(metrics, self.model.hparams.outputs, self.model.layout))
             if comparison:
                 print(comparison)
             if written is not None:
-                print(f"every metric, per link and per joint too: {written}\n")
+                print(f"every metric, per unit group, sensor and channel too: {written}\n")
 
 
 def logger_args(config):
@@ -301,13 +303,18 @@ def constructor_error(err: BaseException) -> BaseException:
     return inner
 
 
-def rmse_table(metrics: dict, outputs: list[str]) -> str:
+def rmse_table(metrics: dict, outputs: list[str], layout: Layout) -> str:
+    """The test RMSE of each output beside the persistence baseline's, in the units of the robot of ``layout``: a
+    modality whose channels have units of their own (proprio) one row per unit group, as no RMSE pools two units."""
     rows = ["| modality | unit | model RMSE | persistence RMSE | gain |", "| --- | --- | --- | --- | --- |"]
     for m in outputs:
-        ours, base = metrics.get(f"test/rmse_{m}"), metrics.get(f"test/baseline_rmse_{m}")
-        if ours is None or base is None:
-            continue
-        rows.append(f"| {m} | {UNITS[m]} | {ours:.4f} | {base:.4f} | {100 * (1 - ours / base):+.1f}% |")
+        groups = unit_groups(m, layout)
+        named = [(g.label.removesuffix(f" ({g.unit})"), g.unit, unit_rmse_name(g)) for g in groups]
+        for label, unit, name in named or [(m, unit_text(m, layout), f"rmse_{m}")]:
+            ours, base = metrics.get(f"test/{name}"), metrics.get(f"test/baseline_{name}")
+            if ours is None or base is None:
+                continue
+            rows.append(f"| {label} | {unit} | {ours:.4f} | {base:.4f} | {100 * (1 - ours / base):+.1f}% |")
     return "\n".join(["", "test RMSE against the persistence baseline (s_t+1 = s_t, zero flow):", *rows, ""])
 
 

@@ -228,11 +228,15 @@ class FolderLock:
     """An advisory lock on an output folder (``fcntl.flock`` on its ``.vtp-lock``): ``exclusive`` for a
     writer that must be alone, shared for writers that may work beside each other (parts of one `vtp data`
     run, each also locking a ``name`` of its own). Refused at once, not waited for: BusyError names the
-    process that holds it. Released when the block ends or the process dies."""
+    process that holds it. Released when the block ends or the process dies.
 
-    def __init__(self, folder: str | Path, exclusive: bool = True, name: str = LOCK_FILE):
+    ``tidy``: a folder the lock itself created, and that holds nothing but the lock file when it is released (a
+    fit refused before it wrote anything), is removed again, the lock file with it, while still locked."""
+
+    def __init__(self, folder: str | Path, exclusive: bool = True, name: str = LOCK_FILE, tidy: bool = False):
         self.folder, self.exclusive, self.path = Path(folder), exclusive, Path(folder) / name
         self.fd: int | None = None
+        self.tidy, self.created = tidy, False
 
     def holder(self) -> str:
         try:
@@ -260,6 +264,7 @@ class FolderLock:
             os.close(fd)  # and with it the probe's own lock
 
     def acquire(self) -> FolderLock:
+        self.created = not self.folder.exists()
         self.folder.mkdir(parents=True, exist_ok=True)
         fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
         try:
@@ -275,6 +280,11 @@ class FolderLock:
 
     def release(self) -> None:
         if self.fd is not None:
+            if self.tidy and self.created:
+                with contextlib.suppress(OSError):  # anything written beside the lock: the folder stays
+                    if [p.name for p in self.folder.iterdir()] == [self.path.name]:
+                        self.path.unlink()
+                        self.folder.rmdir()
             fcntl.flock(self.fd, fcntl.LOCK_UN)
             os.close(self.fd)
             self.fd = None

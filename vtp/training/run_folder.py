@@ -131,7 +131,7 @@ def fit_folders_held(trainer: pl.Trainer, resumed: str | Path | None) -> Iterato
     refuse_earlier_run(run, own_run, checkpoints, resumed)
     with contextlib.ExitStack() as held:
         for folder in folders:
-            held.enter_context(FolderLock(folder))
+            held.enter_context(FolderLock(folder, tidy=True))  # a fit refused at its start leaves no folder
         yield run
 
 

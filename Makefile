@@ -30,8 +30,8 @@ install: $(VENV)/.installed ## create .venv and install vtp (what `make demo` an
 # Playwright, the docs tools, Ray and the PostgreSQL driver. The browser of the site's test and the PostgreSQL
 # server are Debian's packages, chromium and postgresql (.ci/run installs both; tests/conftest.py starts the server)
 $(VENV)/.test-deps: $(VENV)/.installed
-	@echo "installing the test, docs, ray, postgres and lerobot extras, and robomimic, into $(VENV) ..."
-	@$(PIP) install -qq -e '.[test,docs,ray,postgres,lerobot]'
+	@echo "installing the test, docs, ray, postgres, lerobot and mujoco extras, and robomimic, into $(VENV) ..."
+	@$(PIP) install -qq -e '.[test,docs,ray,postgres,lerobot,mujoco]'
 	@# robomimic's dataset reader alone: its own requirements take a torchvision that does not run beside the CPU torch
 	@$(PIP) install -qq --no-deps robomimic==0.3.0 termcolor
 	@touch $@

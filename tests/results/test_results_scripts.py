@@ -38,8 +38,13 @@ def script_runs(tiny_data, distance_checkpoint, next_distance_checkpoint, tmp_pa
     return start_scripts({script: [RESULTS / script, *arguments(fixtures)] for script, (arguments, _) in SCRIPTS.items()})
 
 
+# results scripts that another test runs: the MuJoCo recorder needs mujoco and writes data, not tables
+TESTED_ELSEWHERE = {"mujoco_finger/record.py": "tests/robots/test_mujoco_finger.py"}
+
+
 def test_every_results_script_has_its_run():
-    assert sorted(str(p.relative_to(RESULTS)) for p in RESULTS.rglob("*.py")) == sorted(SCRIPTS)
+    assert sorted(str(p.relative_to(RESULTS)) for p in RESULTS.rglob("*.py")) == sorted([*SCRIPTS, *TESTED_ELSEWHERE])
+    assert all((REPO / test).is_file() for test in TESTED_ELSEWHERE.values())
 
 
 @pytest.mark.parametrize("script", SCRIPTS)

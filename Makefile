@@ -271,3 +271,37 @@ tensorboard: install ## TensorBoard over every run
 
 clean: ## remove runs and reports (keeps data and .venv)
 	rm -rf runs reports lightning_logs
+
+# A robot from another physics engine (docs/results/mujoco_finger): the MuJoCo finger of its finger.xml, recorded
+# by its record.py through DatasetWriter into MUJOCO_DATA (150 episodes of 50 steps), the baselines there (the fits'
+# test tables print beside them), then the three shipped configs fitted and tested on it for MUJOCO_EPOCHS, one
+# process at a time with one torch thread. Each step is kept once written (the data's dataset.json, baselines.json
+# and a run's test_metrics.json come last) and a fit stopped midway resumes from its last.ckpt; last, the
+# baselines and `vtp compare`'s table of the three runs are copied beside the page.
+MUJOCO_DATA ?= data/mujoco_finger
+MUJOCO_RUNS ?= runs/mujoco_finger
+MUJOCO_EPOCHS ?= 20
+MUJOCO_PAGE := docs/results/mujoco_finger
+MUJOCO_FITS := $(foreach c,proprio vision_prop vision_prop_flow,$(MUJOCO_RUNS)/$(c)/version_0/test_metrics.json)
+.PHONY: mujoco-finger
+
+$(VENV)/.mujoco: $(VENV)/.installed
+	@echo "installing the mujoco extra into $(VENV) ..."
+	@$(PIP) install -qq -e '.[mujoco]'
+	@touch $@
+
+$(MUJOCO_DATA)/dataset.json: | $(VENV)/.mujoco
+	OMP_NUM_THREADS=1 $(VENV)/bin/python $(MUJOCO_PAGE)/record.py --out $(MUJOCO_DATA)
+
+$(MUJOCO_DATA)/baselines.json: | $(MUJOCO_DATA)/dataset.json
+	OMP_NUM_THREADS=1 $(VTP) baselines --data $(MUJOCO_DATA)
+
+$(MUJOCO_RUNS)/%/version_0/test_metrics.json: | $(MUJOCO_DATA)/baselines.json
+	@last=$(MUJOCO_RUNS)/$*/version_0/checkpoints/last.ckpt; resume=$$(test -f $$last && echo "--ckpt_path $$last"); \
+	set -x; OMP_NUM_THREADS=1 $(VTP) fit --config configs/$*.yaml --data.init_args.root $(MUJOCO_DATA) \
+	  --trainer.max_epochs $(MUJOCO_EPOCHS) --test_after_fit true --trainer.enable_progress_bar false \
+	  --trainer.logger.init_args.save_dir $(MUJOCO_RUNS) --trainer.logger.init_args.name $* $$resume
+
+mujoco-finger: $(MUJOCO_FITS) ## a robot from MuJoCo: 150 episodes into data/mujoco_finger, its baselines, the three cases fitted and tested (~10 min)
+	cp $(MUJOCO_DATA)/baselines.md $(MUJOCO_DATA)/baselines.json $(MUJOCO_PAGE)/
+	$(VTP) compare $(MUJOCO_RUNS)/*/version_0 --out $(MUJOCO_PAGE)

@@ -126,6 +126,7 @@ nav:
       - The datasets: results/datasets.md
       - The physics step: results/physics_step.md
       - Missing sensors: results/missing_sensors.md
+      - A robot from MuJoCo: results/mujoco_finger/index.md
       - Benchmarks: results/benchmarks.md
       - Closed-loop control:
           - results/control/index.md

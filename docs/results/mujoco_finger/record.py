@@ -39,6 +39,10 @@ START_ANGLE = 0.6  # each joint starts at an angle drawn from +-this (rad)
 HOLD_STEPS = (3, 12)  # each random torque is held for this many control steps (the upper bound excluded)
 LEAN = 0.4  # the base joint's torques lean this much toward the box's side, so that the finger presses it often
 START_TRIES = 1000  # starts drawn for one episode before giving up on one that does not overlap the box or floor
+# what to try where a MUJOCO_GL backend cannot render: the other headless one, and the library it needs
+OTHER_GL = {"egl": "try MUJOCO_GL=osmesa (Debian: apt-get install libosmesa6)",
+            "osmesa": "install OSMesa (Debian: apt-get install libosmesa6), or try MUJOCO_GL=egl",
+            "": "try MUJOCO_GL=egl, or MUJOCO_GL=osmesa (Debian: apt-get install libosmesa6)"}
 
 
 class Finger:
@@ -61,8 +65,7 @@ class Finger:
             except Exception as err:  # no OpenGL context: what each backend raises differs
                 gl = os.environ.get("MUJOCO_GL", "")
                 raise ConfigError(f"MuJoCo cannot render offscreen with MUJOCO_GL={gl} ({str(err).splitlines()[0]}): "
-                                  "try MUJOCO_GL=osmesa (Debian: apt-get install libosmesa6), or record "
-                                  "--no_camera") from None
+                                  f"{OTHER_GL.get(gl, OTHER_GL[''])}, or record --no_camera") from None
 
     def layout(self) -> Layout:
         """What each sample of this finger holds: the joints' angles and rates, the torques, the touch forces and,

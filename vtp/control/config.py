@@ -204,7 +204,6 @@ class ControlConfig:
         if not self.controllers:
             yield "controllers", "name at least one controller"
 
-
     def episodes_for(self, controller: str) -> int:
         if controller == "privileged" and self.privileged_episodes is not None:
             return min(self.episodes, self.privileged_episodes)

@@ -266,8 +266,7 @@ def test_vtp_fit_on_a_full_disk_leaves_no_truncated_checkpoint(disk, small_disk,
     line = error_line(err, "vtp fit:")
     assert line.startswith(f"vtp fit: error: cannot write {runs / 'checkpoints'}/"), line
     assert ".ckpt: " in line and "bytes needed" in line, line
-    assert not [p for p in (runs / "checkpoints").iterdir() if p.name != ".vtp-lock"], \
-        "no checkpoint, whole or half, under any name (the fit's lock file aside)"
+    assert not (runs / "checkpoints").exists(), "no checkpoint, whole or half, under any name, nor the empty folder"
     assert folder_sha(tiny_data) == data
 
 

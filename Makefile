@@ -38,8 +38,11 @@ $(VENV)/.test-deps: $(VENV)/.installed
 
 test-deps: $(VENV)/.test-deps ## install what the tests, lint and docs need beyond `make install`
 
+# The site's browser test runs in a pytest process of its own: Chromium and the test's local HTTP server apart from
+# the threads, signal handlers and children that the suite's hundreds of fits leave in the test process
 test: install test-deps lint docs ## lint, the docs build, then the test suite (fast tests; CI runs this)
-	$(VENV)/bin/python -m pytest --durations=15
+	$(VENV)/bin/python -m pytest --durations=15 -m "not slow and not browser"
+	$(VENV)/bin/python -m pytest -m browser tests/docs/test_site_browser.py
 
 # First the pages' lists that Python-Markdown would render otherwise than written (docs/check_markdown.py). mkdocs
 # and mkdocs-material print notices about their future on every build; the variables silence them. The INFO

@@ -71,7 +71,10 @@ def test_the_recording_holds_the_robots_layout_and_a_seed_repeats_it(recorded):
     assert shards["again"] == shards["data"] != shards["other"]
 
 
-@pytest.mark.parametrize("config", ["proprio", "vision_prop", "vision_prop_flow"])
+# vision_prop_flow takes every part of the robot (camera, flow, touch); the other two are in the slow suite, and
+# tests/training/test_adaptive_recipe.py fits all three on an imported robot by default
+@pytest.mark.parametrize("config", [pytest.param("proprio", marks=pytest.mark.slow),
+                                    pytest.param("vision_prop", marks=pytest.mark.slow), "vision_prop_flow"])
 def test_the_shipped_configs_fit_test_predict_and_export_the_mujoco_finger(config, recorded, tmp_path, capsys):
     data, shipped = str(recorded["data"]), str(REPO / "configs" / f"{config}.yaml")
     before = folder_sha(data)

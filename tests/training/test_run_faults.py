@@ -58,8 +58,10 @@ def finished_run(fitted, tiny_data, tmp_path) -> Path:
 # --------------------------------------------------------------------------------------------- 1. a hostile last.ckpt
 
 
-@pytest.mark.parametrize("verb", ["fit", "test"])
-@pytest.mark.parametrize("forced", [False, True], ids=["plain", "TORCH_FORCE_NO_WEIGHTS_ONLY_LOAD"])
+@pytest.mark.parametrize("verb, forced", [("fit", False), ("test", False), ("fit", True),
+                                           pytest.param("test", True, marks=pytest.mark.slow)],
+                         ids=["plain-fit", "plain-test", "TORCH_FORCE_NO_WEIGHTS_ONLY_LOAD-fit",
+                              "TORCH_FORCE_NO_WEIGHTS_ONLY_LOAD-test"])
 def test_ckpt_path_last_refuses_a_last_ckpt_that_runs_code(verb, forced, hostile_last, tiny_data, tmp_path, capsys,
                                                            monkeypatch):
     last, marker = hostile_last

@@ -46,12 +46,19 @@ def unit_of_suffix(suffix: str) -> str | None:
     return next((unit for unit in SI_UNITS if unit_suffix(unit) == suffix), None)
 
 
-def unit_group_label(modality: str, unit: str) -> str:
-    """A unit group as people read it: ``proprio angle (rad)``, ``proprio rate (rad/s)``, ``proprio (unitless)``."""
+def unit_group_name(modality: str, unit: str) -> str:
+    """A unit group's name, for a table whose unit stands in a column or a heading of its own: ``proprio
+    angle``, ``proprio rate``, ``proprio`` (a unit without a word), ``proprio (unitless)``."""
     if unit == "1":
         return f"{modality} (unitless)"
     word = UNIT_WORDS.get(unit)
-    return f"{modality} {word} ({unit})" if word else f"{modality} ({unit})"
+    return f"{modality} {word}" if word else modality
+
+
+def unit_group_label(modality: str, unit: str) -> str:
+    """A unit group as people read it: ``proprio angle (rad)``, ``proprio rate (rad/s)``, ``proprio (unitless)``."""
+    name = unit_group_name(modality, unit)
+    return name if unit == "1" else f"{name} ({unit})"
 
 
 @dataclass(frozen=True)
@@ -72,6 +79,11 @@ class UnitGroup:
     def suffix(self) -> str:
         """The unit as the last part of a metric's name (``rmse_proprio_rad_s``)."""
         return unit_suffix(self.unit)
+
+    @property
+    def name(self) -> str:
+        """The group's name without its unit (``proprio rate``)."""
+        return unit_group_name(self.modality, self.unit)
 
     @property
     def label(self) -> str:

@@ -20,7 +20,7 @@ import math
 from pathlib import Path
 
 from vtp.core.filenames import BASELINES as BASELINES_FILE
-from vtp.core.layout import unit_group_label
+from vtp.core.layout import unit_group_name
 from vtp.model.contact_metrics import PARTNER_REGIMES, REGIMES
 from vtp.model.metrics import unit_rmse_keys
 
@@ -50,7 +50,7 @@ def proprio_columns(*metric_sets: dict) -> list[tuple[str, str, str]]:
     baselines.json written before vtp reported them)."""
     groups = unit_rmse_keys(dict.fromkeys(k for m in metric_sets for k in m))
     if groups:
-        return [(key, unit_group_label("proprio", unit).removesuffix(f" ({unit})"), unit) for key, unit in groups]
+        return [(key, unit_group_name("proprio", unit), unit) for key, unit in groups]
     return [("rmse_proprio", "proprio", "pooled over its units")]
 
 
@@ -189,7 +189,7 @@ def headline(baselines: dict, model: dict) -> list[str]:
     above (worse) the best blind baseline and the best privileged one it is, in % of theirs."""
     lines = []
     said_of = [("rmse_force", "next force", " N")]
-    said_of += [(key, f"next {unit_group_label('proprio', unit).removesuffix(f' ({unit})')}", f" {unit}")
+    said_of += [(key, f"next {unit_group_name('proprio', unit)}", f" {unit}")
                 for key, unit in unit_rmse_keys(model)]
     for key, what, unit in said_of:
         ours = model.get(key)

@@ -30,7 +30,7 @@ from vtp.core.config import ConfigError, read_run_config
 from vtp.core.filenames import BASELINES as BASELINES_FILE
 from vtp.core.filenames import RUN_CONFIG, TEST_METRICS
 from vtp.core.files import output_folder, save_figure, write_text
-from vtp.core.layout import unit_group_label
+from vtp.core.layout import unit_group_name
 from vtp.data.integrity import ManifestError, read_manifest
 from vtp.evaluation.run_comparison import SEED, run_config, test_figures
 from vtp.model.checkpoint import CheckpointError, read_checkpoint
@@ -61,7 +61,7 @@ def figures(tests: list[dict]) -> list[tuple[str, str, str]]:
     the pooled one alone."""
     groups = sorted(dict(unit_rmse_keys({tag for t in tests for tag in t}, prefix="test/")).items())
     proprio = [(tag, tag.removeprefix("test/"),
-                f"next-{unit_group_label('proprio', unit).removesuffix(f' ({unit})')} RMSE ({unit})")
+                f"next-{unit_group_name('proprio', unit)} RMSE ({unit})")
                for tag, unit in groups]
     alone = any(POOLED in t and not any(tag in t for tag, _ in groups) for t in tests)
     out = []

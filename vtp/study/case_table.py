@@ -13,7 +13,7 @@ import numpy as np
 
 from vtp.core.cases import CASE_LABELS
 from vtp.core.filenames import TEST_METRICS
-from vtp.core.layout import unit_group_label
+from vtp.core.layout import unit_group_name
 from vtp.model.metrics import unit_rmse_keys
 from vtp.study.summary import case_order
 
@@ -30,7 +30,7 @@ def columns(keys) -> list[tuple[str, str, int]]:
     """COLUMNS for metric names ``keys`` (test_metrics.json's): proprio's pooled column replaced by one column per
     unit group among them, in the order of their names."""
     groups = sorted(dict(unit_rmse_keys(keys, prefix="test/")).items())
-    proprio = [(key, f"{unit_group_label('proprio', unit).removesuffix(f' ({unit})')} RMSE ({unit})", 4)
+    proprio = [(key, f"{unit_group_name('proprio', unit)} RMSE ({unit})", 4)
                for key, unit in groups]
     return [c for column in COLUMNS for c in (proprio or [column] if column[0] == POOLED else [column])]
 

@@ -309,7 +309,7 @@ def rmse_table(metrics: dict, outputs: list[str], layout: Layout) -> str:
     rows = ["| modality | unit | model RMSE | persistence RMSE | gain |", "| --- | --- | --- | --- | --- |"]
     for m in outputs:
         groups = unit_groups(m, layout)
-        named = [(g.label.removesuffix(f" ({g.unit})"), g.unit, unit_rmse_name(g)) for g in groups]
+        named = [(g.name, g.unit, unit_rmse_name(g)) for g in groups]
         for label, unit, name in named or [(m, unit_text(m, layout), f"rmse_{m}")]:
             ours, base = metrics.get(f"test/{name}"), metrics.get(f"test/baseline_{name}")
             if ours is None or base is None:

@@ -260,29 +260,23 @@ def tested_run(next_distance_checkpoint, tmp_path) -> Path:
     return next(copy.rglob("config.yaml")).parent
 
 
-def test_data_curve_names_a_config_yaml_cut_short(tested_run, tmp_path, capsys):
+@pytest.mark.parametrize("cut, starts, ends", [
+    # cut before the data section
+    (lambda text: text[: text.index("\ndata:") + 1], "{config} names no data.init_args.root",
+     ": it is cut short or not a `vtp fit` config; restore it, or leave {run} out"),
+    # no longer YAML: a quoted string never closed
+    (lambda text: text[: text.index(": '") + 3], "{config}: not valid YAML at line ",
+     ": restore {config}, or leave {run} out"),
+], ids=["before its data", "inside a string"])
+def test_data_curve_names_a_config_yaml_cut_short(cut, starts, ends, tested_run, tmp_path, capsys):
     config = tested_run / "config.yaml"
-    text = config.read_text()
-    config.write_text(text[: text.index("\ndata:") + 1])  # cut before the data section
+    config.write_text(cut(config.read_text()))
     before = folder_sha(tested_run)
     code, err = vtp(["data-curve", tested_run, "--out", tmp_path / "curve"], capsys)
     assert code == 2
     line = error_line(err, "vtp data-curve:")
-    assert line.startswith(f"vtp data-curve: error: {config} names no data.init_args.root"), line
-    assert line.endswith(f": it is cut short or not a `vtp fit` config; restore it, or leave {tested_run} out"), line
-    assert folder_sha(tested_run) == before and not (tmp_path / "curve").exists()
-
-
-def test_data_curve_names_a_config_yaml_cut_inside_a_string(tested_run, tmp_path, capsys):
-    config = tested_run / "config.yaml"
-    text = config.read_text()
-    config.write_text(text[: text.index(": '") + 3])  # no longer YAML: a quoted string never closed
-    before = folder_sha(tested_run)
-    code, err = vtp(["data-curve", tested_run, "--out", tmp_path / "curve"], capsys)
-    assert code == 2
-    line = error_line(err, "vtp data-curve:")
-    assert line.startswith(f"vtp data-curve: error: {config}: not valid YAML at line "), line
-    assert line.endswith(f": restore {config}, or leave {tested_run} out"), line
+    assert line.startswith("vtp data-curve: error: " + starts.format(config=config)), line
+    assert line.endswith(ends.format(config=config, run=tested_run)), line
     assert folder_sha(tested_run) == before and not (tmp_path / "curve").exists()
 
 

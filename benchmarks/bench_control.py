@@ -72,7 +72,8 @@ def main() -> None:
                    help="also time each budget with this decay (planner.population_decay; 1: not)")
     p.add_argument("--scene", default=None, help="a data config whose scene to plan in (default: each task's)")
     p.add_argument("--smoke", action="store_true",
-                   help="one call of one budget (16 candidates x 2 iterations, horizon 3) per model and way: that it runs "
+                   help="one call of one budget (16 candidates x 2 iterations, horizon 3) per model and way: "
+                        "that it runs "
                         "(the test suite's)")
     a = p.parse_args()
     if a.smoke:
@@ -97,7 +98,8 @@ def main() -> None:
             for b in budgets:
                 print(f"{task}: {b.describe()}")
                 for label, (inputs, heads) in models.items():
-                    # with the configs' contact head, which the rollouts compute where the task's cost reads it (job.reads)
+                    # with the configs' contact head, which the rollouts compute where the task's cost reads it
+                    # (job.reads)
                     module = PerceptionModule(inputs=inputs, outputs=["proprio", "force"], contact_weight=1.0, **heads).eval()
                     predictor = Predictor(module, check_units=False)
                     times = {}
@@ -109,7 +111,8 @@ def main() -> None:
                     best, typical = times["torch loop"]
                     print(f"  {label:26s} {best:6.1f} ms/step (median round {typical:5.1f}), "
                           f"{'met' if best <= TARGET_MS else 'MISSED'} <= {TARGET_MS:g} ms; nn.Linear layers "
-                          f"{times['nn.Linear'][0] / best:4.2f}x, via Predictor {times['Predictor'][0] / best:4.2f}x the time")
+                          f"{times['nn.Linear'][0] / best:4.2f}x, via Predictor "
+                          f"{times['Predictor'][0] / best:4.2f}x the time")
         finally:
             scene.close()
 

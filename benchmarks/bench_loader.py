@@ -111,7 +111,8 @@ def main() -> None:
     ours, theirs = statistics.median(r[0] for r in reading), statistics.median(r[1] for r in reading)
     print(f"torch threads {torch.get_num_threads()}, batch {a.batch_size}, loader workers {a.num_workers}, "
           f"medians of {a.repeats}")
-    print(f"shard reading : {ours:8.0f} samples/s in one process, webdataset + np.load {theirs:.0f}: {ours / theirs:.1f}x")
+    print(f"shard reading : {ours:8.0f} samples/s in one process, webdataset + np.load {theirs:.0f}: "
+          f"{ours / theirs:.1f}x")
     print(f"loader        : {statistics.median(loader):8.0f} samples/s (range {min(loader):.0f}-{max(loader):.0f})")
     print(f"training step : {statistics.median(step):8.0f} samples/s (range {min(step):.0f}-{max(step):.0f}; "
           f"vision_prop, {'a tiny model' if sizes else 'latent 64'})")

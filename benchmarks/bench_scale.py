@@ -73,7 +73,8 @@ def main() -> int:
     p.add_argument("--workers", type=int, nargs="+", default=[1, 2, 4, 8, 16])
     p.add_argument("--launchers", nargs="+", choices=("local", "ray"), default=["local", "ray"])
     p.add_argument("--episodes_per_worker", type=int, default=4)
-    p.add_argument("--config", type=Path, default=TINY, help="the data config whose scene is simulated (default: tests' tiny)")
+    p.add_argument("--config", type=Path, default=TINY,
+                   help="the data config whose scene is simulated (default: tests' tiny)")
     p.add_argument("--ddp", type=int, nargs="+", default=[1, 2], help="DDP process counts")
     p.add_argument("--epochs", type=int, default=5, help="DDP training epochs")
     p.add_argument("--ddp_episodes", type=int, default=40, help="episodes of the DDP fit's data")
@@ -106,14 +107,16 @@ def main() -> int:
                       f"(perfect: {w}; target at 16: >= {0.8 * 16:.1f})", flush=True)
         one, ddp_data = None, tmp / "ddp_data"
         if a.ddp:
-            generate(load_data_config(a.config, episodes=a.ddp_episodes, workers=min(2, cores)), ddp_data, progress=False)
+            config = load_data_config(a.config, episodes=a.ddp_episodes, workers=min(2, cores))
+            generate(config, ddp_data, progress=False)
         for n in a.ddp:
             if n > cores:
                 print(f"vtp fit ddp {n} processes: skipped, more processes than the {cores} cores here")
                 continue
             rate = ddp_rate(ddp_data, n, a.epochs, tmp / f"ddp_{n}")
             one = one or rate
-            print(f"vtp fit ddp {n} process(es): {rate:7.1f} training samples/s, {rate / one:5.2f} x one process", flush=True)
+            print(f"vtp fit ddp {n} process(es): {rate:7.1f} training samples/s, {rate / one:5.2f} x one process",
+                  flush=True)
     return 0
 
 

@@ -145,13 +145,15 @@ def main() -> None:
     print(f"generation, 1 worker: today {one['today']:6.1f} samples/s ({one['today'] / bare['today']:.2f}x its bare "
           f"physics)   new {one['new']:6.1f} samples/s ({one['new'] / bare['new']:.2f}x, target >= 0.80); "
           f"new/today {one['new'] / one['today']:.2f}x")
-    print(f"generation, {a.workers} workers: new {many:6.1f} samples/s wall   speed-up over 1 worker {many / one['new']:.2f}x "
+    print(f"generation, {a.workers} workers: new {many:6.1f} samples/s wall   "
+          f"speed-up over 1 worker {many / one['new']:.2f}x "
           f"(target >= {0.8 * a.workers:.2f}; pool start-up {start_up:.1f} s included); CPU per sample: workers "
           f"{workers_cpu / samples * 1e3:.1f} ms (in-process worker {1e3 / one['new']:.1f} ms), parent "
           f"{parent_cpu / samples * 1e3:.2f} ms")
     print(f"make data, 2 workers: {idle_min:.1f} min on an idle 2-core machine (from the CPU per sample), "
           f"{loaded_min:.1f} min at the wall rate measured now (target <= 6 min)")
-    print(f"peak memory         : {peak_worker_mb:.0f} MB per worker process (target < 500), {peak_one_mb:.0f} MB in-process")
+    print(f"peak memory         : {peak_worker_mb:.0f} MB per worker process (target < 500), "
+          f"{peak_one_mb:.0f} MB in-process")
     if not a.no_behaviour:
         for name in ("today", "new"):
             cfg = steps[name].sim

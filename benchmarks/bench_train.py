@@ -152,7 +152,8 @@ def main() -> None:
     p.add_argument("--accelerator", choices=("cpu", "gpu"), default="cpu",
                    help="where both train (gpu: the first CUDA device; benchmarks/gpu_check.sh)")
     p.add_argument("--variant", nargs="+", choices=VARIANTS, default=["plain"])
-    p.add_argument("--epoch_samples", type=int, default=None, help="also print the time of an epoch of this many samples")
+    p.add_argument("--epoch_samples", type=int, default=None,
+                   help="also print the time of an epoch of this many samples")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="a LightningCLI override of every config, e.g. model.init_args.depth=2 (repeatable)")
     p.add_argument("--smoke", action="store_true",

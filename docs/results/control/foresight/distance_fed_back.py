@@ -25,7 +25,8 @@ p.add_argument("ckpt", nargs="+")
 p.add_argument("--data", default="data/control", help="the `vtp data` folder whose test split to score (%(default)s)")
 a = p.parse_args()
 torch.set_num_threads(1)
-dm = ShardDataModule(a.data, batch_size=500, in_memory=True, keys=["vision", "proprio", "velocity", "action", "object_distance", "next_proprio"])
+dm = ShardDataModule(a.data, batch_size=500, in_memory=True,
+                     keys=["vision", "proprio", "velocity", "action", "object_distance", "next_proprio"])
 dm.setup()
 t = dm.held("test")
 ep, st = t["episode"], t["step"]
@@ -40,12 +41,15 @@ for path in a.ckpt:
         with torch.no_grad():
             for i in range(0, len(rows), 500):
                 r = rows[i:i + 500]
-                b = dm.on_after_batch_transfer({k: t[k][r] for k in ("vision", "proprio", "velocity", "action", "next_proprio")}, 0)
+                keys = ("vision", "proprio", "velocity", "action", "next_proprio")
+                b = dm.on_after_batch_transfer({k: t[k][r] for k in keys}, 0)
                 mu, _ = cvae.encode(b)
                 out = cvae.decode(cvae.condition(mu, b["action"]), b)
                 p1 = {"predicted": out["proprio"], "measured": b["next_proprio"],
-                      "predicted finger, measured arm": torch.cat([out["proprio"][:, :20], b["next_proprio"][:, 20:]], 1),
-                      "measured finger, predicted arm": torch.cat([b["next_proprio"][:, :20], out["proprio"][:, 20:]], 1)}[feed]
+                      "predicted finger, measured arm":
+                          torch.cat([out["proprio"][:, :20], b["next_proprio"][:, 20:]], 1),
+                      "measured finger, predicted arm":
+                          torch.cat([b["next_proprio"][:, :20], out["proprio"][:, 20:]], 1)}[feed]
                 s1 = {"vision": b["vision"], "proprio": p1, "velocity": p1 - b["proprio"]}
                 mu1, _ = cvae.encode(s1)
                 d = norm.denormalize("distance", cvae.distance_head(mu1)).clamp_min(0)
@@ -56,5 +60,6 @@ for path in a.ckpt:
         res = by_distance(p, y)
         onset = (y < 0.002) & (y0 >= 0.002)
         corr = "n/a" if res["corr"] is None else f"{res['corr']:.2f}"
-        print(f"{path} {feed} proprio t+1: corr {corr}, rmse {res['rmse_m']*100:.2f} cm; touching {res['bins'][0]['n']} at "
-              f"{cm(res['bins'][0]['pred_mean'])} cm; onsets {onset.sum()} at {cm(p[onset].mean() if onset.any() else None)} cm")
+        print(f"{path} {feed} proprio t+1: corr {corr}, rmse {res['rmse_m']*100:.2f} cm; "
+              f"touching {res['bins'][0]['n']} at {cm(res['bins'][0]['pred_mean'])} cm; "
+              f"onsets {onset.sum()} at {cm(p[onset].mean() if onset.any() else None)} cm")

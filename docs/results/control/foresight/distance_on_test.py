@@ -24,7 +24,8 @@ p.add_argument("ckpt", nargs="+")
 p.add_argument("--data", default="data/control", help="the `vtp data` folder whose test split to score (%(default)s)")
 a = p.parse_args()
 torch.set_num_threads(1)
-dm = ShardDataModule(a.data, batch_size=500, in_memory=True, keys=["vision", "proprio", "velocity", "action", "object_distance"])
+dm = ShardDataModule(a.data, batch_size=500, in_memory=True,
+                     keys=["vision", "proprio", "velocity", "action", "object_distance"])
 dm.setup()
 t = dm.held("test")
 ep, st = t["episode"], t["step"]
@@ -51,6 +52,7 @@ for path in a.ckpt:
         res = by_distance(p, y)
         onset = (y < 0.002) & (yb >= 0.002)
         corr = "n/a" if res["corr"] is None else f"{res['corr']:.2f}"
-        print(f"{path} lag {lag}: corr {corr}, rmse {res['rmse_m']*100:.2f} cm; touching {res['bins'][0]['n']} at "
-              f"{cm(res['bins'][0]['pred_mean'])} cm; 1-3 cm at {cm(res['bins'][2]['pred_mean'])}; onsets {onset.sum()} at "
-              f"{cm(p[onset].mean() if onset.any() else None)} cm")
+        print(f"{path} lag {lag}: corr {corr}, rmse {res['rmse_m']*100:.2f} cm; "
+              f"touching {res['bins'][0]['n']} at {cm(res['bins'][0]['pred_mean'])} cm; "
+              f"1-3 cm at {cm(res['bins'][2]['pred_mean'])}; "
+              f"onsets {onset.sum()} at {cm(p[onset].mean() if onset.any() else None)} cm")

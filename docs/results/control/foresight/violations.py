@@ -43,8 +43,10 @@ for e in range(eps):
         j = task.judge(reading, t)
         if reading.force.max() > 0.5:
             l = int(reading.force.argmax())
-            print(f"ep {e} step {t}: link {l} force {reading.force[l]:.2f} (boxes {reading.object_force[l]:.2f}) pred {pf[l]:.2f}; "
-                  f"dist true {scene.sim.object_distance()[l]*100:.1f} cm pred {pd[l]*100:.1f} cm; start clear {d0*100:.1f} cm; "
+            print(f"ep {e} step {t}: link {l} force {reading.force[l]:.2f} "
+                  f"(boxes {reading.object_force[l]:.2f}) pred {pf[l]:.2f}; "
+                  f"dist true {scene.sim.object_distance()[l]*100:.1f} cm pred {pd[l]*100:.1f} cm; "
+                  f"start clear {d0*100:.1f} cm; "
                   f"action/max {np.round(ex/scene.max_step,2)} q2 {reading.proprio[21]:.3f}")
             break
         if j.done:

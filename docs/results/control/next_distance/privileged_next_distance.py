@@ -69,6 +69,7 @@ for features in (blind, (*blind, "object_distance"), (*blind, "object_distance",
     res, onset = by_distance(pred, after), (after < TOUCH) & (before >= TOUCH)
     bins = "; ".join(f"{b['bin']} {b['n']} at {b['pred_mean'] * 100:.2f} cm" for b in res["bins"] if b["n"])
     corr = "n/a" if res["corr"] is None else f"{res['corr']:.2f}"
-    onsets = ("n/a", "n/a") if not onset.any() else (f"{pred[onset].mean() * 100:.2f}", f"{before[onset].mean() * 100:.2f}")
+    onsets = (("n/a", "n/a") if not onset.any()
+              else (f"{pred[onset].mean() * 100:.2f}", f"{before[onset].mean() * 100:.2f}"))
     print(f"MLP on {', '.join(features)}: corr {corr}, rmse {res['rmse_m'] * 100:.2f} cm; {bins}; "
           f"onsets {int(onset.sum())} at {onsets[0]} cm (clear before: {onsets[1]} cm)")

@@ -22,8 +22,8 @@ from vtp.cli import main
 from vtp.data.config import load_data_config
 from vtp.data.datamodule import CorruptShardError, NonFiniteSampleError, ShardDataModule
 from vtp.data.integrity import ManifestError, value_problem
-from vtp.data.plan import plan_shards
 from vtp.data.shard_reader import members, read_samples
+from vtp.data.shards import plan_shards
 from vtp.data.writer import PARTS, ShardSink, SimulationError
 
 from conftest import CONF, TINY, fit_args
@@ -163,7 +163,8 @@ def test_value_checks():
 
 
 def test_writer_refuses_a_blown_up_sample(tmp_path):
-    sink = ShardSink(tmp_path, plan_shards("train", 4, load_data_config(TINY)))
+    cfg = load_data_config(TINY)
+    sink = ShardSink(tmp_path, plan_shards("train", 4, cfg.shard_size, cfg.min_shards))
     (tmp_path / PARTS).mkdir()
     sample = {"__key__": "ep000003t0001", "force.npy": np.full(20, np.inf, np.float32), "meta.json": {"episode": 3, "step": 1}}
     with pytest.raises(SimulationError, match=r"episode 3 step 1: force\.npy holds a non-finite value"):

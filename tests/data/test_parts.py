@@ -16,7 +16,7 @@ from vtp.cli import main
 from vtp.data.config import load_data_config
 from vtp.data.datamodule import ShardDataModule
 from vtp.data.integrity import read_manifest
-from vtp.data.shards import TarShardWriter, part_of, plan_split
+from vtp.data.shards import TarShardWriter, part_of, plan_shards
 from vtp.data.writer import PARTS, IncompleteError, finalize, generate
 
 from conftest import TINY
@@ -49,7 +49,7 @@ def test_the_shard_writer_writes_webdatasets_bytes(tmp_path):
 
 
 def test_parts_cover_every_shard_once():
-    shards = [s for split, n in (("train", 23), ("val", 4), ("test", 4)) for s in plan_split(split, n * 10, 10, 4)]
+    shards = [s for split, n in (("train", 23), ("val", 4), ("test", 4)) for s in plan_shards(split, n * 10, 10, 4)]
     for n in (1, 2, 3, 7, 40):
         parts = [part_of(shards, (k, n)) for k in range(1, n + 1)]
         assert [s for part in parts for s in part] == shards

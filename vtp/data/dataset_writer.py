@@ -39,8 +39,7 @@ from vtp.core.layout import Layout, LayoutError
 from vtp.core.schema import SPLITS, sample_key
 from vtp.data.episode_arrays import FLOW_MODES, EpisodeError, episode_files, sample_at
 from vtp.data.integrity import MANIFEST
-from vtp.data.plan import Plan
-from vtp.data.shards import PARTS, ShardSink, plan_split, split_episodes, write_atomic
+from vtp.data.shards import PARTS, Plan, ShardSink, plan_shards, split_episodes, write_atomic
 from vtp.data.writer import WRITTEN, build_manifest
 
 __all__ = ["DatasetWriter", "EpisodeError", "refuse_out"]
@@ -193,8 +192,8 @@ class DatasetWriter:
             if not self.episodes:
                 raise ConfigError("no episode was added: nothing to write")
             episodes = self.splits()
-            plan = Plan(episodes, {s: plan_split(s, sum(self.episodes[e][0] for e in episodes[s]), self.shard_size,
-                                                 self.min_shards) for s in SPLITS})
+            plan = Plan(episodes, {s: plan_shards(s, sum(self.episodes[e][0] for e in episodes[s]), self.shard_size,
+                                                  self.min_shards) for s in SPLITS})
             self._write_shards(plan)
             source = {**self.source, "episode_split": {"seed": self.seed, "fractions": self.fractions,
                                                        "given": sum(s is not None for _, s in self.episodes.values())}}

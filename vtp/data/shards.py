@@ -27,6 +27,7 @@ import numpy.lib.format as npy_format
 from vtp.core import files
 from vtp.core.config import ConfigError
 from vtp.core.schema import SPLITS, split_shard_name
+from vtp.data.config import DataConfig
 from vtp.data.integrity import sha256_file, value_problem
 from vtp.data.stats import SampleStats
 
@@ -77,8 +78,20 @@ class ShardJob:
                 for i in range(s.start // steps, (s.stop - 1) // steps + 1)]
 
 
-def split_episodes(seed: int, episodes: int, fractions: dict) -> dict[str, list[int]]:
-    """Assign whole episodes to splits (never samples), reproducibly from the seed."""
+def split_episodes(seed: int, episodes: int, fractions: dict[str, float]) -> dict[str, list[int]]:
+    """Assign whole episodes to splits (never samples), reproducibly from the seed.
+
+    Args:
+        seed: the dataset's seed (a data config's ``seed``).
+        episodes: how many episodes, numbered from 0.
+        fractions: the share of the episodes in train, val and test (a data config's ``split_fractions``).
+
+    Returns:
+        Split (train, val, test) -> its episode indices, ascending.
+
+    Raises:
+        ConfigError: too few episodes to leave one for training.
+    """
     order = np.random.default_rng(np.random.SeedSequence([seed, 2**31])).permutation(episodes)
     counts = {s: max(1, int(round(fractions[s] * episodes))) for s in ("val", "test")}
     counts["train"] = episodes - counts["val"] - counts["test"]
@@ -91,10 +104,41 @@ def split_episodes(seed: int, episodes: int, fractions: dict) -> dict[str, list[
     return out
 
 
-def plan_split(split: str, n_samples: int, shard_size: int, min_shards: int) -> list[Shard]:
+def plan_shards(split: str, n_samples: int, shard_size: int, min_shards: int) -> list[Shard]:
+    """Cut a split's samples into shards of about ``shard_size``, at least ``min_shards`` of them (fewer where the
+    split has fewer samples), near equal in size.
+
+    Args:
+        split: train, val or test.
+        n_samples: the split's samples.
+        shard_size: samples per shard, approximately (a data config's ``shard_size``).
+        min_shards: the fewest shards a split of enough samples gets (a data config's ``min_shards``).
+
+    Returns:
+        The split's shards, in order.
+    """
     n = min(n_samples, max(min_shards, -(-n_samples // shard_size)))
     bounds = [i * n_samples // n for i in range(n + 1)]
     return [Shard(split, i, bounds[i], bounds[i + 1]) for i in range(n)]
+
+
+@dataclass
+class Plan:
+    """Every shard of a dataset, split by split, and the episodes behind them."""
+
+    episodes: dict[str, list[int]]
+    shards: dict[str, list[Shard]]
+
+    @classmethod
+    def of(cls, cfg: DataConfig) -> Plan:
+        """The plan of a `vtp data` config: its episodes split by its seed, each split's samples in shards."""
+        episodes = split_episodes(cfg.seed, cfg.episodes, cfg.split_fractions)
+        return cls(episodes, {s: plan_shards(s, len(episodes[s]) * cfg.steps, cfg.shard_size, cfg.min_shards)
+                              for s in SPLITS})
+
+    def all(self) -> list[Shard]:
+        """Every shard: train's, then val's, then test's."""
+        return [shard for split in SPLITS for shard in self.shards[split]]
 
 
 def part_of(shards: list[Shard], part: tuple[int, int]) -> list[Shard]:

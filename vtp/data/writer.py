@@ -32,9 +32,20 @@ from vtp.data.config import DataConfig
 from vtp.data.dataset_layout import MODALITIES_KEY
 from vtp.data.integrity import MANIFEST, shard_problem
 from vtp.data.merge import MERGED
-from vtp.data.plan import Plan, plan_shards, split_episodes
 from vtp.data.ray_launcher import LAUNCHERS, run_shards_ray
-from vtp.data.shards import PARTS, Shard, ShardJob, ShardSink, SimulationError, part_of, temporary_names, write_atomic
+from vtp.data.shards import (  # noqa: F401 (plan_shards, split_episodes: in this module's API)
+    PARTS,
+    Plan,
+    Shard,
+    ShardJob,
+    ShardSink,
+    SimulationError,
+    part_of,
+    plan_shards,
+    split_episodes,
+    temporary_names,
+    write_atomic,
+)
 from vtp.data.stats import SampleStats
 from vtp.data.workers import run_shards
 from vtp.sim.episode import SIMULATOR_REVISION

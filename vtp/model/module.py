@@ -24,7 +24,7 @@ from vtp.data.mirror import require_symmetric, why_not_mirrored
 from vtp.data.normalization import Normalization
 from vtp.model.augment import mirror_batch, random_shift
 from vtp.model.cvae import DEFAULTS, CVAEOutput, in_range, physical_in_range, take
-from vtp.model.dropout import FOLLOWS, modality_dropouts, with_followers
+from vtp.model.dropout import follow_sensors, modality_dropouts, with_followers
 from vtp.model.heads import AUTO_HEADS, HEAD_NAMES, Heads, unserved
 from vtp.model.losses import check_finite, elbo, with_heads
 from vtp.model.metrics import FitMetrics
@@ -341,9 +341,7 @@ class PerceptionModule(L.LightningModule):
             n = len(take(batch, "action"))
             absent = {m: self.noise.uniform(batch, n, 1 + i, self.global_step, self.device) < p
                       for i, (m, p) in enumerate(self.dropout.items()) if p > 0}
-            for m, sensor in FOLLOWS.items():
-                if sensor in absent and m in self.dropout:
-                    absent[m] = absent[m] | absent[sensor] if m in absent else absent[sensor]
+            absent = follow_sensors(absent, self.dropout)
             eps = self.noise.latent(batch, self.global_step, self.device)
             return self.model(batch, sample=True, absent=absent or None, noise=eps)
         if self.absent:

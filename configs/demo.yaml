@@ -4,7 +4,8 @@
 # 25 epochs, and no latent-space figures during training (the demo runs `vtp analyze latent` afterwards).
 model:
   init_args:
-    cnn_channels: [8, 16, 32, 64]
+    network:
+      cnn_channels: [8, 16, 32, 64]
 trainer:
   max_epochs: 25
   callbacks:

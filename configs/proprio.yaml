@@ -1,30 +1,32 @@
 # Proprioception in; proprioception and force out (the paper's "only proprioception").
-# vtp fit --config configs/proprio.yaml [--model.init_args.latent_dim 16|64|128] [--data.init_args.root DIR]
+# vtp fit --config configs/proprio.yaml [--model.init_args.network.latent_dim 16|64|128] [--data.init_args.root DIR]
 seed_everything: 0
 model:
   class_path: vtp.model.PerceptionModule
   init_args:
-    # velocity: proprio_t - proprio_t-1, which no single reading shows (docs/guides/recipe.md); the paper's case
-    # without it: --model.init_args.inputs "[proprio]"
-    inputs: [proprio, velocity]
-    outputs: [proprio, force]
-    latent_dim: 64
-    hidden_dim: 512          # one hidden layer of 512 per MLP (docs/guides/recipe.md)
-    depth: 1
+    network:
+      # velocity: proprio_t - proprio_t-1, which no single reading shows (docs/guides/recipe.md); the paper's case
+      # without it: --model.init_args.network.inputs "[proprio]"
+      inputs: [proprio, velocity]
+      outputs: [proprio, force]
+      latent_dim: 64
+      hidden_dim: 512          # one hidden layer of 512 per MLP (docs/guides/recipe.md)
+      depth: 1
+      heads:
+        # training targets beside the outputs, as in the vision configs (docs/guides/recipe.md): each link's contact
+        # at t+1, and each link's distance to the nearest box at t (which proprioception alone tells badly). auto: on
+        # where the data hold the target and off elsewhere, which the fit says in one line at its start; a number is
+        # that weight, and refused for data without its target. The paper's model: --model.init_args.network.heads.contact_weight 0
+        # --model.init_args.network.heads.distance_weight 0
+        contact_weight: auto     # 1.0 where the data hold force
+        # auto: 10 where the data hold object_distance.npy (vtp's simulator records it), not the vision configs' 30:
+        # without a camera the heavier head costs force (measured: docs/results/recipe)
+        distance_weight: auto
     beta: 0.001
     kl_warmup_steps: 500
     lr: 0.001
     lr_schedule: cosine      # to lr * lr_min_ratio at trainer.max_epochs
     lr_min_ratio: 0.01
-    # training targets beside the outputs, as in the vision configs (docs/guides/recipe.md): each link's contact
-    # at t+1, and each link's distance to the nearest box at t (which proprioception alone tells badly). auto: on
-    # where the data hold the target and off elsewhere, which the fit says in one line at its start; a number is
-    # that weight, and refused for data without its target. The paper's model: --model.init_args.contact_weight 0
-    # --model.init_args.distance_weight 0
-    contact_weight: auto     # 1.0 where the data hold force
-    # auto: 10 where the data hold object_distance.npy (vtp's simulator records it), not the vision configs' 30:
-    # without a camera the heavier head costs force (measured: docs/results/recipe)
-    distance_weight: auto
     # each training sample replaced by its mirror image across the scene's plane of symmetry half the time
     # (vtp/data/mirror.py; docs/guides/recipe.md): every box layout and motion seen both ways. auto: 0.5 where the
     # data's layout declares a mirror image and its scene keeps it, off elsewhere. Off: --model.init_args.mirror 0

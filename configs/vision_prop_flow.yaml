@@ -1,34 +1,36 @@
 # Vision and proprioception in; proprioception, force and optical flow out ("vision as input and output").
-# vtp fit --config configs/vision_prop_flow.yaml [--model.init_args.latent_dim 16|64|128] [--data.init_args.root DIR]
+# vtp fit --config configs/vision_prop_flow.yaml [--model.init_args.network.latent_dim 16|64|128] [--data.init_args.root DIR]
 seed_everything: 0
 model:
   class_path: vtp.model.PerceptionModule
   init_args:
-    # velocity: proprio_t - proprio_t-1, which no single reading shows (docs/guides/recipe.md); the paper's case
-    # without it: --model.init_args.inputs "[vision, proprio]"
-    inputs: [vision, proprio, velocity]
-    outputs: [proprio, force, flow]
-    latent_dim: 64
-    hidden_dim: 512          # one hidden layer of 512 per MLP (docs/guides/recipe.md)
-    depth: 1
-    # a third of the FLOPs of (32, 64, 128, 256), several times the training throughput, and the same test RMSE
-    # (measured: docs/results/recipe)
-    cnn_channels: [16, 32, 64, 128]
+    network:
+      # velocity: proprio_t - proprio_t-1, which no single reading shows (docs/guides/recipe.md); the paper's case
+      # without it: --model.init_args.network.inputs "[vision, proprio]"
+      inputs: [vision, proprio, velocity]
+      outputs: [proprio, force, flow]
+      latent_dim: 64
+      hidden_dim: 512          # one hidden layer of 512 per MLP (docs/guides/recipe.md)
+      depth: 1
+      # a third of the FLOPs of (32, 64, 128, 256), several times the training throughput, and the same test RMSE
+      # (measured: docs/results/recipe)
+      cnn_channels: [16, 32, 64, 128]
+      heads:
+        # training targets beside the outputs (docs/guides/recipe.md): each link's contact at t+1 (a classifier the
+        # contact metrics score), and each link's distance to the nearest box at t from the encoded latent, which
+        # makes the image encoder find the boxes; plus random image shifts of up to 4 px. auto: on where the data hold
+        # the target and off elsewhere, which the fit says in one line at its start; a number is that weight, and
+        # refused for data without its target. The paper's model: --model.init_args.network.heads.contact_weight 0
+        # --model.init_args.network.heads.distance_weight 0 --model.init_args.image_shift 0
+        contact_weight: auto     # 1.0 where the data hold force
+        # auto: 30 where the data hold object_distance.npy (vtp's simulator records it), not proprio's 10: the camera
+        # is what the heavier head asks more of (measured: docs/results/recipe)
+        distance_weight: auto
     beta: 0.001
     kl_warmup_steps: 500
     lr: 0.001
     lr_schedule: cosine      # to lr * lr_min_ratio at trainer.max_epochs
     lr_min_ratio: 0.01
-    # training targets beside the outputs (docs/guides/recipe.md): each link's contact at t+1 (a classifier the
-    # contact metrics score), and each link's distance to the nearest box at t from the encoded latent, which
-    # makes the image encoder find the boxes; plus random image shifts of up to 4 px. auto: on where the data hold
-    # the target and off elsewhere, which the fit says in one line at its start; a number is that weight, and
-    # refused for data without its target. The paper's model: --model.init_args.contact_weight 0
-    # --model.init_args.distance_weight 0 --model.init_args.image_shift 0
-    contact_weight: auto     # 1.0 where the data hold force
-    # auto: 30 where the data hold object_distance.npy (vtp's simulator records it), not proprio's 10: the camera
-    # is what the heavier head asks more of (measured: docs/results/recipe)
-    distance_weight: auto
     image_shift: 4
     # each training sample replaced by its mirror image across the scene's plane of symmetry half the time
     # (vtp/data/mirror.py; docs/guides/recipe.md): every box layout and motion seen both ways. auto: 0.5 where the

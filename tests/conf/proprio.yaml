@@ -3,13 +3,14 @@ seed_everything: 0
 model:
   class_path: vtp.model.PerceptionModule
   init_args:
-    inputs: [proprio]
-    outputs: [proprio, force]
-    latent_dim: 8
-    code_dim: 16
-    hidden_dim: 32
-    depth: 1
-    cnn_channels: [8, 16, 32, 32]
+    network:
+      inputs: [proprio]
+      outputs: [proprio, force]
+      latent_dim: 8
+      code_dim: 16
+      hidden_dim: 32
+      depth: 1
+      cnn_channels: [8, 16, 32, 32]
     kl_warmup_steps: 10
 data:
   class_path: vtp.data.ShardDataModule

@@ -93,7 +93,7 @@ class ShardDataModule(pl.LightningDataModule):
         self.train_shards = train_shards
         self.held_frames, self.held_frame_p = held_frames, held_frame_p
         self.verify, self._verified = verify, set()
-        try:
+        try:  # the one set of statistics: the batches', and the model's (vtp fit links it to the model)
             self.normalization = Normalization.from_stats(self.manifest["stats"])
         except (KeyError, TypeError, ValueError, RuntimeError) as err:
             raise ManifestError(f"{self.root / DATASET_MANIFEST} is damaged: its statistics are unreadable ({err}); "
@@ -111,8 +111,9 @@ class ShardDataModule(pl.LightningDataModule):
         return manifest
 
     def setup(self, stage: str | None = None) -> None:
-        """Lightning's hook before a stage: check the shards the stage reads (``verify``) and choose the batch keys
-        the model needs, refusing keys the dataset does not hold.
+        """Lightning's hook before a stage: check the shards the stage reads (``verify``) and the batch keys,
+        refusing keys the dataset does not hold. ``keys`` None: every key the dataset holds (`vtp fit` gives the
+        model's, vtp.model.module.PerceptionModule.batch_keys, when it builds the two).
 
         Args:
             stage: Lightning's stage (fit, validate, test, predict); None: no shards are hashed.
@@ -124,10 +125,7 @@ class ShardDataModule(pl.LightningDataModule):
         if self.verify and stage in STAGE_SPLITS:
             self.check_hashes(STAGE_SPLITS[stage])
         if self.keys is None:
-            model = getattr(self.trainer, "lightning_module", None) if self.trainer else None
-            hp = getattr(model, "hparams", {})
-            self.keys = keys_for(hp.get("inputs"), hp.get("outputs"), self.manifest.get("keys"),
-                                 getattr(model, "extra_batch_keys", ()))
+            self.keys = keys_for(None, None, self.manifest.get("keys"))
         unknown = set(self.keys) - set(BATCH_KEYS)
         if unknown:
             raise ValueError(f"unknown batch keys {sorted(unknown)}; known: {list(BATCH_KEYS)}")

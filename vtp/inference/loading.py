@@ -13,13 +13,13 @@ from vtp.model.checkpoint import CheckpointError, current_hparams, read_checkpoi
 from vtp.model.module import PerceptionModule
 from vtp.model.trained import TrainedCVAE
 
-NETWORK_PREFIXES = ("model.", "stats.", "norm_")  # the state-dict entries of the network and its statistics
+NETWORK_PREFIXES = ("model.", "stats.")  # the state-dict entries of the network and its statistics
 
 
-def checkpoint_hparams(checkpoint: dict) -> dict:
-    """The model's hyperparameters: LightningCLI's own "_class_path"/"_instantiator" entries dropped, and
-    older checkpoints upgraded (vtp.model.checkpoint.current_hparams)."""
-    return current_hparams({k: v for k, v in checkpoint["hyper_parameters"].items() if not k.startswith("_")})
+def checkpoint_hparams(checkpoint: dict, where: object = "the checkpoint") -> dict:
+    """The model's hyperparameters: LightningCLI's own "_class_path"/"_instantiator" entries dropped, and the
+    network's settings in one block (vtp.model.checkpoint.current_hparams)."""
+    return current_hparams({k: v for k, v in checkpoint["hyper_parameters"].items() if not k.startswith("_")}, where)
 
 
 def load_cvae(ckpt_path: str | Path, checkpoint: dict | None = None) -> TrainedCVAE:
@@ -27,8 +27,9 @@ def load_cvae(ckpt_path: str | Path, checkpoint: dict | None = None) -> TrainedC
     (``checkpoint``: the file's content when the caller has read it already)."""
     checkpoint = checkpoint or read_checkpoint(ckpt_path)
     state = {k: v for k, v in checkpoint["state_dict"].items() if k.startswith(NETWORK_PREFIXES)}
+    hparams = checkpoint_hparams(checkpoint, ckpt_path)
     try:
-        model = TrainedCVAE(checkpoint_hparams(checkpoint))
+        model = TrainedCVAE(hparams)
         model.load_state_dict(state)
     except (KeyError, TypeError, ValueError, RuntimeError) as err:
         raise CheckpointError(f"checkpoint {ckpt_path} does not match this vtp's model: {err}") from None
@@ -38,8 +39,9 @@ def load_cvae(ckpt_path: str | Path, checkpoint: dict | None = None) -> TrainedC
 def load_model(ckpt_path: str | Path, checkpoint: dict | None = None) -> PerceptionModule:
     """The training module of a `vtp fit` checkpoint, in eval mode, metrics included."""
     checkpoint = checkpoint or read_checkpoint(ckpt_path)
+    hparams = checkpoint_hparams(checkpoint, ckpt_path)
     try:
-        model = PerceptionModule(**checkpoint_hparams(checkpoint))
+        model = PerceptionModule(**hparams)
         model.load_state_dict(checkpoint["state_dict"])
     except (TypeError, ValueError, RuntimeError) as err:
         raise CheckpointError(f"checkpoint {ckpt_path} does not match this vtp's model: {err}") from None

@@ -14,15 +14,40 @@ from typing import Any
 
 import torch
 
-# hyperparameters of older checkpoints that the model no longer takes (the figures moved to PredictionFigures)
-RETIRED_HPARAMS = ("n_figure_samples", "flow_viz_max")
+# the network's settings as checkpoints of vtp 0.1.0 kept them before CVAEConfig: flat, beside the training's
+FLAT_NETWORK = ("inputs", "outputs", "latent_dim", "code_dim", "hidden_dim", "depth", "cnn_channels", "logvar_min",
+                "logvar_max", "residual")
+FLAT_HEADS = ("contact_weight", "distance_weight", "variance_weight", "next_distance_weight")
 
 
-def current_hparams(hparams: dict) -> dict:
-    """A checkpoint's model hyperparameters as this vtp takes them: the retired ones dropped, and ``residual``
-    False where it is absent (checkpoints from before residual decoding decoded s_t+1 directly)."""
-    out = {k: v for k, v in hparams.items() if k not in RETIRED_HPARAMS}
-    out.setdefault("residual", False)
+def current_hparams(hparams: dict, where: object = "the checkpoint") -> dict:
+    """A checkpoint's model hyperparameters as this vtp takes them: the network's settings in one block,
+    ``network`` (vtp.model.cvae.CVAEConfig). A checkpoint whose settings are flat (every `vtp fit` of 0.1.0 before
+    that block) has them moved into it, unchanged, so that it predicts as it did.
+
+    Args:
+        hparams: the checkpoint's ``hyper_parameters``.
+        where: the checkpoint, as a message names it.
+
+    Returns:
+        The hyperparameters, with ``network``.
+
+    Raises:
+        CheckpointError: hyperparameters of no vtp model, or of one older than 0.1.0 (no robot layout, or settings
+            that vtp 0.1.0 no longer took), which only a refit serves.
+    """
+    if "network" in hparams:
+        return dict(hparams)
+    if "inputs" not in hparams or "outputs" not in hparams:
+        raise CheckpointError(f"checkpoint {where} holds no network settings (hyperparameters {sorted(hparams)}): "
+                              "not written by `vtp fit`")
+    if hparams.get("layout") is None or "residual" not in hparams:
+        raise CheckpointError(f"checkpoint {where} was written by a vtp older than 0.1.0 (its hyperparameters hold no "
+                              "robot layout or no residual setting), which this vtp does not read: refit it with "
+                              "`vtp fit` on its data")
+    out = {k: v for k, v in hparams.items() if k not in (*FLAT_NETWORK, *FLAT_HEADS)}
+    out["network"] = {**{k: hparams[k] for k in FLAT_NETWORK if k in hparams},
+                      "heads": {k: hparams[k] for k in FLAT_HEADS if k in hparams}}
     return out
 
 

@@ -18,8 +18,8 @@ in physical units; the training loss reads the decoders' own outputs, whose grad
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
-from typing import NamedTuple
+from dataclasses import asdict, dataclass, field, fields, replace
+from typing import Any, NamedTuple
 
 import torch
 from torch import Tensor, nn
@@ -28,26 +28,84 @@ from vtp.core.layout import Layout
 from vtp.core.modalities import INPUT_MODALITIES, MODALITIES, OUTPUT_MODALITIES
 from vtp.data.normalization import Normalization
 from vtp.model.blocks import ConvDecoder, ConvEncoder, mlp
-from vtp.sim.layout import FINGER
+from vtp.model.heads import Heads
 
 FLOW_CHANNELS = 2
 
 
 @dataclass(frozen=True)
-class Defaults:
-    """The architecture's defaults, in one place: PerceptionCVAE's and PerceptionModule's signatures read them."""
+class CVAEConfig:
+    """The network's settings, each with its default, in one place: what a trained network is, which a checkpoint
+    keeps (``hyper_parameters["network"]``) and vtp.model.trained.build_cvae builds again. LightningCLI takes it
+    whole as PerceptionModule's ``network`` (``--model.init_args.network.latent_dim 8``).
 
+    A setting belongs here when it changes the network's parameters or what its forward pass computes: its inputs
+    and outputs, its sizes, the log-variance bounds, residual decoding, and the heads (their weights weigh losses,
+    but a weight above 0 is what gives the network the head). How it is trained (beta, the learning rate, modality
+    dropout, augmentation, noise) is PerceptionModule's, and the robot's sizes are the layout's.
+
+    Args:
+        inputs: the input modalities, of vision (the camera image), proprio, velocity (proprio's change over the
+            last step) and force; one encoder each.
+        outputs: the output modalities at t+1, of proprio, force and flow; one decoder each.
+        latent_dim: size of the encoded and of the conditioned latent space.
+        code_dim: size of each encoder's code, before fusion.
+        hidden_dim: width of every MLP's hidden layers (encoders, fusion, conditioning, decoders, heads;
+            docs/guides/recipe.md).
+        depth: hidden layers per MLP (>= 1, so that fusion and conditioning are non-linear).
+        cnn_channels: channels of the image encoder's convolutions, first to last (the flow decoder's, reversed).
+        logvar_min: lower bound of every predicted log-variance (the encoded latent's, the variance head's).
+        logvar_max: upper bound of every predicted log-variance.
+        residual: predict an output that is also an input (proprioception) as a change of its state at t,
+            s_t+1 = s_t + decoder(c); False decodes s_t+1 directly, as the paper's model does.
+        heads: the optional heads' loss weights (vtp.model.heads.Heads; 0: no head): the contact head's
+            (``contact_weight``, may be ``auto``), the distance head's (``distance_weight``, may be ``auto``), the
+            variance head's (``variance_weight``) and the next-distance head's (``next_distance_weight``); see
+            PerceptionModule for what each learns.
+    """
+
+    inputs: tuple[str, ...] = ("vision", "proprio")
+    outputs: tuple[str, ...] = ("proprio", "force")
     latent_dim: int = 64
     code_dim: int = 64
-    hidden_dim: int = 512  # each MLP: `depth` hidden layers of this width (docs/guides/recipe.md)
+    hidden_dim: int = 512
     depth: int = 1
     cnn_channels: tuple[int, ...] = (16, 32, 64, 128)
     logvar_min: float = -8.0
     logvar_max: float = 4.0
     residual: bool = True
+    heads: Heads = field(default_factory=Heads)
 
+    def __post_init__(self) -> None:
+        for name in ("inputs", "outputs", "cnn_channels"):  # as given, so that check_modalities sees a string
+            value = getattr(self, name)
+            if isinstance(value, list):
+                object.__setattr__(self, name, tuple(value))
+        object.__setattr__(self, "heads", Heads.of(self.heads))
 
-DEFAULTS = Defaults()
+    @classmethod
+    def of(cls, network: CVAEConfig | Mapping[str, Any]) -> CVAEConfig:
+        """``network`` itself, or the config of a mapping of its settings (a checkpoint's); missing ones take
+        their defaults.
+
+        Raises:
+            TypeError: a setting that is not one of CVAEConfig's.
+        """
+        if isinstance(network, CVAEConfig):
+            return network
+        if unknown := sorted(set(network) - {f.name for f in fields(cls)}):
+            raise TypeError(f"unknown network settings {unknown}; known: {[f.name for f in fields(cls)]}")
+        return cls(**network)
+
+    def replace(self, **changes: Any) -> CVAEConfig:
+        """A copy with ``changes`` (``heads`` may be a mapping of the weights that change)."""
+        if isinstance(heads := changes.get("heads"), Mapping):
+            changes["heads"] = replace(self.heads, **heads)
+        return replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain data, lists for tuples: what a checkpoint's hyperparameters and hparams.yaml hold."""
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
 
 
 def check_modalities(kind: str, names: Sequence[str], allowed: Sequence[str]) -> list[str]:
@@ -147,60 +205,35 @@ class PerceptionCVAE(nn.Module):
             train, or a size that is not positive.
     """
 
-    def __init__(
-        self,
-        inputs: Sequence[str],
-        outputs: Sequence[str],
-        latent_dim: int = DEFAULTS.latent_dim,
-        code_dim: int = DEFAULTS.code_dim,
-        hidden_dim: int = DEFAULTS.hidden_dim,
-        depth: int = DEFAULTS.depth,
-        cnn_channels: Sequence[int] = DEFAULTS.cnn_channels,
-        logvar_min: float = DEFAULTS.logvar_min,
-        logvar_max: float = DEFAULTS.logvar_max,
-        residual: bool = DEFAULTS.residual,
-        droppable: Sequence[str] = (),
-        contact_head: bool = False,
-        distance_head: bool = False,
-        variance_head: bool = False,
-        next_distance_head: bool = False,
-        layout: Layout | None = None,
-    ):
+    def __init__(self, config: CVAEConfig, layout: Layout, droppable: Sequence[str] = ()):
         """
         Args:
-            inputs: the input modalities (vtp.core.modalities.INPUT_MODALITIES: proprio, force, vision, ...).
-            outputs: the modalities predicted at t+1 (vtp.core.modalities.OUTPUT_MODALITIES).
-            latent_dim: the size of the encoded and the conditioned latent.
-            code_dim: the size of each input modality's code, before fusion.
-            hidden_dim: the width of every MLP's hidden layers.
-            depth: the number of hidden layers of every MLP (fusion, conditioning, decoders, heads).
-            cnn_channels: the image encoder's channels per stage (and the flow decoder's, reversed).
-            logvar_min: the lower bound of every predicted log-variance.
-            logvar_max: the upper bound of every predicted log-variance.
-            residual: predict an output that is also an input as a change of its state at t.
-            layout: the robot's (vtp.core.layout): the size of each modality, the camera's included; None: our
-                simulated 20-link finger's (vtp.sim.layout.FINGER), which checkpoints of older vtp were trained on.
+            config: the network's settings (inputs, outputs, sizes, heads); their weights must be numbers.
+            layout: the robot's (vtp.core.layout): the size of each modality, the camera's included.
             droppable: inputs that may be absent (modality dropout): each has a learned code that stands in for
                 its encoder's where a sample lacks it; see [`encode`][vtp.model.cvae.PerceptionCVAE.encode].
-            contact_head: also decode, from the conditioned latent, the logit of each finger link's contact at
-                t+1 (a classifier beside the force regression, as Lee et al. 2019 predict contact).
-            distance_head: also decode, from the encoded latent, each link's distance to the nearest box at t: a
-                training target that asks the encoded state to hold where the boxes are, which only vision sees.
-            variance_head: also decode, from the conditioned latent (detached: the head does not change the
-                model), the log-variance of each link's next-force error in standardised units, bounded as the
-                latent's: what the model expects to get wrong, for a planner that weighs it (vtp.control).
-            next_distance_head: also decode, from the conditioned latent, each link's distance to the nearest box
-                at t+1: where the action takes the finger with respect to the boxes, which a planner reads ahead
-                of a contact (a distance at t is read off the finger's bend once it touches; one at t+1 must
-                come from where the boxes and the arm are).
+
+        The heads, each on where ``config.heads`` gives it a weight above 0: the contact head decodes, from the
+        conditioned latent, the logit of each finger link's contact at t+1 (a classifier beside the force
+        regression, as Lee et al. 2019 predict contact); the distance head, from the encoded latent, each link's
+        distance to the nearest box at t (a training target that asks the encoded state to hold where the boxes
+        are, which only vision sees); the variance head, from the conditioned latent (detached: the head does not
+        change the model), the log-variance of each link's next-force error in standardised units, bounded as the
+        latent's (what the model expects to get wrong, for a planner that weighs it: vtp.control); the
+        next-distance head, from the conditioned latent, each link's distance to the nearest box at t+1 (where the
+        action takes the finger with respect to the boxes, which a planner reads ahead of a contact).
         """
         super().__init__()
-        self.inputs = check_modalities("input", inputs, INPUT_MODALITIES)
-        self.outputs = check_modalities("output", outputs, OUTPUT_MODALITIES)
-        self.layout = layout = layout or FINGER
-        check_held(layout, self.inputs, self.outputs, contact_head or distance_head or variance_head or next_distance_head,
-                   distance_head or next_distance_head)
+        self.config = config
+        self.inputs = check_modalities("input", config.inputs, INPUT_MODALITIES)
+        self.outputs = check_modalities("output", config.outputs, OUTPUT_MODALITIES)
+        self.layout = layout
+        heads = config.heads.check(self.outputs)
+        has = heads.cvae_flags
+        check_held(layout, self.inputs, self.outputs, heads.any, has["distance_head"] or has["next_distance_head"])
         dims = layout.dims
+        latent_dim, code_dim, hidden_dim, depth = config.latent_dim, config.code_dim, config.hidden_dim, config.depth
+        cnn_channels, logvar_min, logvar_max = config.cnn_channels, config.logvar_min, config.logvar_max
         for name, value in (("latent_dim", latent_dim), ("code_dim", code_dim), ("hidden_dim", hidden_dim)):
             if value < 1:
                 raise ValueError(f"{name} must be >= 1, got {value}")
@@ -212,7 +245,7 @@ class PerceptionCVAE(nn.Module):
             raise ValueError(f"logvar_min ({logvar_min}) must be below logvar_max ({logvar_max})")
         self.latent_dim, self.logvar_min, self.logvar_max = latent_dim, logvar_min, logvar_max
         # an output that is also an input is predicted as a change of its state at t: s_t+1 = s_t + decoder(c)
-        self.residual = [m for m in self.outputs if m in self.inputs] if residual else []
+        self.residual = [m for m in self.outputs if m in self.inputs] if config.residual else []
 
         def encoder(m: str) -> nn.Module:
             if m == "vision":
@@ -227,17 +260,16 @@ class PerceptionCVAE(nn.Module):
         self.encoders = nn.ModuleDict({m: encoder(m) for m in self.inputs})
         if unknown := sorted(set(droppable) - set(self.inputs)):
             raise ValueError(f"droppable inputs {unknown} are not inputs; inputs: {self.inputs}")
-        self.absent_codes = nn.ParameterDict({m: nn.Parameter(torch.zeros(code_dim)) for m in self.inputs if m in droppable})
+        self.absent_codes = nn.ParameterDict({m: nn.Parameter(torch.zeros(code_dim)) for m in self.inputs
+                                              if m in droppable})
         self.fusion = mlp(code_dim * len(self.inputs), hidden_dim, 2 * latent_dim, depth)
         self.conditioning = mlp(latent_dim + dims["action"], hidden_dim, latent_dim, depth)
         self.decoders = nn.ModuleDict({m: decoder(m) for m in self.outputs})
         links = dims.get("force", 0)  # the heads predict one value per contact sensor
-        self.contact_head = mlp(latent_dim, hidden_dim, links, depth) if contact_head else None
-        self.distance_head = mlp(latent_dim, hidden_dim, links, depth) if distance_head else None
-        if variance_head and "force" not in self.outputs:
-            raise ValueError(f"the variance head is the force prediction's: force must be an output, got {self.outputs}")
-        self.variance_head = mlp(latent_dim, hidden_dim, links, depth) if variance_head else None
-        self.next_distance_head = mlp(latent_dim, hidden_dim, links, depth) if next_distance_head else None
+        self.contact_head = mlp(latent_dim, hidden_dim, links, depth) if has["contact_head"] else None
+        self.distance_head = mlp(latent_dim, hidden_dim, links, depth) if has["distance_head"] else None
+        self.variance_head = mlp(latent_dim, hidden_dim, links, depth) if has["variance_head"] else None
+        self.next_distance_head = mlp(latent_dim, hidden_dim, links, depth) if has["next_distance_head"] else None
 
     @property
     def predicts_distance(self) -> bool:

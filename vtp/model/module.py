@@ -5,39 +5,78 @@ as buffers, so a checkpoint can de-normalise on its own. Validation, test and pr
 Validation and test also score the force prediction by contact regime and as a contact detector
 (vtp.model.contact_metrics: {stage}/force_rmse_onset, {stage}/contact_auroc_onset, ...).
 
-The recipe's training targets and augmentation (``contact_weight``, ``distance_weight``, ``mirror``) may be
-``auto``: the recipe's value (``recipe_value``) where the robot's data allow it, off where they do not
-(``settle_auto``, which `vtp fit` applies to the data it is given and says what it turned off).
+The module takes the network's config whole (vtp.model.cvae.CVAEConfig, ``network``) and its data as a
+``DataSource`` (the robot's layout, the statistics, the scene), which `vtp fit` links from the data module
+(vtp.training.lightning_cli): it checks the two against each other once, here, when it is built.
+
+The recipe's training targets and augmentation (the heads' ``contact_weight`` and ``distance_weight``,
+``mirror``) may be ``auto``: the recipe's value (``recipe_value``) where the robot's data allow it, off where they
+do not (``settle_auto``; what it turned off is in ``turned_off``, which `vtp fit` prints).
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping, Sequence
 from typing import Any, Literal
 
 import lightning.pytorch as L
-from lightning.pytorch.utilities import rank_zero_info, rank_zero_warn
 from torch import Tensor
 
-from vtp.core.layout import Layout
+from vtp.core.layout import Layout, LayoutError
+from vtp.core.modalities import keys_for
 from vtp.data.mirror import require_symmetric, why_not_mirrored
 from vtp.data.normalization import Normalization
 from vtp.model.augment import mirror_batch, random_shift
-from vtp.model.cvae import DEFAULTS, CVAEOutput, in_range, physical_in_range, take
+from vtp.model.cvae import CVAEConfig, CVAEOutput, in_range, physical_in_range, take
 from vtp.model.dropout import follow_sensors, modality_dropouts, with_followers
-from vtp.model.heads import AUTO_HEADS, HEAD_NAMES, Heads, unserved
+from vtp.model.heads import AUTO_HEADS, HEAD_NAMES, HEADS_KEY, unserved
 from vtp.model.losses import check_finite, elbo, with_heads
 from vtp.model.metrics import FitMetrics
 from vtp.model.noise import TrainingNoise
 from vtp.model.optim import optimizer_and_schedule
-from vtp.model.statistics import Statistics, rename_old_keys
-from vtp.model.trained import build_cvae, layout_of_hparams, physical_outputs
+from vtp.model.statistics import Statistics
+from vtp.model.trained import build_cvae, physical_outputs
 
 MIRROR_FIX = ": train with --model.init_args.mirror 0 (or auto: mirror images where the data have them)"
 AUTO = "auto"  # a setting of AUTO_SETTINGS that is the recipe's where the robot's data allow it, off where not
-# the settings that may be AUTO, and what their 0 leaves out
+# the settings that may be AUTO, their keys on the command line, and what their 0 leaves out
 AUTO_SETTINGS = {**{name: f"the {HEAD_NAMES[name]} head is off" for name in AUTO_HEADS},
                  "mirror": "the mirror images are off"}
+AUTO_KEYS = {**{name: f"{HEADS_KEY}.{name}" for name in AUTO_HEADS}, "mirror": "model.init_args.mirror"}
+
+
+class DataSource:
+    """What the training module needs of its data, handed over once when it is built: the robot's layout (which
+    sizes a new network, and must match a trained one's), the statistics it standardises with (held as buffers,
+    not hyperparameters), its dataset.json (the scene, whose symmetry the mirror images need) and its folder (to
+    name it in a message). `vtp fit` links it from the data module (vtp.training.lightning_cli).
+
+    Args:
+        layout: the robot's (vtp.core.layout.Layout).
+        normalization: the data's statistics; None: none (the module's stay the identity, or a checkpoint's).
+        manifest: the data's dataset.json; None: not known (the layout alone decides the mirror images).
+        where: the data, as a message names them (their folder).
+    """
+
+    def __init__(self, layout: Layout, normalization: Normalization | None = None, manifest: Mapping | None = None,
+                 where: str = "the data"):
+        self.layout, self.normalization, self.manifest, self.where = layout, normalization, manifest, where
+
+    @classmethod
+    def of(cls, datamodule: Any) -> DataSource | None:
+        """The DataSource of a data module of vtp's (vtp.data.datamodule.ShardDataModule: ``layout``,
+        ``normalization``, ``manifest``, ``root``); None for one that has no ``layout``."""
+        layout = getattr(datamodule, "layout", None)
+        if not isinstance(layout, Layout):
+            return None
+        return cls(layout, getattr(datamodule, "normalization", None), getattr(datamodule, "manifest", None),
+                   str(getattr(datamodule, "root", "the data")))
+
+    @property
+    def scene(self) -> Mapping | None:
+        """The scene the data were recorded in (dataset.json's config.sim); None: not known."""
+        return None if self.manifest is None else (self.manifest.get("config") or {}).get("sim")
 
 
 def recipe_value(name: str, inputs: Sequence[str]) -> float:
@@ -55,38 +94,61 @@ def recipe_value(name: str, inputs: Sequence[str]) -> float:
     return {"contact_weight": 1.0, "distance_weight": 30.0 if "vision" in inputs else 10.0, "mirror": 0.5}[name]
 
 
-def refuse_unserved(hparams: Mapping, layout: Layout, manifest: Mapping, where) -> None:
-    """Refuse a head or the mirror images that PerceptionModule's arguments ``hparams`` ask of data that cannot
-    serve them (those of a robot of ``layout``, whose dataset.json is ``manifest``): ValueError naming the data
-    folder ``where`` and the fix."""
-    Heads.from_hparams(hparams).check(hparams["outputs"], layout, str(where))
-    if hparams.get("mirror"):
-        require_symmetric(manifest, where, f"mirror {hparams['mirror']}", hint=MIRROR_FIX, key="model.init_args.mirror")
-
-
-def settle_auto(hparams: Mapping, layout: Layout, sim: Mapping | None = None,
-                where: str = "this dataset") -> dict[str, tuple[float, str | None]]:
-    """The number each ``auto`` setting of PerceptionModule's arguments stands for on the data of a robot of
-    ``layout``: the recipe's value where the data allow it, 0 where they do not.
+def settle_auto(network: CVAEConfig, mirror: float | str, layout: Layout, sim: Mapping | None = None,
+                where: str = "this dataset") -> tuple[CVAEConfig, float | str, dict[str, str]]:
+    """The numbers the ``auto`` settings stand for on the data of a robot of ``layout``: the recipe's value where
+    the data allow it, 0 where they do not.
 
     Args:
-        hparams: PerceptionModule's arguments (inputs and outputs among them).
+        network: the network's config, whose heads' weights may be auto.
+        mirror: PerceptionModule's mirror probability, or auto.
         layout: the robot's.
         sim: the scene the data were recorded in (dataset.json's config.sim), whose symmetry the mirror images
             need; None: not known (the layout's mirror image alone decides).
         where: the data, as a reason names them (their folder).
 
     Returns:
-        Setting -> (its number, why it is 0, or None where it is the recipe's), for each setting that is auto.
+        (the network with numbers for weights, the mirror probability, {setting: why it is 0} for each auto
+        setting the data turned off).
     """
-    settled = {}
+    given = {"contact_weight": network.heads.contact_weight, "distance_weight": network.heads.distance_weight,
+             "mirror": mirror}
+    settled, off = {}, {}
     for name in AUTO_SETTINGS:
-        if hparams.get(name) != AUTO:
+        if given[name] != AUTO:
             continue
         reason = (why_not_mirrored(layout, sim, where) if name == "mirror"
-                  else unserved(name, layout, hparams["outputs"], where))
-        settled[name] = (0.0 if reason else recipe_value(name, hparams["inputs"]), reason)
-    return settled
+                  else unserved(name, layout, network.outputs, where))
+        settled[name] = 0.0 if reason else recipe_value(name, network.inputs)
+        if reason is not None:
+            off[name] = reason
+    heads = {k: v for k, v in settled.items() if k in AUTO_HEADS}
+    return network.replace(heads=heads) if heads else network, settled.get("mirror", mirror), off
+
+
+def robot_of(layout: Mapping | Layout | None, data: DataSource | None, network: CVAEConfig) -> Layout:
+    """The robot a model is built for, checked against its data in one place: ``layout`` (a trained network's,
+    Layout.to_json) where given, which must be the data's for every modality ``network`` uses; the data's
+    otherwise.
+
+    Raises:
+        ValueError: neither given, or a layout of another robot than the data's, naming what differs and the fix.
+    """
+    if layout is None:
+        if data is None:
+            raise ValueError("PerceptionModule needs the robot it is sized for: give data=DataSource.of(datamodule) "
+                             "or layout=datamodule.layout.to_json()")
+        return data.layout
+    try:
+        model = layout if isinstance(layout, Layout) else Layout.from_json(layout, "the model's layout")
+    except LayoutError as err:
+        raise ValueError(str(err)) from None
+    used = [*network.inputs, *network.outputs, *(["force"] if any(dataclasses.astuple(network.heads)) else [])]
+    if data is not None and (differences := model.differences(data.layout, used)):
+        raise ValueError(f"the model was trained on {model.describe()}, and {data.where} holds "
+                         f"{data.layout.describe()} ({'; '.join(differences)}): give it data of the robot it was "
+                         "trained on")
+    return model
 
 
 class PerceptionModule(L.LightningModule):
@@ -101,16 +163,7 @@ class PerceptionModule(L.LightningModule):
 
     def __init__(
         self,
-        inputs: list[str] = ["vision", "proprio"],  # noqa: B006 (LightningCLI shows list defaults; copied below)
-        outputs: list[str] = ["proprio", "force"],  # noqa: B006
-        latent_dim: int = DEFAULTS.latent_dim,
-        code_dim: int = DEFAULTS.code_dim,
-        hidden_dim: int = DEFAULTS.hidden_dim,
-        depth: int = DEFAULTS.depth,
-        cnn_channels: list[int] = list(DEFAULTS.cnn_channels),  # noqa: B006, B008 (a copy of the one default)
-        logvar_min: float = DEFAULTS.logvar_min,
-        logvar_max: float = DEFAULTS.logvar_max,
-        residual: bool = DEFAULTS.residual,
+        network: CVAEConfig = CVAEConfig(),  # noqa: B008 (frozen: one default shared is safe)
         beta: float = 1e-3,
         kl_warmup_steps: int = 1000,
         free_bits: float = 0.0,
@@ -124,33 +177,29 @@ class PerceptionModule(L.LightningModule):
         absent_inputs: list[str] | None = None,
         image_shift: int = 0,
         mirror: float | Literal["auto"] = 0.0,
-        contact_weight: float | Literal["auto"] = 0.0,
-        distance_weight: float | Literal["auto"] = 0.0,
-        variance_weight: float = 0.0,
-        next_distance_weight: float = 0.0,
         keyed_noise: bool = False,
         layout: dict | None = None,
+        data: DataSource | None = None,
     ):
         """
         Args:
-            inputs: the input modalities, of vision (the camera image), proprio, velocity (proprio's change over
-                the last step) and force; one encoder each.
-            outputs: the output modalities at t+1, of proprio, force and flow; one decoder each.
-            latent_dim: size of the encoded and of the conditioned latent space.
-            code_dim: size of each encoder's code, before fusion.
-            hidden_dim: width of every MLP's hidden layers (encoders, fusion, conditioning, decoders).
-            depth: hidden layers per MLP (>= 1, so that fusion and conditioning are non-linear).
-            cnn_channels: channels of the image encoder's convolutions, first to last (the flow decoder's,
-                reversed).
-            logvar_min: lower bound of the encoded latent's log-variance.
-            logvar_max: upper bound of the encoded latent's log-variance.
-            residual: predict an output that is also an input (proprioception) as a change of its state at t,
-                s_t+1 = s_t + decoder(c); False decodes s_t+1 directly, as the paper's model does.
+            network: the network's settings (vtp.model.cvae.CVAEConfig: inputs, outputs, sizes, the heads'
+                weights), which the checkpoint keeps whole; ``--model.init_args.network.latent_dim 8`` on the
+                command line, ``network: {latent_dim: 8}`` in yaml; the heads' weights (vtp.model.heads.Heads)
+                under ``network.heads``.
             beta: weight of the KL term, reached after `kl_warmup_steps` of linear ramp from 0 (training only;
                 val/test losses use `beta` itself so that they compare across epochs).
             kl_warmup_steps: training steps of the linear ramp of the KL weight from 0 to `beta`.
             free_bits: nats per latent dimension below which the (batch-mean) KL of that dimension is not penalised.
             loss_weights: per output modality weight of its reconstruction MSE; missing ones weigh 1.
+            lr: the AdamW learning rate.
+            weight_decay: AdamW's weight decay.
+            lr_schedule: "cosine": linear warm-up over `lr_warmup_epochs`, then cosine decay, epoch by epoch, to
+                `lr * lr_min_ratio` in the last of `trainer.max_epochs`; "constant": `lr` throughout. (Per epoch, not
+                per step: a step schedule needs the epoch's length before the fit starts, and asking Lightning for
+                it builds the train loader before a resumed run restores its epoch, which then replayed one.)
+            lr_warmup_epochs: epochs of linear warm-up of the learning rate (the cosine schedule).
+            lr_min_ratio: the cosine schedule's last learning rate, as a fraction of `lr`.
             modality_dropout: per input, the probability that a training sample lacks it ({vision: 0.3, proprio: 0.3});
                 a learned code stands in for its encoder's. Velocity is absent wherever proprio is (it is proprio's
                 change). Off by default, as in the paper.
@@ -163,53 +212,32 @@ class PerceptionModule(L.LightningModule):
                 plane of symmetry (vtp.data.mirror: the same physics, a box layout and a motion the data may not
                 hold); 0: off. Refused for data whose layout declares no mirror image or whose scene is not
                 mirror-symmetric; auto: 0.5 for data that have a mirror image, 0 for the others.
-            contact_weight: weight of the contact head's loss, the binary cross-entropy of each link's contact at t+1
-                (force above the contact threshold, vtp.data.stats); 0: no head. With the head, the contact metrics
-                (onset AUROC, ...) score its probabilities, not the predicted force. auto: 1 where the data hold
-                force and force is an output, 0 elsewhere.
-            distance_weight: weight of the distance head's loss, the MSE of each link's distance to the nearest box at
-                t (object_distance.npy, schema-2 data, over its 0.1 m clip) decoded from the encoded latent; 0: no
-                head. auto: where the data hold object_distance.npy, 30 with vision among the inputs and 10
-                without (``recipe_value``); 0 elsewhere. A training target only, never an input: it asks the
-                encoded state to hold where the boxes are. Validation and test log its RMSE in m
-                ({stage}/rmse_object_distance).
-            variance_weight: weight of the variance head's loss, the Gaussian negative log-likelihood of each link's
-                next-force error (the force prediction's, held fixed) under the head's variance; 0: no head. The head
-                reads the conditioned latent detached, so the model and its force predictions are what they would be
-                without it: it only learns how far off they are, state by state and action by action (the
-                aleatoric variance of PETS, Chua et al. 2018), for a planner that scores the expected cost.
-            next_distance_weight: weight of the next-distance head's loss, the MSE of each link's distance to the
-                nearest box at t+1 (the episode's next object_distance.npy; needs ``in_memory`` data) decoded from the
-                conditioned latent; 0: no head. A planner scores it ahead of a contact (vtp.control, the avoid
-                task's proximity term). Validation and test log its RMSE in m ({stage}/rmse_next_object_distance).
-            lr: the AdamW learning rate.
-            weight_decay: AdamW's weight decay.
-            lr_warmup_epochs: epochs of linear warm-up of the learning rate (the cosine schedule).
-            lr_min_ratio: the cosine schedule's last learning rate, as a fraction of `lr`.
             keyed_noise: draw each training sample's latent noise and modality dropout from its (episode, step),
                 the global step and the run's seed (vtp.model.noise) instead of torch's generator: a DDP fit with
                 half the batch per rank then computes what one process does with the whole batch. Needs the batch's
                 ``episode`` and ``step`` (every vtp data module gives them). The augmentations (``image_shift``,
                 ``mirror``) still draw from torch's generator.
-            layout: the robot's (vtp.core.layout.Layout.to_json), which sizes the network and stays in its checkpoints;
-                `vtp fit` fills it from the data (in Python: ``layout=datamodule.layout.to_json()``). None: our finger's.
-                The ranges it declares for a channel (a touch sensor's force >= 0) keep the predictions in them
+            layout: the robot the network is sized for (vtp.core.layout.Layout.to_json), which stays in its
+                checkpoints; None: the data's (``data``). A checkpoint's must be the data's robot. The ranges it
+                declares for a channel (a touch sensor's force >= 0) keep the predictions in them
                 (vtp.model.cvae.in_range); the loss reads the decoders' own outputs.
-            lr_schedule: "cosine": linear warm-up over `lr_warmup_epochs`, then cosine decay, epoch by epoch, to
-                `lr * lr_min_ratio` in the last of `trainer.max_epochs`; "constant": `lr` throughout. (Per epoch, not
-                per step: a step schedule needs the epoch's length before the fit starts, and asking Lightning for
-                it builds the train loader before a resumed run restores its epoch, which then replayed one.)
+            data: what the module needs of its data (``DataSource``: layout, statistics, dataset.json, folder),
+                which `vtp fit` links from the data module; in Python ``data=DataSource.of(datamodule)``. It sizes
+                a new network, settles the ``auto`` settings and fills the statistics' buffers; None: give
+                ``layout``, and the statistics stay the identity until ``set_normalization``.
         """
         super().__init__()
-        self.save_hyperparameters()
-        robot = layout_of_hparams(self.hparams)
-        for name, (value, reason) in settle_auto(self.hparams, robot).items():
-            self.hparams[name] = value  # what the checkpoint keeps: the number
-            if reason is not None:
-                rank_zero_info(f"{AUTO_SETTINGS[name]}: {reason}")
-        contact_weight, distance_weight, mirror = (self.hparams[k] for k in AUTO_SETTINGS)  # numbers now
+        self.save_hyperparameters(ignore=["data"])  # the statistics are buffers, not hyperparameters
+        where = data.where if data is not None else "this dataset"
+        network = CVAEConfig.of(network)
+        robot = robot_of(layout, data, network)
+        network, mirror, self.turned_off = settle_auto(network, mirror, robot,
+                                                       data.scene if data is not None else None, where)
+        self.hparams["network"], self.hparams["mirror"] = network.to_dict(), mirror  # numbers, as the checkpoint keeps
+        self.hparams["layout"] = robot.to_json()
         if beta < 0 or free_bits < 0 or kl_warmup_steps < 0:
-            raise ValueError(f"beta, free_bits and kl_warmup_steps must be >= 0, got {beta}, {free_bits}, {kl_warmup_steps}")
+            raise ValueError(f"beta, free_bits and kl_warmup_steps must be >= 0, got {beta}, {free_bits}, "
+                             f"{kl_warmup_steps}")
         if image_shift < 0:
             raise ValueError(f"image_shift must be >= 0 pixels, got {image_shift}")
         if not 0 <= mirror <= 1:
@@ -217,13 +245,16 @@ class PerceptionModule(L.LightningModule):
         if not lr > 0 or weight_decay < 0 or lr_warmup_epochs < 0 or not 0 <= lr_min_ratio <= 1:
             raise ValueError(f"need lr > 0, weight_decay >= 0, lr_warmup_epochs >= 0 and 0 <= lr_min_ratio <= 1; got "
                              f"{lr}, {weight_decay}, {lr_warmup_epochs}, {lr_min_ratio}")
-        self.heads = Heads(contact_weight, distance_weight, variance_weight, next_distance_weight).check(outputs, robot)
+        self.heads = network.heads.check(network.outputs, robot if data is not None else None, where)
+        if mirror and data is not None and data.manifest is not None:
+            require_symmetric(data.manifest, where, f"mirror {mirror}", hint=MIRROR_FIX, key="model.init_args.mirror")
+        inputs = list(network.inputs)
         self.dropout = modality_dropouts(modality_dropout or {}, inputs)
         self.absent = with_followers(absent_inputs or [], inputs)
         if untrained := sorted(set(self.absent) - set(self.dropout)):
             raise ValueError(f"absent_inputs {untrained} need a model trained with modality_dropout for them")
         self.model = build_cvae(self.hparams)
-        self.layout = self.model.layout
+        self.network, self.layout = network, self.model.layout
         # batch keys beyond the inputs' and outputs' (vtp.data.datamodule reads them): the distance heads' targets
         self.extra_batch_keys = self.heads.extra_batch_keys
         self.inputs, self.outputs = self.model.inputs, self.model.outputs
@@ -232,65 +263,34 @@ class PerceptionModule(L.LightningModule):
             raise ValueError(f"loss_weights for {unknown}, which are not outputs; outputs: {self.outputs}")
         self.loss_weights = {m: float(weights.get(m, 1.0)) for m in self.outputs}
 
-        self.stats = Statistics(self.layout)  # identity until setup() copies the data module's statistics
-        self.register_load_state_dict_pre_hook(rename_old_keys)
+        self.stats = Statistics(self.layout)  # identity until given: the data's, or a checkpoint's state dict
+        if data is not None and data.normalization is not None:
+            self.set_normalization(data.normalization)
 
         self.metrics = FitMetrics(self.outputs, self.layout)
-        self.noise = TrainingNoise(keyed_noise, latent_dim)
+        self.noise = TrainingNoise(keyed_noise, network.latent_dim)
+
+    def batch_keys(self, available: Sequence[str] | None = None) -> list[str]:
+        """The batch keys this model reads: its inputs', its outputs' targets and persistence, and its heads'.
+
+        Args:
+            available: the file names the data hold (dataset.json's ``keys``), which adds the partner keys where
+                the data have them; None: not known.
+
+        Returns:
+            Batch keys, for the data module's ``keys``.
+        """
+        return keys_for(self.inputs, self.outputs, available, self.extra_batch_keys)
 
     # --- normalisation -------------------------------------------------------------------------------------
 
     def normalization(self) -> Normalization:
-        """The statistics held in the buffers, to de-normalise predictions into physical units.
-
-        Returns:
-            The dataset's normalisation (the identity before the first [`setup`][vtp.model.module.PerceptionModule.setup]).
-        """
+        """The statistics."""
         return self.stats.normalization()
 
     def set_normalization(self, norm: Normalization) -> None:
-        """Hold a dataset's statistics in the buffers (what `setup` does with the data module's).
-
-        Args:
-            norm: the statistics to standardise and de-normalise with.
-        """
+        """Hold."""
         self.stats.load(norm)
-
-    def setup(self, stage: str) -> None:
-        """Lightning's hook before a stage: check that the data module's robot and scene suit this model, and hold
-        its statistics.
-
-        Args:
-            stage: Lightning's stage (fit, validate, test, predict).
-
-        Raises:
-            ValueError: data of another robot than the network is sized for, or mirror images asked of data
-                whose scene is not mirror-symmetric.
-            TypeError: a data module whose ``normalization`` is not a vtp Normalization.
-        """
-        datamodule = getattr(self.trainer, "datamodule", None)
-        self._check_layout(getattr(datamodule, "layout", None), getattr(datamodule, "root", "the data"))
-        self._check_symmetry(getattr(datamodule, "manifest", None), getattr(datamodule, "root", "the data"))
-        norm = getattr(datamodule, "normalization", None)
-        if norm is None:
-            return
-        if not isinstance(norm, Normalization):
-            raise TypeError(f"datamodule.normalization must be a vtp.data.normalization.Normalization, got {type(norm)}")
-        if self.stats.load(norm):
-            rank_zero_warn(f"{stage}: the data module's statistics differ from those this model holds (a checkpoint "
-                           "trained on another dataset?); using the data module's, as they standardise the batches.")
-
-    def _check_layout(self, data: Layout | None, root) -> None:
-        """Refuse data of another robot than the one this network is sized for, in one line."""
-        used = [*self.inputs, *self.outputs, *(["force"] if self.heads.any else [])]
-        if data is not None and (differences := self.layout.differences(data, used)):
-            raise ValueError(f"this model is built for {self.layout.describe()}, and {root} holds {data.describe()} "
-                             f"({'; '.join(differences)}): build it with layout=datamodule.layout.to_json()")
-
-    def _check_symmetry(self, manifest: Mapping | None, root) -> None:
-        if self.hparams.mirror and manifest is not None:
-            require_symmetric(manifest, root, f"mirror {self.hparams.mirror}", hint=MIRROR_FIX,
-                              key="model.init_args.mirror")
 
     # --- loss ----------------------------------------------------------------------------------------------
 

@@ -1,7 +1,8 @@
 """A trained network as inference needs it: the CVAE and the dataset statistics, without the training module.
 
-``build_cvae`` turns a model's hyperparameters (PerceptionModule's arguments, as a checkpoint stores them)
-into its PerceptionCVAE; the training module builds its network through it too, so the two cannot disagree.
+``build_cvae`` turns a model's hyperparameters (PerceptionModule's arguments, as a checkpoint stores them: the
+network's config, vtp.model.cvae.CVAEConfig, under ``network``, the robot's layout under ``layout``) into its
+PerceptionCVAE; the training module builds its network through it too, so the two cannot disagree.
 ``TrainedCVAE`` is that network with its statistics, whose state-dict keys (``model.*``, ``stats.*``)
 are a checkpoint's own: vtp.inference.loading.load_cvae reads one into it.
 """
@@ -17,34 +18,30 @@ from torch import Tensor, nn
 from vtp.core.layout import Layout
 from vtp.core.modalities import HEAD_OUTPUTS, MODALITIES
 from vtp.data.normalization import Normalization
-from vtp.model.cvae import DEFAULTS, CVAEOutput, PerceptionCVAE
+from vtp.model.cvae import CVAEConfig, CVAEOutput, PerceptionCVAE
 from vtp.model.dropout import modality_dropouts
-from vtp.model.heads import Heads
-from vtp.model.statistics import Statistics, rename_old_keys
-from vtp.sim.layout import FINGER
-
-NETWORK_HPARAMS = ("latent_dim", "code_dim", "hidden_dim", "depth", "cnn_channels", "logvar_min", "logvar_max",
-                   "residual")
+from vtp.model.statistics import Statistics
 
 
 def layout_of_hparams(hparams: Mapping) -> Layout:
-    """The robot a model was built for: its ``layout`` hyperparameter (Layout.to_json), or, for a checkpoint of
-    an older vtp that kept none, our simulated 20-link finger (vtp.sim.layout.FINGER)."""
+    """The robot a model was built for: its ``layout`` hyperparameter (a Layout, or Layout.to_json).
+
+    Raises:
+        ValueError: no layout (a model needs the robot it is sized for), or one that does not read.
+    """
     layout = hparams.get("layout")
     if layout is None:
-        return FINGER
+        raise ValueError("the model's hyperparameters hold no layout: give PerceptionModule the robot's "
+                         "(layout=datamodule.layout.to_json(), or data=DataSource.of(datamodule))")
     return layout if isinstance(layout, Layout) else Layout.from_json(layout, "the model's layout")
 
 
 def build_cvae(hparams: Mapping) -> PerceptionCVAE:
-    """The PerceptionCVAE of a model with these hyperparameters (missing ones take their defaults)."""
-    inputs, outputs = hparams["inputs"], hparams["outputs"]  # as given: PerceptionCVAE checks them
-    network = {k: hparams.get(k, getattr(DEFAULTS, k)) for k in NETWORK_HPARAMS}
-    network["cnn_channels"] = tuple(network["cnn_channels"])
-    droppable = modality_dropouts(hparams.get("modality_dropout") or {}, inputs)
-    heads = Heads.from_hparams(hparams).check(outputs)
-    return PerceptionCVAE(inputs, outputs, **network, droppable=tuple(droppable), **heads.cvae_flags,
-                          layout=layout_of_hparams(hparams))
+    """The PerceptionCVAE of a model with these hyperparameters: its ``network`` (a CVAEConfig, or the mapping a
+    checkpoint holds), its ``layout`` and the inputs its ``modality_dropout`` may drop."""
+    network = CVAEConfig.of(hparams.get("network") or {})
+    droppable = modality_dropouts(hparams.get("modality_dropout") or {}, list(network.inputs))
+    return PerceptionCVAE(network, layout_of_hparams(hparams), droppable=tuple(droppable))
 
 
 def heads_of(cvae: PerceptionCVAE) -> list[str]:
@@ -81,7 +78,6 @@ class TrainedCVAE(nn.Module):
         self.model = build_cvae(hparams)
         self.layout = self.model.layout
         self.stats = Statistics(self.layout)
-        self.register_load_state_dict_pre_hook(rename_old_keys)
 
     def normalization(self) -> Normalization:
         return self.stats.normalization()

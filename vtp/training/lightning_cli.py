@@ -23,7 +23,7 @@ from vtp.core.modalities import unit_groups, unit_text
 from vtp.data.datamodule import ShardDataModule
 from vtp.model.checkpoint import CheckpointError, current_hparams, read_checkpoint
 from vtp.model.metrics import unit_rmse_name
-from vtp.model.module import AUTO_SETTINGS, PerceptionModule, refuse_unserved, settle_auto
+from vtp.model.module import AUTO_KEYS, AUTO_SETTINGS, DataSource, PerceptionModule
 from vtp.training.checkpoints import (
     NAMED,
     AtomicCheckpointIO,
@@ -60,7 +60,13 @@ TRAINER_DEFAULTS = {
 
 
 class VtpCLI(LightningCLI):
+    """LightningCLI with vtp's checkpoint callbacks, run folders and one-line errors. The data module is linked to
+    the model when both are built (``model.init_args.data``, vtp.model.module.DataSource: the robot's layout, the
+    statistics, the scene), and the model checks them against each other there, once; the data module then decodes
+    the batch keys the model reads."""
+
     def add_arguments_to_parser(self, parser: LightningArgumentParser) -> None:
+        parser.link_arguments("data", "model.init_args.data", compute_fn=DataSource.of, apply_on="instantiate")
         parser.add_lightning_class_args(ModelCheckpoint, "checkpoint")
         # `checkpoint` keeps the best epoch; last.ckpt (LastCheckpoint, beside it) is rewritten every epoch
         parser.set_defaults({
@@ -102,18 +108,16 @@ class VtpCLI(LightningCLI):
         chosen = self.config[self.config.subcommand].get("model", {}).get("init_args", {}) or {}
         for key in EVALUATION_HPARAMS:
             hparams[key] = chosen.get(key)
-        hparams = current_hparams(hparams)
+        hparams = current_hparams(hparams, config.ckpt_path)
         if "_class_path" in hparams:
             hparams = {"class_path": hparams.pop("_class_path"), "dict_kwargs": hparams}
         self.config = self.parser.parse_object({self.config.subcommand: {"model": hparams}}, self.config)
 
     def before_instantiate_classes(self) -> None:
-        """Trainer settings out of range are refused before anything starts; the model is sized for its data, and
-        its ``auto`` settings are what the data allow; a fit resumed from runs/NAME/version_N/checkpoints/*.ckpt
-        logs on into version_N."""
+        """Trainer settings out of range are refused before anything starts; a fit resumed from
+        runs/NAME/version_N/checkpoints/*.ckpt logs on into version_N."""
         config = self._config()
         check_trainer_ranges(config.get("trainer") or {})
-        fill_layout(config, f"vtp {self.subcommand or 'fit'}")
         args = logger_args(config)
         if self.subcommand != "fit" or not config.get("ckpt_path") or not args:
             return
@@ -162,6 +166,8 @@ class VtpCLI(LightningCLI):
                 raise line from None
 
     def instantiate_classes(self) -> None:
+        """Build the data module, then the model from it (refused in one line where they do not suit each other),
+        say what the model's ``auto`` settings turned off, and have the data module decode what the model reads."""
         try:
             super().instantiate_classes()
         except ValueError as err:
@@ -169,6 +175,12 @@ class VtpCLI(LightningCLI):
             if inner is err:
                 raise
             raise ConfigError(str(inner)) from inner
+        verb = f"vtp {self.subcommand or 'fit'}"
+        for name, reason in getattr(self.model, "turned_off", {}).items():
+            say(f"{verb}: {AUTO_SETTINGS[name]}: {reason}; set --{AUTO_KEYS[name]} 0 to silence this")
+        if isinstance(self.datamodule, ShardDataModule) and isinstance(self.model, PerceptionModule):
+            if self.datamodule.keys is None:
+                self.datamodule.keys = self.model.batch_keys(self.datamodule.manifest.get("keys"))
 
     def after_fit(self) -> None:
         if self.config[self.subcommand].get("test_after_fit"):
@@ -189,13 +201,13 @@ class VtpCLI(LightningCLI):
 
         metrics = {k: float(v) for k, v in self.trainer.callback_metrics.items() if k.startswith("test/")}
         # the contact metrics beside the baselines of the data folder (`vtp baselines`), and a vision model's gap share
-        comparison, derived = test_comparison(metrics, getattr(self.datamodule, "root", None), self.model.hparams.inputs)
+        comparison, derived = test_comparison(metrics, getattr(self.datamodule, "root", None), self.model.inputs)
         metrics.update(derived)
         log_dir = self.trainer.log_dir  # None under fast_dev_run, which writes nothing
         if self.trainer.is_global_zero:  # the metrics are all-reduced: every rank holds the same; one writes them
             written = None if log_dir is None else \
                 write_text(Path(log_dir) / TEST_METRICS, json.dumps(metrics, indent=1, sort_keys=True))
-            print(rmse_table(metrics, self.model.hparams.outputs, self.model.layout))
+            print(rmse_table(metrics, self.model.outputs, self.model.layout))
             if comparison:
                 print(comparison)
             if written is not None:
@@ -206,47 +218,6 @@ def logger_args(config):
     """The init_args of the config's logger (a logger named by class_path), which may be set; {} otherwise."""
     logger = (config.get("trainer") or {}).get("logger")
     return (logger.get("init_args") or {}) if hasattr(logger, "init_args") else {}
-
-
-def fill_layout(config, verb: str = "vtp fit") -> None:
-    """The model's ``layout`` from its data: a fit's network is sized for the robot of ``data.init_args.root``
-    (its dataset.json), and a checkpoint's (which keeps the layout it was trained on) must fit that data:
-    ConfigError naming what differs otherwise. Each ``auto`` setting of the model (vtp.model.module.settle_auto:
-    the recipe's heads and mirror images) becomes the number the data allow, and what that turns off is said in
-    one line each, beginning with ``verb``; a number the data cannot serve is refused, naming the fix, before
-    anything is written. A data module of another kind, without a root, is left alone (the model then settles
-    ``auto`` by the layout alone)."""
-    data_args = (config.get("data") or {}).get("init_args") or {}
-    model_args = (config.get("model") or {}).get("init_args")
-    root = data_args.get("root")
-    if model_args is None or not root or not (Path(root) / DATASET_MANIFEST).is_file():
-        return  # the data module reports a missing dataset itself
-    from vtp.core.layout import Layout, LayoutError
-    from vtp.data.dataset_layout import layout_of
-    from vtp.data.integrity import read_manifest
-
-    try:
-        manifest = read_manifest(root)
-        data = layout_of(manifest, str(Path(root) / DATASET_MANIFEST))
-        held = model_args.get("layout")
-        model = None if held is None else Layout.from_json(held, "the model's layout")
-    except LayoutError as err:
-        raise ConfigError(str(err)) from None
-    used = [*(model_args.get("inputs") or []), *(model_args.get("outputs") or [])]
-    if model is None:
-        model_args["layout"] = data.to_json()
-    elif differences := model.differences(data, used):
-        raise ConfigError(f"the model was trained on {model.describe()}, and {root} holds {data.describe()} "
-                          f"({'; '.join(differences)}): give it data of the robot it was trained on")
-    sim = (manifest.get("config") or {}).get("sim")
-    for name, (value, reason) in settle_auto(model_args, data, sim, str(root)).items():
-        model_args[name] = value  # a number in the run's config.yaml and the checkpoint, as if given
-        if reason is not None:
-            say(f"{verb}: {AUTO_SETTINGS[name]}: {reason}; set --model.init_args.{name} 0 to silence this")
-    try:
-        refuse_unserved(model_args, data, manifest, root)
-    except ValueError as err:
-        raise ConfigError(str(err)) from None
 
 
 @rank_zero_only

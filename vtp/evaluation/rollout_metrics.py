@@ -146,7 +146,7 @@ def _families(metrics: Iterable[str]) -> list[tuple[str, str]]:
                      if n.startswith("rmse_proprio_") and unit_of_suffix(n.removeprefix("rmse_proprio_"))),
                     key=lambda group: SI_UNITS.index(group[1]))  # angles before positions, as the layouts list them
     out = [("rmse_force", "force RMSE (N)")] if "rmse_force" in names else []
-    out += [(n, f"{unit_group_name('proprio', unit)} RMSE" + ("" if unit == "1" else f" ({unit})")) for n, unit in groups]
+    out += [(n, f"{unit_group_name('proprio', u)} RMSE" + ("" if u == "1" else f" ({u})")) for n, u in groups]
     if "rmse_proprio" in names and not groups:
         out.append(("rmse_proprio", "proprio RMSE (pooled)"))
     out += [(n, f"{n.removeprefix('rmse_')} RMSE") for n in sorted(names)
@@ -164,21 +164,33 @@ def _by_step(metrics: Mapping[str, float], prefix: str) -> dict[int, dict[str, f
     return dict(sorted(steps.items()))
 
 
-def step_table(metrics: Mapping[str, float], prefix: str = "test/") -> str:
-    """One row per rollout length of the k-step figures among ``metrics``: what `vtp test` prints; "" where
-    there are none."""
-    steps = _by_step(metrics, prefix)
+def steps_table(rows: Sequence[tuple[str | None, Mapping[str, float]]], prefix: str = "test/") -> str:
+    """A markdown table of the k-step figures of each (label, metrics) of ``rows``: a row per label and k, the
+    label's column left out where every label is None; "" where no metrics hold a k-step figure."""
+    steps = [(label, _by_step(metrics, prefix)) for label, metrics in rows]
+    steps = [(label, by_k) for label, by_k in steps if by_k]
     if not steps:
         return ""
-    families = _families({name for row in steps.values() for name in row})
-    head = ["k", "windows", *(label for _, label in families)]
-    rows = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
-    for k, row in steps.items():
-        cells = [str(k), str(int(row.get("n_windows", 0)))]
-        cells += [f"{row[name]:.4f}" if name in row else "–" for name, _ in families]
-        rows.append("| " + " | ".join(cells) + " |")
-    return "\n".join(["", "open-loop rollouts (predictions fed back, the true actions given): the k-th step's error "
-                      "over every window of k steps", *rows, ""])
+    families = _families({name for _, by_k in steps for row in by_k.values() for name in row})
+    labelled = any(label is not None for label, _ in steps)
+    head = [*(["model"] if labelled else []), "k", "windows", *(label for _, label in families)]
+    lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
+    for label, by_k in steps:
+        for k, row in by_k.items():
+            cells = [*([label or ""] if labelled else []), str(k), str(int(row.get("n_windows", 0)))]
+            cells += [f"{row[name]:.4f}" if name in row else "–" for name, _ in families]
+            lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def step_table(metrics: Mapping[str, float], prefix: str = "test/") -> str:
+    """The k-step figures among ``metrics``, a row per k, under the line that says what they are: what `vtp test`
+    prints; "" where there are none."""
+    table = steps_table([(None, metrics)], prefix)
+    if not table:
+        return ""
+    return "\n".join(["", "open-loop rollouts: the k-th step's error, predictions fed back, the true actions given:",
+                      table, ""])
 
 
 def curve_tables(groups: Sequence[Mapping], prefix: str = "test/") -> list[str]:

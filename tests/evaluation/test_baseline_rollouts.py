@@ -1,0 +1,35 @@
+"""The MLP baselines rolled out (vtp.evaluation.baseline_rollouts): k = 1 is `vtp baselines`' one-step row, the
+windows are the model's, a k longer than every episode is said once; `vtp baselines` writes them and the data
+curve puts them beside the models'."""
+
+from __future__ import annotations
+
+import pytest
+
+from vtp.data.datamodule import ShardDataModule
+from vtp.evaluation.baseline_rollouts import ROLLED, rollout_baselines
+from vtp.evaluation.baselines import fit_baselines
+
+ONE_STEP = ("rmse_force", "rmse_proprio", "rmse_proprio_rad", "rmse_proprio_m", "contact_auroc_onset")
+
+
+def test_one_step_rollout_is_the_baseline_row(tiny_data):
+    dm = ShardDataModule(str(tiny_data), num_workers=0)
+    one_step = fit_baselines(dm, log=lambda line: None)["models"]
+    lines: list[str] = []
+    rolled = rollout_baselines(dm, steps=(16, 1, 2, 4), log=lines.append)
+    assert sorted(rolled) == sorted(ROLLED)
+    for name, figures in rolled.items():
+        for metric in ONE_STEP:
+            if metric in one_step[name]["metrics"]:
+                assert figures[f"rollout1_{metric}"] == pytest.approx(one_step[name]["metrics"][metric], rel=1e-6), metric
+        assert [figures[f"rollout{k}_n_windows"] for k in (1, 2, 4)] == [12, 11, 9]  # one test episode of 12 steps
+        assert figures["rollout4_rmse_force"] >= 0 and "rollout4_rmse_proprio_m" in figures
+        assert not any(k.startswith("rollout16_") for k in figures)
+    assert sum("no rollout of k = 16 steps" in line for line in lines) == 1
+
+
+def test_a_step_below_one_is_refused(tiny_data):
+    with pytest.raises(ValueError, match=r"the rollout steps must be whole numbers of steps >= 1, got \[0\]"):
+        rollout_baselines(ShardDataModule(str(tiny_data), num_workers=0), steps=(0, 1))
+

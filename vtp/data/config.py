@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from vtp.core.config import load_config, ranged
+from vtp.core.config import load_config, ranged, to_dict
 from vtp.sim.config import SimConfig
 
 # The most a config (or the command line) may ask for: far beyond any config of configs/data, and within what
@@ -29,6 +29,9 @@ class DataConfig:
     min_shards: int = ranged(4, min=1)  # per split, so that several loader workers (or DDP ranks) each get their own
     workers: int = ranged(2, min=1, max=MAX_WORKERS)  # simulation processes at once; the bytes do not depend on it
     sim: SimConfig = field(default_factory=SimConfig)
+    # add the simulator's oracle state at t to every sample (vtp.sim.oracle: box poses and velocities, the joints'
+    # friction state, the contacts), as extra files for `vtp budget`; the other files are the same bytes either way
+    oracle_state: bool = False
 
     def check(self):
         if set(self.split_fractions) != {"train", "val", "test"}:
@@ -42,6 +45,16 @@ class DataConfig:
         if self.episodes * self.steps > MAX_SAMPLES:
             yield "episodes", (f"{self.episodes} episodes of {self.steps} steps are {self.episodes * self.steps} samples, "
                                f"above the maximum {MAX_SAMPLES} (a run's shards are written to disk)")
+
+
+def config_record(cfg: DataConfig) -> dict:
+    """``cfg`` as a dataset records it (.parts/config.json, dataset.json's ``config``): every field, less
+    ``oracle_state`` where it is off, so that a dataset without the oracle files is the same bytes as before the
+    option existed."""
+    record = to_dict(cfg)
+    if not record["oracle_state"]:
+        del record["oracle_state"]
+    return record
 
 
 def load_data_config(path: str | None, **overrides) -> DataConfig:

@@ -23,12 +23,12 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from vtp.core.config import ConfigError, from_dict, to_dict, to_json_dict
+from vtp.core.config import ConfigError, from_dict
 from vtp.core.files import FolderLock
 from vtp.core.layout import Layout
 from vtp.core.schema import CONTACT_THRESHOLD_N, KEY_FORMAT, SCHEMA_VERSION
 from vtp.core.version import __version__
-from vtp.data.config import DataConfig
+from vtp.data.config import DataConfig, config_record
 from vtp.data.dataset_layout import MODALITIES_KEY
 from vtp.data.integrity import MANIFEST, shard_problem
 from vtp.data.merge import MERGED
@@ -49,6 +49,7 @@ from vtp.data.shards import (  # noqa: F401 (plan_shards, split_episodes: in thi
 from vtp.data.stats import SampleStats
 from vtp.data.workers import run_shards
 from vtp.sim.episode import SIMULATOR_REVISION
+from vtp.sim.oracle import describe as describe_oracle
 from vtp.sim.scene import Camera
 
 CONFIG_MARKER = "config.json"
@@ -101,7 +102,7 @@ def _shard_record_problem(out: Path, shard: Shard) -> str | None:
 def _comparable(config: dict | DataConfig) -> dict:
     """A config as JSON holds it (tuples as lists), less ``workers``: how many made the shards changes no byte."""
     if isinstance(config, DataConfig):
-        config = to_json_dict(config)
+        config = json.loads(json.dumps(config_record(config)))
     return {k: v for k, v in config.items() if k != "workers"}
 
 
@@ -113,7 +114,7 @@ def _check_resume(out: Path, cfg: DataConfig, mine: list[Shard]) -> None:
         raise ConfigError(f"{out} was written by vtp.data.DatasetWriter (`vtp data import`), not simulated: pass a new --out")
     parts.mkdir(parents=True, exist_ok=True)
     marker = parts / CONFIG_MARKER
-    wanted = json.dumps(to_dict(cfg))  # in field order: `vtp data --finalize` rebuilds the config from it
+    wanted = json.dumps(config_record(cfg))  # in field order: `vtp data --finalize` rebuilds the config from it
     if marker.is_file() and _comparable(json.loads(marker.read_text())) != _comparable(cfg):
         raise ConfigError(
             f"{out} holds shards made with another config; pass a new --out, or delete {out} to start over"
@@ -174,6 +175,8 @@ def generate(cfg: DataConfig, out: str | Path, progress: bool = True, part: tupl
     """
     if launcher not in LAUNCHERS:
         raise ConfigError(f"launcher must be one of {list(LAUNCHERS)}, got {launcher!r}")
+    if launcher == "ray" and cfg.oracle_state:
+        raise ConfigError("oracle_state is written by --launcher local only: drop --launcher ray")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     held = []
@@ -201,7 +204,7 @@ def _generate(cfg: DataConfig, out: Path, progress: bool, part: tuple[int, int],
     if launcher == "ray":
         results = run_shards_ray(cfg.sim, jobs, cfg.workers, ray_address)
     else:
-        results = run_shards(cfg.sim, jobs, cfg.workers)
+        results = run_shards(cfg.sim, jobs, cfg.workers, oracle_state=cfg.oracle_state)
     try:
         for _, count in results:
             bar.update(count)
@@ -271,8 +274,8 @@ def _finalize(out: Path, cfg: DataConfig | None, marker: Path, checked: set[str]
 def write_manifest(out: Path, cfg: DataConfig, plan: Plan) -> dict:
     """dataset.json of a simulated dataset, from its shards' records in ``.parts/``."""
     manifest = build_manifest(out, plan, cfg.sim.layout(), {
-        "simulator_revision": _simulator_revision(out), "seed": cfg.seed, "config": to_dict(cfg),
-    }, camera=Camera(cfg.sim.camera).matrices())
+        "simulator_revision": _simulator_revision(out), "seed": cfg.seed, "config": config_record(cfg),
+    }, camera=Camera(cfg.sim.camera).matrices(), **({"oracle_state": describe_oracle(cfg.sim)} if cfg.oracle_state else {}))
     write_atomic(out / MANIFEST, json.dumps(manifest, indent=1))
     return manifest
 

@@ -10,6 +10,7 @@ from vtp.core.schema import OBJECT_DISTANCE_CLIP, sample_key
 from vtp.sim._pybullet import pb
 from vtp.sim.config import SimConfig
 from vtp.sim.flow import exact_flow, farneback_flow, scene_poses
+from vtp.sim.oracle import oracle_state
 from vtp.sim.policy import WaypointPolicy
 from vtp.sim.robot import Robot, finger_hang
 from vtp.sim.scene import Box, Camera, add_boxes, add_ground, configure_physics
@@ -31,6 +32,7 @@ class Observation:
     seg: np.ndarray
     poses: dict
     boxes: list  # per box: position and quaternion
+    oracle: dict | None = None  # the oracle files at t (vtp.sim.oracle), where the simulation logs them
 
 
 @dataclass
@@ -48,10 +50,16 @@ def episode_rng(seed: int, episode: int) -> np.random.Generator:
 
 
 class Simulation:
-    """A PyBullet DIRECT client that runs episodes of the soft-finger scene, one after another."""
+    """A PyBullet DIRECT client that runs episodes of the soft-finger scene, one after another.
 
-    def __init__(self, cfg: SimConfig):
-        self.cfg = cfg
+    Args:
+        cfg: the scene.
+        oracle_state: add the oracle files (vtp.sim.oracle) to every sample; they only read the simulation, so
+            the other files are the same bytes either way.
+    """
+
+    def __init__(self, cfg: SimConfig, oracle_state: bool = False):
+        self.cfg, self.oracle_state = cfg, oracle_state
         self.client = pb.connect(pb.DIRECT)
         self.camera = Camera(cfg.camera)
         self.robot: Robot | None = None
@@ -131,7 +139,8 @@ class Simulation:
         robot = self.robot
         poses = scene_poses(self.client, robot.uid, list(range(pb.getNumJoints(robot.uid, physicsClientId=self.client))), [self.ground] + [b.uid for b in self.boxes])
         boxes = [pb.getBasePositionAndOrientation(b.uid, physicsClientId=self.client) for b in self.boxes]
-        return Observation(robot.proprio(), *forces, self.object_distance(), rgb, depth, seg, poses, boxes)
+        oracle = oracle_state(self.client, robot, self.ground, self.boxes, self.cfg) if self.oracle_state else None
+        return Observation(robot.proprio(), *forces, self.object_distance(), rgb, depth, seg, poses, boxes, oracle)
 
     def flow(self, obs: Observation, nxt: Observation) -> np.ndarray:
         if self.cfg.flow == "farneback":
@@ -165,6 +174,7 @@ class Simulation:
                 "box_poses": [{"position": list(p), "orientation": list(q)} for p, q in obs.boxes],
                 **scene, **meta,
             },
+            **(obs.oracle or {}),
         }
 
     def episode(self, seed: int, episode: int, steps: int, branch=None):

@@ -12,6 +12,7 @@ import torch
 from vtp.core.layout import Channels, Layout, LayoutError, generic_layout, to_si
 from vtp.data.datamodule import ShardDataModule
 from vtp.data.dataset_layout import MODALITIES_KEY, layout_of
+from vtp.data.integrity import ManifestError, read_manifest
 from vtp.data.normalization import Normalization
 from vtp.inference.graph import input_specs
 from vtp.model import PerceptionCVAE, PerceptionModule
@@ -65,18 +66,22 @@ def test_units_convert_to_si_and_an_unknown_one_is_named():
 def test_a_broken_modalities_entry_is_one_line_naming_where():
     with pytest.raises(LayoutError, match=r"^d/dataset.json: modalities: not a layout"):
         layout_of({MODALITIES_KEY: {"proprio": {"shape": [3]}}}, "d/dataset.json")
-    with pytest.raises(LayoutError, match="was not written by vtp"):
+    with pytest.raises(LayoutError, match="records no .modalities."):
         layout_of({"keys": {}}, "d/dataset.json")
 
 
-def test_dataset_json_records_the_layout_and_an_older_one_implies_the_finger_s(tiny_data):
+def test_dataset_json_records_the_layout_and_an_older_one_is_refused_in_one_line(tiny_data, tmp_path):
     manifest = json.loads((tiny_data / "dataset.json").read_text())
     assert Layout.from_json(manifest[MODALITIES_KEY]) == layout_of(manifest) == FINGER
     assert manifest["keys"]["rgb.npy"] == {"dtype": "uint8", "shape": [64, 64, 3]}
     older = {k: v for k, v in manifest.items() if k != MODALITIES_KEY}  # written before vtp recorded it
-    assert layout_of(older) == FINGER
-    schema1 = {**older, "keys": {k: v for k, v in older["keys"].items() if not k.startswith(("object", "next_object"))}}
-    assert layout_of(schema1).partner is False
+    with pytest.raises(LayoutError, match="records no 'modalities'"):
+        layout_of(older)
+    (tmp_path / "dataset.json").write_text(json.dumps({**older, "vtp_version": "0.0.9"}))
+    with pytest.raises(ManifestError, match=r"a dataset of vtp 0\.0\.9 \(schema 2\), written before vtp recorded its "
+                       r"layout \(modalities\).*regenerate it with `vtp data`") as err:
+        read_manifest(tmp_path)
+    assert "\n" not in str(err.value)
 
 
 def test_the_network_is_sized_by_the_layout():

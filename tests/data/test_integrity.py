@@ -171,24 +171,20 @@ def test_writer_refuses_a_blown_up_sample(tmp_path):
         sink.write(sample)
 
 
-def test_dataset_without_hashes_keeps_loading(tiny_data, tmp_path, capsys):
-    """A dataset written before vtp recorded sha256s: read, verified by count, and completed by a rerun."""
+def test_dataset_without_hashes_is_refused_in_one_line_naming_its_version(tiny_data, tmp_path, capsys):
+    """A dataset written before vtp recorded sha256s: refused by the readers and `vtp data verify`, naming its
+    version and what to run."""
     root = copy_of(tiny_data, tmp_path / "d")
     manifest = json.loads((root / "dataset.json").read_text())
     for entry in manifest["splits"].values():
         del entry["shard_sha256"]
     (root / "dataset.json").write_text(json.dumps(manifest))
-    for part in (root / PARTS).glob("*.tar.json"):
-        held = json.loads(part.read_text())
-        del held["sha256"]
-        part.write_text(json.dumps(held))
-    assert read_split(root, "val") == 12
-    assert main(["data", "verify", str(root), "--quiet"]) == 0
-    assert "sample count only" in capsys.readouterr().out
-    kept = {p.name: p.stat().st_mtime_ns for p in root.glob("*.tar")}
-    assert main(["data", "--config", str(TINY), "--out", str(root), "--quiet"]) == 0  # nothing to simulate
-    assert {p.name: p.stat().st_mtime_ns for p in root.glob("*.tar")} == kept
-    assert (root / "dataset.json").read_bytes() == (tiny_data / "dataset.json").read_bytes()
+    with pytest.raises(ManifestError, match=r"a dataset of vtp \S+ \(schema 2\), written before vtp recorded its "
+                       r"shards' sha256.*regenerate it with `vtp data`"):
+        read_split(root, "val")
+    assert main(["data", "verify", str(root), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "written before vtp recorded its shards' sha256" in err and "\n" not in err
 
 
 @pytest.mark.parametrize("damage", ["not_json", "missing_key"])

@@ -35,7 +35,7 @@ arm's limits, ``Scene.clip``).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 import torch
@@ -43,6 +43,7 @@ from torch import Tensor
 
 from vtp.control.config import ControlError
 from vtp.control.scene import Reading, Scene
+from vtp.core.modalities import IMAGE, MODALITIES
 from vtp.core.schema import CONTACT_THRESHOLD_N
 from vtp.model.blocks import inference_copy
 
@@ -97,8 +98,8 @@ class LearnedModel:
         missing = {"proprio", "force"} - set(self.outputs)
         if missing:
             raise ControlError(f"the planner reads predicted proprio and force; this model predicts {self.outputs}")
-        unknown = set(self.inputs) - {"vision", "proprio", "velocity", "force"}
-        if unknown:
+        read = {f.name for f in fields(Reading)}  # an input is the scene's reading of its argument's name (rgb, ...)
+        if unknown := {m for m in self.inputs if MODALITIES[m].argument_name not in read}:
             raise ControlError(f"the scene cannot give the model's inputs {sorted(unknown)}")
         if vision_feedback not in ("hold", "warp"):
             raise ControlError(f"vision_feedback must be 'hold' or 'warp', got {vision_feedback!r}")
@@ -108,28 +109,24 @@ class LearnedModel:
             raise ControlError(f"no outcome field {sorted(unknown)}; the optional ones: {', '.join(sorted(OPTIONAL_FIELDS))}")
         if "distance" in reads and not self.cvae.predicts_distance:
             raise ControlError("the task scores each link's predicted distance to the boxes: this model has no distance "
-                               "head (vtp fit ... --model.init_args.next_distance_weight 30)")
+                               "head (vtp fit ... --model.init_args.network.heads.next_distance_weight 30)")
         self.contact_head = self.cvae.contact_head if "contact" in reads else None
         self.variance = self.cvae.variance_head is not None and "force_std" in reads
         self.next_distance = self.cvae.next_distance_head if "distance" in reads else None
         self.distance = "distance" in reads and self.next_distance is None  # the state's head, on encoded latents
-        self.needs_rgb = "vision" in self.inputs
+        self.needs_rgb = any(MODALITIES[m].kind == IMAGE for m in self.inputs)
         self.warp = self.needs_rgb and vision_feedback == "warp"
         self._started = None  # (reading, what _start computed of it)
 
     def _state(self, reading: Reading) -> dict[str, Tensor]:
         """The reading as a standardised batch of one, as the data module hands it to the model."""
-        raw = {"proprio": reading.proprio, "velocity": reading.velocity, "force": reading.force}
-        state = {}
+        raw = {}
         for m in self.inputs:
-            if m == "vision":
-                if reading.rgb is None:
-                    raise ControlError("this model sees the camera: the scene must render (Scene(render=True))")
-                x = torch.from_numpy(np.ascontiguousarray(reading.rgb)).float().div(255.0).permute(2, 0, 1)[None]
-            else:
-                x = torch.as_tensor(raw[m], dtype=torch.float32)[None]
-            state[m] = self.norm.normalize(m, x)
-        return state
+            value = getattr(reading, MODALITIES[m].argument_name)
+            if value is None:
+                raise ControlError("this model sees the camera: the scene must render (Scene(render=True))")
+            raw[m] = torch.from_numpy(np.ascontiguousarray(value))[None]
+        return self.norm.standardize_batch(raw)
 
     def _mu(self, state: dict[str, Tensor], fixed: dict[str, Tensor], n: int) -> Tensor:
         """The encoded latent's mean, as PerceptionCVAE.encode, with the codes in ``fixed`` reused."""
@@ -192,9 +189,9 @@ class LearnedModel:
         for m in self.inputs:
             if m in pred:
                 nxt[m] = pred[m]
-            elif m == "velocity":  # standardised alike: the change of standardised proprio
-                nxt[m] = pred["proprio"] - state["proprio"]
-            elif m == "vision" and self.warp:
+            elif (source := MODALITIES[m].source) is not None:  # standardised alike: the change of the source's
+                nxt[m] = pred[source] - state[source]
+            elif MODALITIES[m].kind == IMAGE and self.warp:
                 nxt[m] = warp_frames(self.norm, state[m], pred["flow"])
             else:
                 nxt[m] = state[m]

@@ -9,7 +9,7 @@ force >= 0), which the model's predictions are kept in. ``dataset.json`` records
 the Predictor and the export read the sizes from it, and a checkpoint keeps the layout it was trained on
 (PerceptionModule's ``layout``).
 
-Units are SI: rad and m for joints (rad/s and m/s for rates), N for forces, pixels for flow.
+Units are SI: rad and m for joints (rad/s and m/s for rates), N for forces (N*m for torques), pixels for flow.
 [`to_si`][vtp.core.layout.to_si] converts the common others (deg, mm, mN, ...) where data are imported.
 """
 
@@ -21,8 +21,11 @@ from typing import NamedTuple
 
 import numpy as np
 
+from vtp.core.modalities import IMAGE, SPECS, VECTOR, ModalitySpec, vector_specs
+
 # the units a layout's channels may have (SI), and the factor that takes each other known unit to one of them
-SI_UNITS = ("rad", "m", "N", "rad/s", "m/s", "1")
+# ("N*m": a torque, as a force-torque sensor reads it)
+SI_UNITS = ("rad", "m", "N", "rad/s", "m/s", "N*m", "1")
 TO_SI = {
     "deg": ("rad", np.pi / 180), "mrad": ("rad", 1e-3),
     "mm": ("m", 1e-3), "cm": ("m", 1e-2),
@@ -32,12 +35,13 @@ TO_SI = {
 
 
 # what a channel of each unit measures: the word in the name of a modality's unit group ("proprio angle (rad)")
-UNIT_WORDS = {"rad": "angle", "m": "position", "rad/s": "rate", "m/s": "speed", "N": "force"}
+UNIT_WORDS = {"rad": "angle", "m": "position", "rad/s": "rate", "m/s": "speed", "N": "force", "N*m": "torque"}
 
 
 def unit_suffix(unit: str) -> str:
-    """The unit as the last part of a metric's name: ``rad`` -> ``rad``, ``rad/s`` -> ``rad_s``, ``1`` -> ``unitless``."""
-    return "unitless" if unit == "1" else unit.replace("/", "_")
+    """The unit as the last part of a metric's name: ``rad`` -> ``rad``, ``rad/s`` -> ``rad_s``, ``N*m`` -> ``Nm``,
+    ``1`` -> ``unitless``."""
+    return "unitless" if unit == "1" else unit.replace("/", "_").replace("*", "")
 
 
 def unit_of_suffix(suffix: str) -> str | None:
@@ -202,11 +206,15 @@ class Mirror:
     action: tuple[float, ...]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, init=False)
 class Layout:
     """What one sample of a robot holds (see the module's docstring).
 
-    Attributes:
+    Each vector modality (vtp.core.modalities: proprio and the action always, force and any registered one where
+    the robot has it) maps to its [`Channels`][vtp.core.layout.Layout]; ``layout.proprio``, ``.action`` and
+    ``.force`` read them.
+
+    Args:
         proprio: the proprioceptive channels (joint angles and positions).
         action: the action's channels, a change of the commanded joints.
         force: the contact sensors' channels, one normal force each (N); None: the robot has none.
@@ -219,15 +227,14 @@ class Layout:
             each sensor's distance to the nearest object (object_distance.npy), as our simulator's do.
         robot: a name for people ("soft finger, 20 links").
         extra: what a dataset.json's ``modalities`` holds beyond these, kept as it is (ignored by comparisons).
+        vectors: the channels of other vector modalities (a registered sensor's: ``{"wrench": Channels(...)}``).
 
     Raises:
         LayoutError: a layout that cannot describe samples (no proprio or action channel, units not SI, flow
-            without a camera, ...), saying what.
+            without a camera, a vector modality vtp does not know, ...), saying what.
     """
 
-    proprio: Channels
-    action: Channels
-    force: Channels | None = None
+    channel_map: tuple[tuple[str, Channels], ...]  # vector modality -> its channels, in vector_specs' order
     image_size: int | None = None
     flow: bool = False
     commanded: tuple[int, ...] = ()
@@ -236,9 +243,29 @@ class Layout:
     robot: str = ""
     extra: Mapping = field(default_factory=dict, compare=False)  # what a dataset.json adds, kept as it is
 
-    def __post_init__(self):
-        if not len(self.proprio) or not len(self.action):
-            raise LayoutError("a layout needs proprioception and an action, each with one channel or more")
+    def __init__(self, proprio: Channels | None = None, action: Channels | None = None, force: Channels | None = None,
+                 image_size: int | None = None, flow: bool = False, commanded: Sequence[int] = (),
+                 mirror: Mirror | None = None, partner: bool = False, robot: str = "", extra: Mapping | None = None,
+                 vectors: Mapping[str, Channels | None] | None = None):
+        given = dict(vectors or {})
+        for name, channels in (("proprio", proprio), ("action", action), ("force", force)):
+            if channels is not None or name not in given:
+                given[name] = channels
+        known = [s.name for s in vector_specs()]
+        if unknown := sorted(set(k for k, v in given.items() if v is not None) - set(known)):
+            raise LayoutError(f"unknown vector modalities {unknown}: vtp knows {known} (vtp.core.register_modality "
+                              "adds one)")
+        values = {"channel_map": tuple((k, given[k]) for k in known if given.get(k) is not None),
+                  "image_size": image_size, "flow": flow, "commanded": tuple(commanded), "mirror": mirror,
+                  "partner": partner, "robot": robot, "extra": dict(extra or {})}
+        for name, value in values.items():
+            object.__setattr__(self, name, value)
+        self._check()
+
+    def _check(self):
+        for spec in vector_specs():
+            if spec.required and not len(self.vectors.get(spec.name) or ()):
+                raise LayoutError("a layout needs proprioception and an action, each with one channel or more")
         if self.image_size is not None and self.image_size < 8:
             raise LayoutError(f"image_size {self.image_size}: a camera image needs 8 pixels or more a side")
         if self.flow and self.image_size is None:
@@ -251,25 +278,48 @@ class Layout:
                 len(self.proprio), len(self.action)):
             raise LayoutError(f"mirror signs for {len(self.mirror.proprio)} proprio and {len(self.mirror.action)} "
                               f"action channels; the layout has {len(self.proprio)} and {len(self.action)}")
-        for name, ch in (("proprio", self.proprio), ("action", self.action), ("force", self.force)):
-            if ch is not None and (bad := sorted(set(ch.units) - set(SI_UNITS))):
+        for name, ch in self.channel_map:
+            if bad := sorted(set(ch.units) - set(SI_UNITS)):
                 raise LayoutError(f"{name}'s units {bad} are not SI ({', '.join(SI_UNITS)})")
-        if self.force is not None and set(self.force.units) != {"N"}:
-            raise LayoutError(f"force channels are normal forces in N, got units {sorted(set(self.force.units))}")
+            if (unit := SPECS[name].required_unit) is not None and set(ch.units) != {unit}:
+                raise LayoutError(f"{name} channels are normal forces in {unit}, got units {sorted(set(ch.units))}")
+
+    def replace(self, **changes) -> Layout:
+        """This layout with ``changes`` (constructor arguments: ``partner=False``, ``force=None``, ...)."""
+        args = {"image_size": self.image_size, "flow": self.flow, "commanded": self.commanded, "mirror": self.mirror,
+                "partner": self.partner, "robot": self.robot, "extra": self.extra, "vectors": dict(self.channel_map)}
+        vectors = {**args.pop("vectors"), **{k: changes.pop(k) for k in list(changes) if k in SPECS}}
+        return Layout(**{**args, **changes, "vectors": vectors})
+
+    # --- the vector modalities' channels --------------------------------------------------------------------
+
+    @property
+    def vectors(self) -> dict[str, Channels]:
+        """Each vector modality this robot's samples hold -> its channels."""
+        return dict(self.channel_map)
+
+    @property
+    def proprio(self) -> Channels:
+        """The proprioceptive channels."""
+        return self.vectors["proprio"]
+
+    @property
+    def action(self) -> Channels:
+        """The action's channels."""
+        return self.vectors["action"]
+
+    @property
+    def force(self) -> Channels | None:
+        """The contact sensors' channels; None: the robot has none."""
+        return self.vectors.get("force")
 
     # --- sizes -------------------------------------------------------------------------------------------
 
     @property
     def dims(self) -> dict[str, int]:
         """Channels of each modality the model may take or predict: vectors by length, images by colour."""
-        out = {"proprio": len(self.proprio), "velocity": len(self.proprio), "action": len(self.action)}
-        if self.force is not None:
-            out["force"] = len(self.force)
-        if self.image_size is not None:
-            out["vision"] = 3
-        if self.flow:
-            out["flow"] = 2
-        return out
+        return {s.name: s.size(self) for s in SPECS.values()
+                if s.held(self) and (s.input or s.output or s.required)}
 
     @property
     def modalities(self) -> tuple[str, ...]:
@@ -280,30 +330,27 @@ class Layout:
         """The names of a modality's channels.
 
         Args:
-            modality: proprio, velocity, action, force, vision or flow.
+            modality: a name of vtp.core.modalities.MODALITIES (proprio, velocity, force, vision, flow, ...).
 
         Returns:
             The names in order (velocity: proprio's; flow: dx, dy; vision: r, g, b); [] for a modality the
                 layout lacks.
         """
-        by = {"proprio": self.proprio, "velocity": self.proprio, "action": self.action, "force": self.force}
-        if modality in by and by[modality] is not None:
-            return list(by[modality].names)
-        return {"flow": ["dx", "dy"], "vision": ["r", "g", "b"]}.get(modality, [])
+        spec = SPECS.get(modality)
+        return [] if spec is None or (spec.kind == VECTOR and not spec.held(self)) else spec.names(self)
 
     def units(self, modality: str) -> list[str]:
         """The unit of each of a modality's channels.
 
         Args:
-            modality: proprio, velocity, action or force.
+            modality: a vector modality (proprio, velocity, action, force, ...).
 
         Returns:
             The units in channel order (velocity: proprio's, the change over one step); [] for an image modality
                 or one the layout lacks.
         """
-        by = {"proprio": self.proprio, "velocity": self.proprio, "action": self.action, "force": self.force}
-        channels = by.get(modality)
-        return [] if channels is None else list(channels.units)
+        spec = SPECS.get(modality)
+        return [] if spec is None or not spec.held(self) else spec.units(self)
 
     def unit_groups(self, modality: str) -> tuple[UnitGroup, ...]:
         """A modality's channels grouped by unit, in the order each unit first appears.
@@ -323,33 +370,36 @@ class Layout:
         """The range the layout declares for a modality's channels.
 
         Args:
-            modality: proprio, action or force (a predicted modality's range is what its outputs are kept in).
+            modality: a vector modality the layout names channels of (a predicted modality's range is what its
+                outputs are kept in).
 
         Returns:
             Each channel's least and greatest value; None where the layout declares no range for the modality.
         """
-        channels = {"proprio": self.proprio, "action": self.action, "force": self.force}.get(modality)
+        channels = self.vectors.get(modality)
         return None if channels is None else channels.bounds()
 
     def sample_keys(self) -> dict[str, tuple[np.dtype, tuple[int, ...]]]:
-        """The files of one sample in the shards.
+        """The files of one sample in the shards: the required modalities' files at t, then their files at t+1,
+        then every other modality's, then the partner files and those of the modalities only partner data hold (the
+        order dataset.json's ``keys`` lists them).
 
         Returns:
             File key (``proprio.npy``, ...) -> (dtype, shape).
         """
-        f32, p, a = np.dtype(np.float32), (len(self.proprio),), (len(self.action),)
-        keys = {"proprio.npy": (f32, p), "action.npy": (f32, a), "next_proprio.npy": (f32, p)}
-        if self.force is not None:
-            keys |= {"force.npy": (f32, (len(self.force),)), "next_force.npy": (f32, (len(self.force),))}
-        if self.image_size is not None:
-            image = (self.image_size, self.image_size, 3)
-            keys |= {"rgb.npy": (np.dtype(np.uint8), image), "next_rgb.npy": (np.dtype(np.uint8), image)}
-        if self.flow:
-            keys["flow.npy"] = (np.dtype(np.float16), (self.image_size, self.image_size, 2))
-        if self.partner:
-            links = (len(self.force),)
-            keys |= {"object_force.npy": (f32, links), "next_object_force.npy": (f32, links),
-                     "object_distance.npy": (f32, links)}
+        specs = [s for s in SPECS.values() if s.held(self)]
+        required, others = [s for s in specs if s.required], [s for s in specs if not s.required]
+        keys = {}
+        for spec in required:
+            keys |= {k: v for k, v in spec.files(self).items() if k == spec.file}
+        for spec in required:
+            keys |= spec.files(self)
+        partners = {f"{key}.npy" for spec in specs for key in spec.partners}
+        for spec in others:
+            if spec.needs != "partner":
+                keys |= {k: v for k, v in spec.files(self).items() if k not in partners}
+        for spec in specs:
+            keys |= spec.files(self)
         return keys
 
     def describe(self) -> str:
@@ -358,8 +408,8 @@ class Layout:
         Returns:
             E.g. "simulated soft finger, 20 links: proprio 23, action 3, force 20, camera 64x64, flow".
         """
-        parts = [f"proprio {len(self.proprio)}", f"action {len(self.action)}"]
-        parts += [f"force {len(self.force)}"] if self.force is not None else ["no force"]
+        parts = [f"{name} {len(ch)}" for name, ch in self.channel_map]
+        parts += [] if self.force is not None else ["no force"]
         parts += [f"camera {self.image_size}x{self.image_size}"] if self.image_size else ["no camera"]
         parts += ["flow"] if self.flow else []
         return (f"{self.robot}: " if self.robot else "") + ", ".join(parts)
@@ -376,13 +426,13 @@ class Layout:
         """
         mine, theirs = self.dims, other.dims
         wanted = set(mine) | set(theirs) if modalities is None else {*modalities, "action"}
-        if "velocity" in wanted:
-            wanted.add("proprio")
+        wanted |= {SPECS[m].source for m in wanted if m in SPECS and SPECS[m].source}
         out = []
-        for m in ("proprio", "action", "force", "vision", "flow"):
+        for spec in [*vector_specs(), *(s for s in SPECS.values() if s.kind == IMAGE)]:
+            m = spec.name
             if m in wanted and mine.get(m) != theirs.get(m):
                 out.append(f"{m}: {mine.get(m, 'none')} against {theirs.get(m, 'none')} channels")
-        if wanted & {"vision", "flow"} and self.image_size != other.image_size:
+        if any(SPECS[m].kind == IMAGE for m in wanted if m in SPECS) and self.image_size != other.image_size:
             out.append(f"camera: {self.image_size} against {other.image_size} pixels")
         return out
 
@@ -398,13 +448,9 @@ class Layout:
             bounds = {name: list(b) for name, b in (("low", ch.low), ("high", ch.high)) if b is not None}
             return {"shape": [len(ch)], "names": list(ch.names), "units": list(ch.units), **bounds}
 
-        out = {"robot": self.robot, "proprio": vector(self.proprio), "action": vector(self.action)}
-        if self.force is not None:
-            out["force"] = vector(self.force)
-        if self.image_size is not None:
-            out["rgb"] = {"shape": [self.image_size, self.image_size, 3], "units": "RGB 0-255"}
-        if self.flow:
-            out["flow"] = {"shape": [self.image_size, self.image_size, 2], "units": "px"}
+        out = {"robot": self.robot, **{name: vector(ch) for name, ch in self.channel_map}}
+        for spec in (s for s in SPECS.values() if s.kind == IMAGE and s.held(self)):
+            out[json_name(spec)] = {"shape": list(spec.shape(self)), "units": spec.unit}
         out["commanded"] = list(self.commanded)
         out["mirror"] = None if self.mirror is None else {"proprio": list(self.mirror.proprio),
                                                           "action": list(self.mirror.action)}
@@ -434,10 +480,12 @@ class Layout:
                 return Channels(tuple(entry["names"]), tuple(entry["units"]), low, high)
 
             mirror = data.get("mirror")
-            known = {"robot", "proprio", "action", "force", "rgb", "flow", "commanded", "mirror", "partner"}
+            names = [s.name for s in vector_specs()]
+            camera = json_name(SPECS["vision"])
+            known = {"robot", *names, camera, "flow", "commanded", "mirror", "partner"}
             return cls(
-                proprio=vector("proprio"), action=vector("action"), force=vector("force"),
-                image_size=int(data["rgb"]["shape"][0]) if data.get("rgb") else None,
+                vectors={name: vector(name) for name in names},
+                image_size=int(data[camera]["shape"][0]) if data.get(camera) else None,
                 flow=bool(data.get("flow")), commanded=tuple(int(i) for i in data.get("commanded", ())),
                 mirror=None if not mirror else Mirror(tuple(map(float, mirror["proprio"])),
                                                       tuple(map(float, mirror["action"]))),
@@ -448,6 +496,11 @@ class Layout:
             raise LayoutError(f"{where}: {err}") from None
         except (KeyError, TypeError, ValueError, IndexError, AttributeError) as err:
             raise LayoutError(f"{where}: not a layout ({type(err).__name__}: {err})") from None
+
+
+def json_name(spec: ModalitySpec) -> str:
+    """An image modality's entry in dataset.json's ``modalities``: its file's name (rgb, flow)."""
+    return (spec.file or spec.next_file).removesuffix(".npy")
 
 
 def generic_layout(proprio: int, action: int, force: int | None, image_size: int | None, flow: bool,

@@ -22,7 +22,7 @@ from vtp.core.schema import READABLE_SCHEMA_VERSIONS, SPLITS
 from vtp.data.dataset_layout import layout_of
 from vtp.data.integrity import ManifestError, read_manifest, sha256_file
 from vtp.data.memory import MemoryBatches, next_step_values, stack_samples
-from vtp.data.normalization import Normalization, collate_standardized, standardize
+from vtp.data.normalization import Statistics, collate_standardized
 from vtp.data.stream import CorruptShardError, EpochLoader, NonFiniteSampleError, ShardStream
 
 __all__ = ["CorruptShardError", "NonFiniteSampleError", "ShardDataModule"]
@@ -94,7 +94,7 @@ class ShardDataModule(pl.LightningDataModule):
         self.held_frames, self.held_frame_p = held_frames, held_frame_p
         self.verify, self._verified = verify, set()
         try:  # the one set of statistics: the batches', and the model's (vtp fit links it to the model)
-            self.normalization = Normalization.from_stats(self.manifest["stats"])
+            self.statistics = Statistics(self.layout, self.manifest["stats"])
         except (KeyError, TypeError, ValueError, RuntimeError) as err:
             raise ManifestError(f"{self.root / DATASET_MANIFEST} is damaged: its statistics are unreadable ({err}); "
                                 "rerun `vtp data` with the same arguments to write it again") from None
@@ -158,12 +158,8 @@ class ShardDataModule(pl.LightningDataModule):
         todo = [(split, i) for split in splits if split not in self._verified for i in range(self._used(split))]
         if not todo:
             return
-        jobs = []
-        for split, i in todo:
-            entry = self.manifest["splits"][split]
-            recorded = (entry.get("shard_sha256") or [None] * len(entry["shards"]))[i]
-            if recorded is not None:  # datasets written before vtp recorded hashes have none to check
-                jobs.append((self.root / entry["shards"][i], recorded))
+        splits = self.manifest["splits"]
+        jobs = [(self.root / splits[split]["shards"][i], splits[split]["shard_sha256"][i]) for split, i in todo]
         with ThreadPoolExecutor(max_workers=max(1, min(4, os.cpu_count() or 1))) as pool:  # hashlib frees the GIL
             hashes = list(pool.map(sha256_file, [path for path, _ in jobs]))
         for (path, recorded), found in zip(jobs, hashes):
@@ -274,9 +270,14 @@ class ShardDataModule(pl.LightningDataModule):
         Returns:
             The batch in standardised float tensors.
         """
-        return standardize(batch, self.normalization)
+        return self.statistics.standardize_batch(batch)
 
-    def split_loader(self, split: str, keys: list[str] | None = None, normalization: Normalization | None = None,
+    @property
+    def normalization(self) -> Statistics:
+        """The dataset's statistics, by the name the analysis tools read them."""
+        return self.statistics
+
+    def split_loader(self, split: str, keys: list[str] | None = None, normalization: Statistics | None = None,
                      batch_size: int | None = None, num_workers: int = 0) -> DataLoader:
         """Every sample of ``split`` in stored order (episode, then step), for the analysis tools.
 
@@ -293,7 +294,7 @@ class ShardDataModule(pl.LightningDataModule):
             A loader of standardised batches.
         """
         stream = self.dataset(split, keys, ordered=True)
-        collate = functools.partial(collate_standardized, norm=normalization or self.normalization)
+        collate = functools.partial(collate_standardized, norm=normalization or self.statistics)
         return DataLoader(stream, batch_size=batch_size or self.batch_size, num_workers=num_workers, collate_fn=collate)
 
     def train_dataloader(self) -> DataLoader:

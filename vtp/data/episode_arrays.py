@@ -13,11 +13,33 @@ from collections.abc import Mapping
 import numpy as np
 
 from vtp.core.layout import Layout
+from vtp.core.modalities import SPECS, ModalitySpec
 from vtp.data.integrity import VALUE_LIMIT
 
 FLOW_MODES = ("given", "farneback", "none")
-OBSERVED = ("proprio", "force", "rgb", "object_force")  # states at t and t+1: each with its next_ file
-AT_T = ("object_distance",)  # a state at t only
+FLOW = "flow"  # the optical flow's array, given or computed from the images (vtp.core.modalities: flow.npy)
+
+
+def _stem(file: str) -> str:
+    return file.removesuffix(".npy")
+
+
+def _stored(layout: Layout) -> list[ModalitySpec]:
+    """The specs of the modalities an episode of ``layout`` gives arrays of (a state at t; flow apart)."""
+    return [s for s in SPECS.values() if s.file is not None and s.derive != "previous" and s.held(layout)]
+
+
+def observed(layout: Layout) -> dict[str, ModalitySpec]:
+    """array -> its spec, for the states at t and t+1 (each with its ``next_`` array): proprio, force, rgb, ..."""
+    out = {_stem(s.file): s for s in _stored(layout) if s.next_file is not None}
+    if layout.partner:
+        out |= {key: s for s in _stored(layout) for key in s.partners if not key.startswith("next_")}
+    return out
+
+
+def at_t(layout: Layout) -> dict[str, ModalitySpec]:
+    """array -> its spec, for the states at t only (the action, object_distance)."""
+    return {_stem(s.file): s for s in _stored(layout) if s.next_file is None}
 
 
 class EpisodeError(ValueError):
@@ -35,23 +57,19 @@ class EpisodeError(ValueError):
 
 def expected(layout: Layout, flow: str) -> dict[str, tuple[int, ...] | None]:
     """The arrays an episode of ``layout`` needs, with each step's shape (None: an image's, any size)."""
-    out: dict[str, tuple[int, ...] | None] = {"proprio": (len(layout.proprio),), "action": (len(layout.action),)}
-    if layout.force is not None:
-        out["force"] = (len(layout.force),)
-    if layout.image_size is not None:
-        out["rgb"] = None
+    out: dict[str, tuple[int, ...] | None] = {}
+    for name, spec in {**observed(layout), **at_t(layout)}.items():
+        out[name] = None if spec.image else (spec.size(layout),)
     if flow == "given":
-        out["flow"] = None
-    if layout.partner:
-        out["object_force"] = out["object_distance"] = (len(layout.force),)
+        out[FLOW] = None
     return out
 
 
 def episode_files(arrays: Mapping[str, np.ndarray], layout: Layout, flow: str, episode: int) -> dict[str, np.ndarray]:
     """The shards' files of one episode (file -> its T rows), from the arrays the writer takes; EpisodeError
     for an array that is missing, unknown, of another shape or length, or holds a value not finite."""
-    wanted = expected(layout, flow)
-    known = set(wanted) | {f"next_{k}" for k in wanted if k in OBSERVED}
+    wanted, pairs, single = expected(layout, flow), observed(layout), at_t(layout)
+    known = set(wanted) | {f"next_{k}" for k in wanted if k in pairs}
     if unknown := sorted(set(arrays) - known):
         raise EpisodeError(f"episode {episode}: unknown array {unknown[0]!r}; this layout takes {', '.join(sorted(known))}",
                            unknown[0])
@@ -63,12 +81,11 @@ def episode_files(arrays: Mapping[str, np.ndarray], layout: Layout, flow: str, e
     if steps < 1:
         raise EpisodeError(f"episode {episode}: action has no row: an episode needs one transition or more", "action")
     files = {"action.npy": _floats(action, "action", episode)}
-    for name in OBSERVED:
-        if name in wanted:
-            now, nxt = _pair(arrays, name, episode, steps, wanted[name])
-            files[f"{name}.npy"], files[f"next_{name}.npy"] = now, nxt
-    for name in AT_T:
-        if name in wanted:
+    for name in pairs:
+        now, nxt = _pair(arrays, name, episode, steps, wanted[name])
+        files[f"{name}.npy"], files[f"next_{name}.npy"] = now, nxt
+    for name, spec in single.items():
+        if not spec.required:  # the action's, above
             x = _array(arrays[name], name, episode, wanted[name])
             if len(x) not in (steps, steps + 1):
                 raise _length(name, len(x), episode, steps, "T or T+1")
@@ -101,12 +118,13 @@ def sample_at(files: Mapping[str, np.ndarray], t: int) -> dict:
 
 def _array(x, name: str, episode: int, step_shape: tuple[int, ...] | None) -> np.ndarray:
     x = np.asarray(x)
-    image = name in ("rgb", "next_rgb", "flow")
-    ok = (x.ndim == 4 and x.shape[-1] == (2 if name == "flow" else 3)) if image else x.shape[1:] == step_shape
+    spec = _image_spec(name)
+    image = spec is not None
+    ok = (x.ndim == 4 and x.shape[-1] == spec.image_channels) if image else x.shape[1:] == step_shape
     if x.ndim == 0 or not ok:
-        want = "(steps, H, W, 2)" if name == "flow" else "(steps, H, W, 3)" if image else f"(steps, {step_shape[0]})"
+        want = f"(steps, H, W, {spec.image_channels})" if image else f"(steps, {step_shape[0]})"
         raise EpisodeError(f"episode {episode}: {name} has shape {x.shape}, the layout wants {want}", name)
-    if image and name != "flow" and x.dtype != np.uint8:
+    if image and spec.dtype == "uint8" and x.dtype != np.uint8:
         raise EpisodeError(f"episode {episode}: {name} is {x.dtype}; camera images are uint8 RGB, 0-255", name)
     if not image and x.dtype.kind not in "fiu":
         raise EpisodeError(f"episode {episode}: {name} is {x.dtype}, not numbers", name)
@@ -146,10 +164,17 @@ def _pair(arrays: Mapping, name: str, episode: int, steps: int, shape) -> tuple[
                                "need the same", f"next_{name}")
     elif len(x) != steps + 1:
         raise _length(name, len(x), episode, steps, f"T+1 = {steps + 1} (or T with next_{name})")
-    if name != "rgb":
+    if _image_spec(name) is None or _image_spec(name).dtype != "uint8":
         x = _floats(x, name, episode)
         nxt = None if nxt is None else _floats(nxt, f"next_{name}", episode)
     return (x[:-1], x[1:]) if nxt is None else (x, nxt)
+
+
+def _image_spec(name: str) -> ModalitySpec | None:
+    """The spec of the image modality whose array (or ``next_`` array) is ``name``; None: not an image's."""
+    stem = name.removeprefix("next_")
+    return next((s for s in SPECS.values() if s.image and stem in {_stem(f) for f in (s.file, s.next_file) if f}),
+                None)
 
 
 def _square(image: np.ndarray) -> np.ndarray:

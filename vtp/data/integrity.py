@@ -17,6 +17,7 @@ import numpy as np
 
 from vtp.core.filenames import DATASET_MANIFEST
 from vtp.core.schema import SPLITS
+from vtp.data.dataset_layout import MODALITIES_KEY
 from vtp.data.shard_reader import ShardFormatError, count_samples
 
 MANIFEST = DATASET_MANIFEST
@@ -99,10 +100,25 @@ def read_manifest(root: str | Path) -> dict:
         manifest = json.loads(path.read_text())
     except (UnicodeDecodeError, json.JSONDecodeError) as err:
         raise ManifestError(f"{path} is damaged, not JSON ({err}); {rerun}") from None
+    if isinstance(manifest, dict) and (lacking := too_old(manifest)):
+        raise ManifestError(f"{path}: a dataset of vtp {manifest.get('vtp_version', '0.0')} (schema "
+                            f"{manifest.get('schema_version')}), written before vtp recorded its {lacking}, which this "
+                            "vtp reads no longer; regenerate it with `vtp data` (dataset.json's config holds its "
+                            "arguments)")
     problem = _structure_problem(manifest)
     if problem:
         raise ManifestError(f"{path} is damaged: {problem}; {rerun}")
     return manifest
+
+
+def too_old(manifest: dict) -> str:
+    """What a dataset.json of an older vtp lacks that every dataset of this one records: its layout
+    (``modalities``) and each shard's sha256; "" for a dataset of this vtp's."""
+    lacking = [] if MODALITIES_KEY in manifest else ["layout (modalities)"]
+    splits = manifest.get("splits")
+    if isinstance(splits, dict) and any(isinstance(e, dict) and "shard_sha256" not in e for e in splits.values()):
+        lacking.append("shards' sha256")
+    return " and ".join(lacking)
 
 
 def training_seeds(manifest: dict) -> list[int]:
@@ -135,20 +151,19 @@ def _structure_problem(manifest) -> str | None:
             return f"'splits.{split}.shard_sizes' is not one sample count per shard"
         if sum(sizes) != entry["samples"]:
             return f"'splits.{split}.shard_sizes' sum to {sum(sizes)}, not splits.{split}.samples = {entry['samples']}"
-        hashes = entry.get("shard_sha256")  # absent in datasets written before vtp recorded them
-        if hashes is not None and not (isinstance(hashes, list) and len(hashes) == len(shards)
-                                       and all(isinstance(h, str) and len(h) == 64 for h in hashes)):
+        hashes = entry["shard_sha256"]
+        if not (isinstance(hashes, list) and len(hashes) == len(shards)
+                and all(isinstance(h, str) and len(h) == 64 for h in hashes)):
             return f"'splits.{split}.shard_sha256' is not one sha256 per shard"
     return None
 
 
 def shard_table(manifest: dict) -> list[tuple[str, int, str | None]]:
-    """(name, samples, sha256 or None) of every shard the manifest lists, split by split."""
+    """(name, samples, sha256) of every shard the manifest lists, split by split."""
     rows = []
     for split in SPLITS:
         entry = manifest["splits"][split]
-        hashes = entry.get("shard_sha256") or [None] * len(entry["shards"])
-        rows += list(zip(entry["shards"], entry["shard_sizes"], hashes))
+        rows += list(zip(entry["shards"], entry["shard_sizes"], entry["shard_sha256"]))
     return rows
 
 

@@ -32,31 +32,48 @@ import numpy as np
 
 from vtp.core.config import ConfigError
 from vtp.core.layout import Layout
+from vtp.core.modalities import BATCH_KEYS, spec_of_key
 
 FLOW_SIGNS = np.array([-1.0, 1.0], dtype=np.float32)  # (dx, dy) in pixels: dx along the image's columns
+NOT_READINGS = frozenset({"episode", "step"})  # batch fields beside the readings, which stay as they are
 
-# image key -> channel signs (None: all +1); the vector keys' signs are the robot's (``signed``). Keys in
-# UNCHANGED stay as they are.
-FLIPPED = {"vision": None, "next_vision": None, "flow": FLOW_SIGNS}
-SIGNED_KEYS = {"proprio": "proprio", "next_proprio": "proprio", "velocity": "proprio", "action": "action"}
-UNCHANGED = frozenset({"force", "next_force", "object_force", "next_object_force", "object_distance", "next_object_distance",
-                       "episode", "step"})
+
+def rule(key: str) -> str:
+    """What the reflection does to batch key ``key``: its modality's spec's ``mirror`` (vtp.core.modalities:
+    unchanged, signed, flip, flip_flow).
+
+    Raises:
+        KeyError: a key the reflection has no rule for (a silently unmirrored reading would be a wrong sample).
+    """
+    if key in NOT_READINGS:
+        return "unchanged"
+    if key not in BATCH_KEYS:
+        raise KeyError(f"the mirror augmentation has no rule for batch key {key!r} (vtp.core.modalities: a "
+                       "modality's spec names its mirror)")
+    return spec_of_key(key).mirror
+
+
+def flip_signs(key: str) -> np.ndarray | None:
+    """The channel signs of a flipped image's key (flow's dx negated); None: all +1."""
+    return FLOW_SIGNS if rule(key) == "flip_flow" else None
 
 
 @functools.cache  # read on every training step of a mirror-augmented fit; a layout is frozen and hashable
 def signed(layout: Layout) -> dict[str, np.ndarray]:
     """batch key -> the sign of each of its channels in the mirror image of a robot of ``layout`` (our finger's:
-    the odd finger joints, about x, and q1 change sign; vtp.sim.layout.finger_layout)."""
+    the odd finger joints, about x, and q1 change sign; vtp.sim.layout.finger_layout), for the keys whose
+    modality is signed (proprio, velocity, the action)."""
     if layout.mirror is None:
         raise ConfigError(f"{layout.describe()}: its layout declares no mirror image (``mirror`` null)")
-    signs = {"proprio": np.asarray(layout.mirror.proprio, np.float32), "action": np.asarray(layout.mirror.action, np.float32)}
-    return {key: signs[of] for key, of in SIGNED_KEYS.items()}
+    return {key: np.asarray(getattr(layout.mirror, spec_of_key(key).channels_of), np.float32)
+            for key in BATCH_KEYS if rule(key) == "signed"}
 
 
 def check_keys(keys) -> None:
     """Refuse a key the reflection has no rule for: a silently unmirrored reading would be a wrong sample."""
-    if unknown := sorted(set(keys) - set(SIGNED_KEYS) - set(FLIPPED) - UNCHANGED):
-        raise KeyError(f"the mirror augmentation has no rule for batch keys {unknown} (vtp/data/mirror.py)")
+    if unknown := sorted(k for k in keys if k not in BATCH_KEYS and k not in NOT_READINGS):
+        raise KeyError(f"the mirror augmentation has no rule for batch keys {unknown} (vtp.core.modalities: a "
+                       "modality's spec names its mirror)")
 
 
 def mirror_arrays(sample: Mapping[str, np.ndarray], layout: Layout) -> dict[str, np.ndarray]:
@@ -67,10 +84,10 @@ def mirror_arrays(sample: Mapping[str, np.ndarray], layout: Layout) -> dict[str,
     for key, x in sample.items():
         if key in signs:
             x = x * signs[key]
-        elif key in FLIPPED:
+        elif rule(key) in ("flip", "flip_flow"):
             x = x[..., ::-1, :]
-            if FLIPPED[key] is not None:
-                x = x * FLIPPED[key]
+            if (channel_signs := flip_signs(key)) is not None:
+                x = x * channel_signs
         out[key] = np.ascontiguousarray(x).astype(np.asarray(sample[key]).dtype, copy=False)
     return out
 

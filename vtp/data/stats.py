@@ -1,18 +1,19 @@
-"""Running sums of a split's samples, mergeable across shards: the normalisation statistics."""
+"""Running sums of a split's samples, mergeable across shards: the standardisation statistics.
+
+Each modality with statistics of its own (vtp.core.modalities: ``own_stats``) is summed from its file, after its
+fixed scale (the camera's /255). A spec's ``zero_centred`` modality (flow, force: zero means "no motion", "no
+contact") is scaled, not shifted; a ``pooled`` one shares one scale over its channels (force: a per-link std
+would blow up the rare contact of a link that seldom touches anything).
+"""
 
 from __future__ import annotations
 
 import numpy as np
 
+from vtp.core.modalities import SPECS
 from vtp.core.schema import CONTACT_THRESHOLD_N
 
-# Zero means "no motion" / "no contact", so these are scaled, not shifted. Force shares one scale over
-# all links: a per-link std would blow up the rare contact of a link that seldom touches anything.
-ZERO_CENTRED = {"flow", "force"}
-POOLED = {"flow", "force"}
-
-
-# scalar counters beside the moment sums; a part written before they existed (schema 1) lacks them: 0
+# scalar counters beside the moment sums
 PARTNER_FIELDS = ("force_total", "object_force_total", "object_contacts", "object_onsets")
 
 
@@ -46,21 +47,20 @@ class SampleStats:
         """Count one sample (a dict of the shards' files): the modalities it holds, each optional but proprio
         and the action."""
         self.count += 1
-        if "force.npy" in sample:
-            self.contacts += int(sample["force.npy"].sum() > CONTACT_THRESHOLD_N)
-            self.force_total += float(sample["force.npy"].astype(np.float64).sum())
-        if "object_force.npy" in sample:
-            touching = bool((sample["object_force.npy"] > CONTACT_THRESHOLD_N).any())
-            self.object_force_total += float(sample["object_force.npy"].astype(np.float64).sum())
-            self.object_contacts += int(touching)
-            self.object_onsets += int(not touching and (sample["next_object_force.npy"] > CONTACT_THRESHOLD_N).any())
-        for name, file in (("proprio", "proprio.npy"), ("force", "force.npy"), ("action", "action.npy")):
-            if file in sample:
-                self._add(name, sample[file][None])
-        if "rgb.npy" in sample:
-            self._add("vision", sample["rgb.npy"] / 255.0)
-        if "flow.npy" in sample:
-            self._add("flow", sample["flow.npy"])
+        for spec in (s for s in SPECS.values() if s.contact):
+            if spec.file in sample:
+                self.contacts += int(sample[spec.file].sum() > CONTACT_THRESHOLD_N)
+                self.force_total += float(sample[spec.file].astype(np.float64).sum())
+            now, nxt = (f"{key}.npy" for key in spec.partners)  # the objects' part of it, at t and t+1
+            if now in sample:
+                touching = bool((sample[now] > CONTACT_THRESHOLD_N).any())
+                self.object_force_total += float(sample[now].astype(np.float64).sum())
+                self.object_contacts += int(touching)
+                self.object_onsets += int(not touching and (sample[nxt] > CONTACT_THRESHOLD_N).any())
+        for spec in (s for s in SPECS.values() if s.own_stats):
+            if (file := spec.file or spec.next_file) in sample:
+                x = sample[file]
+                self._add(spec.name, x / spec.pixel_scale if spec.pixel_scale != 1.0 else x)
 
     def pixels(self, name: str) -> int:
         """The values each channel of ``name`` summed: one per sample for vectors, one per pixel for images."""
@@ -82,13 +82,11 @@ class SampleStats:
             total.count += part["count"]
             total.contacts += part["contacts"]
             for k in PARTNER_FIELDS:
-                setattr(total, k, getattr(total, k) + part.get(k, 0))
+                setattr(total, k, getattr(total, k) + part[k])
             for k in part["sums"]:
                 total.sums[k] = total.sums.get(k, 0) + np.array(part["sums"][k])
                 total.squares[k] = total.squares.get(k, 0) + np.array(part["squares"][k])
-                # a part written before vtp counted rows: the simulator's 64x64 images, one row per sample else
-                rows = part.get("rows", {}).get(k, part["count"] * (64 * 64 if k in ("vision", "flow") else 1))
-                total.rows[k] = total.rows.get(k, 0) + rows
+                total.rows[k] = total.rows.get(k, 0) + part["rows"][k]
         return total
 
     def shares(self) -> dict:
@@ -112,9 +110,10 @@ class SampleStats:
             n = self.pixels(k)
             mean = self.sums[k] / n
             std = np.sqrt(np.maximum(self.squares[k] / n - mean**2, 0))
-            if k in ZERO_CENTRED:
+            spec = SPECS.get(k)
+            if spec is not None and spec.zero_centred:
                 mean, std = np.zeros_like(mean), np.sqrt(self.squares[k] / n)
-            if k in POOLED:
+            if spec is not None and spec.pooled:
                 std = np.full_like(std, np.sqrt(self.squares[k].sum() / (n * len(std))))
             out[k] = {"mean": mean.tolist(), "std": std.tolist()}
         return out

@@ -16,7 +16,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, IterableDataset, get_worker_info
 
-from vtp.core.modalities import BATCH_KEYS
+from vtp.core.modalities import BATCH_KEYS, PREVIOUS_STEP_KEYS
 from vtp.core.schema import parse_sample_key
 from vtp.data import velocity
 from vtp.data.integrity import value_problem
@@ -38,6 +38,7 @@ class ShardStream(IterableDataset):
     def __init__(self, shards: list[str], keys: list[str], train: bool, samples: int, shuffle_buffer: int = 1000,
                  seed: int = 0, shard_sizes: list[int] | None = None):
         self.shards, self.keys, self.train = shards, keys, train
+        self.derived = [k for k in keys if k in PREVIOUS_STEP_KEYS]  # changes since the previous step (velocity)
         # samples each shard must hold (dataset.json): one cut at a sample boundary is still a valid tar
         self.sizes = dict(zip(shards, shard_sizes)) if shard_sizes is not None else {}
         self.samples, self.shuffle_buffer, self.seed = samples, shuffle_buffer, seed
@@ -71,12 +72,12 @@ class ShardStream(IterableDataset):
             ) from err
 
     def _samples(self, shards: list[str]) -> Iterator[dict]:
-        if "velocity" not in self.keys:
+        if not self.derived:
             for shard in shards:
                 yield from self._read(shard)
             return
         try:
-            yield from velocity.with_previous(shards, self.shards, self._read)
+            yield from velocity.with_previous(shards, self.shards, self._read, velocity.sources(self.derived))
         except ValueError as err:
             raise CorruptShardError(str(err)) from err
 
@@ -84,8 +85,8 @@ class ShardStream(IterableDataset):
         """One sample as tensors of their stored dtypes (uint8 images, float16 flow): cheap to pass between processes."""
         out = {}
         for key in self.keys:
-            if key == "velocity":
-                continue  # from proprio, below
+            if key in self.derived:
+                continue  # from its source, below
             name = BATCH_KEYS[key].file
             if name not in raw:
                 raise CorruptShardError(f"sample {raw.get('__key__')} in {raw.get('__url__')} has no {name}")
@@ -99,10 +100,11 @@ class ShardStream(IterableDataset):
                     raise NonFiniteSampleError(f"{name} of sample {raw['__key__']} in {raw.get('__url__')} {problem}; "
                                                f"`vtp data verify {Path(raw.get('__url__', '.')).parent}` checks the shards")
             out[key] = torch.from_numpy(array)
-        if "velocity" in self.keys:
-            proprio = out["proprio"].numpy() if "proprio" in out else self.npy(raw[velocity.SOURCE])
-            previous = raw[velocity.PREVIOUS]
-            out["velocity"] = torch.from_numpy(proprio - self.npy(previous) if previous is not None else np.zeros_like(proprio))
+        for key in self.derived:
+            source, file = PREVIOUS_STEP_KEYS[key], BATCH_KEYS[key].file
+            now = out[source].numpy() if source in out else self.npy(raw[file])
+            previous = raw[velocity.previous_field(file)]
+            out[key] = torch.from_numpy(now - self.npy(previous) if previous is not None else np.zeros_like(now))
         key = raw["__key__"]
         out["episode"], out["step"] = parse_sample_key(key)
         return out

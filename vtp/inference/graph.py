@@ -1,8 +1,8 @@
 """The predictor as one plain module of tensors, and its arguments: what ``vtp export`` traces.
 
 ``PredictorGraph`` takes the inputs in the units and dtypes the shards store them, standardises them with
-the checkpoint's own statistics (vtp.data.normalization.standardize, the code that standardises the training
-batches) and returns the outputs in physical units, named by vtp.core.modalities.output_names, each kept in
+the checkpoint's own statistics (vtp.data.normalization.Statistics.standardize_batch, the code that standardises
+the training batches) and returns the outputs in physical units, named by vtp.core.modalities.output_names, each kept in
 the range the robot's layout declares for its channels (vtp.model.cvae.physical_in_range).
 """
 
@@ -14,8 +14,8 @@ import numpy as np
 from torch import Tensor, nn
 
 from vtp.core.layout import Layout
-from vtp.core.modalities import BATCH_KEYS, MODALITIES, output_names, unit_text
-from vtp.data.normalization import Normalization, standardize
+from vtp.core.modalities import MODALITIES, output_names, unit_text
+from vtp.data.normalization import Statistics
 from vtp.model.cvae import physical_in_range
 from vtp.model.trained import heads_of, physical_outputs
 
@@ -42,13 +42,9 @@ class InputSpec:
 
 def input_spec(key: str, layout: Layout) -> InputSpec:
     """The dtype and shape of one sample of batch key ``key`` of a robot of ``layout``, as the shards store it."""
-    stored = layout.sample_keys()
-    file = BATCH_KEYS[key].file if key in BATCH_KEYS else None
-    if key != "velocity" and file in stored:
-        dtype, shape = stored[file]
-    else:  # a vector modality the shards do not store as such (velocity, derived from proprio)
-        dtype, shape = np.dtype(np.float32), (layout.dims[key],)
-    return InputSpec(argument_name(key), key, np.dtype(dtype), tuple(shape), unit_text(key, layout))
+    spec = MODALITIES[key]
+    dtype = np.dtype(spec.dtype)  # a derived modality (velocity) in its source's dtype
+    return InputSpec(argument_name(key), key, dtype, spec.shape(layout), unit_text(key, layout))
 
 
 def input_specs(inputs: list[str], layout: Layout) -> list[InputSpec]:
@@ -73,15 +69,11 @@ class PredictorGraph(nn.Module):
         self.input_names = [argument_name(k) for k in self.keys]
         self.outputs = list(module.model.outputs)
         self.output_names = output_names(self.outputs, heads_of(module.model))
-        norm = module.normalization()
-        self.stats = list(norm.mean)
-        for m in self.stats:
-            self.register_buffer(f"mean_{m}", norm.mean[m].detach().clone().float())
-            self.register_buffer(f"std_{m}", norm.std[m].detach().clone().float())
+        self.stats = module.stats  # the checkpoint's statistics, the very module (vtp.data.normalization)
 
-    def normalization(self) -> Normalization:
-        return Normalization({m: getattr(self, f"mean_{m}") for m in self.stats},
-                             {m: getattr(self, f"std_{m}") for m in self.stats})
+    def normalization(self) -> Statistics:
+        """The statistics the graph standardises and restores with (the checkpoint's)."""
+        return self.stats
 
     def forward(self, *inputs: Tensor) -> tuple[Tensor, ...]:
         out = self.run(dict(zip(self.keys, inputs)))
@@ -90,6 +82,5 @@ class PredictorGraph(nn.Module):
     def run(self, inputs: dict[str, Tensor]) -> dict[str, Tensor]:
         """{output name: value} from {batch key: physical tensor}; a droppable input may be left out (modality
         dropout), and then an output predicted as its change is left out too."""
-        norm = self.normalization()
-        physical = physical_outputs(self.cvae(standardize(dict(inputs), norm), sample=False), norm)
+        physical = physical_outputs(self.cvae(self.stats.standardize_batch(dict(inputs)), sample=False), self.stats)
         return physical_in_range(physical, self.cvae.layout)

@@ -8,8 +8,8 @@ The inputs are those the model was trained on, in the units and dtypes the shard
 of the robot it was trained on (its layout, vtp.core.layout, kept in the checkpoint; ``predictor.layout``):
 each input modality is one argument, named as its file in the shards (vision -> ``rgb``, uint8 [S, S, 3] for
 the camera's S pixels; the others by their modality name, e.g. ``proprio``, float32 [P] for its P channels),
-then ``action`` (float32 [A]); our simulated finger's are [64, 64, 3], [23] and [3]. They are standardised with the checkpoint's own statistics through
-``vtp.data.datamodule.standardize``, the code that standardises the training batches, and the predictions
+then ``action`` (float32 [A]); our simulated finger's are [64, 64, 3], [23] and [3]. They are standardised with the
+checkpoint's own statistics (vtp.data.normalization.Statistics), the code that standardises the training batches, and the predictions
 come back in physical units, as ``vtp predict`` writes them: ``next_proprio`` (each channel in its unit of the
 layout: rad and m for our finger), ``next_force`` (N),
 ``flow`` (px, [S, S, 2], where trained), ``next_contact`` (each link's probability of contact at t+1, where
@@ -34,8 +34,8 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from vtp.core.modalities import unit_text
-from vtp.data.normalization import MIN_STD, standardize
+from vtp.core.modalities import MODALITIES, VECTOR, unit_text
+from vtp.data.normalization import MIN_STD
 from vtp.inference.graph import InputSpec, PredictorGraph, input_specs
 
 # a float input this many training standard deviations from the training mean is taken for a unit mistake
@@ -49,10 +49,13 @@ class InputError(ValueError):
 def _derived_input(spec: InputSpec) -> str:
     """What an input that no sensor reads is, and how to make it, for the message that asks for it ("" for a
     sensor's own reading)."""
-    if spec.key != "velocity":
+    modality = MODALITIES[spec.key]
+    if modality.derive != "previous":
         return ""
-    return (f", proprio_t - proprio_t-1: each proprio channel's change over the last step, in {spec.unit} (0 at "
-            "an episode's first step), as the training data's velocity; give velocity=proprio - previous_proprio")
+    source = modality.source
+    return (f", {source}_t - {source}_t-1: each {source} channel's change over the last step, in {spec.unit} (0 at "
+            f"an episode's first step), as the training data's {spec.name}; give {spec.name}={source} - "
+            f"previous_{source}")
 
 
 class Predictor:
@@ -109,24 +112,14 @@ class Predictor:
         args = ", ".join(f"{s.name}: {s.describe()}" for s in self.specs)
         return f"Predictor({args}) -> {', '.join(self.outputs)}"
 
-    # --- the statistics, as standardize applies them -------------------------------------------------------
-
-    def _standardize(self, key: str, x: Tensor) -> Tensor:
-        return standardize({key: x}, self.graph.normalization())[key]
+    # --- the statistics, as standardisation applies them ---------------------------------------------------
 
     def _input_affine(self) -> dict[str, tuple[Tensor, Tensor]]:
-        """(mean, std) of each float input, in physical units, as ``standardize`` applies them: read off the
-        standardisation itself (z = (x - mean) / std), so that any modality's statistics come out right."""
-        affine = {}
-        for spec in self.specs:
-            if spec.dtype.kind != "f":
-                continue
-            zero = torch.zeros((1, *spec.shape), device=self.device)
-            with torch.no_grad():
-                z0, z1 = self._standardize(spec.key, zero)[0], self._standardize(spec.key, zero + 1)[0]
-            std = 1.0 / (z1 - z0)
-            affine[spec.key] = (-z0 * std, std)
-        return affine
+        """(mean, std) of each float input, in physical units, as the checkpoint's statistics apply them
+        (z = (x - mean) / std)."""
+        stats = self.graph.stats
+        return {spec.key: tuple(t.to(self.device) for t in stats.affine(spec.key)) for spec in self.specs
+                if spec.dtype.kind == "f"}
 
     def example_inputs(self, batch_size: int | None = None, seed: int = 0) -> dict[str, np.ndarray]:
         """Random inputs in physical units: float inputs drawn around the training mean, within its std; images
@@ -241,7 +234,8 @@ class Predictor:
         step"."""
         names = self.layout.channel_names(spec.key)
         name = names[channel] if channel < len(names) else f"channel {channel}"
-        owner = "" if spec.key in ("proprio", "action", "force") else f"{spec.name}'s "
+        modality = MODALITIES[spec.key]
+        owner = "" if modality.kind == VECTOR and modality.source is None else f"{spec.name}'s "
         return f"{owner}{name} is in {unit_text(spec.key, self.layout, channel)}"
 
     def _where(self, spec: InputSpec, sample: int, channel: int) -> str:

@@ -19,8 +19,8 @@ from torch import Tensor
 
 from vtp.core.layout import Layout
 from vtp.core.modalities import BATCH_KEYS  # batch key -> its statistics
-from vtp.data.mirror import FLIPPED, check_keys, signed
-from vtp.data.normalization import Normalization
+from vtp.data.mirror import check_keys, flip_signs, rule, signed
+from vtp.data.normalization import Statistics
 
 
 def random_shift(images: Tensor, pad: int, generator: torch.Generator | None = None) -> Tensor:
@@ -40,7 +40,7 @@ def random_shift(images: Tensor, pad: int, generator: torch.Generator | None = N
                          align_corners=False)
 
 
-def mirror_batch(batch: Mapping[str, Tensor], norm: Normalization, probability: float, layout: Layout,
+def mirror_batch(batch: Mapping[str, Tensor], norm: Statistics, probability: float, layout: Layout,
                  generator: torch.Generator | None = None) -> dict[str, Tensor]:
     """The batch of a robot of ``layout`` with each sample reflected across its plane of symmetry with ``probability``
     (vtp.data.mirror), in the standardised space the batches hold: images [N, C, H, W] flip their columns,
@@ -51,11 +51,12 @@ def mirror_batch(batch: Mapping[str, Tensor], norm: Normalization, probability: 
     rows = torch.rand(len(action), device=action.device, generator=generator) < probability
     out = dict(batch)
     for key, x in batch.items():
-        if key not in signs and key not in FLIPPED:
+        flipped = rule(key) in ("flip", "flip_flow")
+        if key not in signs and not flipped:
             continue
-        stats = BATCH_KEYS[key][1]
-        if key in FLIPPED:
-            reflected, channel_signs = x.flip(-1), FLIPPED[key]
+        stats = BATCH_KEYS[key].stats
+        if flipped:
+            reflected, channel_signs = x.flip(-1), flip_signs(key)
             shape = (-1, 1, 1)
         else:
             reflected, channel_signs, shape = x, signs[key], (-1,)

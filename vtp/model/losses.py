@@ -10,7 +10,7 @@ from torch import Tensor
 
 from vtp.core.modalities import NEXT_STEP_KEYS, TARGET_KEYS
 from vtp.core.schema import CONTACT_THRESHOLD_N
-from vtp.data.normalization import Normalization
+from vtp.data.normalization import Statistics
 from vtp.model.cvae import CVAEOutput, take
 from vtp.model.heads import Heads
 
@@ -27,13 +27,13 @@ def elbo(out: CVAEOutput, batch: Mapping[str, Tensor], loss_weights: Mapping[str
     return loss, terms
 
 
-def contact_target(batch: Mapping[str, Tensor], norm: Normalization) -> Tensor:
+def contact_target(batch: Mapping[str, Tensor], norm: Statistics) -> Tensor:
     """1.0 where a link's force at t+1 is above the contact threshold, else 0.0 [B, links]."""
     return (norm.denormalize("force", take(batch, "next_force")) > CONTACT_THRESHOLD_N).float()
 
 
 def with_heads(loss: Tensor, terms: dict[str, Tensor], out: CVAEOutput, batch: Mapping[str, Tensor], heads: Heads,
-               norm: Normalization) -> Tensor:
+               norm: Statistics) -> Tensor:
     """``loss`` plus each head's weighted term, which is added to ``terms`` (``contact_bce``, ``distance_mse``,
     ``next_distance_mse``, ``force_nll``)."""
     if out.contact is not None:

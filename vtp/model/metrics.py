@@ -21,8 +21,8 @@ from torchmetrics import Metric
 from torchmetrics.regression import MeanSquaredError
 
 from vtp.core.layout import Layout, UnitGroup, unit_of_suffix
-from vtp.core.modalities import TARGET_KEYS, unit_groups
-from vtp.data.normalization import Normalization
+from vtp.core.modalities import MODALITIES, TARGET_KEYS, unit_groups
+from vtp.data.normalization import Statistics
 from vtp.model.contact_metrics import ContactMetrics
 from vtp.model.cvae import CVAEOutput, take
 
@@ -107,7 +107,7 @@ class FitMetrics(nn.Module):
                                             for stage in EVAL_STAGES})
         self.per_channel_rmse: dict[str, dict[str, list[float]]] = {}  # stage -> modality -> RMSE per channel
         self.contact: dict[str, ContactMetrics] = {}  # stage -> regime RMSE and contact prediction (force output)
-        if "force" in self.outputs:
+        if any(MODALITIES[m].contact for m in self.outputs):
             for stage in EVAL_STAGES:
                 self.contact[stage] = ContactMetrics()
                 setattr(self, f"{stage}_contact", self.contact[stage])
@@ -144,7 +144,7 @@ class FitMetrics(nn.Module):
                 metric.update(baseline[:, channels], true[:, channels])
                 log(f"{stage}/baseline_{name}", metric, on_step=False, on_epoch=True, batch_size=n)
 
-    def update(self, stage: str, batch: Mapping[str, Tensor], out: CVAEOutput, norm: Normalization,
+    def update(self, stage: str, batch: Mapping[str, Tensor], out: CVAEOutput, norm: Statistics,
                log: Callable[..., None]) -> dict[str, tuple[Tensor, Tensor]]:
         """Update the stage's metrics with a batch and log them through ``log`` (LightningModule.log);
         returns {modality: (true, predicted)} in physical units."""
@@ -159,17 +159,18 @@ class FitMetrics(nn.Module):
                 self._update_groups(stage, m, pred, true, None, log, n)
                 continue
             self.channel_rmse[stage][m].update(pred, true)
-            # persistence baseline: s_t+1 = s_t, and no motion for flow
-            baseline = torch.zeros_like(true) if m == "flow" else norm.denormalize(m, take(batch, m))
+            # persistence baseline: s_t+1 = s_t, and no motion for a modality of no state at t (flow)
+            spec = MODALITIES[m]
+            persistence = spec.persistence_key
+            baseline = torch.zeros_like(true) if persistence is None else norm.denormalize(m, take(batch, persistence))
             self.baseline_rmse[stage][m].update(baseline, true)
             self._update_groups(stage, m, pred, true, baseline, log, n)
             log(f"{stage}/baseline_rmse_{m}", self.baseline_rmse[stage][m], on_step=False, on_epoch=True, batch_size=n)
-            if m == "force" and out.force_logvar is not None:  # calibrated: 1 (the squared error in predicted variances)
+            if spec.contact and out.force_logvar is not None:  # calibrated: 1 (the squared error in predicted variances)
                 z2 = (out.predictions[m].detach() - take(batch, TARGET_KEYS[m])).square() * torch.exp(-out.force_logvar.detach())
                 log(f"{stage}/force_error_z2", z2.mean(), on_step=False, on_epoch=True, batch_size=n)
-            if m == "force":  # the object's part of the force, where the data split it by contact partner
-                partner = [norm.denormalize("force", batch[k]) if k in batch else None
-                           for k in ("object_force", "next_object_force")]
+            if spec.contact:  # the object's part of the force, where the data split it by contact partner
+                partner = [norm.denormalize(m, batch[k]) if k in batch else None for k in spec.partners]
                 scored = {}
                 if out.contact is not None:  # the head's probabilities, in place of the predicted force
                     probability = torch.sigmoid(out.contact.detach())
@@ -179,7 +180,7 @@ class FitMetrics(nn.Module):
             self._update_distance(stage, batch, out, norm, log)
         return physical
 
-    def _update_distance(self, stage: str, batch: Mapping[str, Tensor], out: CVAEOutput, norm: Normalization,
+    def _update_distance(self, stage: str, batch: Mapping[str, Tensor], out: CVAEOutput, norm: Statistics,
                          log: Callable[..., None]) -> None:
         for key, predicted in zip(DISTANCE_KEYS, (out.distance, out.next_distance)):
             if predicted is None:

@@ -34,6 +34,7 @@ from vtp.training.checkpoints import (
     run_version_of,
 )
 from vtp.training.figures import PredictionFigures
+from vtp.training.multistep import RolloutMetrics
 from vtp.training.prediction_writer import PredictionWriter
 from vtp.training.run_folder import (
     RunConfig,
@@ -73,6 +74,7 @@ class VtpCLI(LightningCLI):
             "checkpoint.monitor": "val/loss", "checkpoint.mode": "min", "checkpoint.save_last": False,
             "checkpoint.filename": "best-{epoch:03d}-{step:06d}",
         })
+        parser.add_lightning_class_args(RolloutMetrics, "rollouts")  # k-step figures of every test (vtp.training.multistep)
         parser.add_argument("--test_after_fit", type=bool, default=False,
                             help="after fit, test the best checkpoint and print its RMSE beside the persistence baseline")
         parser.add_argument("--predictions", type=str | None, default=None,
@@ -198,6 +200,7 @@ class VtpCLI(LightningCLI):
 
     def after_test(self) -> None:
         from vtp.evaluation.against_baselines import test_comparison
+        from vtp.evaluation.rollout_metrics import step_table
 
         metrics = {k: float(v) for k, v in self.trainer.callback_metrics.items() if k.startswith("test/")}
         # the contact metrics beside the baselines of the data folder (`vtp baselines`), and a vision model's gap share
@@ -208,6 +211,7 @@ class VtpCLI(LightningCLI):
             written = None if log_dir is None else \
                 write_text(Path(log_dir) / TEST_METRICS, json.dumps(metrics, indent=1, sort_keys=True))
             print(rmse_table(metrics, self.model.outputs, self.model.layout))
+            print(step_table(metrics))
             if comparison:
                 print(comparison)
             if written is not None:

@@ -8,7 +8,7 @@ EPOCHS ?= 20
 LATENT ?= 64
 
 .DEFAULT_GOAL := help
-.PHONY: help install test-deps lint test test-slow docs data data-small data-control data-x2 data-x4 data-x8 data-control-x4 data-finger12 floor control control-x4 control-loop data-curve baselines preview fit-proprio fit-vision-prop fit-vision-prop-flow \
+.PHONY: help install test-deps lint test test-slow docs data data-small data-control data-x2 data-x4 data-x8 data-control-x4 data-finger12 floor data-oracle budget control control-x4 control-loop data-curve baselines preview fit-proprio fit-vision-prop fit-vision-prop-flow \
         demo analyze sweep-grid sweep-grid-small paper-scale sweep-tune report bench tensorboard clean
 
 help: ## list the targets
@@ -86,6 +86,12 @@ data-x8: install ## 8x data/default's training data (320k samples), its test spl
 
 floor: install ## the next-force RMSE the scene leaves to chance, by branching the simulator: $(DATA)/floor
 	$(VTP) data floor --data $(DATA)
+
+data-oracle: install ## data/default's samples with the simulator's oracle state (vtp data --oracle_state), into data/default_oracle
+	$(VTP) data --config configs/data/default.yaml --oracle_state --out data/default_oracle
+
+budget: install ## the next force's error budget of $(DATA) (a --oracle_state folder): $(DATA)/budget; BUDGET_ARGS="--reference N --floor F"
+	$(VTP) budget --data $(DATA) $(BUDGET_ARGS)
 
 baselines: install ## fit and score the baselines of $(DATA) (persistence, Ridge, MLP, privileged, contact classifiers)
 	$(VTP) baselines --data $(DATA)

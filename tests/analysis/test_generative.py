@@ -16,6 +16,8 @@ from vtp.analysis import generative as gen
 from vtp.analysis.generative_report import PROBES, _check_normalization
 from vtp.analysis.importance import feature_importance, gradient_importance, permutation_importance
 from vtp.analysis.loading import load_datamodule, model_normalization
+from vtp.analysis.rollouts import find_windows, rollout_predictions, rollouts
+from vtp.analysis.split_data import ANALYSIS_KEYS, load_split, rmse, targets
 from vtp.cli import main
 from vtp.core.modalities import TARGET_KEYS
 from vtp.inference.loading import load_model
@@ -56,8 +58,8 @@ def proprio_checkpoint(action_data, fitted) -> Path:
 
 def load(ckpt: Path, data: Path, split: str):
     model = load_model(ckpt)
-    dm = load_datamodule(ckpt, data, extra_keys=gen.ANALYSIS_KEYS)
-    return model, gen.load_split(dm, split, normalization=model_normalization(model))
+    dm = load_datamodule(ckpt, data, extra_keys=ANALYSIS_KEYS)
+    return model, load_split(dm, split, normalization=model_normalization(model))
 
 
 def test_a_model_of_other_statistics_is_warned_of(tiny_checkpoint, tiny_data):
@@ -76,12 +78,12 @@ def test_a_model_of_other_statistics_is_warned_of(tiny_checkpoint, tiny_data):
 def test_find_windows_takes_only_consecutive_steps_of_one_episode():
     episode = np.array([0, 0, 0, 0, 1, 1, 1, 2])
     step = np.array([0, 1, 2, 4, 0, 1, 2, 5])
-    assert gen.find_windows(episode, step, 1).tolist() == [[i] for i in range(8)]
-    assert gen.find_windows(episode, step, 2).tolist() == [[0, 1], [1, 2], [4, 5], [5, 6]]
-    assert gen.find_windows(episode, step, 3).tolist() == [[0, 1, 2], [4, 5, 6]]
-    assert gen.find_windows(episode, step, 4).shape == (0, 4)
+    assert find_windows(episode, step, 1).tolist() == [[i] for i in range(8)]
+    assert find_windows(episode, step, 2).tolist() == [[0, 1], [1, 2], [4, 5], [5, 6]]
+    assert find_windows(episode, step, 3).tolist() == [[0, 1, 2], [4, 5, 6]]
+    assert find_windows(episode, step, 4).shape == (0, 4)
     perm = np.array([7, 3, 5, 0, 6, 2, 4, 1])  # any order: windows are found by (episode, step)
-    found = gen.find_windows(episode[perm], step[perm], 3)
+    found = find_windows(episode[perm], step[perm], 3)
     assert sorted((int(episode[perm][w[0]]), int(step[perm][w[0]])) for w in found) == [(0, 0), (1, 0)]
 
 
@@ -139,30 +141,30 @@ def test_more_latent_samples_do_not_increase_the_error(tiny_checkpoint, tiny_dat
 
 def test_rollout_of_horizon_one_is_the_one_step_prediction(flow_checkpoint, tiny_data):
     model, data = load(flow_checkpoint, tiny_data, "test")
-    windows = gen.find_windows(data.episode, data.step, 1)
+    windows = find_windows(data.episode, data.step, 1)
     assert len(windows) == len(data)
-    res = gen.rollout_predictions(model, data, windows)
+    res = rollout_predictions(model, data, windows)
     direct = model.model(data.take(windows[:, 0]), sample=False).predictions
     for m in model.model.outputs:
         assert torch.equal(res["rollout"][m][0], res["onestep"][m][0])
         assert torch.equal(res["rollout"][m][0], direct[m])
-    numbers = gen.rollouts(model, data, horizon=1, progress=False).numbers
+    numbers = rollouts(model, data, horizon=1, progress=False).numbers
     assert numbers["rmse"]["rollout"] == numbers["rmse"]["onestep"]
 
     # longer: the first step is still the one-step prediction, later steps see the fed-back state
-    windows = gen.find_windows(data.episode, data.step, 3)
-    res = gen.rollout_predictions(model, data, windows)
+    windows = find_windows(data.episode, data.step, 3)
+    res = rollout_predictions(model, data, windows)
     for m in model.model.outputs:
         assert torch.equal(res["rollout"][m][0], res["onestep"][m][0])
         assert not torch.equal(res["rollout"][m][1], res["onestep"][m][1])
     first, fed = res["vision"][0], res["vision"][1]
     assert torch.equal(first, data.batch["vision"][windows[:, 0]])
     assert not torch.equal(fed, first)  # frame t warped by the predicted flow
-    truth = gen.rollouts(model, data, horizon=3, progress=False).numbers
+    truth = rollouts(model, data, horizon=3, progress=False).numbers
     assert truth["feedback_mismatch"] == 0.0 and truth["fed_back"] == ["vision", "proprio"]
-    target = gen.targets(model.normalization(), data.take(windows[:, 2]), ["proprio"])["proprio"]
+    target = targets(model.normalization(), data.take(windows[:, 2]), ["proprio"])["proprio"]
     assert truth["rmse"]["persistence"]["proprio"][2] == pytest.approx(
-        gen.rmse(target, model.normalization().denormalize("proprio", data.batch["proprio"][windows[:, 0]])))
+        rmse(target, model.normalization().denormalize("proprio", data.batch["proprio"][windows[:, 0]])))
     assert TARGET_KEYS["proprio"] == "next_proprio"
 
 
@@ -209,7 +211,7 @@ def test_every_probe_returns_numbers_and_a_figure(proprio_checkpoint, action_dat
         gen.action_probes(model, data, progress=False),
         gen.synthetic_observations(model, data, progress=False),
         gen.synthetic_actions(model, data, grid=3, progress=False),
-        gen.rollouts(model, data, horizon=2, progress=False),
+        rollouts(model, data, horizon=2, progress=False),
         feature_importance(model, data, n_repeats=1, progress=False),
     ]
     assert [p.name for p in probes] == list(PROBES)

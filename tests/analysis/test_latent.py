@@ -20,8 +20,10 @@ from vtp.analysis.latent import (
     pca_spectrum,
     penalized_criterion,
     select_perplexity,
+    sweep_perplexities,
     tsne_sweep,
 )
+from vtp.core.files import save_figure
 
 FAST_TSNE = dict(n_iter=250)
 
@@ -142,8 +144,10 @@ def test_select_perplexity_accepts_recorded_rows_and_rejects_unknown_rule():
 
 def test_tsne_sweep_drops_perplexities_at_or_above_point_count(rng):
     latents = rng.normal(size=(40, 5))
-    result = tsne_sweep(latents, perplexities=(5, 15, 40, 100), seed=0, **FAST_TSNE)
-    assert [r.perplexity for r in result.records] == [5, 15]
+    runs = []
+    result = tsne_sweep(latents, perplexities=(5, 15, 40, 100), seed=0, on_run=runs.append, **FAST_TSNE)
+    assert [r.perplexity for r in result.records] == runs == [5, 15]
+    assert sweep_perplexities((100, 15, 5, 40, 15), 40) == ([5, 15], [40, 100], False)
     assert result.dropped_perplexities == [40, 100] and not result.fallback_perplexity
     assert result.rule == "penalized" and result.perplexity in (5, 15)
     assert result.embedding.shape == (40, 2)
@@ -153,8 +157,10 @@ def test_tsne_sweep_drops_perplexities_at_or_above_point_count(rng):
 
 
 def test_tsne_sweep_falls_back_when_no_perplexity_is_valid(rng):
-    result = tsne_sweep(rng.normal(size=(19, 3)), perplexities=(50, 100), rule="min_kl", **FAST_TSNE)
-    assert result.fallback_perplexity and result.perplexity == pytest.approx(6.0)
+    runs = []
+    result = tsne_sweep(rng.normal(size=(19, 3)), perplexities=(50, 100), rule="min_kl", on_run=runs.append,
+                        **FAST_TSNE)
+    assert result.fallback_perplexity and result.perplexity == pytest.approx(6.0) and runs == [result.perplexity]
     assert result.rule == "min_kl" and len(result.records) == 1
     assert_json(result.to_dict())
 
@@ -257,7 +263,7 @@ def test_plots_return_figures_and_save_png(rng, tmp_path):
     }
     for name, (fig, n_axes) in figures.items():
         assert len(fig.axes) == n_axes, name
-        path = latent_plots.save(fig, tmp_path / "figs" / f"{name}.png")
+        path = save_figure(fig, tmp_path / "figs" / f"{name}.png")
         assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-from vtp.analysis.latent_report import FIGURE_FILES, analyze_latent, default_out_dir
+from vtp.analysis.latent import FIGURE_FILES, analyze_latent, default_out_dir
 from vtp.analysis.loading import MissingForce, analysis_keys, collect_latents, load_datamodule, ordered_batches
 from vtp.cli import main
 from vtp.inference.loading import load_model

@@ -16,7 +16,7 @@ import pytest
 from cli.test_faults import error_line, folder_sha, vtp
 
 from vtp import Predictor
-from vtp.analysis.latent_tables import table1_markdown
+from vtp.analysis.latent import table1_markdown
 from vtp.core.layout import Channels, Layout
 from vtp.data import DatasetWriter
 from vtp.data.dataset_layout import layout_of

@@ -33,9 +33,6 @@ def _image(vision) -> np.ndarray:
     return np.clip(np.moveaxis(_arr(vision), 0, -1), 0, 1)
 
 
-# ----------------------------------------------------------------------------------------- A
-
-
 def sampling_stability_figure(per_model: Mapping[str, dict]) -> Figure:
     """Fig. 5A: RMSE of the average of n latent samples vs n, one curve per model; the mean latent dashed."""
     modalities = list(next(iter(per_model.values()))["modalities"])
@@ -63,9 +60,6 @@ def sampling_stability_figure(per_model: Mapping[str, dict]) -> Figure:
     return fig
 
 
-# ----------------------------------------------------------------------------------------- B
-
-
 def action_probes_figure(numbers: dict) -> Figure:
     """Fig. 5B: error against s_t+1 and distance to s_t, per action condition and output modality."""
     conditions, modalities = numbers["conditions"], list(numbers["rmse"]["true"])
@@ -87,9 +81,6 @@ def action_probes_figure(numbers: dict) -> Figure:
     axes[1, 0].legend(fontsize=7)
     fig.suptitle("action probes: true, null and random actions (mean latent)")
     return fig
-
-
-# ----------------------------------------------------------------------------------------- C
 
 
 def synthetic_observations_figure(numbers: dict, panels: dict, flow_max: float = 1.0) -> Figure:
@@ -133,7 +124,12 @@ def synthetic_observations_figure(numbers: dict, panels: dict, flow_max: float =
     return fig
 
 
-# ----------------------------------------------------------------------------------------- D
+def _grid_labels(ax, r: int, c: int, col_vals, row_vals) -> None:
+    """The action values on the outer panels of an action grid: columns below the bottom row, rows at the left."""
+    if r == 0:
+        ax.set_xlabel(f"{col_vals[c]:+.3g}", fontsize=7)
+    if c == 0:
+        ax.set_ylabel(f"{row_vals[r]:+.3g}", fontsize=7)
 
 
 def synthetic_actions_figure(numbers: dict, panels: dict, flow_max: float = 1.0) -> Figure:
@@ -158,10 +154,7 @@ def synthetic_actions_figure(numbers: dict, panels: dict, flow_max: float = 1.0)
                 ax.set_ylim(min(0, force.min()), top)
                 ax.set_xticks([])
                 ax.tick_params(labelsize=6)
-                if r == 0:
-                    ax.set_xlabel(f"{col_vals[c]:+.3g}", fontsize=7)
-                if c == 0:
-                    ax.set_ylabel(f"{row_vals[r]:+.3g}", fontsize=7)
+                _grid_labels(ax, r, c, col_vals, row_vals)
         subs[b].suptitle(f"predicted force per link [N]; columns {col_name}, rows {row_name}", fontsize=9)
         b += 1
     if has_flow:
@@ -172,10 +165,7 @@ def synthetic_actions_figure(numbers: dict, panels: dict, flow_max: float = 1.0)
                 ax.imshow(_flow_rgb(panels["flow"][r][c], flow_max))
                 ax.set_xticks([])
                 ax.set_yticks([])
-                if r == 0:
-                    ax.set_xlabel(f"{col_vals[c]:+.3g}", fontsize=7)
-                if c == 0:
-                    ax.set_ylabel(f"{row_vals[r]:+.3g}", fontsize=7)
+                _grid_labels(ax, r, c, col_vals, row_vals)
         subs[b].suptitle(f"predicted flow (saturation {flow_max:.2g} px)", fontsize=9)
     side = subs[-1].subplots(2, 1)
     if has_force:
@@ -202,9 +192,6 @@ def synthetic_actions_figure(numbers: dict, panels: dict, flow_max: float = 1.0)
         side[1].set_axis_off()
     fig.suptitle(f"synthetic actions: observation #{numbers['index']} (episode {numbers['episode']}, step {numbers['step']}) held")
     return fig
-
-
-# ----------------------------------------------------------------------------------------- E
 
 
 def rollouts_figure(numbers: dict, panels: dict) -> Figure:
@@ -247,9 +234,6 @@ def rollouts_figure(numbers: dict, panels: dict) -> Figure:
             ax.set_xticks([])
             ax.set_yticks([])
     return fig
-
-
-# ----------------------------------------------------------------------------------------- importance
 
 
 def importance_figure(numbers: dict) -> Figure:

@@ -1,23 +1,23 @@
-"""Figures for the latent-space analysis (paper Fig. 4), from the results of ``vtp.analysis.latent``.
+"""Figures of the latent-space analysis (paper Fig. 4), from the results of ``vtp.analysis.latent``.
 
 Figures are built with ``matplotlib.figure.Figure`` rather than pyplot: no global backend or figure
-registry is touched, PNGs render through Agg, and the caller decides where a figure goes (``save``,
-TensorBoard's ``add_figure``). Inputs may be result objects or their ``to_dict()`` form read back
-from JSON.
+registry is touched, PNGs render through Agg, and the caller decides where a figure goes (a file through
+``vtp.core.files.save_figure``, TensorBoard's ``add_figure``). Inputs may be result objects or their ``to_dict()``
+form read back from JSON.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
 from matplotlib.ticker import NullLocator
 
-from vtp.analysis.latent import TsneResult
-from vtp.core.files import save_figure
+if TYPE_CHECKING:
+    from vtp.analysis.latent import TsneResult
 
 SPACE_LABELS = ("encoded", "conditioned")
 
@@ -29,6 +29,15 @@ def _as_dict(result) -> dict:
 def _floats(values) -> np.ndarray:
     """JSON lists (None for NaN) back to a float array."""
     return np.array([np.nan if v is None else v for v in values], dtype=float)
+
+
+def _tsne_panel(ax, embedding, force, norm: Normalize, title: str, size: float):
+    """A t-SNE embedding on ``ax``, coloured by force (high forces drawn last, on top); returns the points."""
+    embedding, force = np.asarray(embedding, float), np.asarray(force, float)
+    order = np.argsort(force)
+    points = ax.scatter(*embedding[order].T, c=force[order], s=size, cmap="viridis", norm=norm, linewidths=0)
+    ax.set(title=title, xticks=[], yticks=[], aspect="equal")
+    return points
 
 
 def tsne_scatter(
@@ -46,10 +55,7 @@ def tsne_scatter(
     axes = fig.subplots(1, 2)
     panels = zip(axes, (embedding_enc, embedding_cond), (force_enc, force_cond), SPACE_LABELS)
     for ax, embedding, force, label in panels:
-        embedding = np.asarray(embedding, float)
-        order = np.argsort(force)  # high forces drawn last, on top
-        points = ax.scatter(*embedding[order].T, c=force[order], s=4, cmap="viridis", norm=norm, linewidths=0)
-        ax.set(title=f"{label} latent space", xticks=[], yticks=[], aspect="equal")
+        points = _tsne_panel(ax, embedding, force, norm, f"{label} latent space", size=4)
     fig.colorbar(points, ax=axes, label=force_label, shrink=0.9)
     if title:
         fig.suptitle(title)
@@ -111,23 +117,11 @@ def tsne_sweep_plot(records: Sequence[Sequence[float]], chosen: float | None = N
     return fig
 
 
-def save(fig: Figure, path: str | Path, dpi: int = 150) -> Path:
-    """Write ``fig`` to ``path`` (format from the suffix), creating parent folders; whole or not at all
-    (vtp.core.files.save_figure)."""
-    return save_figure(fig, path, dpi=dpi)
-
-
-# ----------------------------------------------------------------------------------------- the report's set
-
-
 def tsne_single(embedding, force, norm: Normalize, title: str, force_label: str) -> Figure:
     """One panel of Fig. 4A or 4B: a t-SNE embedding coloured by force."""
-    embedding, force = np.asarray(embedding, float), np.asarray(force, float)
     fig = Figure(figsize=(5.5, 4.5), layout="constrained")
     ax = fig.subplots()
-    order = np.argsort(force)  # high forces on top
-    points = ax.scatter(*embedding[order].T, c=force[order], s=5, cmap="viridis", norm=norm, linewidths=0)
-    ax.set(title=title, xticks=[], yticks=[], aspect="equal")
+    points = _tsne_panel(ax, embedding, force, norm, title, size=5)
     fig.colorbar(points, ax=ax, label=force_label, shrink=0.9)
     return fig
 

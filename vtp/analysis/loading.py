@@ -39,6 +39,10 @@ def load_datamodule(ckpt_path: str | Path, data: str | Path | None = None, batch
 LATENT_FIELDS = ("encoded", "conditioned", "force", "episode", "step")
 
 
+class InputError(ValueError):
+    """A checkpoint, data folder or option an analysis cannot use: its command reports it in one line."""
+
+
 class MissingForce(KeyError):
     """The batches carry no force at t: nothing to relate the latent space to."""
 

@@ -17,8 +17,6 @@ from vtp.core.modalities import TARGET_KEYS, units
 from vtp.data.normalization import Normalization
 from vtp.sim.flow import forward_warp
 
-# ----------------------------------------------------------------------------------------- E: feedback loop
-
 
 def find_windows(episode: np.ndarray, step: np.ndarray, horizon: int) -> np.ndarray:
     """[W, horizon] sample indices of every run of ``horizon`` consecutive steps within one episode."""

@@ -42,9 +42,6 @@ def arm_joints(layout: Layout) -> tuple[list[int], list[str], list[str]]:
     return index, [layout.proprio.names[i] for i in index], [layout.proprio.units[i] for i in index]
 
 
-# ----------------------------------------------------------------------------------------- the split
-
-
 @dataclass
 class SplitData:
     """(The first samples of) a split in memory: standardised tensors, in the loader's fixed order."""
@@ -83,9 +80,6 @@ def load_split(dm, split: str = "test", max_samples: int | None = None, progress
     cat = {k: torch.cat(v) for k, v in parts.items()}
     episode, step = cat.pop("episode").numpy(), cat.pop("step").numpy()
     return SplitData({k: v.float() for k, v in cat.items()}, episode, step, split)
-
-
-# ----------------------------------------------------------------------------------------- model helpers
 
 
 def chunks(n: int, size: int) -> list[slice]:

@@ -19,9 +19,8 @@ from lightning.pytorch.loggers import TensorBoardLogger
 from lightning.pytorch.trainer.states import TrainerFn
 from lightning.pytorch.utilities import rank_zero_warn
 
-from vtp.analysis.latent import FORCE_SUMMARIES, PERPLEXITY_RULES
+from vtp.analysis.latent import FORCE_SUMMARIES, PERPLEXITY_RULES, latent_results
 from vtp.analysis.latent_plots import latent_figures
-from vtp.analysis.latent_report import latent_results
 from vtp.analysis.loading import MissingForce, analysis_keys, collect_latents, model_normalization, ordered_batches
 from vtp.core.schema import CONTACT_THRESHOLD_N
 

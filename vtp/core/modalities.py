@@ -309,6 +309,31 @@ def register_modality(spec: ModalitySpec) -> ModalitySpec:
     return spec
 
 
+def unregister_modality(name: str) -> None:
+    """Remove a modality that [`register_modality`][vtp.core.modalities.register_modality] added (a test's, a
+    plugin's for a while); vtp's own stay.
+
+    Args:
+        name: the modality's name.
+
+    Raises:
+        ValueError: a modality vtp itself defines, or one not registered.
+    """
+    spec = SPECS.get(name)
+    if spec is None or name in BUILT_IN:
+        raise ValueError(f"modality {name!r} is {'built in' if spec else 'not registered'}: nothing to unregister")
+    for key in _batch_keys(spec):
+        del BATCH_KEYS[key]
+    for table in (INPUT_MODALITIES, OUTPUT_MODALITIES):
+        if name in table:
+            table.remove(name)
+    for table in (TARGET_KEYS, PARTNER_KEYS):
+        table.pop(name, None)
+    NEXT_STEP_KEYS.pop(spec.target_key, None)
+    PREVIOUS_STEP_KEYS.pop(spec.batch_key, None)
+    del SPECS[name]
+
+
 def _batch_keys(spec: ModalitySpec) -> dict[str, BatchKey]:
     """A spec's batch keys: its value at t, at t+1, and its partners'."""
     image, name = spec.kind == IMAGE, spec.name
@@ -354,6 +379,7 @@ for _spec in (
                  needs="partner", unit="m", fixed_scale=OBJECT_DISTANCE_CLIP),
 ):
     register_modality(_spec)
+BUILT_IN = frozenset(SPECS)  # vtp's own modalities, which unregister_modality leaves alone
 
 
 def output_names(outputs: Sequence[str], heads: Iterable[str] = ()) -> list[str]:

@@ -18,6 +18,7 @@ import yaml
 from vtp.core.config import ConfigError
 from vtp.core.image_size import image_size_problem
 from vtp.core.layout import Channels, Layout, LayoutError, Mirror, to_si
+from vtp.core.modalities import vector_specs
 
 TOP_KEYS = {"robot", "control_hz", "proprio", "action", "force", "image", "flow", "partner", "meta", "commanded",
             "mirror", "split", "split_fractions", "seed", "missing", "shard_size", "min_shards"}
@@ -186,7 +187,7 @@ class ImportMapping:
         return layout, factors
 
 
-def _vector(value, name: str, where: str) -> Vector:
+def _vector(value, name: str, where: str, one_key: bool = False) -> Vector:
     if isinstance(value, str):
         value = {"key": value}
     if not isinstance(value, Mapping):
@@ -198,8 +199,8 @@ def _vector(value, name: str, where: str) -> Vector:
     keys = [value["key"]] if "key" in value else value["keys"]
     if not (isinstance(keys, list) and keys and all(isinstance(k, str) and k for k in keys)):
         raise MappingError(f"{where}: {name}.keys: a list of array names")
-    if name == "action" and len(keys) > 1:
-        raise MappingError(f"{where}: action: one key (the action array)")
+    if one_key and len(keys) > 1:
+        raise MappingError(f"{where}: {name}: one key (the {name} array)")
     units = value.get("units", DEFAULT_UNITS.get(name))
     if units is None:
         raise MappingError(f"{where}: {name}.units: missing; the unit of every channel (e.g. rad, m, deg, mm), one "
@@ -260,11 +261,11 @@ def load_mapping(path: str | Path) -> ImportMapping:
         raise MappingError(f"{where}: a mapping of keys (proprio, action, ...), got {type(content).__name__}")
     if unknown := sorted(set(content) - TOP_KEYS):
         raise MappingError(f"{where}: {unknown[0]}: unknown key; a mapping takes {', '.join(sorted(TOP_KEYS))}")
-    for required in ("proprio", "action"):
+    for required in (s.name for s in vector_specs() if s.required):
         if required not in content:
             raise MappingError(f"{where}: {required}: missing; every robot has proprioception and an action")
     m = ImportMapping(path, content, _vector(content["proprio"], "proprio", where),
-                      _vector(content["action"], "action", where))
+                      _vector(content["action"], "action", where, one_key=True))
     if content.get("force") is not None:
         m.force = _vector(content["force"], "force", where)
     if (image := content.get("image")) is not None:

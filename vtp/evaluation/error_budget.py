@@ -55,6 +55,8 @@ FLOOR_FILE = Path("floor") / "floor.json"
 WIDTH = 256  # the baselines' MLP width (vtp.evaluation.baselines._regressor)
 BOXES = 2  # boxes whose state the ``boxes`` row gets, nearest the arm's azimuth first
 MAX_ITER = 200  # the baselines' MLP epochs at most
+GRU_WIDTH = 128  # the GRU's state: each of its two layers costs about what one MLP layer of 256 does per sample
+GRU_BATCH = 8  # episodes per optimiser step
 
 
 class BudgetError(ValueError):
@@ -91,7 +93,7 @@ ROWS = (
     Row("contacts", "+ the contacts at t", "information", ("boxes", "friction", "contacts")),
     Row("history_2", "MLP on the last 2 readings", "history", lags=2),
     Row("history_4", "MLP on the last 4 readings", "history", lags=4),
-    Row("gru", "GRU over the episode's history", "history", gru=True),
+    Row("gru", "GRU over the episode's history", "history", width=GRU_WIDTH, gru=True),
     Row("width_2x", f"MLP at 2x width ({2 * WIDTH}, {2 * WIDTH})", "capacity", width=2 * WIDTH),
     Row("width_4x", f"MLP at 4x width ({4 * WIDTH}, {4 * WIDTH})", "capacity", width=4 * WIDTH),
 )
@@ -276,7 +278,7 @@ def fit_gru(x_train: np.ndarray, y_train: np.ndarray, meta_train: list[dict], x_
             meta_test: list[dict], hidden: int, seed: int, label: str, progress: bool, max_epochs: int = MAX_ITER,
             patience: int = 10) -> np.ndarray:
     """A two-layer GRU over each episode's history of the blind features, read out linearly into the MLP's
-    targets: Adam (learning rate 1e-3, batches of 16 episodes), early stopping on a tenth of the training
+    targets: Adam (learning rate 1e-3, batches of GRU_BATCH episodes), early stopping on a tenth of the training
     episodes (the MLP's tenth of samples, by episode), as the MLP stops (no gain above 1e-4 for ``patience``
     epochs). Returns its predictions of the test samples, in their order."""
     import torch
@@ -320,9 +322,9 @@ def fit_gru(x_train: np.ndarray, y_train: np.ndarray, meta_train: list[dict], x_
         for _ in range(max_epochs):
             net.train()
             shuffled = rng.permutation(len(fit))
-            for start in range(0, len(fit), 16):
+            for start in range(0, len(fit), GRU_BATCH):
                 optimiser.zero_grad()
-                loss = loss_of(net, [fit[i] for i in shuffled[start : start + 16]])
+                loss = loss_of(net, [fit[i] for i in shuffled[start : start + GRU_BATCH]])
                 loss.backward()
                 optimiser.step()
             net.eval()
@@ -510,7 +512,9 @@ def run_budget(data: str | Path, out: str | Path | None = None, rows: list[str] 
 
 
 def _percent(value: float | None) -> str:
-    return "" if value is None else f"{100 * value:+.0f}%"
+    if value is None:
+        return ""
+    return "0%" if round(100 * value) == 0 else f"{100 * value:+.0f}%"
 
 
 def markdown(result: dict) -> str:

@@ -65,9 +65,6 @@ GAP_VELOCITY = {"force_rmse": ("mlp_velocity", "privileged_mlp_velocity"),
                 "contact_auroc_onset": ("hgb_blind_velocity", "hgb_privileged_velocity")}
 
 
-# ----------------------------------------------------------------------------------------- data
-
-
 # ----------------------------------------------------------------------------------------- scoring
 
 

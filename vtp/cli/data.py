@@ -77,19 +77,26 @@ def _generate(argv: list[str]) -> int:
                    help="with --launcher ray: the cluster to join (host:port, ray://host:10001 or auto; default: a "
                         "Ray this process runs already, or a new local one); its host must answer at the port within "
                         f"{CONNECT_TIMEOUT_S} s")
+    p.add_argument("--oracle_state", action="store_true",
+                   help="also log the simulator's state at t in each sample (box poses and velocities, the joints' "
+                        "friction state, the contacts: vtp.sim.oracle), for `vtp budget`; the config key "
+                        "oracle_state: true does the same")
     p.add_argument("--overwrite", action="store_true", help="delete what --out holds and start over")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     a = p.parse_args(argv)
+    oracle = True if a.oracle_state else None  # None: the config's
     try:
         if a.finalize:
             if a.overwrite or a.part != (1, 1):
                 raise ConfigError("--finalize writes dataset.json from the shards there are: no --overwrite, no --part")
             cfg = None  # the config the shards were made with, from their record
             if a.config:
-                cfg = load_data_config(a.config, episodes=a.episodes, steps=a.steps, workers=a.workers, seed=a.seed)
+                cfg = load_data_config(a.config, episodes=a.episodes, steps=a.steps, workers=a.workers, seed=a.seed,
+                                       oracle_state=oracle)
             print(_summary(a.out, finalize(a.out, cfg)))
             return 0
-        cfg = load_data_config(a.config, episodes=a.episodes, steps=a.steps, workers=a.workers, seed=a.seed)
+        cfg = load_data_config(a.config, episodes=a.episodes, steps=a.steps, workers=a.workers, seed=a.seed,
+                               oracle_state=oracle)
         _check_launcher(a, cfg.workers)
         if a.overwrite:
             if a.part != (1, 1):

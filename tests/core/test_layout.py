@@ -13,7 +13,7 @@ from vtp.core.layout import Channels, Layout, LayoutError, generic_layout, to_si
 from vtp.data.datamodule import ShardDataModule
 from vtp.data.dataset_layout import MODALITIES_KEY, layout_of
 from vtp.data.integrity import ManifestError, read_manifest
-from vtp.data.normalization import Normalization
+from vtp.data.normalization import Statistics
 from vtp.inference.graph import input_specs
 from vtp.model import PerceptionCVAE, PerceptionModule
 from vtp.sim.config import SimConfig
@@ -95,7 +95,7 @@ def test_the_network_is_sized_by_the_layout():
     assert out.predictions["flow"].shape == (n, 2, 96, 96) and out.contact.shape == (n, 12)
     specs = {s.name: s.shape for s in input_specs(["vision", "proprio", "velocity"], robot)}
     assert specs == {"rgb": (96, 96, 3), "proprio": (8,), "velocity": (8,), "action": (2,)}
-    assert Normalization.identity(robot).mean["force"].shape == (12,)
+    assert Statistics.identity(robot).mean["force"].shape == (12,)
 
 
 @pytest.mark.parametrize("inputs, outputs, heads, message", [

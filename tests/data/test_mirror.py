@@ -13,7 +13,7 @@ from vtp.core.modalities import BATCH_KEYS
 from vtp.data.config import load_data_config
 from vtp.data.integrity import read_manifest
 from vtp.data.mirror import check_keys, mirror_arrays, mirror_pose, signed, symmetry_problems
-from vtp.data.normalization import Normalization
+from vtp.data.normalization import Statistics
 from vtp.data.writer import generate
 from vtp.model import PerceptionModule
 from vtp.model.augment import mirror_batch
@@ -89,7 +89,7 @@ def test_mirror_arrays_is_an_involution_with_the_documented_signs():
 
 
 def test_mirror_batch_reflects_the_physical_readings_of_the_chosen_rows(tiny_data):
-    norm = Normalization.from_dataset(tiny_data)
+    norm = Statistics.from_dataset(tiny_data)
     rng = np.random.default_rng(1)
     physical = {"proprio": rng.normal(size=(64, 23)).astype(np.float32),
                 "velocity": rng.normal(0, 0.01, size=(64, 23)).astype(np.float32),

@@ -11,7 +11,7 @@ from lightning.pytorch.loggers import TensorBoardLogger
 from torch.utils.data import DataLoader
 
 from vtp.core.modalities import MODALITIES, output_names
-from vtp.data.normalization import Normalization, stat_shapes
+from vtp.data.normalization import Statistics, stat_shapes
 from vtp.model import PerceptionCVAE, PerceptionModule
 from vtp.sim.layout import FINGER, FORCE_DIM, IMAGE_SIZE, PROPRIO_DIM
 from vtp.training.figures import PredictionFigures
@@ -27,17 +27,17 @@ PAPER_CASES = [
 OUT_SHAPES = {"proprio": (PROPRIO_DIM,), "force": (FORCE_DIM,), "flow": (2, IMAGE_SIZE, IMAGE_SIZE)}
 
 
-def nontrivial_normalization() -> Normalization:
+def nontrivial_normalization() -> Statistics:
     g = torch.Generator().manual_seed(7)
     mean = {m: torch.randn(n, generator=g) * 3 for m, n in stat_shapes(FINGER).items()}
     std = {m: 0.5 + torch.rand(n, generator=g) * 2 for m, n in stat_shapes(FINGER).items()}
-    return Normalization(mean, std)
+    return Statistics(FINGER, {m: {"mean": mean[m].tolist(), "std": std[m].tolist()} for m in mean})
 
 
 class DictBatches(L.LightningDataModule):
     """Test scaffolding: serves fixed lists of dict batches, and exposes `normalization` like the data module."""
 
-    def __init__(self, train, val=None, normalization: Normalization | None = None):
+    def __init__(self, train, val=None, normalization: Statistics | None = None):
         super().__init__()
         self.train_batches, self.val_batches, self.normalization = train, val or train, normalization
 
@@ -157,7 +157,7 @@ def test_statistics_mismatch_with_the_data_module_warns():
     module = PerceptionModule(["proprio"], ["force"], **TINY)
     module.set_normalization(nontrivial_normalization())  # as if trained on another dataset
     with pytest.warns(UserWarning, match="statistics differ"):
-        trainer().validate(module, datamodule=DictBatches([make_batch(n=4)], normalization=Normalization.identity(FINGER)), verbose=False)
+        trainer().validate(module, datamodule=DictBatches([make_batch(n=4)], normalization=Statistics.identity(FINGER)), verbose=False)
     torch.testing.assert_close(module.stats.std_force, torch.ones(FORCE_DIM))  # the data module's win
 
 
@@ -301,10 +301,10 @@ def test_tensorboard_gets_scalars_hparams_and_figures(tmp_path):
     assert expected <= tags["scalars"]
 
 
-def contact_batches(partner: bool, sizes=(13, 9, 11), seed: int = 3) -> tuple[list[dict], Normalization]:
+def contact_batches(partner: bool, sizes=(13, 9, 11), seed: int = 3) -> tuple[list[dict], Statistics]:
     """Standardised batches with sparse non-negative forces (every contact regime present), and their statistics."""
     b = fixed_batch(sum(sizes), seed)
-    norm = Normalization.identity(FINGER)
+    norm = Statistics.identity(FINGER)
     norm.std["force"] = torch.full((FORCE_DIM,), 0.7)  # zero-centred, one scale: as the data's force statistics
     batches, start = [], 0
     for i, n in enumerate(sizes):
@@ -397,7 +397,7 @@ def test_variance_head_learns_where_the_force_is_noisy_and_leaves_the_model_as_i
     assert any(p.grad is not None and p.grad.any() for p in module.model.variance_head.parameters())
     module.zero_grad()
 
-    data = DictBatches(batches, normalization=Normalization.identity(FINGER))
+    data = DictBatches(batches, normalization=Statistics.identity(FINGER))
     trainer(max_steps=400, limit_val_batches=0).fit(module, datamodule=data)
     module.eval()
     with torch.no_grad():

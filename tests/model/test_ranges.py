@@ -18,7 +18,7 @@ from training.test_adaptive_recipe import MAPPING, write_robot
 from vtp import Predictor
 from vtp.core.layout import Channels, Layout, LayoutError
 from vtp.data import DatasetWriter
-from vtp.data.normalization import Normalization, standardize
+from vtp.data.normalization import Statistics, standardize
 from vtp.inference.export import load_exported
 from vtp.model.module import PerceptionModule
 from vtp.model.trained import physical_outputs
@@ -88,9 +88,9 @@ def touch_module(layout: Layout) -> PerceptionModule:
     about 3 N below zero: what a range must keep them from."""
     torch.manual_seed(0)
     module = PerceptionModule(["proprio"], ["proprio", "force"], layout=layout.to_json(), **TINY_MODEL).eval()
-    module.set_normalization(Normalization({"proprio": torch.zeros(2), "action": torch.zeros(2),
-                                            "force": torch.full((2,), -3.0)}, {k: torch.ones(2) for k in
-                                                                               ("proprio", "action", "force")}))
+    module.set_normalization(Statistics(layout, {"proprio": {"mean": [0.0, 0.0], "std": [1.0, 1.0]},
+                                                 "action": {"mean": [0.0, 0.0], "std": [1.0, 1.0]},
+                                                 "force": {"mean": [-3.0, -3.0], "std": [1.0, 1.0]}}))
     return module
 
 

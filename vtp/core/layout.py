@@ -211,7 +211,7 @@ class Layout:
     """What one sample of a robot holds (see the module's docstring).
 
     Each vector modality (vtp.core.modalities: proprio and the action always, force and any registered one where
-    the robot has it) maps to its [`Channels`][vtp.core.layout.Layout]; ``layout.proprio``, ``.action`` and
+    the robot has it) maps to its [`Channels`][vtp.core.layout.Channels]; ``layout.proprio``, ``.action`` and
     ``.force`` read them.
 
     Args:

@@ -215,7 +215,8 @@ class ShardDataModule(pl.LightningDataModule):
         Args:
             split: train, val or test.
             keys: the batch keys to decode; None: the module's.
-            ordered: stored order, once through; False: train is shuffled.
+            ordered: stored order, once through, every shard in every DDP rank; False: train is shuffled, and
+                each rank reads its own shards.
 
         Returns:
             The split's stream.
@@ -224,7 +225,7 @@ class ShardDataModule(pl.LightningDataModule):
             self.setup()
         return ShardStream(self.shards(split), keys or self.keys, train=split == "train" and not ordered,
                            samples=self.samples(split), shuffle_buffer=self.shuffle_buffer, seed=self.seed,
-                           shard_sizes=self.shard_sizes(split))
+                           shard_sizes=self.shard_sizes(split), every_rank=ordered)
 
     def _loader(self, split: str) -> DataLoader:
         train = split == "train"

@@ -33,11 +33,12 @@ class NonFiniteSampleError(CorruptShardError, FloatingPointError):
 
 
 class ShardStream(IterableDataset):
-    """Samples of a list of shards, decoded (no pickle), as dicts of tensors in their stored dtypes."""
+    """Samples of a list of shards, decoded (no pickle), as dicts of tensors in their stored dtypes; ``every_rank``:
+    each DDP rank reads every shard (the analysis tools' whole-split passes), not its own share."""
 
     def __init__(self, shards: list[str], keys: list[str], train: bool, samples: int, shuffle_buffer: int = 1000,
-                 seed: int = 0, shard_sizes: list[int] | None = None):
-        self.shards, self.keys, self.train = shards, keys, train
+                 seed: int = 0, shard_sizes: list[int] | None = None, every_rank: bool = False):
+        self.shards, self.keys, self.train, self.every_rank = shards, keys, train, every_rank
         self.derived = [k for k in keys if k in PREVIOUS_STEP_KEYS]  # changes since the previous step (velocity)
         # samples each shard must hold (dataset.json): one cut at a sample boundary is still a valid tar
         self.sizes = dict(zip(shards, shard_sizes)) if shard_sizes is not None else {}
@@ -47,7 +48,7 @@ class ShardStream(IterableDataset):
 
     def _my_shards(self) -> tuple[list[str], int]:
         """This rank's and this worker's shards (disjoint), and how many samples it must yield."""
-        rank, world = rank_and_world()
+        rank, world = (0, 1) if self.every_rank else rank_and_world()
         info = get_worker_info()
         worker, workers = (info.id, info.num_workers) if info else (0, 1)
         shards = list(self.shards)
@@ -112,7 +113,7 @@ class ShardStream(IterableDataset):
     def __len__(self) -> int:
         """The samples this rank reads in a pass, which Lightning turns into the epoch's steps (the learning-rate
         schedule, the progress bar); with several loader workers each drops its own last partial batch."""
-        return self.samples // rank_and_world()[1]
+        return self.samples // (1 if self.every_rank else rank_and_world()[1])
 
     def every_sample(self) -> Iterator[dict]:
         """Every sample of every shard in stored order, decoded, whatever this process's rank and worker."""

@@ -19,9 +19,10 @@ import re
 from collections.abc import Iterable, Mapping, Sequence
 
 import numpy as np
+import torch
 
 from vtp.core.layout import SI_UNITS, Layout, unit_group_name, unit_of_suffix
-from vtp.model.contact_metrics import contact_metrics
+from vtp.model.contact_metrics import ContactMetrics
 from vtp.model.metrics import rmse_by_unit
 
 DEFAULT_STEPS = (1, 2, 4, 8)
@@ -95,6 +96,21 @@ def no_windows(steps: Sequence[int], episode: Sequence[int], step: Sequence[int]
             f"longest run: {longest_run(episode, step)} steps, of {len(episode)} samples); those k have no figures")
 
 
+def local_contact_metrics(force, next_force, pred_next_force=None, score=None, predicted=None) -> dict[str, float]:
+    """vtp.model.contact_metrics.contact_metrics of arrays this process holds whole, never gathered across
+    processes: a torchmetrics compute under DDP gathers every rank's states, which would wait for the ranks that
+    roll nothing out."""
+    def tensor(x):
+        return None if x is None else x if torch.is_tensor(x) else torch.from_numpy(np.array(x))  # a writable copy
+
+    metrics = ContactMetrics()
+    for part in (metrics.rmse, metrics.contact):
+        part.distributed_available_fn = lambda: False
+    metrics.update(tensor(pred_next_force), tensor(force), tensor(next_force), score=tensor(score),
+                   predicted=tensor(predicted))
+    return metrics.compute()
+
+
 def score_step(k: int, layout: Layout, n_windows: int, force=None, next_force=None, pred_next_force=None,
                next_proprio=None, pred_next_proprio=None, contact_score=None, contact=None,
                others: Mapping[str, tuple] | None = None) -> dict[str, float]:
@@ -130,7 +146,7 @@ def score_step(k: int, layout: Layout, n_windows: int, force=None, next_force=No
     for m, (pred, true) in (others or {}).items():
         out[f"rmse_{m}"] = rmse(pred, true)
     if force is not None and (pred_next_force is not None or contact_score is not None):
-        contact_figures = contact_metrics(force, next_force, pred_next_force, score=contact_score, predicted=contact)
+        contact_figures = local_contact_metrics(force, next_force, pred_next_force, contact_score, contact)
         if CONTACT_METRIC in contact_figures:
             out[CONTACT_METRIC] = contact_figures[CONTACT_METRIC]
     return {rollout_name(k, name): value for name, value in out.items()}

@@ -22,7 +22,7 @@ import numpy as np
 from vtp.core.layout import Layout
 from vtp.data.datamodule import ShardDataModule
 from vtp.data.mirror import require_symmetric
-from vtp.evaluation.baseline_features import Features, read_split, subsample, with_mirror_images
+from vtp.evaluation.baseline_features import FEATURE_LABELS, Features, read_split, subsample, with_mirror_images
 from vtp.evaluation.baselines import _regressor
 from vtp.evaluation.rollout_metrics import (
     DEFAULT_STEPS,
@@ -105,7 +105,7 @@ def rollout_baselines(dm: ShardDataModule, max_train: int | None = None, seed: i
             warnings.simplefilter("ignore", ConvergenceWarning)
             model = _regressor("mlp", seed).fit(x_train[kind], y_train)
         out[name], missing = score_rollouts(model, kind, features, test, layout, steps)
-        log(f"  rollouts of {name} over k = {', '.join(map(str, steps))} steps: force RMSE "
+        log(f"  MLP [{FEATURE_LABELS[kind]}] rolled out over k = {', '.join(map(str, steps))} steps: force RMSE "
             + ", ".join(f"{out[name][f'rollout{k}_rmse_force']:.4f}" for k in steps if k not in missing) + " N")
     if missing:
         episode, step = [m["episode"] for m in test["meta"]], [m["step"] for m in test["meta"]]

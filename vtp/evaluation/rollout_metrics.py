@@ -22,6 +22,7 @@ import numpy as np
 import torch
 
 from vtp.core.layout import SI_UNITS, Layout, unit_group_name, unit_of_suffix
+from vtp.core.modalities import MODALITIES
 from vtp.model.contact_metrics import ContactMetrics
 from vtp.model.metrics import rmse_by_unit
 
@@ -165,8 +166,10 @@ def _families(metrics: Iterable[str]) -> list[tuple[str, str]]:
     out += [(n, f"{unit_group_name('proprio', u)} RMSE" + ("" if u == "1" else f" ({u})")) for n, u in groups]
     if "rmse_proprio" in names and not groups:
         out.append(("rmse_proprio", "proprio RMSE (pooled)"))
-    out += [(n, f"{n.removeprefix('rmse_')} RMSE") for n in sorted(names)
-            if n.startswith("rmse_") and n not in {"rmse_force", "rmse_proprio"} and not n.startswith("rmse_proprio_")]
+    for n in sorted(names):
+        if n.startswith("rmse_") and n not in {"rmse_force", "rmse_proprio"} and not n.startswith("rmse_proprio_"):
+            spec = MODALITIES.get(n.removeprefix("rmse_"))
+            out.append((n, f"{n.removeprefix('rmse_')} RMSE" + (f" ({spec.unit})" if spec and spec.unit else "")))
     if CONTACT_METRIC in names:
         out.append((CONTACT_METRIC, "onset AUROC"))
     return out

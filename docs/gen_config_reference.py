@@ -174,7 +174,9 @@ def model_section() -> list[str]:
         out.append(f"| `configs/{f.name}` | {opening_comment(f)} |")
     out += ["", "The top-level keys are LightningCLI's: `seed_everything`, `model`, `data`, `trainer` (every "
             "[`lightning.pytorch.Trainer`](https://lightning.ai/docs/pytorch/stable/common/trainer.html) argument), "
-            "and vtp's own `checkpoint.*`, `test_after_fit` and `predictions` (see [`vtp fit --help`](commands/training.md#vtp-fit)). "
+            "and vtp's own `checkpoint.*`, `rollouts.*` (the open-loop rollouts of every test: "
+            "[metrics](../concepts/metrics.md#open-loop-rollouts-k-steps-ahead)), `test_after_fit` and `predictions` "
+            "(see [`vtp fit --help`](commands/training.md#vtp-fit)). "
             "The vtp classes the files name, with the keys of their `init_args`:", ""]
     used = where_used(configs)
     for path in class_paths(list(configs.values()), []):

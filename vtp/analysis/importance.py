@@ -31,7 +31,7 @@ from tqdm import tqdm
 from vtp.analysis.latent import jsonable
 from vtp.analysis.split_data import Probe, SplitData, chunks, physical, predict, residual_state, rmse, targets
 from vtp.core.layout import Layout
-from vtp.core.modalities import units
+from vtp.core.modalities import INPUT_MODALITIES, MODALITIES, units
 from vtp.model.cvae import PerceptionCVAE
 
 FLOW_EPS = 1e-12
@@ -56,6 +56,12 @@ def feature_groups(layout: Layout) -> list[Group]:
     groups += [Group(m, m, None) for m in ("vision", "force") if m in layout.dims]
     groups += [Group(name, "action", (i,)) for i, name in enumerate(layout.channel_names("action"))]
     return groups
+
+
+def seen(group: Group, inputs: Sequence[str]) -> bool:
+    """Whether a model of ``inputs`` reads the group: its modality is one of them, or is no input modality at
+    all but the action that conditions every model."""
+    return group.modality in inputs or group.modality not in INPUT_MODALITIES
 
 
 def output_columns(outputs: Sequence[str], layout: Layout) -> list[Column]:
@@ -213,7 +219,8 @@ def gradient_importance(module, data: SplitData, max_samples: int | None = None,
     """
     cvae, norm = module.model, module.normalization()
     groups = feature_groups(module.layout)
-    visible = [g for g in groups if g.modality == "action" or g.modality in cvae.inputs]
+    visible = [g for g in groups if seen(g, cvae.inputs)]
+    images = [m for m in cvae.inputs if MODALITIES[m].image]
     n = len(data) if max_samples is None else min(max_samples, len(data))
     where = _scalar_index(cvae.outputs, module.layout)
     n_scalars = max(max(idx) for idx in where.values()) + 1
@@ -223,14 +230,14 @@ def gradient_importance(module, data: SplitData, max_samples: int | None = None,
         b = data.take(sl)
         rows = len(b["action"])
         direction = {}
-        if "vision" in cvae.inputs:  # the image's code and its derivative along the image itself
-            with torch.no_grad(), cvae.encoders["vision"].channels_first() as encoder:
-                direction["vision"] = jvp(encoder, (b["vision"],), (b["vision"],))
-        # leaves: the image's code, the raw vector inputs and the action
-        leaves = {m: (direction[m][0] if m == "vision" else b[m]).detach().clone().requires_grad_(True) for m in cvae.inputs}
+        for m in images:  # an image's code and its derivative along the image itself
+            with torch.no_grad(), cvae.encoders[m].channels_first() as encoder:
+                direction[m] = jvp(encoder, (b[m],), (b[m],))
+        # leaves: the images' codes, the raw vector inputs and the action
+        leaves = {m: (direction[m][0] if m in images else b[m]).detach().clone().requires_grad_(True) for m in cvae.inputs}
         leaves["action"] = b["action"].clone().requires_grad_(True)
         with torch.enable_grad():
-            codes = [leaves[m] if m == "vision" else cvae.encoders[m](leaves[m]) for m in cvae.inputs]
+            codes = [leaves[m] if m in images else cvae.encoders[m](leaves[m]) for m in cvae.inputs]
             mu, _ = cvae.fusion(torch.cat(codes, dim=-1)).chunk(2, dim=-1)
             # residual outputs add the state at t back: through the leaf, so that its direct path counts too
             state = {m: leaves[m] for m in residual_state(cvae, b)}
@@ -246,8 +253,8 @@ def gradient_importance(module, data: SplitData, max_samples: int | None = None,
                     grads[k].append(torch.zeros((s_m, *leaves[k].shape)) if gk is None else gk)
         grads = {k: torch.cat(v) for k, v in grads.items()}  # [S, B, ...]
         for g in visible:
-            if g.modality == "vision":  # dy/dcode . (dcode/dx . x)
-                contribution = (grads["vision"] * direction["vision"][1][None]).sum(dim=-1)
+            if g.modality in images:  # dy/dcode . (dcode/dx . x)
+                contribution = (grads[g.modality] * direction[g.modality][1][None]).sum(dim=-1)
             else:
                 x = _group_direction(b[g.modality], g.channels)
                 contribution = (grads[g.modality] * x[None]).flatten(2).sum(dim=-1)
@@ -269,7 +276,7 @@ def feature_importance(module, data: SplitData, seed: int = 0, n_repeats: int = 
     grad = gradient_importance(module, data, grad_samples, min(chunk, 200), progress=progress)
     numbers = {
         "groups": [g.name for g in groups], "group_modality": {g.name: g.modality for g in groups},
-        "visible": {g.name: g.modality == "action" or g.modality in cvae.inputs for g in groups},
+        "visible": {g.name: seen(g, cvae.inputs) for g in groups},
         "columns": [c.name for c in columns], "inputs": list(cvae.inputs), "outputs": list(cvae.outputs),
         "units": {m: units(module.layout)[m] for m in ("force", "proprio", "flow")},
         "permutation": perm["importance"], "baseline_rmse": perm["baseline_rmse"], "n_repeats": n_repeats,

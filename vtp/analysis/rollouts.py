@@ -6,14 +6,16 @@ change of proprioception, and vision, where flow is an output, as the frame forw
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 import torch
 from torch import Tensor
 from tqdm import tqdm
 
 from vtp.analysis.latent import jsonable
-from vtp.analysis.split_data import Probe, SplitData, predict, rmse
-from vtp.core.modalities import TARGET_KEYS, units
+from vtp.analysis.split_data import Probe, SplitData, input_state, predict, rmse
+from vtp.core.modalities import MODALITIES, TARGET_KEYS, units
 from vtp.data.normalization import Normalization
 from vtp.sim.flow import forward_warp
 
@@ -30,6 +32,29 @@ def find_windows(episode: np.ndarray, step: np.ndarray, horizon: int) -> np.ndar
             rows.append(row)
     return np.array(rows, dtype=np.int64).reshape(-1, horizon)
 
+
+
+def feedback(m: str, inputs: Sequence[str], outputs: Sequence[str]) -> str | None:
+    """How a rollout feeds input ``m`` back at the next step.
+
+    Args:
+        m: an input modality of the model.
+        inputs: the model's input modalities.
+        outputs: its output modalities.
+
+    Returns:
+        ``"predicted"`` (it is an output), ``"change"`` (derived as the change of its source since the previous
+        step, and the source is predicted: velocity), ``"warped"`` (the camera's frame, forward-warped by the
+        predicted flow), or None: nothing predicts it (held, or given true).
+    """
+    spec = MODALITIES[m]
+    if m in outputs:
+        return "predicted"
+    if spec.derive == "previous" and spec.source in outputs and spec.source in inputs:
+        return "change"
+    if m == "vision" and "flow" in outputs:
+        return "warped"
+    return None
 
 
 def _warp_vision(norm: Normalization, vision: Tensor, flow: Tensor) -> Tensor:
@@ -78,11 +103,13 @@ def rollout_predictions(module, data: SplitData, windows: np.ndarray, vision_fee
             break
         nxt = {}
         for m in inputs:
-            if m in outputs:
+            how = feedback(m, inputs, outputs)
+            if how == "predicted":
                 nxt[m] = pred[m]
-            elif m == "velocity" and "proprio" in outputs and "proprio" in state:  # standardised alike: the change of standardised proprio
-                nxt[m] = pred["proprio"] - state["proprio"]
-            elif m == "vision" and "flow" in outputs:
+            elif how == "change":  # standardised alike (velocity, proprio): the change of the standardised source
+                source = MODALITIES[m].source
+                nxt[m] = pred[source] - state[source]
+            elif how == "warped":
                 nxt[m] = _warp_vision(norm, state[m], pred["flow"])
             elif vision_feedback == "true":
                 nxt[m] = b[m][windows[:, k + 1]]
@@ -114,10 +141,10 @@ def rollouts(module, data: SplitData, horizon: int = 5, vision_feedback: str = "
         windows = windows[keep]
     res = rollout_predictions(module, data, windows, vision_feedback, chunk, progress)
     b, w = data.batch, torch.as_tensor(windows)
-    start = {m: torch.zeros(()) if m == "flow" else norm.denormalize(m, b[m][w[:, 0]]) for m in outputs}
+    at_start = data.take(w[:, 0], keys=outputs)
+    start = {m: input_state(norm, at_start, m) for m in outputs}  # persistence: s_t+k = s_t
     numbers: dict = {"horizon": horizon, "n_windows": len(windows), "n_inputs": len(data), "vision_feedback": vision_feedback,
-                     "fed_back": [m for m in cvae.inputs if m in outputs or (m == "vision" and "flow" in outputs)
-                                  or (m == "velocity" and "proprio" in outputs and "proprio" in cvae.inputs)],
+                     "fed_back": [m for m in cvae.inputs if feedback(m, cvae.inputs, outputs)],
                      "units": units(module.layout), "rmse": {"rollout": {}, "onestep": {}, "persistence": {}}}
     true_k = {m: torch.stack([norm.denormalize(m, b[TARGET_KEYS[m]][w[:, k]]) for k in range(horizon)]) for m in outputs}
     for m in outputs:

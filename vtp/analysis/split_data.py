@@ -19,7 +19,7 @@ from tqdm import tqdm
 
 from vtp.analysis.loading import ordered_batches
 from vtp.core.layout import Layout
-from vtp.core.modalities import TARGET_KEYS
+from vtp.core.modalities import MODALITIES, TARGET_KEYS
 from vtp.data.normalization import Normalization
 from vtp.model.cvae import PerceptionCVAE
 
@@ -130,8 +130,9 @@ def rmse(a: Tensor, b: Tensor | float = 0.0) -> float:
 
 
 def input_state(norm: Normalization, batch: Mapping[str, Tensor], m: str) -> Tensor:
-    """s_t for an output modality in physical units; for flow, no motion."""
-    if m == "flow":
+    """s_t for an output modality in physical units, what persistence predicts; zero (no motion) for one with no
+    value at t (flow)."""
+    if MODALITIES[m].persistence_key is None:
         return torch.zeros(())
     return norm.denormalize(m, batch[m])
 

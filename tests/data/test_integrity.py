@@ -187,6 +187,22 @@ def test_dataset_without_hashes_is_refused_in_one_line_naming_its_version(tiny_d
     assert "written before vtp recorded its shards' sha256" in err and "\n" not in err
 
 
+def test_upgrade_records_an_older_dataset_s_layout_and_hashes_as_this_vtp_writes_them(tiny_data, tmp_path, capsys):
+    root = copy_of(tiny_data, tmp_path / "d")
+    manifest = json.loads((root / "dataset.json").read_text())
+    del manifest["modalities"]
+    for entry in manifest["splits"].values():
+        del entry["shard_sha256"]
+    (root / "dataset.json").write_text(json.dumps(manifest))
+    assert main(["data", "verify", str(root), "--quiet"]) == 2
+    assert f"`vtp data upgrade {root}` records them" in capsys.readouterr().err
+    assert main(["data", "upgrade", str(root)]) == 0
+    assert "recorded the layout (simulated soft finger, 20 links) and each shard's sha256" in capsys.readouterr().out
+    assert (root / "dataset.json").read_bytes() == (tiny_data / "dataset.json").read_bytes()
+    assert main(["data", "upgrade", str(root)]) == 0 and "nothing to do" in capsys.readouterr().out
+    assert read_split(root, "val") == 12
+
+
 @pytest.mark.parametrize("damage", ["not_json", "missing_key"])
 def test_damaged_dataset_json_is_one_line_naming_it(tiny_data, tmp_path, capsys, damage):
     root = copy_of(tiny_data, tmp_path / "d")

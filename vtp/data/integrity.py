@@ -103,8 +103,8 @@ def read_manifest(root: str | Path) -> dict:
     if isinstance(manifest, dict) and (lacking := too_old(manifest)):
         raise ManifestError(f"{path}: a dataset of vtp {manifest.get('vtp_version', '0.0')} (schema "
                             f"{manifest.get('schema_version')}), written before vtp recorded its {lacking}, which this "
-                            "vtp reads no longer; regenerate it with `vtp data` (dataset.json's config holds its "
-                            "arguments)")
+                            f"vtp reads no longer; `vtp data upgrade {root}` records them (or regenerate it with "
+                            "`vtp data`)")
     problem = _structure_problem(manifest)
     if problem:
         raise ManifestError(f"{path} is damaged: {problem}; {rerun}")

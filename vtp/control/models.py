@@ -106,10 +106,11 @@ class LearnedModel:
         if vision_feedback == "warp" and "flow" not in self.outputs:
             raise ControlError("vision_feedback 'warp' needs a model that predicts flow")
         if unknown := set(reads) - OPTIONAL_FIELDS:
-            raise ControlError(f"no outcome field {sorted(unknown)}; the optional ones: {', '.join(sorted(OPTIONAL_FIELDS))}")
+            raise ControlError(f"no outcome field {sorted(unknown)}; the optional ones: "
+                               f"{', '.join(sorted(OPTIONAL_FIELDS))}")
         if "distance" in reads and not self.cvae.predicts_distance:
-            raise ControlError("the task scores each link's predicted distance to the boxes: this model has no distance "
-                               "head (vtp fit ... --model.init_args.network.heads.next_distance_weight 30)")
+            raise ControlError("the task scores each link's predicted distance to the boxes: this model has no "
+                               "distance head (vtp fit ... --model.init_args.network.heads.next_distance_weight 30)")
         self.contact_head = self.cvae.contact_head if "contact" in reads else None
         self.variance = self.cvae.variance_head is not None and "force_std" in reads
         self.next_distance = self.cvae.next_distance_head if "distance" in reads else None
@@ -277,7 +278,8 @@ class SimulatorModel:
         acts = actions.double().numpy()
         n, horizon = acts.shape[:2]
         dims = scene.layout.dims
-        proprio, force = np.zeros((n, horizon, dims["proprio"]), np.float32), np.zeros((n, horizon, dims["force"]), np.float32)
+        proprio = np.zeros((n, horizon, dims["proprio"]), np.float32)
+        force = np.zeros((n, horizon, dims["force"]), np.float32)
         snap = scene.save()
         try:
             for i in range(n):

@@ -1,10 +1,10 @@
 """A robot's layout: what each of its samples holds, channel by channel, and the camera's size.
 
 vtp learns from any robot whose samples hold proprioception and an action, and any of a camera image, its
-optical flow and contact forces. The [`Layout`][vtp.core.layout.Layout] says how many channels each has, their names and units,
-which proprioceptive channels the action commands, and how the readings change in the robot's mirror image
-(where it has one); and where the robot declares one, the range a channel's values keep to (a touch sensor's
-force >= 0), which the model's predictions are kept in. ``dataset.json`` records it under ``modalities``
+optical flow and contact forces. The [`Layout`][vtp.core.layout.Layout] says how many channels each has, their
+names and units, which proprioceptive channels the action commands, and how the readings change in the robot's
+mirror image (where it has one); and where the robot declares one, the range a channel's values keep to (a touch
+sensor's force >= 0), which the model's predictions are kept in. ``dataset.json`` records it under ``modalities``
 ([`Layout.to_json`][vtp.core.layout.Layout.to_json]); the data module, the model, the baselines, the analyses,
 the Predictor and the export read the sizes from it, and a checkpoint keeps the layout it was trained on
 (PerceptionModule's ``layout``).

@@ -11,9 +11,9 @@ An episode is given as arrays, one row per step, in SI units (vtp.core.layout.to
 - ``object_distance`` [T, F] (or [T+1, F], the last row unused): a state at t only.
 
 Each array is checked against the layout (shape, dtype, every value finite and within ±1e6) and refused with
-an [`EpisodeError`][vtp.data.episode_arrays.EpisodeError], one line naming the episode, the array and the step. Images of another size are
-centre-cropped to a square and resized to the layout's ``image_size`` (a given flow with them, its vectors
-scaled); ``flow="farneback"`` computes the flow from the stored images (OpenCV's Farneback).
+an [`EpisodeError`][vtp.data.episode_arrays.EpisodeError], one line naming the episode, the array and the step.
+Images of another size are centre-cropped to a square and resized to the layout's ``image_size`` (a given flow
+with them, its vectors scaled); ``flow="farneback"`` computes the flow from the stored images (OpenCV's Farneback).
 
 Episodes are buffered, one file each, in a temporary folder beside ``out`` (memory stays one episode's).
 ``close()`` splits them by episode (an episode's ``split=`` wins; the others by ``split_episodes(seed, n,
@@ -79,7 +79,8 @@ class DatasetWriter:
         self.fractions = dict(split_fractions or {"train": 0.8, "val": 0.1, "test": 0.1})
         if set(self.fractions) != set(SPLITS) or abs(sum(self.fractions.values()) - 1) > 1e-6 or any(
                 not isinstance(v, (int, float)) or v < 0 for v in self.fractions.values()):
-            raise ConfigError(f"split_fractions {self.fractions}: needs train, val and test, non-negative, summing to 1")
+            raise ConfigError(f"split_fractions {self.fractions}: needs train, val and test, non-negative, summing "
+                              "to 1")
         for name, value in (("shard_size", shard_size), ("min_shards", min_shards)):
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ConfigError(f"{name} must be an integer >= 1, got {value!r}")

@@ -71,8 +71,8 @@ def episode_files(arrays: Mapping[str, np.ndarray], layout: Layout, flow: str, e
     wanted, pairs, single = expected(layout, flow), observed(layout), at_t(layout)
     known = set(wanted) | {f"next_{k}" for k in wanted if k in pairs}
     if unknown := sorted(set(arrays) - known):
-        raise EpisodeError(f"episode {episode}: unknown array {unknown[0]!r}; this layout takes {', '.join(sorted(known))}",
-                           unknown[0])
+        raise EpisodeError(f"episode {episode}: unknown array {unknown[0]!r}; this layout takes "
+                           f"{', '.join(sorted(known))}", unknown[0])
     if missing := [k for k in wanted if k not in arrays]:
         raise EpisodeError(f"episode {episode}: no {missing[0]!r} array, which the layout holds "
                            f"({layout.describe()})", missing[0])

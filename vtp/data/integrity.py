@@ -147,7 +147,8 @@ def _structure_problem(manifest) -> str | None:
         shards, sizes = entry["shards"], entry["shard_sizes"]
         if not (isinstance(shards, list) and all(isinstance(s, str) and "/" not in s for s in shards)):
             return f"'splits.{split}.shards' is not a list of shard names"
-        if not (isinstance(sizes, list) and len(sizes) == len(shards) and all(isinstance(n, int) and n >= 0 for n in sizes)):
+        if not (isinstance(sizes, list) and len(sizes) == len(shards)
+                and all(isinstance(n, int) and n >= 0 for n in sizes)):
             return f"'splits.{split}.shard_sizes' is not one sample count per shard"
         if sum(sizes) != entry["samples"]:
             return f"'splits.{split}.shard_sizes' sum to {sum(sizes)}, not splits.{split}.samples = {entry['samples']}"

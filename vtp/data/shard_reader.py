@@ -72,7 +72,8 @@ def members(data: memoryview) -> list[tuple[str, int, int]]:
             found.append((name, start, size))
             pax_name = None
         elif kind not in SKIPPED:  # links, GNU long names, devices: not what wds.TarWriter writes
-            raise ShardFormatError(f"member at byte {offset} has tar type {chr(kind)!r}, which this reader does not read")
+            raise ShardFormatError(f"member at byte {offset} has tar type {chr(kind)!r}, which this reader does not "
+                                   "read")
         offset = start + -(-size // BLOCK) * BLOCK
     _check_sums(data, headers)
     return found
@@ -127,7 +128,8 @@ def read_samples(path: str | Path, expected: int | None = None) -> Iterator[dict
     path = str(path)
     samples = _group(path, _open(path))
     if expected is not None and len(samples) != expected:
-        raise ShardFormatError(f"it holds {len(samples)} samples where dataset.json says {expected} (truncated or rewritten?)")
+        raise ShardFormatError(f"it holds {len(samples)} samples where dataset.json says {expected} (truncated or "
+                               "rewritten?)")
     yield from samples
 
 

@@ -83,7 +83,8 @@ class ShardStream(IterableDataset):
             raise CorruptShardError(str(err)) from err
 
     def decode(self, raw: dict) -> dict:
-        """One sample as tensors of their stored dtypes (uint8 images, float16 flow): cheap to pass between processes."""
+        """One sample as tensors of their stored dtypes (uint8 images, float16 flow): cheap to pass between
+        processes."""
         out = {}
         for key in self.keys:
             if key in self.derived:
@@ -98,8 +99,9 @@ class ShardStream(IterableDataset):
             if array.dtype.kind == "f":
                 problem = value_problem(array)
                 if problem:
+                    folder = Path(raw.get('__url__', '.')).parent
                     raise NonFiniteSampleError(f"{name} of sample {raw['__key__']} in {raw.get('__url__')} {problem}; "
-                                               f"`vtp data verify {Path(raw.get('__url__', '.')).parent}` checks the shards")
+                                               f"`vtp data verify {folder}` checks the shards")
             out[key] = torch.from_numpy(array)
         for key in self.derived:
             source, file = PREVIOUS_STEP_KEYS[key], BATCH_KEYS[key].file

@@ -63,8 +63,8 @@ def _with_layout(manifest: dict, where: str) -> dict:
     try:
         links, size = int(keys["force.npy"]["shape"][0]), int(keys["rgb.npy"]["shape"][0])
     except (KeyError, TypeError, IndexError, ValueError):
-        raise ManifestError(f"{where}: records neither {MODALITIES_KEY!r} nor the simulator's keys (force.npy, rgb.npy): "
-                            "not a dataset of vtp's; regenerate it with `vtp data`") from None
+        raise ManifestError(f"{where}: records neither {MODALITIES_KEY!r} nor the simulator's keys (force.npy, "
+                            "rgb.npy): not a dataset of vtp's; regenerate it with `vtp data`") from None
     layout = finger_layout(links, size)
     if "object_force.npy" not in keys:  # schema 1: no contact partner
         layout = layout.replace(partner=False)

@@ -9,9 +9,9 @@ of the robot it was trained on (its layout, vtp.core.layout, kept in the checkpo
 each input modality is one argument, named as its file in the shards (vision -> ``rgb``, uint8 [S, S, 3] for
 the camera's S pixels; the others by their modality name, e.g. ``proprio``, float32 [P] for its P channels),
 then ``action`` (float32 [A]); our simulated finger's are [64, 64, 3], [23] and [3]. They are standardised with the
-checkpoint's own statistics (vtp.data.normalization.Statistics), the code that standardises the training batches, and the predictions
-come back in physical units, as ``vtp predict`` writes them: ``next_proprio`` (each channel in its unit of the
-layout: rad and m for our finger), ``next_force`` (N),
+checkpoint's own statistics (vtp.data.normalization.Statistics), the code that standardises the training batches,
+and the predictions come back in physical units, as ``vtp predict`` writes them: ``next_proprio`` (each channel in
+its unit of the layout: rad and m for our finger), ``next_force`` (N),
 ``flow`` (px, [S, S, 2], where trained), ``next_contact`` (each link's probability of contact at t+1, where
 the model has a contact head), ``next_force_std`` (N, the standard deviation of each link's force error, where
 it has a variance head), ``next_object_distance`` (m, each link's distance to the nearest box at t+1, where it
@@ -167,7 +167,8 @@ class Predictor:
                 raise InputError(f"missing input {spec.name!r}: {spec.describe()} (one sample) or "
                                  f"{spec.describe(batch=True)} (a batch){_derived_input(spec)}; this model takes "
                                  f"{self._signature()}"
-                                 + (f", and may go without {sorted(droppable)} (modality dropout)" if droppable else ""))
+                                 + (f", and may go without {sorted(droppable)} (modality dropout)" if droppable
+                                    else ""))
         if all(bound.get(spec.name) is None for spec in self.specs if spec.key != "action"):
             raise InputError(f"no sensor input given; this model takes {self._signature()}")
         return bound

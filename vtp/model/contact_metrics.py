@@ -177,7 +177,8 @@ class ContactMetrics(torch.nn.Module):
                 predicted = in_contact(pred_next_force, self.threshold)
         if score is None or predicted is None:
             raise ValueError("contact prediction needs pred_next_force, or both score and predicted")
-        self.contact.update(score, predicted, in_contact(next_force, self.threshold), ~in_contact(force, self.threshold))
+        self.contact.update(score, predicted, in_contact(next_force, self.threshold),
+                            ~in_contact(force, self.threshold))
 
     @property
     def update_count(self) -> int:

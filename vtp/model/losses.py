@@ -66,7 +66,8 @@ def check_finite(stage: str, step: int, batch: Mapping[str, Tensor], terms: dict
     if torch.isfinite(torch.stack([t.detach() for t in terms.values()])).all():
         return
     bad = ", ".join(f"{k}={t.item()}" for k, t in terms.items() if not torch.isfinite(t))
-    bad_keys = [k for k, v in batch.items() if torch.is_tensor(v) and v.is_floating_point() and not torch.isfinite(v).all()
+    bad_keys = [k for k, v in batch.items()
+                if torch.is_tensor(v) and v.is_floating_point() and not torch.isfinite(v).all()
                 and k not in NEXT_STEP_KEYS]  # NaN by design at an episode's last step
     hint = f"non-finite values in batch keys {bad_keys}" if bad_keys else "the batch is finite: diverging? lower lr"
     raise FloatingPointError(f"non-finite loss term(s) in {stage} at global step {step}: {bad} ({hint})")

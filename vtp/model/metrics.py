@@ -102,7 +102,8 @@ class FitMetrics(nn.Module):
         self.baseline_rmse = self._per_stage("baseline_rmse", EVAL_STAGES, lambda m: _rmse())
         self.group_rmse = self._per_group("group_rmse", STAGES)
         self.group_baseline_rmse = self._per_group("group_baseline_rmse", EVAL_STAGES)
-        self.channel_rmse = self._per_stage("channel_rmse", EVAL_STAGES, lambda m: PerChannelRMSE(len(self.channel_names[m])))
+        self.channel_rmse = self._per_stage("channel_rmse", EVAL_STAGES,
+                                            lambda m: PerChannelRMSE(len(self.channel_names[m])))
         self.distance_rmse = nn.ModuleDict({stage: nn.ModuleDict({k: _rmse() for k in DISTANCE_KEYS})
                                             for stage in EVAL_STAGES})
         self.per_channel_rmse: dict[str, dict[str, list[float]]] = {}  # stage -> modality -> RMSE per channel
@@ -166,8 +167,9 @@ class FitMetrics(nn.Module):
             self.baseline_rmse[stage][m].update(baseline, true)
             self._update_groups(stage, m, pred, true, baseline, log, n)
             log(f"{stage}/baseline_rmse_{m}", self.baseline_rmse[stage][m], on_step=False, on_epoch=True, batch_size=n)
-            if spec.contact and out.force_logvar is not None:  # calibrated: 1 (the squared error in predicted variances)
-                z2 = (out.predictions[m].detach() - take(batch, TARGET_KEYS[m])).square() * torch.exp(-out.force_logvar.detach())
+            if spec.contact and out.force_logvar is not None:  # calibrated: 1 (squared errors in predicted variances)
+                error = out.predictions[m].detach() - take(batch, TARGET_KEYS[m])
+                z2 = error.square() * torch.exp(-out.force_logvar.detach())
                 log(f"{stage}/force_error_z2", z2.mean(), on_step=False, on_epoch=True, batch_size=n)
             if spec.contact:  # the object's part of the force, where the data split it by contact partner
                 partner = [norm.denormalize(m, batch[k]) if k in batch else None for k in spec.partners]

@@ -185,7 +185,8 @@ def _layout(raw: convert.Raw, mapping: ImportMapping, widths: dict[str, int], no
     if mapping.image is not None and mapping.image_size is None:
         image = raw.now[mapping.image]
         if image.ndim != 4:
-            raise ImportDataError(f"{raw.locate(mapping.image, 'obs')} has shape {image.shape}: images are (T, H, W, 3)")
+            raise ImportDataError(f"{raw.locate(mapping.image, 'obs')} has shape {image.shape}: images are "
+                                  "(T, H, W, 3)")
         height, width = map(int, image.shape[1:3])
         mapping.image_size = nearest_image_size(min(height, width))
         if (height, width) != (mapping.image_size, mapping.image_size):

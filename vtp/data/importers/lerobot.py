@@ -87,7 +87,8 @@ class LeRobotEpisodes:
                                   f"{', '.join(VERSIONS)} (LeRobot's own scripts convert older datasets)")
         self.control_hz = info.get("fps")  # the frames' rate, the mapping's control_hz where it gives none
         features = info.get("features")
-        rate = not isinstance(self.control_hz, bool) and isinstance(self.control_hz, (int, float)) and self.control_hz > 0
+        hz = self.control_hz
+        rate = not isinstance(hz, bool) and isinstance(hz, (int, float)) and hz > 0
         if not (rate and isinstance(features, dict) and all(isinstance(f, dict) for f in features.values())):
             raise ImportDataError(f"{self.info_path}: not a LeRobot dataset's info.json (a positive fps, and "
                                   "features: each key's dtype and shape)")
@@ -162,7 +163,8 @@ class LeRobotEpisodes:
             folder = self._inside("meta/episodes", "the episodes' index")
             files = sorted(folder.glob("*/*.parquet"))
             if not files:
-                raise ImportDataError(f"{folder} holds no chunk-*/file-*.parquet: LeRobot v3.0 lists the episodes there")
+                raise ImportDataError(f"{folder} holds no chunk-*/file-*.parquet: LeRobot v3.0 lists the episodes "
+                                      "there")
             columns = ["episode_index", "data/chunk_index", "data/file_index", *(
                 f"videos/{k}/{c}" for k in self.videos for c in ("chunk_index", "file_index", "from_timestamp"))]
             for path in files:

@@ -190,7 +190,8 @@ def synthetic_actions_figure(numbers: dict, panels: dict, flow_max: float = 1.0)
         side[1].legend(fontsize=7)
     else:
         side[1].set_axis_off()
-    fig.suptitle(f"synthetic actions: observation #{numbers['index']} (episode {numbers['episode']}, step {numbers['step']}) held")
+    fig.suptitle(f"synthetic actions: observation #{numbers['index']} (episode {numbers['episode']}, "
+                 f"step {numbers['step']}) held")
     return fig
 
 
@@ -218,7 +219,8 @@ def rollouts_figure(numbers: dict, panels: dict) -> Figure:
         ax.axhline(float(_arr(w["start"])), color="tab:gray", ls=":", label="persistence")
         ax.set(title=f"window from #{w['index']}", xlabel="horizon k", ylabel="total force [N]", xticks=k)
         ax.legend(fontsize=7)
-    top.suptitle(f"feedback loop over {numbers['n_windows']} windows; fed back: {', '.join(numbers['fed_back']) or 'nothing'}")
+    fed_back = ", ".join(numbers["fed_back"]) or "nothing"
+    top.suptitle(f"feedback loop over {numbers['n_windows']} windows; fed back: {fed_back}")
     if frames is not None:
         n = len(frames["true"])
         grid = bottom.subplots(2, n + 1, squeeze=False)
@@ -241,7 +243,8 @@ def importance_figure(numbers: dict) -> Figure:
     groups, columns = numbers["groups"], numbers["columns"]
     fig = Figure(figsize=(2.0 + 0.42 * len(columns) * 2, 1.2 + 0.26 * len(groups)), layout="constrained")
     axes = fig.subplots(1, 2, sharey=True)
-    for ax, method, title in zip(axes, ("permutation", "gradient"), ("permutation (RMSE increase)", "gradient x input")):
+    methods = (("permutation", "permutation (RMSE increase)"), ("gradient", "gradient x input"))
+    for ax, (method, title) in zip(axes, methods):
         mat = np.array([[numbers[method][g][c] for c in columns] for g in groups], float)
         scale = np.abs(mat).max(axis=0)
         rel = np.divide(mat, scale, out=np.zeros_like(mat), where=scale > 0)
@@ -253,5 +256,6 @@ def importance_figure(numbers: dict) -> Figure:
         if not numbers["visible"][g]:
             label.set_color("lightgray")
     fig.colorbar(im, ax=axes, label="importance / column max (negatives clipped)", shrink=0.6)
-    fig.suptitle(f"feature importance (inputs: {', '.join(numbers['inputs'])}; grey: not seen by the model)", fontsize=9)
+    fig.suptitle(f"feature importance (inputs: {', '.join(numbers['inputs'])}; grey: not seen by the model)",
+                 fontsize=9)
     return fig

@@ -100,7 +100,8 @@ def _permuted(x: Tensor, perm: np.ndarray, channels: tuple[int, ...] | None) -> 
 
 
 @torch.no_grad()
-def encoder_codes(cvae: PerceptionCVAE, batch, chunk: int = 256, modalities: Sequence[str] | None = None) -> dict[str, Tensor]:
+def encoder_codes(cvae: PerceptionCVAE, batch, chunk: int = 256,
+                  modalities: Sequence[str] | None = None) -> dict[str, Tensor]:
     """Each input modality's code [N, code_dim] (what PerceptionCVAE.encode concatenates)."""
     modalities = cvae.inputs if modalities is None else modalities
     n = len(batch[modalities[0]])
@@ -234,7 +235,8 @@ def gradient_importance(module, data: SplitData, max_samples: int | None = None,
             with torch.no_grad(), cvae.encoders[m].channels_first() as encoder:
                 direction[m] = jvp(encoder, (b[m],), (b[m],))
         # leaves: the images' codes, the raw vector inputs and the action
-        leaves = {m: (direction[m][0] if m in images else b[m]).detach().clone().requires_grad_(True) for m in cvae.inputs}
+        leaves = {m: (direction[m][0] if m in images else b[m]).detach().clone().requires_grad_(True)
+                  for m in cvae.inputs}
         leaves["action"] = b["action"].clone().requires_grad_(True)
         with torch.enable_grad():
             codes = [leaves[m] if m in images else cvae.encoders[m](leaves[m]) for m in cvae.inputs]

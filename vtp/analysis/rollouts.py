@@ -116,7 +116,8 @@ def rollout_predictions(module, data: SplitData, windows: np.ndarray, vision_fee
             else:
                 nxt[m] = state[m]
         state = nxt
-    out = {"rollout": {m: torch.stack(v) for m, v in rollout.items()}, "onestep": {m: torch.stack(v) for m, v in onestep.items()}}
+    out = {"rollout": {m: torch.stack(v) for m, v in rollout.items()},
+           "onestep": {m: torch.stack(v) for m, v in onestep.items()}}
     if frames:
         out["vision"] = torch.stack(frames)
     return out
@@ -135,7 +136,8 @@ def rollouts(module, data: SplitData, horizon: int = 5, vision_feedback: str = "
     cvae, norm, outputs = module.model, module.normalization(), module.model.outputs
     windows = find_windows(data.episode, data.step, horizon)
     if len(windows) == 0:
-        raise ValueError(f"no run of {horizon} consecutive steps within one episode in {len(data)} samples: lower --horizon")
+        raise ValueError(f"no run of {horizon} consecutive steps within one episode in {len(data)} samples: "
+                         "lower --horizon")
     if max_windows is not None and len(windows) > max_windows:
         keep = np.sort(np.random.default_rng(seed).choice(len(windows), max_windows, replace=False))
         windows = windows[keep]
@@ -143,10 +145,12 @@ def rollouts(module, data: SplitData, horizon: int = 5, vision_feedback: str = "
     b, w = data.batch, torch.as_tensor(windows)
     at_start = data.take(w[:, 0], keys=outputs)
     start = {m: input_state(norm, at_start, m) for m in outputs}  # persistence: s_t+k = s_t
-    numbers: dict = {"horizon": horizon, "n_windows": len(windows), "n_inputs": len(data), "vision_feedback": vision_feedback,
+    numbers: dict = {"horizon": horizon, "n_windows": len(windows), "n_inputs": len(data),
+                     "vision_feedback": vision_feedback,
                      "fed_back": [m for m in cvae.inputs if feedback(m, cvae.inputs, outputs)],
                      "units": units(module.layout), "rmse": {"rollout": {}, "onestep": {}, "persistence": {}}}
-    true_k = {m: torch.stack([norm.denormalize(m, b[TARGET_KEYS[m]][w[:, k]]) for k in range(horizon)]) for m in outputs}
+    true_k = {m: torch.stack([norm.denormalize(m, b[TARGET_KEYS[m]][w[:, k]]) for k in range(horizon)])
+              for m in outputs}
     for m in outputs:
         roll, one = norm.denormalize(m, res["rollout"][m]), norm.denormalize(m, res["onestep"][m])
         numbers["rmse"]["rollout"][m] = [rmse(roll[k], true_k[m][k]) for k in range(horizon)]
@@ -165,14 +169,16 @@ def rollouts(module, data: SplitData, horizon: int = 5, vision_feedback: str = "
             "start": start["force"][j].sum(),
         }
         numbers["example_window"] = {"start_index": int(windows[j, 0]), "episode": int(data.episode[windows[j, 0]]),
-                                     "step": int(data.step[windows[j, 0]]), **{k: v for k, v in panels["force_window"].items() if k != "index"}}
+                                     "step": int(data.step[windows[j, 0]]),
+                                     **{k: v for k, v in panels["force_window"].items() if k != "index"}}
     if "vision" in res and horizon > 1:  # the frames fed back at steps 1..K-1 against the true frames t+1..t+K-1
         fed = norm.denormalize("vision", res["vision"][1:])
         truth = torch.stack([norm.denormalize("vision", b["vision"][w[:, k]]) for k in range(1, horizon)])
         first = norm.denormalize("vision", b["vision"][w[:, 0]])
         numbers["vision_rmse"] = {"fed_back": [rmse(fed[k], truth[k]) for k in range(horizon - 1)],
                                   "first_frame": [rmse(first, truth[k]) for k in range(horizon - 1)]}
-        col = int(np.flatnonzero(windows[:, 0] == panels["force_window"]["index"])[0]) if "force_window" in panels else 0
+        col = (int(np.flatnonzero(windows[:, 0] == panels["force_window"]["index"])[0])
+               if "force_window" in panels else 0)
         label = "warped" if "flow" in outputs else ("held" if vision_feedback == "hold" else "given")
         panels["frames"] = {"true": truth[:, col], "fed_back": fed[:, col], "first": first[col], "label": label}
     numbers = jsonable(numbers)

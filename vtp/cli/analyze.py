@@ -61,7 +61,8 @@ def latent_parser() -> argparse.ArgumentParser:
     p.add_argument("--force_summary", default="total", choices=sorted(FORCE_SUMMARIES),
                    help="force per sample: sum or max over links")
     p.add_argument("--tsne_rule", default="penalized", choices=PERPLEXITY_RULES,
-                   help="perplexity choice: Cao & Wang's penalised KL, or the paper's lowest KL (drifts to the largest)")
+                   help="perplexity choice: Cao & Wang's penalised KL, or the paper's lowest KL (drifts to the "
+                        "largest)")
     p.add_argument("--perplexities", type=number(gt=0), nargs="+", default=list(DEFAULT_PERPLEXITIES),
                    help="t-SNE perplexities to sweep (those >= the number of points are dropped)")
     p.add_argument("--tsne_max_points", type=integer(min=4), default=2000, help="seeded subsample embedded by t-SNE")
@@ -121,7 +122,8 @@ def generative_parser() -> argparse.ArgumentParser:
     p.add_argument("--grid", type=integer(min=2), default=5,
                    help="points per action axis for synthetic actions (default: 5)")
     p.add_argument("--example", type=integer(min=0), default=None,
-                   help="index (in the split) of the sample held in D and drawn first in C (default: the largest force)")
+                   help="index (in the split) of the sample held in D and drawn first in C (default: the largest "
+                        "force)")
     p.add_argument("--vision_feedback", default="hold", choices=("hold", "true"),
                    help="vision input in rollouts of a model without flow output: hold the first frame, or give the "
                         "true frames (default: hold)")

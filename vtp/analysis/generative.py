@@ -169,8 +169,9 @@ def action_probes(module, data: SplitData, seed: int = 0, chunk: int = 256, prog
     true = targets(norm, b, outputs)
     state = {m: input_state(norm, b, m) for m in outputs}
     mu, _ = encode(cvae, b, chunk)
-    numbers: dict = {"conditions": list(conditions), "n_inputs": len(data), "seed": seed, "units": units(module.layout), "rmse": {},
-                     "distance_to_input": {}, "rmse_change": {}, "rmse_change_percent": {}}
+    numbers: dict = {"conditions": list(conditions), "n_inputs": len(data), "seed": seed,
+                     "units": units(module.layout), "rmse": {}, "distance_to_input": {}, "rmse_change": {},
+                     "rmse_change_percent": {}}
     arm, arm_names, arm_units = arm_joints(module.layout)
     per_joint = "proprio" in outputs and bool(arm)  # the commanded joints on their own, where the action has some
     if per_joint:
@@ -188,13 +189,15 @@ def action_probes(module, data: SplitData, seed: int = 0, chunk: int = 256, prog
     for name in conditions:
         numbers["rmse_change"][name] = {m: numbers["rmse"][name][m] - numbers["rmse"]["true"][m] for m in outputs}
         numbers["rmse_change_percent"][name] = {
-            m: 100 * numbers["rmse_change"][name][m] / numbers["rmse"]["true"][m] if numbers["rmse"]["true"][m] > 0 else None
+            m: (100 * numbers["rmse_change"][name][m] / numbers["rmse"]["true"][m]
+                if numbers["rmse"]["true"][m] > 0 else None)
             for m in outputs
         }
     numbers["reference"] = {"truth_distance_to_input": {m: rmse(true[m], state[m]) for m in outputs}}
     if per_joint:
         moved = (true["proprio"][:, arm] - state["proprio"][:, arm]).double()
-        numbers["reference"]["truth_arm_distance_to_input"] = dict(zip(arm_names, moved.square().mean(0).sqrt().tolist()))
+        numbers["reference"]["truth_arm_distance_to_input"] = dict(zip(arm_names,
+                                                                        moved.square().mean(0).sqrt().tolist()))
         numbers["reference"]["truth_arm_distance_to_input_in_std"] = rmse(moved / arm_std)
     numbers = jsonable(numbers)
     return Probe("action_probes", numbers, action_probes_figure(numbers))
@@ -228,7 +231,8 @@ def synthetic_observations(module, data: SplitData, scales: Sequence[float] = DE
     if "flow" in outputs:
         numbers["flow_rms"] = []
     for s in tqdm(scales, desc="C observations", disable=not progress, leave=False):
-        pred = clean if s == 0 else physical(norm, decode(cvae, mu + float(s) * latent_std * eps, b["action"], b, chunk))
+        noisy = mu + float(s) * latent_std * eps
+        pred = clean if s == 0 else physical(norm, decode(cvae, noisy, b["action"], b, chunk))
         for m in outputs:
             numbers["divergence"][m].append(rmse(pred[m], clean[m]))
             numbers["rmse"][m].append(rmse(pred[m], true[m]))
@@ -242,7 +246,8 @@ def synthetic_observations(module, data: SplitData, scales: Sequence[float] = DE
         for k, i in enumerate(examples)
     ]
     numbers = jsonable(numbers)
-    fig = synthetic_observations_figure(numbers, panels, flow_scale(module.normalization()) if "flow" in outputs else 1.0)
+    flow_max = flow_scale(module.normalization()) if "flow" in outputs else 1.0
+    fig = synthetic_observations_figure(numbers, panels, flow_max)
     return Probe("synthetic_observations", numbers, fig)
 
 
@@ -301,7 +306,8 @@ def synthetic_actions(module, data: SplitData, index: int | None = None, grid: i
         q_t = norm.denormalize("proprio", held["proprio"])[0, arm]
         delta = pred["proprio"][:, arm] - q_t
         numbers["delta_q"] = delta[:n_grid].reshape(grid, grid, len(arm))
-        true_delta = (norm.denormalize("proprio", data.batch["next_proprio"]) - norm.denormalize("proprio", data.batch["proprio"]))[:, arm]
+        true_delta = (norm.denormalize("proprio", data.batch["next_proprio"])
+                      - norm.denormalize("proprio", data.batch["proprio"]))[:, arm]
         numbers["sweeps"] = {}
         for c, name in enumerate(names):
             d = delta[n_grid + c * grid: n_grid + (c + 1) * grid, c]

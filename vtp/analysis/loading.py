@@ -75,12 +75,14 @@ def ordered_batches(dm, split: str, keys: Sequence[str] | None, norm=None, batch
 
     With a ``ShardDataModule``: its ``split_loader`` (stored order, in this
     process, whatever the rank or the split's shuffling), decoding only ``keys``, standardised with
-    ``norm`` (default: the data module's); ``keys`` None: the data module's. Any other data module: its ``{split}_dataloader()``, truncated.
+    ``norm`` (default: the data module's); ``keys`` None: the data module's. Any other data module: its
+    ``{split}_dataloader()``, truncated.
     """
     if max_samples is not None and max_samples <= 0:
         return
     if hasattr(dm, "split_loader"):
-        loader = dm.split_loader(split, keys=None if keys is None else list(keys), normalization=norm, batch_size=batch_size)
+        loader = dm.split_loader(split, keys=None if keys is None else list(keys), normalization=norm,
+                                 batch_size=batch_size)
     else:
         loader = getattr(dm, f"{split}_dataloader")()
     seen = 0
@@ -134,7 +136,9 @@ def collect_latents(model, batches, progress: tqdm | None = None) -> Latents:
                 parts[key].append(np.maximum(force, 0.0))  # normal forces: undo the -1e-8 of de-standardising 0
             for key in ("episode", "step"):
                 value = batch.get(key)
-                parts[key].append(np.full(n, -1) if value is None else np.asarray(value.cpu() if torch.is_tensor(value) else value))
+                if torch.is_tensor(value):
+                    value = value.cpu()
+                parts[key].append(np.full(n, -1) if value is None else np.asarray(value))
             if progress is not None:
                 progress.update(n)
     finally:

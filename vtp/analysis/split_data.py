@@ -107,11 +107,13 @@ def residual_state(cvae: PerceptionCVAE, batch: Mapping[str, Tensor]) -> dict[st
 
 
 @torch.no_grad()
-def decode(cvae: PerceptionCVAE, z: Tensor, action: Tensor, batch: Mapping[str, Tensor], chunk: int = 256) -> dict[str, Tensor]:
+def decode(cvae: PerceptionCVAE, z: Tensor, action: Tensor, batch: Mapping[str, Tensor],
+           chunk: int = 256) -> dict[str, Tensor]:
     """Standardised predictions from encoded latents ``z`` conditioned on standardised ``action``; ``batch``
     holds the states at t that residual outputs are added to (the same rows as ``z``)."""
     state = residual_state(cvae, batch)
-    parts = [cvae.decode(cvae.condition(z[s], action[s]), {m: v[s] for m, v in state.items()}) for s in chunks(len(z), chunk)]
+    parts = [cvae.decode(cvae.condition(z[s], action[s]), {m: v[s] for m, v in state.items()})
+             for s in chunks(len(z), chunk)]
     return {m: torch.cat([p[m] for p in parts]) for m in cvae.outputs}
 
 

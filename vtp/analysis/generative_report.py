@@ -54,8 +54,8 @@ def _labels(models: list, paths: list[Path]) -> list[str]:
 
 def _check_normalization(model, dm, path: Path) -> None:
     mine, theirs = model.normalization(), dm.normalization
-    if not all(torch.allclose(mine.mean[k], theirs.mean[k].to(mine.mean[k])) and torch.allclose(mine.std[k], theirs.std[k].to(mine.std[k]))
-               for k in mine.mean):
+    if not all(torch.allclose(mine.mean[k], theirs.mean[k].to(mine.mean[k]))
+               and torch.allclose(mine.std[k], theirs.std[k].to(mine.std[k])) for k in mine.mean):
         warnings.warn(f"{path}: the model's statistics differ from those of {dm.root} (trained on other data?); the "
                       "batches are standardised with the first model's, each prediction de-normalised with its own",
                       stacklevel=2)
@@ -220,7 +220,8 @@ def _section_sampling(r: dict) -> list[str]:
                  f"{_f(v['rmse_single_draw'])} ± {_f(v['rmse_single_draw_std'], 2)}", _f(v["spread_std"])]
                 for m, v in res["modalities"].items()]
         lines += [f"**{label}** (mean posterior std {_f(res['posterior_std_mean'], 3)}):", "",
-                  *_table(["modality", "mean latent", *[f"n={n}" for n in ns], "one draw", "std across draws"], rows), ""]
+                  *_table(["modality", "mean latent", *[f"n={n}" for n in ns], "one draw", "std across draws"], rows),
+                  ""]
     return lines
 
 
@@ -228,8 +229,8 @@ def _section_actions(r: dict) -> list[str]:
     mods = list(r["rmse"]["true"])
     rows = [[c, *[f"{_f(r['rmse'][c][m])} ({_f(r['rmse_change_percent'][c][m], 3)}%)" for m in mods],
              *[_f(r["distance_to_input"][c][m]) for m in mods],
-             *([", ".join(_f(v, 3) for v in r["arm_distance_to_input"][c].values()), _f(r["arm_distance_to_input_in_std"][c], 3)]
-               if "arm_distance_to_input" in r else [])]
+             *([", ".join(_f(v, 3) for v in r["arm_distance_to_input"][c].values()),
+                _f(r["arm_distance_to_input_in_std"][c], 3)] if "arm_distance_to_input" in r else [])]
             for c in r["conditions"]]
     ref = r["reference"]
     rows.append(["truth s(t+1)", *["–"] * len(mods), *[_f(ref["truth_distance_to_input"][m]) for m in mods],
@@ -239,7 +240,8 @@ def _section_actions(r: dict) -> list[str]:
             *([f"dist. {', '.join(r['arm_joints'])} ({', '.join(r['arm_units'])})", "dist. arm (data std)"]
               if "arm_distance_to_input" in r else [])]
     return ["Null action = zero physical change (normalised); shuffled = the split's actions permuted; gaussian = "
-            "the data's mean and std. Distance to s(t): RMSE of the prediction to the input state (flow: to no motion).", "",
+            "the data's mean and std. Distance to s(t): RMSE of the prediction to the input state (flow: to no "
+            "motion).", "",
             *_table(head, rows), ""]
 
 
@@ -247,13 +249,15 @@ def _section_observations(r: dict) -> list[str]:
     mods = list(r["divergence"])
     rows = [[_f(s, 3), *[_f(r["divergence"][m][i]) for m in mods], *[_f(r["rmse"][m][i]) for m in mods]]
             for i, s in enumerate(r["scales"])]
-    return [f"Noise eps·scale·latent_std added to the encoded mean (latent std over the split, mean {_f(r['latent_std_mean'], 3)}), "
+    return [f"Noise eps·scale·latent_std added to the encoded mean (latent std over the split, mean "
+            f"{_f(r['latent_std_mean'], 3)}), "
             "true action held. Divergence = RMSE to the clean prediction.", "",
             *_table(["scale", *[f"divergence {m}" for m in mods], *[f"RMSE {m}" for m in mods]], rows), ""]
 
 
 def _section_synthetic_actions(r: dict) -> list[str]:
-    lines = [f"Observation #{r['index']} (episode {r['episode']}, step {r['step']}) held; grid over {r['columns']} x {r['rows']} "
+    lines = [f"Observation #{r['index']} (episode {r['episode']}, step {r['step']}) held; grid over "
+             f"{r['columns']} x {r['rows']} "
              f"({r['grid']}x{r['grid']}, split min..max), other component at the split median; its true action: "
              + ", ".join(f"{k} {_f(v, 3)}" for k, v in r["true_action"].items()) + "."]
     if "total_force" in r:
@@ -274,14 +278,17 @@ def _section_synthetic_actions(r: dict) -> list[str]:
 
 def _section_rollouts(r: dict) -> list[str]:
     mods = list(r["rmse"]["rollout"])
-    rows = [[str(k + 1), *[f"{_f(r['rmse']['rollout'][m][k])} / {_f(r['rmse']['onestep'][m][k])} / {_f(r['rmse']['persistence'][m][k])}"
+    rmse = r["rmse"]
+    rows = [[str(k + 1), *[" / ".join(_f(rmse[kind][m][k]) for kind in ("rollout", "onestep", "persistence"))
                            for m in mods]] for k in range(r["horizon"])]
-    lines = [f"{r['n_windows']} windows of {r['horizon']} consecutive steps; fed back: {', '.join(r['fed_back']) or 'nothing'}"
-             + (f"; vision without flow output: {r['vision_feedback']} frame" if "vision" not in r["fed_back"] else "") + ".",
+    held = f"; vision without flow output: {r['vision_feedback']} frame" if "vision" not in r["fed_back"] else ""
+    lines = [f"{r['n_windows']} windows of {r['horizon']} consecutive steps; fed back: "
+             f"{', '.join(r['fed_back']) or 'nothing'}{held}.",
              "Cells: closed loop / one-step / persistence RMSE.", "",
              *_table(["k", *mods], rows), ""]
     if "feedback_mismatch" in r:
-        lines.append(f"Data check: max |next_proprio(t) - proprio(t+1)| over the windows = {_f(r['feedback_mismatch'], 3)} (standardised).")
+        lines.append("Data check: max |next_proprio(t) - proprio(t+1)| over the windows = "
+                     f"{_f(r['feedback_mismatch'], 3)} (standardised).")
     if "vision_rmse" in r and "vision" in r["fed_back"]:
         v = r["vision_rmse"]
         lines.append("Frames fed back (frame t warped by the predicted flow) vs the true frames t+1.., RMSE in [0, 1]: "
@@ -295,11 +302,12 @@ def _section_importance(r: dict) -> list[str]:
     rows = [[g if r["visible"][g] else f"{g} (unseen)", *[_f(r["permutation"][g][c], 3) for c in cols],
              *[_f(r["gradient"][g][c], 3) for c in cols]] for g in r["groups"]]
     tops = [f"- {c}: " + ", ".join(f"{g} ({_f(v, 3)})" for g, v in top_groups(r, c)) for c in cols]
-    return [f"perm: increase in RMSE when the group is shuffled across the {r['n_inputs']} samples ({r['n_repeats']} seeded "
-            f"repeats). grad: mean over {r['gradient_samples']} samples of |sum over the group of dy/dx * x| (x standardised, so "
-            "the group's first-order contribution relative to the data mean; for the image a signed sum over its pixels, "
-            "which cancels where pixels pull in opposite directions). Physical units (N; rad and m; px). Heat map: each column "
-            "scaled by its max. Per-link columns: [importance.md](importance.md), [feature_importance.json](feature_importance.json).",
+    return [f"perm: increase in RMSE when the group is shuffled across the {r['n_inputs']} samples "
+            f"({r['n_repeats']} seeded repeats). grad: mean over {r['gradient_samples']} samples of |sum over the "
+            "group of dy/dx * x| (x standardised, so the group's first-order contribution relative to the data mean; "
+            "for the image a signed sum over its pixels, which cancels where pixels pull in opposite directions). "
+            "Physical units (N; rad and m; px). Heat map: each column scaled by its max. Per-link columns: "
+            "[importance.md](importance.md), [feature_importance.json](feature_importance.json).",
             "", "Top groups by permutation importance:", *tops, "",
             *_table(["group", *[f"perm {c}" for c in cols], *[f"grad {c}" for c in cols]], rows), ""]
 
@@ -315,17 +323,20 @@ def report_markdown(summary: dict) -> str:
     """report.md: the run's settings, then one section per probe with its figure, table and JSON."""
     s, sec = summary, summary["seconds"]
     model = s["model"]
+    others = ", ".join(f"`{c}`" for c in s["checkpoints"][1:])
+    also = f" (sampling stability also: {others})" if len(s["checkpoints"]) > 1 else ""
     lines = [
         "# Generative properties (paper, Fig. 5) and feature importance", "",
-        f"- checkpoint: `{s['checkpoints'][0]}`" + (f" (sampling stability also: {', '.join(f'`{c}`' for c in s['checkpoints'][1:])})"
-                                                  if len(s["checkpoints"]) > 1 else ""),
+        f"- checkpoint: `{s['checkpoints'][0]}`" + also,
         f"- model: {', '.join(model['inputs'])} -> {', '.join(model['outputs'])}, latent {model['latent_dim']}; "
         f"trained on {model['robot']}",
-        f"- data: `{s['data']}`, split `{s['split']}`, {s['n_samples']} samples; seed {s['seed']}; horizon {s['horizon']}",
-        f"- runtime: {sec['total']:.1f} s in all on {s['machine']['cpus']} CPU(s) ({s['machine']['torch_threads']} torch threads): "
+        f"- data: `{s['data']}`, split `{s['split']}`, {s['n_samples']} samples; seed {s['seed']}; "
+        f"horizon {s['horizon']}",
+        f"- runtime: {sec['total']:.1f} s in all on {s['machine']['cpus']} CPU(s) "
+        f"({s['machine']['torch_threads']} torch threads): "
         + ", ".join(f"{k} {v:.1f} s" for k, v in sec.items() if k != "total"),
-        f"- units: proprioception rad and m (RMSE pooled over its {model['proprio_channels']} channels), force N, flow px; "
-        "every prediction from the mean latent unless sampled.", "",
+        f"- units: proprioception rad and m (RMSE pooled over its {model['proprio_channels']} channels), force N, "
+        "flow px; every prediction from the mean latent unless sampled.", "",
     ]
     for name in s["probes"]:
         lines += [f"## {TITLES[name]}", "", f"![{name}]({name}.png)", "", *SECTIONS[name](s["results"][name]),

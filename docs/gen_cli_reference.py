@@ -1,15 +1,16 @@
-"""Build the command reference from each verb's own `--help`, when the site is built.
+"""Build the command reference from vtp's table of verbs and each verb's own `--help`, when the site is built.
 
-Run by mkdocs-gen-files (mkdocs.yml). The verbs are vtp's own: the commands of `vtp.cli` (COMMANDS, LIGHTNING)
-and their subcommands (SUBCOMMANDS). Each page of reference/commands/ names the verbs it documents in its front
-matter (``commands: [fit, validate]``, with a ``description`` of what they are for) and holds what is written
-about them by hand; this script appends to it a section per verb with the help that verb prints. The overview,
-reference/cli.md, gets a table of those pages, in the order of the site's nav, and `vtp --help`.
+Run by mkdocs-gen-files (mkdocs.yml). The verbs are the table `VERBS` of `vtp.cli.verbs`, which also names the
+page of reference/commands/ that documents each (``page``). Each such page holds what is written about its verbs
+by hand, and in its front matter a ``description`` of what they are for; this script appends to it a section
+per verb, in the table's order, with the help that verb prints. The overview, reference/cli.md, gets a table of
+those pages, in the order of the site's nav, and `vtp --help`.
 
 The help comes from one child Python process that calls `vtp.cli.main()` for every verb with
 `sys.argv = ["vtp", VERB..., "--help"]`, exactly as the console script does, at the width of the page's code
 column; it is never copied by hand. The help of Lightning's verbs, hundreds of lines, is folded away (the page
-says what people set). The build fails if a verb's help fails, or if a verb is on no page or on two.
+says what people set). The build fails if a verb's help fails, if a verb's page is missing or not in the nav,
+or if a page of reference/commands/ documents no verb.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from pathlib import Path
 
 from mkdocs.utils.meta import get_data
 
-from vtp.cli import COMMANDS, LIGHTNING, SUBCOMMANDS
+from vtp.cli.verbs import Entry, entries, page_of
 
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = ROOT / "docs"
@@ -59,17 +60,23 @@ with open(result, "w") as fh:
 
 
 class Page:
-    """A page of verbs: its path under docs/, its title, and from its front matter the verbs it documents
-    (``commands``) and what they are for (``description``, which is also the page's HTML description)."""
+    """A page of verbs: its path under docs/, its title, what its verbs are for (front matter ``description``,
+    which is also the page's HTML description), and the verbs of the table it documents, in the table's order."""
 
-    def __init__(self, path: str):
+    def __init__(self, path: str, verbs: list[Entry]):
         self.path = path
         body, meta = get_data((DOCS / path).read_text(encoding="utf-8"))
-        self.verbs = [str(v) for v in meta.get("commands") or []]
+        self.entries = verbs
+        self.verbs = [entry.name for entry in verbs]
         self.description = str(meta.get("description") or "")
-        if not self.verbs or not self.description:
-            raise RuntimeError(f"docs/{path} needs front matter `commands: [VERB, ...]` and `description: ...` "
-                               f"({EDIT})")
+        if "commands" in meta:
+            raise RuntimeError(f"docs/{path}: front matter `commands:` is gone; the table VERBS of vtp/cli/verbs.py "
+                               f"names each verb's page ({EDIT})")
+        if not self.description:
+            raise RuntimeError(f"docs/{path} needs front matter `description: ...` ({EDIT})")
+        if not self.verbs:
+            raise RuntimeError(f"docs/{path} documents no verb: no verb of VERBS (vtp/cli/verbs.py) has page "
+                               f"'{Path(path).stem}'; give it one, or remove the page")
         self.title = next((line[2:].strip() for line in body.splitlines() if line.startswith("# ")), path)
 
 
@@ -83,28 +90,19 @@ def nav_files(nav: list) -> list[str]:
 
 
 def verb_pages(nav: list) -> list[Page]:
-    """The nav's pages of verbs, checked against vtp's verbs: each verb on exactly one page, every command
-    documented (itself or by its subcommands), and no page naming a verb vtp lacks."""
-    pages = [Page(path) for path in nav_files(nav) if path.startswith(PAGES)]
+    """The nav's pages of verbs, each with the verbs of the table that name it: every page of docs/PAGES in the
+    nav, and every verb's page among them."""
+    paths = [path for path in nav_files(nav) if path.startswith(PAGES)]
     on_disk = {p.relative_to(DOCS).as_posix() for p in (DOCS / PAGES).glob("*.md")}
-    if unlisted := sorted(on_disk - {p.path for p in pages}):
+    if unlisted := sorted(on_disk - set(paths)):
         raise RuntimeError(f"pages of verbs missing from mkdocs.yml's nav: {unlisted}")
-    commands = [*COMMANDS, *LIGHTNING]
-    known = {*commands, *(f"{c} {s}" for c, subs in SUBCOMMANDS.items() for s in subs)}
-    where: dict[str, str] = {}
-    for page in pages:
-        for verb in page.verbs:
-            if verb not in known:
-                raise RuntimeError(f"docs/{page.path} names `vtp {verb}`, which vtp does not have")
-            if verb in where:
-                raise RuntimeError(f"`vtp {verb}` is on two pages: docs/{where[verb]} and docs/{page.path}")
-            where[verb] = page.path
-    missing = [c for c in commands if not any(v.split()[0] == c for v in where)]
-    missing += sorted(v for v in known - set(commands) - set(where))
-    if missing:
-        raise RuntimeError(f"vtp has verbs no page of docs/{PAGES} documents: {missing} (name each in one "
-                           "page's front matter `commands:`)")
-    return pages
+    by_page: dict[str, list[Entry]] = {}
+    for entry in entries():
+        by_page.setdefault(f"{PAGES}{page_of(entry)}.md", []).append(entry)
+    if lost := sorted(f"vtp {e.name} ({path})" for path, es in by_page.items() if path not in paths for e in es):
+        raise RuntimeError(f"verbs whose page (VERBS in vtp/cli/verbs.py) is not a page of the nav under "
+                           f"docs/{PAGES}: {lost}")
+    return [Page(path, by_page.get(path, [])) for path in paths]
 
 
 def collect(verbs: list[str]) -> dict[str, str]:
@@ -144,10 +142,10 @@ def code_block(command: str, text: str, indent: str = "") -> list[str]:
 def verb_sections(page: Page, helps: dict[str, str]) -> str:
     """A page's generated part: a section per verb with its help, folded for Lightning's verbs."""
     out = [""]
-    for verb in page.verbs:
-        command = f"vtp {verb}"
+    for entry in page.entries:
+        verb, command = entry.name, f"vtp {entry.name}"
         out += [f"## `{command}` {{#{anchor(verb)}}}", ""]
-        if verb in LIGHTNING:
+        if entry.verb.lightning:
             out += [f'??? note "Full `{command} --help`"', "", *code_block(command, helps[verb], "    "), ""]
         else:
             out += [*code_block(command, helps[verb]), ""]

@@ -100,13 +100,12 @@ def nav() -> list:
 
 
 def test_every_verb_is_on_one_page_of_the_command_reference():
-    from vtp.cli import COMMANDS, LIGHTNING, SUBCOMMANDS
+    from vtp.cli.verbs import entries
 
     pages = load("gen_cli_reference").verb_pages(nav())
     verbs = [verb for page in pages for verb in page.verbs]
     assert len(verbs) == len(set(verbs))
-    assert {v.split()[0] for v in verbs} == {*COMMANDS, *LIGHTNING}
-    assert {f"{c} {s}" for c, subs in SUBCOMMANDS.items() for s in subs} <= set(verbs)
+    assert set(verbs) == {entry.name for entry in entries()}
 
 
 def drop(items: list, path: str) -> list:

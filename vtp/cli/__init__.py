@@ -1,49 +1,24 @@
-"""The `vtp` command: one `main(args)` for the console script and the tests alike."""
+"""The `vtp` command: one `main(args)` for the console script and the tests alike.
+
+The verbs are the table `VERBS` of `vtp.cli.verbs`, from which `vtp --help`, this dispatch and the command
+reference (docs/gen_cli_reference.py) are made. A verb's module is imported only when it runs: `vtp --help`
+imports nothing heavy. Each verb (group) has one module here, which builds its parser, calls the library,
+prints, and returns the exit code; the library returns values and raises exceptions, which the module turns
+into one line (``vtp VERB: error: ...``) and exit 2.
+
+A new verb is one entry in `VERBS` (its name, ``module:function``, its line in `vtp --help`, the page of
+docs/reference/commands/ that documents it) and one module `vtp/cli/VERB.py` with ``main(argv) -> int``; the
+command reference then shows its `--help` on that page.
+"""
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
-USAGE = """usage: vtp COMMAND [options]
-
-commands:
-  data               simulate the soft finger and write webdataset shards
-  data preview       a PNG strip of one episode: frames, flow, force
-  data verify        check each shard's samples and sha256 against dataset.json
-  data merge         a dataset's training split plus recorded control episodes
-  data floor         the next-force RMSE no model of these sensors can beat
-  data import        your own robot's episodes (HDF5, npz, LeRobot) as a dataset
-  data export        a dataset's episodes as HDF5 (robomimic's layout) or npz
-  baselines          fit persistence, Ridge, MLP and privileged baselines
-  fit                train a model
-  validate | test | predict
-                     evaluate a checkpoint (--ckpt_path ...)
-  analyze            interpret a checkpoint: its latent spaces, its generation
-  export             a checkpoint's predictor as one ONNX or TorchScript file
-  sweep              run an Optuna study
-  report             the paper's RMSE figure and MI table from a study
-  compare            finished runs side by side: what differed, their figures
-  data-curve         test RMSE against training samples, runs beside baselines
-  control            model-predictive control with a checkpoint and baselines
-
-examples:
-  vtp data --config configs/data/small.yaml --out data/small
-  vtp fit --config configs/vision_prop.yaml --data.init_args.root data/small
-  vtp data import --format hdf5 FILE --mapping MAP --out DIR
-  vtp export --ckpt_path CKPT --format onnx
-  vtp sweep --config sweeps/paper_grid.yaml
-  vtp control --ckpt_path CKPT --task touch avoid
-
-`vtp COMMAND --help` tells more.
-"""
-
-LIGHTNING = ("fit", "validate", "test", "predict")
-# command -> the module whose main(argv) runs it
-COMMANDS = {"data": "vtp.cli.data", "baselines": "vtp.evaluation.baselines", "analyze": "vtp.cli.analyze", "export": "vtp.inference.export",
-            "sweep": "vtp.study.run", "compare": "vtp.evaluation.run_comparison", "control": "vtp.cli.control", "report": "vtp.study.report",
-            "data-curve": "vtp.evaluation.data_curve"}
+from vtp.cli.verbs import Verb, resolve, usage
 
 
 def one_line(err: BaseException) -> str:
@@ -55,44 +30,54 @@ def one_line(err: BaseException) -> str:
     return text
 
 
-SUBCOMMANDS = {"data": ("preview", "verify", "merge", "floor", "import", "export"), "analyze": ("latent", "generative")}
-
-
-def _verb(command: str, rest: list[str]) -> str:
-    """The verb as the user typed it, for an error line: ``vtp data merge``, ``vtp fit``."""
-    sub = rest[0] if rest and rest[0] in SUBCOMMANDS.get(command, ()) else None
-    return f"vtp {command}" + (f" {sub}" if sub else "")
-
-
 def main(args: list[str] | None = None) -> int:
     from_command_line = args is None
     args = list(sys.argv[1:] if args is None else args)
-    if not args or args[0] in ("-h", "--help", "help"):
-        print(USAGE)
-        return 0
-    command, rest = args[0], args[1:]
     try:
-        if command in LIGHTNING:
-            return _lightning(command, rest, from_command_line)
-        if command in COMMANDS:  # imported on use: `vtp data` need not load torch, `vtp --help` nothing
-            return _other(command, rest)
+        code = _run(args, from_command_line)
+        sys.stdout.flush()  # here, where a closed pipe (`vtp --help | head -1`) can still be told from a fault
+    except BrokenPipeError:  # the reader of stdout has gone: nothing more to say, and no traceback
+        _silence_stdout()
+        return 141  # 128 + SIGPIPE, as a shell reports a command that a closed pipe stopped
+    return code
+
+
+def _run(args: list[str], from_command_line: bool) -> int:
+    if not args or args[0] in ("-h", "--help", "help"):
+        print(usage())
+        return 0
+    found = resolve(args)
+    if found is None:
+        print(f"vtp: unknown command '{args[0]}'\n\n{usage()}", file=sys.stderr)
+        return 2
+    typed, verb, rest = found
+    try:
+        if verb.lightning:
+            return _lightning(typed, verb, rest, from_command_line)
+        return _other(typed, verb, rest)
     except KeyboardInterrupt as err:  # Ctrl-C that the verb did not report itself (`vtp data` says what it kept)
         # on a line of its own: the terminal's "^C" and a progress bar the verb drew leave the cursor after them
-        print(f"\n{_verb(command, rest)}: interrupted; {_kept(command, err)}", file=sys.stderr)
+        print(f"\nvtp {typed}: interrupted; {_kept(verb, err)}", file=sys.stderr)
         return 130
-    print(f"vtp: unknown command '{command}'\n\n{USAGE}", file=sys.stderr)
-    return 2
 
 
-def _lightning(command: str, rest: list[str], from_command_line: bool) -> int:
+def _silence_stdout() -> None:
+    """Point stdout at /dev/null, so that the interpreter's last flush finds no closed pipe either."""
+    try:
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    except (OSError, ValueError, AttributeError):  # not a file of its own (a test's captured stdout)
+        pass
+
+
+def _lightning(command: str, verb: Verb, rest: list[str], from_command_line: bool) -> int:
     from vtp.core.config import ConfigError
     from vtp.core.files import OutputError, one_line_os_error
     from vtp.data.datamodule import CorruptShardError
     from vtp.data.integrity import ManifestError
     from vtp.model.checkpoint import CheckpointError
     from vtp.training.argument_errors import argument_error_line
-    from vtp.training.lightning_cli import run_lightning
 
+    run_lightning = getattr(importlib.import_module(verb.module), verb.function)
     try:
         run_lightning(None if from_command_line else [command, *rest])  # LightningCLI reads sys.argv itself
     except argparse.ArgumentError as err:  # a bad option or config value, as jsonargparse raised it
@@ -110,11 +95,11 @@ def _lightning(command: str, rest: list[str], from_command_line: bool) -> int:
     return 0
 
 
-def _other(command: str, rest: list[str]) -> int:
+def _other(typed: str, verb: Verb, rest: list[str]) -> int:
     from vtp.core.files import one_line_os_error
 
     try:
-        return importlib.import_module(COMMANDS[command]).main(rest)
+        return getattr(importlib.import_module(verb.module), verb.function)(rest)
     except Exception as err:  # what a verb did not report itself: a full disk, an output refused, a bad checkpoint
         line = one_line_os_error(err)
         checkpoint = sys.modules.get("vtp.model.checkpoint")  # loaded where a verb read a checkpoint
@@ -122,11 +107,11 @@ def _other(command: str, rest: list[str]) -> int:
             line = str(err)
         if line is None:
             raise
-        print(f"{_verb(command, rest)}: error: {line}", file=sys.stderr)
+        print(f"vtp {typed}: error: {line}", file=sys.stderr)
         return 2
 
 
-def _kept(command: str, err: KeyboardInterrupt) -> str:
+def _kept(verb: Verb, err: KeyboardInterrupt) -> str:
     """What an interrupted verb kept and how to go on: a fit names its last checkpoint (the Interrupted of
     vtp.training.lightning_cli, loaded wherever a Lightning verb ran)."""
     lightning = sys.modules.get("vtp.training.lightning_cli")
@@ -134,7 +119,7 @@ def _kept(command: str, err: KeyboardInterrupt) -> str:
         of_epoch = "" if err.epoch is None else f" of epoch {err.epoch}"
         return (f"{err.last.name}{of_epoch} kept in {err.last.parent}, rerun the same command with "
                 f"--ckpt_path {err.last} to resume")
-    return "nothing kept, rerun the same command" if command in LIGHTNING else "rerun the same command"
+    return "nothing kept, rerun the same command" if verb.lightning else "rerun the same command"
 
 
 if __name__ == "__main__":

@@ -1,8 +1,10 @@
 """`vtp data` (generate shards), `vtp data preview` (a PNG strip of one episode), `vtp data verify`
-(every shard checked against dataset.json), `vtp data merge` (recorded control episodes added to a dataset's
-training split, vtp.data.merge), `vtp data floor` (the next-force error the scene leaves to chance,
-vtp.evaluation.force_floor), `vtp data import` and `vtp data export` (another robot's episodes in, a dataset's
-out as HDF5 or npz episodes: vtp.cli.data_import)."""
+(every shard checked against dataset.json), `vtp data upgrade` (an older dataset's layout and shard sha256s
+recorded, vtp.data.upgrade), `vtp data merge` (recorded control episodes added to a dataset's
+training split, vtp.data.merge) and `vtp data floor` (the next-force error the scene leaves to chance,
+vtp.evaluation.force_floor); `vtp data import` and `vtp data export` (another robot's episodes in, a dataset's
+out as HDF5 or npz episodes) are vtp.cli.data_import's. Each is a function of the arguments after its verb,
+returning the exit code, which vtp.cli.verbs names."""
 
 from __future__ import annotations
 
@@ -10,7 +12,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from vtp.core.args import ArgumentParser, cpu_limit, integer, per_cpu_reason
+from vtp.core.args import ArgumentParser, cpu_limit, integer, number, per_cpu_reason
 from vtp.core.config import ConfigError
 from vtp.data.config import MAX_EPISODES, MAX_SAMPLES, MAX_SEED, MAX_STEPS, MAX_WORKERS
 
@@ -43,7 +45,7 @@ def _check_launcher(a: argparse.Namespace, workers: int) -> None:
         require_ray(a.ray_address)
 
 
-def _generate(argv: list[str]) -> int:
+def generate(argv: list[str]) -> int:
     from vtp.core.files import OutputError, one_line_os_error
     from vtp.data.config import load_data_config
     from vtp.data.ray_launcher import CONNECT_TIMEOUT_S, LauncherError
@@ -131,7 +133,7 @@ def _generate(argv: list[str]) -> int:
     return 0
 
 
-def _preview(argv: list[str]) -> int:
+def preview(argv: list[str]) -> int:
     from vtp.core.files import OutputError
     from vtp.data.preview import write_preview
 
@@ -151,7 +153,7 @@ def _preview(argv: list[str]) -> int:
     return 0
 
 
-def _verify(argv: list[str]) -> int:
+def verify(argv: list[str]) -> int:
     from vtp.data.integrity import verify
 
     p = ArgumentParser(
@@ -167,11 +169,8 @@ def _verify(argv: list[str]) -> int:
     except (OSError, ValueError) as err:
         print(f"vtp data verify: {err}", file=sys.stderr)
         return 2
-    entries = [manifest["splits"][s] for s in manifest["splits"]]
-    total = sum(len(e["shards"]) for e in entries)
+    total = sum(len(manifest["splits"][s]["shards"]) for s in manifest["splits"])
     checked = "sample count and sha256"
-    if any("shard_sha256" not in e for e in entries):
-        checked = "sample count only (this dataset.json, from an older vtp, records no sha256)"
     for name, problem in bad:
         print(f"{name}: {problem}")
     if bad:
@@ -182,7 +181,27 @@ def _verify(argv: list[str]) -> int:
     return 0
 
 
-def _merge(argv: list[str]) -> int:
+def upgrade(argv: list[str]) -> int:
+    from vtp.data.upgrade import upgrade
+
+    p = ArgumentParser(
+        prog="vtp data upgrade",
+        description="Record in a dataset of an older vtp what this one's readers need: its layout (the simulated "
+                    "finger's, which its keys show) and each shard's sha256 (vtp.data.upgrade). Only dataset.json "
+                    "is rewritten. Exit 0: upgraded, or nothing to do; 2: not a dataset, or a damaged shard.")
+    p.add_argument("data", help="a `vtp data` output folder")
+    a = p.parse_args(argv)
+    try:
+        done = upgrade(a.data)
+    except (OSError, ValueError) as err:
+        print(f"vtp data upgrade: {err}", file=sys.stderr)
+        return 2
+    print(f"vtp data upgrade: {a.data}: recorded {' and '.join(done)}" if done else
+          f"vtp data upgrade: {a.data} records its layout and shard sha256s already: nothing to do")
+    return 0
+
+
+def merge(argv: list[str]) -> int:
     from vtp.core.files import OutputError
     from vtp.data.merge import merge
 
@@ -204,19 +223,46 @@ def _merge(argv: list[str]) -> int:
     return 0
 
 
-def main(argv: list[str]) -> int:
-    if argv and argv[0] == "merge":
-        return _merge(argv[1:])
-    if argv and argv[0] == "preview":
-        return _preview(argv[1:])
-    if argv and argv[0] == "verify":
-        return _verify(argv[1:])
-    if argv and argv[0] in ("import", "export"):
-        from vtp.cli.data_import import export_main, import_main
+def floor(argv: list[str]) -> int:
+    from vtp.data.integrity import ManifestError
+    from vtp.evaluation.force_floor import (
+        JITTERS_M,
+        MAX_BRANCHES,
+        ReplayError,
+        floor_markdown,
+        max_jitter,
+        measure_floor,
+        write_floor,
+    )
+    from vtp.evaluation.force_floor import __doc__ as about
+    from vtp.sim.config import BoxConfig
 
-        return (import_main if argv[0] == "import" else export_main)(argv[1:])
-    if argv and argv[0] == "floor":
-        from vtp.evaluation.force_floor import main as floor
-
-        return floor(argv[1:])
-    return _generate(argv)
+    p = ArgumentParser(prog="vtp data floor", description=about.split("\n\n")[0],
+                       epilog="Cost: (1 + branches x jitters) intervals per branched step; data/default's "
+                              "test split with the defaults: 20 min of one core on a busy machine.")
+    p.add_argument("--data", default="data/small", help="a `vtp data` output folder (default: %(default)s)")
+    p.add_argument("--split", default="test")
+    p.add_argument("--jitter", type=number(gt=0), nargs="+", default=list(JITTERS_M),
+                   help="box offsets' std (m), each axis; at most the width of the scene's box placement ring "
+                        f"(sim.boxes.radius: {max_jitter(BoxConfig()):g} m in the default scene)")
+    p.add_argument("--branches", type=integer(min=2, max=MAX_BRANCHES, why="each branch is an interval simulated again"),
+                   default=4, help=f"branches per step and jitter (2 to {MAX_BRANCHES})")
+    p.add_argument("--every", type=integer(min=1, max=MAX_STEPS, why="the most steps an episode of `vtp data` has"),
+                   default=2, help=f"branch every N-th step of each episode (at most {MAX_STEPS})")
+    p.add_argument("--episodes", type=integer(min=1, max=MAX_EPISODES, why="the most a `vtp data` run has"), default=None,
+                   help=f"only the split's first N episodes (at most {MAX_EPISODES})")
+    p.add_argument("--out", default=None, help="where floor.json, .md, .png go (default: DATA/floor)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    a = p.parse_args(argv)
+    try:
+        result = measure_floor(a.data, a.split, a.jitter, a.branches, a.every, a.episodes, progress=not a.quiet)
+    except (OSError, ValueError, KeyError, ManifestError) as err:
+        print(f"vtp data floor: error: {err}", file=sys.stderr)
+        return 2
+    except ReplayError as err:
+        print(f"vtp data floor: error: {err}", file=sys.stderr)
+        return 1
+    paths = write_floor(result, a.out or Path(a.data) / "floor")
+    print(floor_markdown(result))
+    print(f"vtp data floor: -> {', '.join(map(str, paths))}")
+    return 0

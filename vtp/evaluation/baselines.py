@@ -23,25 +23,18 @@ print them beside a model.
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
-import sys
 import time
 import warnings
 from collections.abc import Callable
-from pathlib import Path
 
 import numpy as np
 
-from vtp.core.args import ArgumentParser, integer
-from vtp.core.filenames import BASELINES_TABLE
-from vtp.core.files import OutputError, output_folder, write_text
 from vtp.core.layout import Layout
 from vtp.core.schema import CONTACT_THRESHOLD_N
 from vtp.data.datamodule import ShardDataModule
 from vtp.data.mirror import require_symmetric
-from vtp.evaluation.against_baselines import BASELINES_FILE, has_partner, no_partner, tables
+from vtp.evaluation.against_baselines import has_partner, no_partner, tables
 from vtp.evaluation.baseline_features import (
     BOX_FEATURES,
     BOXES,
@@ -233,52 +226,12 @@ def _privileged_inputs(result: dict) -> str:
     return f"; the privileged ones also get the state at t of the {result['boxes']} box(es) nearest the arm's azimuth{distance}"
 
 
-def _json_safe(value):
+def json_safe(value):
+    """``value`` with every non-finite float as None, which JSON has (NaN and infinity it has not)."""
     if isinstance(value, float) and not math.isfinite(value):
         return None
     if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
+        return {k: json_safe(v) for k, v in value.items()}
     if isinstance(value, list):
-        return [_json_safe(v) for v in value]
+        return [json_safe(v) for v in value]
     return value
-
-
-def build_parser() -> argparse.ArgumentParser:
-    p = ArgumentParser(prog="vtp baselines", description=__doc__.split("\n\n")[0])
-    p.add_argument("--data", required=True, help="a `vtp data` output folder (holds dataset.json)")
-    p.add_argument("--out", help="where baselines.json and baselines.md go (default: the data folder)")
-    p.add_argument("--max_train", type=integer(min=2), help="fit on at most this many training samples (random, seeded)")
-    p.add_argument("--train_shards", type=integer(min=1),
-                   help="fit on the first N training shards only (whole episodes, as `vtp fit`'s data.train_shards)")
-    p.add_argument("--mirror", action="store_true",
-                   help="fit on the training samples and their mirror images (vtp.data.mirror), as `vtp fit`'s model.mirror")
-    p.add_argument("--seed", type=integer(min=0), default=0, help="seed of the subsample and of the MLPs and classifiers")
-    p.add_argument("--boxes", type=integer(min=0), default=BOXES,
-                   help="boxes whose state the privileged baselines get, nearest the arm's azimuth first")
-    return p
-
-
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    out = Path(args.out) if args.out else Path(args.data)
-    try:
-        if args.out:  # before the fits: a file there, or no way to create the folder, is one line now
-            output_folder(out)
-        dm = ShardDataModule(args.data, num_workers=0, train_shards=args.train_shards)
-        result = _json_safe(fit_baselines(dm, args.max_train, args.seed, args.boxes, log=lambda s: print(s, flush=True),
-                                           mirror=args.mirror))
-    except (ValueError, FileNotFoundError, KeyError, OutputError) as err:
-        print(f"vtp baselines: {err}", file=sys.stderr)
-        return 2
-    try:  # each file whole or not at all; a full disk is one line
-        write_text(out / BASELINES_FILE, json.dumps(result, indent=1))
-        write_text(out / BASELINES_TABLE, markdown(result))
-    except OutputError as err:
-        print(f"vtp baselines: {err}", file=sys.stderr)
-        return 2
-    print(f"vtp baselines: {result['seconds']} s -> {out / BASELINES_FILE}, {out / BASELINES_TABLE}")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -21,17 +21,15 @@ from __future__ import annotations
 import json
 import math
 import statistics
-import sys
 from pathlib import Path
 
-from vtp.core.args import ArgumentParser
 from vtp.core.cases import case_name
 from vtp.core.config import ConfigError, read_run_config
 from vtp.core.filenames import BASELINES as BASELINES_FILE
 from vtp.core.filenames import RUN_CONFIG, TEST_METRICS
-from vtp.core.files import output_folder, save_figure, write_text
+from vtp.core.files import save_figure
 from vtp.core.layout import unit_group_name
-from vtp.data.integrity import ManifestError, read_manifest
+from vtp.data.integrity import read_manifest
 from vtp.evaluation.run_comparison import SEED, run_config, test_figures
 from vtp.model.checkpoint import CheckpointError, read_checkpoint
 from vtp.model.metrics import unit_rmse_keys
@@ -302,24 +300,3 @@ def plot(groups: list[dict], path: Path) -> None:
         save_figure(fig, path, dpi=120)
     finally:
         plt.close(fig)
-
-
-def main(argv: list[str] | None = None) -> int:
-    p = ArgumentParser(prog="vtp data-curve", description=__doc__.split("\n\n")[0])
-    p.add_argument("paths", nargs="+", help="`vtp fit` run folders (or folders above them), `vtp baselines` outputs")
-    p.add_argument("--out", default="runs/data_curve", help="folder for data_curve.md/.json/.png (default: %(default)s)")
-    a = p.parse_args(argv)
-    try:
-        groups = curves(collect(a.paths))
-    except (CurveError, ManifestError, FileNotFoundError, KeyError, json.JSONDecodeError) as err:
-        print(f"vtp data-curve: error: {err}", file=sys.stderr)
-        return 2
-    slopes = per_doubling(groups)
-    out = output_folder(a.out)
-    write_text(out / "data_curve.json", json.dumps({"curves": groups, "per_doubling": slopes}, indent=1))
-    table = markdown(groups, slopes)
-    write_text(out / "data_curve.md", table)
-    plot(groups, out / "data_curve.png")
-    print(table)
-    print(f"wrote {out}/data_curve.md, data_curve.json, data_curve.png")
-    return 0

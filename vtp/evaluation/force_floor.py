@@ -20,16 +20,13 @@ from __future__ import annotations
 
 import json
 import math
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-from vtp.core.args import ArgumentParser, integer, number
 from vtp.core.files import output_folder, save_figure, write_text
 from vtp.core.schema import CONTACT_THRESHOLD_N
-from vtp.data.config import MAX_EPISODES, MAX_STEPS
 from vtp.sim.config import BoxConfig
 
 JITTERS_M = (1e-4, 1e-3, 4e-3, 1.6e-2)
@@ -226,37 +223,3 @@ def write_floor(result: dict, out: str | Path) -> list[Path]:
     write_text(paths[1], floor_markdown(result))
     floor_figure(result, paths[2])
     return paths
-
-
-def main(argv: list[str]) -> int:
-    from vtp.data.integrity import ManifestError
-
-    p = ArgumentParser(prog="vtp data floor", description=__doc__.split("\n\n")[0],
-                                epilog="Cost: (1 + branches x jitters) intervals per branched step; data/default's "
-                                       "test split with the defaults: 20 min of one core on a busy machine.")
-    p.add_argument("--data", default="data/small", help="a `vtp data` output folder (default: %(default)s)")
-    p.add_argument("--split", default="test")
-    p.add_argument("--jitter", type=number(gt=0), nargs="+", default=list(JITTERS_M),
-                   help="box offsets' std (m), each axis; at most the width of the scene's box placement ring "
-                        f"(sim.boxes.radius: {max_jitter(BoxConfig()):g} m in the default scene)")
-    p.add_argument("--branches", type=integer(min=2, max=MAX_BRANCHES, why="each branch is an interval simulated again"),
-                   default=4, help=f"branches per step and jitter (2 to {MAX_BRANCHES})")
-    p.add_argument("--every", type=integer(min=1, max=MAX_STEPS, why="the most steps an episode of `vtp data` has"),
-                   default=2, help=f"branch every N-th step of each episode (at most {MAX_STEPS})")
-    p.add_argument("--episodes", type=integer(min=1, max=MAX_EPISODES, why="the most a `vtp data` run has"), default=None,
-                   help=f"only the split's first N episodes (at most {MAX_EPISODES})")
-    p.add_argument("--out", default=None, help="where floor.json, .md, .png go (default: DATA/floor)")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
-    a = p.parse_args(argv)
-    try:
-        result = measure_floor(a.data, a.split, a.jitter, a.branches, a.every, a.episodes, progress=not a.quiet)
-    except (OSError, ValueError, KeyError, ManifestError) as err:
-        print(f"vtp data floor: error: {err}", file=sys.stderr)
-        return 2
-    except ReplayError as err:
-        print(f"vtp data floor: error: {err}", file=sys.stderr)
-        return 1
-    paths = write_floor(result, a.out or Path(a.data) / "floor")
-    print(floor_markdown(result))
-    print(f"vtp data floor: -> {', '.join(map(str, paths))}")
-    return 0

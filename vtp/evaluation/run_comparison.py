@@ -15,16 +15,11 @@ from __future__ import annotations
 import json
 import re
 import statistics
-import sys
 from pathlib import Path
 
-import yaml
-
-from vtp.core.args import ArgumentParser
 from vtp.core.cases import case_name
 from vtp.core.config import read_run_config
 from vtp.core.filenames import TEST_METRICS
-from vtp.core.files import output_folder, write_text
 from vtp.model.metrics import unit_rmse_keys
 
 VAL = ("val/loss", "val/rmse_proprio", "val/rmse_force")
@@ -173,31 +168,3 @@ def seed_table(groups: list[dict]) -> str:
                  *[_mean_std(g["val"].get(t)) for t in vals], *[_mean_std(g["test"].get(t)) for t in tests]]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
-
-
-def main(argv: list[str] | None = None) -> int:
-    p = ArgumentParser(prog="vtp compare", description=__doc__.split("\n\n")[0])
-    p.add_argument("runs", nargs="+", help="run folders (runs/NAME/version_N)")
-    p.add_argument("--seeds", action="store_true", help="one row per setting: mean ± std over the runs that differ "
-                   "only in seed_everything")
-    p.add_argument("--out", help="write compare.md and compare.json into this folder too")
-    args = p.parse_args(argv)
-    try:
-        rows = [describe(Path(r)) for r in args.runs]
-    except (FileNotFoundError, yaml.YAMLError) as err:
-        print(f"vtp compare: {err}", file=sys.stderr)
-        return 2
-    if args.seeds:
-        rows = by_seed(rows)
-    text = seed_table(rows) if args.seeds else table(rows)
-    print(text)
-    if args.out:
-        out = output_folder(args.out)
-        write_text(out / "compare.md", text + "\n")
-        write_text(out / "compare.json", json.dumps(rows, indent=1, default=str))
-        print(f"vtp compare: -> {out / 'compare.md'}, {out / 'compare.json'}")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

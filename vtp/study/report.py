@@ -13,17 +13,14 @@ paper's numbers and says, finding by finding, whether the sweep reproduces them.
 
 from __future__ import annotations
 
-import argparse
 import csv
 import json
-import sys
 from datetime import datetime
 from pathlib import Path
 
 import optuna
 from optuna.trial import TrialState
 
-from vtp.core.args import ArgumentParser
 from vtp.core.cases import CASE_LABELS
 from vtp.core.config import read_run_config
 from vtp.core.filenames import DATASET_MANIFEST, RUN_CONFIG
@@ -35,7 +32,7 @@ from vtp.evaluation.against_baselines import BASELINES_FILE, load_baselines, tab
 from vtp.study.case_table import beside_markdown, case_cells
 from vtp.study.fig8a import fig8a
 from vtp.study.findings import PAPER_LATENTS, PAPER_TABLE1, findings
-from vtp.study.storage import open_storage, resolve_study, shown
+from vtp.study.storage import open_storage, shown
 from vtp.study.summary import METRICS, MI_EPS, case_order, find_cell, summarize, trial_rows
 
 
@@ -259,34 +256,3 @@ def write_report(storage: str, study_name: str, out: Path, spread: str = "std") 
     write_text(out / "report.md", from_here("\n".join(text)))
     paths["report_md"] = out / "report.md"
     return {"paths": paths, "summary": summary, "rows": rows, "counts": counts}
-
-
-def build_parser() -> argparse.ArgumentParser:
-    p = ArgumentParser(prog="vtp report", description=__doc__.split("\n\n")[0])
-    p.add_argument("--study", help="the study's .db (or journal .log) path, or its name (with --storage)")
-    p.add_argument("--storage", help="storage URL (sqlite:///..., postgresql://..., journal:PATH)")
-    p.add_argument("--out", help="output folder (default: report/ beside the .db, else sweeps_out/<study>/report)")
-    p.add_argument("--spread", choices=("std", "minmax"), default="std", help="spread over seeds in the figure")
-    return p
-
-
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    try:
-        storage, name = resolve_study(args.study, args.storage)
-        if args.out:
-            out = Path(args.out)
-        elif storage.startswith("sqlite:///"):
-            out = Path(storage.removeprefix("sqlite:///")).parent / "report"
-        else:
-            out = Path("sweeps_out") / name / "report"
-        result = write_report(storage, name, out, args.spread)
-    except (ValueError, FileNotFoundError, KeyError) as err:
-        print(f"vtp report: error: {err}", file=sys.stderr)
-        return 2
-    print(f"vtp report: {len(result['rows'])} COMPLETE trial(s) of {name!r} -> {result['paths']['report_md']}")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -53,7 +53,8 @@ def proprio_checkpoint(action_data, fitted) -> Path:
                   "--model.init_args.hidden_dim", "64", "--model.init_args.logvar_max", "-4")
 
 
-# flow_checkpoint (conftest): vision + proprio -> proprio, force, flow, for the flow panels and the warped-frame feedback
+# flow_checkpoint (conftest): vision + proprio -> proprio, force, flow, for the flow panels and the warped-frame
+# feedback
 
 
 def load(ckpt: Path, data: Path, split: str):
@@ -135,7 +136,8 @@ def test_more_latent_samples_do_not_increase_the_error(tiny_checkpoint, tiny_dat
         one, sixteen = v["rmse_avg_of_n"][0], v["rmse_avg_of_n"][-1]
         assert sixteen <= one + 1e-3 * one, (m, v)
         assert v["spread_std"] > 0  # the samples do differ
-        assert v["rmse_single_draw"] >= v["rmse_avg_of_n"][-1] - 1e-3 * one  # Jensen: the average beats a draw on average
+        # Jensen: the average beats a draw on average
+        assert v["rmse_single_draw"] >= v["rmse_avg_of_n"][-1] - 1e-3 * one
         assert other["modalities"][m]["rmse_avg_of_n"][0] != one
 
 
@@ -193,7 +195,8 @@ def test_gradient_importance_is_grad_times_input(flow_checkpoint, tiny_data):
     batch = {k: v.clone().requires_grad_(k in ("vision", "proprio", "action")) for k, v in data.batch.items()}
     norm = model.normalization()
     force = norm.denormalize("force", model.model(batch, sample=False).predictions["force"])[:, 19]
-    g_vision, g_proprio, g_action = torch.autograd.grad(force.sum(), [batch["vision"], batch["proprio"], batch["action"]])
+    g_vision, g_proprio, g_action = torch.autograd.grad(force.sum(),
+                                                        [batch["vision"], batch["proprio"], batch["action"]])
     expect = {
         "vision": (g_vision * data.batch["vision"]).flatten(1).sum(1).abs().mean(),
         "q1": (g_proprio[:, 20] * data.batch["proprio"][:, 20]).abs().mean(),
@@ -231,8 +234,8 @@ def test_every_probe_returns_numbers_and_a_figure(proprio_checkpoint, action_dat
 
 def test_cli_writes_report_with_resolving_links(flow_checkpoint, tiny_checkpoint, tiny_data):
     """Two checkpoints (the flow model runs every probe; both get a sampling curve); --out defaults to the run."""
-    rc = main(["analyze", "generative", "--ckpt_path", str(flow_checkpoint), str(tiny_checkpoint), "--data", str(tiny_data),
-               "--horizon", "3", "--n_latent_samples", "1,2,4", "--no_progress"])
+    rc = main(["analyze", "generative", "--ckpt_path", str(flow_checkpoint), str(tiny_checkpoint),
+               "--data", str(tiny_data), "--horizon", "3", "--n_latent_samples", "1,2,4", "--no_progress"])
     assert rc == 0
     out = flow_checkpoint.parent.parent / "analysis" / "generative"
     report = (out / "report.md").read_text()

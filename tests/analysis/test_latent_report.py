@@ -48,7 +48,8 @@ def test_analyze_latent_function_gives_mi_without_writing(tiny_checkpoint):
     summary = analyze_latent(model, dm, "val", None, tsne=False, progress=False)
     assert summary["n_samples"] == TINY_VAL and summary["tsne"] is None
     assert finite(summary["mi_encoded"]) and finite(summary["mi_conditioned"])
-    assert summary["hparams"] == {"inputs": ["vision", "proprio"], "outputs": ["proprio", "force"], "latent_dim": TINY_LATENT}
+    assert summary["hparams"] == {"inputs": ["vision", "proprio"], "outputs": ["proprio", "force"],
+                                  "latent_dim": TINY_LATENT}
 
 
 def test_vtp_analyze_latent_writes_figures_json_and_table(tiny_checkpoint, tmp_path):

@@ -18,7 +18,7 @@ import yaml
 from test_faults import error_line, folder_sha, vtp
 
 from vtp.cli import main
-from vtp.core.args import PER_CPU, cpu_limit, cpus
+from vtp.cli.args import PER_CPU, cpu_limit, cpus
 
 from conftest import TINY, free_port, merged, missing_in_ci, task_yaml
 

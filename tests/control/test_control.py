@@ -254,7 +254,7 @@ def test_a_decaying_population_rolls_out_fewer_candidates_each_iteration(checkpo
 def test_bad_input_ends_in_one_line_and_exit_2(args, message, capsys):
     try:
         code = main(["control", *args])
-    except SystemExit as stop:  # a flag out of range is refused as it is parsed (vtp.core.args), in one line
+    except SystemExit as stop:  # a flag out of range is refused as it is parsed (vtp.cli.args), in one line
         code = stop.code
     assert code == 2
     err = capsys.readouterr().err.strip()

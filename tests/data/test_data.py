@@ -129,7 +129,7 @@ def test_bad_config_fails_before_simulating_and_names_the_key(tmp_path, capsys, 
 
 
 def test_bad_command_line_value_names_the_option(tmp_path, capsys):
-    with pytest.raises(SystemExit) as stop:  # refused as it is parsed (vtp.core.args)
+    with pytest.raises(SystemExit) as stop:  # refused as it is parsed (vtp.cli.args)
         main(["data", "--config", str(CONF / "data_tiny.yaml"), "--out", str(tmp_path / "o"), "--workers", "0"])
     assert stop.value.code == 2
     err = capsys.readouterr().err

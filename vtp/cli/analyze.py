@@ -11,7 +11,7 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
-from vtp.core.args import ArgumentParser, comma_list, integer, number
+from vtp.cli.args import ArgumentParser, comma_list, integer, number
 
 USAGE = """usage: vtp analyze {latent,generative} --ckpt_path CKPT [--data DIR] [--out DIR] ...
 

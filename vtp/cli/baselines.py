@@ -8,7 +8,7 @@ import json
 import sys
 from pathlib import Path
 
-from vtp.core.args import ArgumentParser, integer
+from vtp.cli.args import ArgumentParser, integer
 
 
 def build_parser() -> argparse.ArgumentParser:

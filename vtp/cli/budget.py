@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from vtp.core.args import ArgumentParser, integer
+from vtp.cli.args import ArgumentParser, integer
 
 
 def _positive(text: str) -> float:

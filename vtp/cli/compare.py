@@ -7,7 +7,7 @@ import json
 import sys
 from pathlib import Path
 
-from vtp.core.args import ArgumentParser
+from vtp.cli.args import ArgumentParser
 
 
 def main(argv: list[str] | None = None) -> int:

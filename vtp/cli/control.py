@@ -12,7 +12,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from vtp.core.args import ArgumentParser, cpu_limit, integer, number, per_cpu_reason
+from vtp.cli.args import ArgumentParser, cpu_limit, integer, number, per_cpu_reason
 
 DESCRIPTION = ("Closed-loop control at 10 Hz in the data scene: a CEM planner over the checkpoint's feedback "
                "rollouts, beside random actions, a reactive controller on the true force sensor and the same "

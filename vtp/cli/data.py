@@ -12,7 +12,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from vtp.core.args import ArgumentParser, cpu_limit, integer, number, per_cpu_reason
+from vtp.cli.args import ArgumentParser, cpu_limit, integer, number, per_cpu_reason
 from vtp.core.config import ConfigError
 from vtp.data.config import MAX_EPISODES, MAX_SAMPLES, MAX_SEED, MAX_STEPS, MAX_WORKERS
 

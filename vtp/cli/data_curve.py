@@ -6,7 +6,7 @@ from __future__ import annotations
 import json
 import sys
 
-from vtp.core.args import ArgumentParser
+from vtp.cli.args import ArgumentParser
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import sys
 
-from vtp.core.args import ArgumentParser, integer
+from vtp.cli.args import ArgumentParser, integer
 from vtp.core.config import ConfigError
 
 

@@ -7,7 +7,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from vtp.core.args import ArgumentParser
+from vtp.cli.args import ArgumentParser
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -8,7 +8,7 @@ import shlex
 import signal
 import sys
 
-from vtp.core.args import ArgumentParser, integer
+from vtp.cli.args import ArgumentParser, integer
 
 
 def parse_set(items: list[str]) -> dict:

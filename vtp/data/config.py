@@ -12,7 +12,7 @@ from vtp.sim.config import SimConfig
 MAX_EPISODES = 1_000_000  # the episodes' order is drawn whole in memory
 MAX_STEPS = 10_000  # an episode is held whole in its worker's memory: 10,000 default samples are about 0.4 GB
 MAX_SAMPLES = 10_000_000  # episodes x steps, all written to disk: 10 million default samples are about 420 GB
-MAX_WORKERS = 1024  # Ray tasks at once; a local run's processes, fewer: by the CPUs (vtp.core.args.cpu_limit)
+MAX_WORKERS = 1024  # Ray tasks at once; a local run's processes, fewer: by the CPUs (vtp.cli.args.cpu_limit)
 MAX_SEED = 2**32 - 1  # 32 bits: numpy and torch take it, and the seeds derived from it (vtp.control.controllers)
 
 

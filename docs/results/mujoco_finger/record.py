@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vtp.core.args import ArgumentParser, integer
+from vtp.cli.args import ArgumentParser, integer
 from vtp.core.config import ConfigError
 from vtp.core.files import OutputError
 from vtp.core.layout import Channels, Layout, LayoutError

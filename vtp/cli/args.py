@@ -1,5 +1,7 @@
 """Command-line parsing for vtp's argparse verbs: a bad option is one line and exit 2, before any work.
 
+Only the commands (vtp.cli) parse arguments: the library below them takes values and raises exceptions.
+
 ``ArgumentParser`` is argparse's, except that an error prints ``PROG: error: MESSAGE`` alone (no usage
 block; ``--help`` still shows it). ``integer(min=..., max=...)`` and ``number(min=..., gt=..., max=...)`` are
 ``type=`` functions that check a value's range as it is parsed; a maximum comes with the reason for it, which

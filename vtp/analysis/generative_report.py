@@ -20,7 +20,7 @@ import torch
 
 from vtp.analysis import generative as gen
 from vtp.analysis.importance import feature_importance, importance_markdown, top_groups
-from vtp.analysis.loading import InputError, load_datamodule, model_normalization
+from vtp.analysis.loading import InputError, analysis_folder, load_datamodule, model_normalization
 from vtp.analysis.rollouts import rollouts
 from vtp.analysis.split_data import (
     ANALYSIS_KEYS,
@@ -40,9 +40,8 @@ PROBES = ("sampling_stability", "action_probes", "synthetic_observations", "synt
 
 
 def default_out(ckpt: Path) -> Path:
-    """``<run>/analysis/generative``: ``<run>`` is the folder holding ``checkpoints/`` (else the checkpoint's)."""
-    run = ckpt.parent.parent if ckpt.parent.name == "checkpoints" else ckpt.parent
-    return run / "analysis" / "generative"
+    """``<run>/analysis/generative`` (``vtp.analysis.loading.analysis_folder``)."""
+    return analysis_folder(ckpt, "generative")
 
 
 def _labels(models: list, paths: list[Path]) -> list[str]:

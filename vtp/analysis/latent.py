@@ -46,6 +46,7 @@ from vtp.analysis.latent_plots import latent_figures
 from vtp.analysis.loading import (
     InputError,
     Latents,
+    analysis_folder,
     analysis_keys,
     collect_latents,
     load_datamodule,
@@ -505,10 +506,8 @@ def analyze_latent(model, dm, split: str = "test", out_dir: str | Path | None = 
 
 
 def default_out_dir(ckpt_path: Path) -> Path:
-    """``<run>/analysis/latent``: ``<run>`` is the folder holding ``checkpoints/`` (else the checkpoint's)."""
-    parent = ckpt_path.resolve().parent
-    run = parent.parent if parent.name == "checkpoints" else parent
-    return run / "analysis" / "latent"
+    """``<run>/analysis/latent`` (``vtp.analysis.loading.analysis_folder``)."""
+    return analysis_folder(ckpt_path, "latent")
 
 
 def analyze_checkpoint(ckpt_path: Path, data: Path | None = None, split: str = "test", out_dir: Path | None = None, *,

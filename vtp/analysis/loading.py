@@ -61,6 +61,14 @@ def model_normalization(model):
     return norm
 
 
+def analysis_folder(ckpt_path: str | Path, analysis: str) -> Path:
+    """An analysis' default output folder, ``<run>/analysis/<analysis>``: ``<run>`` is the folder holding
+    ``checkpoints/`` (else the checkpoint's own)."""
+    parent = Path(ckpt_path).resolve().parent
+    run = parent.parent if parent.name == "checkpoints" else parent
+    return run / "analysis" / analysis
+
+
 def split_size(dm, split: str) -> int | None:
     samples = getattr(dm, "samples", None)
     try:

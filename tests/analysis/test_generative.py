@@ -16,10 +16,11 @@ from vtp.analysis import generative as gen
 from vtp.analysis.generative_report import PROBES, _check_normalization
 from vtp.analysis.importance import feature_importance, gradient_importance, permutation_importance
 from vtp.analysis.loading import load_datamodule, model_normalization
-from vtp.analysis.rollouts import find_windows, rollout_predictions, rollouts
+from vtp.analysis.rollouts import rollout_predictions, rollouts
 from vtp.analysis.split_data import ANALYSIS_KEYS, load_split, rmse, targets
 from vtp.cli import main
 from vtp.core.modalities import TARGET_KEYS
+from vtp.evaluation.rollout_metrics import windows as find_windows
 from vtp.inference.loading import load_model
 from vtp.sim.flow import forward_warp, warp_back
 

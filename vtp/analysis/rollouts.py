@@ -17,21 +17,8 @@ from vtp.analysis.latent import jsonable
 from vtp.analysis.split_data import Probe, SplitData, input_state, predict, rmse
 from vtp.core.modalities import MODALITIES, TARGET_KEYS, units
 from vtp.data.normalization import Normalization
+from vtp.evaluation import rollout_metrics
 from vtp.sim.flow import forward_warp
-
-
-def find_windows(episode: np.ndarray, step: np.ndarray, horizon: int) -> np.ndarray:
-    """[W, horizon] sample indices of every run of ``horizon`` consecutive steps within one episode."""
-    if horizon < 1:
-        raise ValueError(f"horizon must be >= 1, got {horizon}")
-    lookup = {(int(e), int(s)): i for i, (e, s) in enumerate(zip(episode, step))}
-    rows = []
-    for e, s in zip(episode, step):
-        row = [lookup.get((int(e), int(s) + k)) for k in range(horizon)]
-        if None not in row:
-            rows.append(row)
-    return np.array(rows, dtype=np.int64).reshape(-1, horizon)
-
 
 
 def feedback(m: str, inputs: Sequence[str], outputs: Sequence[str]) -> str | None:
@@ -134,7 +121,7 @@ def rollouts(module, data: SplitData, horizon: int = 5, vision_feedback: str = "
     from vtp.analysis.generative_plots import rollouts_figure
 
     cvae, norm, outputs = module.model, module.normalization(), module.model.outputs
-    windows = find_windows(data.episode, data.step, horizon)
+    windows = rollout_metrics.windows(data.episode, data.step, horizon)
     if len(windows) == 0:
         raise ValueError(f"no run of {horizon} consecutive steps within one episode in {len(data)} samples: "
                          "lower --horizon")

@@ -4,8 +4,11 @@ curve puts them beside the models'."""
 
 from __future__ import annotations
 
+import json
+
 import pytest
 
+from vtp.cli import main
 from vtp.data.datamodule import ShardDataModule
 from vtp.evaluation.baseline_rollouts import ROLLED, rollout_baselines
 from vtp.evaluation.baselines import fit_baselines
@@ -33,3 +36,20 @@ def test_a_step_below_one_is_refused(tiny_data):
     with pytest.raises(ValueError, match=r"the rollout steps must be whole numbers of steps >= 1, got \[0\]"):
         rollout_baselines(ShardDataModule(str(tiny_data), num_workers=0), steps=(0, 1))
 
+
+def test_baselines_write_the_rollouts_beside_the_one_step_rows(tiny_data, tmp_path):
+    assert main(["baselines", "--data", str(tiny_data), "--out", str(tmp_path)]) == 0
+    result = json.loads((tmp_path / "baselines.json").read_text())
+    for name in ROLLED:
+        metrics = result["models"][name]["metrics"]
+        assert metrics["rollout1_rmse_force"] == pytest.approx(metrics["rmse_force"], rel=1e-6)
+        assert {f"rollout{k}_rmse_force" for k in (1, 2, 4, 8)} <= set(metrics)
+    page = (tmp_path / "baselines.md").read_text()
+    assert "## Open-loop rollouts" in page and "| MLP (256, 256) [proprio, velocity, action] | 8 | 5 | " in page
+
+
+def test_baselines_without_rollouts(tiny_data, tmp_path):
+    assert main(["baselines", "--data", str(tiny_data), "--out", str(tmp_path), "--rollout_steps"]) == 0
+    metrics = json.loads((tmp_path / "baselines.json").read_text())["models"]["mlp"]["metrics"]
+    assert "rmse_force" in metrics and not any(k.startswith("rollout") for k in metrics)
+    assert "Open-loop rollouts" not in (tmp_path / "baselines.md").read_text()

@@ -4,6 +4,7 @@ baselines.md into its folder (or --out)."""
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import sys
 from pathlib import Path
@@ -26,6 +27,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=integer(min=0), default=0, help="seed of the subsample and of the MLPs and classifiers")
     p.add_argument("--boxes", type=integer(min=0), default=BOXES,
                    help="boxes whose state the privileged baselines get, nearest the arm's azimuth first")
+    p.add_argument("--rollout_steps", type=integer(min=1), nargs="*", default=[1, 2, 4, 8], metavar="K",
+                   help="roll the MLPs out over K steps (vtp.evaluation.baseline_rollouts); none given: no rollouts")
     return p
 
 
@@ -34,6 +37,8 @@ def main(argv: list[str] | None = None) -> int:
     from vtp.core.files import OutputError, output_folder, write_text
     from vtp.data.datamodule import ShardDataModule
     from vtp.evaluation.against_baselines import BASELINES_FILE
+    from vtp.evaluation.baseline_rollouts import add_rollouts, rollout_baselines
+    from vtp.evaluation.baseline_rollouts import markdown as rollout_markdown
     from vtp.evaluation.baselines import fit_baselines, json_safe, markdown
 
     args = build_parser().parse_args(argv)
@@ -42,14 +47,17 @@ def main(argv: list[str] | None = None) -> int:
         if args.out:  # before the fits: a file there, or no way to create the folder, is one line now
             output_folder(out)
         dm = ShardDataModule(args.data, num_workers=0, train_shards=args.train_shards)
-        result = json_safe(fit_baselines(dm, args.max_train, args.seed, args.boxes, log=lambda s: print(s, flush=True),
-                                         mirror=args.mirror))
+        log = functools.partial(print, flush=True)
+        result = fit_baselines(dm, args.max_train, args.seed, args.boxes, log=log, mirror=args.mirror)
+        if args.rollout_steps:  # the MLPs rolled out over k steps, beside their one-step rows
+            add_rollouts(result, rollout_baselines(dm, args.max_train, args.seed, args.mirror, args.rollout_steps, log))
+        result = json_safe(result)
     except (ValueError, FileNotFoundError, KeyError, OutputError) as err:
         print(f"vtp baselines: {err}", file=sys.stderr)
         return 2
     try:  # each file whole or not at all; a full disk is one line
         write_text(out / BASELINES_FILE, json.dumps(result, indent=1))
-        write_text(out / BASELINES_TABLE, markdown(result))
+        write_text(out / BASELINES_TABLE, markdown(result) + rollout_markdown(result))
     except OutputError as err:
         print(f"vtp baselines: {err}", file=sys.stderr)
         return 2

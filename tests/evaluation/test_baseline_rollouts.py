@@ -1,6 +1,6 @@
 """The MLP baselines rolled out (vtp.evaluation.baseline_rollouts): k = 1 is `vtp baselines`' one-step row, the
-windows are the model's, a k longer than every episode is said once; `vtp baselines` writes them and the data
-curve puts them beside the models'."""
+windows are the model's, a k longer than every episode is said once; `vtp baselines` writes them, and the data
+curve puts them beside the models' (vtp.evaluation.data_curve)."""
 
 from __future__ import annotations
 
@@ -53,3 +53,19 @@ def test_baselines_without_rollouts(tiny_data, tmp_path):
     metrics = json.loads((tmp_path / "baselines.json").read_text())["models"]["mlp"]["metrics"]
     assert "rmse_force" in metrics and not any(k.startswith("rollout") for k in metrics)
     assert "Open-loop rollouts" not in (tmp_path / "baselines.md").read_text()
+
+
+def test_the_data_curve_puts_the_k_step_figures_of_runs_and_baselines_side_by_side(next_distance_checkpoint,
+                                                                                     tiny_data, tmp_path, capsys):
+    assert main(["baselines", "--data", str(tiny_data), "--out", str(tmp_path / "baselines")]) == 0
+    run = next_distance_checkpoint.parents[1]  # fitted with --test_after_fit true: its test_metrics.json has k-steps
+    capsys.readouterr()
+    assert main(["data-curve", str(tmp_path / "baselines"), str(run), "--out", str(tmp_path / "curve")]) == 0
+    table = (tmp_path / "curve" / "data_curve.md").read_text()
+    assert "Open-loop rollouts, force RMSE (N) of the k-th step" in table
+    assert "Open-loop rollouts, onset AUROC of the k-th step" in table
+    assert "| model | training samples | runs | k = 1 | k = 2 | k = 4 | k = 8 |" in table
+    assert "| MLP (proprio, velocity, action) | 48 | 1 | " in table and "| vtp proprio+velocity | 48 | 1 | " in table
+    (group,) = [g for g in json.loads((tmp_path / "curve" / "data_curve.json").read_text())["curves"]
+                if g["model"] == "vtp proprio+velocity"]
+    assert group["mean"]["test/rollout1_rmse_force"] == pytest.approx(group["mean"]["test/rmse_force"], rel=1e-5)

@@ -30,6 +30,7 @@ from vtp.core.filenames import RUN_CONFIG, TEST_METRICS
 from vtp.core.files import save_figure
 from vtp.core.layout import unit_group_name
 from vtp.data.integrity import read_manifest
+from vtp.evaluation.rollout_metrics import curve_tables, rollout_keys
 from vtp.evaluation.run_comparison import SEED, run_config, test_figures
 from vtp.model.checkpoint import CheckpointError, read_checkpoint
 from vtp.model.metrics import unit_rmse_keys
@@ -46,7 +47,7 @@ FIGURES = (("test/rmse_force", "rmse_force", "next-force RMSE (N)"),
 POOLED = "test/rmse_proprio"
 MIRROR = " + mirror"  # the label's suffix of a baseline fitted with the mirror images too
 ROOT, SHARDS = "data.init_args.root", "data.init_args.train_shards"
-INPUTS, OUTPUTS = "model.init_args.inputs", "model.init_args.outputs"
+INPUTS, OUTPUTS = "model.init_args.network.inputs", "model.init_args.network.outputs"
 
 
 class CurveError(ValueError):
@@ -123,6 +124,8 @@ def _fit_run(run: Path) -> dict:
                          f"leave {run} out") from None
     if not test:
         raise CurveError(f"{run} has no test_metrics.json: fit it with --test_after_fit true (or `vtp test`)")
+    every = json.loads((run / TEST_METRICS).read_text())
+    test.update({k: every[k] for k in rollout_keys(every, "test/")})  # the k-step figures, for their own tables
     root, shards = _data_of(config)
     fitted = _fitted_on(run, root)
     trained, shards = fitted or (root, shards)  # a checkpoint of another folder tested here: the samples it saw
@@ -141,7 +144,7 @@ def _baseline_rows(path: Path) -> list[dict]:
         metrics = result["models"].get(name, {}).get("metrics")
         if metrics:
             n_train = result["n_train"] // (2 if augmented else 1)  # the samples, not their images
-            wanted = {k for _, k, _ in FIGURES} | {k for k, _ in unit_rmse_keys(metrics)}
+            wanted = {k for _, k, _ in FIGURES} | {k for k, _ in unit_rmse_keys(metrics)} | {*rollout_keys(metrics)}
             rows.append({"data": result["data"], "model": label + augmented, "n_train": n_train, "trained_on": None,
                          "seed": result["seed"],
                          "run": str(path), "test": {f"test/{k}": v for k, v in metrics.items() if k in wanted}})
@@ -181,7 +184,7 @@ def curves(rows: list[dict]) -> list[dict]:
                               {"data": r["data"], "model": r["model"], "n_train": r["n_train"],
                                "trained_on": r["trained_on"], "runs": [], "values": {}})
         g["runs"].append(r["run"])
-        for tag, _, _ in shown:
+        for tag in [*(t for t, _, _ in shown), *rollout_keys(r["test"], "test/")]:
             if tag in r["test"]:
                 g["values"].setdefault(tag, []).append(r["test"][tag])
     out = []
@@ -238,6 +241,7 @@ def markdown(groups: list[dict], slopes: list[dict]) -> str:
             cells = [g["model"], str(g["n_train"]), *where, str(len(g["runs"])), *(_cell(g, tag) for tag, _, _ in shown)]
             lines.append("| " + " | ".join(cells) + " |")
         lines.append("")
+        lines += curve_tables(mine)
         mine = [s for s in slopes if s["data"] == data]
         if mine:
             lines += ["What one doubling of the training samples buys: each figure's least-squares slope against "

@@ -75,3 +75,16 @@ def test_fit_with_test_after_fit_writes_the_rollouts(next_distance_checkpoint):
     steps = {int(k.split("_")[0].removeprefix("test/rollout")) for k in metrics if "rollout" in k}
     assert sorted(steps) == [1, 2, 4, 8]
     assert metrics["test/rollout1_rmse_force"] == pytest.approx(metrics["test/rmse_force"], rel=1e-5)
+
+
+def test_the_figures_do_not_depend_on_how_many_windows_roll_out_together(flow_checkpoint, tiny_data):
+    """A flow model (frames warped and fed back) rolled out 1024 windows at a time, or 4: the same figures."""
+    from vtp.analysis.loading import load_datamodule
+    from vtp.inference.loading import load_model
+    from vtp.training.multistep import rollout_metrics
+
+    model, dm = load_model(flow_checkpoint), load_datamodule(flow_checkpoint, tiny_data, num_workers=0)
+    whole, blocks = (rollout_metrics(model, dm, (1, 4), block=block) for block in (1024, 4))
+    assert whole.keys() == blocks.keys() and "rollout4_rmse_flow" in whole
+    for key, value in whole.items():
+        assert blocks[key] == pytest.approx(value, rel=1e-5, abs=1e-7), key

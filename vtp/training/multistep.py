@@ -30,6 +30,7 @@ from vtp.evaluation.rollout_metrics import DEFAULT_STEPS, check_steps, no_window
 from vtp.model.cvae import in_range
 
 CONTACT_LOGIT = "contact_logit"  # the contact head's logits, carried through the rollout beside the outputs
+WINDOW_BLOCK = 1024  # windows rolled out together: bounds the memory of k steps of images and flow
 
 
 class TestNetwork(nn.Module):
@@ -100,7 +101,7 @@ class RolloutMetrics(Callback):
             return
         dm = trainer.datamodule
         if not hasattr(dm, "split_loader"):
-            print(f"vtp test: no open-loop rollouts: the data module {type(dm).__name__} reads no split in stored order")
+            print(f"vtp test: no open-loop rollouts: the data module {type(dm).__name__} reads no split in order")
             return
         self.metrics = rollout_metrics(pl_module, dm, self.steps, self.vision_feedback, self.chunk)
         pl_module.log_dict({f"test/{k}": v for k, v in self.metrics.items()}, rank_zero_only=True)
@@ -108,7 +109,8 @@ class RolloutMetrics(Callback):
 
 @torch.no_grad()
 def rollout_metrics(module: L.LightningModule, dm, steps: tuple[int, ...] = DEFAULT_STEPS,
-                    vision_feedback: str = "hold", chunk: int = 256, say=print) -> dict[str, float]:
+                    vision_feedback: str = "hold", chunk: int = 256, say=print,
+                    block: int = WINDOW_BLOCK) -> dict[str, float]:
     """The k-step figures of ``module`` on ``dm``'s test split (vtp.evaluation.rollout_metrics's names, no stage
     prefix); ``say`` gets the one line naming the k that no episode is long enough for.
 
@@ -119,6 +121,7 @@ def rollout_metrics(module: L.LightningModule, dm, steps: tuple[int, ...] = DEFA
         vision_feedback: see RolloutMetrics.
         chunk: samples per forward pass.
         say: where the line about missing k goes.
+        block: windows rolled out together (the figures do not depend on it).
     """
     # imported here: the analysis modules load scikit-learn and matplotlib, which a fit that tests nothing need not
     from vtp.analysis.loading import model_normalization
@@ -140,7 +143,10 @@ def rollout_metrics(module: L.LightningModule, dm, steps: tuple[int, ...] = DEFA
             missing.append(k)
             continue
         last = torch.as_tensor(w[:, -1])
-        pred = {m: v[-1] for m, v in rollout_predictions(view, data, w, vision_feedback, chunk)["rollout"].items()}
+        # windows a block at a time: a rollout keeps every step's predictions, of every window it is given
+        parts = [rollout_predictions(view, data, w[i:i + block], vision_feedback, chunk)["rollout"]
+                 for i in range(0, len(w), block)]
+        pred = {m: torch.cat([part[m][-1] for part in parts]) for m in parts[0]}
 
         true = {m: physical(m, b[TARGET_KEYS[m]][last]) for m in outputs}
         score, contact = None, None

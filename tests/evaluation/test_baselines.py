@@ -141,6 +141,8 @@ def test_fit_prints_the_baseline_rows_and_the_gap_share(baselines_of_tiny, tiny_
     assert "| **this model** | vision, proprio, action |" in out and "persistence RMSE" in out
     assert "blind → privileged gap" in out
     assert "This model's RMSE against the best baselines" in out and "- next force: " in out
+    # the k-step rollouts, the rolled-out MLPs' rows beside the model's at each k (vtp.evaluation.rollout_metrics)
+    assert "| **this model** | 8 | 5 | " in out and "| MLP (256, 256) [proprio, velocity, action] | 8 | 5 | " in out
     metrics = json.loads(next((tmp_path / "run").rglob("test_metrics.json")).read_text())
     for key in ("test/force_rmse_sustained", "test/contact_f1_onset", "test/contact_precision", "test/n_onset"):
         assert key in metrics and math.isfinite(metrics[key])

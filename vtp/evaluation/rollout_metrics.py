@@ -183,9 +183,11 @@ def _by_step(metrics: Mapping[str, float], prefix: str) -> dict[int, dict[str, f
     return dict(sorted(steps.items()))
 
 
-def steps_table(rows: Sequence[tuple[str | None, Mapping[str, float]]], prefix: str = "test/") -> str:
-    """A markdown table of the k-step figures of each (label, metrics) of ``rows``: a row per label and k, the
-    label's column left out where every label is None; "" where no metrics hold a k-step figure."""
+def steps_table(rows: Sequence[tuple[str | None, Mapping[str, float]]], prefix: str = "test/",
+                by_k: bool = False) -> str:
+    """A markdown table of the k-step figures of each (label, metrics) of ``rows``: a row per label and k (``by_k``:
+    the labels' rows of each k together), the label's column left out where every label is None; "" where no
+    metrics hold a k-step figure."""
     steps = [(label, _by_step(metrics, prefix)) for label, metrics in rows]
     steps = [(label, by_k) for label, by_k in steps if by_k]
     if not steps:
@@ -193,19 +195,23 @@ def steps_table(rows: Sequence[tuple[str | None, Mapping[str, float]]], prefix: 
     families = _families({name for _, by_k in steps for row in by_k.values() for name in row})
     labelled = any(label is not None for label, _ in steps)
     head = [*(["model"] if labelled else []), "k", "windows", *(label for _, label in families)]
-    lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
-    for label, by_k in steps:
-        for k, row in by_k.items():
-            cells = [*([label or ""] if labelled else []), str(k), str(int(row.get("n_windows", 0)))]
-            cells += [f"{row[name]:.4f}" if name in row else "–" for name, _ in families]
-            lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines)
+    cells = [[*([label or ""] if labelled else []), str(k), str(int(row.get("n_windows", 0))),
+              *(f"{row[name]:.4f}" if name in row else "–" for name, _ in families)]
+             for label, by_step in steps for k, row in by_step.items()]
+    if by_k:
+        cells.sort(key=lambda row: int(row[1 if labelled else 0]))  # stable: the labels' order kept within a k
+    return "\n".join(["| " + " | ".join(head) + " |", "|" + " --- |" * len(head),
+                      *("| " + " | ".join(row) + " |" for row in cells)])
 
 
-def step_table(metrics: Mapping[str, float], prefix: str = "test/") -> str:
+def step_table(metrics: Mapping[str, float], prefix: str = "test/", baselines: Mapping | None = None) -> str:
     """The k-step figures among ``metrics``, a row per k, under the line that says what they are: what `vtp test`
-    prints; "" where there are none."""
-    table = steps_table([(None, metrics)], prefix)
+    prints; "" where there are none. ``baselines``: baselines.json's content, whose rolled-out baselines' rows
+    (vtp.evaluation.baseline_rollouts) then stand beside the model's at each k."""
+    mine = {k.removeprefix(prefix): metrics[k] for k in rollout_keys(metrics, prefix)}
+    others = [(f"{m['label']} [{m['features']}]", m["metrics"]) for m in (baselines or {}).get("models", {}).values()
+              if rollout_keys(m.get("metrics") or {})]
+    table = steps_table([("**this model**", mine), *others] if others and mine else [(None, mine)], "", by_k=True)
     if not table:
         return ""
     return "\n".join(["", "open-loop rollouts: the k-th step's error, predictions fed back, the true actions given:",

@@ -199,7 +199,7 @@ class VtpCLI(LightningCLI):
             print(f"predictions of the {writer.split} split: {writer.written}")
 
     def after_test(self) -> None:
-        from vtp.evaluation.against_baselines import test_comparison
+        from vtp.evaluation.against_baselines import load_baselines, test_comparison
         from vtp.evaluation.rollout_metrics import step_table
 
         metrics = {k: float(v) for k, v in self.trainer.callback_metrics.items() if k.startswith("test/")}
@@ -211,7 +211,7 @@ class VtpCLI(LightningCLI):
             written = None if log_dir is None else \
                 write_text(Path(log_dir) / TEST_METRICS, json.dumps(metrics, indent=1, sort_keys=True))
             print(rmse_table(metrics, self.model.outputs, self.model.layout))
-            print(step_table(metrics))
+            print(step_table(metrics, baselines=load_baselines(getattr(self.datamodule, "root", None))))
             if comparison:
                 print(comparison)
             if written is not None:

@@ -566,7 +566,8 @@ def figure(result: dict, path: Path) -> None:
     top = max([r["rmse_force"] for r in rows] + [result["reference"]["rmse_force"] if result["reference"] else 0])
     ax.set_xlim(0, top * 1.3)
     handles = [plt.Rectangle((0, 0), 1, 1, color=c) for c in colours.values()]
-    ax.legend(handles, list(colours), fontsize=8, loc="lower right")
+    ax.legend(handles, list(colours), fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=len(colours),
+              frameon=False)
     ax.set_title("Error budget of the next force (share of the model-to-floor gap)", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=120)

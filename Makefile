@@ -100,13 +100,13 @@ preview: install ## a PNG strip of one episode of $(DATA): frames, flow, force
 	$(VTP) data preview --data $(DATA)
 
 fit-proprio: install ## train the proprioception-only model on $(DATA)
-	$(VTP) fit --config configs/proprio.yaml --data.init_args.root $(DATA) --model.init_args.latent_dim $(LATENT) --trainer.max_epochs $(EPOCHS) --test_after_fit true
+	$(VTP) fit --config configs/proprio.yaml --data.init_args.root $(DATA) --model.init_args.network.latent_dim $(LATENT) --trainer.max_epochs $(EPOCHS) --test_after_fit true
 
 fit-vision-prop: install ## train the vision+proprioception model on $(DATA)
-	$(VTP) fit --config configs/vision_prop.yaml --data.init_args.root $(DATA) --model.init_args.latent_dim $(LATENT) --trainer.max_epochs $(EPOCHS) --test_after_fit true
+	$(VTP) fit --config configs/vision_prop.yaml --data.init_args.root $(DATA) --model.init_args.network.latent_dim $(LATENT) --trainer.max_epochs $(EPOCHS) --test_after_fit true
 
 fit-vision-prop-flow: install ## train the vision in, flow out model on $(DATA)
-	$(VTP) fit --config configs/vision_prop_flow.yaml --data.init_args.root $(DATA) --model.init_args.latent_dim $(LATENT) --trainer.max_epochs $(EPOCHS) --test_after_fit true
+	$(VTP) fit --config configs/vision_prop_flow.yaml --data.init_args.root $(DATA) --model.init_args.network.latent_dim $(LATENT) --trainer.max_epochs $(EPOCHS) --test_after_fit true
 
 # `make demo` (docs/results/demo.md): data/small, its baselines, configs/vision_prop.yaml with the budget of
 # configs/demo.yaml tested beside them, then both analyses on part of the test split. One thread per process and

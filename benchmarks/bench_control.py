@@ -30,7 +30,10 @@ from vtp.control.planner import CEMPlanner
 from vtp.control.scene import Scene
 from vtp.control.tasks import make_task
 from vtp.inference.predictor import Predictor
+from vtp.model.cvae import CVAEConfig
+from vtp.model.heads import Heads
 from vtp.model.module import PerceptionModule
+from vtp.sim.layout import FINGER
 
 TARGET_MS = 100.0
 
@@ -100,7 +103,8 @@ def main() -> None:
                 for label, (inputs, heads) in models.items():
                     # with the configs' contact head, which the rollouts compute where the task's cost reads it
                     # (job.reads)
-                    module = PerceptionModule(inputs=inputs, outputs=["proprio", "force"], contact_weight=1.0, **heads).eval()
+                    network = CVAEConfig(inputs, ["proprio", "force"], heads=Heads(contact_weight=1.0, **heads))
+                    module = PerceptionModule(network, layout=FINGER.to_json()).eval()
                     predictor = Predictor(module, check_units=False)
                     times = {}
                     for way, model in (("torch loop", LearnedModel(predictor, reads=job.reads)),

@@ -24,7 +24,9 @@ from timing import round_medians
 from vtp.core.cases import CASES
 from vtp.inference.export import export_onnx, onnx_session
 from vtp.inference.predictor import Predictor
+from vtp.model.cvae import CVAEConfig
 from vtp.model.module import PerceptionModule
+from vtp.sim.layout import FINGER
 
 PAPER_MS = 78.0
 TARGET_MS = 2.0
@@ -82,7 +84,8 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         for name in a.cases:
             inputs, outputs = CASES[name]
-            model = PerceptionModule(inputs=list(inputs), outputs=list(outputs)).eval()
+            model = PerceptionModule(CVAEConfig(inputs=list(inputs), outputs=list(outputs)),
+                                     layout=FINGER.to_json()).eval()
             best, typical, batched = eager_ms(model, a.batch, a.repeats)
             flag = (f"target < {TARGET_MS:g} ms: {'met' if best < TARGET_MS else 'MISSED'}"
                     if name == "vision_prop" else "")

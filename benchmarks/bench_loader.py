@@ -25,7 +25,9 @@ import webdataset as wds
 from vtp.core.modalities import BATCH_KEYS, keys_for
 from vtp.data.datamodule import ShardDataModule
 from vtp.data.shard_reader import NpyDecoder, read_samples
+from vtp.model.cvae import CVAEConfig
 from vtp.model.module import PerceptionModule
+from vtp.sim.layout import FINGER
 
 INPUTS, OUTPUTS = ["vision", "proprio"], ["proprio", "force"]
 
@@ -65,7 +67,7 @@ def reader_rates(shards: list[str], keys: list[str]) -> tuple[float, float]:
 def step_rate(dm: ShardDataModule, batch: dict, steps: int, **sizes) -> float:
     """One optimiser step on a loader batch, standardised first as the trainer does (on_after_batch_transfer);
     ``sizes``: the model's, where not the defaults."""
-    model = PerceptionModule(inputs=INPUTS, outputs=OUTPUTS, **sizes)
+    model = PerceptionModule(CVAEConfig(inputs=INPUTS, outputs=OUTPUTS, **sizes), layout=FINGER.to_json())
     # the optimiser `vtp fit` makes: configure_optimizers reads the trainer's max_epochs for its schedule
     model.trainer = L.Trainer(max_epochs=1, logger=False, enable_checkpointing=False, enable_progress_bar=False)
     opt = model.configure_optimizers()

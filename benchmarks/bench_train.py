@@ -13,7 +13,7 @@ memory, as the image batches already are), ``bf16`` (bf16 autocast: ``--trainer.
 
     python benchmarks/bench_train.py --data data/small [--configs proprio vision_prop] [--batches 150] [--threads 2]
         [--variant plain channels_last bf16 compile] [--epochs 4]
-        [--set model.init_args.depth=2 ...]   # another variant of the configs
+        [--set model.init_args.network.depth=2 ...]   # another variant of the configs
     python benchmarks/bench_train.py --data tests' tiny data --smoke   # proprio, 2 epochs of 2 batches: that it runs
 """
 
@@ -155,7 +155,7 @@ def main() -> None:
     p.add_argument("--epoch_samples", type=int, default=None,
                    help="also print the time of an epoch of this many samples")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="a LightningCLI override of every config, e.g. model.init_args.depth=2 (repeatable)")
+                   help="a LightningCLI override of every config, e.g. model.init_args.network.depth=2 (repeatable)")
     p.add_argument("--smoke", action="store_true",
                    help="proprio, 2 epochs of 2 batches of 8, no loader workers: that it runs (the test suite's)")
     a = p.parse_args()

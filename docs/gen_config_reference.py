@@ -64,7 +64,7 @@ def args_section(doc: str | None) -> dict[str, str]:
     lines = inspect.cleandoc(doc).splitlines()
     out, name, in_args, indent = {}, None, False, None
     for line in lines:
-        if re.match(r"^(Args|Arguments|Parameters):\s*$", line.strip()) and not line.startswith(" " * 8):
+        if re.match(r"^(Args|Arguments|Parameters|Attributes):\s*$", line.strip()) and not line.startswith(" " * 8):
             in_args, indent = True, None
             continue
         if not in_args:
@@ -147,18 +147,38 @@ def where_used(model_configs: dict[str, dict]) -> dict[str, str]:
     return keys
 
 
+LINKED = {"data"}  # init arguments that LightningCLI links from the data module (vtp.training.lightning_cli)
+
+
 def signature_table(cls, prefix: str) -> list[str]:
     init = cls.__init__
     docs = {**args_section(cls.__doc__), **args_section(init.__doc__)}
     rows = ["| key | type | default | what it does |", "| --- | --- | --- | --- |"]
     for name, param in inspect.signature(init).parameters.items():
-        if name == "self" or param.kind in (param.VAR_POSITIONAL, param.VAR_KEYWORD):
+        if name == "self" or name in LINKED or param.kind in (param.VAR_POSITIONAL, param.VAR_KEYWORD):
             continue
         annotation = "" if param.annotation is param.empty else param.annotation
         annotation = annotation if isinstance(annotation, str) else inspect.formatannotation(annotation)
         default = "required" if param.default is param.empty else code(yaml_value(param.default))
         rows.append(f"| {key_cell(prefix + name)} | {code(annotation) if annotation else ''} | {default} | "
                     f"{cell(docs.get(name, ''))} |")
+        if dataclasses.is_dataclass(param.default):  # a section of its own (the network's config): its fields
+            rows += section_rows(param.default, f"{prefix}{name}.")
+    return rows
+
+
+def section_rows(value, prefix: str) -> list[str]:
+    """The rows of a dataclass-typed argument's fields (and of the dataclasses within it), keyed under it."""
+    cls = type(value)
+    docs = args_section(cls.__doc__)
+    rows = []
+    for f in dataclasses.fields(cls):
+        default = getattr(value, f.name)
+        annotation = f.type if isinstance(f.type, str) else inspect.formatannotation(f.type)
+        rows.append(f"| {key_cell(prefix + f.name)} | {code(annotation)} | {code(yaml_value(default))} | "
+                    f"{cell(docs.get(f.name, ''))} |")
+        if dataclasses.is_dataclass(default):
+            rows += section_rows(default, f"{prefix}{f.name}.")
     return rows
 
 

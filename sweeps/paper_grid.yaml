@@ -26,7 +26,7 @@ fixed:
   data.init_args.root: data/default
 space:
   modality: {type: categorical, choices: [proprio, vision_prop, vision_prop_flow]}
-  model.init_args.latent_dim: {type: categorical, choices: [16, 64, 128]}
+  model.init_args.network.latent_dim: {type: categorical, choices: [16, 64, 128]}
   seed_everything: {type: categorical, choices: [0, 1, 2]}
 mi:                             # Table 1, on the best checkpoint: MI(distance from centroid, force)
   split: test

@@ -28,7 +28,7 @@ fixed:
   data.init_args.root: data/small
 space:
   modality: {type: categorical, choices: [proprio, vision_prop, vision_prop_flow]}
-  model.init_args.latent_dim: {type: categorical, choices: [16, 64, 128]}
+  model.init_args.network.latent_dim: {type: categorical, choices: [16, 64, 128]}
   seed_everything: {type: categorical, choices: [0, 1, 2]}
 mi: {split: test, max_samples: 1000, force_summary: total, force: force, seed: 0}   # the test split: 400 samples
 torch_threads: 1                # 1 thread: on a busy 2-core CPU far faster than torch's default (docs/results/benchmarks)

@@ -24,7 +24,7 @@ fixed:
   data.init_args.root: data/default
 space:
   modality: {type: categorical, choices: [proprio, vision_prop, vision_prop_flow]}
-  model.init_args.latent_dim: {type: categorical, choices: [64]}
+  model.init_args.network.latent_dim: {type: categorical, choices: [64]}
   seed_everything: {type: categorical, choices: [0, 1, 2]}
 mi: {split: test, max_samples: 1000, force_summary: total, force: force, seed: 0}
 torch_threads: 1                # one per worker: two workers on the 2-core CPU

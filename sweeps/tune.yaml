@@ -26,10 +26,10 @@ fixed:
 space:
   model.init_args.lr: {type: float, low: 1.0e-4, high: 3.0e-3, log: true}
   model.init_args.beta: {type: float, low: 1.0e-4, high: 1.0e-2, log: true}
-  model.init_args.hidden_dim: {type: categorical, choices: [128, 256, 512]}
-  model.init_args.code_dim: {type: categorical, choices: [32, 64, 128]}
-  model.init_args.depth: {type: int, low: 1, high: 3}
-  model.init_args.latent_dim: {type: categorical, choices: [16, 64, 128]}
+  model.init_args.network.hidden_dim: {type: categorical, choices: [128, 256, 512]}
+  model.init_args.network.code_dim: {type: categorical, choices: [32, 64, 128]}
+  model.init_args.network.depth: {type: int, low: 1, high: 3}
+  model.init_args.network.latent_dim: {type: categorical, choices: [16, 64, 128]}
 pruning:
   monitor: val/loss
 mi: {split: test, max_samples: 1000, force_summary: total, force: force, seed: 0}

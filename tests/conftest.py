@@ -252,7 +252,7 @@ def fitted(tmp_path_factory) -> Callable[..., Path]:
     return fit
 
 
-VELOCITY = ("--model.init_args.inputs", "[proprio, velocity]", "--trainer.max_epochs", "1")
+VELOCITY = ("--model.init_args.network.inputs", "[proprio, velocity]", "--trainer.max_epochs", "1")
 
 
 @pytest.fixture(scope="session")
@@ -276,21 +276,24 @@ def velocity_checkpoint(fitted, tiny_data) -> Path:
 @pytest.fixture(scope="session")
 def head_checkpoint(fitted, tiny_data) -> Callable[..., Path]:
     """``head_checkpoint(*head)``: the proprio + velocity model of ``velocity_checkpoint`` with the head
-    arguments ``head`` (e.g. ``"--model.init_args.contact_weight", "1.0"``), fitted once per distinct heads."""
+    arguments ``head`` (e.g. ``"--model.init_args.network.heads.contact_weight",
+                        "1.0"``), fitted once per distinct heads."""
     return lambda *head: fitted("proprio", tiny_data, *VELOCITY[:2], *head, *VELOCITY[2:])
 
 
 @pytest.fixture(scope="session")
 def distance_checkpoint(head_checkpoint) -> Path:
     """With a distance head (each link's distance to the boxes now) and a contact head."""
-    return head_checkpoint("--model.init_args.distance_weight", "30.0", "--model.init_args.contact_weight", "1.0")
+    return head_checkpoint("--model.init_args.network.heads.distance_weight", "30.0",
+                           "--model.init_args.network.heads.contact_weight", "1.0")
 
 
 @pytest.fixture(scope="session")
 def next_distance_checkpoint(head_checkpoint) -> Path:
     """With a next-distance head (each link's distance after the action), fitted in memory and tested: its run
     folder holds test_metrics.json."""
-    return head_checkpoint("--model.init_args.next_distance_weight", "30.0", "--data.init_args.in_memory", "true",
+    return head_checkpoint("--model.init_args.network.heads.next_distance_weight", "30.0",
+                           "--data.init_args.in_memory", "true",
                            "--test_after_fit", "true")
 
 

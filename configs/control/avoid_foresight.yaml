@@ -1,7 +1,8 @@
 # `vtp control --task avoid_foresight`: avoid (avoid.yaml) scored with what a model with contact and
-# next-distance heads foresees (vtp fit ... --model.init_args.next_distance_weight 30), on a planning budget
-# that fits the 10 Hz step. The cost was chosen on episodes of another seed than the ones it is scored on, and
-# the budget keeps its success in less than half the rollouts (measured: docs/results/control/planning_time).
+# next-distance heads foresees (vtp fit ... --model.init_args.network.heads.next_distance_weight 30), on a
+# planning budget that fits the 10 Hz step. The cost was chosen on episodes of another seed than the ones it is
+# scored on, and the budget keeps its success in less than half the rollouts (measured:
+# docs/results/control/planning_time).
 # Keys and units: vtp/control/config.py (ControlConfig, AvoidConfig, PlannerConfig).
 task: avoid
 episodes: 50

@@ -51,7 +51,7 @@ def proprio_checkpoint(action_data, fitted) -> Path:
     leave the arm about where it is, so the test below needs the learned action dependence."""
     return fitted("proprio", action_data, "--trainer.max_epochs", "15", "--trainer.check_val_every_n_epoch", "15",
                   "--data.init_args.batch_size", "4", "--model.init_args.lr", "0.01",
-                  "--model.init_args.hidden_dim", "64", "--model.init_args.logvar_max", "-4")
+                  "--model.init_args.network.hidden_dim", "64", "--model.init_args.network.logvar_max", "-4")
 
 
 # flow_checkpoint (conftest): vision + proprio -> proprio, force, flow, for the flow panels and the warped-frame

@@ -37,11 +37,13 @@ def test_each_paper_case_fits_validates_and_tests(config, tiny_data, tmp_path, c
 
 
 def test_latent_size_is_overridable_and_fit_resumes_from_a_checkpoint(tiny_data, tmp_path):
-    run_vtp(fit_args("proprio", tiny_data, tmp_path, "--model.init_args.latent_dim", "4", "--trainer.max_epochs", "1"))
+    run_vtp(fit_args("proprio", tiny_data, tmp_path, "--model.init_args.network.latent_dim", "4",
+                     "--trainer.max_epochs", "1"))
     ckpt = tmp_path / "checkpoints" / "last.ckpt"
     state = torch.load(ckpt, weights_only=False)
-    assert state["hyper_parameters"]["latent_dim"] == 4 and state["epoch"] == 0
-    run_vtp(fit_args("proprio", tiny_data, tmp_path, "--model.init_args.latent_dim", "4", "--trainer.max_epochs", "2",
+    assert state["hyper_parameters"]["network"]["latent_dim"] == 4 and state["epoch"] == 0
+    run_vtp(fit_args("proprio", tiny_data, tmp_path, "--model.init_args.network.latent_dim", "4",
+                     "--trainer.max_epochs", "2",
                      "--ckpt_path", str(ckpt)))
     assert torch.load(ckpt, weights_only=False)["epoch"] == 1
 
@@ -62,9 +64,10 @@ def test_the_demo_config_is_the_recipe_on_a_budget(capsys):
               "--print_config"])
     config = yaml.safe_load(capsys.readouterr().out)
     model = config["model"]["init_args"]
-    assert model["cnn_channels"] == [8, 16, 32, 64] and config["trainer"]["max_epochs"] == 25
-    assert model["inputs"] == ["vision", "proprio", "velocity"] and model["mirror"] == "auto"
-    assert model["contact_weight"] == model["distance_weight"] == "auto" and model["image_shift"] > 0
+    assert model["network"]["cnn_channels"] == [8, 16, 32, 64] and config["trainer"]["max_epochs"] == 25
+    assert model["network"]["inputs"] == ["vision", "proprio", "velocity"] and model["mirror"] == "auto"
+    heads = model["network"]["heads"]
+    assert heads["contact_weight"] == heads["distance_weight"] == "auto" and model["image_shift"] > 0
     callbacks = [c["class_path"].rsplit(".", 1)[-1] for c in config["trainer"]["callbacks"]]
     assert "LatentSpaceMonitor" not in callbacks and "EarlyStopping" in callbacks
 
@@ -80,7 +83,8 @@ def test_missing_data_folder_message(tmp_path):
 
 
 def test_unknown_modality_fails_clearly(tiny_data, tmp_path, capsys):
-    code, err = vtp_stderr([*fit_args("proprio", tiny_data, tmp_path), "--model.init_args.inputs", "[proprio, smell]"],
+    code, err = vtp_stderr([*fit_args("proprio", tiny_data, tmp_path), "--model.init_args.network.inputs",
+                            "[proprio, smell]"],
                            True, capsys)
     assert code == 2 and "unknown input modality 'smell'" in err and "Traceback" not in err
 
@@ -148,7 +152,7 @@ def test_the_contact_and_distance_heads_fit_and_test_through_the_cli(tiny_data, 
     from vtp.inference.loading import load_model
 
     run_vtp(fit_args("vision_prop", tiny_data, tmp_path, "--trainer.max_epochs", "1", "--test_after_fit", "true",
-                     "--model.init_args.contact_weight", "1.0", "--model.init_args.distance_weight", "1.0"))
+                     "--model.init_args.network.heads.contact_weight", "1.0", "--model.init_args.network.heads.distance_weight", "1.0"))
     metrics = json.loads(next(tmp_path.rglob("test_metrics.json")).read_text())
     assert np.isfinite(metrics["test/contact_bce"]) and np.isfinite(metrics["test/distance_mse"])
     module = load_model(tmp_path / "checkpoints" / "last.ckpt").eval()
@@ -166,7 +170,7 @@ def test_compare_tabulates_runs_and_their_seeds(tiny_data, tmp_path, capsys):
     --seeds one row per setting with the mean ± std over its seeds."""
     runs = []
     for name, extra in (("a0", ["--seed_everything", "0"]), ("a1", ["--seed_everything", "1"]),
-                        ("b0", ["--seed_everything", "0", "--model.init_args.latent_dim", "4"])):
+                        ("b0", ["--seed_everything", "0", "--model.init_args.network.latent_dim", "4"])):
         run_vtp(fit_args("proprio", tiny_data, tmp_path / name, "--trainer.max_epochs", "1", "--test_after_fit", "true",
                          *extra))
         runs.append(next((tmp_path / name).rglob("config.yaml")).parent)
@@ -185,7 +189,7 @@ def test_compare_tabulates_runs_and_their_seeds(tiny_data, tmp_path, capsys):
     shutil.copytree(runs[2], trial)
     capsys.readouterr()
     assert main(["compare", "--seeds", str(trial)]) == 0
-    model = yaml.safe_load((trial / "config.yaml").read_text())["model"]["init_args"]
-    assert f"| {case_name(model['inputs'], model['outputs'])} (trial_0007) |" in capsys.readouterr().out
+    network = yaml.safe_load((trial / "config.yaml").read_text())["model"]["init_args"]["network"]
+    assert f"| {case_name(network['inputs'], network['outputs'])} (trial_0007) |" in capsys.readouterr().out
     assert main(["compare", str(tmp_path)]) == 2
     assert "not a `vtp fit` run folder" in capsys.readouterr().err

@@ -52,12 +52,12 @@ def test_a_missing_config_file_is_one_line_and_a_hint(tmp_path, capsys):
 def test_a_bad_value_in_a_config_file_names_its_key(tiny_data, tmp_path, capsys):
     """The value comes from a file, not the command line: the line names its key all the same."""
     config = tmp_path / "bad.yaml"
-    config.write_text(yaml.safe_dump({"model": {"init_args": {"latent_dim": 1.5}}}))
+    config.write_text(yaml.safe_dump({"model": {"init_args": {"network": {"latent_dim": 1.5}}}}))
     before = sha256(config)
     code, err = vtp(["test", "--config", CONF / "proprio.yaml", "--config", config, "--data.init_args.root", tiny_data],
                     capsys)
     assert code == 2 and error_line(err, "vtp test:") == (
-        "vtp test: error: --model.init_args.latent_dim: expected int, got 1.5; see vtp test --help")
+        "vtp test: error: --model.init_args.network.latent_dim: expected int, got 1.5; see vtp test --help")
     assert sha256(config) == before and [p.name for p in tmp_path.iterdir()] == ["bad.yaml"]
 
 

@@ -13,7 +13,7 @@ from vtp.data import DatasetWriter
 
 from conftest import fit_args, run_vtp, vtp_stderr
 
-PROPRIO_ONLY = ("--model.init_args.outputs", "[proprio]", "--trainer.max_epochs", "1")
+PROPRIO_ONLY = ("--model.init_args.network.outputs", "[proprio]", "--trainer.max_epochs", "1")
 
 
 @pytest.fixture(scope="module")

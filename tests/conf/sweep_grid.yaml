@@ -10,6 +10,6 @@ fixed:
   trainer.max_epochs: 1   # one epoch is a trial: what the tests check needs no more
 space:
   modality: [proprio]
-  model.init_args.latent_dim: [4, 8]
+  model.init_args.network.latent_dim: [4, 8]
 mi: {max_samples: 100}
 torch_threads: 1   # the tiny models run fastest on one thread of a busy CPU

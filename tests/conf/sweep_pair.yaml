@@ -13,6 +13,6 @@ fixed:
   trainer.max_epochs: 1
 space:
   modality: {type: categorical, choices: [proprio, vision_prop]}
-  model.init_args.latent_dim: {type: categorical, choices: [4, 8]}
+  model.init_args.network.latent_dim: {type: categorical, choices: [4, 8]}
 mi: {max_samples: 100}
 torch_threads: 1   # the tiny models run fastest on one thread of a busy CPU

@@ -6,6 +6,6 @@ study:
   heartbeat: {interval: 1, grace_period: 2, max_retry: 1}
 config: proprio.yaml
 space:
-  model.init_args.latent_dim: [4, 6, 8]
+  model.init_args.network.latent_dim: [4, 6, 8]
 mi: null
 torch_threads: 1   # the tiny models run fastest on one thread of a busy CPU

@@ -267,7 +267,7 @@ def test_a_contact_head_reaches_the_planners_cost(head_checkpoint):
     from vtp.control.models import Outcome
     from vtp.control.tasks import AvoidTask, TouchTask
 
-    ckpt = head_checkpoint("--model.init_args.contact_weight", "1.0")
+    ckpt = head_checkpoint("--model.init_args.network.heads.contact_weight", "1.0")
     with head_rollout(ckpt) as (cfg, scene, actions, out, one):
         np.testing.assert_allclose(out.contact[0, 0].numpy(), one["next_contact"], atol=1e-5)
         blind = Outcome(out.proprio, out.force)
@@ -292,7 +292,7 @@ def test_an_ensemble_plans_on_the_mean_of_its_members_costs(checkpoint, tmp_path
     from vtp.control.tasks import TouchTask
 
     other = tmp_path / "other"
-    assert main(fit_args("proprio", tiny_data, other, "--model.init_args.inputs", "[proprio, velocity]",
+    assert main(fit_args("proprio", tiny_data, other, "--model.init_args.network.inputs", "[proprio, velocity]",
                          "--trainer.max_epochs", "1", "--seed_everything", "7")) == 0
     paths = [checkpoint, other / "checkpoints" / "last.ckpt"]
     members = [LearnedModel(Predictor.from_checkpoint(p)) for p in paths]
@@ -355,7 +355,7 @@ def test_a_variance_head_reaches_the_planners_cost_and_the_report(head_checkpoin
     from vtp.control.models import Ensemble, Outcome
     from vtp.control.tasks import AvoidTask, TouchTask
 
-    ckpt = head_checkpoint("--model.init_args.variance_weight", "1.0")
+    ckpt = head_checkpoint("--model.init_args.network.heads.variance_weight", "1.0")
     with head_rollout(ckpt) as (cfg, scene, actions, out, one):
         np.testing.assert_allclose(out.force_std[0, 0].numpy(), one["next_force_std"], rtol=1e-4)
         mean_only = Outcome(out.proprio, out.force)

@@ -117,7 +117,7 @@ def test_merge_adds_the_recording_to_the_training_split(tiny_data, recorded, tmp
 
     # a model fitted on the merged data is refused the recording's seed for control
     run_dir = tmp_path / "run"
-    assert main(fit_args("proprio", out, run_dir, "--model.init_args.inputs", "[proprio, velocity]",
+    assert main(fit_args("proprio", out, run_dir, "--model.init_args.network.inputs", "[proprio, velocity]",
                          "--trainer.max_epochs", "1")) == 0
     ckpt = str(run_dir / "checkpoints" / "last.ckpt")
     assert main(["control", "--ckpt_path", ckpt, "--task", "touch", "--seed", "2", "--quiet"]) == 2

@@ -16,6 +16,9 @@ from vtp.data.integrity import ManifestError, read_manifest
 from vtp.data.normalization import Statistics
 from vtp.inference.graph import input_specs
 from vtp.model import PerceptionCVAE, PerceptionModule
+from vtp.model.cvae import CVAEConfig
+from vtp.model.heads import Heads
+from vtp.model.module import DataSource
 from vtp.sim.config import SimConfig
 from vtp.sim.layout import FINGER, finger_layout
 
@@ -86,8 +89,8 @@ def test_dataset_json_records_the_layout_and_an_older_one_is_refused_in_one_line
 
 def test_the_network_is_sized_by_the_layout():
     robot = generic_layout(proprio=8, action=2, force=12, image_size=96, flow=True)
-    cvae = PerceptionCVAE(["vision", "proprio"], ["proprio", "force", "flow"], **TINY_MODEL, layout=robot,
-                          contact_head=True)
+    cvae = PerceptionCVAE(CVAEConfig(["vision", "proprio"], ["proprio", "force", "flow"], **TINY_MODEL,
+                                     heads=Heads(contact_weight=1.0)), robot)
     n = 3
     batch = {"vision": torch.randn(n, 3, 96, 96), "proprio": torch.randn(n, 8), "action": torch.randn(n, 2)}
     out = cvae(batch, sample=False)
@@ -101,12 +104,12 @@ def test_the_network_is_sized_by_the_layout():
 @pytest.mark.parametrize("inputs, outputs, heads, message", [
     (["vision", "proprio"], ["proprio"], {}, r"input modalities \['vision'\] are not in this robot's data"),
     (["proprio"], ["proprio", "flow"], {}, r"output modalities \['flow'\] are not in this robot's data"),
-    (["proprio"], ["proprio"], {"contact_head": True}, "this robot has none"),
+    (["proprio"], ["proprio"], {"contact_weight": 1.0}, "this robot has none"),
 ])
 def test_a_modality_the_robot_lacks_is_refused_naming_it(inputs, outputs, heads, message):
     blind = generic_layout(proprio=6, action=2, force=None, image_size=None, flow=False)
     with pytest.raises(ValueError, match=message):
-        PerceptionCVAE(inputs, outputs, **TINY_MODEL, layout=blind, **heads)
+        PerceptionCVAE(CVAEConfig(inputs, outputs, **TINY_MODEL, heads=Heads(**heads)), blind)
 
 
 def test_the_data_module_refuses_a_sensor_its_dataset_lacks(tiny_data, tmp_path):
@@ -129,8 +132,9 @@ def test_the_data_module_refuses_a_sensor_its_dataset_lacks(tiny_data, tmp_path)
 
 
 def test_a_model_given_another_robot_s_data_says_what_differs(tiny_data):
-    module = PerceptionModule(["proprio"], ["proprio", "force"], **TINY_MODEL, layout=finger_layout(12, 96).to_json())
+    network = CVAEConfig(["proprio"], ["proprio", "force"], **TINY_MODEL)
     dm = ShardDataModule(str(tiny_data), verify=False)
-    with pytest.raises(ValueError, match=r"built for simulated soft finger, 12 links.*proprio: 15 against 23"):
-        module._check_layout(dm.layout, dm.root)
-    module._check_layout(finger_layout(12, 64), dm.root)  # another camera: not this model's business
+    with pytest.raises(ValueError, match=r"trained on simulated soft finger, 12 links.*proprio: 15 against 23"):
+        PerceptionModule(network, layout=finger_layout(12, 96).to_json(), data=DataSource.of(dm))
+    # another camera: not this model's business
+    PerceptionModule(network, layout=finger_layout(12, 96).to_json(), data=DataSource(finger_layout(12, 64)))

@@ -17,6 +17,7 @@ from vtp.data.normalization import Statistics
 from vtp.data.writer import generate
 from vtp.model import PerceptionModule
 from vtp.model.augment import mirror_batch
+from vtp.model.cvae import CVAEConfig
 from vtp.sim.config import SimConfig
 from vtp.sim.episode import Simulation, episode_rng
 from vtp.sim.layout import FINGER
@@ -113,7 +114,7 @@ def test_mirror_batch_reflects_the_physical_readings_of_the_chosen_rows(tiny_dat
         torch.testing.assert_close(out[key][~rows], batch[key][~rows])
     assert all(torch.equal(mirror_batch(batch, norm, 0.0, FINGER)[k], v) for k, v in batch.items())
     with pytest.raises(ValueError, match="mirror is a probability"):
-        PerceptionModule(["proprio"], ["force"], mirror=1.5)
+        PerceptionModule(CVAEConfig(["proprio"], ["force"]), mirror=1.5, layout=FINGER.to_json())
 
 
 def test_fit_with_mirror_trains_and_refuses_an_asymmetric_scene(tiny_data, tmp_path, capsys):
@@ -149,7 +150,8 @@ def test_a_mirrored_training_step_scores_the_mirror_images_against_their_own_tar
     losses = []
     for p, given in ((1.0, batch), (0.0, mirror_batch(batch, dm.normalization, 1.0, FINGER))):
         torch.manual_seed(0)
-        model = PerceptionModule(["proprio", "velocity"], ["proprio", "force"], mirror=p, kl_warmup_steps=0)
+        model = PerceptionModule(CVAEConfig(["proprio", "velocity"], ["proprio", "force"]), mirror=p,
+                                 kl_warmup_steps=0, layout=FINGER.to_json())
         model.set_normalization(dm.normalization)
         torch.manual_seed(1)
         if p == 0.0:

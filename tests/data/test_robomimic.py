@@ -160,7 +160,7 @@ def test_a_fit_on_84_pixel_images_names_the_sizes_the_model_takes(tmp_path, caps
             writer.add_episode({"proprio": rng.normal(0, 1, (7, 7)), "action": rng.uniform(-1, 1, (6, 7)),
                                 "rgb": rng.integers(0, 256, (7, 84, 84, 3), dtype=np.uint8)})
     before = folder_sha(tmp_path)
-    code, err = vtp(fit_args("vision_prop", tmp_path / "lift", tmp_path / "run", "--model.init_args.outputs",
+    code, err = vtp(fit_args("vision_prop", tmp_path / "lift", tmp_path / "run", "--model.init_args.network.outputs",
                              "[proprio]"), capsys)
     assert code == 2, err
     assert error_line(err, "vtp fit:") == ("vtp fit: error: image size 84 is not a multiple of 16 (the image "

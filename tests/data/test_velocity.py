@@ -62,7 +62,8 @@ def test_a_shard_out_of_step_order_is_named(crossing_data):
 
 
 def test_fit_and_analyze_with_velocity(tiny_data, tmp_path):
-    run_vtp(fit_args("vision_prop", tiny_data, tmp_path, "--model.init_args.inputs", "[vision, proprio, velocity]",
+    run_vtp(fit_args("vision_prop", tiny_data, tmp_path, "--model.init_args.network.inputs",
+                     "[vision, proprio, velocity]",
                      "--trainer.max_epochs", "1", "--test_after_fit", "true"))
     metrics = json.loads(next(tmp_path.rglob("test_metrics.json")).read_text())
     assert np.isfinite(metrics["test/rmse_proprio"]) and np.isfinite(metrics["test/rmse_force"])

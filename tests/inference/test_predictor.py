@@ -17,7 +17,10 @@ from vtp.data.normalization import Normalization
 from vtp.inference.export import export, load_exported, onnx_session, read_metadata
 from vtp.inference.predictor import InputError
 from vtp.model.checkpoint import CheckpointError
+from vtp.model.cvae import CVAEConfig
+from vtp.model.heads import Heads
 from vtp.model.module import PerceptionModule
+from vtp.sim.layout import FINGER
 from vtp.training.prediction_writer import load_predictions
 
 from conftest import CONF, fit_args
@@ -127,8 +130,8 @@ def test_a_missing_checkpoint_is_a_checkpoint_error(tmp_path):
 
 def test_a_proprio_model_takes_and_exports_only_proprio_and_action(tiny_data, tmp_path):
     torch.manual_seed(0)
-    module = PerceptionModule(inputs=["proprio"], outputs=["proprio", "force"], latent_dim=8, code_dim=16,
-                              hidden_dim=32, depth=1)
+    module = PerceptionModule(CVAEConfig(inputs=["proprio"], outputs=["proprio", "force"], latent_dim=8, code_dim=16,
+                                         hidden_dim=32, depth=1), layout=FINGER.to_json())
     module.set_normalization(Normalization.from_dataset(tiny_data))
     predictor = Predictor(module)
     assert predictor.inputs == ["proprio", "action"]
@@ -203,8 +206,8 @@ def test_export_errors_are_one_line_and_exit_2(tiny_checkpoint, tmp_path, capsys
 
 def test_a_model_with_a_contact_head_predicts_and_exports_each_links_contact_probability(tiny_data, tmp_path):
     torch.manual_seed(0)
-    module = PerceptionModule(inputs=["proprio"], outputs=["proprio", "force"], latent_dim=8, code_dim=16,
-                              hidden_dim=32, depth=1, contact_weight=1.0)
+    module = PerceptionModule(CVAEConfig(inputs=["proprio"], outputs=["proprio", "force"], latent_dim=8, code_dim=16,
+                                         hidden_dim=32, depth=1, heads=Heads(contact_weight=1.0)), layout=FINGER.to_json())
     module.set_normalization(Normalization.from_dataset(tiny_data))
     predictor = Predictor(module)
     inputs = good_inputs(predictor, 5)
@@ -225,7 +228,7 @@ def test_predict_the_predictor_and_onnx_name_every_output_the_same(tiny_data, tm
     hold the same names, heads included."""
     run = tmp_path / "heads"
     assert main(fit_args("vision_prop_flow", tiny_data, run, "--trainer.max_epochs", "1",
-                         "--model.init_args.contact_weight", "1", "--model.init_args.variance_weight", "1")) == 0
+                         "--model.init_args.network.heads.contact_weight", "1", "--model.init_args.network.heads.variance_weight", "1")) == 0
     ckpt = run / "checkpoints" / "last.ckpt"
     npz = tmp_path / "predictions.npz"
     assert main(["predict", "--config", str(CONF / "vision_prop_flow.yaml"), "--data.init_args.root", str(tiny_data),

@@ -8,6 +8,8 @@ import torch.nn.functional as F
 
 from vtp.model import PerceptionModule
 from vtp.model.augment import random_shift
+from vtp.model.cvae import CVAEConfig
+from vtp.sim.layout import FINGER
 
 
 def test_each_image_is_a_crop_of_its_padded_self():
@@ -25,4 +27,4 @@ def test_each_image_is_a_crop_of_its_padded_self():
     with pytest.raises(ValueError, match="square"):
         random_shift(torch.zeros(1, 3, 8, 6), 2)
     with pytest.raises(ValueError, match="image_shift"):
-        PerceptionModule(["vision"], ["force"], image_shift=-1)
+        PerceptionModule(CVAEConfig(["vision"], ["force"]), image_shift=-1, layout=FINGER.to_json())

@@ -13,6 +13,8 @@ from vtp import Predictor
 from vtp.cli import main
 from vtp.data.datamodule import ShardDataModule
 from vtp.model import PerceptionCVAE, PerceptionModule
+from vtp.model.cvae import CVAEConfig
+from vtp.sim.layout import FINGER
 
 from conftest import TINY_MODEL as TINY
 from conftest import make_batch
@@ -24,8 +26,8 @@ def batch(n: int = 4) -> dict[str, torch.Tensor]:
 
 
 def test_an_absent_input_takes_the_learned_code():
-    cvae = PerceptionCVAE(["vision", "proprio", "velocity"], ["proprio", "force"], residual=True,
-                          droppable=["vision", "proprio", "velocity"], **TINY).eval()
+    cvae = PerceptionCVAE(CVAEConfig(["vision", "proprio", "velocity"], ["proprio", "force"], residual=True, **TINY),
+                          FINGER, droppable=["vision", "proprio", "velocity"]).eval()
     b = batch()
     with torch.no_grad():
         cvae.absent_codes["vision"].normal_()
@@ -40,11 +42,11 @@ def test_an_absent_input_takes_the_learned_code():
         # without proprio at t, its change cannot be added to it: only force is predicted
         out = cvae({k: v for k, v in b.items() if k not in ("proprio", "velocity")}, sample=False)
         assert set(out.predictions) == {"force"}
-    plain = PerceptionCVAE(["vision", "proprio"], ["force"], **TINY)
+    plain = PerceptionCVAE(CVAEConfig(["vision", "proprio"], ["force"], **TINY), FINGER)
     with pytest.raises(KeyError, match="no 'vision'"):
         plain.encode({k: v for k, v in b.items() if k != "vision"})
     with pytest.raises(ValueError, match="not inputs"):
-        PerceptionCVAE(["proprio"], ["force"], droppable=["vision"], **TINY)
+        PerceptionCVAE(CVAEConfig(["proprio"], ["force"], **TINY), FINGER, droppable=["vision"])
 
 
 @pytest.mark.parametrize("kwargs, message", [
@@ -55,12 +57,13 @@ def test_an_absent_input_takes_the_learned_code():
 ])
 def test_bad_dropout_settings_are_named(kwargs, message):
     with pytest.raises(ValueError, match=message):
-        PerceptionModule(["vision", "proprio", "velocity"], ["proprio", "force"], **TINY, **kwargs)
+        PerceptionModule(CVAEConfig(["vision", "proprio", "velocity"], ["proprio", "force"], **TINY), **kwargs,
+                         layout=FINGER.to_json())
 
 
 def test_velocity_goes_with_proprio():
-    module = PerceptionModule(["vision", "proprio", "velocity"], ["proprio", "force"], **TINY,
-                              modality_dropout={"proprio": 0.5}, absent_inputs=["proprio"])
+    module = PerceptionModule(CVAEConfig(["vision", "proprio", "velocity"], ["proprio", "force"], **TINY),
+                              modality_dropout={"proprio": 0.5}, absent_inputs=["proprio"], layout=FINGER.to_json())
     assert module.dropout == {"proprio": 0.5, "velocity": 0.0} and module.absent == ["proprio", "velocity"]
     assert set(module.model.absent_codes) == {"proprio", "velocity"}
 
@@ -68,7 +71,7 @@ def test_velocity_goes_with_proprio():
 @pytest.fixture(scope="module")
 def dropout_checkpoint(fitted, tiny_data) -> Path:
     """The run folder of vision_prop with velocity, fitted for 2 epochs with vision and proprio dropped at random."""
-    return fitted("vision_prop", tiny_data, "--model.init_args.inputs", "[vision, proprio, velocity]",
+    return fitted("vision_prop", tiny_data, "--model.init_args.network.inputs", "[vision, proprio, velocity]",
                   "--model.init_args.modality_dropout", "{vision: 0.5, proprio: 0.5}").parents[1]
 
 

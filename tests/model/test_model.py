@@ -13,6 +13,9 @@ from torch.utils.data import DataLoader
 from vtp.core.modalities import MODALITIES, output_names
 from vtp.data.normalization import Statistics, stat_shapes
 from vtp.model import PerceptionCVAE, PerceptionModule
+from vtp.model.cvae import CVAEConfig
+from vtp.model.heads import Heads
+from vtp.model.module import DataSource
 from vtp.sim.layout import FINGER, FORCE_DIM, IMAGE_SIZE, PROPRIO_DIM
 from vtp.training.figures import PredictionFigures
 
@@ -62,7 +65,7 @@ def trainer(**kwargs) -> L.Trainer:
 
 @pytest.mark.parametrize("inputs,outputs", PAPER_CASES)
 def test_shapes_for_the_paper_cases(inputs, outputs):
-    module = PerceptionModule(inputs, outputs, **TINY).eval()
+    module = PerceptionModule(CVAEConfig(inputs, outputs, **TINY), layout=FINGER.to_json()).eval()
     batch = make_batch(outputs, n=5)
     out = module(batch, sample=True)
     assert set(out.predictions) == set(outputs)
@@ -81,7 +84,7 @@ def test_shapes_for_the_paper_cases(inputs, outputs):
 
 
 def test_sampling_only_when_asked():
-    model = PerceptionCVAE(["proprio"], ["force"], **(TINY | {"cnn_channels": (8, 8, 16, 16)}))
+    model = PerceptionCVAE(CVAEConfig(["proprio"], ["force"], **TINY | {"cnn_channels": (8, 8, 16, 16)}), FINGER)
     batch = make_batch(n=4)
     det = model(batch, sample=False)
     torch.testing.assert_close(det.z, det.mu)
@@ -92,8 +95,9 @@ def test_sampling_only_when_asked():
 def test_the_inference_copy_is_the_same_function_with_packed_linear_layers():
     from vtp.model.blocks import PackedLinear, inference_copy
 
-    model = PerceptionCVAE(["vision", "proprio"], ["proprio", "force"], contact_head=True,
-                           **(TINY | {"cnn_channels": (8, 8, 16, 16)}))
+    network = CVAEConfig(["vision", "proprio"], ["proprio", "force"], **TINY | {"cnn_channels": (8, 8, 16, 16)},
+                         heads=Heads(contact_weight=1.0))
+    model = PerceptionCVAE(network, FINGER)
     copy = inference_copy(model)
     batch = make_batch(n=5)
     with torch.no_grad():
@@ -108,7 +112,7 @@ def test_the_inference_copy_is_the_same_function_with_packed_linear_layers():
 def test_predict_step_is_in_physical_units():
     inputs, outputs = PAPER_CASES[2]
     norm = nontrivial_normalization()
-    module = PerceptionModule(inputs, outputs, **TINY).eval()
+    module = PerceptionModule(CVAEConfig(inputs, outputs, **TINY), layout=FINGER.to_json()).eval()
     module.set_normalization(norm)
     batch = make_batch(outputs, n=4)
     with torch.no_grad():
@@ -128,9 +132,9 @@ def test_validation_metrics_are_physical_rmse_with_persistence_baseline():
     inputs, outputs = PAPER_CASES[2]
     norm = nontrivial_normalization()
     batches = [make_batch(outputs, n=6, seed=s) for s in range(2)]
-    module = PerceptionModule(inputs, outputs, **TINY)
+    module = PerceptionModule(CVAEConfig(inputs, outputs, **TINY), data=DataSource(FINGER, norm))
     metrics = trainer().validate(module, datamodule=DictBatches(batches, normalization=norm), verbose=False)[0]
-    torch.testing.assert_close(module.stats.std_force, norm.std["force"])  # setup() copied the statistics
+    torch.testing.assert_close(module.stats.std_force, norm.std["force"])  # the data's statistics, held
 
     def rmse(pairs):
         return math.sqrt(sum(float(((p - t) ** 2).sum()) for p, t in pairs) / sum(t.numel() for _, t in pairs))
@@ -153,16 +157,16 @@ def test_validation_metrics_are_physical_rmse_with_persistence_baseline():
     assert module.per_channel_rmse["val"]["force"][7] == pytest.approx(float(per_link.square().mean().sqrt()), rel=1e-4)
 
 
-def test_statistics_mismatch_with_the_data_module_warns():
-    module = PerceptionModule(["proprio"], ["force"], **TINY)
-    module.set_normalization(nontrivial_normalization())  # as if trained on another dataset
-    with pytest.warns(UserWarning, match="statistics differ"):
-        trainer().validate(module, datamodule=DictBatches([make_batch(n=4)], normalization=Statistics.identity(FINGER)), verbose=False)
-    torch.testing.assert_close(module.stats.std_force, torch.ones(FORCE_DIM))  # the data module's win
+def test_the_data_s_statistics_are_held_as_buffers_not_hyperparameters():
+    norm = nontrivial_normalization()
+    module = PerceptionModule(CVAEConfig(["proprio"], ["force"], **TINY), data=DataSource(FINGER, norm, where="data/x"))
+    torch.testing.assert_close(module.stats.std_force, norm.std["force"])
+    assert "data" not in module.hparams and module.hparams.layout == FINGER.to_json()
+    assert module.hparams.network == CVAEConfig(["proprio"], ["force"], **TINY).to_dict()
 
 
 def test_metric_objects_are_separate_per_stage():
-    module = PerceptionModule(["proprio"], ["proprio", "force"], **TINY)
+    module = PerceptionModule(CVAEConfig(["proprio"], ["proprio", "force"], **TINY), layout=FINGER.to_json())
     objects = [module.metrics.rmse[s]["force"] for s in ("train", "val", "test")] + [module.metrics.baseline_rmse[s]["force"] for s in ("val", "test")]
     assert len({id(o) for o in objects}) == len(objects)
     registered = {id(m) for m in module.modules()}
@@ -181,17 +185,19 @@ def test_metric_objects_are_separate_per_stage():
 )
 def test_bad_modalities_raise_value_error_naming_them(kwargs, name):
     with pytest.raises(ValueError, match=name) as info:
-        PerceptionModule(**kwargs, **TINY)
+        PerceptionModule(CVAEConfig(**kwargs, **TINY), layout=FINGER.to_json())
     assert "proprio" in str(info.value)  # lists the allowed ones
 
 
 def test_bad_loss_weights_raise():
     with pytest.raises(ValueError, match="flow"):
-        PerceptionModule(["proprio"], ["force"], loss_weights={"flow": 2.0}, **TINY)
+        PerceptionModule(CVAEConfig(["proprio"], ["force"], **TINY), loss_weights={"flow": 2.0},
+                         layout=FINGER.to_json())
 
 
 def test_logvar_is_bounded():
-    model = PerceptionCVAE(["proprio"], ["force"], latent_dim=8, code_dim=8, hidden_dim=16, depth=1, logvar_min=-6.0, logvar_max=2.0)
+    model = PerceptionCVAE(CVAEConfig(["proprio"], ["force"], latent_dim=8, code_dim=8, hidden_dim=16, depth=1,
+                                      logvar_min=-6.0, logvar_max=2.0), FINGER)
     bounded = model.bound_logvar(torch.linspace(-1e4, 1e4, 1001))
     assert bounded.min() >= -6.0 and bounded.max() <= 2.0
     assert (bounded.diff() >= 0).all()
@@ -203,15 +209,18 @@ def test_logvar_is_bounded():
 
 
 def test_beta_warmup_is_linear_from_zero():
-    module = PerceptionModule(["proprio"], ["force"], beta=0.5, kl_warmup_steps=10, **TINY)
+    module = PerceptionModule(CVAEConfig(["proprio"], ["force"], **TINY), beta=0.5, kl_warmup_steps=10,
+                              layout=FINGER.to_json())
     assert [module.beta_at(s) for s in (0, 5, 10, 50)] == [0.0, 0.25, 0.5, 0.5]
-    assert PerceptionModule(["proprio"], ["force"], beta=0.5, kl_warmup_steps=0, **TINY).beta_at(0) == 0.5
+    assert PerceptionModule(CVAEConfig(["proprio"], ["force"], **TINY), beta=0.5, kl_warmup_steps=0,
+                            layout=FINGER.to_json()).beta_at(0) == 0.5
 
 
 def test_free_bits_floor_the_kl_term():
     batch = make_batch(n=8)
-    plain = PerceptionModule(["proprio"], ["force"], beta=1.0, **TINY)
-    floored = PerceptionModule(["proprio"], ["force"], beta=1.0, free_bits=5.0, **TINY)
+    plain = PerceptionModule(CVAEConfig(["proprio"], ["force"], **TINY), beta=1.0, layout=FINGER.to_json())
+    floored = PerceptionModule(CVAEConfig(["proprio"], ["force"], **TINY), beta=1.0, free_bits=5.0,
+                               layout=FINGER.to_json())
     floored.load_state_dict(plain.state_dict())
     with torch.no_grad():
         loss, terms, _ = plain.compute_loss(batch, "val")
@@ -224,8 +233,8 @@ def test_free_bits_floor_the_kl_term():
 def test_tiny_model_overfits_fixed_batches():
     torch.manual_seed(0)
     batches = [make_batch(("proprio", "force"), n=16, seed=s) for s in range(4)]
-    module = PerceptionModule(["proprio"], ["proprio", "force"], latent_dim=32, code_dim=64, hidden_dim=128, depth=1,
-                              lr=3e-3, beta=1e-4, kl_warmup_steps=20)  # fmt: skip
+    module = PerceptionModule(CVAEConfig(["proprio"], ["proprio", "force"], latent_dim=32, code_dim=64, hidden_dim=128,
+                                         depth=1), lr=3e-3, beta=1e-4, kl_warmup_steps=20, layout=FINGER.to_json())  # fmt: skip
 
     def mean_loss() -> float:  # deterministic: the mean latent, full beta
         module.eval()
@@ -244,7 +253,7 @@ def test_tiny_model_overfits_fixed_batches():
 def test_nan_loss_raises_naming_stage_step_and_term(stage):
     good = make_batch(("proprio", "force"), n=4)
     bad = dict(good, next_force=torch.full_like(good["next_force"], float("nan")))
-    module = PerceptionModule(["proprio"], ["proprio", "force"], **TINY)
+    module = PerceptionModule(CVAEConfig(["proprio"], ["proprio", "force"], **TINY), layout=FINGER.to_json())
     data = DictBatches([bad] if stage == "train" else [good], val=[bad])
     with pytest.raises(FloatingPointError, match=rf"in {stage} at global step \d+: .*recon_force=nan.*next_force"):
         trainer(max_steps=2).fit(module, datamodule=data)
@@ -255,7 +264,7 @@ def test_checkpoint_roundtrip_keeps_predictions_and_statistics(tmp_path):
     norm = nontrivial_normalization()
     batches = [make_batch(outputs, n=4, seed=s) for s in range(2)]
     data = DictBatches(batches, normalization=norm)
-    module = PerceptionModule(inputs, outputs, **TINY)
+    module = PerceptionModule(CVAEConfig(inputs, outputs, **TINY), data=DataSource(FINGER, norm))
     fit = trainer(max_steps=3, limit_val_batches=0)
     fit.fit(module, datamodule=data)
     path = tmp_path / "model.ckpt"
@@ -263,7 +272,7 @@ def test_checkpoint_roundtrip_keeps_predictions_and_statistics(tmp_path):
 
     reloaded = PerceptionModule.load_from_checkpoint(path).eval()
     module.eval()
-    assert reloaded.hparams.inputs == inputs and reloaded.outputs == outputs
+    assert reloaded.inputs == inputs and reloaded.outputs == outputs
     for m in stat_shapes(FINGER):
         torch.testing.assert_close(getattr(reloaded.stats, f"mean_{m}"), norm.mean[m])
         torch.testing.assert_close(reloaded.normalization().std[m], norm.std[m])
@@ -283,11 +292,10 @@ def test_tensorboard_gets_scalars_hparams_and_figures(tmp_path):
     inputs, outputs = PAPER_CASES[2]
     batches = [make_batch(outputs, n=4, seed=s) for s in range(2)]
     logger = TensorBoardLogger(tmp_path, name="tb", default_hp_metric=False)
-    module = PerceptionModule(inputs, outputs, **TINY)
+    norm = nontrivial_normalization()
+    module = PerceptionModule(CVAEConfig(inputs, outputs, **TINY), data=DataSource(FINGER, norm))
     trainer(max_steps=2, logger=logger, num_sanity_val_steps=1, log_every_n_steps=1,
-            callbacks=[PredictionFigures(n_samples=2)]).fit(
-        module, datamodule=DictBatches(batches, normalization=nontrivial_normalization())
-    )
+            callbacks=[PredictionFigures(n_samples=2)]).fit(module, datamodule=DictBatches(batches, normalization=norm))
     events = list((tmp_path / "tb").rglob("events.out.tfevents.*"))
     assert events
     tags = {"images": set(), "scalars": set()}
@@ -320,7 +328,7 @@ def contact_batches(partner: bool, sizes=(13, 9, 11), seed: int = 3) -> tuple[li
 @pytest.mark.parametrize("partner", [True, False])
 def test_contact_metrics_of_val_and_test_equal_the_numpy_reference(partner):
     batches, norm = contact_batches(partner)
-    module = PerceptionModule(["proprio"], ["proprio", "force"], **TINY)
+    module = PerceptionModule(CVAEConfig(["proprio"], ["proprio", "force"], **TINY), data=DataSource(FINGER, norm))
     data = DictBatches(batches, normalization=norm)
     val = trainer().validate(module, datamodule=data, verbose=False)[0]
     test = trainer().test(module, datamodule=data, verbose=False)[0]
@@ -346,8 +354,10 @@ def test_contact_head_learns_each_links_contact_and_the_contact_metrics_score_it
         touching = torch.zeros(len(b["proprio"]), FORCE_DIM, dtype=torch.bool)
         touching[:, :3] = b["proprio"][:, :3] > 1.0
         b["next_force"] = norm.normalize("force", touching.float() * 0.5)
-    module = PerceptionModule(["proprio"], ["proprio", "force"], contact_weight=1.0, lr=3e-3, **TINY)
-    assert PerceptionModule(["proprio"], ["proprio", "force"], **TINY).model.contact_head is None
+    module = PerceptionModule(CVAEConfig(["proprio"], ["proprio", "force"], **TINY, heads=Heads(contact_weight=1.0)),
+                              lr=3e-3, data=DataSource(FINGER, norm))
+    assert PerceptionModule(CVAEConfig(["proprio"], ["proprio", "force"], **TINY),
+                            layout=FINGER.to_json()).model.contact_head is None
 
     def bce() -> float:
         module.eval()
@@ -374,9 +384,11 @@ def test_contact_head_learns_each_links_contact_and_the_contact_metrics_score_it
 
 def test_contact_head_needs_the_force_output():
     with pytest.raises(ValueError, match="contact_weight"):
-        PerceptionModule(["proprio"], ["proprio"], contact_weight=1.0, **TINY)
+        PerceptionModule(CVAEConfig(["proprio"], ["proprio"], **TINY, heads=Heads(contact_weight=1.0)),
+                         layout=FINGER.to_json())
     with pytest.raises(ValueError, match="contact_weight"):
-        PerceptionModule(["proprio"], ["proprio", "force"], contact_weight=-1.0, **TINY)
+        PerceptionModule(CVAEConfig(["proprio"], ["proprio", "force"], **TINY, heads=Heads(contact_weight=-1.0)),
+                         layout=FINGER.to_json())
 
 
 def test_variance_head_learns_where_the_force_is_noisy_and_leaves_the_model_as_it_is():
@@ -387,8 +399,10 @@ def test_variance_head_learns_where_the_force_is_noisy_and_leaves_the_model_as_i
     for b in batches:  # noise of std 1 where proprio[0] > 0, 0.1 elsewhere
         scale = torch.where(b["proprio"][:, :1] > 0, 1.0, 0.1)
         b["next_force"] = b["next_force"] + scale * torch.randn_like(b["next_force"])
-    module = PerceptionModule(["proprio"], ["proprio", "force"], variance_weight=1.0, lr=3e-3, **TINY)
-    assert PerceptionModule(["proprio"], ["proprio", "force"], **TINY).model.variance_head is None
+    module = PerceptionModule(CVAEConfig(["proprio"], ["proprio", "force"], **TINY, heads=Heads(variance_weight=1.0)),
+                              lr=3e-3, layout=FINGER.to_json())
+    assert PerceptionModule(CVAEConfig(["proprio"], ["proprio", "force"], **TINY),
+                            layout=FINGER.to_json()).model.variance_head is None
 
     loss, terms, _ = module.compute_loss(batches[0], "val")
     terms["force_nll"].backward()
@@ -412,15 +426,18 @@ def test_variance_head_learns_where_the_force_is_noisy_and_leaves_the_model_as_i
 
 def test_variance_head_needs_the_force_output():
     with pytest.raises(ValueError, match="variance_weight"):
-        PerceptionModule(["proprio"], ["proprio"], variance_weight=1.0, **TINY)
+        PerceptionModule(CVAEConfig(["proprio"], ["proprio"], **TINY, heads=Heads(variance_weight=1.0)),
+                         layout=FINGER.to_json())
     with pytest.raises(ValueError, match="variance_weight"):
-        PerceptionModule(["proprio"], ["proprio", "force"], variance_weight=-1.0, **TINY)
+        PerceptionModule(CVAEConfig(["proprio"], ["proprio", "force"], **TINY, heads=Heads(variance_weight=-1.0)),
+                         layout=FINGER.to_json())
 
 
 def test_the_next_distance_head_learns_from_the_steps_that_have_a_next_one():
     """Its loss is the MSE over the known targets: a NaN target (an episode's last step) adds nothing, and a
     negative weight is refused."""
-    module = PerceptionModule(["proprio"], ["proprio", "force"], next_distance_weight=1.0, **TINY)
+    module = PerceptionModule(CVAEConfig(["proprio"], ["proprio", "force"], **TINY,
+                                         heads=Heads(next_distance_weight=1.0)), layout=FINGER.to_json())
     assert module.extra_batch_keys == ["next_object_distance"]
     g = torch.Generator().manual_seed(0)
     batch = {k: torch.randn(8, d, generator=g) for k, d in (("proprio", 23), ("next_proprio", 23), ("force", 20),
@@ -433,4 +450,5 @@ def test_the_next_distance_head_learns_from_the_steps_that_have_a_next_one():
     torch.testing.assert_close(masked["next_distance_mse"], expected)
     assert not torch.isclose(terms["next_distance_mse"], expected)
     with pytest.raises(ValueError, match="next_distance_weight"):
-        PerceptionModule(["proprio"], ["proprio", "force"], next_distance_weight=-1.0, **TINY)
+        PerceptionModule(CVAEConfig(["proprio"], ["proprio", "force"], **TINY, heads=Heads(next_distance_weight=-1.0)),
+                         layout=FINGER.to_json())

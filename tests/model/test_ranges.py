@@ -20,6 +20,7 @@ from vtp.core.layout import Channels, Layout, LayoutError
 from vtp.data import DatasetWriter
 from vtp.data.normalization import Statistics, standardize
 from vtp.inference.export import load_exported
+from vtp.model.cvae import CVAEConfig
 from vtp.model.module import PerceptionModule
 from vtp.model.trained import physical_outputs
 from vtp.sim.layout import FINGER
@@ -87,7 +88,8 @@ def touch_module(layout: Layout) -> PerceptionModule:
     """A tiny untrained proprio -> proprio, force model of ``layout``, whose statistics put its force predictions
     about 3 N below zero: what a range must keep them from."""
     torch.manual_seed(0)
-    module = PerceptionModule(["proprio"], ["proprio", "force"], layout=layout.to_json(), **TINY_MODEL).eval()
+    module = PerceptionModule(CVAEConfig(["proprio"], ["proprio", "force"], **TINY_MODEL),
+                              layout=layout.to_json()).eval()
     module.set_normalization(Statistics(layout, {"proprio": {"mean": [0.0, 0.0], "std": [1.0, 1.0]},
                                                  "action": {"mean": [0.0, 0.0], "std": [1.0, 1.0]},
                                                  "force": {"mean": [-3.0, -3.0], "std": [1.0, 1.0]}}))

@@ -112,10 +112,10 @@ def test_the_dry_run_lists_the_points_in_the_order_the_trials_get_them(name, cap
 
 def test_fit_arguments_and_values():
     sw = load_sweep(CONF / "sweep_pair.yaml", {"data.init_args.root": "/d"}, out="/tmp/s")
-    argv = fit_argv(sw, {"modality": "vision_prop", "model.init_args.latent_dim": 4}, Path("/tmp/s/trial_0003"))
+    argv = fit_argv(sw, {"modality": "vision_prop", "model.init_args.network.latent_dim": 4}, Path("/tmp/s/trial_0003"))
     text = " ".join(argv)
     assert argv[:3] == ["fit", "--config", str((CONF / "vision_prop.yaml").resolve())]
-    assert "--data.init_args.root /d" in text and "--model.init_args.latent_dim 4" in text
+    assert "--data.init_args.root /d" in text and "--model.init_args.network.latent_dim 4" in text
     assert "--trainer.logger.init_args.save_dir /tmp/s --trainer.logger.init_args.name null" in text
     assert "--trainer.logger.init_args.version trial_0003 --checkpoint.dirpath /tmp/s/trial_0003/checkpoints" in text
     assert argv[-2:] == ["--test_after_fit", "true"]
@@ -133,7 +133,7 @@ def test_fit_arguments_and_values():
                 "pruner": {"class_path": "optuna.pruners.MedianPruner"}}}, "single-objective"),
     ({"study": {"name": "x", "sampler": {"class_path": "optuna.samplers.NoSuchSampler"}}}, "cannot import"),
     ({"study": {"name": "x", "sampler": {"class_path": "optuna.samplers.TPESampler"}}}, "give `n_trials`"),
-    ({"fixed": {"model.init_args.latent_dim": 3}}, "both fixed and searched"),
+    ({"fixed": {"model.init_args.network.latent_dim": 3}}, "both fixed and searched"),
     # a definition cannot name an arbitrary callable: it would run when the sweep starts
     ({"study": {"name": "x", "sampler": {"class_path": "subprocess.run", "init_args": {"args": "touch pwned"}}}},
      "may name only subclasses of optuna.samplers.BaseSampler"),
@@ -144,7 +144,7 @@ def test_fit_arguments_and_values():
 def test_bad_definitions_say_what_is_wrong(patch, message):
     raw = {"study": {"name": "x", "sampler": {"class_path": "optuna.samplers.GridSampler"}},
            "modalities": {"proprio": str(CONF / "proprio.yaml")},
-           "space": {"modality": ["proprio"], "model.init_args.latent_dim": [4, 8]}}
+           "space": {"modality": ["proprio"], "model.init_args.network.latent_dim": [4, 8]}}
     with pytest.raises(SweepError, match=message):
         load_sweep({**raw, **patch})
 
@@ -165,10 +165,10 @@ def test_grid_study_records_results_and_resumes_without_redoing(tiny_data, tmp_p
     assert "trial    0 COMPLETE" in capsys.readouterr().out  # the progress line
     study = load(out, "grid")
     assert by_state(study) == {"COMPLETE": 2}
-    assert sorted(t.params["model.init_args.latent_dim"] for t in study.trials) == [4, 8]
+    assert sorted(t.params["model.init_args.network.latent_dim"] for t in study.trials) == [4, 8]
     for t in study.trials:
         a = t.user_attrs
-        assert a["modality"] == "proprio" and a["latent_dim"] == t.params["model.init_args.latent_dim"]
+        assert a["modality"] == "proprio" and a["latent_dim"] == t.params["model.init_args.network.latent_dim"]
         for key in ("test/rmse_proprio", "test/rmse_force", "test/baseline_rmse_proprio", "test/baseline_rmse_force"):
             assert math.isfinite(a[key]) and a[key] > 0
         assert t.value == a["test/rmse_force"]
@@ -232,7 +232,7 @@ def test_two_workers_fill_one_grid_exactly_once(pair_study):
     out, logs = pair_study
     study = load(out, "pair")
     complete = study.get_trials(states=(TrialState.COMPLETE,))
-    points = [(t.params["modality"], t.params["model.init_args.latent_dim"]) for t in complete]
+    points = [(t.params["modality"], t.params["model.init_args.network.latent_dim"]) for t in complete]
     assert len(points) == len(set(points)) == 4 and len(study.trials) == 4
     assert set(points) == {(m, d) for m in ("proprio", "vision_prop") for d in (4, 8)}
     assert all(len(t.values) == 2 for t in complete)  # two objectives: proprio and force RMSE
@@ -343,8 +343,8 @@ def test_fail_running_frees_a_point_without_heartbeat(tiny_data, tmp_path):
     """Journal storage has no heartbeat: a trial left RUNNING waits for --fail_running."""
     out, url = tmp_path / "kill", f"journal:{tmp_path / 'kill' / 'kill.log'}"
     study = optuna.create_study(study_name="kill", storage=open_storage(url),
-                                sampler=optuna.samplers.GridSampler({"model.init_args.latent_dim": [4]}))
-    study.ask().suggest_categorical("model.init_args.latent_dim", [4])  # a worker that died mid-trial
+                                sampler=optuna.samplers.GridSampler({"model.init_args.network.latent_dim": [4]}))
+    study.ask().suggest_categorical("model.init_args.network.latent_dim", [4])  # a worker that died mid-trial
     assert main(sweep_args("kill", tiny_data, out, "--storage", url)) == 0  # nothing to do: the point is taken
     assert [t.state for t in load(out, "kill", url).trials] == [TrialState.RUNNING]
     assert main(sweep_args("kill", tiny_data, out, "--storage", url, "--fail_running")) == 0
@@ -391,7 +391,7 @@ def test_two_workers_on_postgresql_one_killed_every_point_completes_once(postgre
     study = load(out, "shared", postgres_url)
     (killed,) = [t for t in study.trials if t.state == TrialState.FAIL]
     complete = study.get_trials(states=(TrialState.COMPLETE,))
-    points = sorted(t.params["model.init_args.latent_dim"] for t in complete)
+    points = sorted(t.params["model.init_args.network.latent_dim"] for t in complete)
     assert points == [4, 6, 8] and len(study.trials) == 4, by_state(study)  # each once; none lost, none twice
     (retry,) = [t for t in complete if t.params == killed.params]
     assert retry.number > killed.number and killed.user_attrs.get("run_dir")

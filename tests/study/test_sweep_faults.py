@@ -29,7 +29,7 @@ fixed:
   trainer.max_epochs: 1
 space:
   modality: [proprio]
-  model.init_args.latent_dim: [4, 8]
+  model.init_args.network.latent_dim: [4, 8]
 """
 
 
@@ -186,7 +186,7 @@ def test_a_python_tag_in_a_set_value_or_a_config_file_is_refused_and_never_run(t
 @pytest.mark.parametrize("where, edit, named, reason", [
     ("fixed", ("trainer.max_epochs: 1", "trainer.max_epochs: 1\n  trainer.bogus: 1"), "fixed key trainer.bogus",
      "unrecognized arguments: --trainer.bogus 1"),
-    ("space", ("  model.init_args.latent_dim: [4, 8]", "  model.init_args.latent_dim: [4, 8]\n"
+    ("space", ("  model.init_args.network.latent_dim: [4, 8]", "  model.init_args.network.latent_dim: [4, 8]\n"
                "  model.init_args.bogus: [1, 2]"), "space key model.init_args.bogus",
      "--model.init_args.bogus: not an option of vtp.model.PerceptionModule"),
     ("--set", None, "--set trainer.bogus", "unrecognized arguments: --trainer.bogus 2"),

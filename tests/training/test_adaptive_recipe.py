@@ -20,6 +20,8 @@ from vtp import Predictor
 from vtp.core.layout import Layout
 from vtp.inference.predictor import InputError
 from vtp.model.checkpoint import read_checkpoint
+from vtp.model.cvae import CVAEConfig
+from vtp.model.heads import Heads
 from vtp.model.module import PerceptionModule
 from vtp.training.lightning_cli import run_lightning
 
@@ -28,11 +30,12 @@ from conftest import REPO, missing_in_ci, run_vtp
 CONFIGS = REPO / "configs"
 CASES = ("proprio", "vision_prop", "vision_prop_flow")
 OUR_FINGER = {"proprio": (1.0, 10.0, 0.5), "vision_prop": (1.0, 30.0, 0.5), "vision_prop_flow": (1.0, 30.0, 0.5)}
-SETTINGS = ("contact_weight", "distance_weight", "mirror")  # the shipped configs' auto settings
+
 # what the fit says it turned off on the imported robot, {root} its folder
 OFF = [
     "vtp fit: the distance head is off: {root} holds no object_distance.npy (each force sensor's distance to the "
-    "nearest object, which vtp's simulator records); set --model.init_args.distance_weight 0 to silence this",
+    "nearest object, which vtp's simulator records); set --model.init_args.network.heads.distance_weight 0 to "
+    "silence this",
     "vtp fit: the mirror images are off: the layout of {root} declares no mirror image (dataset.json's "
     "modalities.mirror: the sign of each proprio and action channel in it); set --model.init_args.mirror 0 to "
     "silence this",
@@ -42,6 +45,13 @@ MAPPING = {"robot": "two-joint finger, another engine", "control_hz": 50,
            "action": {"key": "torque", "units": "1"},
            "force": {"key": "touch", "units": "N", "low": 0},  # a touch sensor reads no pull
            "image": {"key": "agentview_image"}, "flow": "farneback", "split": "random", "min_shards": 1}
+
+
+def settings(hparams) -> list:
+    """The numbers a model's hyperparameters hold for the shipped configs' auto settings: the contact and
+    distance heads' weights (in its network) and mirror."""
+    return [hparams["network"]["heads"]["contact_weight"], hparams["network"]["heads"]["distance_weight"],
+            hparams["mirror"]]
 
 
 def write_robot(path: Path, episodes: int = 12, steps: int = 10) -> Path:
@@ -106,7 +116,7 @@ def test_each_shipped_config_fits_the_imported_robot_first_try(fit_on_imported, 
     assert said == [line.format(root=imported) for line in OFF]  # once each, what was turned off and why
     assert "| force | N |" in out  # tested after the fit
     hparams = read_checkpoint(runs / "checkpoints" / "last.ckpt")["hyper_parameters"]
-    assert [hparams[k] for k in SETTINGS] == [1.0, 0.0, 0.0]  # the contact head: the data hold force
+    assert settings(hparams) == [1.0, 0.0, 0.0]  # the contact head: the data hold force
     metrics = json.loads(next(runs.rglob("test_metrics.json")).read_text())
     assert np.isfinite(metrics["test/rmse_force"]) and np.isfinite(metrics["test/contact_bce"])
     assert "test/distance_mse" not in metrics
@@ -118,7 +128,7 @@ def test_on_our_finger_the_shipped_configs_are_what_they_were(case, tiny_data, t
     and nothing is said."""
     capsys.readouterr()
     model = settled(case, tiny_data, tmp_path / "runs")
-    assert tuple(model.hparams[k] for k in SETTINGS) == OUR_FINGER[case]
+    assert tuple(settings(model.hparams)) == OUR_FINGER[case]
     assert model.heads.contact_weight == 1.0 and model.heads.distance_weight == OUR_FINGER[case][1]
     assert "vtp fit" not in capsys.readouterr().out
     assert not (tmp_path / "runs").exists()
@@ -126,14 +136,14 @@ def test_on_our_finger_the_shipped_configs_are_what_they_were(case, tiny_data, t
 
 def test_auto_is_off_where_the_outputs_or_the_scene_do_not_allow_it(imported, tiny_variant, tmp_path, capsys):
     capsys.readouterr()
-    model = settled("proprio", imported, tmp_path, "--model.init_args.outputs", "[proprio]")
-    assert model.hparams.contact_weight == 0.0 and model.heads.contact_weight == 0.0
+    model = settled("proprio", imported, tmp_path, "--model.init_args.network.outputs", "[proprio]")
+    assert settings(model.hparams)[0] == 0.0 and model.heads.contact_weight == 0.0
     assert ("vtp fit: the contact head is off: it is the force prediction's, and force is not among the outputs "
-            "['proprio']; set --model.init_args.contact_weight 0 to silence this") in capsys.readouterr().out.splitlines()
+            "['proprio']; set --model.init_args.network.heads.contact_weight 0 to silence this") in capsys.readouterr().out.splitlines()
 
     lopsided = tiny_variant(episodes=3, steps=4, shard_size=4, min_shards=1, sim={"arm": {"q1_range": [-0.5, 1.0]}})
     model = settled("proprio", lopsided, tmp_path)
-    assert (model.hparams.mirror, model.hparams.distance_weight) == (0.0, 10.0)
+    assert (model.hparams.mirror, settings(model.hparams)[1]) == (0.0, 10.0)
     assert capsys.readouterr().out.splitlines() == [
         f"vtp fit: the mirror images are off: the scene of {lopsided} is not mirror-symmetric across the x-z plane "
         "(vtp/data/mirror.py): its dataset.json says arm.q1_range [-0.5, 1.0] is not symmetric about 0 (boxes and "
@@ -158,26 +168,26 @@ def test_the_predictor_says_what_velocity_is_where_it_asks_for_it(fit_on_importe
 
 def test_auto_in_python_is_settled_by_the_layout(imported):
     layout = Layout.from_json(json.loads((imported / "dataset.json").read_text())["modalities"])
-    module = PerceptionModule(["vision", "proprio"], ["proprio", "force"], contact_weight="auto",
-                              distance_weight="auto", mirror="auto", layout=layout.to_json(), hidden_dim=16,
-                              latent_dim=4, code_dim=4, cnn_channels=[4, 4, 4, 4])
-    assert [module.hparams[k] for k in SETTINGS] == [1.0, 0.0, 0.0]
+    network = CVAEConfig(["vision", "proprio"], ["proprio", "force"], hidden_dim=16, latent_dim=4, code_dim=4,
+                         cnn_channels=[4, 4, 4, 4], heads=Heads(contact_weight="auto", distance_weight="auto"))
+    module = PerceptionModule(network, mirror="auto", layout=layout.to_json())
+    assert settings(module.hparams) == [1.0, 0.0, 0.0]
     assert module.model.contact_head is not None and module.model.distance_head is None
 
 
 @pytest.mark.parametrize("extra, says", [
-    (("--model.init_args.distance_weight", "30"),
+    (("--model.init_args.network.heads.distance_weight", "30"),
      "distance_weight 30.0 asks for the distance head, and {root} (two-joint finger, another engine: proprio 4, "
      "action 2, force 2, camera 64x64, flow) holds no object_distance.npy (each force sensor's distance to the "
-     "nearest object, which vtp's simulator records): set --model.init_args.distance_weight 0 (or auto: the head "
+     "nearest object, which vtp's simulator records): set --model.init_args.network.heads.distance_weight 0 (or auto: the head "
      "where the data allow it)"),
     (("--model.init_args.mirror", "0.5"),
      "mirror 0.5 needs the robot's mirror image, and the layout of {root} declares no mirror image (dataset.json's "
      "modalities.mirror: the sign of each proprio and action channel in it): train with --model.init_args.mirror 0 "
      "(or auto: mirror images where the data have them)"),
-    (("--model.init_args.outputs", "[proprio]", "--model.init_args.contact_weight", "1"),
+    (("--model.init_args.network.outputs", "[proprio]", "--model.init_args.network.heads.contact_weight", "1"),
      "contact_weight 1.0 asks for the contact head, and it is the force prediction's, and force is not among the "
-     "outputs ['proprio']: set --model.init_args.contact_weight 0 (or auto: the head where the data allow it)"),
+     "outputs ['proprio']: set --model.init_args.network.heads.contact_weight 0 (or auto: the head where the data allow it)"),
 ], ids=["distance", "mirror", "contact"])
 def test_a_number_the_data_cannot_serve_is_refused_naming_the_fix(extra, says, imported, tmp_path, capsys):
     before = folder_sha(imported)

@@ -202,9 +202,9 @@ def test_a_missing_or_wrong_ckpt_path_is_one_line_and_makes_no_run_folder(verb, 
 
 
 @pytest.mark.parametrize("disk, room, name", [
-    ("tmpfs", 16384, "config.yaml"),  # 4 blocks: the two lock files and the event file's first, then 1 of config's 2
-    ("tmpfs", 20480, "hparams.yaml"),  # config.yaml's 2 more, none left for hparams.yaml
-    ("fsize", 5000, "config.yaml"),  # config.yaml is over 5 kB, the lock and event files under 100 bytes then
+    ("tmpfs", 12288, "config.yaml"),  # 3 blocks: the two lock files and the event file's first, none for config's
+    ("tmpfs", 20480, "hparams.yaml"),  # config.yaml's 1 and the event file's second, none left for hparams.yaml
+    ("fsize", 2000, "config.yaml"),  # config.yaml is over 2 kB, the lock and event files under 100 bytes then
 ])
 def test_a_full_disk_under_the_run_folder_names_the_file_and_its_disk(disk, room, name, small_disk,  # noqa: F811
                                                                       tiny_data, tmp_path, capsys):

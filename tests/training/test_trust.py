@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 import torch
 
-from vtp.cli import main
 from vtp.data.datamodule import ShardDataModule
+from vtp.model.checkpoint import CheckpointError
 from vtp.training.prediction_writer import load_predictions
 
 from conftest import CONF, fit_args, run_vtp, vtp_stderr
@@ -60,7 +60,7 @@ def test_a_damaged_checkpoint_gives_one_line(tmp_path, capsys):
     ("hidden_dim", "0", "hidden_dim must be >= 1, got 0", True),
 ])
 def test_bad_model_sizes_fail_in_one_line(key, value, message, in_process, tiny_data, tmp_path, capsys):
-    code, err = vtp_stderr([*fit_args("proprio", tiny_data, tmp_path), f"--model.init_args.{key}", value], in_process,
+    code, err = vtp_stderr([*fit_args("proprio", tiny_data, tmp_path), f"--model.init_args.network.{key}", value], in_process,
                            capsys)
     assert code == 2 and "Traceback" not in err
     assert err.strip().splitlines()[-1] == f"vtp fit: error: {message}"  # after Lightning's "Seed set to 0"
@@ -123,8 +123,9 @@ def test_a_fit_resumed_from_its_run_folder_logs_into_it(tiny_data, tmp_path):
     assert torch.load(last, weights_only=True)["epoch"] == 1
 
 
-def test_a_checkpoint_of_an_older_vtp_still_loads_and_tests(tiny_checkpoint, tiny_data, tmp_path):
-    """Statistics as model buffers (norm_mean_*), the figure settings as hyperparameters: how vtp wrote them."""
+def test_a_checkpoint_of_an_older_vtp_is_refused_in_one_line(tiny_checkpoint, tiny_data, tmp_path, capsys):
+    """Statistics as model buffers (norm_mean_*), the figure settings as hyperparameters: how a vtp before 0.1.0
+    wrote them, which this one refuses, naming what marks the file and what to run."""
     from vtp.inference.loading import load_model
 
     ckpt = torch.load(tiny_checkpoint, weights_only=True)
@@ -134,11 +135,33 @@ def test_a_checkpoint_of_an_older_vtp_still_loads_and_tests(tiny_checkpoint, tin
     ckpt["hyper_parameters"].update(n_figure_samples=4, flow_viz_max=None)
     old = tmp_path / "old.ckpt"
     torch.save(ckpt, old)
-    new, reloaded = load_model(tiny_checkpoint), load_model(old)
-    for m, mean in new.normalization().mean.items():
-        torch.testing.assert_close(reloaded.normalization().mean[m], mean)
-    assert not reloaded.stats.is_identity()
+    says = (f"checkpoint {old} was written by a vtp older than 0.1.0 (its hyperparameters hold n_figure_samples; its "
+            "hyperparameters hold flow_viz_max; its statistics are under norm_* keys), which this vtp does not read: "
+            "refit it with `vtp fit` on its data")
+    with pytest.raises(CheckpointError) as err:
+        load_model(old)
+    assert str(err.value) == says
     config = next(tiny_checkpoint.parent.parent.rglob("config.yaml"))
-    assert main(["test", "--config", str(config), "--ckpt_path", str(old), "--data.init_args.root", str(tiny_data),
-                 "--trainer.logger.init_args.save_dir", str(tmp_path / "test")]) == 0
-    assert next((tmp_path / "test").rglob("test_metrics.json")).is_file()
+    code, out = vtp_stderr(["test", "--config", str(config), "--ckpt_path", str(old), "--data.init_args.root",
+                            str(tiny_data), "--trainer.logger.init_args.save_dir", str(tmp_path / "test")], True, capsys)
+    assert code == 2 and out.strip().splitlines()[-1] == f"vtp test: error: {says}"
+    assert not (tmp_path / "test").exists()
+
+
+def test_a_checkpoint_of_today_s_flat_hyperparameters_predicts_as_it_did(tiny_checkpoint, tmp_path):
+    """The network's settings flat beside the training's, as every `vtp fit` before CVAEConfig wrote them: read
+    into the network's block, with the same predictions."""
+    from vtp.inference.loading import load_cvae
+    from vtp.model.checkpoint import FLAT_HEADS
+
+    ckpt = torch.load(tiny_checkpoint, weights_only=True)
+    hparams = ckpt["hyper_parameters"]
+    network = hparams.pop("network")
+    hparams.update({k: v for k, v in network.items() if k != "heads"}, **network["heads"])
+    assert set(FLAT_HEADS) <= set(hparams)
+    flat = tmp_path / "flat.ckpt"
+    torch.save(ckpt, flat)
+    new, old = load_cvae(tiny_checkpoint), load_cvae(flat)
+    assert old.hparams["network"] == new.hparams["network"] and repr(old.model) == repr(new.model)
+    theirs = old.state_dict()
+    assert all(torch.equal(theirs[k], v) for k, v in new.state_dict().items())  # the same network, the same weights

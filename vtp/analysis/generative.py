@@ -109,7 +109,7 @@ def sampling_stability_numbers(module, data: SplitData, n_samples: Sequence[int]
                 for m in outputs:
                     var = (s2[m] - s1[m] ** 2 / n_max) / (n_max - 1)
                     var_sum[m] += float(var.clamp_min(0).sum())
-    result = {"label": model_label(module), "latent_dim": int(module.hparams.latent_dim), "n_samples": ns,
+    result = {"label": model_label(module), "latent_dim": int(module.network.latent_dim), "n_samples": ns,
               "n_inputs": len(data), "seed": seed, "posterior_std_mean": sigma_sum / sigma_count, "modalities": {}}
     for m in outputs:
         draws = np.sqrt(sse_draw[m] / count[m])

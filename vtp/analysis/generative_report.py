@@ -125,7 +125,7 @@ def _run(t_start: float, ckpt_path, data, split, out, *, max_samples, seed, hori
     out = output_folder(Path(out) if out else default_out(paths[0]))
     keys = set(ANALYSIS_KEYS)
     for m in models:
-        keys |= set(keys_for(m.hparams.inputs, m.hparams.outputs))
+        keys |= set(keys_for(m.inputs, m.outputs))
     try:
         dm = load_datamodule(paths[0], data, batch_size=batch_size, num_workers=0, extra_keys=tuple(sorted(keys)),
                              checkpoint=first)
@@ -166,8 +166,8 @@ def _run(t_start: float, ckpt_path, data, split, out, *, max_samples, seed, hori
     summary = {
         "checkpoints": [str(p) for p in paths], "labels": _labels(models, paths), "data": str(dm.root),
         "split": split, "n_samples": len(samples), "seed": seed, "horizon": horizon,
-        "model": {"inputs": list(model.hparams.inputs), "outputs": list(model.hparams.outputs),
-                  "latent_dim": int(model.hparams.latent_dim), "robot": model.layout.describe(),
+        "model": {"inputs": list(model.inputs), "outputs": list(model.outputs),
+                  "latent_dim": int(model.network.latent_dim), "robot": model.layout.describe(),
                   "proprio_channels": len(model.layout.proprio)},
         "seconds": {"load": t_loaded - t_start, **seconds, "total": time.perf_counter() - t_start},
         "machine": {"cpus": os.cpu_count(), "torch_threads": torch.get_num_threads()},

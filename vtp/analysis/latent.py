@@ -478,7 +478,7 @@ def analyze_latent(model, dm, split: str = "test", out_dir: str | Path | None = 
         latents = collect_latents(model, batches, progress=bar)
     results = latent_results(latents, force_summary, perplexities, tsne_rule, tsne_max_points, tsne_iter, seed,
                              n_bins, tsne, progress, threads)
-    hp = model.hparams
+    hp = model.network
     summary = {
         "checkpoint": None if ckpt_path is None else str(ckpt_path),
         "data": str(getattr(dm, "root", "")) or None,

@@ -18,7 +18,7 @@ from tqdm.auto import tqdm
 from vtp.core.modalities import keys_for
 from vtp.data.datamodule import ShardDataModule
 from vtp.inference.loading import load_model
-from vtp.model.checkpoint import read_checkpoint
+from vtp.model.checkpoint import current_hparams, read_checkpoint
 
 
 def load_datamodule(ckpt_path: str | Path, data: str | Path | None = None, batch_size: int = 256,
@@ -30,7 +30,8 @@ def load_datamodule(ckpt_path: str | Path, data: str | Path | None = None, batch
     root = data or saved.get("root")
     if root is None:
         raise ValueError(f"{ckpt_path} does not say which data it was trained on: pass --data DIR")
-    keys = sorted(set(keys_for(hp["inputs"], hp["outputs"])) | set(extra_keys) | {"force", "next_force"})
+    network = current_hparams(hp, ckpt_path)["network"]
+    keys = sorted(set(keys_for(network["inputs"], network["outputs"])) | set(extra_keys) | {"force", "next_force"})
     # dm.normalization stays the data folder's: the callers standardise with the model's own statistics
     # (model_normalization), and can tell when the two differ
     return ShardDataModule(root=str(root), batch_size=batch_size, num_workers=num_workers, keys=keys)
@@ -49,7 +50,7 @@ class MissingForce(KeyError):
 
 def analysis_keys(model, extra: Sequence[str] = ()) -> list[str]:
     """Batch keys the latents need (the model's inputs and the action), plus the force at t (and ``extra``)."""
-    keys = {"action", "force", *model.hparams.inputs, *extra}
+    keys = {"action", "force", *model.inputs, *extra}
     return sorted(keys)
 
 

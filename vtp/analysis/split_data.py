@@ -148,4 +148,4 @@ def default_examples(data: SplitData, norm: Normalization, n: int = 2, seed: int
 
 
 def model_label(module) -> str:
-    return f"latent {module.hparams.latent_dim}"
+    return f"latent {module.network.latent_dim}"

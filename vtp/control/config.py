@@ -182,9 +182,9 @@ class ControlConfig:
     offset_correction: bool = False
     # with offset_correction, the filter on the residual: 1 uses the last residual alone
     offset_gain: float = ranged(1.0, gt=0, max=1)
-    # for a model with a variance head (vtp fit ... --model.init_args.variance_weight 1): the factor on its predicted
-    # standard deviation of each link's force, under which the tasks score the expected cost (vtp.control.tasks;
-    # 0: the cost of the mean alone)
+    # for a model with a variance head (vtp fit ... --model.init_args.network.heads.variance_weight 1): the factor on
+    # its predicted standard deviation of each link's force, under which the tasks score the expected cost
+    # (vtp.control.tasks; 0: the cost of the mean alone)
     force_uncertainty: float = ranged(1.0, min=0, max=MAX_FORCE_UNCERTAINTY)
     touch: TouchConfig = field(default_factory=TouchConfig)
     avoid: AvoidConfig = field(default_factory=AvoidConfig)

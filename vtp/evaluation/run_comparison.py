@@ -20,6 +20,7 @@ from pathlib import Path
 from vtp.core.cases import case_name
 from vtp.core.config import read_run_config
 from vtp.core.filenames import TEST_METRICS
+from vtp.model.checkpoint import FLAT_HEADS, FLAT_NETWORK
 from vtp.model.metrics import unit_rmse_keys
 
 VAL = ("val/loss", "val/rmse_proprio", "val/rmse_force")
@@ -27,6 +28,7 @@ TEST = ("test/rmse_proprio", "test/rmse_force", "test/force_rmse_object_onset", 
         "test/rmse_flow", "test/rmse_object_distance")
 SEED = "seed_everything"
 IGNORED = ("trainer.logger", "trainer.callbacks", "checkpoint", "ckpt_path", "config")  # where, not what
+MODEL_ARGS = "model.init_args."
 
 
 def flatten(tree: dict, prefix: str = "") -> dict[str, object]:
@@ -73,8 +75,21 @@ def val_curve(run: Path) -> dict[str, list[float]]:
 
 
 def run_config(run: Path) -> dict[str, object]:
-    """The run's config.yaml, flattened to dotted keys, less the keys that say where rather than what."""
-    return {k: v for k, v in flatten(read_run_config(run)).items() if not k.startswith(IGNORED)}
+    """The run's config.yaml, flattened to dotted keys, less the keys that say where rather than what; the
+    network's settings of a run written before they were one block (vtp.model.checkpoint.FLAT_NETWORK) under the
+    keys they have now (``model.init_args.network.latent_dim``), so that old and new runs compare."""
+    return {current_key(k): v for k, v in flatten(read_run_config(run)).items() if not k.startswith(IGNORED)}
+
+
+def current_key(key: str) -> str:
+    """A flattened config key as this vtp spells it: ``model.init_args.latent_dim`` is
+    ``model.init_args.network.latent_dim``, a head's weight ``model.init_args.network.heads.contact_weight``."""
+    name = key.removeprefix(MODEL_ARGS)
+    if name in FLAT_NETWORK:
+        return f"{MODEL_ARGS}network.{name}"
+    if name in FLAT_HEADS:
+        return f"{MODEL_ARGS}network.heads.{name}"
+    return key
 
 
 def test_figures(run: Path) -> dict[str, float]:
@@ -151,7 +166,7 @@ def _setting_name(run: Path, seed, config: dict) -> str:
     """The run's name (runs/NAME/version_N) less a trailing ``_s{seed}``: the setting's, not the seed's. A sweep's
     trial folder (trial_NNNN) names the trial, not the setting: its case (vtp.core.cases.case_name) goes first."""
     name = run.parent.name if run.name.startswith("version_") else run.name
-    inputs, outputs = config.get("model.init_args.inputs"), config.get("model.init_args.outputs")
+    inputs, outputs = config.get(f"{MODEL_ARGS}network.inputs"), config.get(f"{MODEL_ARGS}network.outputs")
     if re.fullmatch(r"trial_\d+", name) and inputs and outputs:
         return f"{case_name(json.loads(inputs), json.loads(outputs))} ({name})"
     return name.removesuffix(f"_s{seed}") or name

@@ -18,6 +18,33 @@ import torch
 FLAT_NETWORK = ("inputs", "outputs", "latent_dim", "code_dim", "hidden_dim", "depth", "cnn_channels", "logvar_min",
                 "logvar_max", "residual")
 FLAT_HEADS = ("contact_weight", "distance_weight", "variance_weight", "next_distance_weight")
+RETIRED_HPARAMS = ("n_figure_samples", "flow_viz_max")  # hyperparameters only a vtp before 0.1.0 wrote
+
+
+def older_than_current(hparams: dict, state: dict | None = None) -> list[str]:
+    """What marks a checkpoint as written by a vtp before 0.1.0, which this vtp does not read: each as a phrase.
+
+    Args:
+        hparams: the checkpoint's ``hyper_parameters``.
+        state: its ``state_dict``; None: not known.
+
+    Returns:
+        The marks found (empty for a checkpoint this vtp reads): hyperparameters retired since, no robot layout or
+        no residual setting in flat hyperparameters, statistics under the old ``norm_`` keys.
+    """
+    found = [f"its hyperparameters hold {k}" for k in RETIRED_HPARAMS if k in hparams]
+    if "network" not in hparams:
+        found += [f"its hyperparameters hold no {k}" for k in ("layout", "residual") if hparams.get(k) is None]
+    if state is not None and any(k.startswith("norm_") for k in state):
+        found.append("its statistics are under norm_* keys")
+    return found
+
+
+def refuse_older(hparams: dict, state: dict | None, where: object) -> None:
+    """CheckpointError, in one line naming what marks it and what to run, for a checkpoint of a vtp before 0.1.0."""
+    if marks := older_than_current(hparams, state):
+        raise CheckpointError(f"checkpoint {where} was written by a vtp older than 0.1.0 ({'; '.join(marks)}), which "
+                              "this vtp does not read: refit it with `vtp fit` on its data")
 
 
 def current_hparams(hparams: dict, where: object = "the checkpoint") -> dict:
@@ -41,10 +68,7 @@ def current_hparams(hparams: dict, where: object = "the checkpoint") -> dict:
     if "inputs" not in hparams or "outputs" not in hparams:
         raise CheckpointError(f"checkpoint {where} holds no network settings (hyperparameters {sorted(hparams)}): "
                               "not written by `vtp fit`")
-    if hparams.get("layout") is None or "residual" not in hparams:
-        raise CheckpointError(f"checkpoint {where} was written by a vtp older than 0.1.0 (its hyperparameters hold no "
-                              "robot layout or no residual setting), which this vtp does not read: refit it with "
-                              "`vtp fit` on its data")
+    refuse_older(hparams, None, where)
     out = {k: v for k, v in hparams.items() if k not in (*FLAT_NETWORK, *FLAT_HEADS)}
     out["network"] = {**{k: hparams[k] for k in FLAT_NETWORK if k in hparams},
                       "heads": {k: hparams[k] for k in FLAT_HEADS if k in hparams}}
@@ -83,4 +107,6 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
     for key in ("state_dict", "hyper_parameters"):
         if not isinstance(checkpoint, dict) or key not in checkpoint:
             raise CheckpointError(f"checkpoint {path} has no {key!r}: not written by `vtp fit`")
+    if checkpoint["hyper_parameters"]:  # a model's (Lightning keeps none for a module that saves none)
+        refuse_older(checkpoint["hyper_parameters"], checkpoint["state_dict"], path)
     return checkpoint

@@ -85,8 +85,14 @@ class CVAEConfig:
 
     @classmethod
     def of(cls, network: CVAEConfig | Mapping[str, Any]) -> CVAEConfig:
-        """``network`` itself, or the config of a mapping of its settings (a checkpoint's); missing ones take
-        their defaults.
+        """``network`` itself, or the config of a mapping of its settings (a checkpoint's).
+
+        Args:
+            network: a CVAEConfig, or its settings by name (``heads`` a mapping of weights); missing ones take
+                their defaults.
+
+        Returns:
+            The config.
 
         Raises:
             TypeError: a setting that is not one of CVAEConfig's.
@@ -98,13 +104,24 @@ class CVAEConfig:
         return cls(**network)
 
     def replace(self, **changes: Any) -> CVAEConfig:
-        """A copy with ``changes`` (``heads`` may be a mapping of the weights that change)."""
+        """A copy with some settings changed.
+
+        Args:
+            **changes: settings by name; ``heads`` may be a mapping of only the weights that change.
+
+        Returns:
+            The new config.
+        """
         if isinstance(heads := changes.get("heads"), Mapping):
             changes["heads"] = replace(self.heads, **heads)
         return replace(self, **changes)
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain data, lists for tuples: what a checkpoint's hyperparameters and hparams.yaml hold."""
+        """The config as plain data, lists for tuples: what a checkpoint's hyperparameters and hparams.yaml hold.
+
+        Returns:
+            Setting -> value, ``heads`` a dict of the weights.
+        """
         return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
 
 
@@ -228,9 +245,12 @@ class PerceptionCVAE(nn.Module):
         self.inputs = check_modalities("input", config.inputs, INPUT_MODALITIES)
         self.outputs = check_modalities("output", config.outputs, OUTPUT_MODALITIES)
         self.layout = layout
-        heads = config.heads.check(self.outputs)
-        has = heads.cvae_flags
-        check_held(layout, self.inputs, self.outputs, heads.any, has["distance_head"] or has["next_distance_head"])
+        if "auto" in (config.heads.contact_weight, config.heads.distance_weight):
+            config.heads.check(self.outputs)  # refuses auto, which the training module settles on its data
+        has = config.heads.cvae_flags
+        distance = has["distance_head"] or has["next_distance_head"]
+        check_held(layout, self.inputs, self.outputs, any(has.values()), distance)
+        config.heads.check(self.outputs)
         dims = layout.dims
         latent_dim, code_dim, hidden_dim, depth = config.latent_dim, config.code_dim, config.hidden_dim, config.depth
         cnn_channels, logvar_min, logvar_max = config.cnn_channels, config.logvar_min, config.logvar_max

@@ -78,7 +78,13 @@ class Heads:
 
     @classmethod
     def of(cls, heads: Heads | Mapping) -> Heads:
-        """``heads`` itself, or the Heads of a mapping of weights (a checkpoint's); missing ones are 0.
+        """``heads`` itself, or the Heads of a mapping of weights (a checkpoint's).
+
+        Args:
+            heads: a Heads, or weights by name (missing ones are 0; auto is kept).
+
+        Returns:
+            The weights.
 
         Raises:
             TypeError: a weight that is not one of Heads'.
@@ -90,9 +96,21 @@ class Heads:
         return cls(**{k: v if v == "auto" else float(v or 0.0) for k, v in heads.items()})
 
     def check(self, outputs: Sequence[str], layout: Layout | None = None, where: str = "this dataset") -> Heads:
-        """Self, or ValueError naming the weight that is negative, or asks for a head that a model of these
-        outputs cannot have (a force head without force out) or, given the robot's ``layout``, one whose target
-        the data (``where``) do not hold; with the fix."""
+        """The weights, checked for a model of these outputs on the data of a robot.
+
+        Args:
+            outputs: the model's output modalities.
+            layout: the robot's; None: not known (only the outputs are asked about).
+            where: the data, as a message names them (their folder).
+
+        Returns:
+            Self.
+
+        Raises:
+            ValueError: a weight still auto, a negative one, or one that asks for a head that a model of these
+                outputs cannot have (a force head without force out) or whose target the data do not hold; with the
+                fix.
+        """
         where = where if layout is None else f"{where} ({layout.describe()})"
         for f in fields(self):
             weight = getattr(self, f.name)

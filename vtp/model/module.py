@@ -65,8 +65,15 @@ class DataSource:
 
     @classmethod
     def of(cls, datamodule: Any) -> DataSource | None:
-        """The DataSource of a data module of vtp's (vtp.data.datamodule.ShardDataModule: ``layout``,
-        ``normalization``, ``manifest``, ``root``); None for one that has no ``layout``."""
+        """What a data module offers the training module.
+
+        Args:
+            datamodule: a data module of vtp's (vtp.data.datamodule.ShardDataModule: ``layout``,
+                ``normalization``, ``manifest``, ``root``), or another one.
+
+        Returns:
+            Its DataSource; None for a data module that has no ``layout`` (the model then needs ``layout``).
+        """
         layout = getattr(datamodule, "layout", None)
         if not isinstance(layout, Layout):
             return None
@@ -233,8 +240,8 @@ class PerceptionModule(L.LightningModule):
         robot = robot_of(layout, data, network)
         network, mirror, self.turned_off = settle_auto(network, mirror, robot,
                                                        data.scene if data is not None else None, where)
-        self.hparams["network"], self.hparams["mirror"] = network.to_dict(), mirror  # numbers, as the checkpoint keeps
-        self.hparams["layout"] = robot.to_json()
+        # what the checkpoint and hparams.yaml keep: numbers for auto, the robot's layout
+        self.save_hyperparameters({"network": network.to_dict(), "mirror": mirror, "layout": robot.to_json()})
         if beta < 0 or free_bits < 0 or kl_warmup_steps < 0:
             raise ValueError(f"beta, free_bits and kl_warmup_steps must be >= 0, got {beta}, {free_bits}, "
                              f"{kl_warmup_steps}")
@@ -285,11 +292,19 @@ class PerceptionModule(L.LightningModule):
     # --- normalisation -------------------------------------------------------------------------------------
 
     def normalization(self) -> Normalization:
-        """The statistics."""
+        """The statistics held in the buffers, to de-normalise predictions into physical units.
+
+        Returns:
+            The dataset's statistics (the identity until the data's or a checkpoint's are loaded).
+        """
         return self.stats.normalization()
 
     def set_normalization(self, norm: Normalization) -> None:
-        """Hold."""
+        """Hold a dataset's statistics in the buffers (what building the module with ``data`` does).
+
+        Args:
+            norm: the statistics to standardise and de-normalise with.
+        """
         self.stats.load(norm)
 
     # --- loss ----------------------------------------------------------------------------------------------

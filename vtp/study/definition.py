@@ -20,9 +20,9 @@ The definition (see sweeps/paper_grid.yaml; every key but `study.name`, `space` 
     fixed: {trainer.max_epochs: 20, data.init_args.root: data/small}   # dotted LightningCLI overrides
     space:                        # dotted LightningCLI keys (or `modality`) and their distributions
       modality: {type: categorical, choices: [proprio, vision_prop, vision_prop_flow]}
-      model.init_args.latent_dim: {type: categorical, choices: [16, 64, 128]}   # a plain list is the same
+      model.init_args.network.latent_dim: {type: categorical, choices: [16, 64, 128]}   # a plain list is the same
       model.init_args.lr: {type: float, low: 1.0e-4, high: 3.0e-3, log: true}
-      model.init_args.hidden_dim: {type: int, low: 64, high: 512, step: 64}
+      model.init_args.network.hidden_dim: {type: int, low: 64, high: 512, step: 64}
     pruning: {monitor: val/loss}  # what PyTorchLightningPruningCallback reports each validation epoch
     mi: {split: test, max_samples: 1000, force_summary: total, force: force, seed: 0}   # null: no MI
     torch_threads: null           # torch.set_num_threads for the trials (1: much faster on a busy 2-core CPU)
@@ -242,7 +242,7 @@ def _build(raw: dict, folder: Path, source: Path | None, sets: dict | None, stor
         spec = spec if isinstance(spec, dict) else {"config": spec}
         if unknown := set(spec) - {"config", "inputs", "outputs"}:
             raise SweepError(f"modalities.{mname}: unknown keys {sorted(unknown)} (config, inputs, outputs)")
-        overrides = {f"model.init_args.{k}": list(spec[k]) for k in ("inputs", "outputs") if k in spec}
+        overrides = {f"model.init_args.network.{k}": list(spec[k]) for k in ("inputs", "outputs") if k in spec}
         modalities[str(mname)] = {"configs": [_resolve(c, folder) for c in _as_list(spec.get("config"))],
                                   "overrides": overrides}
     if MODALITY in space:

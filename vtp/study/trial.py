@@ -185,7 +185,7 @@ def collect(cli, sweep: Sweep, params: dict, val_epochs: dict | None = None) -> 
     Objectives may be keys of test_metrics.json (the best checkpoint on the test split), `val/*` scalars at the
     best checkpoint's epoch, or `<monitor>_best` (the checkpoint's best score, e.g. `val/loss_best`).
     """
-    trainer, hp = cli.trainer, cli.model.hparams
+    trainer, hp = cli.trainer, cli.model.network
     log_dir = Path(trainer.log_dir)
     metrics = json.loads((log_dir / TEST_METRICS).read_text())
     ckpt = trainer.checkpoint_callback

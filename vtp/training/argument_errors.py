@@ -4,7 +4,7 @@ Its parser (jsonargparse, told not to exit: vtp.training.lightning_cli.run_light
 whose message lists every type of a union it tried, each one's error and the value's repr. The causes of that
 error, innermost last, name the keys the parser went through (``model``, then ``latent_dim`` inside the
 model's class) and the error that decided it; the line is the option those keys make
-(``--model.init_args.latent_dim``) and that error.
+(``--model.init_args.network.latent_dim``) and that error.
 """
 
 from __future__ import annotations

@@ -56,7 +56,7 @@ for path in a.ckpt:
     module = load_model(path).eval()
     norm, cvae = module.normalization(), module.model
     if cvae.next_distance_head is None:
-        sys.exit(f"{path}: no next-distance head (--model.init_args.next_distance_weight)")
+        sys.exit(f"{path}: no next-distance head (--model.init_args.network.heads.next_distance_weight)")
     one, second = [], []
     with torch.no_grad():
         for i in range(0, len(rows), 500):

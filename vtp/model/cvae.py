@@ -26,11 +26,20 @@ from torch import Tensor, nn
 
 from vtp.core.layout import Layout
 from vtp.core.modalities import INPUT_MODALITIES, MODALITIES, OUTPUT_MODALITIES
-from vtp.data.normalization import Normalization
+from vtp.data.normalization import Statistics
 from vtp.model.blocks import ConvDecoder, ConvEncoder, mlp
 from vtp.model.heads import Heads
 
-FLOW_CHANNELS = 2
+# a block kind of vtp.core.modalities.ModalitySpec's ``encoder`` and ``decoder`` -> its builder, of the modality's
+# channels, the network's config and the robot's layout: an encoder to a code, a decoder from the conditioned latent
+ENCODERS = {
+    "mlp": lambda n, c, layout: mlp(n, c.hidden_dim, c.code_dim, c.depth),
+    "conv": lambda n, c, layout: ConvEncoder(n, c.code_dim, c.cnn_channels, layout.image_size),
+}
+DECODERS = {
+    "mlp": lambda n, c, layout: mlp(c.latent_dim, c.hidden_dim, n, c.depth),
+    "conv": lambda n, c, layout: ConvDecoder(c.latent_dim, n, c.cnn_channels, layout.image_size),
+}
 
 
 @dataclass(frozen=True)
@@ -197,7 +206,7 @@ def physical_in_range(outputs: Mapping[str, Tensor], layout: Layout) -> dict[str
     return out
 
 
-def in_range(out: CVAEOutput, norm: Normalization, layout: Layout) -> CVAEOutput:
+def in_range(out: CVAEOutput, norm: Statistics, layout: Layout) -> CVAEOutput:
     """A forward pass whose standardised predictions are clamped, in physical units, into the range ``layout``
     declares for their channels: what the metrics score, as the Predictor returns it. ``out`` itself where the
     layout declares no range for any of them."""
@@ -268,14 +277,10 @@ class PerceptionCVAE(nn.Module):
         self.residual = [m for m in self.outputs if m in self.inputs] if config.residual else []
 
         def encoder(m: str) -> nn.Module:
-            if m == "vision":
-                return ConvEncoder(3, code_dim, cnn_channels, layout.image_size)
-            return mlp(dims[m], hidden_dim, code_dim, depth)
+            return ENCODERS[MODALITIES[m].encoder](dims[m], config, layout)
 
         def decoder(m: str) -> nn.Module:
-            if m == "flow":
-                return ConvDecoder(latent_dim, FLOW_CHANNELS, cnn_channels, layout.image_size)
-            return mlp(latent_dim, hidden_dim, dims[m], depth)
+            return DECODERS[MODALITIES[m].decoder](dims[m], config, layout)
 
         self.encoders = nn.ModuleDict({m: encoder(m) for m in self.inputs})
         if unknown := sorted(set(droppable) - set(self.inputs)):

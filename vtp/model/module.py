@@ -26,7 +26,7 @@ from torch import Tensor
 from vtp.core.layout import Layout, LayoutError
 from vtp.core.modalities import keys_for
 from vtp.data.mirror import require_symmetric, why_not_mirrored
-from vtp.data.normalization import Normalization
+from vtp.data.normalization import Statistics
 from vtp.model.augment import mirror_batch, random_shift
 from vtp.model.cvae import CVAEConfig, CVAEOutput, in_range, physical_in_range, take
 from vtp.model.dropout import follow_sensors, modality_dropouts, with_followers
@@ -35,7 +35,6 @@ from vtp.model.losses import check_finite, elbo, with_heads
 from vtp.model.metrics import FitMetrics
 from vtp.model.noise import TrainingNoise
 from vtp.model.optim import optimizer_and_schedule
-from vtp.model.statistics import Statistics
 from vtp.model.trained import build_cvae, physical_outputs
 
 MIRROR_FIX = ": train with --model.init_args.mirror 0 (or auto: mirror images where the data have them)"
@@ -59,7 +58,7 @@ class DataSource:
         where: the data, as a message names them (their folder).
     """
 
-    def __init__(self, layout: Layout, normalization: Normalization | None = None, manifest: Mapping | None = None,
+    def __init__(self, layout: Layout, normalization: Statistics | None = None, manifest: Mapping | None = None,
                  where: str = "the data"):
         self.layout, self.normalization, self.manifest, self.where = layout, normalization, manifest, where
 
@@ -291,21 +290,23 @@ class PerceptionModule(L.LightningModule):
 
     # --- normalisation -------------------------------------------------------------------------------------
 
-    def normalization(self) -> Normalization:
-        """The statistics held in the buffers, to de-normalise predictions into physical units.
+    def normalization(self) -> Statistics:
+        """The statistics the model standardises and restores with, to de-standardise predictions into physical
+        units.
 
         Returns:
-            The dataset's statistics (the identity until the data's or a checkpoint's are loaded).
+            The dataset's statistics (the identity until the data's or a checkpoint's are given).
         """
-        return self.stats.normalization()
+        return self.stats
 
-    def set_normalization(self, norm: Normalization) -> None:
-        """Hold a dataset's statistics in the buffers (what building the module with ``data`` does).
+    def set_normalization(self, stats: Statistics) -> None:
+        """Standardise and restore with a dataset's statistics (what building the module with ``data`` does): the
+        very object the data module standardises the batches with, where it has this robot's modalities.
 
         Args:
-            norm: the statistics to standardise and de-normalise with.
+            stats: the statistics to standardise and de-standardise with.
         """
-        self.stats.load(norm)
+        self.stats = stats.for_layout(self.layout)
 
     # --- loss ----------------------------------------------------------------------------------------------
 

@@ -17,10 +17,9 @@ from torch import Tensor, nn
 
 from vtp.core.layout import Layout
 from vtp.core.modalities import HEAD_OUTPUTS, MODALITIES
-from vtp.data.normalization import Normalization
+from vtp.data.normalization import Statistics
 from vtp.model.cvae import CVAEConfig, CVAEOutput, PerceptionCVAE
 from vtp.model.dropout import modality_dropouts
-from vtp.model.statistics import Statistics
 
 
 def layout_of_hparams(hparams: Mapping) -> Layout:
@@ -50,7 +49,7 @@ def heads_of(cvae: PerceptionCVAE) -> list[str]:
     return [name for name in HEAD_OUTPUTS if present[name] is not None]
 
 
-def physical_outputs(out: CVAEOutput, norm: Normalization) -> dict[str, Tensor]:
+def physical_outputs(out: CVAEOutput, norm: Statistics) -> dict[str, Tensor]:
     """A forward pass's predictions in physical units, named as vtp.core.modalities names them (images
     channels-last, as the shards store them), then the encoded (mean) and conditioned latents."""
     results = {}
@@ -79,8 +78,9 @@ class TrainedCVAE(nn.Module):
         self.layout = self.model.layout
         self.stats = Statistics(self.layout)
 
-    def normalization(self) -> Normalization:
-        return self.stats.normalization()
+    def normalization(self) -> Statistics:
+        """The statistics it standardises and restores with (its state dict's ``stats``)."""
+        return self.stats
 
     @property
     def device(self):

@@ -285,7 +285,15 @@ class Layout:
                 raise LayoutError(f"{name} channels are normal forces in {unit}, got units {sorted(set(ch.units))}")
 
     def replace(self, **changes) -> Layout:
-        """This layout with ``changes`` (constructor arguments: ``partner=False``, ``force=None``, ...)."""
+        """This layout with ``changes``: a robot's variant (without a partner split, without a sensor).
+
+        Args:
+            changes: constructor arguments (``partner=False``); a modality's name sets its channels
+                (``force=None``: the robot has no force sensor).
+
+        Returns:
+            The new layout.
+        """
         args = {"image_size": self.image_size, "flow": self.flow, "commanded": self.commanded, "mirror": self.mirror,
                 "partner": self.partner, "robot": self.robot, "extra": self.extra, "vectors": dict(self.channel_map)}
         vectors = {**args.pop("vectors"), **{k: changes.pop(k) for k in list(changes) if k in SPECS}}

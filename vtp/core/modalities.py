@@ -169,6 +169,7 @@ class ModalitySpec:
 
     @property
     def image(self) -> bool:
+        """Whether it is an image (the camera's size, channels first in a batch) rather than a vector."""
         return self.kind == IMAGE
 
     @property
@@ -179,7 +180,15 @@ class ModalitySpec:
     # --- what a robot's layout gives it -------------------------------------------------------------------
 
     def held(self, layout: Layout) -> bool:
-        """Whether a robot of ``layout``'s samples hold it (derived ones: their source)."""
+        """Whether a robot of ``layout``'s samples hold it (derived ones: their source): what a model may take or
+        predict on its data.
+
+        Args:
+            layout: the robot's.
+
+        Returns:
+            True where the layout sets what it needs and names its channels (or the camera, for an image).
+        """
         if self.needs is not None and not getattr(layout, self.needs):
             return False
         if self.kind == IMAGE:
@@ -187,36 +196,78 @@ class ModalitySpec:
         return layout.vectors.get(self.channels_of) is not None
 
     def channels(self, layout: Layout) -> Channels | None:
-        """Its channels in ``layout`` (a vector's; None for an image or where the layout lacks it)."""
+        """Its channels in ``layout``: their names and units, which are the robot's, never the spec's.
+
+        Args:
+            layout: the robot's.
+
+        Returns:
+            A vector's channels (its source's, for a derived one); None for an image or where the layout lacks it.
+        """
         return layout.vectors.get(self.channels_of) if self.kind == VECTOR else None
 
     def size(self, layout: Layout) -> int:
-        """Its channels' count in ``layout``: a vector's length, an image's colours."""
+        """Its channels' count in ``layout``: the width of its encoder's input and its decoder's output.
+
+        Args:
+            layout: the robot's.
+
+        Returns:
+            A vector's length, or an image's channels (3 colours, 2 flow components).
+        """
         return self.image_channels if self.kind == IMAGE else len(layout.vectors[self.channels_of])
 
     def shape(self, layout: Layout) -> tuple[int, ...]:
-        """One sample's shape as the shards store it: [C] for a vector, [H, W, C] for an image."""
+        """One sample's shape as the shards store it, which the writer and the integrity checks hold files to.
+
+        Args:
+            layout: the robot's.
+
+        Returns:
+            [C] for a vector, [H, W, C] for an image.
+        """
         if self.kind == IMAGE:
             return (layout.image_size, layout.image_size, self.image_channels)
         return (self.size(layout),)
 
     def names(self, layout: Layout) -> list[str]:
-        """Its channels' names in ``layout``; [] where the layout lacks it."""
+        """Its channels' names in ``layout``, as the per-channel metrics and the printouts name them.
+
+        Args:
+            layout: the robot's.
+
+        Returns:
+            The layout's names of a vector's channels, an image's own (r, g, b); [] where the layout lacks it.
+        """
         if self.kind == IMAGE:
             return list(self.channel_names)
         channels = self.channels(layout)
         return [] if channels is None else list(channels.names)
 
     def units(self, layout: Layout) -> list[str]:
-        """Each of its channels' unit in ``layout`` (a fixed unit for every channel); [] for an image or where the
-        layout lacks it."""
+        """Each of its channels' unit in ``layout``, as the metrics and the Predictor's checks say them.
+
+        Args:
+            layout: the robot's.
+
+        Returns:
+            One unit per channel (the spec's fixed unit for every channel, where it has one); [] for an image or
+                where the layout lacks it.
+        """
         channels = self.channels(layout)
         if channels is None:
             return []
         return [self.unit] * len(channels) if self.unit is not None else list(channels.units)
 
     def files(self, layout: Layout) -> dict[str, tuple[np.dtype, tuple[int, ...]]]:
-        """Its files in a sample of ``layout`` (file -> dtype, shape), partners included; {} where not held."""
+        """Its files in a sample of ``layout``: what the writer writes and the reader decodes for it.
+
+        Args:
+            layout: the robot's.
+
+        Returns:
+            file -> (dtype, shape), its partners' included; {} where not held or derived from the previous step.
+        """
         if not self.held(layout) or self.derive == "previous":
             return {}
         kind = (np.dtype(self.dtype), self.shape(layout))

@@ -219,7 +219,8 @@ def task_path(task: str) -> Path:
         if (folder / f"{task}.yaml").is_file():
             return folder / f"{task}.yaml"
     known = sorted(p.stem for p in CONFIG_DIR.glob("*.yaml"))
-    raise ConfigError(f"unknown task {task!r}: neither a yaml file nor one of {', '.join(known) or 'configs/control/*.yaml'}")
+    raise ConfigError(f"unknown task {task!r}: neither a yaml file nor one of "
+                      f"{', '.join(known) or 'configs/control/*.yaml'}")
 
 
 def load_control_config(task: str, **overrides) -> ControlConfig:

@@ -94,7 +94,8 @@ class ReactiveTouch:
                 self.phase = "press"
         if self.phase == "press":
             error = task.cfg.target_force - float(reading.object_force[task.cfg.link])
-            self.point = self.point - self.direction * float(np.clip(self.GAIN * error, -self.MAX_ADVANCE, self.MAX_ADVANCE))
+            advance = float(np.clip(self.GAIN * error, -self.MAX_ADVANCE, self.MAX_ADVANCE))
+            self.point = self.point - self.direction * advance
             target = self._arm(self.point, low)
         return toward(cmd, target, scene.max_step)
 

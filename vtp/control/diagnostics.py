@@ -1,16 +1,16 @@
 """Where the learned planner's model fails: its error along the trajectories it executed.
 
-From each step t of each learned-planner episode, the model rolls out the actions that were actually executed
-next (t .. t+k-1, open loop, predicted proprioception fed back) and its force for the task (the chosen link's
-for touch, the largest link's for avoid) is compared with the force measured after step t+k, for k = 1..H:
-the model's error at each depth of the planner's horizon, beside persistence (the force at t held). The
-k = 1 figures also score contact (above the data's CONTACT_THRESHOLD_N) as a detector, and bin the predictions by the measured force
-(is the force the task needs predicted where it happens?). Run along the reactive controller's trajectories
-too, they show what the model predicts where the force is held in the band. A model with a variance head also
-gives each bin's mean predicted standard deviation and, over all k = 1 steps, the mean squared error in
-predicted variances (1 where the head is calibrated). A model with a distance head, on a scene that measures
-the distances, also gives the finger's least distance to the boxes one step ahead, predicted against measured,
-binned by the measured (does the model see a box coming before it touches it?).
+From each step t of each learned-planner episode, the model rolls out the actions that were actually executed next (t ..
+t+k-1, open loop, predicted proprioception fed back) and its force for the task (the chosen link's for touch, the
+largest link's for avoid) is compared with the force measured after step t+k, for k = 1..H: the model's error at each
+depth of the planner's horizon, beside persistence (the force at t held). The k = 1 figures also score contact (above
+the data's CONTACT_THRESHOLD_N) as a detector, and bin the predictions by the measured force (is the force the task
+needs predicted where it happens?). Run along the reactive controller's trajectories too, they show what the model
+predicts where the force is held in the band. A model with a variance head also gives each bin's mean predicted standard
+deviation and, over all k = 1 steps, the mean squared error in predicted variances (1 where the head is calibrated). A
+model with a distance head, on a scene that measures the distances, also gives the finger's least distance to the boxes
+one step ahead, predicted against measured, binned by the measured (does the model see a box coming before it touches
+it?).
 """
 
 from __future__ import annotations
@@ -27,7 +27,9 @@ def _rmse(a, b) -> float | None:
     return float(np.sqrt(np.mean((np.asarray(a) - np.asarray(b)) ** 2))) if len(a) else None
 
 
-def by_force(pred: np.ndarray, true: np.ndarray, band: tuple[float, float], std: np.ndarray | None = None) -> list[dict]:
+def by_force(
+    pred: np.ndarray, true: np.ndarray, band: tuple[float, float], std: np.ndarray | None = None
+) -> list[dict]:
     """The one-step predictions binned by the measured force: free, in contact below the task's band, in the
     band, above it (for avoid, the band is [0, limit]): each bin's samples and mean measured and predicted force,
     and with ``std`` its mean predicted standard deviation."""
@@ -119,7 +121,8 @@ def rollout_error(model, task, runs, horizon: int) -> dict:
         std = np.array(spread) if len(spread) == len(true[1]) else None
         out["by_force_k1"] = by_force(np.array(pred[1]), np.array(true[1]), task.band(), std)
         if std is not None:
-            out["error_z2_k1"] = float(np.mean((np.array(pred[1]) - np.array(true[1])) ** 2 / np.maximum(std, 1e-9) ** 2))
+            squared = (np.array(pred[1]) - np.array(true[1])) ** 2
+            out["error_z2_k1"] = float(np.mean(squared / np.maximum(std, 1e-9) ** 2))
         p, y, h = np.array(pred[1]) > CONTACT_N, np.array(true[1]) > CONTACT_N, np.array(held[1]) > CONTACT_N
         onset = y & ~h
         if near_true:

@@ -51,7 +51,8 @@ def targets(records: dict[str, list[dict]], summary: dict[str, dict]) -> dict:
         mine = [float(r["success"]) for r in records["learned"] if r["episode"] in shared]
         rate, top = _mean(mine), summary["privileged"]["success_rate"]
         out["vs_privileged"] = {"learned": rate, "privileged": top, "episodes": len(shared),
-                                "target": f"within {TARGET_GAP * 100:g} points", "met": rate is not None and top - rate <= TARGET_GAP}
+                                "target": f"within {TARGET_GAP * 100:g} points",
+                                "met": rate is not None and top - rate <= TARGET_GAP}
     out["plan_ms"] = {"learned_mean": learned["plan_ms_mean"], "learned_p95": learned["plan_ms_p95"],
                       "target": f"<= {TARGET_MS:g} ms per step", "met": learned["plan_ms_mean"] <= TARGET_MS}
     return out
@@ -65,7 +66,8 @@ def _fmt(value, digits: int = 2, pct: bool = False) -> str:
 
 def _checkpoints(path) -> str:
     if isinstance(path, list):
-        return f"an ensemble of {len(path)} checkpoints (the cost averaged over them): " + ", ".join(f"`{p}`" for p in path)
+        return (f"an ensemble of {len(path)} checkpoints (the cost averaged over them): "
+                + ", ".join(f"`{p}`" for p in path))
     return f"checkpoint `{path}`"
 
 
@@ -106,27 +108,32 @@ def diagnostics_markdown(diagnostics: dict) -> list[str]:
     for name, d in diagnostics.items():
         ks = d.get("k", [])
         for i in sorted({0, len(ks) // 2, len(ks) - 1}) if ks else []:
-            lines.append(f"| {name} | {ks[i]} | {d['n'][i]} | {_fmt(d['rmse'][i], 3)} | {_fmt(d['rmse_persistence'][i], 3)} | "
+            lines.append(f"| {name} | {ks[i]} | {d['n'][i]} | {_fmt(d['rmse'][i], 3)} | "
+                         f"{_fmt(d['rmse_persistence'][i], 3)} | "
                          f"{_fmt(d['rmse_contact'][i], 3)} | {_fmt(d['rmse_free'][i], 3)} | {d['n_contact'][i]} |")
     spread = any("pred_std_mean" in row for d in diagnostics.values() for row in d.get("by_force_k1", []))
     lines += ["", "One step ahead, binned by the measured force: the mean measured and the mean predicted force (N)"
               + (", and the mean predicted standard deviation (the variance head's):" if spread else ":"), "",
-              "| trajectories of | measured force | samples | measured mean | predicted mean |" + (" predicted std |" if spread else ""),
+              "| trajectories of | measured force | samples | measured mean | predicted mean |"
+              + (" predicted std |" if spread else ""),
               "| --- | --- | --- | --- | --- |" + (" --- |" if spread else "")]
     for name, d in diagnostics.items():
         for row in d.get("by_force_k1", []):
-            lines.append(f"| {name} | {row['bin']} | {row['n']} | {_fmt(row['true_mean'], 3)} | {_fmt(row['pred_mean'], 3)} |"
+            lines.append(f"| {name} | {row['bin']} | {row['n']} | {_fmt(row['true_mean'], 3)} | "
+                         f"{_fmt(row['pred_mean'], 3)} |"
                          + (f" {_fmt(row.get('pred_std_mean'), 3)} |" if spread else ""))
     for name, d in diagnostics.items():
         if "error_z2_k1" in d:
-            lines.append(f"\nThe variance head along the {name} trajectories, one step ahead: the squared force error in "
-                         f"predicted variances is {d['error_z2_k1']:.2f} on the mean (1: calibrated; above: over-confident).")
+            lines.append(f"\nThe variance head along the {name} trajectories, one step ahead: the squared force "
+                         f"error in predicted variances is {d['error_z2_k1']:.2f} on the mean (1: calibrated; "
+                         "above: over-confident).")
     lines += distance_markdown(diagnostics)
     for name, d in diagnostics.items():
         if "contact_k1" in d:
             c = d["contact_k1"]
             lines.append(f"\nContact one step ahead (> 0.05 N) along the {name} trajectories: precision "
-                         f"{c['precision']:.2f}, recall {c['recall']:.2f}; {c['onsets_predicted']} of {c['onsets']} onsets predicted.")
+                         f"{c['precision']:.2f}, recall {c['recall']:.2f}; "
+                         f"{c['onsets_predicted']} of {c['onsets']} onsets predicted.")
     return lines
 
 
@@ -167,7 +174,8 @@ def force_figure(task, records: dict[str, list[dict]], episodes: int = 3) -> Fig
             ax.set_ylabel("largest link force (N)")
         ax.set_xlabel("time (s)")
         ax.set_title(f"episode {episode}")
-        ax.set_ylim(bottom=0, top=max(ax.get_ylim()[1], 1.5 * high) if task.name == "avoid" else min(ax.get_ylim()[1], 3.0))
+        top = max(ax.get_ylim()[1], 1.5 * high) if task.name == "avoid" else min(ax.get_ylim()[1], 3.0)
+        ax.set_ylim(bottom=0, top=top)
         ax.legend(fontsize=7)
     return fig
 

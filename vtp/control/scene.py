@@ -130,6 +130,6 @@ class Scene:
     def link_near_box(self, link: int, index: int, distance: float) -> bool:
         """Whether finger link ``link`` lies within ``distance`` (m) of box ``index`` now."""
         uid = self.sim.robot.uid
-        points = pb.getClosestPoints(self.boxes[index].uid, uid, distance, linkIndexB=self.sim.robot.finger_joints[link],
-                                     physicsClientId=self.client)
+        points = pb.getClosestPoints(self.boxes[index].uid, uid, distance,
+                                     linkIndexB=self.sim.robot.finger_joints[link], physicsClientId=self.client)
         return len(points) > 0

@@ -117,7 +117,8 @@ class TouchTask(OutcomeScoring):
         the data's episodes start."""
         boxes = self.scene.boxes
         low = [i for i, b in enumerate(boxes) if 2 * b.half_extents[2] <= self.cfg.max_box_top]
-        self.box = max(low, key=lambda i: boxes[i].mass) if low else min(range(len(boxes)), key=lambda i: boxes[i].half_extents[2])
+        self.box = (max(low, key=lambda i: boxes[i].mass) if low
+                    else min(range(len(boxes)), key=lambda i: boxes[i].half_extents[2]))
         self.held = 0
         self.update()
         b = boxes[self.box]
@@ -131,7 +132,8 @@ class TouchTask(OutcomeScoring):
 
     def cost(self, outcome: Outcome, actions: Tensor) -> Tensor:
         c, link = self.cfg, self.cfg.link
-        distance = link_box_distance(outcome.proprio.double(), self.finger, link, self.centre, self.quat, self.half_extents)
+        distance = link_box_distance(outcome.proprio.double(), self.finger, link, self.centre, self.quat,
+                                     self.half_extents)
         force, std = outcome.force.double(), self.spread(outcome)
 
         def others(x: Tensor) -> Tensor:
@@ -183,15 +185,18 @@ class AvoidTask(OutcomeScoring):
         """The straight finger hanging at arm pose ``goal``: its least distance to any box (m)."""
         q1, q2, q3 = goal
         heights = np.linspace(q2 - self.scene.finger_length, q2, 16)
-        points = torch.as_tensor(np.stack([np.full(16, q3 * math.cos(q1)), np.full(16, q3 * math.sin(q1)), heights], -1))
-        gaps = [float(box_distance(points, *self.scene.box_pose(i), b.half_extents).min()) for i, b in enumerate(self.scene.boxes)]
+        points = torch.as_tensor(np.stack([np.full(16, q3 * math.cos(q1)), np.full(16, q3 * math.sin(q1)), heights],
+                                          -1))
+        gaps = [float(box_distance(points, *self.scene.box_pose(i), b.half_extents).min())
+                for i, b in enumerate(self.scene.boxes)]
         return min(gaps, default=math.inf) - self.finger.link_radius
 
     def describe(self, max_steps: int) -> str:
         c = self.cfg
         return (f"avoid: the arm between two poses at least {c.min_steps} steps apart (each hangs the tip "
                 f"{c.goal_height[0]}-{c.goal_height[1]} m above the ground, the finger {c.clearance} m clear of the "
-                f"boxes; the arm is placed at the first and settles), to within {c.tolerance} (rad, m, m) of the second, "
+                f"boxes; the arm is placed at the first and settles), to within {c.tolerance} (rad, m, m) "
+                "of the second, "
                 f"with no finger link's force above {c.force_limit} N on the way, within {max_steps} steps.")
 
     def _draw(self, rng: np.random.Generator) -> np.ndarray:
@@ -199,7 +204,8 @@ class AvoidTask(OutcomeScoring):
         s = self.scene
         for _ in range(GOAL_DRAWS):
             height = rng.uniform(*self.cfg.goal_height)
-            pose = np.array([rng.uniform(s.low[0], s.high[0]), height + s.finger_length, rng.uniform(s.low[2], s.high[2])])
+            pose = np.array([rng.uniform(s.low[0], s.high[0]), height + s.finger_length,
+                             rng.uniform(s.low[2], s.high[2])])
             pose = np.clip(pose, s.low, s.high)
             if self._clear(pose) >= self.cfg.clearance:
                 break

@@ -121,6 +121,7 @@ nav:
       - The paper's grid on data/small: results/paper_grid_small/index.md
       - The learning curve in data: results/data_curve/index.md
       - The next-force floor: results/force_floor/index.md
+      - The next force's error budget: results/error_budget/index.md
       - The recipe's ablations: results/recipe/index.md
       - Paper scale before the mirror images: results/recipe/paper_scale_nomirror/README.md
       - The datasets: results/datasets.md

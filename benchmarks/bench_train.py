@@ -60,8 +60,8 @@ class PlainLoop:
         held = dm.held("train")
         self.n = min(len(held["action"]), batch_size * batches)
         self.tensors = standardize({k: v[: self.n].to(device) for k, v in held.items() if k not in ("episode", "step")},
-                                   dm.normalization)
-        self.model.set_normalization(dm.normalization)
+                                   dm.statistics)
+        self.model.set_normalization(dm.statistics)
         self.model.to(device)
         self.sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
         self.context = prepare(self.model, variant)

@@ -105,7 +105,7 @@ def test_null_action_is_zero_in_physical_units(proprio_checkpoint, action_data):
     model, data = load(proprio_checkpoint, action_data, "test")
     norm = model.normalization()
     conditions = gen.action_conditions(norm, data.batch["action"], seed=0)
-    assert torch.allclose(norm.denormalize("action", conditions["null"]), torch.zeros(len(data), 3), atol=1e-7)
+    assert torch.allclose(norm.destandardize("action", conditions["null"]), torch.zeros(len(data), 3), atol=1e-7)
     assert not torch.allclose(conditions["null"], torch.zeros(3))  # the data's action mean is not zero
     shuffled = conditions["shuffled"]
     assert sorted(shuffled[:, 0].tolist()) == sorted(data.batch["action"][:, 0].tolist())
@@ -167,7 +167,7 @@ def test_rollout_of_horizon_one_is_the_one_step_prediction(flow_checkpoint, tiny
     assert truth["feedback_mismatch"] == 0.0 and truth["fed_back"] == ["vision", "proprio"]
     target = targets(model.normalization(), data.take(windows[:, 2]), ["proprio"])["proprio"]
     assert truth["rmse"]["persistence"]["proprio"][2] == pytest.approx(
-        rmse(target, model.normalization().denormalize("proprio", data.batch["proprio"][windows[:, 0]])))
+        rmse(target, model.normalization().destandardize("proprio", data.batch["proprio"][windows[:, 0]])))
     assert TARGET_KEYS["proprio"] == "next_proprio"
 
 
@@ -195,7 +195,7 @@ def test_gradient_importance_is_grad_times_input(flow_checkpoint, tiny_data):
     got = gradient_importance(model, data, progress=False)["importance"]
     batch = {k: v.clone().requires_grad_(k in ("vision", "proprio", "action")) for k, v in data.batch.items()}
     norm = model.normalization()
-    force = norm.denormalize("force", model.model(batch, sample=False).predictions["force"])[:, 19]
+    force = norm.destandardize("force", model.model(batch, sample=False).predictions["force"])[:, 19]
     g_vision, g_proprio, g_action = torch.autograd.grad(force.sum(),
                                                         [batch["vision"], batch["proprio"], batch["action"]])
     expect = {
@@ -225,7 +225,7 @@ def test_every_probe_returns_numbers_and_a_figure(proprio_checkpoint, action_dat
         p.figure.savefig(tmp_path / f"{p.name}.png")
         assert (tmp_path / f"{p.name}.png").stat().st_size > 1000
     syn = probes[3].numbers
-    action = model.normalization().denormalize("action", data.batch["action"])
+    action = model.normalization().destandardize("action", data.batch["action"])
     assert syn["values"]["dq1"][0] == pytest.approx(float(action[:, 0].min()), rel=1e-5)
     assert syn["values"]["dq3"][-1] == pytest.approx(float(action[:, 2].max()), rel=1e-5)
     assert np.array(syn["total_force"]).shape == (3, 3) and np.array(syn["force"]).shape == (3, 3, 20)

@@ -429,8 +429,8 @@ def test_a_next_distance_head_foresees_each_steps_distance(next_distance_checkpo
         seen = model.rollout(reading, actions)
         with torch.no_grad():
             c = cvae.condition(cvae.encode(model._state(reading))[0].expand(4, -1),
-                               model.norm.normalize("action", actions[:, 0].float()))
-            first = model.norm.denormalize("distance", cvae.next_distance_head(c)).clamp_min(0.0)
+                               model.norm.standardize("action", actions[:, 0].float()))
+            first = model.norm.destandardize("distance", cvae.next_distance_head(c)).clamp_min(0.0)
         torch.testing.assert_close(seen.distance[:, 0], first)
         one = predictor.predict(proprio=reading.proprio, velocity=reading.velocity, action=actions[0, 0].float().numpy())
         np.testing.assert_allclose(one["next_object_distance"], seen.distance[0, 0].numpy(), rtol=1e-4, atol=1e-6)

@@ -101,7 +101,7 @@ def test_mirror_batch_reflects_the_physical_readings_of_the_chosen_rows(tiny_dat
     images = {"vision", "flow"}
 
     def standardised(arrays):
-        return {k: norm.normalize(BATCH_KEYS[k][1], torch.from_numpy(np.ascontiguousarray(v.transpose(0, 3, 1, 2) if k in images else v)))
+        return {k: norm.standardize(BATCH_KEYS[k][1], torch.from_numpy(np.ascontiguousarray(v.transpose(0, 3, 1, 2) if k in images else v)))
                 for k, v in arrays.items()}
 
     batch, reflected = standardised(physical), standardised(mirror_arrays(physical, FINGER))
@@ -148,11 +148,11 @@ def test_a_mirrored_training_step_scores_the_mirror_images_against_their_own_tar
     dm.setup("fit")
     batch = dm.on_after_batch_transfer(next(iter(dm.train_dataloader())), 0)
     losses = []
-    for p, given in ((1.0, batch), (0.0, mirror_batch(batch, dm.normalization, 1.0, FINGER))):
+    for p, given in ((1.0, batch), (0.0, mirror_batch(batch, dm.statistics, 1.0, FINGER))):
         torch.manual_seed(0)
         model = PerceptionModule(CVAEConfig(["proprio", "velocity"], ["proprio", "force"]), mirror=p,
                                  kl_warmup_steps=0, layout=FINGER.to_json())
-        model.set_normalization(dm.normalization)
+        model.set_normalization(dm.statistics)
         torch.manual_seed(1)
         if p == 0.0:
             torch.rand(len(batch["action"]))  # what mirror_batch draws before the latent's noise

@@ -49,7 +49,7 @@ def test_every_path_gives_the_same_velocity(crossing_data, workers):
         assert seen > 0
     raw = next(iter(dm.val_dataloader()))  # standardised: scaled by proprio's std, centred at zero
     standardised = dm.on_after_batch_transfer(dict(raw), 0)
-    torch.testing.assert_close(standardised["velocity"], raw["velocity"] / dm.normalization.std["proprio"])
+    torch.testing.assert_close(standardised["velocity"], raw["velocity"] / dm.statistics.std["proprio"])
 
 
 def test_a_shard_out_of_step_order_is_named(crossing_data):

@@ -13,7 +13,7 @@ from vtp import Predictor
 from vtp.cli import main
 from vtp.core.schema import sample_key
 from vtp.data.datamodule import ShardDataModule
-from vtp.data.normalization import Normalization
+from vtp.data.normalization import Statistics
 from vtp.inference.export import export, load_exported, onnx_session, read_metadata
 from vtp.inference.predictor import InputError
 from vtp.model.checkpoint import CheckpointError
@@ -132,7 +132,7 @@ def test_a_proprio_model_takes_and_exports_only_proprio_and_action(tiny_data, tm
     torch.manual_seed(0)
     module = PerceptionModule(CVAEConfig(inputs=["proprio"], outputs=["proprio", "force"], latent_dim=8, code_dim=16,
                                          hidden_dim=32, depth=1), layout=FINGER.to_json())
-    module.set_normalization(Normalization.from_dataset(tiny_data))
+    module.set_normalization(Statistics.from_dataset(tiny_data))
     predictor = Predictor(module)
     assert predictor.inputs == ["proprio", "action"]
     with pytest.raises(InputError, match="does not take 'rgb'; it takes \\(proprio, action\\)"):
@@ -208,14 +208,14 @@ def test_a_model_with_a_contact_head_predicts_and_exports_each_links_contact_pro
     torch.manual_seed(0)
     module = PerceptionModule(CVAEConfig(inputs=["proprio"], outputs=["proprio", "force"], latent_dim=8, code_dim=16,
                                          hidden_dim=32, depth=1, heads=Heads(contact_weight=1.0)), layout=FINGER.to_json())
-    module.set_normalization(Normalization.from_dataset(tiny_data))
+    module.set_normalization(Statistics.from_dataset(tiny_data))
     predictor = Predictor(module)
     inputs = good_inputs(predictor, 5)
     out = predictor.predict(**inputs)
     assert out["next_contact"].shape == (5, 20) and ((out["next_contact"] >= 0) & (out["next_contact"] <= 1)).all()
     with torch.no_grad():
-        logits = module.model({"proprio": module.normalization().normalize("proprio", torch.from_numpy(inputs["proprio"])),
-                               "action": module.normalization().normalize("action", torch.from_numpy(inputs["action"]))},
+        logits = module.model({"proprio": module.normalization().standardize("proprio", torch.from_numpy(inputs["proprio"])),
+                               "action": module.normalization().standardize("action", torch.from_numpy(inputs["action"]))},
                               sample=False).contact
     np.testing.assert_allclose(out["next_contact"], torch.sigmoid(logits).numpy(), atol=1e-6)
     path = export(predictor, tmp_path / "contact.onnx", "onnx")

@@ -32,7 +32,7 @@ def test_regime_masks_partition_the_real_shards(tiny_data):
     dm = ShardDataModule(str(tiny_data), batch_size=7, num_workers=0, keys=["force", "next_force"])
     counts = np.zeros(len(REGIMES), int)
     for batch in dm.split_loader("train"):
-        force, next_force = (dm.normalization.denormalize("force", batch[k]) for k in ("force", "next_force"))
+        force, next_force = (dm.statistics.destandardize("force", batch[k]) for k in ("force", "next_force"))
         masks = regime_masks(force, next_force)
         stacked = torch.stack([masks[r] for r in REGIMES])
         assert (stacked.sum(0) == 1).all()

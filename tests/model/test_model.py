@@ -142,11 +142,11 @@ def test_validation_metrics_are_physical_rmse_with_persistence_baseline():
     module.eval()
     with torch.no_grad():
         preds = [module(b).predictions for b in batches]
-    force = [(norm.denormalize("force", p["force"]), norm.denormalize("force", b["next_force"])) for p, b in zip(preds, batches)]
+    force = [(norm.destandardize("force", p["force"]), norm.destandardize("force", b["next_force"])) for p, b in zip(preds, batches)]
     assert metrics["val/rmse_force"] == pytest.approx(rmse(force), rel=1e-4)
-    persistence = [(norm.denormalize("proprio", b["proprio"]), norm.denormalize("proprio", b["next_proprio"])) for b in batches]
+    persistence = [(norm.destandardize("proprio", b["proprio"]), norm.destandardize("proprio", b["next_proprio"])) for b in batches]
     assert metrics["val/baseline_rmse_proprio"] == pytest.approx(rmse(persistence), rel=1e-4)
-    still = [(torch.zeros_like(b["flow"]), norm.denormalize("flow", b["flow"])) for b in batches]
+    still = [(torch.zeros_like(b["flow"]), norm.destandardize("flow", b["flow"])) for b in batches]
     assert metrics["val/baseline_rmse_flow"] == pytest.approx(rmse(still), rel=1e-4)
     for key in ("val/loss", "val/kl", "val/recon_proprio", "val/recon_force", "val/recon_flow", "hp/val_rmse_force"):
         assert key in metrics
@@ -319,7 +319,7 @@ def contact_batches(partner: bool, sizes=(13, 9, 11), seed: int = 3) -> tuple[li
         batch = make_batch(("proprio", "force"), n=n, seed=i)
         part = slice(start, start + n)
         keys = ("force", "next_force") + (("object_force", "next_object_force") if partner else ())
-        batch.update({k: norm.normalize("force", torch.from_numpy(b[k][part])) for k in keys})
+        batch.update({k: norm.standardize("force", torch.from_numpy(b[k][part])) for k in keys})
         batches.append(batch)
         start += n
     return batches, norm
@@ -334,9 +334,9 @@ def test_contact_metrics_of_val_and_test_equal_the_numpy_reference(partner):
     test = trainer().test(module, datamodule=data, verbose=False)[0]
     module.eval()
     with torch.no_grad():
-        pred = torch.cat([norm.denormalize("force", module(b).predictions["force"]) for b in batches]).numpy()
+        pred = torch.cat([norm.destandardize("force", module(b).predictions["force"]) for b in batches]).numpy()
     keys = ("force", "next_force") + (("object_force", "next_object_force") if partner else ())
-    truth = {k: torch.cat([norm.denormalize("force", b[k]) for b in batches]).numpy() for k in keys}
+    truth = {k: torch.cat([norm.destandardize("force", b[k]) for b in batches]).numpy() for k in keys}
     reference = reference_metrics(pred, **truth)
     assert ("force_rmse_object_onset" in reference) == partner and "contact_auroc_onset" in reference
     for stage, metrics in (("val", val), ("test", test)):
@@ -353,7 +353,7 @@ def test_contact_head_learns_each_links_contact_and_the_contact_metrics_score_it
     for b in batches:  # contact at t+1 a function of the inputs: links 0-2 where their proprio is high
         touching = torch.zeros(len(b["proprio"]), FORCE_DIM, dtype=torch.bool)
         touching[:, :3] = b["proprio"][:, :3] > 1.0
-        b["next_force"] = norm.normalize("force", touching.float() * 0.5)
+        b["next_force"] = norm.standardize("force", touching.float() * 0.5)
     module = PerceptionModule(CVAEConfig(["proprio"], ["proprio", "force"], **TINY, heads=Heads(contact_weight=1.0)),
                               lr=3e-3, data=DataSource(FINGER, norm))
     assert PerceptionModule(CVAEConfig(["proprio"], ["proprio", "force"], **TINY),
@@ -373,8 +373,8 @@ def test_contact_head_learns_each_links_contact_and_the_contact_metrics_score_it
     with torch.no_grad():
         outs = [module(b) for b in batches]
     probability = torch.cat([torch.sigmoid(o.contact) for o in outs]).numpy()
-    pred = torch.cat([norm.denormalize("force", o.predictions["force"]) for o in outs]).numpy()
-    truth = {k: torch.cat([norm.denormalize("force", b[k]) for b in batches]).numpy()
+    pred = torch.cat([norm.destandardize("force", o.predictions["force"]) for o in outs]).numpy()
+    truth = {k: torch.cat([norm.destandardize("force", b[k]) for b in batches]).numpy()
              for k in ("force", "next_force", "object_force", "next_object_force")}
     reference = reference_metrics(pred, **truth, score=probability.max(1), predicted=(probability > 0.5).any(1))
     assert_matches({k.removeprefix("val/"): v for k, v in val.items() if k.removeprefix("val/") in reference}, reference)

@@ -52,7 +52,7 @@ from vtp.analysis.split_data import (
 )
 from vtp.core.flow_colours import flow_scale
 from vtp.core.modalities import units
-from vtp.data.normalization import Normalization
+from vtp.data.normalization import Statistics
 
 # ----------------------------------------------------------------------------------------- A: sampling
 
@@ -139,11 +139,11 @@ def sampling_stability(models, data: SplitData, n_samples: Sequence[int] = DEFAU
 # ----------------------------------------------------------------------------------------- B: actions
 
 
-def action_conditions(norm: Normalization, action: Tensor, seed: int = 0) -> dict[str, Tensor]:
+def action_conditions(norm: Statistics, action: Tensor, seed: int = 0) -> dict[str, Tensor]:
     """Standardised actions: true; null (zero in physical units, normalised); shuffled across the split
     (the data's action distribution); Gaussian with the data's mean and std (standard normal once standardised)."""
     gen = torch.Generator().manual_seed(seed)
-    null = norm.normalize("action", torch.zeros(action.shape[1])).expand_as(action).clone()
+    null = norm.standardize("action", torch.zeros(action.shape[1])).expand_as(action).clone()
     return {
         "true": action,
         "null": null,
@@ -269,7 +269,7 @@ def synthetic_actions(module, data: SplitData, index: int | None = None, grid: i
     names = module.layout.channel_names("action")
     axes = (0, len(names) - 1) if axes is None else axes
     index = default_examples(data, norm, 1)[0] if index is None else int(index)
-    a_phys = norm.denormalize("action", data.batch["action"])
+    a_phys = norm.destandardize("action", data.batch["action"])
     lo, hi, med = a_phys.min(0).values, a_phys.max(0).values, a_phys.median(0).values
     values = [torch.linspace(float(lo[c]), float(hi[c]), grid) for c in range(a_phys.shape[1])]
     ax_r, ax_c = axes[1], axes[0]  # rows: second axis, columns: first
@@ -286,7 +286,7 @@ def synthetic_actions(module, data: SplitData, index: int | None = None, grid: i
     mu, _ = cvae.encode(held)
     with tqdm(total=1, desc="D actions", disable=not progress, leave=False) as bar:
         state = {m: v.expand(len(actions), *v.shape[1:]) for m, v in residual_state(cvae, held).items()}
-        pred = physical(norm, decode(cvae, mu.expand(len(actions), -1), norm.normalize("action", actions), state))
+        pred = physical(norm, decode(cvae, mu.expand(len(actions), -1), norm.standardize("action", actions), state))
         bar.update()
     n_grid = grid * grid
     numbers: dict = {
@@ -299,15 +299,15 @@ def synthetic_actions(module, data: SplitData, index: int | None = None, grid: i
     if "force" in outputs:
         force = pred["force"][:n_grid].reshape(grid, grid, -1)
         numbers.update(total_force=force.sum(-1), max_force=force.max(-1).values, force=force,
-                       true_next_force=norm.denormalize("force", held["next_force"])[0])
+                       true_next_force=norm.destandardize("force", held["next_force"])[0])
         panels["force"] = force
     arm = arm_joints(module.layout)[0]
     if "proprio" in outputs and len(arm) == len(names):  # each action component commands one joint
-        q_t = norm.denormalize("proprio", held["proprio"])[0, arm]
+        q_t = norm.destandardize("proprio", held["proprio"])[0, arm]
         delta = pred["proprio"][:, arm] - q_t
         numbers["delta_q"] = delta[:n_grid].reshape(grid, grid, len(arm))
-        true_delta = (norm.denormalize("proprio", data.batch["next_proprio"])
-                      - norm.denormalize("proprio", data.batch["proprio"]))[:, arm]
+        true_delta = (norm.destandardize("proprio", data.batch["next_proprio"])
+                      - norm.destandardize("proprio", data.batch["proprio"]))[:, arm]
         numbers["sweeps"] = {}
         for c, name in enumerate(names):
             d = delta[n_grid + c * grid: n_grid + (c + 1) * grid, c]

@@ -20,7 +20,7 @@ from tqdm import tqdm
 from vtp.analysis.loading import ordered_batches
 from vtp.core.layout import Layout
 from vtp.core.modalities import MODALITIES, TARGET_KEYS
-from vtp.data.normalization import Normalization
+from vtp.data.normalization import Statistics
 from vtp.model.cvae import PerceptionCVAE
 
 # batch keys every probe may read, beyond what the model needs (persistence baselines, distances to s_t)
@@ -62,7 +62,7 @@ class SplitData:
 
 
 def load_split(dm, split: str = "test", max_samples: int | None = None, progress: bool = False,
-               normalization: Normalization | None = None) -> SplitData:
+               normalization: Statistics | None = None) -> SplitData:
     """``split`` held in memory, read by the one pass of every analysis (vtp.analysis.loading.ordered_batches):
     stored order (episode, then step), standardised with ``normalization`` (the model's own:
     vtp.analysis.loading.model_normalization) or else the data's; the data module's keys."""
@@ -117,13 +117,13 @@ def decode(cvae: PerceptionCVAE, z: Tensor, action: Tensor, batch: Mapping[str, 
     return {m: torch.cat([p[m] for p in parts]) for m in cvae.outputs}
 
 
-def physical(norm: Normalization, preds: Mapping[str, Tensor]) -> dict[str, Tensor]:
-    return {m: norm.denormalize(m, p) for m, p in preds.items()}
+def physical(norm: Statistics, preds: Mapping[str, Tensor]) -> dict[str, Tensor]:
+    return {m: norm.destandardize(m, p) for m, p in preds.items()}
 
 
-def targets(norm: Normalization, batch: Mapping[str, Tensor], outputs: Sequence[str]) -> dict[str, Tensor]:
+def targets(norm: Statistics, batch: Mapping[str, Tensor], outputs: Sequence[str]) -> dict[str, Tensor]:
     """The truth at t+1 of each output modality, in physical units."""
-    return {m: norm.denormalize(m, batch[TARGET_KEYS[m]]) for m in outputs}
+    return {m: norm.destandardize(m, batch[TARGET_KEYS[m]]) for m in outputs}
 
 
 def rmse(a: Tensor, b: Tensor | float = 0.0) -> float:
@@ -131,17 +131,17 @@ def rmse(a: Tensor, b: Tensor | float = 0.0) -> float:
     return float(torch.sqrt(torch.mean(torch.square(a.double() - (b.double() if torch.is_tensor(b) else b)))))
 
 
-def input_state(norm: Normalization, batch: Mapping[str, Tensor], m: str) -> Tensor:
+def input_state(norm: Statistics, batch: Mapping[str, Tensor], m: str) -> Tensor:
     """s_t for an output modality in physical units, what persistence predicts; zero (no motion) for one with no
     value at t (flow)."""
     if MODALITIES[m].persistence_key is None:
         return torch.zeros(())
-    return norm.denormalize(m, batch[m])
+    return norm.destandardize(m, batch[m])
 
 
-def default_examples(data: SplitData, norm: Normalization, n: int = 2, seed: int = 0) -> list[int]:
+def default_examples(data: SplitData, norm: Statistics, n: int = 2, seed: int = 0) -> list[int]:
     """Samples for the panels: the one with the largest total force at t+1, then seeded random others."""
-    total = norm.denormalize("force", data.batch["next_force"]).sum(dim=1)
+    total = norm.destandardize("force", data.batch["next_force"]).sum(dim=1)
     first = int(total.argmax())
     rest = [i for i in np.random.default_rng(seed).permutation(len(data)).tolist() if i != first]
     return [first, *rest[: max(0, n - 1)]]

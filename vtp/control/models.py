@@ -149,7 +149,7 @@ class LearnedModel:
     def rollout(self, reading: Reading, actions: Tensor) -> Outcome:
         n, horizon = actions.shape[:2]
         state, fixed, mu = self._start(reading)
-        action = self.norm.normalize("action", actions.float())
+        action = self.norm.standardize("action", actions.float())
         proprio, force, contact, logvar, distance = [], [], [], [], []
         head = self.contact_head
         for k in range(horizon):
@@ -175,8 +175,8 @@ class LearnedModel:
         if self.distance:
             distance.append(self._distance(self._mu(state, fixed, n)))
         std = self.norm.std_from_logvar("force", torch.stack(logvar, 1)) if logvar else None
-        return Outcome(self.norm.denormalize("proprio", torch.stack(proprio, 1)),
-                       self.norm.denormalize("force", torch.stack(force, 1)).clamp_min(0.0),
+        return Outcome(self.norm.destandardize("proprio", torch.stack(proprio, 1)),
+                       self.norm.destandardize("force", torch.stack(force, 1)).clamp_min(0.0),
                        torch.stack(contact, 1) if contact else None, std,
                        torch.stack(distance, 1) if distance else None)
 
@@ -259,10 +259,10 @@ def warp_frames(norm, vision: Tensor, flow: Tensor) -> Tensor:
     """Standardised frames [N, 3, H, W] forward-warped by standardised flow [N, 2, H, W]."""
     from vtp.sim.flow import forward_warp
 
-    img = norm.denormalize("vision", vision).permute(0, 2, 3, 1).numpy()
-    px = norm.denormalize("flow", flow).permute(0, 2, 3, 1).numpy()
+    img = norm.destandardize("vision", vision).permute(0, 2, 3, 1).numpy()
+    px = norm.destandardize("flow", flow).permute(0, 2, 3, 1).numpy()
     warped = np.stack([np.clip(forward_warp(i, f), 0.0, 1.0) for i, f in zip(img, px)])
-    return norm.normalize("vision", torch.from_numpy(warped).reshape(img.shape).permute(0, 3, 1, 2))
+    return norm.standardize("vision", torch.from_numpy(warped).reshape(img.shape).permute(0, 3, 1, 2))
 
 
 class SimulatorModel:

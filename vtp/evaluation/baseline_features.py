@@ -118,7 +118,7 @@ class Features:
     (``no_box_state``), and so no privileged designs."""
 
     def __init__(self, dm: ShardDataModule, train: dict, boxes: int = BOXES, q1: int | None = None):
-        self.norm = dm.normalization
+        self.norm = dm.statistics
         self.slots, self.q1 = boxes, q1
         if q1 is not None:
             extra = self._extra(train)
@@ -126,10 +126,10 @@ class Features:
             self.extra_mean, self.extra_std = extra.mean(0), np.where(std > 1e-6, std, 1.0)  # constant: unscaled
 
     def standardize(self, modality: str, x: np.ndarray) -> np.ndarray:
-        return self.norm.normalize(modality, torch.from_numpy(x)).numpy()
+        return self.norm.standardize(modality, torch.from_numpy(x)).numpy()
 
-    def denormalize(self, modality: str, x: np.ndarray) -> np.ndarray:
-        return self.norm.denormalize(modality, torch.from_numpy(x.astype(np.float32))).numpy()
+    def destandardize(self, modality: str, x: np.ndarray) -> np.ndarray:
+        return self.norm.destandardize(modality, torch.from_numpy(x.astype(np.float32))).numpy()
 
     def _extra(self, data: dict) -> np.ndarray:
         parts = [box_features(data["meta"], data["proprio"][:, self.q1], self.slots)]
@@ -159,5 +159,5 @@ class Features:
     def predictions(self, data: dict, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(next_proprio, next_force) in physical units from standardised regressor outputs."""
         n = data["proprio"].shape[1]
-        proprio = self.denormalize("proprio", self.standardize("proprio", data["proprio"]) + y[:, :n])
-        return proprio, self.denormalize("force", y[:, n:])
+        proprio = self.destandardize("proprio", self.standardize("proprio", data["proprio"]) + y[:, :n])
+        return proprio, self.destandardize("force", y[:, n:])

@@ -62,6 +62,6 @@ def mirror_batch(batch: Mapping[str, Tensor], norm: Statistics, probability: flo
             reflected, channel_signs, shape = x, signs[key], (-1,)
         if channel_signs is not None:
             channel_signs = torch.as_tensor(channel_signs, device=x.device, dtype=x.dtype).view(shape)
-            reflected = norm.normalize(stats, norm.denormalize(stats, reflected) * channel_signs)
+            reflected = norm.standardize(stats, norm.destandardize(stats, reflected) * channel_signs)
         out[key] = torch.where(rows.view(-1, *[1] * (x.dim() - 1)), reflected, x)
     return out

@@ -215,7 +215,7 @@ def in_range(out: CVAEOutput, norm: Statistics, layout: Layout) -> CVAEOutput:
         return out
     predictions = dict(out.predictions)
     for m in ranged:
-        predictions[m] = norm.normalize(m, clamp_to_range(norm.denormalize(m, predictions[m]), m, layout))
+        predictions[m] = norm.standardize(m, clamp_to_range(norm.destandardize(m, predictions[m]), m, layout))
     return out._replace(predictions=predictions)
 
 

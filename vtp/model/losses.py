@@ -29,7 +29,7 @@ def elbo(out: CVAEOutput, batch: Mapping[str, Tensor], loss_weights: Mapping[str
 
 def contact_target(batch: Mapping[str, Tensor], norm: Statistics) -> Tensor:
     """1.0 where a link's force at t+1 is above the contact threshold, else 0.0 [B, links]."""
-    return (norm.denormalize("force", take(batch, "next_force")) > CONTACT_THRESHOLD_N).float()
+    return (norm.destandardize("force", take(batch, "next_force")) > CONTACT_THRESHOLD_N).float()
 
 
 def with_heads(loss: Tensor, terms: dict[str, Tensor], out: CVAEOutput, batch: Mapping[str, Tensor], heads: Heads,

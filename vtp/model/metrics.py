@@ -151,8 +151,8 @@ class FitMetrics(nn.Module):
         returns {modality: (true, predicted)} in physical units."""
         n, physical = len(take(batch, "action")), {}
         for m in out.predictions:
-            pred = norm.denormalize(m, out.predictions[m].detach()).contiguous()  # a channels-last network's too
-            true = norm.denormalize(m, take(batch, TARGET_KEYS[m]))
+            pred = norm.destandardize(m, out.predictions[m].detach()).contiguous()  # a channels-last network's too
+            true = norm.destandardize(m, take(batch, TARGET_KEYS[m]))
             physical[m] = (true, pred)
             self.rmse[stage][m].update(pred, true)
             log(f"{stage}/rmse_{m}", self.rmse[stage][m], on_step=False, on_epoch=True, batch_size=n)
@@ -163,7 +163,7 @@ class FitMetrics(nn.Module):
             # persistence baseline: s_t+1 = s_t, and no motion for a modality of no state at t (flow)
             spec = MODALITIES[m]
             persistence = spec.persistence_key
-            baseline = torch.zeros_like(true) if persistence is None else norm.denormalize(m, take(batch, persistence))
+            baseline = torch.zeros_like(true) if persistence is None else norm.destandardize(m, take(batch, persistence))
             self.baseline_rmse[stage][m].update(baseline, true)
             self._update_groups(stage, m, pred, true, baseline, log, n)
             log(f"{stage}/baseline_rmse_{m}", self.baseline_rmse[stage][m], on_step=False, on_epoch=True, batch_size=n)
@@ -172,7 +172,7 @@ class FitMetrics(nn.Module):
                 z2 = error.square() * torch.exp(-out.force_logvar.detach())
                 log(f"{stage}/force_error_z2", z2.mean(), on_step=False, on_epoch=True, batch_size=n)
             if spec.contact:  # the object's part of the force, where the data split it by contact partner
-                partner = [norm.denormalize(m, batch[k]) if k in batch else None for k in spec.partners]
+                partner = [norm.destandardize(m, batch[k]) if k in batch else None for k in spec.partners]
                 scored = {}
                 if out.contact is not None:  # the head's probabilities, in place of the predicted force
                     probability = torch.sigmoid(out.contact.detach())
@@ -189,8 +189,8 @@ class FitMetrics(nn.Module):
                 continue
             known = torch.isfinite(batch[key])
             metric = self.distance_rmse[stage][key]
-            metric.update(norm.denormalize("distance", predicted.detach())[known],
-                          norm.denormalize("distance", batch[key])[known])
+            metric.update(norm.destandardize("distance", predicted.detach())[known],
+                          norm.destandardize("distance", batch[key])[known])
             log(f"{stage}/rmse_{key}", metric, on_step=False, on_epoch=True, batch_size=len(batch[key]))
 
     def epoch_end(self, stage: str, log: Callable[..., None], log_dict: Callable[..., None]) -> None:

@@ -54,7 +54,7 @@ def physical_outputs(out: CVAEOutput, norm: Statistics) -> dict[str, Tensor]:
     channels-last, as the shards store them), then the encoded (mean) and conditioned latents."""
     results = {}
     for m, p in out.predictions.items():
-        value = norm.denormalize(m, p)
+        value = norm.destandardize(m, p)
         if value.dim() == 4:  # an image [B, C, H, W] -> channels-last
             value = value.permute(0, 2, 3, 1)
         results[MODALITIES[m].output_name] = value

@@ -52,7 +52,7 @@ for path in a.ckpt:
                           torch.cat([b["next_proprio"][:, :20], out["proprio"][:, 20:]], 1)}[feed]
                 s1 = {"vision": b["vision"], "proprio": p1, "velocity": p1 - b["proprio"]}
                 mu1, _ = cvae.encode(s1)
-                d = norm.denormalize("distance", cvae.distance_head(mu1)).clamp_min(0)
+                d = norm.destandardize("distance", cvae.distance_head(mu1)).clamp_min(0)
                 pred.append(d.min(-1).values.numpy())
                 true.append(t["object_distance"][r + 1].float().min(-1).values.numpy())
                 now.append(t["object_distance"][r].float().min(-1).values.numpy())

@@ -44,7 +44,7 @@ for path in a.ckpt:
                 b["vision"] = t["vision"][r - lag]
                 b = dm.on_after_batch_transfer(b, 0)
                 mu, _ = module.model.encode(b)
-                d = norm.denormalize("distance", module.model.distance_head(mu)).clamp_min(0)
+                d = norm.destandardize("distance", module.model.distance_head(mu)).clamp_min(0)
                 pred.append(d.min(-1).values.numpy())
                 true.append(t["object_distance"][r].float().min(-1).values.numpy())
                 before.append(t["object_distance"][r - 1].float().min(-1).values.numpy())

@@ -30,7 +30,7 @@ torch.set_num_threads(1)
 torch.manual_seed(0)
 dm = ShardDataModule(a.data, in_memory=True, keys=KEYS)
 dm.setup()
-norm = dm.normalization
+norm = dm.statistics
 
 
 def table(split: str) -> dict:
@@ -63,9 +63,9 @@ for features in (blind, (*blind, "object_distance"), (*blind, "object_distance",
             opt.step()
         sched.step()
     with torch.no_grad():
-        pred = norm.denormalize("distance", net(xt)).clamp(0, OBJECT_DISTANCE_CLIP).min(-1).values.numpy()
-    after = norm.denormalize("distance", test["next_object_distance"]).min(-1).values.numpy()
-    before = norm.denormalize("distance", test["object_distance"]).min(-1).values.numpy()
+        pred = norm.destandardize("distance", net(xt)).clamp(0, OBJECT_DISTANCE_CLIP).min(-1).values.numpy()
+    after = norm.destandardize("distance", test["next_object_distance"]).min(-1).values.numpy()
+    before = norm.destandardize("distance", test["object_distance"]).min(-1).values.numpy()
     res, onset = by_distance(pred, after), (after < TOUCH) & (before >= TOUCH)
     bins = "; ".join(f"{b['bin']} {b['n']} at {b['pred_mean'] * 100:.2f} cm" for b in res["bins"] if b["n"])
     corr = "n/a" if res["corr"] is None else f"{res['corr']:.2f}"

@@ -25,7 +25,7 @@ from lightning.pytorch.callbacks import Callback
 from torch import Tensor, nn
 
 from vtp.core.config import ConfigError
-from vtp.core.modalities import TARGET_KEYS
+from vtp.core.modalities import MODALITIES, TARGET_KEYS
 from vtp.evaluation.rollout_metrics import DEFAULT_STEPS, check_steps, no_windows, score_step, windows
 from vtp.model.cvae import in_range
 
@@ -36,8 +36,9 @@ WINDOW_BLOCK = 1024  # windows rolled out together: bounds the memory of k steps
 class TestNetwork(nn.Module):
     """The CVAE as the test step runs it, in the form ``rollout_predictions`` takes (``inputs``, ``outputs``, and
     ``forward(batch, sample=False).predictions``): without the absent inputs, its predictions in the layout's
-    ranges, and the contact head's logits as one more output (``CONTACT_LOGIT``). Batches come and go on the CPU;
-    the network runs on the module's device.
+    ranges, and the contact head's logits as one more output (``CONTACT_LOGIT``). An output predicted as the change
+    of an absent input (proprio, where proprio is absent) is not predicted, as in the test step, and so not among
+    ``outputs``. Batches come and go on the CPU; the network runs on the module's device.
 
     Args:
         module: the trained PerceptionModule.
@@ -47,8 +48,11 @@ class TestNetwork(nn.Module):
         super().__init__()
         self.module = module
         absent = set(getattr(module, "absent", ()) or ())
-        self.inputs = [m for m in module.model.inputs if m not in absent]
-        self.outputs = [*module.model.outputs, *([CONTACT_LOGIT] if module.model.contact_head is not None else [])]
+        cvae = module.model
+        self.inputs = [m for m in cvae.inputs if m not in absent]
+        # PerceptionCVAE.decode leaves out an output that is the change of an absent input
+        self.predicted = [m for m in cvae.outputs if not (m in cvae.residual and m in absent)]
+        self.outputs = [*self.predicted, *([CONTACT_LOGIT] if cvae.contact_head is not None else [])]
 
     def forward(self, batch: Mapping[str, Tensor], sample: bool = False) -> SimpleNamespace:
         """One step on a standardised CPU batch: ``predictions`` by output (and ``CONTACT_LOGIT``), on the CPU.
@@ -132,10 +136,14 @@ def rollout_metrics(module: L.LightningModule, dm, steps: tuple[int, ...] = DEFA
     data = load_split(dm, "test", normalization=norm)
     network = TestNetwork(module)
     view = SimpleNamespace(model=network, normalization=lambda: norm)  # what rollout_predictions reads of a module
-    outputs, b, out, missing = module.model.outputs, data.batch, {}, []
+    outputs, b, out, missing = network.predicted, data.batch, {}, []
+    # score_step's own figures: the contact sensor's (force: RMSE and onsets) and the robot's state's (proprio: by
+    # unit group); every other output by its RMSE alone
+    force = next((m for m in outputs if MODALITIES[m].contact), None)
+    proprio = next((m for m in outputs if MODALITIES[m].required), None)
 
     def physical(m: str, x: Tensor) -> np.ndarray:
-        return norm.denormalize(m, x).double().numpy()
+        return norm.destandardize(m, x).double().numpy()
 
     for k in steps:
         w = windows(data.episode, data.step, k)
@@ -153,14 +161,12 @@ def rollout_metrics(module: L.LightningModule, dm, steps: tuple[int, ...] = DEFA
         if CONTACT_LOGIT in pred:  # the head's probabilities, as the one-step contact metrics take them
             probability = torch.sigmoid(pred[CONTACT_LOGIT])
             score, contact = probability.amax(-1).numpy(), (probability > 0.5).any(-1).numpy()
-        force = "force" in outputs
         out.update(score_step(
-            k, module.layout, len(w), force=physical("force", b["force"][last]) if force else None,
-            next_force=true.get("force"), pred_next_force=physical("force", pred["force"]) if force else None,
-            next_proprio=true.get("proprio"),
-            pred_next_proprio=physical("proprio", pred["proprio"]) if "proprio" in outputs else None,
+            k, module.layout, len(w), force=physical(force, b[force][last]) if force else None,
+            next_force=true.get(force), pred_next_force=physical(force, pred[force]) if force else None,
+            next_proprio=true.get(proprio), pred_next_proprio=physical(proprio, pred[proprio]) if proprio else None,
             contact_score=score if force else None, contact=contact if force else None,
-            others={m: (physical(m, pred[m]), true[m]) for m in outputs if m not in ("force", "proprio")}))
+            others={m: (physical(m, pred[m]), true[m]) for m in outputs if m not in (force, proprio)}))
     if missing:
         say(f"vtp test: {no_windows(missing, data.episode, data.step, 'the test split')}")
     return out

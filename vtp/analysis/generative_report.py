@@ -19,7 +19,7 @@ from pathlib import Path
 import torch
 
 from vtp.analysis import generative as gen
-from vtp.analysis.importance import feature_importance, importance_markdown, top_groups
+from vtp.analysis.importance import feature_importance, importance_markdown, top_groups, whole_columns
 from vtp.analysis.loading import InputError, analysis_folder, load_datamodule, model_normalization
 from vtp.analysis.rollouts import rollouts
 from vtp.analysis.split_data import (
@@ -52,7 +52,7 @@ def _labels(models: list, paths: list[Path]) -> list[str]:
 
 
 def _check_normalization(model, dm, path: Path) -> None:
-    mine, theirs = model.normalization(), dm.normalization
+    mine, theirs = model.normalization(), dm.statistics
     if not all(torch.allclose(mine.mean[k], theirs.mean[k].to(mine.mean[k]))
                and torch.allclose(mine.std[k], theirs.std[k].to(mine.std[k])) for k in mine.mean):
         warnings.warn(f"{path}: the model's statistics differ from those of {dm.root} (trained on other data?); the "
@@ -297,7 +297,7 @@ def _section_rollouts(r: dict) -> list[str]:
 
 
 def _section_importance(r: dict) -> list[str]:
-    cols = [c for c in ("force (all)", "proprio", "flow") if c in r["columns"]]
+    cols = whole_columns(r)
     rows = [[g if r["visible"][g] else f"{g} (unseen)", *[_f(r["permutation"][g][c], 3) for c in cols],
              *[_f(r["gradient"][g][c], 3) for c in cols]] for g in r["groups"]]
     tops = [f"- {c}: " + ", ".join(f"{g} ({_f(v, 3)})" for g, v in top_groups(r, c)) for c in cols]

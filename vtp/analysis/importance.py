@@ -31,7 +31,7 @@ from tqdm import tqdm
 from vtp.analysis.latent import jsonable
 from vtp.analysis.split_data import Probe, SplitData, chunks, physical, predict, residual_state, rmse, targets
 from vtp.core.layout import Layout
-from vtp.core.modalities import INPUT_MODALITIES, MODALITIES, units
+from vtp.core.modalities import INPUT_MODALITIES, MODALITIES, OUTPUT_MODALITIES, units
 from vtp.model.cvae import PerceptionCVAE
 
 FLOW_EPS = 1e-12
@@ -50,10 +50,13 @@ class Column(NamedTuple):
 
 
 def feature_groups(layout: Layout) -> list[Group]:
-    """The same groups for every model of a robot (a modality the model does not see scores zero); no image or
-    force group where the robot has no camera or no force sensor."""
+    """The same groups for every model of a robot (a modality the model does not see scores zero): each channel
+    of proprioception and of the action, and each other sensor whole (the camera first), where the robot has it;
+    derived inputs (velocity) are their source's."""
+    whole = sorted((s for s in MODALITIES.values() if s.input and not s.required and s.derive is None
+                    and s.name in layout.dims), key=lambda s: not s.image)
     groups = [Group(name, "proprio", (i,)) for i, name in enumerate(layout.channel_names("proprio"))]
-    groups += [Group(m, m, None) for m in ("vision", "force") if m in layout.dims]
+    groups += [Group(s.name, s.name, None) for s in whole]
     groups += [Group(name, "action", (i,)) for i, name in enumerate(layout.channel_names("action"))]
     return groups
 
@@ -64,16 +67,31 @@ def seen(group: Group, inputs: Sequence[str]) -> bool:
     return group.modality in inputs or group.modality not in INPUT_MODALITIES
 
 
+def scored_outputs(outputs: Sequence[str]) -> list[str]:
+    """``outputs`` in the order importance scores them: the contact sensors' (force), the other vectors', the
+    images' (flow)."""
+    return sorted(outputs, key=lambda m: 0 if MODALITIES[m].contact else 2 if MODALITIES[m].image else 1)
+
+
+def whole_column(m: str) -> str:
+    """The name of the column that scores output ``m`` whole: a contact sensor's all links (``force (all)``), any
+    other's its name."""
+    return f"{m} (all)" if MODALITIES[m].contact else m
+
+
 def output_columns(outputs: Sequence[str], layout: Layout) -> list[Column]:
+    """The outputs' columns: each link of a contact sensor and all its links, then each other output whole."""
     cols: list[Column] = []
-    if "force" in outputs:
-        cols += [Column(name, "force", (i,)) for i, name in enumerate(layout.channel_names("force"))]
-        cols.append(Column("force (all)", "force", None))
-    if "proprio" in outputs:
-        cols.append(Column("proprio", "proprio", None))
-    if "flow" in outputs:
-        cols.append(Column("flow", "flow", None))
+    for m in scored_outputs(outputs):
+        if MODALITIES[m].contact:
+            cols += [Column(name, m, (i,)) for i, name in enumerate(layout.channel_names(m))]
+        cols.append(Column(whole_column(m), m, None))
     return cols
+
+
+def whole_columns(numbers: dict) -> list[str]:
+    """The columns of ``feature_importance``'s numbers that score an output whole, in their order."""
+    return [whole_column(m) for m in scored_outputs(numbers["outputs"])]
 
 
 def _column_rmse(pred: dict[str, Tensor], true: dict[str, Tensor], columns: Sequence[Column]) -> np.ndarray:
@@ -175,27 +193,21 @@ def permutation_importance(module, data: SplitData, seed: int = 0, n_repeats: in
 def _scalar_index(outputs: Sequence[str], layout: Layout) -> dict[str, list[int]]:
     """Per column name, which of the output scalars of `_scalars` it averages."""
     where, offset = {}, 0
-    if "force" in outputs:
-        names = layout.channel_names("force")
-        where.update({name: [offset + i] for i, name in enumerate(names)})
-        where["force (all)"] = list(range(offset, offset + len(names)))
-        offset += len(names)
-    if "proprio" in outputs:
-        where["proprio"] = list(range(offset, offset + len(layout.proprio)))
-        offset += len(layout.proprio)
-    if "flow" in outputs:
-        where["flow"] = [offset]
+    for m in scored_outputs(outputs):
+        n = 1 if MODALITIES[m].image else len(layout.channel_names(m))
+        if MODALITIES[m].contact:
+            where.update({name: [offset + i] for i, name in enumerate(layout.channel_names(m))})
+        where[whole_column(m)] = list(range(offset, offset + n))
+        offset += n
     return where
 
 
 def _scalars(norm, outputs: Sequence[str], preds: dict[str, Tensor]) -> dict[str, Tensor]:
-    """Per output modality, [B, S_m] scalars in physical units: force per link, proprio per channel,
-    the mean flow magnitude; in the order of `_scalar_index`."""
+    """Per output modality, [B, S_m] scalars in physical units: a vector's channels (force per link, proprio per
+    channel), an image's mean magnitude over its channels (flow's); in the order of `_scalar_index`."""
     phys = physical(norm, preds)
-    out = {m: phys[m] for m in ("force", "proprio") if m in outputs}
-    if "flow" in outputs:
-        out["flow"] = torch.sqrt(phys["flow"].square().sum(dim=1) + FLOW_EPS).mean(dim=(1, 2))[:, None]
-    return out
+    return {m: torch.sqrt(phys[m].square().sum(dim=1) + FLOW_EPS).mean(dim=(1, 2))[:, None]
+            if MODALITIES[m].image else phys[m] for m in scored_outputs(outputs)}
 
 
 def _group_direction(x: Tensor, channels: tuple[int, ...] | None) -> Tensor:
@@ -280,7 +292,7 @@ def feature_importance(module, data: SplitData, seed: int = 0, n_repeats: int = 
         "groups": [g.name for g in groups], "group_modality": {g.name: g.modality for g in groups},
         "visible": {g.name: seen(g, cvae.inputs) for g in groups},
         "columns": [c.name for c in columns], "inputs": list(cvae.inputs), "outputs": list(cvae.outputs),
-        "units": {m: units(module.layout)[m] for m in ("force", "proprio", "flow")},
+        "units": {m: units(module.layout)[m] for m in scored_outputs(OUTPUT_MODALITIES)},
         "permutation": perm["importance"], "baseline_rmse": perm["baseline_rmse"], "n_repeats": n_repeats,
         "gradient": grad["importance"], "gradient_samples": grad["n_inputs"], "n_inputs": len(data), "seed": seed,
     }

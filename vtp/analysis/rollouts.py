@@ -15,8 +15,8 @@ from tqdm import tqdm
 
 from vtp.analysis.latent import jsonable
 from vtp.analysis.split_data import Probe, SplitData, input_state, predict, rmse
-from vtp.core.modalities import MODALITIES, TARGET_KEYS, units
-from vtp.data.normalization import Normalization
+from vtp.core.modalities import MODALITIES, TARGET_KEYS, motion_output, units
+from vtp.data.normalization import Statistics
 from vtp.evaluation import rollout_metrics
 from vtp.sim.flow import forward_warp
 
@@ -31,25 +31,26 @@ def feedback(m: str, inputs: Sequence[str], outputs: Sequence[str]) -> str | Non
 
     Returns:
         ``"predicted"`` (it is an output), ``"change"`` (derived as the change of its source since the previous
-        step, and the source is predicted: velocity), ``"warped"`` (the camera's frame, forward-warped by the
-        predicted flow), or None: nothing predicts it (held, or given true).
+        step, and the source is predicted: velocity), ``"warped"`` (an image forward-warped by the predicted
+        motion of it: the camera's frame by flow), or None: nothing predicts it (held, or given true).
     """
     spec = MODALITIES[m]
     if m in outputs:
         return "predicted"
     if spec.derive == "previous" and spec.source in outputs and spec.source in inputs:
         return "change"
-    if m == "vision" and "flow" in outputs:
+    if motion_output(m, outputs) is not None:
         return "warped"
     return None
 
 
-def _warp_vision(norm: Normalization, vision: Tensor, flow: Tensor) -> Tensor:
-    """Standardised frames [N, 3, H, W] warped by standardised flow [N, 2, H, W]."""
-    img = norm.denormalize("vision", vision).permute(0, 2, 3, 1).numpy()
-    px = norm.denormalize("flow", flow).permute(0, 2, 3, 1).numpy()
+def _warp(norm: Statistics, image: str, frames: Tensor, motion: str, moved: Tensor) -> Tensor:
+    """Standardised frames of ``image`` [N, C, H, W] warped by the standardised prediction of their motion
+    ``motion`` [N, 2, H, W] (vision's frames by flow)."""
+    img = norm.destandardize(image, frames).permute(0, 2, 3, 1).numpy()
+    px = norm.destandardize(motion, moved).permute(0, 2, 3, 1).numpy()
     warped = np.stack([np.clip(forward_warp(i, f), 0.0, 1.0) for i, f in zip(img, px)])
-    return norm.normalize("vision", torch.from_numpy(warped).permute(0, 3, 1, 2).contiguous())
+    return norm.standardize(image, torch.from_numpy(warped).permute(0, 3, 1, 2).contiguous())
 
 
 @torch.no_grad()
@@ -97,7 +98,8 @@ def rollout_predictions(module, data: SplitData, windows: np.ndarray, vision_fee
                 source = MODALITIES[m].source
                 nxt[m] = pred[source] - state[source]
             elif how == "warped":
-                nxt[m] = _warp_vision(norm, state[m], pred["flow"])
+                motion = motion_output(m, outputs)
+                nxt[m] = _warp(norm, m, state[m], motion, pred[motion])
             elif vision_feedback == "true":
                 nxt[m] = b[m][windows[:, k + 1]]
             else:
@@ -136,10 +138,10 @@ def rollouts(module, data: SplitData, horizon: int = 5, vision_feedback: str = "
                      "vision_feedback": vision_feedback,
                      "fed_back": [m for m in cvae.inputs if feedback(m, cvae.inputs, outputs)],
                      "units": units(module.layout), "rmse": {"rollout": {}, "onestep": {}, "persistence": {}}}
-    true_k = {m: torch.stack([norm.denormalize(m, b[TARGET_KEYS[m]][w[:, k]]) for k in range(horizon)])
+    true_k = {m: torch.stack([norm.destandardize(m, b[TARGET_KEYS[m]][w[:, k]]) for k in range(horizon)])
               for m in outputs}
     for m in outputs:
-        roll, one = norm.denormalize(m, res["rollout"][m]), norm.denormalize(m, res["onestep"][m])
+        roll, one = norm.destandardize(m, res["rollout"][m]), norm.destandardize(m, res["onestep"][m])
         numbers["rmse"]["rollout"][m] = [rmse(roll[k], true_k[m][k]) for k in range(horizon)]
         numbers["rmse"]["onestep"][m] = [rmse(one[k], true_k[m][k]) for k in range(horizon)]
         numbers["rmse"]["persistence"][m] = [rmse(true_k[m][k], start[m]) for k in range(horizon)]
@@ -151,17 +153,17 @@ def rollouts(module, data: SplitData, horizon: int = 5, vision_feedback: str = "
         j = int(total_true.sum(0).argmax())
         panels["force_window"] = {
             "index": int(windows[j, 0]), "true": total_true[:, j],
-            "rollout": norm.denormalize("force", res["rollout"]["force"][:, j]).sum(-1),
-            "onestep": norm.denormalize("force", res["onestep"]["force"][:, j]).sum(-1),
+            "rollout": norm.destandardize("force", res["rollout"]["force"][:, j]).sum(-1),
+            "onestep": norm.destandardize("force", res["onestep"]["force"][:, j]).sum(-1),
             "start": start["force"][j].sum(),
         }
         numbers["example_window"] = {"start_index": int(windows[j, 0]), "episode": int(data.episode[windows[j, 0]]),
                                      "step": int(data.step[windows[j, 0]]),
                                      **{k: v for k, v in panels["force_window"].items() if k != "index"}}
     if "vision" in res and horizon > 1:  # the frames fed back at steps 1..K-1 against the true frames t+1..t+K-1
-        fed = norm.denormalize("vision", res["vision"][1:])
-        truth = torch.stack([norm.denormalize("vision", b["vision"][w[:, k]]) for k in range(1, horizon)])
-        first = norm.denormalize("vision", b["vision"][w[:, 0]])
+        fed = norm.destandardize("vision", res["vision"][1:])
+        truth = torch.stack([norm.destandardize("vision", b["vision"][w[:, k]]) for k in range(1, horizon)])
+        first = norm.destandardize("vision", b["vision"][w[:, 0]])
         numbers["vision_rmse"] = {"fed_back": [rmse(fed[k], truth[k]) for k in range(horizon - 1)],
                                   "first_frame": [rmse(first, truth[k]) for k in range(horizon - 1)]}
         col = (int(np.flatnonzero(windows[:, 0] == panels["force_window"]["index"])[0])

@@ -82,6 +82,8 @@ class ModalitySpec:
             channels), ``flip`` (the image's columns), ``flip_flow`` (the columns, and dx negated).
         encoder: its encoder's kind as an input (``mlp``, ``conv``: vtp.model.cvae.ENCODERS builds it).
         decoder: its decoder's kind as an output (``mlp``, ``conv``: vtp.model.cvae.DECODERS builds it).
+        motion_of: the image modality whose motion from t to t+1 its prediction is (flow: vision's), which a
+            rollout warps by it to feed the next frame back; None: it describes no image's motion.
     """
 
     name: str
@@ -117,6 +119,7 @@ class ModalitySpec:
     mirror: str = "unchanged"
     encoder: str | None = None
     decoder: str | None = None
+    motion_of: str | None = None
 
     def __post_init__(self):
         if self.kind not in (VECTOR, IMAGE):
@@ -404,6 +407,19 @@ def spec_of_key(key: str) -> ModalitySpec:
     return SPECS[BATCH_KEYS[key].modality]
 
 
+def motion_output(image: str, outputs: Iterable[str]) -> str | None:
+    """The output among ``outputs`` whose prediction is the motion of modality ``image`` (vision: flow).
+
+    Args:
+        image: an image modality (the camera's).
+        outputs: a model's output modalities.
+
+    Returns:
+        Its name; None where no output describes that image's motion.
+    """
+    return next((m for m in outputs if SPECS[m].motion_of == image), None)
+
+
 def vector_specs() -> list[ModalitySpec]:
     """The specs of the vectors a layout names channels of: the required ones first, then the optional, in
     registration order (the order dataset.json's ``modalities`` lists them)."""
@@ -423,7 +439,7 @@ for _spec in (
                  unit="RGB 0-255", pixel_scale=255.0, mirror="flip", encoder="conv"),
     ModalitySpec("flow", IMAGE, next_file="flow.npy", next_key="flow", output=True, needs="flow", dtype="float16",
                  image_channels=2, channel_names=("dx", "dy"), unit="px", zero_centred=True, pooled=True,
-                 mirror="flip_flow", decoder="conv"),
+                 mirror="flip_flow", decoder="conv", motion_of="vision"),
     ModalitySpec("velocity", source="proprio", derive="previous", input=True, unit_note="per step",
                  stats="proprio", zero_mean=True, mirror="signed", encoder="mlp"),
     ModalitySpec("distance", file="object_distance.npy", key="object_distance", source="force", derive="next",

@@ -14,6 +14,7 @@ PAPER_TABLE1 = {  # Table 1 of the paper: encoded MI, and the conditioned space'
     "vision_prop_flow": {"encoded": (0.11, 0.04, 0.04), "gain": (91, 350, 250)},
 }
 NEGLIGIBLE_GAIN = 20.0  # percent: the paper calls +9 / -3 / +7 % "nearly negligible"
+CAMERA_CASES = ("vision_prop", "vision_prop_flow")  # the paper's cases given the camera, compared with "proprio"
 
 
 def _verdict(hits: int, total: int) -> str:
@@ -52,7 +53,7 @@ def findings(summary: list[dict]) -> tuple[list[str], list[str]]:
     """One sentence per finding of the paper (Fig. 8A, then Table 1): does this sweep reproduce it?"""
     latents = sorted({c["latent_dim"] for c in summary})
     cases = {c["case"] for c in summary}
-    vision = [c for c in ("vision_prop", "vision_prop_flow") if c in cases]
+    vision = [c for c in CAMERA_CASES if c in cases]
     fig, tab = [], []
 
     def spread_note(within, total):

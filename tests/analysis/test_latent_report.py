@@ -12,7 +12,14 @@ import pytest
 import torch
 
 from vtp.analysis.latent import FIGURE_FILES, analyze_latent, default_out_dir
-from vtp.analysis.loading import MissingForce, analysis_keys, collect_latents, load_datamodule, ordered_batches
+from vtp.analysis.loading import (
+    PHYSICAL_KEYS,
+    MissingForce,
+    analysis_keys,
+    collect_latents,
+    load_datamodule,
+    ordered_batches,
+)
 from vtp.cli import main
 from vtp.inference.loading import load_model
 
@@ -38,6 +45,10 @@ def test_ordered_batches_are_a_fixed_prefix_and_need_force(tiny_checkpoint):
     latents = collect_latents(model, ordered_batches(dm, "val", keys, batch_size=5, max_samples=7))
     assert latents.encoded.shape == latents.conditioned.shape == (7, TINY_LATENT) and latents.force.shape == (7, 20)
     assert model.training is False
+    # the force as the shards hold it, in N, exactly: not standardised and restored
+    stored = collect_latents(model, ordered_batches(dm, "val", keys, batch_size=5, max_samples=7, stored=PHYSICAL_KEYS))
+    np.testing.assert_array_equal(stored.force, dm.held("val")["force"][:7].numpy())
+    np.testing.assert_allclose(stored.force, latents.force, atol=1e-5)
     no_force = ({k: v for k, v in b.items() if k != "force"} for b in ordered_batches(dm, "val", keys, max_samples=4))
     with pytest.raises(MissingForce):
         collect_latents(model, no_force)

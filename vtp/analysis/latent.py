@@ -44,6 +44,7 @@ from tqdm.auto import tqdm
 
 from vtp.analysis.latent_plots import latent_figures
 from vtp.analysis.loading import (
+    PHYSICAL_KEYS,
     InputError,
     Latents,
     analysis_folder,
@@ -473,7 +474,7 @@ def analyze_latent(model, dm, split: str = "test", out_dir: str | Path | None = 
     total = split_size(dm, split)
     total = max_samples if total is None else (total if max_samples is None else min(total, max_samples))
     batches = ordered_batches(dm, split, analysis_keys(model), norm=model_normalization(model),
-                              batch_size=batch_size, max_samples=max_samples)
+                              batch_size=batch_size, max_samples=max_samples, stored=PHYSICAL_KEYS)
     with tqdm(total=total, desc=f"latents ({split})", unit="sample", disable=not progress) as bar:
         latents = collect_latents(model, batches, progress=bar)
     results = latent_results(latents, force_summary, perplexities, tsne_rule, tsne_max_points, tsne_iter, seed,

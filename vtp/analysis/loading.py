@@ -1,7 +1,7 @@
 """Load a trained checkpoint with its data, and run it over a split: the one data pass of every analysis.
 
 ``ordered_batches`` gives a split in its fixed shard order, ``collect_latents`` runs the model over
-it (mean latents under no_grad, force in N clamped at zero), and ``checkpoint_mi`` is Table 1's cell
+it (mean latents under no_grad, force in N as the shards hold it), and ``checkpoint_mi`` is Table 1's cell
 pair for a checkpoint (the sweep's MI); `vtp analyze latent` and the LatentSpaceMonitor use the same two.
 """
 
@@ -17,6 +17,7 @@ from tqdm.auto import tqdm
 
 from vtp.core.modalities import keys_for
 from vtp.data.datamodule import ShardDataModule
+from vtp.data.normalization import Statistics, stored_key
 from vtp.inference.loading import load_model
 from vtp.model.checkpoint import current_hparams, read_checkpoint
 
@@ -32,12 +33,14 @@ def load_datamodule(ckpt_path: str | Path, data: str | Path | None = None, batch
         raise ValueError(f"{ckpt_path} does not say which data it was trained on: pass --data DIR")
     network = current_hparams(hp, ckpt_path)["network"]
     keys = sorted(set(keys_for(network["inputs"], network["outputs"])) | set(extra_keys) | {"force", "next_force"})
-    # dm.normalization stays the data folder's: the callers standardise with the model's own statistics
+    # dm.statistics stay the data folder's: the callers standardise with the model's own statistics
     # (model_normalization), and can tell when the two differ
     return ShardDataModule(root=str(root), batch_size=batch_size, num_workers=num_workers, keys=keys)
 
 
 LATENT_FIELDS = ("encoded", "conditioned", "force", "episode", "step")
+# the batch keys collect_latents reads as the shards hold them (vtp.data.normalization.stored_key): force in N
+PHYSICAL_KEYS = ("force", "next_force")
 
 
 class InputError(ValueError):
@@ -54,12 +57,16 @@ def analysis_keys(model, extra: Sequence[str] = ()) -> list[str]:
     return sorted(keys)
 
 
-def model_normalization(model):
-    """The model's own statistics (those it was trained with), on the CPU where batches are decoded."""
-    norm = model.normalization()
-    norm.mean = {k: v.detach().cpu() for k, v in norm.mean.items()}
-    norm.std = {k: v.detach().cpu() for k, v in norm.std.items()}
-    return norm
+def model_normalization(model) -> Statistics:
+    """The model's own statistics (those it was trained with), which the analyses standardise batches with.
+
+    Args:
+        model: a trained PerceptionModule (or anything with its ``normalization()``).
+
+    Returns:
+        The very statistics the model holds (standardising moves them to the batch's device, never the model's).
+    """
+    return model.normalization()
 
 
 def analysis_folder(ckpt_path: str | Path, analysis: str) -> Path:
@@ -79,19 +86,20 @@ def split_size(dm, split: str) -> int | None:
 
 
 def ordered_batches(dm, split: str, keys: Sequence[str] | None, norm=None, batch_size: int = 256,
-                    max_samples: int | None = None) -> Iterator[dict]:
+                    max_samples: int | None = None, stored: Sequence[str] = ()) -> Iterator[dict]:
     """The first ``max_samples`` samples of ``split``, in batches, always in the same order.
 
     With a ``ShardDataModule``: its ``split_loader`` (stored order, in this
     process, whatever the rank or the split's shuffling), decoding only ``keys``, standardised with
-    ``norm`` (default: the data module's); ``keys`` None: the data module's. Any other data module: its
+    ``norm`` (default: the data module's), the keys ``stored`` also as the shards hold them
+    (vtp.data.normalization.stored_key); ``keys`` None: the data module's. Any other data module: its
     ``{split}_dataloader()``, truncated.
     """
     if max_samples is not None and max_samples <= 0:
         return
     if hasattr(dm, "split_loader"):
         loader = dm.split_loader(split, keys=None if keys is None else list(keys), normalization=norm,
-                                 batch_size=batch_size)
+                                 batch_size=batch_size, stored=stored)
     else:
         loader = getattr(dm, f"{split}_dataloader")()
     seen = 0
@@ -122,7 +130,8 @@ class Latents:
 @torch.no_grad()
 def collect_latents(model, batches, progress: tqdm | None = None) -> Latents:
     """Encoded (mean) and conditioned latents of ``batches``, with the force at t (and at t+1 where the
-    batches carry ``next_force``) in Newtons.
+    batches carry ``next_force``) in Newtons: as the shards hold it where the batches carry it so
+    (``ordered_batches(..., stored=PHYSICAL_KEYS)``), else restored from the standardised batch.
 
     The model runs in eval mode under no_grad; its previous mode is restored. Raises
     ``MissingForce`` when a batch has no ``"force"``.
@@ -140,9 +149,11 @@ def collect_latents(model, batches, progress: tqdm | None = None) -> Latents:
             n = len(encoded)
             parts["encoded"].append(encoded.float().cpu().numpy())
             parts["conditioned"].append(conditioned.float().cpu().numpy())
-            for key in ("force", "next_force") if "next_force" in batch else ("force",):
-                force = norm.denormalize("force", on_device[key]).float().cpu().numpy()
-                parts[key].append(np.maximum(force, 0.0))  # normal forces: undo the -1e-8 of de-standardising 0
+            for key in (k for k in PHYSICAL_KEYS if k in batch):
+                force = batch.get(stored_key(key))
+                if force is None:
+                    force = norm.destandardize("force", on_device[key])
+                parts[key].append(force.float().cpu().numpy())
             for key in ("episode", "step"):
                 value = batch.get(key)
                 if torch.is_tensor(value):
@@ -158,6 +169,19 @@ def collect_latents(model, batches, progress: tqdm | None = None) -> Latents:
     return Latents(*(np.concatenate(parts[k]) for k in LATENT_FIELDS), next_force=next_force)
 
 
+def check_mi_force(force: str) -> None:
+    """Check the force Table 1's MI relates the latents to: a key of the latents' force (``PHYSICAL_KEYS``).
+
+    Args:
+        force: ``force`` (at t) or ``next_force`` (at t+1).
+
+    Raises:
+        ValueError: any other name, in one line naming the two.
+    """
+    if force not in PHYSICAL_KEYS:
+        raise ValueError(f"mi.force must be force (at t) or next_force, got {force!r}")
+
+
 def checkpoint_mi(ckpt_path: str | Path, split: str = "test", max_samples: int | None = 1000,
                   force_summary: str = "total", force: str = "force", seed: int = 0, batch_size: int = 256) -> dict:
     """Table 1's cell pair for one checkpoint: MI(distance from centroid, force), encoded and conditioned.
@@ -167,13 +191,12 @@ def checkpoint_mi(ckpt_path: str | Path, split: str = "test", max_samples: int |
     """
     from vtp.analysis.latent import mi_table
 
-    if force not in ("force", "next_force"):
-        raise ValueError(f"mi.force must be force (at t) or next_force, got {force!r}")
+    check_mi_force(force)
     checkpoint = read_checkpoint(ckpt_path)
     model = load_model(ckpt_path, checkpoint)
     dm = load_datamodule(ckpt_path, num_workers=0, checkpoint=checkpoint)
     batches = ordered_batches(dm, split, analysis_keys(model, [force]), norm=model_normalization(model),
-                              batch_size=batch_size, max_samples=max_samples)
+                              batch_size=batch_size, max_samples=max_samples, stored=PHYSICAL_KEYS)
     latents = collect_latents(model, batches)
     result = mi_table(latents.encoded, latents.conditioned, getattr(latents, force), how=force_summary, seed=seed)
     return {**result, "split": split, "force": force}

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import functools
 import os
+from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -279,7 +280,7 @@ class ShardDataModule(pl.LightningDataModule):
         return self.statistics
 
     def split_loader(self, split: str, keys: list[str] | None = None, normalization: Statistics | None = None,
-                     batch_size: int | None = None, num_workers: int = 0) -> DataLoader:
+                     batch_size: int | None = None, num_workers: int = 0, stored: Sequence[str] = ()) -> DataLoader:
         """Every sample of ``split`` in stored order (episode, then step), for the analysis tools.
 
         Never shuffled, even for train; the last partial batch is kept.
@@ -290,12 +291,14 @@ class ShardDataModule(pl.LightningDataModule):
             normalization: the statistics to standardise with (a checkpoint's own); None: the dataset's.
             batch_size: samples per batch; None: the module's.
             num_workers: loader worker processes.
+            stored: keys whose values the batches also carry as the shards hold them
+                (vtp.data.normalization.stored_key): physical values, exact.
 
         Returns:
             A loader of standardised batches.
         """
         stream = self.dataset(split, keys, ordered=True)
-        collate = functools.partial(collate_standardized, norm=normalization or self.statistics)
+        collate = functools.partial(collate_standardized, norm=normalization or self.statistics, stored=tuple(stored))
         return DataLoader(stream, batch_size=batch_size or self.batch_size, num_workers=num_workers, collate_fn=collate)
 
     def train_dataloader(self) -> DataLoader:

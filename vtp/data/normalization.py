@@ -15,7 +15,7 @@ as the next input without re-standardising.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import torch
@@ -64,7 +64,14 @@ class Statistics(nn.Module):
 
     @classmethod
     def from_dataset(cls, root: str | Path) -> Statistics:
-        """The statistics of a `vtp data` folder, read from its dataset.json."""
+        """The statistics of a `vtp data` folder, read from its dataset.json: what its batches are standardised with.
+
+        Args:
+            root: the data folder (the one holding dataset.json).
+
+        Returns:
+            The statistics of its robot's modalities.
+        """
         from vtp.data.dataset_layout import layout_of
 
         manifest = read_manifest(root)
@@ -72,39 +79,46 @@ class Statistics(nn.Module):
 
     @classmethod
     def identity(cls, layout: Layout) -> Statistics:
-        """Zero mean and unit scale for every modality of ``layout`` that has statistics."""
+        """Zero mean and unit scale for every modality of ``layout`` that has statistics: the placeholder a model
+        holds until the data's or a checkpoint's statistics are given.
+
+        Args:
+            layout: the robot's.
+
+        Returns:
+            The identity statistics.
+        """
         return cls(layout)
 
     @property
     def mean(self) -> dict[str, Tensor]:
-        """modality -> its mean buffer (assigning {modality: values} sets the buffers' values, on their device)."""
+        """modality -> its mean buffer, for the modalities with statistics of their own."""
         return {m: getattr(self, f"mean_{m}") for m in self.modalities}
-
-    @mean.setter
-    def mean(self, values: Mapping[str, Tensor]) -> None:
-        self._set("mean", values)
 
     @property
     def std(self) -> dict[str, Tensor]:
-        """modality -> its std buffer (assigning {modality: values} sets the buffers' values, on their device)."""
+        """modality -> its std buffer (at least MIN_STD), for the modalities with statistics of their own."""
         return {m: getattr(self, f"std_{m}") for m in self.modalities}
 
-    @std.setter
-    def std(self, values: Mapping[str, Tensor]) -> None:
-        self._set("std", values)
-
-    def _set(self, kind: str, values: Mapping[str, Tensor]) -> None:
-        with torch.no_grad():
-            for m, value in values.items():
-                getattr(self, f"{kind}_{m}").copy_(torch.as_tensor(value))
-
     def is_identity(self) -> bool:
-        """Whether no statistics were loaded (zero means, unit stds)."""
+        """Whether no statistics were loaded (zero means, unit stds): a model whose data never gave it any.
+
+        Returns:
+            True where every mean is 0 and every std 1.
+        """
         return all(bool((getattr(self, f"mean_{m}") == 0).all() and (getattr(self, f"std_{m}") == 1).all())
                    for m in self.modalities)
 
     def differs(self, other: Statistics) -> bool:
-        """Whether ``other`` holds other modalities or other values than these."""
+        """Whether ``other`` holds other modalities or other values than these: a model tried on data whose
+        statistics are not those it was trained with.
+
+        Args:
+            other: the statistics to compare with.
+
+        Returns:
+            True where the modalities differ, or any mean or std differs beyond float tolerance.
+        """
         if other.modalities != self.modalities:
             return True
         return not all(torch.allclose(a.cpu(), b.cpu()) for a, b in zip(self.buffers(), other.buffers()))
@@ -143,19 +157,33 @@ class Statistics(nn.Module):
         return m, s
 
     def standardize(self, modality: str, x: Tensor) -> Tensor:
-        """``modality``'s values in standardised units (after its fixed scale, for the camera's /255: see
-        [`standardize_batch`][vtp.data.normalization.Statistics.standardize_batch])."""
+        """``modality``'s values in standardised units, by its spec's rule (its own statistics, another's std
+        about zero, or a fixed scale).
+
+        Args:
+            modality: a name of vtp.core.modalities.MODALITIES.
+            x: its values in stored units, after the camera's fixed /255 (see
+                [`standardize_batch`][vtp.data.normalization.Statistics.standardize_batch]); an image's channel-first.
+
+        Returns:
+            The standardised values, of ``x``'s shape, dtype and device.
+        """
         m, s = self._stats(modality, x)
         return (x - m) / s
 
     def destandardize(self, modality: str, x: Tensor) -> Tensor:
-        """``modality``'s standardised values back in physical units."""
+        """``modality``'s standardised values back in physical units: the inverse of
+        [`standardize`][vtp.data.normalization.Statistics.standardize].
+
+        Args:
+            modality: a name of vtp.core.modalities.MODALITIES.
+            x: its standardised values (a prediction, a batch's tensor); an image's channel-first.
+
+        Returns:
+            The values in physical units (the camera's in 0-1), of ``x``'s shape, dtype and device.
+        """
         m, s = self._stats(modality, x)
         return x * s + m
-
-    # the names the analysis tools call them by
-    normalize = standardize
-    denormalize = destandardize
 
     def affine(self, modality: str) -> tuple[Tensor, Tensor]:
         """(mean, std) of a vector modality in its stored units, as standardisation applies them: z = (x - mean) / std.
@@ -172,12 +200,29 @@ class Statistics(nn.Module):
         return (m * spec.pixel_scale).expand_as(like), (s * spec.pixel_scale).expand_as(like)
 
     def std_from_logvar(self, modality: str, logvar: Tensor) -> Tensor:
-        """The standard deviation in physical units of a prediction whose log-variance is in standardised units."""
+        """The standard deviation in physical units of a prediction whose log-variance is in standardised units
+        (the variance head's): the std scales it, the mean does not.
+
+        Args:
+            modality: the predicted modality.
+            logvar: the log-variance in standardised units.
+
+        Returns:
+            The standard deviation in the modality's physical units, of ``logvar``'s shape.
+        """
         _, s = self._stats(modality, logvar)
         return torch.exp(0.5 * logvar) * s
 
     def distance_m(self, x: Tensor) -> Tensor:
-        """A distance head's standardised output as distances in m, never below 0."""
+        """A distance head's standardised output as distances in m, never below 0 (a distance is not negative,
+        whatever the head says).
+
+        Args:
+            x: the head's output, standardised by the distance's fixed scale.
+
+        Returns:
+            Distances in m, of ``x``'s shape.
+        """
         return self.destandardize("distance", x).clamp_min(0.0)
 
     def standardize_batch(self, batch: dict) -> dict:
@@ -204,15 +249,29 @@ class Statistics(nn.Module):
         return batch
 
 
-Normalization = Statistics  # the name the analysis tools import
-
-
 def standardize(batch: dict, stats: Statistics) -> dict:
     """A batch in stored dtypes -> standardised float32, as
     [`Statistics.standardize_batch`][vtp.data.normalization.Statistics.standardize_batch] makes it."""
     return stats.standardize_batch(batch)
 
 
-def collate_standardized(samples: list[dict], norm: Statistics) -> dict:
-    """The collate of the analysis loaders: samples stacked, then standardised with ``norm``."""
-    return norm.standardize_batch(default_collate(samples))
+def stored_key(key: str) -> str:
+    """The key under which a standardised batch also carries batch key ``key`` as the shards hold it (force in N):
+    what an analysis reads in physical units, exact, rather than standardised and restored."""
+    return f"{key}_stored"
+
+
+def collate_standardized(samples: list[dict], norm: Statistics, stored: Sequence[str] = ()) -> dict:
+    """The collate of the analysis loaders: samples stacked, then standardised with ``norm``.
+
+    Args:
+        samples: the samples, in stored dtypes.
+        norm: the statistics to standardise with.
+        stored: batch keys whose stored values the batch also carries, under ``stored_key(key)``.
+
+    Returns:
+        The standardised batch.
+    """
+    batch = default_collate(samples)
+    batch.update({stored_key(k): batch[k] for k in stored if k in batch})  # standardising replaces, never mutates
+    return norm.standardize_batch(batch)

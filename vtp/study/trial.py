@@ -97,10 +97,12 @@ def suggest(trial: optuna.Trial, key: str, spec: dict):
 def latent_mi(ckpt_path: str | Path, split: str = "test", max_samples: int = 1000, force_summary: str = "total",
               force: str = "force", seed: int = 0) -> dict:
     """Table 1's cell pair for one checkpoint: ``vtp.analysis.loading.checkpoint_mi``, as `vtp analyze latent`."""
-    from vtp.analysis.loading import checkpoint_mi
+    from vtp.analysis.loading import check_mi_force, checkpoint_mi
 
-    if force not in ("force", "next_force"):
-        raise SweepError(f"mi.force must be force (at t) or next_force, got {force!r}")
+    try:
+        check_mi_force(force)
+    except ValueError as err:
+        raise SweepError(str(err)) from None
     return checkpoint_mi(ckpt_path, split, max_samples, force_summary, force, seed)
 
 

@@ -21,7 +21,14 @@ from lightning.pytorch.utilities import rank_zero_warn
 
 from vtp.analysis.latent import FORCE_SUMMARIES, PERPLEXITY_RULES, latent_results
 from vtp.analysis.latent_plots import latent_figures
-from vtp.analysis.loading import MissingForce, analysis_keys, collect_latents, model_normalization, ordered_batches
+from vtp.analysis.loading import (
+    PHYSICAL_KEYS,
+    MissingForce,
+    analysis_keys,
+    collect_latents,
+    model_normalization,
+    ordered_batches,
+)
 from vtp.core.schema import CONTACT_THRESHOLD_N
 
 FIGURE_TAGS = {
@@ -126,7 +133,8 @@ class LatentSpaceMonitor(pl.Callback):
         if dm is None:
             return self._off("the trainer has no datamodule, through which this callback reads the val split")
         batches = ordered_batches(dm, "val", analysis_keys(pl_module), norm=model_normalization(pl_module),
-                                  batch_size=getattr(dm, "batch_size", 256), max_samples=self.max_samples)
+                                  batch_size=getattr(dm, "batch_size", 256), max_samples=self.max_samples,
+                                  stored=PHYSICAL_KEYS)
         try:
             latents = collect_latents(pl_module, batches)
         except MissingForce as err:

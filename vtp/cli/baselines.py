@@ -19,12 +19,15 @@ def build_parser() -> argparse.ArgumentParser:
     p = ArgumentParser(prog="vtp baselines", description=about.split("\n\n")[0])
     p.add_argument("--data", required=True, help="a `vtp data` output folder (holds dataset.json)")
     p.add_argument("--out", help="where baselines.json and baselines.md go (default: the data folder)")
-    p.add_argument("--max_train", type=integer(min=2), help="fit on at most this many training samples (random, seeded)")
+    p.add_argument("--max_train", type=integer(min=2),
+                   help="fit on at most this many training samples (random, seeded)")
     p.add_argument("--train_shards", type=integer(min=1),
                    help="fit on the first N training shards only (whole episodes, as `vtp fit`'s data.train_shards)")
     p.add_argument("--mirror", action="store_true",
-                   help="fit on the training samples and their mirror images (vtp.data.mirror), as `vtp fit`'s model.mirror")
-    p.add_argument("--seed", type=integer(min=0), default=0, help="seed of the subsample and of the MLPs and classifiers")
+                   help="fit on the training samples and their mirror images (vtp.data.mirror), "
+                        "as `vtp fit`'s model.mirror")
+    p.add_argument("--seed", type=integer(min=0), default=0,
+                   help="seed of the subsample and of the MLPs and classifiers")
     p.add_argument("--boxes", type=integer(min=0), default=BOXES,
                    help="boxes whose state the privileged baselines get, nearest the arm's azimuth first")
     p.add_argument("--rollout_steps", type=integer(min=1), nargs="*", default=[1, 2, 4, 8], metavar="K",

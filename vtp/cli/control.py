@@ -30,7 +30,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--task", nargs="+", default=["touch"],
                    help="task names (configs/control/NAME.yaml: touch, avoid) or yaml paths (default: touch)")
     episodes = integer(min=1, max=MAX_EPISODES, why="each episode is played by every controller")
-    p.add_argument("--episodes", type=episodes, help=f"episodes per controller (the config's: 50), at most {MAX_EPISODES}")
+    p.add_argument("--episodes", type=episodes,
+                   help=f"episodes per controller (the config's: 50), at most {MAX_EPISODES}")
     p.add_argument("--privileged_episodes", type=integer(min=0, max=MAX_EPISODES, why="the most --episodes takes"),
                    help="episodes of the privileged planner (the first N; 0: none, the privileged controller left "
                         f"out), at most {MAX_EPISODES}")
@@ -126,7 +127,8 @@ def _run_tasks(a, configs, predictor, data_seeds, recorder) -> list[Path]:
         meta = {
             "task": cfg.task, "description": result["task"].describe(cfg.max_steps), "seed": cfg.seed,
             "scene": cfg.scene, "ckpt_path": _one_or_all(a.ckpt_path), "config": to_json_dict(cfg),
-            "budgets": {"learned": cfg.planner.describe() + _scoring(cfg, predictor), "privileged": cfg.privileged.describe()},
+            "budgets": {"learned": cfg.planner.describe() + _scoring(cfg, predictor),
+                        "privileged": cfg.privileged.describe()},
         }
         records = {name: [r.record for r in runs] for name, runs in result["runs"].items()}
         results = write(out, result["task"], meta, records, result["diagnostics"])

@@ -73,8 +73,8 @@ def generate(argv: list[str]) -> int:
                         "(the config is the one they were made with unless --config is given)")
     p.add_argument("--launcher", choices=("local", "ray"), default="local",
                    help="local: --workers processes of this machine; ray: Ray tasks, at most --workers at a time, on "
-                        "the cluster at --ray_address or a local Ray (pip install 'vtp[ray]'); the same bytes either way "
-                        "(default: %(default)s)")
+                        "the cluster at --ray_address or a local Ray (pip install 'vtp[ray]'); the same bytes "
+                        "either way (default: %(default)s)")
     p.add_argument("--ray_address", default=None, metavar="ADDRESS",
                    help="with --launcher ray: the cluster to join (host:port, ray://host:10001 or auto; default: a "
                         "Ray this process runs already, or a new local one); its host must answer at the port within "
@@ -107,7 +107,8 @@ def generate(argv: list[str]) -> int:
             clear(a.out)
         manifest = generate(cfg, a.out, progress=not a.quiet, part=a.part, launcher=a.launcher,
                             ray_address=a.ray_address)
-    except (ConfigError, FileNotFoundError, OutputError, LauncherError) as err:  # OutputError: a full disk, a folder in use
+    except (ConfigError, FileNotFoundError, OutputError, LauncherError) as err:
+        # OutputError: a full disk, a folder in use
         print(f"vtp data: {err}", file=sys.stderr)
         return 2
     except OSError as err:
@@ -207,8 +208,8 @@ def merge(argv: list[str]) -> int:
 
     p = ArgumentParser(
         prog="vtp data merge",
-        description="A dataset whose training split adds the episodes of `vtp control --record` folders to a `vtp data` "
-                    "folder's (validation and test stay the base's; vtp.data.merge).")
+        description="A dataset whose training split adds the episodes of `vtp control --record` folders to a "
+                    "`vtp data` folder's (validation and test stay the base's; vtp.data.merge).")
     p.add_argument("base", help="a `vtp data` output folder")
     p.add_argument("recordings", nargs="+", help="`vtp control --record` folders")
     p.add_argument("--out", required=True, help="a new folder for the merged dataset")
@@ -245,12 +246,13 @@ def floor(argv: list[str]) -> int:
     p.add_argument("--jitter", type=number(gt=0), nargs="+", default=list(JITTERS_M),
                    help="box offsets' std (m), each axis; at most the width of the scene's box placement ring "
                         f"(sim.boxes.radius: {max_jitter(BoxConfig()):g} m in the default scene)")
-    p.add_argument("--branches", type=integer(min=2, max=MAX_BRANCHES, why="each branch is an interval simulated again"),
+    p.add_argument("--branches",
+                   type=integer(min=2, max=MAX_BRANCHES, why="each branch is an interval simulated again"),
                    default=4, help=f"branches per step and jitter (2 to {MAX_BRANCHES})")
     p.add_argument("--every", type=integer(min=1, max=MAX_STEPS, why="the most steps an episode of `vtp data` has"),
                    default=2, help=f"branch every N-th step of each episode (at most {MAX_STEPS})")
-    p.add_argument("--episodes", type=integer(min=1, max=MAX_EPISODES, why="the most a `vtp data` run has"), default=None,
-                   help=f"only the split's first N episodes (at most {MAX_EPISODES})")
+    p.add_argument("--episodes", type=integer(min=1, max=MAX_EPISODES, why="the most a `vtp data` run has"),
+                   default=None, help=f"only the split's first N episodes (at most {MAX_EPISODES})")
     p.add_argument("--out", default=None, help="where floor.json, .md, .png go (default: DATA/floor)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     a = p.parse_args(argv)

@@ -17,7 +17,8 @@ def main(argv: list[str] | None = None) -> int:
 
     p = ArgumentParser(prog="vtp data-curve", description=about.split("\n\n")[0])
     p.add_argument("paths", nargs="+", help="`vtp fit` run folders (or folders above them), `vtp baselines` outputs")
-    p.add_argument("--out", default="runs/data_curve", help="folder for data_curve.md/.json/.png (default: %(default)s)")
+    p.add_argument("--out", default="runs/data_curve",
+                   help="folder for data_curve.md/.json/.png (default: %(default)s)")
     a = p.parse_args(argv)
     try:
         groups = curves(collect(a.paths))

@@ -25,10 +25,10 @@ def import_main(argv: list[str]) -> int:
     p = ArgumentParser(
         prog="vtp data import",
         description="Import a robot's episodes into a vtp dataset: webdataset shards and dataset.json as `vtp data` "
-                    "writes them, its layout (channels, units, camera size) from the mapping. SOURCE is one HDF5 file in "
-                    "robomimic's layout (data/demo_N/obs/KEY, data/demo_N/actions, mask/train ...), a folder of .npz "
-                    "files, one per episode, or a LeRobot dataset's folder (meta/info.json, data/chunk-*/*.parquet, "
-                    "videos/). Bad input: one line on stderr, exit 2, nothing left at --out.",
+                    "writes them, its layout (channels, units, camera size) from the mapping. SOURCE is one HDF5 "
+                    "file in robomimic's layout (data/demo_N/obs/KEY, data/demo_N/actions, mask/train ...), a "
+                    "folder of .npz files, one per episode, or a LeRobot dataset's folder (meta/info.json, "
+                    "data/chunk-*/*.parquet, videos/). Bad input: one line on stderr, exit 2, nothing left at --out.",
         epilog="The mapping's keys and both layouts: docs/guides/own-robot.md; examples: configs/import/. Then "
                "`vtp data verify DIR` and `vtp fit --config configs/vision_prop.yaml --data.init_args.root DIR`.")
     p.add_argument("source", help="the HDF5 file (--format hdf5), the folder of .npz files (--format npz) or the "

@@ -25,7 +25,8 @@ def parse_set(items: list[str]) -> dict:
         try:
             out[key.removeprefix("--")] = yaml.safe_load(value) if value else value
         except yaml.YAMLError as err:  # a python tag too: plain YAML values only, never run
-            raise SweepError(f"--set {item!r}: the value is not plain YAML ({getattr(err, 'problem', None) or err})") from None
+            why = getattr(err, "problem", None) or err
+            raise SweepError(f"--set {item!r}: the value is not plain YAML ({why})") from None
     return out
 
 
@@ -87,7 +88,8 @@ def main(argv: list[str] | None = None) -> int:
         signal.signal(signal.SIGTERM, previous[0])
         signal.signal(signal.SIGINT, previous[1])
     ran = result["ran"]
-    ok = [t for t in ran if t.state in (TrialState.COMPLETE, TrialState.PRUNED) or t.user_attrs.get("duplicate_of") is not None]
+    ok = [t for t in ran
+          if t.state in (TrialState.COMPLETE, TrialState.PRUNED) or t.user_attrs.get("duplicate_of") is not None]
     return 1 if ran and not ok else 0
 
 

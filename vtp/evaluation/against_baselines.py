@@ -106,7 +106,8 @@ def tables(baselines: dict | None, model: tuple[str, dict] | None = None) -> str
         lines += ["", f"No object / ground split: {no_partner(baselines)}."]
     head = ["model", "features", "precision", "recall", "F1", "AUROC",
             "onset precision", "onset recall", "onset F1", "onset AUROC"]
-    lines += ["", "Contact at t+1 (any sensor above the contact threshold); onset: on the samples free of contact at t:",
+    lines += ["", "Contact at t+1 (any sensor above the contact threshold); "
+              "onset: on the samples free of contact at t:",
               "", "| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
     for label, features, m, _ in rows:
         cells = [label, features, *[_cell(m, f"contact_{s}", 3) for s in ("precision", "recall", "f1", "auroc")],
@@ -165,7 +166,8 @@ def gap_lines(shares: dict[str, dict], baselines: dict) -> list[str]:
         else:
             share = g["share"]
             where = ("beyond the privileged baseline" if share > 1 else
-                     "behind the blind baseline" if share < 0 else "of the way from the blind to the privileged baseline")
+                     "behind the blind baseline" if share < 0 else
+                     "of the way from the blind to the privileged baseline")
             lines.append(f"- {what}: this model {ours}, {100 * abs(share) if share < 0 else 100 * share:.0f}% {where} "
                          f"({blind} to {privileged})")
     return lines
@@ -218,7 +220,8 @@ def test_comparison(metrics: dict, root: str | Path | None, inputs: list[str]) -
     text = ["", tables(baselines, (label, model))]
     derived = {}
     if baselines is None:
-        text += ["", f"No {BASELINES_FILE} in {root}: `vtp baselines --data {root}` fits the baselines to compare with."]
+        text += ["", f"No {BASELINES_FILE} in {root}: `vtp baselines --data {root}` "
+                 "fits the baselines to compare with."]
     else:
         n_test, n_model = baselines.get("n_test"), sum(model.get(f"n_{r}", 0) for r in REGIMES)
         if n_test is not None and n_model and int(n_model) != int(n_test):

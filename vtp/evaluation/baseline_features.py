@@ -20,7 +20,8 @@ from vtp.data.velocity import velocity
 
 # feature set -> (what it holds, as the tables show it); "+velocity" sets add proprio_t - proprio_t-1
 FEATURE_LABELS = {"blind": "proprio, action", "privileged": "proprio, action, box state",
-                  "blind+velocity": "proprio, velocity, action", "privileged+velocity": "proprio, velocity, action, box state"}
+                  "blind+velocity": "proprio, velocity, action",
+                  "privileged+velocity": "proprio, velocity, action, box state"}
 
 ARRAYS = ("proprio", "action", "next_proprio", "force", "next_force")
 
@@ -138,7 +139,8 @@ class Features:
         return np.concatenate(parts, axis=1)
 
     def blind(self, data: dict) -> np.ndarray:
-        return np.concatenate([self.standardize("proprio", data["proprio"]), self.standardize("action", data["action"])], 1)
+        return np.concatenate([self.standardize("proprio", data["proprio"]),
+                               self.standardize("action", data["action"])], 1)
 
     def privileged(self, data: dict) -> np.ndarray:
         return np.concatenate([self.blind(data), (self._extra(data) - self.extra_mean) / self.extra_std], 1)

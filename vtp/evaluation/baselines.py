@@ -187,9 +187,9 @@ def markdown(result: dict) -> str:
     lines = [
         f"# Baselines of `{result['data']}`",
         "",
-        (f"Fitted on {result['n_train'] // 2} of the {result['n_train_total']} training samples and their mirror images "
-         "(`--mirror`)" if result.get("mirror") else f"Fitted on {result['n_train']} of the {result['n_train_total']} "
-         "training samples")
+        (f"Fitted on {result['n_train'] // 2} of the {result['n_train_total']} training samples and their mirror "
+         "images (`--mirror`)" if result.get("mirror")
+         else f"Fitted on {result['n_train']} of the {result['n_train_total']} training samples")
         + (f" (the first {result['train_shards']} shards)" if result.get("train_shards") else "") + ", scored on the "
         f"{result['n_test']} test samples (schema {result['schema_version']}, seed {result['seed']}, "
         f"{result['seconds']} s; {result['robot']}). Contact: some sensor's force above "
@@ -204,10 +204,12 @@ def markdown(result: dict) -> str:
     if result.get("privileged_skipped"):
         lines += [f"No privileged baselines: {result['privileged_skipped']}.", ""]
     if result.get("force_sse_top5_share") is not None:
-        lines += [f"The force error is concentrated: 5% of the test samples hold {100 * result['force_sse_top5_share']:.0f}% "
+        lines += ["The force error is concentrated: 5% of the test samples hold "
+                  f"{100 * result['force_sse_top5_share']:.0f}% "
                   "of the mean force's squared error: a few large forces dominate every force RMSE.", ""]
     if "gap" not in result:
-        return "\n".join(lines + ["`vtp test` and `vtp fit --test_after_fit true` print a model's row beside these.", ""])
+        return "\n".join(lines + ["`vtp test` and `vtp fit --test_after_fit true` print a model's row beside these.",
+                                  ""])
     lines += ["`vtp test` and `vtp fit --test_after_fit true` print a model's row beside these, and for a vision "
               "model the share of the blind → privileged gap it closes: on force RMSE and object-onset force RMSE "
               f"({' vs '.join(result['gap']['force_rmse'])}) and on contact-onset AUROC "
@@ -222,8 +224,10 @@ def _privileged_inputs(result: dict) -> str:
     privileged = result["features"]["privileged"]
     if not privileged:
         return ""
-    distance = " and each sensor's distance to the nearest box" if any("object_distance" in f for f in privileged) else ""
-    return f"; the privileged ones also get the state at t of the {result['boxes']} box(es) nearest the arm's azimuth{distance}"
+    measured = any("object_distance" in f for f in privileged)
+    distance = " and each sensor's distance to the nearest box" if measured else ""
+    return (f"; the privileged ones also get the state at t of the {result['boxes']} box(es) "
+            f"nearest the arm's azimuth{distance}")
 
 
 def json_safe(value):

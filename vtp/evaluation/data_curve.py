@@ -238,7 +238,8 @@ def markdown(groups: list[dict], slopes: list[dict]) -> str:
         lines += [f"## {data}", "", "| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
         for g in mine:
             where = [g["trained_on"] or data] if elsewhere else []
-            cells = [g["model"], str(g["n_train"]), *where, str(len(g["runs"])), *(_cell(g, tag) for tag, _, _ in shown)]
+            cells = [g["model"], str(g["n_train"]), *where, str(len(g["runs"])),
+                     *(_cell(g, tag) for tag, _, _ in shown)]
             lines.append("| " + " | ".join(cells) + " |")
         lines.append("")
         lines += curve_tables(mine)
@@ -250,8 +251,8 @@ def markdown(groups: list[dict], slopes: list[dict]) -> str:
                       "| --- | --- |" + " --- |" * len(shown)]
             for s in mine:
                 sizes = f"{_thousands(s['n_train'][0])}–{_thousands(s['n_train'][-1])}"
-                lines.append("| " + " | ".join([s["model"], sizes, *(_slope_cell(s["per_doubling"], t) for t, _, _ in shown)])
-                             + " |")
+                cells = [s["model"], sizes, *(_slope_cell(s["per_doubling"], t) for t, _, _ in shown)]
+                lines.append("| " + " | ".join(cells) + " |")
             lines.append("")
     return "\n".join(lines)
 

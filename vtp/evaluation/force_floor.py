@@ -5,12 +5,12 @@
 Each episode of the split is replayed as `vtp data` ran it (checked: the same next force, bit for bit) and,
 at every ``every``-th step, branched into ``branches`` copies of its next interval whose boxes start moved by
 N(0, jitter) m along x and y (vtp.sim.branching: a box the finger touches stays put, as the finger's shape
-shows where it is, and an offset that would push a box into the finger or another box is drawn again). A model that cannot tell the boxes' position to within the
-jitter cannot tell the branches apart, so the spread of the next force over them is error it cannot avoid:
-sqrt(mean over samples of the per-link variance) is a floor under its next-force RMSE on those samples, per
-regime as the models are scored (vtp.model.contact_metrics). The jitters are given beside the camera's pixel
-footprint at the scene (the image's vertical field over the eye-to-target distance, over its pixels): a model
-that sees resolves the boxes to a fraction of a pixel at best; one that does not see resolves nothing of them.
+shows where it is, and an offset that would push a box into the finger or another box is drawn again). A model that
+cannot tell the boxes' position to within the jitter cannot tell the branches apart, so the spread of the next force
+over them is error it cannot avoid: sqrt(mean over samples of the per-link variance) is a floor under its next-force
+RMSE on those samples, per regime as the models are scored (vtp.model.contact_metrics). The jitters are given beside the
+camera's pixel footprint at the scene (the image's vertical field over the eye-to-target distance, over its pixels): a
+model that sees resolves the boxes to a fraction of a pixel at best; one that does not see resolves nothing of them.
 
 Writes floor.json, floor.md and floor.png into --out (default: DATA/floor), with the data folder's baselines
 (baselines.json, where `vtp baselines` wrote it) beside the floor.
@@ -91,7 +91,8 @@ def measure_floor(root: str | Path, split: str = "test", jitters=JITTERS_M, bran
     cfg = from_dict(DataConfig, dm.manifest["config"], where=f"{root}/dataset.json")
     if (largest := max(jitters)) > (bound := max_jitter(cfg.sim.boxes)):
         raise ValueError(f"--jitter {largest:g} is above the maximum {bound:g} m for the scene of {root} (the width "
-                         "of its boxes' placement ring, sim.boxes.radius: a box moved further leaves the finger's reach)")
+                         "of its boxes' placement ring, sim.boxes.radius: a box moved further leaves the finger's "
+                         "reach)")
     data = read_split(dm, split)
     episodes = _episodes(data)
     if max_episodes is not None:
@@ -179,8 +180,8 @@ def floor_markdown(result: dict) -> str:
         "branches), N, the RMSE no model that cannot place the boxes within the jitter can beat; below, the "
         "baselines' RMSE on the whole split. Replay: the episodes are off their shards' next force by at most "
         f"{result['replay_max_error_N']:.3g} N, the offset-free branch by {result['unperturbed_max_error_N']:.3g} N"
-        + (f"; {len(result['strayed_episodes'])} episodes strayed further and are left out." if result["strayed_episodes"]
-           else "."),
+        + (f"; {len(result['strayed_episodes'])} episodes strayed further and are left out."
+           if result["strayed_episodes"] else "."),
         "",
         "| | " + " | ".join(f"{r} (n={result['counts'][r]})" for r in regimes) + " |",
         "| --- |" + " --- |" * len(regimes),

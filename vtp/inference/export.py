@@ -1,8 +1,8 @@
 """`vtp export`: a checkpoint's deterministic predictor as one ONNX or TorchScript file.
 
-The file computes what [`Predictor`][vtp.inference.predictor.Predictor] does, the statistics folded in: the inputs in the dtypes and
-physical units the shards store (``rgb`` uint8 [B, 64, 64, 3], ``proprio`` float32 [B, 23], ... ``action``
-float32 [B, 3]: only the modalities the model takes, in ``Predictor.inputs`` order), the outputs in
+The file computes what [`Predictor`][vtp.inference.predictor.Predictor] does, the statistics folded in: the inputs in
+the dtypes and physical units the shards store (``rgb`` uint8 [B, 64, 64, 3], ``proprio`` float32 [B, 23], ...
+``action`` float32 [B, 3]: only the modalities the model takes, in ``Predictor.inputs`` order), the outputs in
 physical units under the names the Predictor returns (``next_proprio``, ``next_force``, ``flow`` where
 trained, then the ``encoded`` and ``conditioned`` latents); the latent is its mean, the batch size free.
 

@@ -23,7 +23,8 @@ COLUMNS = ((POOLED, "proprio RMSE (pooled over its units)", 4), ("test/rmse_forc
            ("test/force_rmse_object_onset", "force, object onset (N)", 4),
            ("test/contact_auroc_onset", "contact-onset AUROC", 3), ("test/rmse_flow", "flow RMSE (px)", 3),
            ("test/baseline_rmse_flow", "zero flow (px)", 3))
-BASELINE_ROWS = ("persistence", "ridge", "mlp", "mlp_velocity", "privileged_mlp_velocity", "hgb_blind_velocity", "hgb_privileged_velocity")
+BASELINE_ROWS = ("persistence", "ridge", "mlp", "mlp_velocity", "privileged_mlp_velocity", "hgb_blind_velocity",
+                 "hgb_privileged_velocity")
 
 
 def columns(keys) -> list[tuple[str, str, int]]:
@@ -52,7 +53,8 @@ def case_cells(rows: list[dict]) -> list[dict]:
             for key, _, _ in keys:
                 values = np.array([m[key] for m in metrics if isinstance(m.get(key), (int, float))
                                    and math.isfinite(m[key])], dtype=float)
-                cell[key] = (float(values.mean()), float(values.std(ddof=1)) if len(values) > 1 else None) if len(values) else None
+                std = float(values.std(ddof=1)) if len(values) > 1 else None
+                cell[key] = (float(values.mean()), std) if len(values) else None
             seconds = [r["seconds"] for r in group if r.get("seconds")]
             cell["minutes"] = float(np.mean(seconds)) / 60 if seconds else None
             cells.append(cell)
@@ -76,7 +78,8 @@ def beside_markdown(cells: list[dict], baselines: dict | None) -> str:
     for cell in cells:
         minutes = "–" if cell["minutes"] is None else f"{cell['minutes']:.{1 if cell['minutes'] < 10 else 0}f}"
         label = f"vtp {cell['case']} ({CASE_LABELS.get(cell['case'], cell['case'])}), latent {cell['latent_dim']}"
-        lines.append(f"| {label} | {cell['n']} | {minutes} |" + "".join(f" {_mean_std(cell[k], d)} |" for k, _, d in shown))
+        lines.append(f"| {label} | {cell['n']} | {minutes} |"
+                     + "".join(f" {_mean_std(cell[k], d)} |" for k, _, d in shown))
     return "\n".join(lines)
 
 

@@ -249,10 +249,12 @@ def _build(raw: dict, folder: Path, source: Path | None, sets: dict | None, stor
         if space[MODALITY]["type"] != "categorical":
             raise SweepError(f"space.{MODALITY} must be categorical over the names under `modalities`")
         if missing := [c for c in space[MODALITY]["choices"] if c not in modalities]:
-            raise SweepError(f"space.{MODALITY} choices {missing} are not defined under `modalities` ({sorted(modalities)})")
+            raise SweepError(f"space.{MODALITY} choices {missing} are not defined under `modalities` "
+                             f"({sorted(modalities)})")
     configs = [_resolve(c, folder) for c in _as_list(raw.get("config"))]
     if not configs and not (MODALITY in space and all(modalities[c]["configs"] for c in space[MODALITY]["choices"])):
-        raise SweepError("no base config: give `config` or a `modality` in `space` whose `modalities` name config files")
+        raise SweepError("no base config: give `config` or a `modality` in `space` "
+                         "whose `modalities` name config files")
 
     fixed = {str(k): v for k, v in _mapping(raw, "fixed").items()}
     fixed.update(sets or {})

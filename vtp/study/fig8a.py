@@ -1,4 +1,5 @@
-"""The paper's Fig. 8A from a study's summary: test RMSE per modality case against latent size, with the spread over seeds."""
+"""The paper's Fig. 8A from a study's summary: test RMSE per modality case against latent size, with the spread
+over seeds."""
 
 from __future__ import annotations
 

@@ -109,7 +109,8 @@ def _write_csv(path: Path, rows: list[list] | list[dict]) -> None:
 
 
 def rmse_markdown(summary: list[dict], spread: str) -> str:
-    header = "| input modalities | latent size | seeds | proprio RMSE | force RMSE | persistence proprio | persistence force |"
+    header = ("| input modalities | latent size | seeds | proprio RMSE | force RMSE | persistence proprio "
+              "| persistence force |")
     lines = [header, "| --- | --- | --- | --- | --- | --- | --- |"]
 
     def cell(s: dict) -> str:
@@ -157,7 +158,8 @@ def baselines_section(root: Path | None, rows: list[dict] | None = None) -> list
     if rows:
         beside = ["### Each case beside the baselines", "",
                   "Mean ± sample std over seeds of each trial's test_metrics.json; minutes: wall time per trial, "
-                  "training, testing and the trial's MI together.", "", beside_markdown(case_cells(rows), baselines), ""]
+                  "training, testing and the trial's MI together.", "",
+                  beside_markdown(case_cells(rows), baselines), ""]
     return ["## Baselines on the test split", "", *beside,
             f"From `{root / BASELINES_FILE}` (`vtp baselines`: fitted on {baselines['n_train']} training samples, "
             f"scored on {baselines['n_test']} test samples); each trial's own contact metrics are in its "
@@ -194,7 +196,8 @@ def write_report(storage: str, study_name: str, out: Path, spread: str = "std") 
                  rmse_json=out / "rmse.json", trials_csv=out / "trials.csv", summary_json=out / "summary.json")
 
     fig_findings, table_findings = findings(summary)
-    mi_meta = next((t.user_attrs for t in trials if t.state == TrialState.COMPLETE and "mi_n_samples" in t.user_attrs), {})
+    mi_meta = next((t.user_attrs for t in trials
+                    if t.state == TrialState.COMPLETE and "mi_n_samples" in t.user_attrs), {})
     fixed = study.user_attrs.get("fixed") or {}
     run_root = Path(rows[0]["run_dir"]).parent if rows[0]["run_dir"] else out.parent
     dashboard_url = shown(storage)  # report.md shows no password

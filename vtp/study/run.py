@@ -42,7 +42,8 @@ def remaining(study: optuna.Study, sweep: Sweep) -> tuple[int, str]:
     why = f"{what} done or taken"
     if running:
         why += (f"; trial(s) {running} still RUNNING (another worker, or one a killed process left: it is retried"
-                " once its heartbeat is older than the grace period; or rerun with --fail_running if no worker is alive)")
+                " once its heartbeat is older than the grace period; or rerun with --fail_running "
+                "if no worker is alive)")
     return 0, why
 
 
@@ -67,7 +68,8 @@ def progress_line(study: optuna.Study, sweep: Sweep, trial) -> str:
         step = max(trial.intermediate_values)
         result = f"pruned at epoch {step}, {sweep.monitor}={trial.intermediate_values[step]:.5g}"
     else:
-        result = f"{', '.join(sweep.objectives)}=" + (", ".join(f"{v:.5g}" for v in trial.values) if trial.values else "-")
+        values = ", ".join(f"{v:.5g}" for v in trial.values) if trial.values else "-"
+        result = f"{', '.join(sweep.objectives)}=" + values
     params = " ".join(f"{k.rsplit('.', 1)[-1]}={v}" for k, v in trial.params.items())
     done = sum(t.state == TrialState.COMPLETE for t in study.get_trials(deepcopy=False))
     total = len(sweep.grid) if sweep.is_grid else sweep.n_trials

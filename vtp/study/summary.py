@@ -24,7 +24,8 @@ def trial_rows(study: optuna.Study) -> list[dict]:
         if case is None and "inputs" in attrs:
             case = case_name(attrs["inputs"], attrs["outputs"])
         latent = attrs.get("latent_dim", params.get("model.init_args.network.latent_dim"))
-        seconds = (t.datetime_complete - t.datetime_start).total_seconds() if t.datetime_start and t.datetime_complete else None
+        timed = t.datetime_start and t.datetime_complete
+        seconds = (t.datetime_complete - t.datetime_start).total_seconds() if timed else None
         row = {"trial": t.number, "case": case or "?", "latent_dim": None if latent is None else int(latent),
                "seconds": seconds,
                "seed": attrs.get("seed", params.get("seed_everything")), "run_dir": attrs.get("run_dir", ""),

@@ -293,7 +293,8 @@ def opening_comment(path: Path) -> str:
         if not line.startswith("#"):
             break
         text = line[1:]
-        if text.strip().startswith(("vtp ", "make ", "python ")) or text.startswith("   ") and text.strip():  # a command
+        # a command
+        if text.strip().startswith(("vtp ", "make ", "python ")) or text.startswith("   ") and text.strip():
             parts.append(code(text.strip()))
         else:
             parts.append(cell(text.strip()))

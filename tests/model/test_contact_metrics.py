@@ -21,9 +21,11 @@ def test_regime_masks_partition_the_samples_in_numpy_and_torch():
     stacked = np.stack([masks[r] for r in REGIMES])
     assert (stacked.sum(0) == 1).all() and stacked.any(1).all()  # a partition, with every regime present
     in_contact_next = (b["next_force"] > THR).any(1)
-    assert ((masks["object"] ^ masks["ground"]) == in_contact_next).all() and not (masks["object"] & masks["ground"]).any()
+    assert ((masks["object"] ^ masks["ground"]) == in_contact_next).all()
+    assert not (masks["object"] & masks["ground"]).any()
     assert (masks["object_onset"] <= masks["object"]).all()
-    as_torch = regime_masks(*(torch.from_numpy(b[k]) for k in ("force", "next_force", "object_force", "next_object_force")))
+    as_torch = regime_masks(*(torch.from_numpy(b[k])
+                              for k in ("force", "next_force", "object_force", "next_object_force")))
     assert all((as_torch[k].numpy() == masks[k]).all() for k in masks)
     assert set(regime_masks(b["force"], b["next_force"])) == set(REGIMES)  # no partner data: no partner masks
 

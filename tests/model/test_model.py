@@ -102,7 +102,8 @@ def test_the_inference_copy_is_the_same_function_with_packed_linear_layers():
     batch = make_batch(n=5)
     with torch.no_grad():
         for field in ("mu", "c", "contact"):
-            torch.testing.assert_close(getattr(copy(batch, sample=False), field), getattr(model(batch, sample=False), field))
+            torch.testing.assert_close(getattr(copy(batch, sample=False), field),
+                                       getattr(model(batch, sample=False), field))
     assert not any(isinstance(m, torch.nn.Linear) for m in copy.modules())
     assert any(isinstance(m, PackedLinear) for m in copy.encoders["vision"].modules())  # the CNN's head too
     assert not list(copy.parameters()) or not any(p.requires_grad for p in copy.parameters())
@@ -142,9 +143,11 @@ def test_validation_metrics_are_physical_rmse_with_persistence_baseline():
     module.eval()
     with torch.no_grad():
         preds = [module(b).predictions for b in batches]
-    force = [(norm.destandardize("force", p["force"]), norm.destandardize("force", b["next_force"])) for p, b in zip(preds, batches)]
+    force = [(norm.destandardize("force", p["force"]), norm.destandardize("force", b["next_force"]))
+             for p, b in zip(preds, batches)]
     assert metrics["val/rmse_force"] == pytest.approx(rmse(force), rel=1e-4)
-    persistence = [(norm.destandardize("proprio", b["proprio"]), norm.destandardize("proprio", b["next_proprio"])) for b in batches]
+    persistence = [(norm.destandardize("proprio", b["proprio"]), norm.destandardize("proprio", b["next_proprio"]))
+                   for b in batches]
     assert metrics["val/baseline_rmse_proprio"] == pytest.approx(rmse(persistence), rel=1e-4)
     still = [(torch.zeros_like(b["flow"]), norm.destandardize("flow", b["flow"])) for b in batches]
     assert metrics["val/baseline_rmse_flow"] == pytest.approx(rmse(still), rel=1e-4)
@@ -167,7 +170,8 @@ def test_the_data_s_statistics_are_held_as_buffers_not_hyperparameters():
 
 def test_metric_objects_are_separate_per_stage():
     module = PerceptionModule(CVAEConfig(["proprio"], ["proprio", "force"], **TINY), layout=FINGER.to_json())
-    objects = [module.metrics.rmse[s]["force"] for s in ("train", "val", "test")] + [module.metrics.baseline_rmse[s]["force"] for s in ("val", "test")]
+    objects = ([module.metrics.rmse[s]["force"] for s in ("train", "val", "test")]
+               + [module.metrics.baseline_rmse[s]["force"] for s in ("val", "test")])
     assert len({id(o) for o in objects}) == len(objects)
     registered = {id(m) for m in module.modules()}
     assert all(id(o) in registered for o in objects)  # moved to the device with the module
@@ -234,7 +238,8 @@ def test_tiny_model_overfits_fixed_batches():
     torch.manual_seed(0)
     batches = [make_batch(("proprio", "force"), n=16, seed=s) for s in range(4)]
     module = PerceptionModule(CVAEConfig(["proprio"], ["proprio", "force"], latent_dim=32, code_dim=64, hidden_dim=128,
-                                         depth=1), lr=3e-3, beta=1e-4, kl_warmup_steps=20, layout=FINGER.to_json())  # fmt: skip
+                                         depth=1), lr=3e-3, beta=1e-4, kl_warmup_steps=20,
+                              layout=FINGER.to_json())  # fmt: skip
 
     def mean_loss() -> float:  # deterministic: the mean latent, full beta
         module.eval()
@@ -282,7 +287,8 @@ def test_checkpoint_roundtrip_keeps_predictions_and_statistics(tmp_path):
             for k in expected:
                 torch.testing.assert_close(got[k], expected[k])
     predicted = trainer().predict(reloaded, datamodule=DictBatches(batches))  # no statistics: the checkpoint's are kept
-    torch.testing.assert_close(predicted[0]["next_force"], expected_force := module.predict_step(batches[0], 0)["next_force"].detach())
+    expected_force = module.predict_step(batches[0], 0)["next_force"].detach()
+    torch.testing.assert_close(predicted[0]["next_force"], expected_force)
     assert not torch.allclose(expected_force, module(batches[0]).predictions["force"].detach())
 
 
@@ -304,8 +310,9 @@ def test_tensorboard_gets_scalars_hparams_and_figures(tmp_path):
         for kind in tags:
             tags[kind] |= set(acc.Tags()[kind])
     assert {"val/figure_flow", "val/figure_force"} <= tags["images"]
-    expected = {"train/loss", "train/beta", "train/kl", "val/rmse_flow", "val/baseline_rmse_force", "val/rmse_force/link07",
-                "val/rmse_proprio/q3", "hp/val_rmse_force", "hp/val_rmse_flow", "val/contact_f1", "val/n_onset"}  # fmt: skip
+    expected = {"train/loss", "train/beta", "train/kl", "val/rmse_flow", "val/baseline_rmse_force",
+                "val/rmse_force/link07", "val/rmse_proprio/q3", "hp/val_rmse_force", "hp/val_rmse_flow",
+                "val/contact_f1", "val/n_onset"}  # fmt: skip
     assert expected <= tags["scalars"]
 
 
@@ -377,7 +384,8 @@ def test_contact_head_learns_each_links_contact_and_the_contact_metrics_score_it
     truth = {k: torch.cat([norm.destandardize("force", b[k]) for b in batches]).numpy()
              for k in ("force", "next_force", "object_force", "next_object_force")}
     reference = reference_metrics(pred, **truth, score=probability.max(1), predicted=(probability > 0.5).any(1))
-    assert_matches({k.removeprefix("val/"): v for k, v in val.items() if k.removeprefix("val/") in reference}, reference)
+    assert_matches({k.removeprefix("val/"): v for k, v in val.items() if k.removeprefix("val/") in reference},
+                   reference)
     assert val["val/contact_auroc"] > 0.9
     assert module.predict_step(batches[0], 0)["next_contact"].shape == (16, FORCE_DIM)
 
@@ -440,8 +448,9 @@ def test_the_next_distance_head_learns_from_the_steps_that_have_a_next_one():
                                          heads=Heads(next_distance_weight=1.0)), layout=FINGER.to_json())
     assert module.extra_batch_keys == ["next_object_distance"]
     g = torch.Generator().manual_seed(0)
-    batch = {k: torch.randn(8, d, generator=g) for k, d in (("proprio", 23), ("next_proprio", 23), ("force", 20),
-                                                           ("next_force", 20), ("action", 3), ("next_object_distance", 20))}
+    sizes = (("proprio", 23), ("next_proprio", 23), ("force", 20), ("next_force", 20), ("action", 3),
+             ("next_object_distance", 20))
+    batch = {k: torch.randn(8, d, generator=g) for k, d in sizes}
     _, terms, out = module.compute_loss(batch, "val")
     known = batch["next_object_distance"].clone()
     batch["next_object_distance"][:3] = float("nan")

@@ -42,7 +42,9 @@ def _final_size(image_size: int, n_layers: int) -> int:
 class ConvEncoder(nn.Module):
     """[B, C, H, W] image -> [B, out_dim] code; each conv halves the resolution (64 -> 4 with 4 layers)."""
 
-    def __init__(self, in_channels: int, out_dim: int, channels: Sequence[int] = (32, 64, 128, 256), image_size: int = 64):
+    def __init__(
+        self, in_channels: int, out_dim: int, channels: Sequence[int] = (32, 64, 128, 256), image_size: int = 64
+    ):
         super().__init__()
         size = _final_size(image_size, len(channels))
         layers: list[nn.Module] = []
@@ -78,11 +80,14 @@ class ConvEncoder(nn.Module):
 class ConvDecoder(nn.Module):
     """[B, in_dim] vector -> [B, out_channels, H, W] image; the mirror of ConvEncoder, linear output."""
 
-    def __init__(self, in_dim: int, out_channels: int, channels: Sequence[int] = (32, 64, 128, 256), image_size: int = 64):
+    def __init__(
+        self, in_dim: int, out_channels: int, channels: Sequence[int] = (32, 64, 128, 256), image_size: int = 64
+    ):
         super().__init__()
         size = _final_size(image_size, len(channels))
         rev = list(channels)[::-1]
-        self.stem = nn.Sequential(nn.Linear(in_dim, rev[0] * size * size), nn.SiLU(), nn.Unflatten(1, (rev[0], size, size)))
+        self.stem = nn.Sequential(nn.Linear(in_dim, rev[0] * size * size), nn.SiLU(),
+                                  nn.Unflatten(1, (rev[0], size, size)))
         layers: list[nn.Module] = []
         for a, b in zip(rev[:-1], rev[1:]):
             layers += [nn.ConvTranspose2d(a, b, 4, stride=2, padding=1), _norm(b), nn.SiLU()]

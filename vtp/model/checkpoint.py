@@ -94,8 +94,9 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
     except Exception as err:  # pickle, zip and torch errors alike: one message
         if "Weights only load failed" in str(err) and "GLOBAL" in str(err):  # a class or function to import
             found = re.search(r"GLOBAL (\S+)", str(err))
+            name = found.group(1) if found else "?"
             raise CheckpointError(
-                f"checkpoint {path} holds objects other than tensors and plain data ({found.group(1) if found else '?'}), "
+                f"checkpoint {path} holds objects other than tensors and plain data ({name}), "
                 "which vtp refuses to unpickle "
                 "(a checkpoint can run code when loaded: only a file written by `vtp fit` is safe)"
             ) from None

@@ -183,7 +183,8 @@ class CVAEOutput(NamedTuple):
     contact: Tensor | None = None  # logits [B, links] of each link's contact at t+1 (the contact head), or None
     distance: Tensor | None = None  # each link's distance to the nearest box at t [B, links] (the distance head)
     force_logvar: Tensor | None = None  # [B, links] log-variance of the force prediction's error (the variance head)
-    next_distance: Tensor | None = None  # each link's distance to the nearest box at t+1 [B, links] (next-distance head)
+    # each link's distance to the nearest box at t+1 [B, links] (next-distance head)
+    next_distance: Tensor | None = None
 
 
 def clamp_to_range(x: Tensor, modality: str, layout: Layout) -> Tensor:
@@ -410,7 +411,8 @@ class PerceptionCVAE(nn.Module):
         contact = self.contact_head(c) if self.contact_head is not None else None
         distance = self.distance_head(z) if self.distance_head is not None else None
         next_distance = self.next_distance_head(c) if self.next_distance_head is not None else None
-        return CVAEOutput(self.decode(c, batch), mu, logvar, z, c, contact, distance, self.force_logvar(c), next_distance)
+        return CVAEOutput(self.decode(c, batch), mu, logvar, z, c, contact, distance, self.force_logvar(c),
+                          next_distance)
 
     def latents(self, batch: Mapping[str, Tensor]) -> tuple[Tensor, Tensor]:
         """The encoded and the conditioned latent from the mean, no sampling: for the analysis tools.

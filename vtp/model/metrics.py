@@ -163,7 +163,8 @@ class FitMetrics(nn.Module):
             # persistence baseline: s_t+1 = s_t, and no motion for a modality of no state at t (flow)
             spec = MODALITIES[m]
             persistence = spec.persistence_key
-            baseline = torch.zeros_like(true) if persistence is None else norm.destandardize(m, take(batch, persistence))
+            baseline = (torch.zeros_like(true) if persistence is None
+                        else norm.destandardize(m, take(batch, persistence)))
             self.baseline_rmse[stage][m].update(baseline, true)
             self._update_groups(stage, m, pred, true, baseline, log, n)
             log(f"{stage}/baseline_rmse_{m}", self.baseline_rmse[stage][m], on_step=False, on_epoch=True, batch_size=n)

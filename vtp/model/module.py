@@ -392,7 +392,9 @@ class PerceptionModule(L.LightningModule):
         self.log(f"{stage}/loss", loss, batch_size=n, prog_bar=True, sync_dist=sync)
         self.log_dict({f"{stage}/{k}": v for k, v in terms.items()}, batch_size=n, sync_dist=sync)
 
-    def _update_metrics(self, stage: str, batch: Mapping[str, Tensor], out: CVAEOutput) -> dict[str, tuple[Tensor, Tensor]]:
+    def _update_metrics(
+        self, stage: str, batch: Mapping[str, Tensor], out: CVAEOutput
+    ) -> dict[str, tuple[Tensor, Tensor]]:
         """Update the physical-unit metrics; returns {modality: (true, predicted)} in physical units."""
         norm = self.normalization()  # the predictions the metrics score are kept in the layout's ranges
         return self.metrics.update(stage, batch, in_range(out, norm, self.layout), norm, self.log)

@@ -69,7 +69,8 @@ class TrainingNoise:
 
     def _keys(self, batch: Mapping[str, Tensor], global_step: int, salt: int) -> Tensor:
         if "episode" not in batch or "step" not in batch:
-            raise KeyError(f"keyed_noise draws from each sample's episode and step, which this batch lacks: {sorted(batch)}")
+            raise KeyError(f"keyed_noise draws from each sample's episode and step, which this batch lacks: "
+                           f"{sorted(batch)}")
         return sample_keys(batch["episode"], batch["step"], global_step, torch.initial_seed(), salt)
 
     def uniform(self, batch: Mapping[str, Tensor], n: int, salt: int, global_step: int, device) -> Tensor:

@@ -69,7 +69,8 @@ def physical_outputs(out: CVAEOutput, norm: Statistics) -> dict[str, Tensor]:
 
 class TrainedCVAE(nn.Module):
     """A checkpoint's network and statistics: ``model`` (the PerceptionCVAE), ``normalization()`` and
-    ``hparams`` and ``layout``, as the training module offers them, for the Predictor, the export and control's rollouts."""
+    ``hparams`` and ``layout``, as the training module offers them, for the Predictor, the export and control's
+    rollouts."""
 
     def __init__(self, hparams: Mapping):
         super().__init__()

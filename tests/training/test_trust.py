@@ -60,8 +60,8 @@ def test_a_damaged_checkpoint_gives_one_line(tmp_path, capsys):
     ("hidden_dim", "0", "hidden_dim must be >= 1, got 0", True),
 ])
 def test_bad_model_sizes_fail_in_one_line(key, value, message, in_process, tiny_data, tmp_path, capsys):
-    code, err = vtp_stderr([*fit_args("proprio", tiny_data, tmp_path), f"--model.init_args.network.{key}", value], in_process,
-                           capsys)
+    code, err = vtp_stderr([*fit_args("proprio", tiny_data, tmp_path), f"--model.init_args.network.{key}", value],
+                           in_process, capsys)
     assert code == 2 and "Traceback" not in err
     assert err.strip().splitlines()[-1] == f"vtp fit: error: {message}"  # after Lightning's "Seed set to 0"
 
@@ -90,14 +90,17 @@ def test_last_checkpoint_is_the_last_epoch_and_predict_writes_its_predictions(ti
 def fit_process(data: Path, run_dir: Path, *extra: str, kill_after_epoch: int | None = None) -> int:
     """A real `vtp fit` process (one torch thread, so every run computes alike); optionally SIGKILLed by
     tests/killer.py at the end of an epoch, after that epoch's last.ckpt is written."""
-    env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=os.pathsep.join([str(TESTS), os.environ.get("PYTHONPATH", "")]))
+    env = dict(os.environ, OMP_NUM_THREADS="1",
+               PYTHONPATH=os.pathsep.join([str(TESTS), os.environ.get("PYTHONPATH", "")]))
     args = fit_args("proprio", data, run_dir, "--trainer.max_epochs", "4", "--data.init_args.num_workers", "1", *extra)
     if kill_after_epoch is not None:
         args += ["--trainer.callbacks+=killer.KillAfterEpoch", f"--trainer.callbacks.epoch={kill_after_epoch}"]
-    return subprocess.run([sys.executable, "-m", "vtp.cli", *args], env=env, capture_output=True, timeout=600).returncode
+    proc = subprocess.run([sys.executable, "-m", "vtp.cli", *args], env=env, capture_output=True, timeout=600)
+    return proc.returncode
 
 
-@pytest.mark.slow  # three `vtp fit` processes, one SIGKILLed; resuming in-process: test_a_fit_resumed_from_its_run_folder
+# three `vtp fit` processes, one SIGKILLed; resuming in-process: test_a_fit_resumed_from_its_run_folder
+@pytest.mark.slow
 def test_a_killed_fit_resumed_from_last_ckpt_ends_as_an_uninterrupted_run(tiny_data, tmp_path):
     assert fit_process(tiny_data, tmp_path / "whole") == 0
     assert fit_process(tiny_data, tmp_path / "killed", kill_after_epoch=1) == -9
@@ -107,7 +110,8 @@ def test_a_killed_fit_resumed_from_last_ckpt_ends_as_an_uninterrupted_run(tiny_d
 
     whole = torch.load(tmp_path / "whole" / "checkpoints" / "last.ckpt", weights_only=True)
     resumed = torch.load(killed, weights_only=True)
-    assert (resumed["epoch"], resumed["global_step"]) == (whole["epoch"], whole["global_step"]) == (3, whole["global_step"])
+    assert ((resumed["epoch"], resumed["global_step"]) == (whole["epoch"], whole["global_step"])
+            == (3, whole["global_step"]))
     for name, tensor in whole["state_dict"].items():
         assert torch.equal(tensor, resumed["state_dict"][name]), name
 
@@ -143,7 +147,8 @@ def test_a_checkpoint_of_an_older_vtp_is_refused_in_one_line(tiny_checkpoint, ti
     assert str(err.value) == says
     config = next(tiny_checkpoint.parent.parent.rglob("config.yaml"))
     code, out = vtp_stderr(["test", "--config", str(config), "--ckpt_path", str(old), "--data.init_args.root",
-                            str(tiny_data), "--trainer.logger.init_args.save_dir", str(tmp_path / "test")], True, capsys)
+                            str(tiny_data), "--trainer.logger.init_args.save_dir", str(tmp_path / "test")],
+                           True, capsys)
     assert code == 2 and out.strip().splitlines()[-1] == f"vtp test: error: {says}"
     assert not (tmp_path / "test").exists()
 

@@ -57,7 +57,9 @@ class AtomicCheckpointIO(TorchCheckpointIO):
         torch.save(checkpoint, buffer)
         write_bytes(Path(path), buffer.getvalue())
 
-    def load_checkpoint(self, path: Any, map_location: Any | None = None, weights_only: bool | None = None) -> dict[str, Any]:
+    def load_checkpoint(
+        self, path: Any, map_location: Any | None = None, weights_only: bool | None = None
+    ) -> dict[str, Any]:
         """Every checkpoint Lightning loads (a resume; ``ckpt_path="last"`` or ``"best"`` resolved by Lightning,
         as a test after a fit does) read by vtp.model.checkpoint.read_checkpoint, weights-only whatever
         ``weights_only`` Lightning passes: one holding code is refused (CheckpointError, one line), never run.
@@ -78,9 +80,12 @@ class StepSeed(Callback):
     def __init__(self, seed: int):
         self.seed = int(seed)
 
-    def on_train_batch_start(self, trainer: pl.Trainer, pl_module: pl.LightningModule, batch: Any, batch_idx: int) -> None:
+    def on_train_batch_start(
+        self, trainer: pl.Trainer, pl_module: pl.LightningModule, batch: Any, batch_idx: int
+    ) -> None:
         seed = (self.seed * 1_000_003 + trainer.global_step) % 2**32
-        torch.default_generator.manual_seed(seed)  # not torch.manual_seed: it seeds every backend, dearer than a small model's step
+        # not torch.manual_seed: it seeds every backend, dearer than a small model's step
+        torch.default_generator.manual_seed(seed)
         if pl_module.device.type == "cuda":
             torch.cuda.manual_seed(seed)
         np.random.seed(seed)
@@ -106,7 +111,8 @@ def checkpoint_folder(dirpath: str | Path | None, save_dir: str | Path | None, n
         return Path(dirpath)
     if save_dir is None or version is None:
         return None
-    return Path(save_dir) / (name or "") / (version if isinstance(version, str) else f"version_{version}") / "checkpoints"
+    version_dir = version if isinstance(version, str) else f"version_{version}"
+    return Path(save_dir) / (name or "") / version_dir / "checkpoints"
 
 
 def named_checkpoint(named: str, folder: Path | None) -> Path:

@@ -81,7 +81,8 @@ class PredictionFigures(Callback):
     def on_validation_batch_end(self, trainer, pl_module, outputs, batch, batch_idx, dataloader_idx=0) -> None:
         if self._batch is None and isinstance(outputs, dict):  # {modality: (true, predicted)} in physical units
             k = self.n_samples
-            self._batch = {m: (t[:k].float().cpu().numpy(), p[:k].float().cpu().numpy()) for m, (t, p) in outputs.items()}
+            self._batch = {m: (t[:k].float().cpu().numpy(), p[:k].float().cpu().numpy())
+                           for m, (t, p) in outputs.items()}
 
     def on_validation_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         tb, batch, self._batch = self._tensorboard(trainer), self._batch, None

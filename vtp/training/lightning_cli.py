@@ -74,9 +74,11 @@ class VtpCLI(LightningCLI):
             "checkpoint.monitor": "val/loss", "checkpoint.mode": "min", "checkpoint.save_last": False,
             "checkpoint.filename": "best-{epoch:03d}-{step:06d}",
         })
-        parser.add_lightning_class_args(RolloutMetrics, "rollouts")  # k-step figures of every test (vtp.training.multistep)
+        # k-step figures of every test (vtp.training.multistep)
+        parser.add_lightning_class_args(RolloutMetrics, "rollouts")
         parser.add_argument("--test_after_fit", type=bool, default=False,
-                            help="after fit, test the best checkpoint and print its RMSE beside the persistence baseline")
+                            help="after fit, test the best checkpoint and print its RMSE "
+                                 "beside the persistence baseline")
         parser.add_argument("--predictions", type=str | None, default=None,
                             help="predict: the .npz file to write (default: the run folder's predictions_test.npz)")
         parser.add_argument("--overwrite", type=bool, default=False,

@@ -43,8 +43,8 @@ def test_memory_batches_hold_the_stream_samples(tiny_data):
 
 
 def test_fit_in_memory(tiny_data, tmp_path):
-    run_vtp(fit_args("vision_prop", tiny_data, tmp_path, "--data.init_args.in_memory", "true", "--trainer.max_epochs", "1",
-                     "--test_after_fit", "true"))
+    run_vtp(fit_args("vision_prop", tiny_data, tmp_path, "--data.init_args.in_memory", "true",
+                     "--trainer.max_epochs", "1", "--test_after_fit", "true"))
     metrics = json.loads(next(tmp_path.rglob("test_metrics.json")).read_text())
     assert metrics["test/rmse_force"] > 0
 
@@ -69,14 +69,16 @@ def test_train_shards_takes_the_first_training_shards(tiny_data):
 def test_held_frames_show_an_earlier_frame_of_the_same_episode(tiny_data):
     """held_frames K: about held_frame_p of the training samples show their episode's frame of 1..K steps before,
     never another episode's, and everything else of theirs is their own; evaluation keeps its own frames."""
-    held = ShardDataModule(root=str(tiny_data), batch_size=4, keys=KEYS, in_memory=True, held_frames=3, held_frame_p=0.5)
+    held = ShardDataModule(root=str(tiny_data), batch_size=4, keys=KEYS, in_memory=True, held_frames=3,
+                           held_frame_p=0.5)
     table = held.held("train")
     row = {(int(e), int(s)): i for i, (e, s) in enumerate(zip(table["episode"], table["step"]))}
     shown_lags = []
     for batch in held.train_dataloader():
         for i, (e, s) in enumerate(zip(batch["episode"].tolist(), batch["step"].tolist())):
             assert torch.equal(batch["proprio"][i], table["proprio"][row[(e, s)]])
-            lags = [lag for lag in range(0, min(s, 3) + 1) if torch.equal(batch["vision"][i], table["vision"][row[(e, s - lag)]])]
+            lags = [lag for lag in range(0, min(s, 3) + 1)
+                    if torch.equal(batch["vision"][i], table["vision"][row[(e, s - lag)]])]
             assert lags, f"episode {e} step {s} shows no frame of its own episode's last 3 steps"
             shown_lags.append(lags)
     held_share = sum(0 not in lags for lags in shown_lags) / len(shown_lags)

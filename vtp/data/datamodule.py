@@ -76,8 +76,8 @@ class ShardDataModule(pl.LightningDataModule):
         if not 0 <= held_frame_p <= 1:
             raise ValueError(f"ShardDataModule: held_frame_p is a probability, in [0, 1]; got {held_frame_p!r}")
         if held_frames and not in_memory:
-            raise ValueError("ShardDataModule: held_frames reads each episode's earlier frames from the split in memory: "
-                             "set in_memory true (--data.init_args.in_memory true)")
+            raise ValueError("ShardDataModule: held_frames reads each episode's earlier frames from the split in "
+                             "memory: set in_memory true (--data.init_args.in_memory true)")
         self.save_hyperparameters()  # stored in checkpoints: the analysis tools find the data again
         self.root = Path(root)
         self.batch_size, self.num_workers = batch_size, num_workers
@@ -90,7 +90,8 @@ class ShardDataModule(pl.LightningDataModule):
             raise ManifestError(str(err)) from None
         available = len(self.manifest["splits"]["train"]["shards"])
         if train_shards is not None and train_shards > available:
-            raise ValueError(f"ShardDataModule: train_shards {train_shards}, but {self.root} has {available} training shards")
+            raise ValueError(f"ShardDataModule: train_shards {train_shards}, but {self.root} has {available} "
+                             "training shards")
         self.train_shards = train_shards
         self.held_frames, self.held_frame_p = held_frames, held_frame_p
         self.verify, self._verified = verify, set()
@@ -232,7 +233,8 @@ class ShardDataModule(pl.LightningDataModule):
         train = split == "train"
         # the epoch Lightning is about to run: `current_epoch` still reads the previous one on the first epoch of
         # a fit resumed from an end-of-epoch checkpoint (which then replayed that epoch's sample order)
-        epoch_fn = (lambda: self.trainer.fit_loop.epoch_progress.current.processed) if (train and self.trainer) else (lambda: 0)
+        epoch_fn = ((lambda: self.trainer.fit_loop.epoch_progress.current.processed) if (train and self.trainer)
+                    else (lambda: 0))
         on_gpu = self.trainer is not None and self.trainer.strategy.root_device.type == "cuda"
         if self.in_memory:
             batches = MemoryBatches(self.held(split), self.batch_size, train=train, seed=self.seed,

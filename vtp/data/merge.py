@@ -148,8 +148,10 @@ def merge(out: str | Path, base: str | Path, recordings: list[str | Path]) -> di
     out, base = Path(out), Path(base)
     manifest = read_manifest(base)
     if "config" not in manifest:
-        raise ConfigError(f"{base} was not simulated by `vtp data` (it was imported, or written by vtp.data.DatasetWriter): "
-                          "`vtp data merge` adds `vtp control` recordings of the simulated scene to the dataset of that scene")
+        raise ConfigError(f"{base} was not simulated by `vtp data` "
+                          "(it was imported, or written by vtp.data.DatasetWriter): "
+                          "`vtp data merge` adds `vtp control` recordings of the simulated scene "
+                          "to the dataset of that scene")
     held = [(Path(r), read_recording(Path(r))) for r in recordings]
     if not held:
         raise ConfigError("name at least one recording (a `vtp control --record` folder) to merge")
@@ -157,7 +159,8 @@ def merge(out: str | Path, base: str | Path, recordings: list[str | Path]) -> di
         _check(manifest, base, recording, root)
     for what, folder in [("the base dataset", base), *(("a recording", root) for root, _ in held)]:
         if within(out, folder) or within(folder, out):
-            raise OutputError(f"--out {out} is {what} it reads, or lies inside or around it ({folder}): pass a new --out")
+            raise OutputError(f"--out {out} is {what} it reads, or lies inside or around it ({folder}): "
+                              "pass a new --out")
     if out.exists() and any(out.iterdir()):
         raise ConfigError(f"{out} is not empty: pass a new --out")
     _refuse_repeats(base, manifest, held)

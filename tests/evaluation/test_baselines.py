@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import hashlib
 import json
 import math
 import re
@@ -45,17 +46,21 @@ def baselines_of_tiny(tiny_data, tmp_path_factory):
     return out
 
 
-def schema1_copy(src, dest):
-    """The tiny data as a schema-1 dataset: the partner keys gone from the shards and from dataset.json."""
+def partnerless_copy(src, dest):
+    """The tiny data as those of a robot whose data do not split the force by contact partner (an imported
+    robot's): the partner keys gone from the shards, from dataset.json and from its layout."""
     shutil.copytree(src, dest)
     for shard in dest.glob("*.tar"):
         samples = list(wds.tarfile_samples([{"url": str(shard)}]))
         with wds.TarWriter(str(shard)) as w:
             for s in samples:
-                w.write({k: v for k, v in s.items() if not k.startswith("__") and k not in SCHEMA2} | {"__key__": s["__key__"]})
+                kept = {k: v for k, v in s.items() if not k.startswith("__") and k not in SCHEMA2}
+                w.write(kept | {"__key__": s["__key__"]})
     manifest = json.loads((dest / "dataset.json").read_text())
-    manifest["schema_version"] = 1
     manifest["keys"] = {k: v for k, v in manifest["keys"].items() if k not in SCHEMA2}
+    manifest["modalities"]["partner"] = False
+    for split in manifest["splits"].values():  # the rewritten shards' checksums
+        split["shard_sha256"] = [hashlib.sha256((dest / name).read_bytes()).hexdigest() for name in split["shards"]]
     (dest / "dataset.json").write_text(json.dumps(manifest))
     return dest
 
@@ -78,14 +83,15 @@ def test_baselines_write_json_and_markdown_with_every_row(baselines_of_tiny, tin
     # the numbers are the model's metric code on the shards: persistence against a numpy reference
     test = read_split(dm, "test")
     persistence = result["models"]["persistence"]["metrics"]
-    assert persistence["rmse_force"] == pytest.approx(float(np.sqrt(np.mean((test["force"] - test["next_force"]) ** 2))))
+    rmse = float(np.sqrt(np.mean((test["force"] - test["next_force"]) ** 2)))
+    assert persistence["rmse_force"] == pytest.approx(rmse)
     reference = reference_metrics(test["force"], test["force"], test["next_force"], test.get("object_force"),
                                   test.get("next_object_force"))
     assert_matches({k: v for k, v in persistence.items() if k in reference}, reference)
 
 
-def test_schema1_data_and_max_train(tiny_data, tmp_path, capsys):
-    data = schema1_copy(tiny_data, tmp_path / "schema1")
+def test_data_without_the_partner_split_and_max_train(tiny_data, tmp_path, capsys):
+    data = partnerless_copy(tiny_data, tmp_path / "partnerless")
     assert main(["baselines", "--data", str(data), "--max_train", "30"]) == 0
     out = capsys.readouterr().out
     fitted = re.findall(r"^  \[\d+/\d+\] ", out, flags=re.M)
@@ -94,7 +100,8 @@ def test_schema1_data_and_max_train(tiny_data, tmp_path, capsys):
     assert result["n_train"] == 30 and not result["partner"]
     assert not any(k.endswith(("_object", "_ground")) for m in result["models"].values() for k in m["metrics"])
     assert "object_distance" not in " ".join(result["features"]["privileged"])
-    assert no_partner(result) in (data / "baselines.md").read_text() and "are of schema 1, written before" in no_partner(result)
+    assert no_partner(result) in (data / "baselines.md").read_text()
+    assert "the data do not split the force by contact partner" in no_partner(result)
     first = json.loads((data / "dataset.json").read_text())["splits"]["train"]["shard_sizes"][0]
     assert main(["baselines", "--data", str(data), "--train_shards", "1", "--out", str(tmp_path / "first")]) == 0
     result = json.loads((tmp_path / "first" / "baselines.json").read_text())
@@ -160,12 +167,13 @@ def test_the_comparison_says_in_words_where_the_model_stands(baselines_of_tiny):
 
     (force, force_name), (proprio, _) = best("rmse_force", False), best("rmse_proprio_m", False)
     model = dict(models["persistence"]["metrics"], rmse_force=0.9 * force, rmse_proprio_m=1.05 * proprio)
-    text, _ = compare_with_baselines({f"test/{k}": v for k, v in model.items()}, baselines_of_tiny, ["vision", "proprio"])
+    text, _ = compare_with_baselines({f"test/{k}": v for k, v in model.items()}, baselines_of_tiny,
+                                     ["vision", "proprio"])
     spec = models[force_name]
     named = spec["label"] if spec["features"] == "–" else f"{spec['label']} on {spec['features']}"
     assert f"- next force: {0.9 * force:.4f} N, 10.0% below the best blind baseline ({named}: {force:.4f} N)" in text
-    assert "- next proprio angle: " in text and f"- next proprio position: {1.05 * proprio:.4f} m, 5.0% above the best " \
-        "blind baseline (" in text
+    assert "- next proprio angle: " in text
+    assert f"- next proprio position: {1.05 * proprio:.4f} m, 5.0% above the best blind baseline (" in text
     assert "below the best privileged one (" in text or "above the best privileged one (" in text
 
     blind, privileged = baselines["gap"]["force_rmse"]
@@ -188,7 +196,8 @@ def test_report_shows_the_baselines_of_the_study_data(baselines_of_tiny):
     study.set_user_attr("fixed", {"data.init_args.root": str(baselines_of_tiny)})
     root = study_data_root(study, [])
     section = "\n".join(baselines_section(root))
-    assert all(f"| {label} | {features} |" in section for label, features in LABELS) and "## Baselines on the test split" in section
+    assert all(f"| {label} | {features} |" in section for label, features in LABELS)
+    assert "## Baselines on the test split" in section
     assert baselines_section(None) == [] and baselines_section(baselines_of_tiny / "nothing") == []
 
 
@@ -228,4 +237,5 @@ def test_mirror_fits_on_the_training_samples_and_their_mirror_images(tiny_data, 
     assert main(["baselines", "--data", str(tiny_data), "--mirror", "--out", str(tmp_path)]) == 0
     result = json.loads((tmp_path / "baselines.json").read_text())
     assert result["mirror"] and result["n_train"] == 2 * n and result["n_train_total"] == n
-    assert f"Fitted on {n} of the {n} training samples and their mirror images" in (tmp_path / "baselines.md").read_text()
+    text = (tmp_path / "baselines.md").read_text()
+    assert f"Fitted on {n} of the {n} training samples and their mirror images" in text

@@ -1,5 +1,5 @@
 """The contact partner (schema 2): object vs ground force, the distance to the boxes, the manifest's shares,
-and schema-1 datasets that still load and train."""
+and schema-1 datasets, which are refused in one line."""
 
 from __future__ import annotations
 
@@ -19,7 +19,7 @@ from vtp.data.stats import SampleStats
 from vtp.sim.config import SimConfig
 from vtp.sim.episode import Simulation
 
-from conftest import fit_args, one_box_scene, run_vtp
+from conftest import fit_args, one_box_scene, vtp_stderr
 
 NEW_KEYS = ADDED_IN_VERSION[2]
 SHARES = ("object_force_share", "object_contact_share", "object_onset_share")
@@ -110,13 +110,6 @@ def test_manifest_shares_lie_in_unit_interval_and_match_the_shards(tiny_data):
     assert stats.object_contacts == sum(bool((s["object_force.npy"] > CONTACT_THRESHOLD_N).any()) for s in samples)
 
 
-def test_shard_parts_without_partner_counts_merge_as_zero():
-    old = {"count": 3, "contacts": 1, "sums": {}, "squares": {}}  # a part written by schema 1
-    merged = SampleStats.merge([old, old])
-    assert merged.count == 6 and merged.object_contacts == 0
-    assert all(0 <= v <= 1 for v in merged.shares().values())
-
-
 def write_v1_copy(src: Path, dst: Path) -> None:
     """The tiny dataset as schema 1 wrote it: no partner keys in the shards or the manifest."""
     shutil.copytree(src, dst)
@@ -124,7 +117,8 @@ def write_v1_copy(src: Path, dst: Path) -> None:
         samples = list(wds.tarfile_samples([{"url": str(shard)}]))
         with wds.TarWriter(str(shard), mtime=0) as w:
             for s in samples:
-                w.write({k: v for k, v in s.items() if not k.startswith("__") and k not in NEW_KEYS} | {"__key__": s["__key__"]})
+                kept = {k: v for k, v in s.items() if not k.startswith("__") and k not in NEW_KEYS}
+                w.write(kept | {"__key__": s["__key__"]})
     m = json.loads((dst / "dataset.json").read_text())
     m["schema_version"] = 1
     for split in m["splits"].values():  # the rewritten shards' checksums, where this vtp records them
@@ -138,16 +132,16 @@ def write_v1_copy(src: Path, dst: Path) -> None:
     (dst / "dataset.json").write_text(json.dumps(m))
 
 
-def test_schema_1_dataset_still_loads_and_trains(tiny_data, tmp_path):
-    from vtp.core.modalities import keys_for
-    from vtp.data.datamodule import ShardDataModule
-
+def test_a_schema_1_dataset_is_refused_in_one_line_that_says_to_regenerate_it(tiny_data, tmp_path, capsys):
     v1 = tmp_path / "v1"
     write_v1_copy(tiny_data, v1)
     assert not any(k in s for s in read_shards(v1) for k in NEW_KEYS)
-    dm = ShardDataModule(str(v1), batch_size=4, num_workers=0, keys=keys_for(["vision", "proprio"], ["proprio", "force", "flow"]))
-    batch = dm.on_after_batch_transfer(next(iter(dm._loader("train"))), 0)
-    assert batch["force"].shape == (4, 20) and batch["vision"].shape == (4, 3, 64, 64)
-    run = tmp_path / "run"
-    run_vtp(fit_args("proprio", v1, run, "--trainer.max_epochs", "1", "--trainer.max_steps", "1"))
-    assert (run / "checkpoints" / "last.ckpt").is_file()
+    before = {f.name: f.read_bytes() for f in v1.iterdir() if f.is_file()}
+    for argv in (fit_args("proprio", v1, tmp_path / "run"), ["data", "upgrade", str(v1)]):
+        code, err = vtp_stderr(argv, True, capsys)
+        line = (err.strip().splitlines() or [f"exit {code}, nothing on stderr"])[-1]
+        assert code == 2 and len(err.strip().splitlines()) == 1, err
+        assert f"{v1 / 'dataset.json'}: schema version 1, written by a vtp before the contact partner" in line
+        assert line.endswith("regenerate the data with `vtp data`"), line
+    assert {f.name: f.read_bytes() for f in v1.iterdir() if f.is_file()} == before
+    assert not (tmp_path / "run").exists()

@@ -19,7 +19,7 @@ from torch.utils.data import DataLoader
 from vtp.core.filenames import DATASET_MANIFEST
 from vtp.core.layout import LayoutError
 from vtp.core.modalities import BATCH_KEYS, NEXT_STEP_KEYS, keys_for
-from vtp.core.schema import READABLE_SCHEMA_VERSIONS, SPLITS
+from vtp.core.schema import SPLITS, refused_schema
 from vtp.data.dataset_layout import layout_of
 from vtp.data.integrity import ManifestError, read_manifest, sha256_file
 from vtp.data.memory import MemoryBatches, next_step_values, stack_samples
@@ -104,8 +104,8 @@ class ShardDataModule(pl.LightningDataModule):
     def _read_manifest(self) -> dict:
         path = self.root / DATASET_MANIFEST
         manifest = read_manifest(self.root)  # one-line errors naming the file: missing, not JSON, keys missing
-        if manifest.get("schema_version") not in READABLE_SCHEMA_VERSIONS:
-            raise ValueError(f"{path}: schema version {manifest.get('schema_version')}, this vtp reads {list(READABLE_SCHEMA_VERSIONS)}")
+        if refusal := refused_schema(manifest.get("schema_version"), str(path)):
+            raise ValueError(refusal)
         for split in SPLITS:
             missing = [s for s in manifest["splits"][split]["shards"] if not (self.root / s).is_file()]
             if missing:

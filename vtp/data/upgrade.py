@@ -4,7 +4,8 @@ A vtp before 0.1.0's layouts (2026-12-21) wrote no ``modalities`` (the robot's l
 before 2026-12-15 no sha256 of its shards; this vtp's readers refuse such a dataset in one line
 (vtp.data.integrity.read_manifest). Those vtps wrote our simulator's samples only, so the layout is the simulated
 finger's of the link count and image size its ``keys`` show (vtp.sim.layout.finger_layout), with the contact
-partner where the keys hold it (schema 2). The shards are counted and hashed as they are; only dataset.json is
+partner (schema 2; a schema-1 dataset lacks the partner's files, which no upgrade can add: it is refused, to be
+regenerated). The shards are counted and hashed as they are; only dataset.json is
 rewritten, so an upgrade costs one read of the shards.
 """
 
@@ -13,6 +14,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from vtp.core.schema import refused_schema
 from vtp.data.dataset_layout import MODALITIES_KEY
 from vtp.data.integrity import MANIFEST, ManifestError, read_manifest, sha256_file, too_old
 from vtp.data.shard_reader import count_samples
@@ -42,6 +44,8 @@ def upgrade(root: str | Path) -> list[str]:
         manifest = json.loads(path.read_text())
     except (UnicodeDecodeError, json.JSONDecodeError) as err:
         raise ManifestError(f"{path} is damaged, not JSON ({err}); regenerate it with `vtp data`") from None
+    if isinstance(manifest, dict) and (refusal := refused_schema(manifest.get("schema_version"), str(path))):
+        raise ManifestError(refusal)  # schema 1: the contact partner's files, which no upgrade can add
     if not isinstance(manifest, dict) or not too_old(manifest):
         read_manifest(root)  # damaged, or a dataset of this vtp's: nothing to record
         return []
@@ -66,8 +70,6 @@ def _with_layout(manifest: dict, where: str) -> dict:
         raise ManifestError(f"{where}: records neither {MODALITIES_KEY!r} nor the simulator's keys (force.npy, "
                             "rgb.npy): not a dataset of vtp's; regenerate it with `vtp data`") from None
     layout = finger_layout(links, size)
-    if "object_force.npy" not in keys:  # schema 1: no contact partner
-        layout = layout.replace(partner=False)
     out = {}
     for key, value in manifest.items():
         if key == "keys":

@@ -37,10 +37,8 @@ GAP_WORDS = {"rmse_force": "next-force RMSE", "force_rmse_object_onset": "next-f
 
 
 def no_partner(baselines: dict | None = None) -> str:
-    """Why the metrics are not split by contact partner, for the data of ``baselines`` (baselines.json's): a
-    schema-1 dataset of our simulator predates the split; other data do not record it."""
-    if (baselines or {}).get("schema_version") == 1:
-        return f"the data are of schema 1, written before vtp split the force by contact partner ({PARTNER_FILES})"
+    """Why the metrics are not split by contact partner: the data (those of ``baselines``, baselines.json's) do not
+    record the split, as our simulator's do."""
     return f"the data do not split the force by contact partner ({PARTNER_FILES}, as our simulator records them)"
 
 

@@ -107,7 +107,8 @@ def test_the_dry_run_lists_the_points_in_the_order_the_trials_get_them(name, cap
     assert seen == order  # the sampler stops the study once its grid is done
     assert main(["sweep", "--config", str(REPO / "sweeps" / f"{name}.yaml"), "--dry_run"]) == 0
     lines = capsys.readouterr().out.splitlines()[:-1]
-    assert [f"--seed_everything {point[-1]}" in line for line, point in zip(lines, order, strict=True)] == [True] * len(order)
+    seeded = [f"--seed_everything {point[-1]}" in line for line, point in zip(lines, order, strict=True)]
+    assert seeded == [True] * len(order)
 
 
 def test_fit_arguments_and_values():
@@ -189,7 +190,8 @@ def test_pruned_trial_is_recorded_pruned(tiny_data, tmp_path):
     assert main(sweep_args("prune", tiny_data, out)) == 0
     (trial,) = load(out, "prune").trials
     assert trial.state == TrialState.PRUNED and trial.intermediate_values  # val/loss reported at epoch 0
-    assert "pruned" in trial.user_attrs["pruned"] and not (Path(trial.user_attrs["run_dir"]) / "test_metrics.json").exists()
+    assert "pruned" in trial.user_attrs["pruned"]
+    assert not (Path(trial.user_attrs["run_dir"]) / "test_metrics.json").exists()
 
 
 def test_crashing_trial_is_failed_and_the_sweep_goes_on(tiny_data, tmp_path, capsys):
@@ -257,11 +259,13 @@ def test_report_has_fig8a_table1_and_the_papers_numbers(grid_study, tmp_path):
     assert len(cells) == 4 and all(math.isfinite(c[k]) for c in cells for k in
                                    ("rmse_proprio_mean", "rmse_force_mean", "baseline_rmse_force_mean"))
     text = (dest / "report.md").read_text()
-    for needle in ("| 4 | 8 | 16 | 64 | 128 |", "– (0.32)", "– (+650%)", "fig8a.png", "optuna-dashboard", "tensorboard --logdir", "vision slightly improves",
-                   "Vision enables a finer force estimation", "pip install '.[dashboard]'"):
+    for needle in ("| 4 | 8 | 16 | 64 | 128 |", "– (0.32)", "– (+650%)", "fig8a.png", "optuna-dashboard",
+                   "tensorboard --logdir", "vision slightly improves", "Vision enables a finer force estimation",
+                   "pip install '.[dashboard]'"):
         assert needle in text, needle
     # the same study through --storage URL and a study name
-    assert main(["report", "--study", "pair", "--storage", f"sqlite:///{out / 'pair.db'}", "--out", str(tmp_path / "r2")]) == 0
+    argv = ["report", "--study", "pair", "--storage", f"sqlite:///{out / 'pair.db'}", "--out", str(tmp_path / "r2")]
+    assert main(argv) == 0
 
 
 def test_findings_on_paper_like_numbers():
@@ -272,7 +276,8 @@ def test_findings_on_paper_like_numbers():
         for i, latent in enumerate((16, 64, 128)):
             for seed in range(3):
                 enc = paper[case]["encoded"][i]
-                rows.append({"trial": n, "case": case, "latent_dim": latent, "seed": seed, "run_dir": "", "checkpoint": "",
+                rows.append({"trial": n, "case": case, "latent_dim": latent, "seed": seed,
+                             "run_dir": "", "checkpoint": "",
                              "test/rmse_proprio": (0.10 if case == "proprio" else 0.09) + 0.001 * seed,
                              "test/rmse_force": force[i] + 0.01 * seed * (i + 1),
                              "test/baseline_rmse_proprio": 0.2, "test/baseline_rmse_force": 0.5,

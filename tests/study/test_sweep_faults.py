@@ -170,7 +170,8 @@ def test_a_python_tag_in_a_set_value_or_a_config_file_is_refused_and_never_run(t
     assert refused(["sweep", "--config", definition, "--out", tmp_path / "out", "--set", item], capsys,
                    "vtp sweep:") == (f"vtp sweep: error: --set {item!r}: the value is not plain YAML (could not "
                                      f"determine a constructor for the tag '{TAG}')")
-    evil = sweep_file(tmp_path, DEFINITION.replace("modalities:\n", f"config: {config}\nmodalities:\n"), "evil_sweep.yaml")
+    evil = sweep_file(tmp_path, DEFINITION.replace("modalities:\n", f"config: {config}\nmodalities:\n"),
+                      "evil_sweep.yaml")
     line = refused(["sweep", "--config", evil, "--out", tmp_path / "out"], capsys, "vtp sweep:")
     assert line.startswith(f"vtp sweep: error: {evil}: `vtp fit` refuses the config file(s) {config}, "
                            f"{CONF / 'proprio.yaml'} (modality proprio): ")

@@ -207,15 +207,17 @@ def test_export_errors_are_one_line_and_exit_2(tiny_checkpoint, tmp_path, capsys
 def test_a_model_with_a_contact_head_predicts_and_exports_each_links_contact_probability(tiny_data, tmp_path):
     torch.manual_seed(0)
     module = PerceptionModule(CVAEConfig(inputs=["proprio"], outputs=["proprio", "force"], latent_dim=8, code_dim=16,
-                                         hidden_dim=32, depth=1, heads=Heads(contact_weight=1.0)), layout=FINGER.to_json())
+                                         hidden_dim=32, depth=1, heads=Heads(contact_weight=1.0)),
+                              layout=FINGER.to_json())
     module.set_normalization(Statistics.from_dataset(tiny_data))
     predictor = Predictor(module)
     inputs = good_inputs(predictor, 5)
     out = predictor.predict(**inputs)
     assert out["next_contact"].shape == (5, 20) and ((out["next_contact"] >= 0) & (out["next_contact"] <= 1)).all()
     with torch.no_grad():
-        logits = module.model({"proprio": module.normalization().standardize("proprio", torch.from_numpy(inputs["proprio"])),
-                               "action": module.normalization().standardize("action", torch.from_numpy(inputs["action"]))},
+        norm = module.normalization()
+        logits = module.model({"proprio": norm.standardize("proprio", torch.from_numpy(inputs["proprio"])),
+                               "action": norm.standardize("action", torch.from_numpy(inputs["action"]))},
                               sample=False).contact
     np.testing.assert_allclose(out["next_contact"], torch.sigmoid(logits).numpy(), atol=1e-6)
     path = export(predictor, tmp_path / "contact.onnx", "onnx")
@@ -228,7 +230,8 @@ def test_predict_the_predictor_and_onnx_name_every_output_the_same(tiny_data, tm
     hold the same names, heads included."""
     run = tmp_path / "heads"
     assert main(fit_args("vision_prop_flow", tiny_data, run, "--trainer.max_epochs", "1",
-                         "--model.init_args.network.heads.contact_weight", "1", "--model.init_args.network.heads.variance_weight", "1")) == 0
+                         "--model.init_args.network.heads.contact_weight", "1",
+                         "--model.init_args.network.heads.variance_weight", "1")) == 0
     ckpt = run / "checkpoints" / "last.ckpt"
     npz = tmp_path / "predictions.npz"
     assert main(["predict", "--config", str(CONF / "vision_prop_flow.yaml"), "--data.init_args.root", str(tiny_data),

@@ -33,12 +33,14 @@ def shard_bytes(root: Path) -> dict[str, bytes]:
 def test_same_seed_same_bytes_with_one_and_two_workers(tiny_data, tmp_path):
     generate(tiny_config(workers=2), tmp_path, progress=False)
     assert shard_bytes(tmp_path) == shard_bytes(tiny_data)
-    assert json.loads((tmp_path / "dataset.json").read_text())["stats"] == json.loads((tiny_data / "dataset.json").read_text())["stats"]
+    stats = json.loads((tiny_data / "dataset.json").read_text())["stats"]
+    assert json.loads((tmp_path / "dataset.json").read_text())["stats"] == stats
 
 
 def test_another_seed_gives_other_data(tiny_data, tmp_path):
     generate(tiny_config(seed=1, episodes=3, steps=2, min_shards=1), tmp_path, progress=False)
-    assert shard_bytes(tmp_path).keys() != shard_bytes(tiny_data).keys() or shard_bytes(tmp_path) != shard_bytes(tiny_data)
+    ours, theirs = shard_bytes(tmp_path), shard_bytes(tiny_data)
+    assert ours.keys() != theirs.keys() or ours != theirs
 
 
 def test_interrupted_run_resumes_and_keeps_finished_shards(tiny_data, tmp_path):
@@ -64,17 +66,21 @@ def test_resuming_with_another_config_is_refused(tiny_data, tmp_path):
 
 
 def test_completing_a_folder_of_another_simulator_revision_is_refused(tiny_data, tmp_path):
-    """Shards of an older simulator (no .parts/simulator.json: revision 1) are not completed with this one's;
-    a complete folder of theirs still verifies and gets its manifest, naming revision 1."""
+    """Shards of another simulator revision are not completed with this one's, and a folder whose shards record
+    no revision (an older vtp's) is refused, finished or not."""
     from vtp.data.writer import SIMULATOR_MARKER
     from vtp.sim.episode import SIMULATOR_REVISION
 
     old = tmp_path / "old"
     shutil.copytree(tiny_data, old)
-    (old / PARTS / SIMULATOR_MARKER).unlink()
-    assert generate(tiny_config(), old, progress=False)["simulator_revision"] == 1  # nothing to simulate
+    (old / PARTS / SIMULATOR_MARKER).write_text(json.dumps({"revision": SIMULATOR_REVISION - 1}))
     (old / "train-000001.tar").unlink()
-    with pytest.raises(ConfigError, match=f"simulator revision 1, and this vtp simulates revision {SIMULATOR_REVISION}"):
+    with pytest.raises(ConfigError, match=f"simulator revision {SIMULATOR_REVISION - 1}, and this vtp simulates "
+                                          f"revision {SIMULATOR_REVISION}"):
+        generate(tiny_config(), old, progress=False)
+    (old / PARTS / SIMULATOR_MARKER).unlink()
+    with pytest.raises(ConfigError, match=f"holds shards without {SIMULATOR_MARKER}, the simulator revision they "
+                                          "were made with: a vtp older than this one wrote them"):
         generate(tiny_config(), old, progress=False)
     assert json.loads((tiny_data / "dataset.json").read_text())["simulator_revision"] == SIMULATOR_REVISION
 
@@ -133,7 +139,8 @@ def test_bad_command_line_value_names_the_option(tmp_path, capsys):
         main(["data", "--config", str(CONF / "data_tiny.yaml"), "--out", str(tmp_path / "o"), "--workers", "0"])
     assert stop.value.code == 2
     err = capsys.readouterr().err
-    assert err.startswith("vtp data: error: argument --workers: must be at least 1, got 0") and len(err.splitlines()) == 1
+    assert err.startswith("vtp data: error: argument --workers: must be at least 1, got 0")
+    assert len(err.splitlines()) == 1
 
 
 def test_broken_yaml_is_one_line_naming_the_file(tmp_path, capsys):
@@ -244,7 +251,8 @@ def test_pickled_npy_is_refused(tiny_data, tmp_path):
         for s in samples:
             buf = io.BytesIO()
             np.save(buf, np.array([{"evil": 1}] * 23, dtype=object), allow_pickle=True)
-            s = {k: v for k, v in s.items() if not k.startswith("__")} | {"__key__": s["__key__"], "proprio.npy": buf.getvalue()}
+            s = ({k: v for k, v in s.items() if not k.startswith("__")}
+                 | {"__key__": s["__key__"], "proprio.npy": buf.getvalue()})
             w.write(s)
     dm = ShardDataModule(str(tmp_path / "d"), batch_size=4, num_workers=0, keys=["proprio", "action"])
     with pytest.raises(CorruptShardError, match="proprio.npy"):

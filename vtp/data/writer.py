@@ -86,17 +86,14 @@ def _shard_record_problem(out: Path, shard: Shard) -> str | None:
     expected = shard.stop - shard.start
     try:
         held = json.loads(part.read_text())
-        recorded, sha256 = held["count"], held.get("sha256")  # no sha256: written before vtp recorded it
-    except (ValueError, KeyError, TypeError) as err:
+        recorded, sha256 = held["count"], held["sha256"]
+    except KeyError as err:  # a record of a vtp before shards' sha256s were kept: the shard is written anew
+        return f"its record {part} holds no {err}: a vtp older than this one wrote it"
+    except (ValueError, TypeError) as err:
         return f"its record {part} is unreadable ({err})"
     if recorded != expected:
         return f"its record says {recorded} samples, {expected} expected"
-    problem = shard_problem(path, expected, sha256)
-    if problem is None and sha256 is None:
-        from vtp.data.integrity import sha256_file
-
-        write_atomic(part, json.dumps(held | {"sha256": sha256_file(path)}))
-    return problem
+    return shard_problem(path, expected, sha256)
 
 
 def _comparable(config: dict | DataConfig) -> dict:
@@ -128,7 +125,7 @@ def _check_resume(out: Path, cfg: DataConfig, mine: list[Shard]) -> None:
 def _check_simulator(out: Path, wrote: bool, writes: bool) -> None:
     """Refuse to add shards to a folder whose shards (``wrote``: it holds some) another revision of the
     simulator wrote, as the same config gives other bytes now; a folder with none yet, or a run that ``writes``
-    none, is fine. A folder without the marker was written before vtp recorded it: revision 1."""
+    none, is fine."""
     held = _simulator_revision(out) if wrote or (out / PARTS / SIMULATOR_MARKER).is_file() else None
     if writes and held is not None and held != SIMULATOR_REVISION:
         raise ConfigError(
@@ -314,8 +311,16 @@ def build_manifest(out: Path, plan: Plan, layout: Layout, source: dict, **more) 
 
 
 def _simulator_revision(out: Path) -> int:
+    """The simulator revision that wrote the folder's shards, as its marker records it.
+
+    Raises:
+        ConfigError: a folder of shards without the marker, which a vtp before the simulator's revisions wrote.
+    """
     marker = out / PARTS / SIMULATOR_MARKER
-    return json.loads(marker.read_text())["revision"] if marker.is_file() else 1  # 1: before vtp recorded it
+    if not marker.is_file():
+        raise ConfigError(f"{out} holds shards without {marker.name}, the simulator revision they were made with: a "
+                          f"vtp older than this one wrote them; pass a new --out, or delete {out} to start over")
+    return json.loads(marker.read_text())["revision"]
 
 
 def clear(out: str | Path) -> None:

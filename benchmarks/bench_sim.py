@@ -92,7 +92,7 @@ def pool_start_seconds(cfg, workers: int) -> float:
     from vtp.data.workers import _pool
 
     start = time.perf_counter()
-    with _pool(cfg.sim, workers) as pool:
+    with _pool(cfg.sim, workers, oracle_state=False) as pool:
         pool.map(_noop, range(workers), chunksize=1)  # every worker has imported and connected PyBullet
         return time.perf_counter() - start
 

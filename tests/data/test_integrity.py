@@ -166,7 +166,8 @@ def test_writer_refuses_a_blown_up_sample(tmp_path):
     cfg = load_data_config(TINY)
     sink = ShardSink(tmp_path, plan_shards("train", 4, cfg.shard_size, cfg.min_shards))
     (tmp_path / PARTS).mkdir()
-    sample = {"__key__": "ep000003t0001", "force.npy": np.full(20, np.inf, np.float32), "meta.json": {"episode": 3, "step": 1}}
+    sample = {"__key__": "ep000003t0001", "force.npy": np.full(20, np.inf, np.float32),
+              "meta.json": {"episode": 3, "step": 1}}
     with pytest.raises(SimulationError, match=r"episode 3 step 1: force\.npy holds a non-finite value"):
         sink.write(sample)
 
@@ -240,7 +241,8 @@ def test_impossible_loader_settings_are_one_line(tiny_data, tmp_path, capsys, op
 def test_ctrl_c_keeps_finished_shards_and_the_rerun_completes_them(tiny_data, tmp_path):
     out = tmp_path / "d"
     env = dict(os.environ, OMP_NUM_THREADS="1")
-    cmd = [sys.executable, "-m", "vtp.cli", "data", "--config", str(TINY), "--out", str(out), "--workers", "2", "--quiet"]
+    cmd = [sys.executable, "-m", "vtp.cli", "data", "--config", str(TINY), "--out", str(out), "--workers", "2",
+           "--quiet"]
     # a session of its own: the Ctrl-C goes to the whole process group, the workers included, as a terminal's does
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
                             start_new_session=True)
@@ -253,7 +255,8 @@ def test_ctrl_c_keeps_finished_shards_and_the_rerun_completes_them(tiny_data, tm
     assert proc.returncode == 130, err
     line = one_line(err, "vtp data")
     kept = sorted(p.name for p in out.glob("*.tar"))
-    assert kept and line == f"vtp data: interrupted; {len(kept)} finished shards kept in {out}, rerun the same command to resume"
+    assert kept and line == (f"vtp data: interrupted; {len(kept)} finished shards kept in {out}, "
+                             "rerun the same command to resume")
     assert [line] == [x for x in err.splitlines() if not x.startswith("pybullet build time")]
     assert not list(out.glob("*.tmp")) and not (out / "dataset.json").exists()
     originals = {name: (out / name).stat().st_mtime_ns for name in kept}

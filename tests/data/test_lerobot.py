@@ -262,7 +262,8 @@ def test_a_lerobot_dataset_imports_frame_by_frame(lerobot_dataset, tmp_path, cap
     printed = capsys.readouterr().out.splitlines()
     assert printed[0] == ("camera images 84x84 resized to 80x80 (the encoder takes multiples of 16; set image.size "
                           "in the mapping to choose)")
-    assert printed[1].startswith(f"wrote {tmp_path / 'out'}: train ") and "splits: file, val and test drawn" in printed[1]
+    assert printed[1].startswith(f"wrote {tmp_path / 'out'}: train ")
+    assert "splits: file, val and test drawn" in printed[1]
     manifest = json.loads((tmp_path / "out" / "dataset.json").read_text())
     modalities = manifest["modalities"]
     assert modalities["proprio"]["names"] == FEATURES["observation.state"]["names"]

@@ -72,8 +72,10 @@ def test_the_mirrored_scene_gives_the_mirrored_readings():
 
 def test_mirror_arrays_is_an_involution_with_the_documented_signs():
     rng = np.random.default_rng(0)
-    sample = {"proprio": rng.normal(size=(4, 23)).astype(np.float32), "action": rng.normal(size=(4, 3)).astype(np.float32),
-              "next_force": rng.random((4, 20)).astype(np.float32), "vision": rng.integers(0, 255, (4, 64, 64, 3), np.uint8),
+    sample = {"proprio": rng.normal(size=(4, 23)).astype(np.float32),
+              "action": rng.normal(size=(4, 3)).astype(np.float32),
+              "next_force": rng.random((4, 20)).astype(np.float32),
+              "vision": rng.integers(0, 255, (4, 64, 64, 3), np.uint8),
               "flow": rng.normal(size=(4, 64, 64, 2)).astype(np.float16)}
     once = mirror_arrays(sample, FINGER)
     np.testing.assert_array_equal(once["proprio"][:, [0, 2, 21, 22]], sample["proprio"][:, [0, 2, 21, 22]])
@@ -101,8 +103,8 @@ def test_mirror_batch_reflects_the_physical_readings_of_the_chosen_rows(tiny_dat
     images = {"vision", "flow"}
 
     def standardised(arrays):
-        return {k: norm.standardize(BATCH_KEYS[k][1], torch.from_numpy(np.ascontiguousarray(v.transpose(0, 3, 1, 2) if k in images else v)))
-                for k, v in arrays.items()}
+        laid_out = {k: np.ascontiguousarray(v.transpose(0, 3, 1, 2) if k in images else v) for k, v in arrays.items()}
+        return {k: norm.standardize(BATCH_KEYS[k][1], torch.from_numpy(v)) for k, v in laid_out.items()}
 
     batch, reflected = standardised(physical), standardised(mirror_arrays(physical, FINGER))
     out = mirror_batch(batch, norm, 0.5, FINGER, torch.Generator().manual_seed(0))

@@ -56,7 +56,8 @@ def test_parts_cover_every_shard_once():
         assert max(map(len, parts)) - min(map(len, parts)) <= 1
 
 
-@pytest.mark.slow  # two `vtp data` processes; the parts in one process: test_a_part_alone_leaves_the_manifest_to_the_last
+# two `vtp data` processes; the parts in one process: test_a_part_alone_leaves_the_manifest_to_the_last
+@pytest.mark.slow
 def test_two_parts_in_two_processes_give_one_runs_bytes_and_manifest(crossing, tmp_path):
     config, single = crossing
     out = tmp_path / "shared"

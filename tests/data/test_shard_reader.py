@@ -43,7 +43,8 @@ def test_long_names_folders_and_odd_sizes(tmp_path):
 
 
 def test_links_and_gnu_long_names_are_refused_not_misread(tmp_path):
-    for fmt, member in ((tarfile.PAX_FORMAT, tarfile.TarInfo("a.link")), (tarfile.GNU_FORMAT, tarfile.TarInfo("k" * 120 + ".npy"))):
+    for fmt, member in ((tarfile.PAX_FORMAT, tarfile.TarInfo("a.link")),
+                        (tarfile.GNU_FORMAT, tarfile.TarInfo("k" * 120 + ".npy"))):
         path = tmp_path / "odd.tar"
         with tarfile.open(path, "w", format=fmt) as tar:
             if member.name == "a.link":

@@ -68,8 +68,9 @@ def test_fit_and_analyze_with_velocity(tiny_data, tmp_path):
     metrics = json.loads(next(tmp_path.rglob("test_metrics.json")).read_text())
     assert np.isfinite(metrics["test/rmse_proprio"]) and np.isfinite(metrics["test/rmse_force"])
     ckpt = str(tmp_path / "checkpoints" / "last.ckpt")
-    assert main(["analyze", "latent", "--ckpt_path", ckpt, "--no_tsne", "--no_progress", "--out", str(tmp_path / "l")]) == 0
-    assert main(["analyze", "generative", "--ckpt_path", ckpt, "--probes", "rollouts", "--horizon", "3", "--no_progress",
-                 "--out", str(tmp_path / "g")]) == 0
+    assert main(["analyze", "latent", "--ckpt_path", ckpt, "--no_tsne", "--no_progress",
+                 "--out", str(tmp_path / "l")]) == 0
+    assert main(["analyze", "generative", "--ckpt_path", ckpt, "--probes", "rollouts", "--horizon", "3",
+                 "--no_progress", "--out", str(tmp_path / "g")]) == 0
     rollouts = json.loads((tmp_path / "g" / "rollouts.json").read_text())
     assert rollouts["fed_back"] == ["proprio", "velocity"]  # the predicted change of proprio: the next velocity

@@ -25,7 +25,8 @@ def test_one_step_rollout_is_the_baseline_row(tiny_data):
     for name, figures in rolled.items():
         for metric in ONE_STEP:
             if metric in one_step[name]["metrics"]:
-                assert figures[f"rollout1_{metric}"] == pytest.approx(one_step[name]["metrics"][metric], rel=1e-6), metric
+                expected = one_step[name]["metrics"][metric]
+                assert figures[f"rollout1_{metric}"] == pytest.approx(expected, rel=1e-6), metric
         assert [figures[f"rollout{k}_n_windows"] for k in (1, 2, 4)] == [12, 11, 9]  # one test episode of 12 steps
         assert figures["rollout4_rmse_force"] >= 0 and "rollout4_rmse_proprio_m" in figures
         assert not any(k.startswith("rollout16_") for k in figures)

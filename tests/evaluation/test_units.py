@@ -127,7 +127,8 @@ def test_the_data_curve_has_a_column_per_unit(their_fit, their_robot, tmp_path, 
     assert "pooled" not in head and "rad, m" not in table
     curves = json.loads((out / "data_curve.json").read_text())["curves"]
     regressors = [g for g in curves if "contact" not in g["model"]]  # the rows that predict proprio
-    assert {g["model"] for g in regressors} == {"vtp proprio", "MLP (proprio, action)", "MLP (proprio, velocity, action)"}
+    assert {g["model"] for g in regressors} == {"vtp proprio", "MLP (proprio, action)",
+                                                "MLP (proprio, velocity, action)"}
     assert all({"test/rmse_proprio_rad", "test/rmse_proprio_rad_s"} <= set(g["mean"]) for g in regressors)
 
 

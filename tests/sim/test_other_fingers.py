@@ -27,7 +27,8 @@ def test_the_finger12_configs_are_one_robot_of_the_default_length():
     default = SimConfig()
     for part in ("arm", "boxes", "policy"):
         assert getattr(full, part) == getattr(default, part), part
-    assert (full.physics_hz, full.log_hz, full.settle_steps) == (default.physics_hz, default.log_hz, default.settle_steps)
+    timing = (default.physics_hz, default.log_hz, default.settle_steps)
+    assert (full.physics_hz, full.log_hz, full.settle_steps) == timing
 
 
 def test_a_12_link_finger_writes_the_samples_of_its_layout():

@@ -40,7 +40,7 @@ LIMITED = textwrap.dedent("""
 FULL = r"(no space left on device|file too large \(the file-size limit, ulimit -f\))"
 
 
-# --------------------------------------------------------------------------------------------- helpers
+# --------------------------------------------------------------------------------------- helpers
 
 
 def sha256(path: Path) -> str:
@@ -134,7 +134,7 @@ def checkpoint(tiny_checkpoint, tmp_path) -> Path:
     return copy
 
 
-# --------------------------------------------------------------------------------------------- 1. outputs over inputs
+# --------------------------------------------------------------------------------------- 1. outputs over inputs
 
 
 def test_export_refuses_its_own_checkpoint_and_an_existing_out(checkpoint, tmp_path, capsys):
@@ -187,7 +187,7 @@ def test_writers_refuse_a_file_where_their_output_folder_goes(tiny_data, checkpo
     assert folder_sha(tiny_data) == data and sha256(checkpoint) == before
 
 
-# --------------------------------------------------------------------------------------------- 2. two writers, one folder
+# --------------------------------------------------------------------------------------- 2. two writers, one folder
 
 
 def test_a_second_vtp_data_on_a_busy_folder_is_refused_and_the_first_finishes(tmp_path, capsys):
@@ -219,7 +219,8 @@ def test_a_second_vtp_fit_resuming_a_busy_run_is_refused_and_writes_nothing(fitt
     shutil.copyfile(fitted("proprio", tiny_data), run / "checkpoints" / "last.ckpt")
     args = ["fit", "--config", CONF / "proprio.yaml", "--data.init_args.root", tiny_data, "--trainer.max_epochs", "3",
             "--trainer.logger.init_args.save_dir", tmp_path / "runs", "--ckpt_path", run / "checkpoints" / "last.ckpt"]
-    with FolderLock(run):  # as a first fit holds it while it trains (a lock's second holder in one process is refused too)
+    # as a first fit holds it while it trains (a lock's second holder in one process is refused too)
+    with FolderLock(run):
         before = folder_sha(run)
         code, err = vtp(args, capsys)
         assert code == 2 and error_line(err, "vtp fit:") == (
@@ -231,7 +232,7 @@ def test_a_second_vtp_fit_resuming_a_busy_run_is_refused_and_writes_nothing(fitt
     assert (run / "config.yaml").is_file() and not (tmp_path / "runs" / "proprio" / "version_1").exists()
 
 
-# --------------------------------------------------------------------------------------------- 3. a full disk
+# --------------------------------------------------------------------------------------- 3. a full disk
 
 
 @pytest.mark.parametrize("disk", ["tmpfs", "fsize"])
@@ -299,7 +300,7 @@ def test_other_writers_on_a_full_disk_are_one_line(writer, disk, small_disk, che
     assert sha256(checkpoint) == before and folder_sha(tiny_data) == data
 
 
-# --------------------------------------------------------------------------------------------- 4. unreadable checkpoints
+# --------------------------------------------------------------------------------------- 4. unreadable checkpoints
 
 
 def damaged(kind: str, good: Path, folder: Path) -> Path:
@@ -345,7 +346,7 @@ def test_every_verb_refuses_an_empty_checkpoint_in_one_line(checkpoint, tiny_dat
     assert folder_sha(tiny_data) == data and not (tmp_path / "m.onnx").exists()
 
 
-# --------------------------------------------------------------------------------------------- 5, 6. merge
+# --------------------------------------------------------------------------------------- 5, 6. merge
 
 
 @pytest.fixture(scope="module")
@@ -402,7 +403,7 @@ def test_a_refused_or_failed_merge_leaves_no_out(tiny_data, recording, tmp_path,
     assert folder_sha(tiny_data) == data and folder_sha(recording) == rec
 
 
-# --------------------------------------------------------------------------------------------- 8. numeric flags
+# --------------------------------------------------------------------------------------- 8. numeric flags
 
 LIGHTNING_FLAGS = {"--data.init_args.batch_size": (0, -1), "--data.init_args.num_workers": (-1,),
                    "--trainer.max_epochs": (0, -2)}  # max_epochs -1 is Lightning's "no limit"
@@ -448,7 +449,7 @@ def test_every_numeric_flag_out_of_range_is_one_line_before_any_work(verb, tiny_
     assert not [p for p in tmp_path.iterdir() if p.name != checkpoint.name], "nothing written"
 
 
-# --------------------------------------------------------------------------------------------- Predictor's dtypes
+# --------------------------------------------------------------------------------------- Predictor's dtypes
 
 
 def test_predictor_converts_float64_float16_and_lists_to_float32(checkpoint):

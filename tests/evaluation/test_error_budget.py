@@ -63,7 +63,8 @@ def test_a_missing_floor_or_model_file_is_one_line(oracle_data, tmp_path, capsys
 
 
 def test_the_shares_of_the_gap():
-    rows = {"blind": {"group": "information", "rmse_force": 0.20}, "boxes": {"group": "information", "rmse_force": 0.15},
+    rows = {"blind": {"group": "information", "rmse_force": 0.20},
+            "boxes": {"group": "information", "rmse_force": 0.15},
             "width_2x": {"group": "capacity", "rmse_force": 0.19}}
     shares(rows, reference=0.18, floor=0.08)
     assert rows["blind"]["share"] == pytest.approx(-0.2) and rows["blind"]["step"] is None

@@ -89,7 +89,8 @@ def test_test_without_an_input(dropout_checkpoint, tiny_data, tmp_path):
     assert len({r["test/rmse_force"] for r in results.values()}) == 3  # three different inputs, three results
     for r in results.values():  # the rollouts go without the absent inputs, as the test step does
         assert r["test/rollout1_rmse_force"] == pytest.approx(r["test/rmse_force"], rel=1e-5)
-    assert "test/rollout1_rmse_proprio" in results["[vision]"] and "test/rollout1_rmse_proprio" not in results["[proprio]"]
+    assert "test/rollout1_rmse_proprio" in results["[vision]"]
+    assert "test/rollout1_rmse_proprio" not in results["[proprio]"]
 
     predictor = Predictor.from_checkpoint(ckpt)
     dm = ShardDataModule(str(tiny_data), keys=["vision", "proprio", "velocity", "action"], num_workers=0)

@@ -37,12 +37,14 @@ def build_parser() -> argparse.ArgumentParser:
     ref = p.add_mutually_exclusive_group()
     ref.add_argument("--reference", type=_positive, metavar="N",
                      help="the best vtp model's next-force RMSE (N) on the same test split")
-    ref.add_argument("--model", metavar="TEST_METRICS_JSON", help="read the reference from a `vtp test` test_metrics.json")
+    ref.add_argument("--model", metavar="TEST_METRICS_JSON",
+                     help="read the reference from a `vtp test` test_metrics.json")
     p.add_argument("--floor", metavar="FLOOR_JSON",
                    help="a `vtp data floor` floor.json (default: DATA/floor/floor.json where there is one)")
     p.add_argument("--rows", nargs="+", choices=ROW_NAMES, metavar="ROW",
                    help=f"the rows to fit, of {', '.join(ROW_NAMES)} (default: all)")
-    p.add_argument("--max_train", type=integer(min=2), help="fit on at most this many training samples (random, seeded)")
+    p.add_argument("--max_train", type=integer(min=2),
+                   help="fit on at most this many training samples (random, seeded)")
     p.add_argument("--seed", type=integer(min=0), default=0, help="seed of the subsample, the MLPs and the GRU")
     p.add_argument("--boxes", type=integer(min=1), default=BOXES,
                    help="boxes whose state the box row gets, nearest the arm's azimuth first (default: %(default)s)")

@@ -36,15 +36,16 @@ class DataConfig:
     def check(self):
         if set(self.split_fractions) != {"train", "val", "test"}:
             yield "split_fractions", "needs exactly the keys train, val, test"
-        elif any(isinstance(v, bool) or not isinstance(v, (int, float)) or not v >= 0 for v in self.split_fractions.values()):
+        elif any(isinstance(v, bool) or not isinstance(v, (int, float)) or not v >= 0
+                 for v in self.split_fractions.values()):
             yield "split_fractions", "fractions must be non-negative numbers"
         elif abs(sum(self.split_fractions.values()) - 1) > 1e-6:
             yield "split_fractions", f"must sum to 1, got {sum(self.split_fractions.values())}"
         elif self.episodes < 3:
             yield "episodes", "needs at least 3 episodes: one for each split"
         if self.episodes * self.steps > MAX_SAMPLES:
-            yield "episodes", (f"{self.episodes} episodes of {self.steps} steps are {self.episodes * self.steps} samples, "
-                               f"above the maximum {MAX_SAMPLES} (a run's shards are written to disk)")
+            yield "episodes", (f"{self.episodes} episodes of {self.steps} steps are {self.episodes * self.steps} "
+                               f"samples, above the maximum {MAX_SAMPLES} (a run's shards are written to disk)")
 
 
 def config_record(cfg: DataConfig) -> dict:

@@ -108,7 +108,8 @@ def _check_resume(out: Path, cfg: DataConfig, mine: list[Shard]) -> None:
     if (parts / MERGED).is_file():
         raise ConfigError(f"{out} was written by `vtp data merge`, not simulated: pass a new --out")
     if (parts / WRITTEN).is_file():
-        raise ConfigError(f"{out} was written by vtp.data.DatasetWriter (`vtp data import`), not simulated: pass a new --out")
+        raise ConfigError(f"{out} was written by vtp.data.DatasetWriter (`vtp data import`), not simulated: "
+                          "pass a new --out")
     parts.mkdir(parents=True, exist_ok=True)
     marker = parts / CONFIG_MARKER
     wanted = json.dumps(config_record(cfg))  # in field order: `vtp data --finalize` rebuilds the config from it
@@ -242,7 +243,8 @@ def finalize(out: str | Path, cfg: DataConfig | None = None, checked: set[str] =
     out = Path(out)
     marker = out / PARTS / CONFIG_MARKER
     if not marker.is_file():
-        raise FileNotFoundError(f"{marker} not found: {out} holds no `vtp data` output (run `vtp data --out {out}` first)")
+        raise FileNotFoundError(f"{marker} not found: {out} holds no `vtp data` output "
+                                f"(run `vtp data --out {out}` first)")
     with FolderLock(out, exclusive=False):  # not while a whole run writes the folder (the parts share it)
         return _finalize(out, cfg, marker, checked, wait)
 
@@ -272,7 +274,8 @@ def write_manifest(out: Path, cfg: DataConfig, plan: Plan) -> dict:
     """dataset.json of a simulated dataset, from its shards' records in ``.parts/``."""
     manifest = build_manifest(out, plan, cfg.sim.layout(), {
         "simulator_revision": _simulator_revision(out), "seed": cfg.seed, "config": config_record(cfg),
-    }, camera=Camera(cfg.sim.camera).matrices(), **({"oracle_state": describe_oracle(cfg.sim)} if cfg.oracle_state else {}))
+    }, camera=Camera(cfg.sim.camera).matrices(),
+        **({"oracle_state": describe_oracle(cfg.sim)} if cfg.oracle_state else {}))
     write_atomic(out / MANIFEST, json.dumps(manifest, indent=1))
     return manifest
 

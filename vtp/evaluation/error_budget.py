@@ -109,7 +109,8 @@ def require_oracle(dm: ShardDataModule) -> dict:
     described = dm.manifest.get("oracle_state")
     if not described or set(described.get("files", {})) != set(ORACLE_FILES):
         raise BudgetError(f"{dm.root} holds no oracle state (dataset.json has no 'oracle_state'): regenerate it with "
-                          f"`vtp data --config CONFIG --oracle_state --out NEW_FOLDER`, then `vtp budget --data NEW_FOLDER`")
+                          "`vtp data --config CONFIG --oracle_state --out NEW_FOLDER`, "
+                          "then `vtp budget --data NEW_FOLDER`")
     return described
 
 
@@ -525,7 +526,8 @@ def markdown(result: dict) -> str:
              f"training samples (seed {result['seed']}, simulator revision {result['simulator_revision']}). Share: of "
              "the gap from the reference (the best vtp model) to the floor, how much the row closes; alone: what the "
              "piece the row adds closes by itself.", "",
-             "| row | group | inputs | force RMSE (N) | share of the gap | alone |", "| --- | --- | --- | --- | --- | --- |"]
+             "| row | group | inputs | force RMSE (N) | share of the gap | alone |",
+             "| --- | --- | --- | --- | --- | --- |"]
     for row in result["rows"].values():
         lines.append(f"| {row['label']} | {row['group']} | {row['features']} | {row['rmse_force']:.4f} | "
                      f"{_percent(row.get('share'))} | {_percent(row.get('step'))} |")

@@ -70,9 +70,11 @@ def ring_down(cfg: SimConfig, band: float = RING_DOWN_BAND, seconds: float = RIN
             peak.append(float(np.abs(sim.robot.finger_q()).max()))
         peak = np.array(peak)
         outside = np.nonzero(peak >= band)[0]
-        settled = seconds if len(outside) == len(peak) else (outside[-1] + 1 if len(outside) else 0) * every / cfg.physics_hz
+        last = outside[-1] + 1 if len(outside) else 0
+        settled = seconds if len(outside) == len(peak) else last * every / cfg.physics_hz
         half = round(0.5 * cfg.physics_hz / every)
-        return {"seconds": float(settled), "amplitude": [float(peak[i : i + half].max()) for i in range(0, len(peak), half)]}
+        return {"seconds": float(settled),
+                "amplitude": [float(peak[i : i + half].max()) for i in range(0, len(peak), half)]}
     finally:
         sim.close()
 
@@ -101,7 +103,8 @@ def pressed_force(cfg: SimConfig, depth: float = PRESS_DEPTH) -> np.ndarray:
         half = (0.05, 0.10, 0.05)  # the box's face toward the finger is x = q3 + radius + gap
         gap = 0.01
         col = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=half, physicsClientId=sim.client)
-        pb.createMultiBody(0, col, -1, basePosition=(q3 + f.link_radius + gap + half[0], 0, half[2]), physicsClientId=sim.client)
+        pb.createMultiBody(0, col, -1, basePosition=(q3 + f.link_radius + gap + half[0], 0, half[2]),
+                           physicsClientId=sim.client)
         finger = finger_hang(f)
         low = 2 * half[2] + finger - 0.06  # the last 6 cm of the finger beside the box
         _hold(sim, (q1, low, q3), seconds=1.5)

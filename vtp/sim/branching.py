@@ -2,9 +2,10 @@
 whose boxes start a hair apart: how much of the next force the present state decides (vtp.evaluation.force_floor).
 
 At step t, once the arm holds its new command and before the interval's physics runs, the state is saved
-(Simulation.save: PyBullet's and the joints' Dahl friction, which PyBullet does not keep); each branch restores it, moves every
-box the finger does not touch by a random horizontal offset of the given size (velocities kept; an offset that
-would push it into the finger or another box drawn again), runs the interval and records its mean force; then the saved state is restored and the episode goes on as `vtp data` ran it. One branch per step runs
+(Simulation.save: PyBullet's and the joints' Dahl friction, which PyBullet does not keep); each branch restores it,
+moves every box the finger does not touch by a random horizontal offset of the given size (velocities kept; an
+offset that would push it into the finger or another box drawn again), runs the interval and records its mean
+force; then the saved state is restored and the episode goes on as `vtp data` ran it. One branch per step runs
 without an offset: it must give the recorded next force exactly, or the replay is not the dataset's physics.
 """
 

@@ -264,7 +264,8 @@ class SimConfig:
         elif self.physics_hz > MAX_PHYSICS_HZ:
             yield "physics_hz", f"at most {MAX_PHYSICS_HZ}, got {self.physics_hz}"
         elif not self.substeps <= self.settle_steps <= MAX_SETTLE_STEPS:
-            yield "settle_steps", (f"must cover one logging interval ({self.substeps} steps), at most {MAX_SETTLE_STEPS}; "
+            yield "settle_steps", (f"must cover one logging interval ({self.substeps} steps), "
+                                   f"at most {MAX_SETTLE_STEPS}; "
                                    f"got {self.settle_steps}")
         if not 1 <= self.solver_iterations <= MAX_SOLVER_ITERATIONS:
             yield "solver_iterations", f"must lie in 1..{MAX_SOLVER_ITERATIONS}, got {self.solver_iterations}"

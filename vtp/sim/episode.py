@@ -137,7 +137,8 @@ class Simulation:
     def observe(self, forces: tuple[np.ndarray, np.ndarray]) -> Observation:
         rgb, depth, seg = self.camera.render(self.client)
         robot = self.robot
-        poses = scene_poses(self.client, robot.uid, list(range(pb.getNumJoints(robot.uid, physicsClientId=self.client))), [self.ground] + [b.uid for b in self.boxes])
+        links = list(range(pb.getNumJoints(robot.uid, physicsClientId=self.client)))
+        poses = scene_poses(self.client, robot.uid, links, [self.ground] + [b.uid for b in self.boxes])
         boxes = [pb.getBasePositionAndOrientation(b.uid, physicsClientId=self.client) for b in self.boxes]
         oracle = oracle_state(self.client, robot, self.ground, self.boxes, self.cfg) if self.oracle_state else None
         return Observation(robot.proprio(), *forces, self.object_distance(), rgb, depth, seg, poses, boxes, oracle)

@@ -42,7 +42,8 @@ def _pixel_grid(size: int) -> tuple[np.ndarray, np.ndarray]:
     return u, v
 
 
-def exact_flow(depth: np.ndarray, seg: np.ndarray, poses_t: dict, poses_next: dict, view_proj: np.ndarray) -> np.ndarray:
+def exact_flow(depth: np.ndarray, seg: np.ndarray, poses_t: dict, poses_next: dict,
+               view_proj: np.ndarray) -> np.ndarray:
     # A pixel of part k moves by VP · M_k · VP^-1 in homogeneous clip space, M_k = T_k(t+1) · T_k(t)^-1:
     # one 4x4 per visible part, no detour through world coordinates.
     size = depth.shape[0]
@@ -55,7 +56,8 @@ def exact_flow(depth: np.ndarray, seg: np.ndarray, poses_t: dict, poses_next: di
     ])
     clip = np.einsum("pij,pj->pi", moves[part.reshape(-1)], ndc.reshape(-1, 4))
     ndc_next = clip[:, :2] / clip[:, 3:4]
-    flow = np.stack([(ndc_next[:, 0] + 1) / 2 * size - 0.5 - u.reshape(-1), (1 - ndc_next[:, 1]) / 2 * size - 0.5 - v.reshape(-1)], -1)
+    flow = np.stack([(ndc_next[:, 0] + 1) / 2 * size - 0.5 - u.reshape(-1),
+                     (1 - ndc_next[:, 1]) / 2 * size - 0.5 - v.reshape(-1)], -1)
     return flow.reshape(size, size, 2).astype(np.float32)
 
 

@@ -44,7 +44,8 @@ class Robot:
     def _shape(self, geom: int, color, offset=(0, 0, 0), **size) -> tuple[int, int]:
         col = pb.createCollisionShape(geom, collisionFramePosition=offset, physicsClientId=self.client, **size)
         vis_size = {("length" if k == "height" else k): v for k, v in size.items()}
-        vis = pb.createVisualShape(geom, rgbaColor=color, visualFramePosition=offset, physicsClientId=self.client, **vis_size)
+        vis = pb.createVisualShape(geom, rgbaColor=color, visualFramePosition=offset, physicsClientId=self.client,
+                                   **vis_size)
         return col, vis
 
     def _build(self) -> int:
@@ -52,14 +53,18 @@ class Robot:
         column = self._shape(pb.GEOM_CYLINDER, ARM_COLOR, (0, 0, COLUMN_HEIGHT / 2), radius=0.03, height=COLUMN_HEIGHT)
         carriage = self._shape(pb.GEOM_BOX, ARM_COLOR, halfExtents=(0.04, 0.04, 0.03))
         # the bar slides radially: its tip (the link frame) is at q3, its body trails back toward the column
-        bar = self._shape(pb.GEOM_BOX, ARM_COLOR, (-ARM_BAR_LENGTH / 2, 0, 0), halfExtents=(ARM_BAR_LENGTH / 2, 0.015, 0.015))
+        bar = self._shape(pb.GEOM_BOX, ARM_COLOR, (-ARM_BAR_LENGTH / 2, 0, 0),
+                          halfExtents=(ARM_BAR_LENGTH / 2, 0.015, 0.015))
         segment_height = max(f.link_length - 2 * f.link_radius, 1e-4)
-        segment = self._shape(pb.GEOM_CAPSULE, FINGER_COLOR, (0, 0, -f.link_length / 2), radius=f.link_radius, height=segment_height)
+        segment = self._shape(pb.GEOM_CAPSULE, FINGER_COLOR, (0, 0, -f.link_length / 2), radius=f.link_radius,
+                              height=segment_height)
 
         shapes = [column, carriage, bar] + [segment] * f.n_links
         masses = [a.link_mass] * 3 + [f.link_mass] * f.n_links
-        positions = [(0, 0, 0), (0, 0, 0), (0, 0, 0), (0, 0, -FINGER_MOUNT)] + [(0, 0, -f.link_length)] * (f.n_links - 1)
-        inertial = [(0, 0, COLUMN_HEIGHT / 2), (0, 0, 0), (-ARM_BAR_LENGTH / 2, 0, 0)] + [(0, 0, -f.link_length / 2)] * f.n_links
+        positions = ([(0, 0, 0), (0, 0, 0), (0, 0, 0), (0, 0, -FINGER_MOUNT)]
+                     + [(0, 0, -f.link_length)] * (f.n_links - 1))
+        inertial = ([(0, 0, COLUMN_HEIGHT / 2), (0, 0, 0), (-ARM_BAR_LENGTH / 2, 0, 0)]
+                    + [(0, 0, -f.link_length / 2)] * f.n_links)
         joint_types = [pb.JOINT_REVOLUTE, pb.JOINT_PRISMATIC, pb.JOINT_PRISMATIC] + [pb.JOINT_REVOLUTE] * f.n_links
         axes = [(0, 0, 1), (0, 0, 1), (1, 0, 0)] + [(0, 1, 0) if i % 2 == 0 else (1, 0, 0) for i in range(f.n_links)]
         n = len(shapes)
@@ -149,7 +154,8 @@ class Robot:
                 value = limit if value > limit else (-limit if value < -limit else value)
                 friction[i] = value
                 torques.append(-k * q - d * qdot - value)
-        pb.setJointMotorControlArray(self.uid, self.finger_joints, pb.TORQUE_CONTROL, forces=torques, physicsClientId=self.client)
+        pb.setJointMotorControlArray(self.uid, self.finger_joints, pb.TORQUE_CONTROL, forces=torques,
+                                     physicsClientId=self.client)
 
     def finger_q(self) -> np.ndarray:
         return np.array([s[0] for s in pb.getJointStates(self.uid, self.finger_joints, physicsClientId=self.client)])

@@ -11,7 +11,8 @@ from vtp.sim._pybullet import pb
 from vtp.sim.config import BoxConfig, CameraConfig, SimConfig
 
 GROUND_COLOR = (0.78, 0.78, 0.74, 1.0)
-BOX_COLORS = [(0.15, 0.45, 0.85, 1.0), (0.2, 0.7, 0.3, 1.0), (0.6, 0.3, 0.75, 1.0), (0.9, 0.8, 0.15, 1.0), (0.1, 0.7, 0.7, 1.0)]
+BOX_COLORS = [(0.15, 0.45, 0.85, 1.0), (0.2, 0.7, 0.3, 1.0), (0.6, 0.3, 0.75, 1.0), (0.9, 0.8, 0.15, 1.0),
+              (0.1, 0.7, 0.7, 1.0)]
 
 
 @dataclass
@@ -64,7 +65,8 @@ def add_boxes(client: int, cfg: BoxConfig, q1_range: tuple[float, float], rng: n
         mass = float(rng.uniform(*cfg.mass))
         yaw = float(rng.uniform(-math.pi, math.pi))
         col = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=half.tolist(), physicsClientId=client)
-        vis = pb.createVisualShape(pb.GEOM_BOX, halfExtents=half.tolist(), rgbaColor=BOX_COLORS[index % len(BOX_COLORS)], physicsClientId=client)
+        vis = pb.createVisualShape(pb.GEOM_BOX, halfExtents=half.tolist(),
+                                   rgbaColor=BOX_COLORS[index % len(BOX_COLORS)], physicsClientId=client)
         uid = pb.createMultiBody(
             mass, col, vis, basePosition=(x, y, half[2]), baseOrientation=pb.getQuaternionFromEuler((0, 0, yaw)),
             physicsClientId=client,
@@ -93,7 +95,9 @@ class Camera:
         )
         shape = (self.size, self.size)
         rgb = np.asarray(rgba, dtype=np.uint8).reshape(*shape, 4)[..., :3]
-        return rgb.copy(), np.asarray(depth, dtype=np.float64).reshape(shape), np.asarray(seg, dtype=np.int64).reshape(shape)
+        return (rgb.copy(), np.asarray(depth, dtype=np.float64).reshape(shape),
+                np.asarray(seg, dtype=np.int64).reshape(shape))
 
     def matrices(self) -> dict:
-        return {"view": self.view.tolist(), "projection": self.proj.tolist(), "size": self.size, "convention": "OpenGL, row-major"}
+        return {"view": self.view.tolist(), "projection": self.proj.tolist(), "size": self.size,
+                "convention": "OpenGL, row-major"}

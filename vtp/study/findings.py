@@ -107,11 +107,12 @@ def findings(summary: list[dict]) -> tuple[list[str], list[str]]:
 
     gains = {(c["case"], c["latent_dim"]): c["gain_of_means_percent"] for c in summary}
     if "proprio" in cases:
-        values = [(latent, gains.get(("proprio", latent))) for latent in latents if gains.get(("proprio", latent)) is not None]
+        values = [(latent, gains.get(("proprio", latent))) for latent in latents
+                  if gains.get(("proprio", latent)) is not None]
         small = sum(abs(g) <= NEGLIGIBLE_GAIN for _, g in values)
+        gains_text = ", ".join(f"{g:+.0f}% at {latent}" for latent, g in values) or "no finite gain (encoded MI ~ 0)"
         tab.append(f"**The information gain is nearly negligible with only proprioception** (paper +9/-3/+7%; we count "
-                   f"|gain| <= {NEGLIGIBLE_GAIN:.0f}%). {_verdict(small, len(values))}: "
-                   + (", ".join(f"{g:+.0f}% at {latent}" for latent, g in values) or "no finite gain (encoded MI ~ 0)") + ".")
+                   f"|gain| <= {NEGLIGIBLE_GAIN:.0f}%). {_verdict(small, len(values))}: " + gains_text + ".")
     for case in vision:
         parts, hits, total = [], 0, 0
         for latent in latents:

@@ -205,7 +205,8 @@ def collect(cli, sweep: Sweep, params: dict, val_epochs: dict | None = None) -> 
         available.update(scored[best_epoch])
         available["best_epoch"] = best_epoch
     if missing := [k for k in sweep.objectives if k not in available]:
-        raise SweepError(f"objective(s) {missing} not measured; available: {sorted(k for k in available if k.count('/') <= 1)}")
+        measured = sorted(k for k in available if k.count('/') <= 1)
+        raise SweepError(f"objective(s) {missing} not measured; available: {measured}")
     values = [float(available[k]) for k in sweep.objectives]
     attrs: dict[str, Any] = {k: _finite(v) for k, v in available.items() if k.count("/") == 1 or k.endswith("_best")}
     if "best_epoch" in available:

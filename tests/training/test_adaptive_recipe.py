@@ -139,7 +139,8 @@ def test_auto_is_off_where_the_outputs_or_the_scene_do_not_allow_it(imported, ti
     model = settled("proprio", imported, tmp_path, "--model.init_args.network.outputs", "[proprio]")
     assert settings(model.hparams)[0] == 0.0 and model.heads.contact_weight == 0.0
     assert ("vtp fit: the contact head is off: it is the force prediction's, and force is not among the outputs "
-            "['proprio']; set --model.init_args.network.heads.contact_weight 0 to silence this") in capsys.readouterr().out.splitlines()
+            "['proprio']; set --model.init_args.network.heads.contact_weight 0 to silence this"
+            ) in capsys.readouterr().out.splitlines()
 
     lopsided = tiny_variant(episodes=3, steps=4, shard_size=4, min_shards=1, sim={"arm": {"q1_range": [-0.5, 1.0]}})
     model = settled("proprio", lopsided, tmp_path)
@@ -179,15 +180,16 @@ def test_auto_in_python_is_settled_by_the_layout(imported):
     (("--model.init_args.network.heads.distance_weight", "30"),
      "distance_weight 30.0 asks for the distance head, and {root} (two-joint finger, another engine: proprio 4, "
      "action 2, force 2, camera 64x64, flow) holds no object_distance.npy (each force sensor's distance to the "
-     "nearest object, which vtp's simulator records): set --model.init_args.network.heads.distance_weight 0 (or auto: the head "
-     "where the data allow it)"),
+     "nearest object, which vtp's simulator records): set --model.init_args.network.heads.distance_weight 0 "
+     "(or auto: the head where the data allow it)"),
     (("--model.init_args.mirror", "0.5"),
      "mirror 0.5 needs the robot's mirror image, and the layout of {root} declares no mirror image (dataset.json's "
      "modalities.mirror: the sign of each proprio and action channel in it): train with --model.init_args.mirror 0 "
      "(or auto: mirror images where the data have them)"),
     (("--model.init_args.network.outputs", "[proprio]", "--model.init_args.network.heads.contact_weight", "1"),
      "contact_weight 1.0 asks for the contact head, and it is the force prediction's, and force is not among the "
-     "outputs ['proprio']: set --model.init_args.network.heads.contact_weight 0 (or auto: the head where the data allow it)"),
+     "outputs ['proprio']: set --model.init_args.network.heads.contact_weight 0 "
+     "(or auto: the head where the data allow it)"),
 ], ids=["distance", "mirror", "contact"])
 def test_a_number_the_data_cannot_serve_is_refused_naming_the_fix(extra, says, imported, tmp_path, capsys):
     before = folder_sha(imported)

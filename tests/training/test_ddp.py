@@ -58,7 +58,8 @@ def test_two_ranks_compute_the_metrics_of_one_process(tiny_data, tmp_path):
     a, b = json.loads(a.read_text()), json.loads(b.read_text())
     assert set(a) == set(b) and any(k.startswith("test/rmse_force") for k in a)
     for key, value in a.items():
-        assert math.isclose(value, b[key], rel_tol=1e-4, abs_tol=1e-6) or (math.isnan(value) and math.isnan(b[key])), key
+        both_nan = math.isnan(value) and math.isnan(b[key])
+        assert math.isclose(value, b[key], rel_tol=1e-4, abs_tol=1e-6) or both_nan, key
     va, vb = val_scalars(one), val_scalars(two)
     assert set(va) == set(vb) and "val/rmse_force" in va and len(va["val/loss"]) == 2  # both epochs' passes
     for tag, values in va.items():

@@ -1,4 +1,5 @@
-"""LatentSpaceMonitor inside a real `vtp fit` on the tiny data (`vtp analyze latent`: tests/analysis/test_latent_report.py)."""
+"""LatentSpaceMonitor inside a real `vtp fit` on the tiny data (`vtp analyze latent`:
+tests/analysis/test_latent_report.py)."""
 
 from __future__ import annotations
 

@@ -47,7 +47,8 @@ def test_the_baselines_under_a_runs_folder_and_their_mirror_images(tiny_data, tm
     sizes = json.loads((tiny_data / "dataset.json").read_text())["splits"]["train"]["shard_sizes"]
     runs = tmp_path / "runs"
     for name, extra in (("baselines-1", []), ("baselines_mirror-1", ["--mirror"])):
-        assert main(["baselines", "--data", str(tiny_data), "--train_shards", "1", "--out", str(runs / name), *extra]) == 0
+        argv = ["baselines", "--data", str(tiny_data), "--train_shards", "1", "--out", str(runs / name), *extra]
+        assert main(argv) == 0
     capsys.readouterr()
     assert main(["data-curve", str(runs), "--out", str(tmp_path / "curve")]) == 0
     groups = {g["model"]: g for g in json.loads((tmp_path / "curve" / "data_curve.json").read_text())["curves"]}

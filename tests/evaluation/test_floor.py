@@ -41,7 +41,8 @@ def test_jitter_never_pushes_a_box_into_the_finger():
     sim, box, angle, touch, radius = one_box_scene()
     for reach in np.arange(radius - 0.2, radius, 0.001):  # the finger brought in toward the box, level with it
         sim.robot.reset((angle, touch - 0.03, reach))
-        gap = min((p[8] for p in pb.getClosestPoints(box.uid, sim.robot.uid, 0.1, physicsClientId=sim.client)), default=1)
+        points = pb.getClosestPoints(box.uid, sim.robot.uid, 0.1, physicsClientId=sim.client)
+        gap = min((p[8] for p in points), default=1)
         if gap < 0.005:
             break
     assert 0 < gap < 0.005  # just clear of the box
@@ -49,7 +50,8 @@ def test_jitter_never_pushes_a_box_into_the_finger():
     for _ in range(20):
         jitter_boxes(sim, rng, 0.01)  # a centimetre: half the draws would overlap the finger
         assert not pb.getClosestPoints(box.uid, sim.robot.uid, 0.0, physicsClientId=sim.client)
-        pb.resetBasePositionAndOrientation(box.uid, (*start, box.half_extents[2]), (0, 0, 0, 1), physicsClientId=sim.client)
+        pb.resetBasePositionAndOrientation(box.uid, (*start, box.half_extents[2]), (0, 0, 0, 1),
+                                           physicsClientId=sim.client)
     sim.close()
 
 

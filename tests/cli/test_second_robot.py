@@ -121,8 +121,8 @@ def test_a_checkpoint_given_another_robot_s_data_is_refused_in_one_line(verb, fi
     """The 12-link finger's model on the 20-link finger's data (and back): what differs, named, before any batch."""
     for ckpt, data, trained, held in ((fitted("proprio", finger12, *ONE_EPOCH), tiny_data, LINKS, 20),
                                       (fitted("proprio", tiny_data, *ONE_EPOCH), finger12, 20, LINKS)):
-        argv = [verb, "--config", str(CONF / "proprio.yaml"), "--data.init_args.root", str(data), "--ckpt_path", str(ckpt),
-                "--trainer.logger.init_args.save_dir", str(tmp_path / verb)]
+        argv = [verb, "--config", str(CONF / "proprio.yaml"), "--data.init_args.root", str(data),
+                "--ckpt_path", str(ckpt), "--trainer.logger.init_args.save_dir", str(tmp_path / verb)]
         code, err = vtp_stderr(argv, True, capsys)
         assert code == 2 and len(err.strip().splitlines()) == 1, err
         assert f"the model was trained on simulated soft finger, {trained} links" in err

@@ -412,12 +412,12 @@ def motion_output(image: str, outputs: Iterable[str]) -> str | None:
 
     Args:
         image: an image modality (the camera's).
-        outputs: a model's output modalities.
+        outputs: a model's outputs (a name that is no modality's, a head's, say, describes none).
 
     Returns:
         Its name; None where no output describes that image's motion.
     """
-    return next((m for m in outputs if SPECS[m].motion_of == image), None)
+    return next((m for m in outputs if m in SPECS and SPECS[m].motion_of == image), None)
 
 
 def vector_specs() -> list[ModalitySpec]:

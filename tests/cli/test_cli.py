@@ -60,8 +60,8 @@ def test_the_demo_config_is_the_recipe_on_a_budget(capsys):
     """configs/demo.yaml (`make demo`) read over vision_prop.yaml changes the budget only: the image encoder's
     channels, the epochs and the callbacks, with the recipe's inputs, heads and augmentations kept."""
     with pytest.raises(SystemExit):
-        main(["fit", "--config", str(REPO / "configs" / "vision_prop.yaml"), "--config", str(REPO / "configs" / "demo.yaml"),
-              "--print_config"])
+        main(["fit", "--config", str(REPO / "configs" / "vision_prop.yaml"),
+              "--config", str(REPO / "configs" / "demo.yaml"), "--print_config"])
     config = yaml.safe_load(capsys.readouterr().out)
     model = config["model"]["init_args"]
     assert model["network"]["cnn_channels"] == [8, 16, 32, 64] and config["trainer"]["max_epochs"] == 25
@@ -104,7 +104,8 @@ def test_nan_loss_fails_with_a_clear_message(tiny_data, tmp_path, capsys):
             for s in samples:
                 buf = io.BytesIO()
                 np.save(buf, np.full(20, np.nan, dtype=np.float32))
-                w.write({k: v for k, v in s.items() if not k.startswith("__")} | {"__key__": s["__key__"], "next_force.npy": buf.getvalue()})
+                kept = {k: v for k, v in s.items() if not k.startswith("__")}
+                w.write(kept | {"__key__": s["__key__"], "next_force.npy": buf.getvalue()})
     # read by two loader workers: the error comes back from a worker process, still one line naming the sample
     # past the shards' sha256 (test_integrity refuses them by it), to the reader's own check of each value
     code, err = vtp_stderr([*fit_args("proprio", data, tmp_path / "run"), "--data.init_args.num_workers", "2",
@@ -121,7 +122,8 @@ def test_ddp_ranks_read_disjoint_samples(tiny_data, tmp_path):
                     "--trainer.max_epochs", "1", "--trainer.limit_val_batches", "1",
                     "--trainer.callbacks+=vtp.data.audit.SampleAudit", f"--trainer.callbacks.out_dir={audit}")
     env = dict(os.environ, OMP_NUM_THREADS="1")
-    proc = subprocess.run([sys.executable, "-m", "vtp.cli", *args], capture_output=True, text=True, env=env, timeout=300)
+    proc = subprocess.run([sys.executable, "-m", "vtp.cli", *args], capture_output=True, text=True, env=env,
+                          timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
     ranks = [set(map(tuple, json.loads((audit / f"samples_rank{r}_epoch0.json").read_text()))) for r in (0, 1)]
     assert ranks[0] and ranks[1] and not ranks[0] & ranks[1]
@@ -152,7 +154,8 @@ def test_the_contact_and_distance_heads_fit_and_test_through_the_cli(tiny_data, 
     from vtp.inference.loading import load_model
 
     run_vtp(fit_args("vision_prop", tiny_data, tmp_path, "--trainer.max_epochs", "1", "--test_after_fit", "true",
-                     "--model.init_args.network.heads.contact_weight", "1.0", "--model.init_args.network.heads.distance_weight", "1.0"))
+                     "--model.init_args.network.heads.contact_weight", "1.0",
+                     "--model.init_args.network.heads.distance_weight", "1.0"))
     metrics = json.loads(next(tmp_path.rglob("test_metrics.json")).read_text())
     assert np.isfinite(metrics["test/contact_bce"]) and np.isfinite(metrics["test/distance_mse"])
     module = load_model(tmp_path / "checkpoints" / "last.ckpt").eval()

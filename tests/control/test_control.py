@@ -49,7 +49,8 @@ def head_rollout(ckpt: Path):
         scene.reset(1, 0)
         reading = scene.step(np.array([0.05, -0.01, 0.01]))
         actions = torch.rand(4, 3, 3, dtype=torch.float64) * 0.02
-        one = predictor.predict(proprio=reading.proprio, velocity=reading.velocity, action=actions[0, 0].float().numpy())
+        one = predictor.predict(proprio=reading.proprio, velocity=reading.velocity,
+                                action=actions[0, 0].float().numpy())
         yield cfg, scene, actions, LearnedModel(predictor).rollout(reading, actions), one
     finally:
         scene.close()
@@ -65,10 +66,12 @@ def test_the_shipped_tasks_load():
 
 def test_a_three_step_episode_of_each_task_with_every_controller(checkpoint, tmp_path):
     paths = [str(task_yaml(tmp_path, t)) for t in ("touch", "avoid")]
-    assert main(["control", "--ckpt_path", str(checkpoint), "--task", *paths, "--out", str(tmp_path / "out"), "--quiet"]) == 0
+    argv = ["control", "--ckpt_path", str(checkpoint), "--task", *paths, "--out", str(tmp_path / "out"), "--quiet"]
+    assert main(argv) == 0
     for task in ("touch", "avoid"):
         out = tmp_path / "out" / task
-        assert {p.name for p in out.iterdir()} >= {"results.json", "report.md", "force_over_time.png", "model_error.png"}
+        written = {p.name for p in out.iterdir()}
+        assert written >= {"results.json", "report.md", "force_over_time.png", "model_error.png"}
         results = json.loads((out / "results.json").read_text())
         assert list(results["episodes"]) == list(CONTROLLERS)
         for name, records in results["episodes"].items():
@@ -118,10 +121,12 @@ def test_the_learned_rollout_is_the_predictor_fed_back(predictor):
         reading = scene.step(np.array([0.05, -0.01, 0.01]))
     finally:
         scene.close()
-    actions = torch.tensor([[[0.02, -0.01, 0.0], [0.0, 0.01, 0.02]], [[-0.1, 0.0, 0.0], [0.0, 0.0, 0.0]]], dtype=torch.float64)
+    actions = torch.tensor([[[0.02, -0.01, 0.0], [0.0, 0.01, 0.02]], [[-0.1, 0.0, 0.0], [0.0, 0.0, 0.0]]],
+                           dtype=torch.float64)
     out = model.rollout(reading, actions)
     for i in range(2):
-        one = predictor.predict(proprio=reading.proprio, velocity=reading.velocity, action=actions[i, 0].float().numpy())
+        one = predictor.predict(proprio=reading.proprio, velocity=reading.velocity,
+                                action=actions[i, 0].float().numpy())
         np.testing.assert_allclose(out.proprio[i, 0].numpy(), one["next_proprio"], atol=1e-5)
         np.testing.assert_allclose(out.force[i, 0].numpy(), np.clip(one["next_force"], 0, None), atol=1e-5)
         two = predictor.predict(proprio=one["next_proprio"], velocity=one["next_proprio"] - reading.proprio,
@@ -192,8 +197,8 @@ def test_forward_kinematics_match_pybullet():
         truth = [pb.getLinkState(robot.uid, j, computeForwardKinematics=True, physicsClientId=scene.client)[4]
                  for j in robot.finger_joints]
         np.testing.assert_allclose(positions.numpy(), np.array(truth), atol=1e-6)
-        np.testing.assert_allclose(tip_position(torch.tensor(reading.proprio, dtype=torch.float64), scene.cfg.finger).numpy(),
-                                   robot.tip_position(), atol=1e-6)
+        tip = tip_position(torch.tensor(reading.proprio, dtype=torch.float64), scene.cfg.finger)
+        np.testing.assert_allclose(tip.numpy(), robot.tip_position(), atol=1e-6)
     finally:
         scene.close()
 
@@ -339,9 +344,11 @@ def test_the_expected_costs_are_the_gaussians_expectations():
     from vtp.control.tasks import expected_excess_square, expected_square
 
     g = torch.Generator().manual_seed(0)
-    mean, std = torch.tensor([-0.3, 0.2, 0.5, 1.4], dtype=torch.float64), torch.tensor([0.1, 0.4, 0.05, 0.7], dtype=torch.float64)
+    mean = torch.tensor([-0.3, 0.2, 0.5, 1.4], dtype=torch.float64)
+    std = torch.tensor([0.1, 0.4, 0.05, 0.7], dtype=torch.float64)
     x = mean + std * torch.randn(400_000, 4, generator=g, dtype=torch.float64)
-    torch.testing.assert_close(expected_excess_square(mean, std, 0.5), ((x - 0.5).clamp_min(0) ** 2).mean(0), rtol=0.02, atol=1e-4)
+    torch.testing.assert_close(expected_excess_square(mean, std, 0.5), ((x - 0.5).clamp_min(0) ** 2).mean(0),
+                               rtol=0.02, atol=1e-4)
     torch.testing.assert_close(expected_square(mean, std, 0.5), ((x - 0.5) ** 2).mean(0), rtol=0.02, atol=1e-4)
     assert torch.equal(expected_excess_square(mean, None, 0.5), (mean - 0.5).clamp_min(0) ** 2)
     torch.testing.assert_close(expected_excess_square(mean, torch.zeros(4, dtype=torch.float64), 0.5),
@@ -407,8 +414,8 @@ def test_a_distance_head_reaches_the_avoid_cost(distance_checkpoint, tmp_path, p
             LearnedModel(predictor, reads={"distance"})  # the module's checkpoint has none
     out_dir = tmp_path / "out"  # the report checks the head one step ahead against the scene's measured distances
     assert main(["control", "--ckpt_path", str(distance_checkpoint), "--task",
-                 str(task_yaml(tmp_path, "avoid", avoid={"proximity_weight": 1.0})), "--controllers", "learned,reactive",
-                 "--out", str(out_dir), "--quiet"]) == 0
+                 str(task_yaml(tmp_path, "avoid", avoid={"proximity_weight": 1.0})),
+                 "--controllers", "learned,reactive", "--out", str(out_dir), "--quiet"]) == 0
     results = json.loads((out_dir / "avoid" / "results.json").read_text())
     for name in ("learned", "reactive"):
         near = results["diagnostics"][name]["distance_k1"]
@@ -432,7 +439,8 @@ def test_a_next_distance_head_foresees_each_steps_distance(next_distance_checkpo
                                model.norm.standardize("action", actions[:, 0].float()))
             first = model.norm.destandardize("distance", cvae.next_distance_head(c)).clamp_min(0.0)
         torch.testing.assert_close(seen.distance[:, 0], first)
-        one = predictor.predict(proprio=reading.proprio, velocity=reading.velocity, action=actions[0, 0].float().numpy())
+        one = predictor.predict(proprio=reading.proprio, velocity=reading.velocity,
+                                action=actions[0, 0].float().numpy())
         np.testing.assert_allclose(one["next_object_distance"], seen.distance[0, 0].numpy(), rtol=1e-4, atol=1e-6)
         assert seen.distance.shape == (4, 3, 20) and not torch.equal(seen.distance[:, 0], seen.distance[:, 2])
     metrics = json.loads(next(next_distance_checkpoint.parents[1].rglob("test_metrics.json")).read_text())

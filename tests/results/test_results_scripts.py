@@ -35,7 +35,8 @@ def script_runs(tiny_data, distance_checkpoint, next_distance_checkpoint, tmp_pa
     """The six runs, started together (two at a time) once their checkpoints are fitted."""
     fixtures = {"tiny_data": tiny_data, "distance_checkpoint": distance_checkpoint,
                 "next_distance_checkpoint": next_distance_checkpoint, "folder": tmp_path_factory.mktemp("results")}
-    return start_scripts({script: [RESULTS / script, *arguments(fixtures)] for script, (arguments, _) in SCRIPTS.items()})
+    return start_scripts({script: [RESULTS / script, *arguments(fixtures)]
+                          for script, (arguments, _) in SCRIPTS.items()})
 
 
 # results scripts that another test runs: the MuJoCo recorder needs mujoco and writes data, not tables

@@ -10,6 +10,8 @@ import json
 import os
 import re
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -207,11 +209,13 @@ def test_a_missing_or_wrong_ckpt_path_is_one_line_and_makes_no_run_folder(verb, 
     ("fsize", 2000, "config.yaml"),  # config.yaml is over 2 kB, the lock and event files under 100 bytes then
 ])
 def test_a_full_disk_under_the_run_folder_names_the_file_and_its_disk(disk, room, name, small_disk,  # noqa: F811
-                                                                      tiny_data, tmp_path, capsys):
+                                                                      tiny_data, tmp_path):
     data = folder_sha(tiny_data)
-    if disk == "tmpfs":
-        runs = small_disk(room) / "runs"
-        code, err = vtp(fit_args("proprio", tiny_data, runs), capsys)
+    if disk == "tmpfs":  # in a process of its own: TensorBoard's writer thread, which a process's earlier fits
+        runs = small_disk(room) / "runs"  # leave warm, flushes the event file's second block after hparams.yaml
+        done = subprocess.run([sys.executable, "-m", "vtp.cli", *fit_args("proprio", tiny_data, runs)],
+                              capture_output=True, text=True)
+        code, err = done.returncode, done.stderr
     else:
         runs = tmp_path / "runs"
         done = vtp_limited(room, fit_args("proprio", tiny_data, runs))

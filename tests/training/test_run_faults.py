@@ -141,6 +141,24 @@ def test_a_finished_run_folder_is_written_again_only_by_its_resume(finished_run,
     assert folder_sha(tiny_data) == data
 
 
+def test_a_run_whose_checkpoints_lie_outside_it_resumes_into_its_own_version(fitted, tiny_data, tmp_path,
+                                                                            monkeypatch, capsys):
+    """The layout `--checkpoint.dirpath CK` gives (CK beside runs/proprio/version_0): the refusal of a fresh fit
+    into version_0 names CK/last.ckpt, and that resume, given as a relative path, logs on into version_0."""
+    shutil.copytree(fitted("proprio", tiny_data).parents[1], tmp_path / "fit")
+    monkeypatch.chdir(tmp_path)
+    run, last = Path("fit/proprio/version_0"), Path("fit/checkpoints/last.ckpt")
+    args = ["fit", "--config", CONF / "proprio.yaml", "--data.init_args.root", tiny_data,
+            "--trainer.logger.init_args.save_dir", "fit", "--trainer.logger.init_args.version", "0",
+            "--checkpoint.dirpath", last.parent]
+    code, err = vtp(args, capsys)
+    assert code == 2 and f"resume that run with --ckpt_path {last.resolve()}, or" in error_line(err, "vtp fit:")
+    code, err = vtp([*args, "--trainer.max_epochs", "3", "--ckpt_path", last], capsys)
+    assert code == 0, err
+    assert [p.name for p in run.parent.iterdir()] == ["version_0"]
+    assert torch.load(last, weights_only=True)["epoch"] == 2
+
+
 # --------------------------------------------------------------------------------------------- 3. nothing to train on
 
 

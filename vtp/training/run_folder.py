@@ -96,11 +96,14 @@ def _names(paths: list[Path]) -> str:
 def refuse_earlier_run(run: Path | None, own_run: bool, checkpoints: list[Path], resumed: str | Path | None) -> None:
     """OutputError if this fit would write into what an earlier run left: ``run`` holding anything (where it is
     the run's own folder, ``own_run``: a TensorBoard or CSV logger's version folder), or a checkpoint folder
-    holding checkpoints, unless ``resumed`` (the checkpoint the fit resumes from) lies in that folder."""
+    holding checkpoints, unless ``resumed`` (the checkpoint the fit resumes from) lies in that folder; a run folder
+    is also its fit's own to log on into where ``resumed`` lies in one of the fit's checkpoint folders (a fit whose
+    --checkpoint.dirpath is outside its run folder, resumed as the refusal below says)."""
     def resumes(folder: Path) -> bool:
         return resumed is not None and within(resumed, folder)
 
-    if run is not None and own_run and run.is_dir() and not resumes(run):
+    continued = any(resumes(folder) for folder in checkpoints)
+    if run is not None and own_run and run.is_dir() and not (resumes(run) or continued):
         if held := sorted(p for p in run.iterdir() if not p.name.startswith(LOCK_FILE)):
             last = next((folder / "last.ckpt" for folder in checkpoints if (folder / "last.ckpt").is_file()), None)
             resume = f"resume that run with --ckpt_path {last}, or " if last else ""

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import pytest
 import torch
+import yaml
 from cli.test_faults import FULL, error_line, folder_sha, sha256, small_disk, vtp, vtp_limited  # noqa: F401 (small_disk: a fixture)
 from test_trust import Payload
 
@@ -223,14 +224,16 @@ def test_a_missing_or_wrong_ckpt_path_is_one_line_and_makes_no_run_folder(verb, 
 
 @pytest.mark.parametrize("disk, room, name", [
     ("tmpfs", 12288, "config.yaml"),  # 3 blocks: the two lock files and the event file's first, none for config's
-    ("tmpfs", 20480, "hparams.yaml"),  # config.yaml's 1 and the event file's second, none left for hparams.yaml
+    # config.yaml's 1 and the event file's second, none left for hparams.yaml; or, where TensorBoard's writer thread
+    # flushes the event file's second block after hparams.yaml, the event file's, whose write names no file
+    ("tmpfs", 20480, "hparams.yaml"),
     ("fsize", 2000, "config.yaml"),  # config.yaml is over 2 kB, the lock and event files under 100 bytes then
 ])
 def test_a_full_disk_under_the_run_folder_names_the_file_and_its_disk(disk, room, name, small_disk,  # noqa: F811
                                                                       tiny_data, tmp_path):
     data = folder_sha(tiny_data)
-    if disk == "tmpfs":  # in a process of its own: TensorBoard's writer thread, which a process's earlier fits
-        runs = small_disk(room) / "runs"  # leave warm, flushes the event file's second block after hparams.yaml
+    if disk == "tmpfs":
+        runs = small_disk(room) / "runs"
         done = subprocess.run([sys.executable, "-m", "vtp.cli", *fit_args("proprio", tiny_data, runs)],
                               capture_output=True, text=True)
         code, err = done.returncode, done.stderr
@@ -243,6 +246,12 @@ def test_a_full_disk_under_the_run_folder_names_the_file_and_its_disk(disk, room
     line = error_line(err, "vtp fit:")
     found = re.fullmatch(rf"vtp fit: error: cannot write {re.escape(str(run / name))}: {FULL}(?: \((.*)\))?; "
                          "nothing was left under that name", line)
+    if not found and name == "hparams.yaml":  # the event file's second block came first: it names the folder
+        found = re.fullmatch(rf"vtp fit: error: cannot write in {re.escape(str(run))}: {FULL} \((.*)\)", line)
+        assert found, line
+        assert yaml.safe_load((run / name).read_text())["network"], "hparams.yaml is whole"
+        assert not list(run.glob("*.tmp")) and folder_sha(tiny_data) == data
+        return
     assert found, line
     free = re.search(r"(\d+) free", found.group(2) or "")
     assert (free is not None and int(free.group(1)) < 3 * 2**20) == (disk == "tmpfs"), line  # the small disk's
